@@ -1,0 +1,148 @@
+"""The triangle-mesh container and its topology checks.
+
+A :class:`Mesh` is plain arrays: ``vertices (n, 3) float64`` in world millimetres
+(RAS, as the NIfTI affine defines it) and ``faces (m, 3) int64`` indexing them,
+wound counter-clockwise seen from outside (normals point outward, the signed
+volume is positive).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .errors import MeshError
+
+__all__ = ["Mesh", "validate_mesh_arrays", "edge_face_counts", "topology_report"]
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """A triangle mesh in world millimetres (RAS).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        Vertex positions in world millimetres, RAS frame.
+    faces : (m, 3) int
+        Vertex indices of each triangle, counter-clockwise seen from outside.
+    name : str
+        What the mesh is, e.g. ``"edema"`` or ``"whole_tumor"``.
+    meta : dict
+        Free-form provenance (label values, voxel count, voxel volume in mm^3...).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    name: str = "mesh"
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        v = np.asarray(self.vertices, dtype=np.float64)
+        f = np.asarray(self.faces, dtype=np.int64)
+        validate_mesh_arrays(v, f)
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "faces", f)
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    def with_vertices(self, vertices: np.ndarray, **meta) -> "Mesh":
+        """Return a new mesh with the same faces and new vertex positions."""
+        return replace(self, vertices=np.asarray(vertices, dtype=np.float64),
+                       meta={**self.meta, **meta})
+
+    def to_trimesh(self):
+        """Return a ``trimesh.Trimesh`` (no processing, no merging)."""
+        import trimesh
+
+        return trimesh.Trimesh(self.vertices, self.faces, process=False)
+
+
+def validate_mesh_arrays(vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Raise :class:`MeshError` unless the arrays form a usable triangle mesh.
+
+    Checks shapes, finiteness of vertices and that face indices are in range.
+    """
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise MeshError(f"vertices must have shape (n, 3), got {vertices.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise MeshError(f"faces must have shape (m, 3) (triangles), got {faces.shape}")
+    if not np.all(np.isfinite(vertices)):
+        bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
+        raise MeshError(f"{bad} vertices have NaN or infinite coordinates; expected finite mm")
+    if faces.size:
+        lo, hi = int(faces.min()), int(faces.max())
+        if lo < 0 or hi >= len(vertices):
+            raise MeshError(
+                f"face indices must lie in [0, {len(vertices) - 1}], got range [{lo}, {hi}]"
+            )
+
+
+def _sorted_edges(faces: np.ndarray) -> np.ndarray:
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    return np.sort(e, axis=1)
+
+
+def edge_face_counts(faces: np.ndarray):
+    """Unique undirected edges and how many faces use each.
+
+    Returns
+    -------
+    edges : (e, 2) int
+        Sorted vertex pairs.
+    counts : (e,) int
+        Number of faces incident to each edge (2 for a closed manifold).
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    edges, counts = np.unique(_sorted_edges(faces), axis=0, return_counts=True)
+    return edges, counts
+
+
+def topology_report(faces: np.ndarray, n_vertices: int | None = None) -> dict:
+    """Watertightness and manifoldness of a triangle mesh.
+
+    A mesh is *edge-manifold* when every edge has at most two faces, *closed*
+    when every edge has exactly two, *consistently oriented* when each interior
+    edge is traversed once in each direction, and *watertight* when it is closed
+    and consistently oriented.
+
+    Returns
+    -------
+    dict
+        ``watertight``, ``closed``, ``edge_manifold``, ``oriented`` (bool),
+        ``boundary_edges``, ``nonmanifold_edges`` and ``euler_characteristic`` (int).
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    edges, counts = edge_face_counts(faces)
+    boundary = int(np.count_nonzero(counts == 1))
+    nonmanifold = int(np.count_nonzero(counts > 2))
+    # Orientation: each directed half-edge must be unique on an oriented manifold.
+    if len(faces):
+        directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+        n_dir = len(np.unique(directed, axis=0))
+        oriented = n_dir == len(directed)
+    else:
+        oriented = True
+    nv = int(n_vertices) if n_vertices is not None else (int(faces.max()) + 1 if faces.size else 0)
+    used = len(np.unique(faces)) if faces.size else 0
+    chi = used - len(edges) + len(faces)
+    closed = boundary == 0 and nonmanifold == 0 and len(faces) > 0
+    return {
+        "watertight": bool(closed and oriented),
+        "closed": bool(closed),
+        "edge_manifold": nonmanifold == 0,
+        "oriented": bool(oriented),
+        "boundary_edges": boundary,
+        "nonmanifold_edges": nonmanifold,
+        "unused_vertices": int(nv - used),
+        "euler_characteristic": int(chi),
+    }

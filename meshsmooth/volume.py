@@ -1,0 +1,195 @@
+"""The label-volume container, cropping and coarsening.
+
+A :class:`LabelVolume` is an integer label map ``labels (i, j, k)`` with the
+4 x 4 affine that maps voxel indices (ijk, voxel centres at integer indices) to
+world millimetres (RAS, as NIfTI defines it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .errors import AffineError, EmptyLabelError, LabelMapError, ParameterError
+
+__all__ = ["LabelVolume", "crop_to_labels", "coarsen", "validate_affine"]
+
+
+def validate_affine(affine: np.ndarray, *, name: str = "affine") -> np.ndarray:
+    """Return ``affine`` as a float64 4 x 4 array, or raise :class:`AffineError`.
+
+    The affine must be finite and its 3 x 3 part invertible (|det| well above
+    zero relative to its scale).
+    """
+    a = np.asarray(affine, dtype=np.float64)
+    if a.shape != (4, 4):
+        raise AffineError(f"{name} must be a 4 x 4 matrix, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise AffineError(f"{name} contains NaN or infinite values: {a[:3].tolist()}")
+    m = a[:3, :3]
+    scale = float(np.max(np.abs(m))) if m.size else 0.0
+    det = float(np.linalg.det(m))
+    if scale == 0.0 or abs(det) <= 1e-12 * scale**3:
+        raise AffineError(
+            f"{name} is singular (det of its 3 x 3 part = {det:.3g}); expected an invertible "
+            "voxel-to-world mapping with non-zero voxel sizes"
+        )
+    return a
+
+
+@dataclass(frozen=True)
+class LabelVolume:
+    """An integer label map with its voxel-to-world affine.
+
+    Parameters
+    ----------
+    labels : (i, j, k) int
+        Label per voxel; 0 is background.
+    affine : (4, 4) float
+        Maps voxel indices (ijk) to world millimetres (RAS).
+    name : str
+        Case name (from the file name), used to name outputs.
+    meta : dict
+        Provenance: source dtype, header axis codes, crop offset...
+    """
+
+    labels: np.ndarray
+    affine: np.ndarray
+    name: str = "case"
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        lab = np.asarray(self.labels)
+        if lab.ndim != 3:
+            raise LabelMapError(f"labels must be a 3D array, got {lab.ndim}D of shape {lab.shape}")
+        if not np.issubdtype(lab.dtype, np.integer):
+            raise LabelMapError(f"labels must be integers, got dtype {lab.dtype}")
+        object.__setattr__(self, "labels", lab)
+        object.__setattr__(self, "affine", validate_affine(self.affine))
+
+    @property
+    def shape(self) -> tuple:
+        return tuple(int(s) for s in self.labels.shape)
+
+    @property
+    def spacing(self) -> np.ndarray:
+        """Voxel edge lengths in mm along i, j, k (norms of the affine's columns)."""
+        return np.linalg.norm(self.affine[:3, :3], axis=0)
+
+    @property
+    def voxel_volume(self) -> float:
+        """Volume of one voxel in mm^3 (|det| of the affine's 3 x 3 part)."""
+        return float(abs(np.linalg.det(self.affine[:3, :3])))
+
+    @property
+    def axcodes(self) -> tuple:
+        """Orientation codes of the voxel axes in world space, e.g. ``('L', 'P', 'S')``."""
+        import nibabel as nib
+
+        return tuple(nib.aff2axcodes(self.affine))
+
+    @property
+    def present_labels(self) -> list:
+        """Sorted non-zero label values present in the map."""
+        u = np.unique(self.labels)
+        return [int(x) for x in u if x != 0]
+
+    def voxel_to_world(self, ijk: np.ndarray) -> np.ndarray:
+        """Map ``(n, 3)`` voxel coordinates (ijk, may be fractional) to world mm (RAS)."""
+        ijk = np.asarray(ijk, dtype=np.float64)
+        return ijk @ self.affine[:3, :3].T + self.affine[:3, 3]
+
+    def with_labels(self, labels: np.ndarray, affine: np.ndarray | None = None, **meta) -> "LabelVolume":
+        return replace(self, labels=labels,
+                       affine=self.affine if affine is None else affine,
+                       meta={**self.meta, **meta})
+
+
+def crop_to_labels(volume: LabelVolume, labels=None, *, margin: int = 1) -> LabelVolume:
+    """Crop to the bounding box of ``labels`` plus ``margin`` voxels, affine kept right.
+
+    The margin may reach outside the original array; such voxels are background
+    (the crop is padded), so a label touching the border still gets a closed surface.
+
+    Parameters
+    ----------
+    volume : LabelVolume
+    labels : sequence of int, optional
+        Label values whose union defines the box; default every non-zero label.
+    margin : int, default: 1
+        Voxels of background kept (or added) on every side.
+
+    Returns
+    -------
+    LabelVolume
+        The cropped volume; ``meta['crop_offset']`` holds the ijk index, in the
+        input, of the new origin voxel.
+    """
+    if margin < 0:
+        raise ParameterError(f"margin must be >= 0 voxels, got {margin}")
+    lab = volume.labels
+    mask = lab != 0 if labels is None else np.isin(lab, list(labels))
+    if not mask.any():
+        raise EmptyLabelError(
+            f"no voxels carry the selected labels {list(labels) if labels is not None else 'any'}; "
+            f"labels present: {volume.present_labels}"
+        )
+    lo = []
+    hi = []
+    for ax in range(3):
+        other = tuple(a for a in range(3) if a != ax)
+        nz = np.flatnonzero(mask.any(axis=other))
+        lo.append(int(nz[0]) - margin)
+        hi.append(int(nz[-1]) + 1 + margin)
+    out_shape = tuple(h - l for l, h in zip(lo, hi))
+    out = np.zeros(out_shape, dtype=lab.dtype)
+    src = tuple(slice(max(l, 0), min(h, s)) for l, h, s in zip(lo, hi, lab.shape))
+    dst = tuple(slice(max(l, 0) - l, max(l, 0) - l + (sl.stop - sl.start)) for l, sl in zip(lo, src))
+    out[dst] = lab[src]
+    aff = volume.affine.copy()
+    aff[:3, 3] = volume.voxel_to_world(np.array([lo], dtype=np.float64))[0]
+    prev = np.asarray(volume.meta.get("crop_offset", (0, 0, 0)))
+    return volume.with_labels(out, aff, crop_offset=tuple(int(x) for x in prev + np.array(lo)))
+
+
+def coarsen(volume: LabelVolume, factor) -> LabelVolume:
+    """Coarsen by an integer factor per axis with label-preserving majority pooling.
+
+    Each output voxel takes the most frequent label of its ``f_i x f_j x f_k``
+    block; ties go to the larger non-zero label, so small tumour labels are not
+    lost to background on ties. The array is zero-padded to a multiple of the
+    factor. The affine is updated so the new voxel centre is the centre of its
+    block in world space.
+
+    Parameters
+    ----------
+    volume : LabelVolume
+    factor : int or (3,) int
+        Block size per axis, >= 1.
+    """
+    f = np.broadcast_to(np.asarray(factor), (3,)).astype(np.int64)
+    if np.any(f < 1) or not np.all(np.asarray(factor) == np.round(np.asarray(factor))):
+        raise ParameterError(f"coarsening factor must be an integer >= 1 per axis, got {factor}")
+    if np.all(f == 1):
+        return volume
+    lab = volume.labels
+    pad = [(0, (-s) % fi) for s, fi in zip(lab.shape, f)]
+    lab = np.pad(lab, pad)
+    n = [s // fi for s, fi in zip(lab.shape, f)]
+    blocks = lab.reshape(n[0], f[0], n[1], f[1], n[2], f[2]).transpose(0, 2, 4, 1, 3, 5)
+    blocks = blocks.reshape(n[0], n[1], n[2], -1)
+    values = np.unique(lab)
+    best = np.zeros(n, dtype=lab.dtype)
+    best_count = np.full(n, -1, dtype=np.int64)
+    # Ascending order with >= lets larger labels win ties; background (0) goes first.
+    for v in values:
+        c = np.count_nonzero(blocks == v, axis=-1)
+        take = c >= best_count if v != 0 else c > best_count
+        best[take] = v
+        best_count[take] = c[take]
+    aff = volume.affine.copy()
+    aff[:3, :3] = volume.affine[:3, :3] * f[None, :]
+    # Centre of block 0 spans voxels 0..f-1, i.e. index (f - 1) / 2 in the input grid.
+    aff[:3, 3] = volume.voxel_to_world(((f - 1) / 2.0)[None, :])[0]
+    return volume.with_labels(best, aff, coarsen_factor=tuple(int(x) for x in f))

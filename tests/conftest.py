@@ -1,0 +1,50 @@
+"""Shared fixtures: analytic shapes, and the real BraTS cases beside the project.
+
+The BraTS files live in ``../shared/data/brats2015/`` beside the project root.
+They are never copied into the project; tests that need them skip, saying why,
+where that folder is absent.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BRATS_DIR = ROOT.parent / "shared" / "data" / "brats2015"
+BRATS_CASES = ("brats_2013_pat0001_1", "brats_2013_pat0002_1")
+# Voxel counts stated in the data folder's README (label: voxels).
+BRATS_VOXELS = {
+    "brats_2013_pat0001_1": {1: 26371, 2: 53050, 3: 818, 4: 31485},
+    "brats_2013_pat0002_1": {1: 163, 2: 53736, 3: 943, 4: 8219},
+}
+
+
+def brats_path(case: str, kind: str = "OTMultiClass") -> Path:
+    """Path of a BraTS file, or skip the test (saying why) if it is absent."""
+    p = BRATS_DIR / case / f"{kind}.nii.gz"
+    if not p.exists():
+        pytest.skip(f"real BraTS data not found at {p} (the shared data folder is absent)")
+    return p
+
+
+@pytest.fixture(params=BRATS_CASES)
+def brats_case(request):
+    """(case name, path of its OTMultiClass.nii.gz) for each real case."""
+    return request.param, brats_path(request.param)
+
+
+@pytest.fixture
+def ball_labels():
+    """A voxelised ball of radius 10 voxels in a 32^3 volume (label 1)."""
+    n, r = 32, 10.0
+    g = np.mgrid[:n, :n, :n].astype(float) - (n - 1) / 2
+    return (np.sqrt((g**2).sum(0)) <= r).astype(np.uint8), r
+
+
+@pytest.fixture(scope="session")
+def output_dir():
+    """Folder for test artefacts a person may look at (screenshots, meshes)."""
+    d = ROOT / "test-output"
+    d.mkdir(exist_ok=True)
+    return d
