@@ -1,0 +1,86 @@
+"""A Plotly chart for Streamlit that updates in place and keeps the user's camera.
+
+``st.plotly_chart`` rebuilds the chart on every data change and resets the
+camera (Streamlit issue #8882). This components-v1 element loads plotly.js once
+into its iframe and calls ``Plotly.react`` with each new figure; the figure's
+``layout.uirevision`` stays the same while the user explores, so Plotly keeps
+the camera, and the cameras of side-by-side scenes are linked.
+
+plotly.js comes from the installed ``plotly`` package
+(``plotly/package_data/plotly.min.js``): nothing is fetched from the network.
+Streamlit serves a component's files only from inside its folder (symlinks
+are resolved and refused), so the page and plotly.js are copied once into a
+per-version folder under the system temporary directory. No user data is
+written there.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+__all__ = ["plotly_view", "served_dir"]
+
+_FRONTEND = Path(__file__).resolve().parent / "frontend"
+_served: Path | None = None
+
+
+def _plotly_js() -> Path:
+    import plotly
+
+    path = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
+    if not path.exists():
+        raise FileNotFoundError(f"plotly.js not found at {path}; reinstall the plotly package")
+    return path
+
+
+def served_dir() -> Path:
+    """Folder Streamlit serves the component from (index.html + plotly.min.js)."""
+    global _served
+    if _served is not None and (_served / "index.html").exists():
+        return _served
+    import plotly
+
+    index = (_FRONTEND / "index.html").read_bytes()
+    tag = hashlib.sha256(index + plotly.__version__.encode()).hexdigest()[:12]
+    target = Path(tempfile.gettempdir()) / f"meshsmooth-plotly-view-{tag}"
+    if not (target / "index.html").exists():
+        staging = Path(tempfile.mkdtemp(prefix="meshsmooth-plotly-view-"))
+        shutil.copyfile(_plotly_js(), staging / "plotly.min.js")
+        (staging / "index.html").write_bytes(index)
+        try:
+            os.replace(staging, target)
+        except OSError:
+            # Another process made it first; use theirs.
+            shutil.rmtree(staging, ignore_errors=True)
+    _served = target
+    return target
+
+
+def plotly_view(figure, *, key: str, revision: str, height: int = 560, link_cameras: bool = True):
+    """Show ``figure`` in the in-place chart.
+
+    Parameters
+    ----------
+    figure : plotly.graph_objects.Figure
+        Arrays inside should be float32 / int32 NumPy arrays (sent as base64 binary).
+    key : str
+        Streamlit element key; keep it the same across reruns so the iframe
+        (and its WebGL context and camera) is reused.
+    revision : str
+        Identifies the figure's content; the browser skips drawing a revision it
+        has already drawn, and the browser tests wait for it.
+    height : int
+        Chart height in CSS pixels.
+    link_cameras : bool
+        Copy camera changes in one scene to the other scenes.
+    """
+    import streamlit.components.v1 as components
+
+    # Declared on each call: registration is per runtime (AppTest makes a new one).
+    component = components.declare_component("plotly_view", path=str(served_dir()))
+    return component(figure=figure.to_json(), revision=str(revision), height=int(height),
+                     link_cameras=bool(link_cameras), key=key, default=None)

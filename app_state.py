@@ -1,0 +1,136 @@
+"""Every ``st.session_state`` key of the app, its default, and the upload handler.
+
+Pages read and write shared values only through the names defined here, so a
+value set on one page survives switching to another. Widget values are kept
+across pages by :func:`keep_widget_values` (Streamlit drops the state of a
+widget whose page is not running).
+
+Uploads are held in memory only (``st.session_state``), never written to disk
+or logged.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import streamlit as st
+
+# --- Source of the label map -------------------------------------------------
+SOURCE = "source"                      # "sample" or "upload"
+UPLOAD_NAME = "upload_name"            # original file name (sanitised before use)
+UPLOAD_BYTES = "upload_bytes"          # file content, in memory only
+UPLOAD_DIGEST = "upload_digest"        # SHA-256 of UPLOAD_BYTES: the cache key
+UPLOAD_ERROR = "upload_error"          # message of the last failed load, or None
+UPLOADER = "w_uploader"                # the st.file_uploader widget
+
+# --- Load page ---------------------------------------------------------------
+SCHEMA_OVERRIDE = "w_schema"           # "auto" or a key of meshsmooth.labels.SCHEMAS
+SLICE_AXIS = "w_slice_axis"            # voxel axis normal to the preview slice
+
+# --- Smooth page -------------------------------------------------------------
+SELECTION = "w_selection"              # list of label / region names
+METHOD = "w_method"                    # key of SMOOTHING_METHODS
+ITERATIONS = "w_iterations"            # int
+MULTILABEL = "w_multilabel"            # conforming multi-label surfaces
+PARAM_PREFIX = "w_param:"              # w_param:<method>:<name> -> float
+
+# --- View page ---------------------------------------------------------------
+COLOR_MODE = "w_color_mode"            # key of meshsmooth.viz.COLOR_MODES
+SHOW_BEFORE = "w_show_before"          # before/after side by side
+LIGHT_PREFIX = "w_light:"              # w_light:<coefficient> -> float
+LIGHT_POS_PREFIX = "w_lightpos:"       # w_lightpos:<x|y|z> -> float
+MAX_DISPLAY_FACES = "w_max_faces"      # display decimation budget, triangles per mesh
+RENDERER = "w_renderer"                # "in-place" or "st.plotly_chart" (reference)
+
+# --- Export page -------------------------------------------------------------
+EXPORT_FORMAT = "w_export_format"      # "stl", "obj" or "ply"
+EXPORT_FRAME = "w_export_frame"        # "RAS" or "LPS"
+
+SAMPLE = "sample"
+UPLOAD = "upload"
+RENDERERS = ("in-place", "st.plotly_chart")
+
+DEFAULTS = {
+    SOURCE: SAMPLE,
+    UPLOAD_NAME: None,
+    UPLOAD_BYTES: None,
+    UPLOAD_DIGEST: None,
+    UPLOAD_ERROR: None,
+    SCHEMA_OVERRIDE: "auto",
+    SLICE_AXIS: 2,
+    METHOD: "taubin",
+    ITERATIONS: 15,
+    MULTILABEL: False,
+    COLOR_MODE: "label",
+    SHOW_BEFORE: True,
+    MAX_DISPLAY_FACES: 60_000,
+    RENDERER: RENDERERS[0],
+    EXPORT_FORMAT: "stl",
+    EXPORT_FRAME: "RAS",
+}
+
+_WIDGET_PREFIXES = ("w_",)
+
+
+def init_state() -> None:
+    """Set every key that is missing to its default (safe to call on every run)."""
+    for key, value in DEFAULTS.items():
+        if key not in st.session_state:
+            st.session_state[key] = value
+
+
+def keep_widget_values() -> None:
+    """Re-assign widget values so Streamlit keeps them while their page is not shown.
+
+    The file uploader is excluded: its value cannot be set through the state API.
+    """
+    for key in list(st.session_state.keys()):
+        if isinstance(key, str) and key.startswith(_WIDGET_PREFIXES) and key != UPLOADER:
+            st.session_state[key] = st.session_state[key]
+
+
+def param_key(method: str, name: str) -> str:
+    """State key of smoothing parameter ``name`` of ``method``."""
+    return f"{PARAM_PREFIX}{method}:{name}"
+
+
+def light_key(name: str) -> str:
+    """State key of lighting coefficient ``name`` (ambient, diffuse...)."""
+    return f"{LIGHT_PREFIX}{name}"
+
+
+def light_pos_key(axis: str) -> str:
+    """State key of the light position coordinate ``axis`` (x, y or z)."""
+    return f"{LIGHT_POS_PREFIX}{axis}"
+
+
+def ensure_default(key: str, value) -> None:
+    """Give ``key`` a value if it has none (for widgets created from specs at run time)."""
+    if key not in st.session_state:
+        st.session_state[key] = value
+
+
+def set_upload(name: str, data: bytes) -> str:
+    """Make uploaded bytes the current source; return their SHA-256 digest.
+
+    Only the bytes, their name and digest are stored (in memory). Whether they
+    are a readable label map is decided when the Load page reads them, so a test
+    can inject bytes here without a browser.
+    """
+    data = bytes(data)
+    digest = hashlib.sha256(data).hexdigest()
+    st.session_state[UPLOAD_NAME] = str(name)
+    st.session_state[UPLOAD_BYTES] = data
+    st.session_state[UPLOAD_DIGEST] = digest
+    st.session_state[UPLOAD_ERROR] = None
+    st.session_state[SOURCE] = UPLOAD
+    return digest
+
+
+def use_sample() -> None:
+    """Make the built-in sample the current source and forget any upload."""
+    st.session_state[SOURCE] = SAMPLE
+    st.session_state[UPLOAD_NAME] = None
+    st.session_state[UPLOAD_BYTES] = None
+    st.session_state[UPLOAD_DIGEST] = None
+    st.session_state[UPLOAD_ERROR] = None
