@@ -14,7 +14,7 @@ import numpy as np
 
 from .errors import MeshError
 
-__all__ = ["Mesh", "validate_mesh_arrays", "edge_face_counts", "topology_report"]
+__all__ = ["Mesh", "validate_mesh_arrays", "edge_face_counts", "topology_report", "unique_rows"]
 
 
 @dataclass(frozen=True)
@@ -90,6 +90,31 @@ def _sorted_edges(faces: np.ndarray) -> np.ndarray:
     return np.sort(e, axis=1)
 
 
+def unique_rows(rows: np.ndarray, *, return_inverse: bool = False, return_counts: bool = False):
+    """``np.unique(rows, axis=0)`` for small non-negative int arrays, via packed int64 keys.
+
+    Much faster than ``axis=0`` (which sorts rows lexicographically); falls back
+    to it when the packed key would overflow.
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    k = rows.shape[1]
+    base = int(rows.max()) + 1 if rows.size else 1
+    if rows.size and base ** k < 2**62:
+        key = np.zeros(len(rows), dtype=np.int64)
+        for j in range(k):
+            key = key * base + rows[:, j]
+        _, idx, inv, counts = np.unique(key, return_index=True, return_inverse=True, return_counts=True)
+        out = [rows[idx]]
+    else:
+        out_u = np.unique(rows, axis=0, return_inverse=True, return_counts=True)
+        out, inv, counts = [out_u[0]], out_u[1].ravel(), out_u[2]
+    if return_inverse:
+        out.append(inv.ravel())
+    if return_counts:
+        out.append(counts)
+    return out[0] if len(out) == 1 else tuple(out)
+
+
 def edge_face_counts(faces: np.ndarray):
     """Unique undirected edges and how many faces use each.
 
@@ -103,7 +128,7 @@ def edge_face_counts(faces: np.ndarray):
     faces = np.asarray(faces, dtype=np.int64)
     if len(faces) == 0:
         return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
-    edges, counts = np.unique(_sorted_edges(faces), axis=0, return_counts=True)
+    edges, counts = unique_rows(_sorted_edges(faces), return_counts=True)
     return edges, counts
 
 
@@ -128,7 +153,7 @@ def topology_report(faces: np.ndarray, n_vertices: int | None = None) -> dict:
     # Orientation: each directed half-edge must be unique on an oriented manifold.
     if len(faces):
         directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-        n_dir = len(np.unique(directed, axis=0))
+        n_dir = len(unique_rows(directed))
         oriented = n_dir == len(directed)
     else:
         oriented = True

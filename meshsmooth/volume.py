@@ -8,6 +8,7 @@ world millimetres (RAS, as NIfTI defines it).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -89,11 +90,22 @@ class LabelVolume:
 
         return tuple(nib.aff2axcodes(self.affine))
 
+    @cached_property
+    def label_counts(self) -> dict:
+        """Voxel count of every non-zero label present, ``{label: count}`` (computed once)."""
+        lab = self.labels
+        if lab.dtype.itemsize <= 2 and lab.dtype.kind == "u":
+            counts = np.bincount(lab.ravel())
+            values = np.flatnonzero(counts)
+            counts = counts[values]
+        else:
+            values, counts = np.unique(lab, return_counts=True)
+        return {int(v): int(c) for v, c in zip(values, counts) if v != 0}
+
     @property
     def present_labels(self) -> list:
         """Sorted non-zero label values present in the map."""
-        u = np.unique(self.labels)
-        return [int(x) for x in u if x != 0]
+        return sorted(self.label_counts)
 
     def voxel_to_world(self, ijk: np.ndarray) -> np.ndarray:
         """Map ``(n, 3)`` voxel coordinates (ijk, may be fractional) to world mm (RAS)."""

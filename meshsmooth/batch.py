@@ -1,0 +1,876 @@
+"""Dataset-scale batch processing: every label map of a folder, on a local pool or Dask.
+
+``run_batch(input_dir, out_dir)`` finds the label maps under ``input_dir``
+(:func:`find_label_maps`), runs :func:`meshsmooth.pipeline.run_pipeline` on each
+(:func:`process_case`) and writes, per case, ``<out_dir>/<case>/`` with the
+smoothed meshes and a ``metrics.json`` record; then ``results.csv`` (one row per
+case and label, flat columns) and ``report.html`` (:mod:`meshsmooth.report`).
+
+Restartability
+    Every file is written atomically (a temporary file in the same folder, then
+    ``os.replace``). A case is *finished* when its ``metrics.json``, written last,
+    exists and holds the same ``settings_hash`` (the pipeline settings and the
+    meshsmooth version) and ``input_sha256`` (the label map's bytes) as the current
+    run; finished cases are skipped on a rerun. A failing case writes ``error.json``
+    and an error row, and does not stop the batch; it is retried on the next run.
+
+Determinism
+    ``results.csv`` rows are sorted by (case, label), columns are the identity
+    columns, then every metric column sorted by name, then the timing columns
+    (prefix ``timing.``, sorted) last. Floats are written with ``repr`` (round-trip
+    exact). Runs on the local pool and on Dask therefore give byte-identical CSVs
+    once the ``timing.*`` columns are dropped (:func:`read_results`,
+    ``timing=False``); the timing columns are the only ones that differ.
+
+Engines
+    ``workers=N`` (default ``min(2, cores)``) uses a ``spawn`` process pool, one
+    thread per worker (BLAS / OpenMP / numba threads capped to 1 so N workers use
+    N cores); ``workers=0`` runs in the calling process. ``scheduler=ADDRESS`` sends
+    the cases to a running ``dask.distributed`` scheduler through
+    ``dask.distributed.Client(ADDRESS)``; its workers must see ``input_dir`` and
+    ``out_dir`` at the same paths (a shared file system).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import re
+import sys
+import time
+import traceback
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .errors import InputFileError, MeshsmoothError, ParameterError
+from .naming import case_name_from_filename, output_filename, sanitize_name
+
+__all__ = [
+    "BatchCase",
+    "BatchSettings",
+    "BatchSummary",
+    "find_label_maps",
+    "hash_file",
+    "process_case",
+    "run_batch",
+    "flatten_record",
+    "write_results",
+    "read_results",
+    "is_timing_column",
+    "add_batch_parser",
+    "run_batch_command",
+    "ID_COLUMNS",
+    "TIMING_PREFIX",
+]
+
+#: Leading columns of ``results.csv``, in this order; metrics follow, sorted.
+ID_COLUMNS = ("case", "label", "status", "error_type", "error_message", "input")
+#: Columns that hold wall-clock times; they differ between runs and engines.
+TIMING_PREFIX = "timing."
+METRICS_FILE = "metrics.json"
+ERROR_FILE = "error.json"
+RESULTS_FILE = "results.csv"
+REPORT_FILE = "report.html"
+MESH_FORMATS = ("obj", "stl", "ply")
+
+_NIFTI_RE = re.compile(r"\.nii(\.gz)?$", re.IGNORECASE)
+# Last token of a file stem (after '-', '_' or '.') or the whole stem.
+_SEG_TOKENS = {"seg", "segmentation", "otmulticlass", "labels", "label", "aseg", "gt", "ot"}
+_IMAGE_TOKENS = {
+    "t1", "t1ce", "t1c", "t1n", "t1gd", "t1w", "t2", "t2w", "t2f", "flair", "pd", "dwi",
+    "adc", "bold", "brainmask", "mask", "brain",
+}
+
+
+# --------------------------------------------------------------------------- discovery
+
+
+@dataclass(frozen=True)
+class BatchCase:
+    """One label map of a batch.
+
+    Parameters
+    ----------
+    name : str
+        Case name (sanitised; unique within the batch); names the output folder.
+    path : str
+        Absolute path of the label map.
+    relpath : str
+        Path relative to the input folder (``/``-separated), shown in the results.
+    """
+
+    name: str
+    path: str
+    relpath: str
+
+
+def _stem_tokens(filename: str) -> tuple[str, list[str]]:
+    stem = _NIFTI_RE.sub("", filename)
+    return stem, [t for t in re.split(r"[-_.]", stem.lower()) if t]
+
+
+def _kind_of(filename: str) -> str:
+    """'seg', 'image' or 'other' from a NIfTI file name (BraTS naming understood)."""
+    stem, tokens = _stem_tokens(filename)
+    if stem.lower() in _SEG_TOKENS or (tokens and tokens[-1] in _SEG_TOKENS):
+        return "seg"
+    if stem.lower() in _IMAGE_TOKENS or (tokens and tokens[-1] in _IMAGE_TOKENS):
+        return "image"
+    return "other"
+
+
+def _case_name_of(path: Path, kind: str) -> str:
+    stem, tokens = _stem_tokens(path.name)
+    if kind == "seg":
+        if stem.lower() in _SEG_TOKENS:
+            # <case>/OTMultiClass.nii.gz, <case>/seg.nii.gz: the folder names the case.
+            return sanitize_name(path.parent.name, default="case")
+        # BraTS2021_00000_seg, BraTS-GLI-00000-000-seg: drop the trailing token.
+        return sanitize_name(re.sub(r"[-_.][^-_.]+$", "", stem), default="case")
+    return case_name_from_filename(path.name)
+
+
+def find_label_maps(input_dir) -> list[BatchCase]:
+    """Find every label map under ``input_dir`` (recursively), one :class:`BatchCase` each.
+
+    Files ending ``.nii`` or ``.nii.gz`` are considered. In a folder that holds a
+    segmentation (``*-seg.nii.gz``, ``*_seg.nii.gz``, ``OTMultiClass.nii.gz``,
+    ``seg.nii.gz``...), only the segmentations are taken; image modalities and
+    masks (``t1``, ``t1ce``, ``t2``, ``flair``, ``t1n``, ``t2w``, ``brainmask``...)
+    are never taken. Any other NIfTI file is taken as a label map.
+
+    Case names come from the file (``BraTS2021_00000_seg.nii.gz`` ->
+    ``BraTS2021_00000``) or, for a generic name such as ``OTMultiClass.nii.gz``,
+    from its folder. Names that would collide are made unique by prefixing their
+    relative folder path (joined with ``__``).
+
+    Parameters
+    ----------
+    input_dir : str or os.PathLike
+        Folder to search.
+
+    Returns
+    -------
+    list of BatchCase
+        Sorted by case name.
+
+    Raises
+    ------
+    InputFileError
+        ``input_dir`` is not a folder, or it holds no label map.
+    """
+    root = Path(input_dir)
+    if not root.is_dir():
+        raise InputFileError(f"batch input {root} is not a folder; expected a folder of .nii/.nii.gz label maps")
+    root = root.resolve()
+    by_folder: dict[Path, list[Path]] = {}
+    for p in root.rglob("*"):
+        if _NIFTI_RE.search(p.name) and p.is_file() and not p.name.startswith("."):
+            by_folder.setdefault(p.parent, []).append(p)
+    picked: list[tuple[Path, str]] = []
+    for folder in sorted(by_folder):
+        files = sorted(by_folder[folder])
+        kinds = {f: _kind_of(f.name) for f in files}
+        segs = [f for f in files if kinds[f] == "seg"]
+        chosen = segs if segs else [f for f in files if kinds[f] == "other"]
+        picked.extend((f, kinds[f]) for f in chosen)
+    if not picked:
+        raise InputFileError(
+            f"no label maps found under {root}: expected *.nii or *.nii.gz segmentations "
+            "(image modalities such as t1/t2/flair are not label maps)"
+        )
+    names = [_case_name_of(p, k) for p, k in picked]
+    counts: dict[str, int] = {}
+    for n in names:
+        counts[n] = counts.get(n, 0) + 1
+    cases = []
+    for (p, _), n in zip(picked, names):
+        rel = p.relative_to(root).as_posix()
+        if counts[n] > 1:
+            parts = [sanitize_name(x) for x in Path(rel).parent.parts]
+            n = "__".join(parts + [case_name_from_filename(p.name)]) if parts else case_name_from_filename(p.name)
+        cases.append(BatchCase(name=n, path=str(p), relpath=rel))
+    seen = set()
+    for c in cases:
+        if c.name in seen:  # still colliding (e.g. a.nii and a.nii.gz side by side)
+            raise InputFileError(f"two label maps under {root} give the same case name {c.name!r}; rename one")
+        seen.add(c.name)
+    return sorted(cases, key=lambda c: c.name)
+
+
+def hash_file(path, *, chunk: int = 1 << 20) -> str:
+    """SHA-256 hex digest of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while True:
+            b = fh.read(chunk)
+            if not b:
+                break
+            h.update(b)
+    return h.hexdigest()
+
+
+# --------------------------------------------------------------------------- settings
+
+
+@dataclass(frozen=True)
+class BatchSettings:
+    """Pipeline settings of a batch; their hash decides whether a case is finished.
+
+    Parameters
+    ----------
+    selection : tuple of str, optional
+        Labels (``"2"``) or region names (``"whole_tumor"``); default every label present.
+    method : str, default: ``"taubin"``
+        Smoothing method (a key of ``meshsmooth.smoothing.SMOOTHING_METHODS``).
+    iterations : int, default: 15
+        Smoothing iterations, >= 0.
+    params : tuple of (str, value), optional
+        Method parameters (``lam``, ``mu``...), as sorted pairs.
+    multilabel : str, optional
+        Multi-label mode, passed to ``run_pipeline`` as is.
+    fmt : {"stl", "obj", "ply"}, default: ``"stl"``
+        Mesh file format.
+    frame : {"RAS", "LPS"}, default: ``"RAS"``
+        World frame of the written mesh files.
+    """
+
+    selection: tuple | None = None
+    method: str = "taubin"
+    iterations: int = 15
+    params: tuple = ()
+    multilabel: str | None = None
+    fmt: str = "stl"
+    frame: str = "RAS"
+
+    def __post_init__(self):
+        if self.selection is not None:
+            sel = (self.selection,) if isinstance(self.selection, (str, int)) else self.selection
+            object.__setattr__(self, "selection", tuple(str(s) for s in sel))
+        p = self.params.items() if isinstance(self.params, dict) else self.params
+        object.__setattr__(self, "params", tuple(sorted((str(k), v) for k, v in p)))
+        if not isinstance(self.iterations, int) or isinstance(self.iterations, bool) or self.iterations < 0:
+            raise ParameterError(f"iterations must be an integer >= 0, got {self.iterations!r}")
+        fmt = str(self.fmt).lower()
+        if fmt not in MESH_FORMATS:
+            raise ParameterError(f"mesh format must be one of {MESH_FORMATS}, got {self.fmt!r}")
+        object.__setattr__(self, "fmt", fmt)
+        if self.frame not in ("RAS", "LPS"):
+            raise ParameterError(f"frame must be 'RAS' or 'LPS', got {self.frame!r}")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["selection"] = list(self.selection) if self.selection is not None else None
+        d["params"] = {k: v for k, v in self.params}
+        return d
+
+    def digest(self) -> str:
+        """SHA-256 of the settings and the meshsmooth version (JSON, sorted keys)."""
+        from . import __version__
+
+        blob = json.dumps({"settings": self.to_dict(), "meshsmooth": __version__},
+                          sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    def pipeline_selection(self):
+        """Selection as ``run_pipeline`` takes it: label ints where numeric, region names as str."""
+        if self.selection is None:
+            return None
+        return [int(s) if s.lstrip("-").isdigit() else s for s in self.selection]
+
+
+# --------------------------------------------------------------------------- atomic files
+
+
+def write_atomic(path, data) -> Path:
+    """Write ``data`` (bytes or str, UTF-8) to ``path`` atomically (temp file in the same folder, then ``os.replace``)."""
+    from .export import write_atomic as _write_bytes_atomic
+
+    return _write_bytes_atomic(Path(path), data.encode("utf-8") if isinstance(data, str) else bytes(data))
+
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    return str(o)
+
+
+def _dump_json(obj) -> str:
+    return json.dumps(obj, indent=1, sort_keys=True, default=_json_default, allow_nan=True) + "\n"
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+# --------------------------------------------------------------------------- one case
+
+
+def is_timing_column(name: str) -> bool:
+    """True for a column that holds a wall-clock time (prefix ``timing.``)."""
+    return name.startswith(TIMING_PREFIX)
+
+
+_TIME_KEY_RE = re.compile(r"(^|[._])(time|times|timing|elapsed|seconds|duration)([._]|$)|_time_s$|(^|[._])t_s$")
+
+
+def _is_time_key(key: str) -> bool:
+    return bool(_TIME_KEY_RE.search(key.lower()))
+
+
+def _flatten(prefix: str, obj, out: dict) -> None:
+    import numpy as np
+
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _flatten(f"{prefix}.{k}" if prefix else str(k), v, out)
+        return
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        arr = list(np.asarray(obj).ravel().tolist()) if isinstance(obj, np.ndarray) else list(obj)
+        if all(isinstance(x, (int, float, bool, str)) or x is None for x in arr) and len(arr) <= 8:
+            out[prefix] = json.dumps(arr)
+        return  # long arrays (per-vertex values) are not results columns
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        out[prefix] = obj
+
+
+def flatten_record(metrics: dict) -> dict:
+    """Flatten nested metric dicts into ``"a.b.c"`` columns; time-like keys get the ``timing.`` prefix.
+
+    Scalars are kept, short lists (<= 8 items) become JSON strings, longer arrays
+    (per-vertex data) are dropped.
+    """
+    flat: dict = {}
+    _flatten("", metrics, flat)
+    out = {}
+    for k, v in flat.items():
+        if not is_timing_column(k) and _is_time_key(k):
+            k = TIMING_PREFIX + k
+        out[k] = v
+    return out
+
+
+def _signed_volume_mm3(vertices, faces) -> float:
+    import numpy as np
+
+    v = vertices[faces]
+    return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
+
+
+def _mesh_columns(item) -> dict:
+    """Columns computed here from the meshes, independent of the metrics' key names."""
+    from .mesh import topology_report
+
+    orig, smooth = item.original, item.smoothed
+    meta = dict(orig.meta or {})
+    cols = {}
+    vc, vv = meta.get("voxel_count"), meta.get("voxel_volume_mm3")  # voxel_volume_mm3: one voxel
+    truth = meta.get("voxel_truth_mm3")
+    if truth is None and vc is not None and vv is not None:
+        truth = float(vc) * float(vv)
+    truth = float(truth) if truth is not None else None
+    cols["mesh.voxel_count"] = int(vc) if vc is not None else None
+    cols["mesh.voxel_truth_mm3"] = truth
+    labs = meta.get("labels")
+    cols["mesh.labels"] = json.dumps([int(x) for x in labs]) if labs is not None else None
+    cols["mesh.n_vertices"] = int(smooth.n_vertices)
+    cols["mesh.n_faces"] = int(smooth.n_faces)
+    for tag, m in (("original", orig), ("smoothed", smooth)):
+        vol = _signed_volume_mm3(m.vertices, m.faces) if m.n_faces else 0.0
+        cols[f"mesh.{tag}_volume_mm3"] = vol
+        cols[f"mesh.{tag}_volume_error_pct"] = (
+            100.0 * (vol - truth) / truth if truth else None
+        )
+        topo = topology_report(m.faces, m.n_vertices)
+        cols[f"mesh.{tag}_watertight"] = bool(topo["watertight"])
+    return cols
+
+
+def _write_meshes(result, case_dir: Path, case_name: str, settings: BatchSettings) -> list[str]:
+    from .export import export
+
+    written = []
+    for label, item in sorted(result.items.items()):
+        fname = output_filename(case_name, str(label), settings.fmt)
+        export(item.smoothed, case_dir / fname, frame=settings.frame)  # atomic
+        written.append(fname)
+    return written
+
+
+def _error_record(case: BatchCase, settings_hash: str, input_sha: str | None, exc: BaseException,
+                  tb: str) -> dict:
+    return {
+        "case": case.name,
+        "input": case.relpath,
+        "status": "error",
+        "error_type": type(exc).__name__,
+        "error_message": str(exc),
+        "traceback": tb,
+        "settings_hash": settings_hash,
+        "input_sha256": input_sha,
+        "rows": [],
+    }
+
+
+def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha256: str | None = None) -> dict:
+    """Run the pipeline on one case and write its folder; never raises for a bad case.
+
+    Writes ``<out_dir>/<case.name>/`` : one mesh per label or region
+    (``<case>_<label>.<fmt>``, the smoothed surface, world mm in ``settings.frame``)
+    and, last, ``metrics.json``. On failure writes ``error.json`` instead (error type,
+    message, traceback) and returns the same record.
+
+    Parameters
+    ----------
+    case : BatchCase
+    out_dir : str or os.PathLike
+        Batch output folder.
+    settings : BatchSettings
+    input_sha256 : str, optional
+        Digest of the input file if the caller already computed it.
+
+    Returns
+    -------
+    dict
+        The case record: ``case``, ``input``, ``status`` (``"ok"``/``"error"``),
+        ``settings``, ``settings_hash``, ``input_sha256``, ``rows`` (one flat dict
+        per label) and ``timing``; error records carry ``error_type`` and
+        ``error_message``.
+    """
+    t0 = time.perf_counter()
+    case_dir = Path(out_dir) / case.name
+    settings_hash = settings.digest()
+    stale = case_dir / METRICS_FILE
+    try:
+        case_dir.mkdir(parents=True, exist_ok=True)
+        # A stale record must not mark the case finished while its meshes are rewritten.
+        if stale.exists():
+            stale.unlink()
+        sha = input_sha256 or hash_file(case.path)
+        from .nifti import load_labels
+        from .pipeline import run_pipeline
+
+        volume = load_labels(case.path, name=case.name)
+        t1 = time.perf_counter()
+        result = run_pipeline(
+            volume,
+            selection=settings.pipeline_selection(),
+            method=settings.method,
+            iterations=settings.iterations,
+            params=dict(settings.params) or None,
+            multilabel=settings.multilabel,
+        )
+        t2 = time.perf_counter()
+        files = _write_meshes(result, case_dir, case.name, settings)
+        t3 = time.perf_counter()
+        rows = []
+        for label, item in sorted(result.items.items()):
+            row = {"case": case.name, "label": str(label), "status": "ok", "error_type": "",
+                   "error_message": "", "input": case.relpath}
+            row.update(_mesh_columns(item))
+            row.update(flatten_record(dict(item.metrics or {})))
+            rows.append(row)
+        timing = {"load_s": t1 - t0, "pipeline_s": t2 - t1, "write_s": t3 - t2,
+                  "total_s": time.perf_counter() - t0}
+        for row in rows:
+            row.update({TIMING_PREFIX + "case_" + k: v for k, v in timing.items()})
+        record = {
+            "case": case.name,
+            "input": case.relpath,
+            "status": "ok",
+            "settings": settings.to_dict(),
+            "settings_hash": settings_hash,
+            "input_sha256": sha,
+            "labels_present": volume.present_labels,
+            "shape": list(volume.shape),
+            "voxel_volume_mm3": volume.voxel_volume,
+            "files": files,
+            "rows": rows,
+            "timing": timing,
+        }
+        err = case_dir / ERROR_FILE
+        if err.exists():
+            err.unlink()
+        write_atomic(case_dir / METRICS_FILE, _dump_json(record))
+        return record
+    except Exception as exc:  # a bad case is recorded, not raised: the batch goes on
+        record = _error_record(case, settings_hash, input_sha256, exc, traceback.format_exc())
+        record["settings"] = settings.to_dict()
+        record["timing"] = {"total_s": time.perf_counter() - t0}
+        try:
+            write_atomic(case_dir / ERROR_FILE, _dump_json(record))
+        except OSError:
+            pass
+        return record
+
+
+def _finished_record(case: BatchCase, out_dir: Path, settings_hash: str, sha: str) -> dict | None:
+    rec = _read_json(out_dir / case.name / METRICS_FILE)
+    if (isinstance(rec, dict) and rec.get("status") == "ok" and rec.get("settings_hash") == settings_hash
+            and rec.get("input_sha256") == sha):
+        return rec
+    return None
+
+
+# --------------------------------------------------------------------------- results table
+
+
+def _rows_of(record: dict) -> list[dict]:
+    if record.get("status") == "ok" and record.get("rows"):
+        return [dict(r) for r in record["rows"]]
+    return [{
+        "case": record["case"], "label": "", "status": "error",
+        "error_type": record.get("error_type", ""), "error_message": record.get("error_message", ""),
+        "input": record.get("input", ""),
+    }]
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "True" if v else "False"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+    return str(v)
+
+
+def write_results(records, path, *, timing: bool = True) -> Path:
+    """Write ``results.csv``: one row per case and label, deterministic order.
+
+    Rows are sorted by (case, label); columns are :data:`ID_COLUMNS`, the metric
+    columns sorted by name, then the ``timing.*`` columns sorted (left out when
+    ``timing=False``). Missing values are empty cells, floats ``repr``.
+    """
+    rows = [r for rec in records for r in _rows_of(rec)]
+    rows.sort(key=lambda r: (str(r.get("case", "")), str(r.get("label", ""))))
+    keys = set().union(*(r.keys() for r in rows)) if rows else set()
+    metric_cols = sorted(k for k in keys if k not in ID_COLUMNS and not is_timing_column(k))
+    timing_cols = sorted(k for k in keys if is_timing_column(k)) if timing else []
+    cols = list(ID_COLUMNS) + metric_cols + timing_cols
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for r in rows:
+        w.writerow([_cell(r.get(c)) for c in cols])
+    return write_atomic(path, buf.getvalue())
+
+
+def _parse_cell(s: str):
+    if s == "":
+        return None
+    if s in ("True", "False"):
+        return s == "True"
+    try:
+        return int(s)
+    except ValueError:
+        pass
+    try:
+        return float(s)
+    except ValueError:
+        return s
+
+
+def read_results(path, *, timing: bool = True, parse: bool = True) -> list[dict]:
+    """Read a ``results.csv`` back as a list of dicts (one per row).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The CSV, or the batch output folder holding ``results.csv``.
+    timing : bool, default: True
+        Keep the ``timing.*`` columns; ``False`` drops them (for comparing runs).
+    parse : bool, default: True
+        Turn cells into int / float / bool / None; ``False`` keeps the raw strings.
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = p / RESULTS_FILE
+    if not p.is_file():
+        raise InputFileError(f"no batch results at {p}; run `meshsmooth batch INPUT --out {p.parent}` first")
+    with open(p, newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    out = []
+    for r in rows:
+        d = {k: (_parse_cell(v) if parse and k not in ID_COLUMNS[:2] else v) for k, v in r.items()
+             if timing or not is_timing_column(k)}
+        out.append(d)
+    return out
+
+
+# --------------------------------------------------------------------------- the batch
+
+
+@dataclass
+class BatchSummary:
+    """What :func:`run_batch` did.
+
+    Attributes
+    ----------
+    records : list of dict
+        One record per case (finished earlier or now), sorted by case name.
+    processed, skipped, failed : int
+        Cases run now, cases already finished (skipped), cases that failed now.
+    results_csv, report_html : Path
+    """
+
+    records: list = field(default_factory=list)
+    processed: int = 0
+    skipped: int = 0
+    failed: int = 0
+    results_csv: Path | None = None
+    report_html: Path | None = None
+    wall_s: float = 0.0
+
+    @property
+    def n_cases(self) -> int:
+        return len(self.records)
+
+
+def default_workers() -> int:
+    """``min(2, cores)``: the default size of the local pool."""
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS")
+
+
+def _init_worker() -> None:
+    # Set before the worker imports numpy/numba: N workers then use N cores, not N x cores.
+    for k in _THREAD_ENV:
+        os.environ[k] = "1"
+
+
+def _run_local(todo, out_dir, settings, workers, on_done):
+    if workers == 0:
+        for case, sha in todo:
+            on_done(case, process_case(case, out_dir, settings, input_sha256=sha))
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    ctx = mp.get_context("spawn")  # fork after numba/BLAS/dask threads can deadlock
+    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
+                             initializer=_init_worker) as pool:
+        futs = {pool.submit(process_case, case, str(out_dir), settings, input_sha256=sha): case
+                for case, sha in todo}
+        for fut in as_completed(futs):
+            case = futs[fut]
+            try:
+                rec = fut.result()
+            except Exception as exc:  # the worker process died (memory, signal)
+                rec = _error_record(case, settings.digest(), None, exc, traceback.format_exc())
+                write_atomic(Path(out_dir) / case.name / ERROR_FILE, _dump_json(rec))
+            on_done(case, rec)
+
+
+def _run_dask(todo, out_dir, settings, scheduler, on_done):
+    from dask.distributed import Client, as_completed
+
+    own = not hasattr(scheduler, "submit")
+    client = Client(scheduler) if own else scheduler
+    try:
+        futs = {}
+        for case, sha in todo:
+            f = client.submit(process_case, case, str(out_dir), settings, input_sha256=sha,
+                              pure=False, key=f"meshsmooth-case-{case.name}-{os.urandom(4).hex()}")
+            futs[f] = case
+        for fut in as_completed(list(futs)):
+            case = futs[fut]
+            try:
+                rec = fut.result()
+            except Exception as exc:  # a worker was lost, or the task could not be run
+                rec = _error_record(case, settings.digest(), None, exc, traceback.format_exc())
+                write_atomic(Path(out_dir) / case.name / ERROR_FILE, _dump_json(rec))
+            on_done(case, rec)
+    finally:
+        if own:
+            client.close()
+
+
+def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, workers: int | None = None,
+              scheduler=None, progress: bool = True, report: bool = True) -> BatchSummary:
+    """Process every label map under ``input_dir`` into ``out_dir``; restartable.
+
+    Parameters
+    ----------
+    input_dir : str or os.PathLike
+        Folder searched recursively (:func:`find_label_maps`).
+    out_dir : str or os.PathLike
+        Output folder: ``<case>/`` per case, ``results.csv``, ``report.html``.
+    settings : BatchSettings, optional
+        Pipeline settings (default ``BatchSettings()``: every label, Taubin, 15 iterations, STL).
+    workers : int, optional
+        Size of the local process pool, >= 0 (default ``min(2, cores)``; 0 runs in
+        this process). Ignored when ``scheduler`` is given.
+    scheduler : str or dask.distributed.Client, optional
+        Address of a running Dask scheduler (``"tcp://host:8786"``) or a client.
+    progress : bool, default: True
+        Show a tqdm progress bar on stderr.
+    report : bool, default: True
+        Write ``report.html`` (:func:`meshsmooth.report.write_report`).
+
+    Returns
+    -------
+    BatchSummary
+
+    Raises
+    ------
+    InputFileError
+        ``input_dir`` is not a folder or holds no label map.
+    ParameterError
+        ``workers`` is negative or not an integer.
+    """
+    t_start = time.perf_counter()
+    settings = settings or BatchSettings()
+    if workers is None:
+        workers = default_workers()
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 0:
+        raise ParameterError(f"workers must be an integer >= 0 (0 = run in this process), got {workers!r}")
+    cases = find_label_maps(input_dir)
+    out = Path(out_dir).resolve()
+    inp = Path(input_dir).resolve()
+    if out == inp:
+        raise ParameterError(f"--out {out} must differ from the input folder {inp}")
+    out.mkdir(parents=True, exist_ok=True)
+    settings_hash = settings.digest()
+
+    done: dict[str, dict] = {}
+    todo = []
+    for case in cases:
+        sha = hash_file(case.path)
+        rec = _finished_record(case, out, settings_hash, sha)
+        if rec is not None:
+            done[case.name] = rec
+        else:
+            todo.append((case, sha))
+    summary = BatchSummary(skipped=len(done))
+
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(cases), initial=len(done), desc="meshsmooth batch", unit="case",
+               file=sys.stderr, disable=not progress, dynamic_ncols=True)
+
+    def on_done(case, rec):
+        done[case.name] = rec
+        summary.processed += 1
+        if rec.get("status") != "ok":
+            summary.failed += 1
+            bar.write(f"{case.name}: {rec.get('error_type')}: {rec.get('error_message')}", file=sys.stderr)
+        bar.set_postfix(failed=summary.failed, refresh=False)
+        bar.update(1)
+
+    try:
+        if todo:
+            if scheduler is not None:
+                _run_dask(todo, out, settings, scheduler, on_done)
+            else:
+                _run_local(todo, out, settings, workers, on_done)
+    finally:
+        bar.close()
+
+    summary.records = [done[c.name] for c in cases if c.name in done]
+    summary.results_csv = write_results(summary.records, out / RESULTS_FILE)
+    if report:
+        from .report import write_report
+
+        summary.report_html = write_report(read_results(summary.results_csv), out / REPORT_FILE,
+                                           title=f"meshsmooth batch: {inp.name}",
+                                           settings=settings.to_dict())
+    summary.wall_s = time.perf_counter() - t_start
+    return summary
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def add_batch_parser(subparsers):
+    """Add the ``batch`` subcommand to an ``argparse`` subparsers object; returns its parser."""
+    p = subparsers.add_parser(
+        "batch",
+        help="smooth every label map of a folder; results.csv + report.html",
+        description=(
+            "Run the meshsmooth pipeline on every label map under INPUT_DIR (*.nii, *.nii.gz, "
+            "recursively; BraTS *-seg / *_seg / OTMultiClass understood, image modalities skipped). "
+            "Writes OUT_DIR/<case>/ (meshes, metrics.json), OUT_DIR/results.csv and OUT_DIR/report.html. "
+            "Restartable: finished cases (same settings, same input) are skipped."
+        ),
+    )
+    p.add_argument("input_dir", metavar="INPUT_DIR", help="folder of label maps (searched recursively)")
+    p.add_argument("--out", "-o", required=True, metavar="OUT_DIR", help="output folder")
+    p.add_argument("--workers", "-j", type=int, default=None,
+                   help=f"local worker processes (default min(2, cores) = {default_workers()}; 0 = no pool)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="address of a running Dask scheduler (e.g. tcp://host:8786); default: local pool")
+    p.add_argument("--labels", "-l", default=None,
+                   help="comma-separated labels or regions (e.g. 1,2,4 or whole_tumor,tumor_core); default all")
+    p.add_argument("--method", "-m", default="taubin", help="smoothing method (default taubin)")
+    p.add_argument("--iterations", "-n", type=int, default=15, help="smoothing iterations (default 15)")
+    p.add_argument("--lam", type=float, default=None, help="Taubin shrink factor (0 < lam < 1)")
+    p.add_argument("--mu", type=float, default=None, help="Taubin inflate factor (mu < -lam)")
+    p.add_argument("--format", "-f", default="stl", choices=MESH_FORMATS, help="mesh format (default stl)")
+    p.add_argument("--frame", default="RAS", choices=("RAS", "LPS"), help="world frame of mesh files")
+    p.add_argument("--multilabel", default=None, help="multi-label mode (as `meshsmooth run`)")
+    p.add_argument("--no-report", action="store_true", help="write results.csv only")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_batch_command)
+    return p
+
+
+def settings_from_args(args) -> BatchSettings:
+    """:class:`BatchSettings` from parsed ``batch`` (or ``run``) arguments."""
+    sel = None
+    if getattr(args, "labels", None):
+        sel = tuple(s.strip() for s in str(args.labels).split(",") if s.strip()) or None
+    params = {}
+    for k in ("lam", "mu"):
+        v = getattr(args, k, None)
+        if v is not None:
+            params[k] = float(v)
+    return BatchSettings(selection=sel, method=args.method, iterations=args.iterations, params=params,
+                         multilabel=getattr(args, "multilabel", None), fmt=getattr(args, "format", "stl"),
+                         frame=getattr(args, "frame", "RAS"))
+
+
+def run_batch_command(args) -> int:
+    """Run ``meshsmooth batch`` from parsed arguments; returns the exit status.
+
+    0 when every case finished, 1 when some failed (each is listed on stderr and
+    in ``results.csv``), 2 on a usage error (bad folder or option).
+    """
+    try:
+        settings = settings_from_args(args)
+        summary = run_batch(args.input_dir, args.out, settings=settings, workers=args.workers,
+                            scheduler=args.scheduler, progress=not args.quiet, report=not args.no_report)
+    except MeshsmoothError as exc:
+        print(f"meshsmooth batch: error: {exc}", file=sys.stderr)
+        return 2
+    ok = summary.n_cases - sum(1 for r in summary.records if r.get("status") != "ok")
+    print(
+        f"{summary.n_cases} cases: {ok} done ({summary.processed - summary.failed} now, "
+        f"{summary.skipped} skipped as finished), {summary.n_cases - ok} failed; "
+        f"{summary.wall_s:.1f} s\n"
+        f"results: {summary.results_csv}" + (f"\nreport:  {summary.report_html}" if summary.report_html else ""),
+        file=sys.stdout,
+    )
+    failed = [r for r in summary.records if r.get("status") != "ok"]
+    for r in failed:
+        print(f"  failed {r['case']} ({r.get('input')}): {r.get('error_type')}: {r.get('error_message')}",
+              file=sys.stderr)
+    return 1 if failed else 0

@@ -1,0 +1,370 @@
+"""Loading NIfTI label maps from a path or from bytes (an upload), defensively.
+
+Everything is done in memory: a ``.nii.gz`` is decompressed with a cap on the
+decompressed size (a gzip bomb is refused while decompressing, not after), the
+header is checked before the data array is touched (a header declaring an
+enormous volume is refused before anything is allocated), and labels are read
+from ``dataobj`` and rounded (never truncated: masks are stored as 0.99999997).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from .errors import (
+    AffineError,
+    EmptyLabelError,
+    InputFileError,
+    LabelMapError,
+    ResourceLimitError,
+)
+from .naming import case_name_from_filename, sanitize_name
+from .volume import LabelVolume, validate_affine
+
+__all__ = ["load_labels", "DEFAULT_MAX_BYTES", "LABEL_TOLERANCE"]
+
+#: Memory budget of one image: the decompressed file and the data array it
+#: declares must each stay under this many bytes (1 GiB, ~18 BraTS volumes).
+DEFAULT_MAX_BYTES = 1 << 30
+#: Labels further than this from an integer are refused (probability maps...).
+LABEL_TOLERANCE = 1e-3
+
+_GZIP_MAGIC = b"\x1f\x8b"
+
+
+def _mib(n: int) -> str:
+    return f"{n / 2**20:,.1f} MiB"
+
+
+def _read_source(source, max_bytes: int) -> tuple[bytes, str]:
+    """Raw bytes of ``source`` (path or bytes-like) and a display name."""
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        return bytes(source), "uploaded file"
+    if hasattr(source, "read") and not isinstance(source, (str, os.PathLike)):
+        data = source.read(max_bytes + 1)
+        if len(data) > max_bytes:
+            raise ResourceLimitError(f"file is larger than the {_mib(max_bytes)} limit")
+        return bytes(data), getattr(source, "name", "uploaded file")
+    path = Path(source)
+    if not path.exists():
+        raise InputFileError(f"no such file: {path}")
+    if not path.is_file():
+        raise InputFileError(f"not a file: {path} (expected a .nii or .nii.gz label map)")
+    size = path.stat().st_size
+    if size > max_bytes:
+        raise ResourceLimitError(
+            f"{path.name} is {_mib(size)} on disk, over the {_mib(max_bytes)} limit of one image"
+        )
+    return path.read_bytes(), path.name
+
+
+def _gunzip_capped(data: bytes, max_bytes: int, display: str) -> bytes:
+    """Decompress a gzip stream, refusing as soon as the output passes ``max_bytes``."""
+    out = []
+    total = 0
+    pos = 0
+    view = memoryview(data)
+    # Concatenated gzip members are legal; loop over them.
+    while pos < len(data):
+        d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+        chunk_in = view[pos:]
+        try:
+            while True:
+                piece = d.decompress(chunk_in, 1 << 22)
+                total += len(piece)
+                if total > max_bytes:
+                    raise ResourceLimitError(
+                        f"{display} decompresses to more than {_mib(max_bytes)} (the limit of one "
+                        "image); refused while decompressing (a label map this large, or a gzip bomb)"
+                    )
+                out.append(piece)
+                chunk_in = d.unconsumed_tail
+                if d.eof or (not chunk_in and not piece):
+                    break
+        except zlib.error as exc:
+            raise InputFileError(f"{display} is not a valid gzip stream ({exc}); expected .nii.gz") from None
+        if not d.eof:
+            raise InputFileError(
+                f"{display} is a truncated gzip file (the compressed stream ends early); "
+                "re-export or re-upload the complete file"
+            )
+        pos = len(data) - len(d.unused_data)
+        rest = d.unused_data
+        if not rest or not rest.startswith(_GZIP_MAGIC):
+            break  # trailing padding after the last member is ignored, as gzip does
+    return b"".join(out)
+
+
+def _parse_header(raw: bytes, display: str):
+    """Return (nibabel image class, header) after checking the magic, or raise."""
+    import nibabel as nib
+
+    if len(raw) < 348:
+        raise InputFileError(
+            f"{display} is too short to be NIfTI ({len(raw)} bytes; a NIfTI-1 header alone is 348)"
+        )
+    for endian in "<>":
+        (sizeof_hdr,) = struct.unpack(endian + "i", raw[:4])
+        if sizeof_hdr == 348:
+            magic = raw[344:348]
+            if magic not in (b"n+1\x00", b"ni1\x00"):
+                raise InputFileError(
+                    f"{display} has a 348-byte header but no NIfTI-1 magic (found {magic!r}); "
+                    "ANALYZE 7.5 and other formats are not supported, expected NIfTI-1/2"
+                )
+            if magic == b"ni1\x00":
+                raise InputFileError(
+                    f"{display} is a two-file NIfTI (.hdr/.img) header; upload a single .nii or .nii.gz"
+                )
+            klass = nib.Nifti1Image
+            break
+        if sizeof_hdr == 540:
+            if len(raw) < 540:
+                raise InputFileError(f"{display} is a truncated NIfTI-2 header ({len(raw)} bytes)")
+            klass = nib.Nifti2Image
+            break
+    else:
+        raise InputFileError(
+            f"{display} is not a NIfTI file (its first 4 bytes {raw[:4]!r} are not a NIfTI header size); "
+            "expected a .nii or .nii.gz label map"
+        )
+    hdr_len = 348 if klass is nib.Nifti1Image else 540
+    try:
+        header = klass.header_class.from_fileobj(_BytesReader(raw[: hdr_len + 4]), check=False)
+    except Exception as exc:  # nibabel raises many types on garbage headers
+        raise InputFileError(f"{display} has an unreadable NIfTI header ({exc})") from None
+    return klass, header
+
+
+class _BytesReader:
+    """Minimal file-like for nibabel header parsing."""
+
+    def __init__(self, b):
+        import io
+
+        self._b = io.BytesIO(b)
+
+    def read(self, n=-1):
+        return self._b.read(n)
+
+    def seek(self, *a):
+        return self._b.seek(*a)
+
+    def tell(self):
+        return self._b.tell()
+
+
+def _check_dims(header, display: str, max_bytes: int, raw_len: int) -> tuple:
+    dim = [int(x) for x in header["dim"]]
+    ndim = dim[0]
+    if ndim < 1 or ndim > 7:
+        raise InputFileError(f"{display} header declares {ndim} dimensions; expected 3 (or 4 with one volume)")
+    shape = tuple(dim[1 : 1 + ndim])
+    if any(s < 1 for s in shape):
+        raise InputFileError(f"{display} header declares a non-positive size {shape}")
+    if ndim < 3:
+        raise LabelMapError(
+            f"{display} is a {ndim}D image of shape {shape}; expected a 3D label map (i, j, k)"
+        )
+    extra = shape[3:]
+    if any(s != 1 for s in extra):
+        raise LabelMapError(
+            f"{display} is a {ndim}D image of shape {shape} with {int(np.prod(extra))} volumes; "
+            "expected a 3D label map (a 4th dimension of size 1 is accepted)"
+        )
+    try:
+        itemsize = np.dtype(header.get_data_dtype()).itemsize
+    except Exception as exc:
+        raise InputFileError(f"{display} declares an unsupported data type ({exc})") from None
+    n_vox = int(np.prod(shape[:3], dtype=np.float64))
+    declared = n_vox * itemsize
+    # Budget for the data array plus the float64/int copies made while reading.
+    if declared > max_bytes or n_vox * 8 > 4 * max_bytes:
+        raise ResourceLimitError(
+            f"{display} declares a {shape[0]} x {shape[1]} x {shape[2]} volume of "
+            f"{np.dtype(header.get_data_dtype()).name} ({_mib(declared)}), over the limit of "
+            f"{_mib(max_bytes)} for one image; refused before reading the data"
+        )
+    offset = int(header["vox_offset"])
+    if raw_len < offset + declared:
+        raise InputFileError(
+            f"{display} is truncated: its header declares {declared:,} bytes of data from byte {offset}, "
+            f"but the file holds only {max(raw_len - offset, 0):,}"
+        )
+    return shape[:3]
+
+
+def load_labels(
+    source,
+    *,
+    name: str | None = None,
+    max_bytes: int = DEFAULT_MAX_BYTES,
+    threshold: float | None = None,
+) -> LabelVolume:
+    """Load a NIfTI label map (``.nii`` or ``.nii.gz``) from a path or from bytes.
+
+    Parameters
+    ----------
+    source : str, os.PathLike, bytes or binary file-like
+        The file, or its content (an upload). Gzip is recognised by its magic bytes.
+    name : str, optional
+        Case name; default the file name without ``.nii``/``.nii.gz``. Always sanitised.
+    max_bytes : int, default: :data:`DEFAULT_MAX_BYTES` (1 GiB)
+        Memory budget: the decompressed file and the declared data array must each fit.
+    threshold : float, optional
+        For probability maps / soft masks: voxels ``>= threshold`` become label 1,
+        the rest 0. Default ``None`` reads integer labels (values within 1e-3 of an
+        integer are rounded; anything else is refused).
+
+    Returns
+    -------
+    LabelVolume
+        ``labels`` as the smallest unsigned integer type that holds them; the affine
+        maps voxel indices to world mm (RAS): the sform if its code is > 0, else
+        the qform, else nibabel's fallback from the voxel sizes.
+        ``meta`` holds ``source_dtype``, ``sform_code``, ``qform_code``, ``zooms``,
+        ``digest`` (SHA-256 of the file bytes) and ``filename``.
+
+    Raises
+    ------
+    InputFileError
+        Not NIfTI, empty, truncated, broken gzip, missing file.
+    ResourceLimitError
+        Over ``max_bytes`` (checked from the header before reading data, and while decompressing).
+    LabelMapError
+        Not 3D; more than one volume; NaN/inf; non-integer or negative labels.
+    AffineError
+        NaN, infinite or singular affine.
+    EmptyLabelError
+        No foreground (every voxel is 0).
+    """
+    data, display = _read_source(source, max_bytes)
+    if name is None:
+        name = _default_case_name(source, display)
+    name = sanitize_name(name)
+    if len(data) == 0:
+        raise InputFileError(f"{display} is empty (0 bytes); expected a .nii or .nii.gz label map")
+    digest = hashlib.sha256(data).hexdigest()
+    raw = _gunzip_capped(data, max_bytes, display) if data[:2] == _GZIP_MAGIC else data
+    del data
+    klass, header = _parse_header(raw, display)
+    shape = _check_dims(header, display, max_bytes, len(raw))
+    try:
+        img = klass.from_bytes(raw)
+        arr = np.asanyarray(img.dataobj)
+    except Exception as exc:
+        raise InputFileError(f"{display}: nibabel could not read the image data ({exc})") from None
+    del raw
+    arr = arr.reshape(shape)
+    source_dtype = str(header.get_data_dtype())
+    labels = _to_integer_labels(arr, display, threshold)
+    del arr
+
+    try:
+        affine = validate_affine(img.affine, name=f"{display} affine")
+    except AffineError:
+        raise
+    except Exception as exc:  # nibabel may fail to build a qform from a broken quaternion
+        raise AffineError(f"{display}: could not build the voxel-to-world affine ({exc})") from None
+    sform_code = int(header["sform_code"])
+    qform_code = int(header["qform_code"])
+    if sform_code <= 0 and qform_code <= 0:
+        affine_source = "none (sform and qform codes 0; voxel sizes only)"
+    else:
+        affine_source = "sform" if sform_code > 0 else "qform"
+
+    if not labels.any():
+        raise EmptyLabelError(
+            f"{display} has no foreground: every voxel is 0 (shape {shape}); expected a label map "
+            "with at least one labelled voxel"
+        )
+    zooms = tuple(float(z) for z in header.get_zooms()[:3])
+    return LabelVolume(
+        labels,
+        affine,
+        name=name,
+        meta={
+            "filename": sanitize_name(display, default="upload.nii.gz"),
+            "source_dtype": source_dtype,
+            "sform_code": sform_code,
+            "qform_code": qform_code,
+            "affine_source": affine_source,
+            "zooms": zooms,
+            "digest": digest,
+            "threshold": threshold,
+        },
+    )
+
+
+_GENERIC_STEMS = {"otmulticlass", "seg", "segmentation", "labels", "label", "mask", "aseg"}
+
+
+def _default_case_name(source, display: str) -> str:
+    """File stem, or the parent folder's name for generic stems (BraTS ``<case>/OTMultiClass.nii.gz``)."""
+    if display == "uploaded file":
+        return "case"
+    stem = case_name_from_filename(display)
+    if stem.lower() in _GENERIC_STEMS and isinstance(source, (str, os.PathLike)):
+        parent = Path(source).resolve().parent.name
+        if parent:
+            return sanitize_name(parent)
+    return stem
+
+
+def _to_integer_labels(arr: np.ndarray, display: str, threshold: float | None) -> np.ndarray:
+    if threshold is not None:
+        if not np.isfinite(threshold):
+            raise LabelMapError(f"threshold must be a finite number, got {threshold}")
+        if np.issubdtype(arr.dtype, np.floating):
+            bad = ~np.isfinite(arr)
+            if bad.any():
+                raise LabelMapError(
+                    f"{display} holds {int(bad.sum()):,} NaN or infinite voxels; expected finite values"
+                )
+        return (arr >= threshold).astype(np.uint8)
+    if np.issubdtype(arr.dtype, np.complexfloating) or arr.dtype.kind not in "biuf":
+        raise LabelMapError(f"{display} stores {arr.dtype} data; expected integer or float labels")
+    if arr.dtype.kind == "f":
+        finite = np.isfinite(arr)
+        if not finite.all():
+            n_nan = int(np.isnan(arr).sum())
+            n_inf = int((~finite).sum()) - n_nan
+            raise LabelMapError(
+                f"{display} holds {n_nan:,} NaN and {n_inf:,} infinite voxels; "
+                "expected finite integer labels"
+            )
+        rounded = np.rint(arr)
+        dev = np.abs(arr - rounded)
+        worst = float(dev.max()) if dev.size else 0.0
+        if worst > LABEL_TOLERANCE:
+            n_bad = int((dev > LABEL_TOLERANCE).sum())
+            lo, hi = float(arr.min()), float(arr.max())
+            hint = (
+                " It looks like a probability map or soft mask (values in [0, 1]): "
+                "load it with a threshold (API `threshold=0.5`, CLI `--threshold 0.5`, or the app's "
+                "threshold option)."
+                if lo >= 0.0 and hi <= 1.0
+                else ""
+            )
+            raise LabelMapError(
+                f"{display} is not an integer label map: {n_bad:,} voxels are further than "
+                f"{LABEL_TOLERANCE} from an integer (worst {worst:.3g}, values in [{lo:.4g}, {hi:.4g}])."
+                + hint
+            )
+        arr = rounded
+    lo = arr.min()
+    if lo < 0:
+        raise LabelMapError(
+            f"{display} holds negative labels (minimum {int(lo)}); expected labels >= 0 (0 = background)"
+        )
+    hi = int(arr.max())
+    if hi > np.iinfo(np.int32).max:
+        raise LabelMapError(f"{display} holds labels up to {hi}; expected labels below 2^31")
+    dtype = np.uint8 if hi <= 255 else (np.uint16 if hi <= 65535 else np.int32)
+    return arr.astype(dtype, copy=False)

@@ -1,0 +1,236 @@
+"""The end-to-end pipeline shared by the CLI, the app and the batch runner.
+
+label map -> (optional coarsening) -> surfaces per label and composite region ->
+smoothing -> metrics before/after -> outputs. One function, :func:`run_pipeline`,
+so that ``meshsmooth run``, ``meshsmooth batch`` and the app give the same meshes
+and the same numbers for the same settings.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import ParameterError
+from .mesh import Mesh
+from .volume import LabelVolume, coarsen
+
+__all__ = ["PipelineItem", "PipelineResult", "run_pipeline", "write_outputs", "settings_dict"]
+
+
+@dataclass
+class PipelineItem:
+    """One label or region: its unsmoothed and smoothed meshes and their metrics."""
+
+    name: str
+    labels: list
+    original: Mesh
+    smoothed: Mesh
+    metrics: dict  # {"before": {...}, "after": {...}} (see meshsmooth.metrics.measure)
+
+
+@dataclass
+class PipelineResult:
+    """Everything one run produced, keyed by label/region name (stable order)."""
+
+    case: str
+    volume: LabelVolume
+    schema: str
+    schema_reason: str
+    label_table: list
+    items: dict
+    settings: dict
+    timings: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+    def metrics_record(self) -> dict:
+        """A JSON-serialisable record of the run: settings, labels, metrics, timings."""
+        return {
+            "case": self.case,
+            "schema": self.schema,
+            "schema_reason": self.schema_reason,
+            "settings": self.settings,
+            "volume": {
+                "shape": list(self.volume.shape),
+                "spacing_mm": [float(x) for x in self.volume.spacing],
+                "axcodes": list(self.volume.axcodes),
+                "voxel_volume_mm3": self.volume.voxel_volume,
+            },
+            "label_table": self.label_table,
+            "meshes": {name: {"labels": it.labels, **it.metrics} for name, it in self.items.items()},
+            "timings_s": self.timings,
+            "notes": self.notes,
+        }
+
+
+def settings_dict(*, selection=None, method="taubin", iterations=15, params=None, multilabel=False,
+                  coarsen_factor=1, schema=None, min_component_voxels=0) -> dict:
+    """Canonical, JSON-serialisable settings of a run (used to name and to skip finished work)."""
+    sel = selection if selection is None or isinstance(selection, str) else [str(s) for s in selection]
+    return {
+        "selection": sel,
+        "method": method,
+        "iterations": int(iterations),
+        "params": {k: params[k] for k in sorted(params or {})},
+        "multilabel": bool(multilabel),
+        "coarsen": coarsen_factor if isinstance(coarsen_factor, int) else list(coarsen_factor),
+        "schema": schema,
+        "min_component_voxels": int(min_component_voxels),
+    }
+
+
+def run_pipeline(
+    volume: LabelVolume,
+    *,
+    selection=None,
+    method: str = "taubin",
+    iterations: int = 15,
+    params: dict | None = None,
+    multilabel: bool = False,
+    coarsen_factor=1,
+    schema: str | None = None,
+    min_component_voxels: int = 0,
+    progress=None,
+) -> PipelineResult:
+    """Mesh, smooth and measure every selected label and region of ``volume``.
+
+    Parameters
+    ----------
+    volume : LabelVolume
+    selection : see :func:`meshsmooth.labels.resolve_selection`; default every label and region.
+    method : str, default: "taubin"
+        Any key of :data:`meshsmooth.smoothing.SMOOTHING_METHODS`.
+    iterations : int, default: 15
+    params : dict, optional
+        Method parameters (``lam``, ``mu``, ...); validated by the smoother.
+    multilabel : bool, default: False
+        Build one conforming multi-label surface (shared interfaces, per-label volume
+        fidelity; see :mod:`meshsmooth.multilabel`) instead of separate surfaces.
+    coarsen_factor : int or (3,) int, default: 1
+        Label-preserving majority pooling before meshing.
+    schema : str, optional
+        Label schema override (see :func:`meshsmooth.labels.detect_schema`).
+    min_component_voxels : int, default: 0
+        Multi-label only: drop connected components smaller than this (reported in notes).
+    progress : callable(fraction: float, message: str), optional
+
+    Returns
+    -------
+    PipelineResult
+    """
+    from .labels import detect_schema, label_table, resolve_selection
+    from .metrics import measure
+    from .smoothing import smooth
+
+    params = dict(params or {})
+    report = progress or (lambda f, m: None)
+    timings = {}
+    t0 = time.perf_counter()
+    detection = detect_schema(volume, override=schema)
+    sch = detection.schema
+    if coarsen_factor != 1:
+        volume = coarsen(volume, coarsen_factor)
+    table = label_table(volume, schema=sch)
+    sel = resolve_selection(volume, selection, schema=sch)
+    timings["labels"] = time.perf_counter() - t0
+    notes = []
+    if sch.key == "generic" and not detection.overridden:
+        notes.append(detection.reason)
+
+    items = {}
+    n = len(sel)
+    if multilabel:
+        from .multilabel import multilabel_pipeline
+
+        report(0.05, "building the conforming multi-label surface")
+        t = time.perf_counter()
+        pairs, ml_notes = multilabel_pipeline(
+            volume, sel, method=method, iterations=iterations, params=params,
+            min_component_voxels=min_component_voxels,
+        )
+        notes.extend(ml_notes)
+        timings["surface_and_smoothing"] = time.perf_counter() - t
+    else:
+        from .surface import extract_surfaces
+
+        report(0.05, "extracting surfaces")
+        t = time.perf_counter()
+        originals = extract_surfaces(volume, sel, schema=sch)
+        timings["surface"] = time.perf_counter() - t
+        t = time.perf_counter()
+        pairs = {}
+        for i, (name, mesh) in enumerate(originals.items()):
+            report(0.1 + 0.5 * i / max(n, 1), f"smoothing {name} ({method}, {iterations} iterations)")
+            v = smooth(mesh.vertices, mesh.faces, method=method, iterations=iterations, **params)
+            pairs[name] = (mesh, mesh.with_vertices(v, smoothing={"method": method, "iterations": iterations, **params}))
+        timings["smoothing"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    for i, (name, (orig, smoothed)) in enumerate(pairs.items()):
+        report(0.6 + 0.4 * i / max(n, 1), f"measuring {name}")
+        before = measure(orig)
+        after = measure(smoothed, reference=orig)
+        items[name] = PipelineItem(name, list(sel.get(name, orig.meta.get("labels", []))), orig, smoothed,
+                                   {"before": before, "after": after})
+    timings["metrics"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t0
+    report(1.0, "done")
+    return PipelineResult(
+        case=volume.name,
+        volume=volume,
+        schema=sch.key,
+        schema_reason=detection.reason,
+        label_table=table,
+        items=items,
+        settings=settings_dict(selection=selection, method=method, iterations=iterations, params=params,
+                               multilabel=multilabel, coarsen_factor=coarsen_factor, schema=schema,
+                               min_component_voxels=min_component_voxels),
+        timings=timings,
+        notes=notes,
+    )
+
+
+def write_outputs(result: PipelineResult, out_dir, *, fmt: str = "stl", frame: str = "RAS") -> list:
+    """Write one mesh per item and ``metrics.json`` (last) into ``out_dir``, atomically.
+
+    File names are ``<case>_<label or region>.<fmt>`` (sanitised). ``metrics.json``
+    being present means the folder is complete.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written, ``metrics.json`` last.
+    """
+    from .export import FORMATS, export, write_atomic
+    from .naming import output_filename
+
+    if fmt not in FORMATS:
+        raise ParameterError(f"unknown mesh format {fmt!r}; expected one of {FORMATS}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    files = {}
+    for name, item in result.items.items():
+        path = out / output_filename(result.case, name, fmt)
+        export(item.smoothed, path, frame=frame)
+        written.append(path)
+        files[name] = path.name
+    record = result.metrics_record()
+    record["files"] = files
+    record["frame"] = frame
+    written.append(write_atomic(out / "metrics.json", json.dumps(record, indent=2, default=_json_default).encode()))
+    return written
+
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")

@@ -1,0 +1,482 @@
+"""Triangle quality, enclosed volume, area, and self-intersections.
+
+Every function takes ``vertices (n, 3) float`` in world millimetres (RAS) and
+``faces (m, 3) int``, and returns new arrays (inputs are never modified).
+Lengths are in mm, areas in mm^2, volumes in mm^3, angles in degrees unless
+stated otherwise.
+
+Definitions
+-----------
+aspect ratio
+    ``R / (2 r)`` with ``R`` the circumradius and ``r`` the inradius of the
+    triangle; ``= a b c s / (8 A^2)`` with ``a, b, c`` the edge lengths, ``s`` the
+    semi-perimeter and ``A`` the area. 1 for an equilateral triangle, growing
+    without bound as a triangle degenerates; ``inf`` for a zero-area triangle.
+    This is VTK's / Verdict's triangle *radius ratio*
+    (``vtkMeshQuality.SetTriangleQualityMeasureToRadiusRatio``, pyvista
+    ``cell_quality('radius_ratio')``). VTK's *aspect ratio* is another measure,
+    ``l_max (a + b + c) / (4 sqrt(3) A)`` (1.4434 on a 3-4-5 triangle, where the
+    radius ratio is 1.25).
+minimum angle
+    The smallest interior angle of the triangle, degrees (60 for equilateral,
+    0 for a zero-area triangle).
+signed volume
+    ``sum_f (v0 . (v1 x v2)) / 6`` (divergence theorem); positive for a closed
+    mesh whose faces are wound counter-clockwise seen from outside.
+self-intersection
+    A pair of faces that share no vertex and whose closed triangles cross
+    (an edge of one passes through the interior of the other). Exactly coplanar
+    contacts and touching at a single point have measure zero on real meshes and
+    are not counted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import MeshError, ParameterError
+
+__all__ = [
+    "FaceGeometry",
+    "compute_face_geometry",
+    "compute_face_areas",
+    "compute_face_normals",
+    "compute_area",
+    "compute_signed_volume",
+    "compute_aspect_ratio",
+    "compute_min_angle",
+    "summarize_values",
+    "histogram_values",
+    "find_self_intersections",
+    "count_self_intersections",
+]
+
+
+def _as_arrays(vertices, faces):
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise MeshError(f"vertices must have shape (n, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise MeshError(f"faces must have shape (m, 3) (triangles), got {f.shape}")
+    if f.size and (f.min() < 0 or f.max() >= len(v)):
+        raise MeshError(
+            f"face indices must lie in [0, {len(v) - 1}], got range [{f.min()}, {f.max()}]"
+        )
+    return v, f
+
+
+@dataclass(frozen=True)
+class FaceGeometry:
+    """Per-face geometry shared by the quality and curvature measures.
+
+    Corner ``k`` of face ``f`` is vertex ``faces[f, k]``; edge ``k`` is the edge
+    opposite corner ``k`` (from corner ``k+1`` to corner ``k+2``).
+
+    Attributes
+    ----------
+    edge_lengths : (m, 3) float
+        Length of the edge opposite each corner, mm.
+    double_areas : (m,) float
+        Twice the triangle area, mm^2 (norm of the edge cross product).
+    normals : (m, 3) float
+        Unit face normals (right-hand rule on the winding); zero for zero-area faces.
+    corner_dots : (m, 3) float
+        Dot product of the two edges leaving each corner, mm^2.
+    cotangents : (m, 3) float
+        Cotangent of each corner angle; 0 on zero-area faces (which so carry no
+        cotangent weight).
+    angles : (m, 3) float
+        Interior corner angles, radians (sum pi per non-degenerate face).
+    """
+
+    edge_lengths: np.ndarray
+    double_areas: np.ndarray
+    normals: np.ndarray
+    corner_dots: np.ndarray
+    cotangents: np.ndarray
+    angles: np.ndarray
+
+    @property
+    def areas(self) -> np.ndarray:
+        """(m,) float: triangle areas, mm^2."""
+        return 0.5 * self.double_areas
+
+
+def compute_face_geometry(vertices: np.ndarray, faces: np.ndarray) -> FaceGeometry:
+    """Edge lengths, areas, unit normals, corner angles and cotangents of every face.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        World mm (any Cartesian frame).
+    faces : (m, 3) int
+
+    Returns
+    -------
+    FaceGeometry
+        See :class:`FaceGeometry`. Compute it once and pass it to the curvature
+        and quality functions (``geometry=``) to avoid recomputing it.
+    """
+    v, f = _as_arrays(vertices, faces)
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    e0 = p2 - p1  # opposite corner 0
+    e1 = p0 - p2  # opposite corner 1
+    e2 = p1 - p0  # opposite corner 2
+    cross = np.cross(e2, -e1)  # (p1 - p0) x (p2 - p0)
+    dbl = np.sqrt(np.einsum("ij,ij->i", cross, cross))
+    sq = np.stack([np.einsum("ij,ij->i", e, e) for e in (e0, e1, e2)], axis=1)
+    lengths = np.sqrt(sq)
+    # Corner k: edges to the other two corners; law of cosines avoids 3 more dot products.
+    dots = 0.5 * (sq[:, [1, 2, 0]] + sq[:, [2, 0, 1]] - sq)
+    ok = dbl > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        normals = np.where(ok[:, None], cross / np.where(ok, dbl, 1.0)[:, None], 0.0)
+        cot = np.where(ok[:, None], dots / np.where(ok, dbl, 1.0)[:, None], 0.0)
+    angles = np.arctan2(np.broadcast_to(dbl[:, None], dots.shape), dots)
+    return FaceGeometry(lengths, dbl, normals, dots, cot, angles)
+
+
+def compute_face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Triangle areas.
+
+    Returns
+    -------
+    (m,) float
+        Area of each face, mm^2.
+    """
+    v, f = _as_arrays(vertices, faces)
+    c = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    return 0.5 * np.sqrt(np.einsum("ij,ij->i", c, c))
+
+
+def compute_face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit face normals by the right-hand rule on the winding.
+
+    Returns
+    -------
+    (m, 3) float
+        Unit normal per face (outward on an outward-wound mesh); zero rows for
+        zero-area faces.
+    """
+    v, f = _as_arrays(vertices, faces)
+    c = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.sqrt(np.einsum("ij,ij->i", c, c))
+    out = np.zeros_like(c)
+    ok = n > 0
+    out[ok] = c[ok] / n[ok, None]
+    return out
+
+
+def compute_area(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Total surface area, mm^2."""
+    return float(compute_face_areas(vertices, faces).sum())
+
+
+def compute_signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Enclosed volume by the divergence theorem, mm^3.
+
+    ``V = sum_f v0 . (v1 x v2) / 6``. Exact for a closed mesh, independent of the
+    origin; positive when faces are wound counter-clockwise seen from outside,
+    negative when they face inward. On an open mesh the value depends on the origin
+    and is not a volume. Vertices are centred on their mean first, which keeps
+    the sum accurate for meshes far from the origin.
+    """
+    v, f = _as_arrays(vertices, faces)
+    if len(f) == 0:
+        return 0.0
+    v = v - v.mean(axis=0)
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    return float(np.einsum("ij,ij->i", p0, np.cross(p1, p2)).sum() / 6.0)
+
+
+def compute_aspect_ratio(vertices: np.ndarray, faces: np.ndarray, *,
+                         geometry: FaceGeometry | None = None) -> np.ndarray:
+    """Triangle aspect ratio ``R / (2 r)`` (circumradius over twice the inradius).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+    geometry : FaceGeometry, optional
+        Precomputed by :func:`compute_face_geometry` for the same arrays.
+
+    Returns
+    -------
+    (m,) float
+        1 for an equilateral triangle, 1.25 for a 3-4-5 triangle, larger for
+        worse shapes; ``inf`` for zero-area faces. Equals VTK's triangle radius
+        ratio.
+    """
+    g = geometry if geometry is not None else compute_face_geometry(vertices, faces)
+    l = g.edge_lengths
+    s = 0.5 * l.sum(axis=1)
+    area_sq = 0.25 * g.double_areas**2
+    num = l[:, 0] * l[:, 1] * l[:, 2] * s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ar = num / (8.0 * area_sq)
+    ar[~(area_sq > 0)] = np.inf
+    # Rounding can put a near-equilateral triangle a hair under 1.
+    return np.maximum(ar, 1.0)
+
+
+def compute_min_angle(vertices: np.ndarray, faces: np.ndarray, *,
+                      geometry: FaceGeometry | None = None) -> np.ndarray:
+    """Smallest interior angle of each face, degrees.
+
+    Returns
+    -------
+    (m,) float
+        In (0, 60] for a non-degenerate triangle; 0 for a zero-area face.
+    """
+    g = geometry if geometry is not None else compute_face_geometry(vertices, faces)
+    return np.degrees(g.angles.min(axis=1))
+
+
+def summarize_values(values: np.ndarray) -> dict:
+    """Summary statistics of the finite entries of ``values``.
+
+    Returns
+    -------
+    dict
+        ``count`` (finite entries), ``n_nonfinite`` (inf/NaN entries, e.g. the
+        aspect ratio of zero-area faces), and ``mean``, ``std``, ``min``, ``p5``,
+        ``median``, ``p95``, ``max`` as Python floats (``None`` when there is no
+        finite entry).
+    """
+    a = np.asarray(values, dtype=np.float64).ravel()
+    fin = a[np.isfinite(a)]
+    out = {"count": int(fin.size), "n_nonfinite": int(a.size - fin.size)}
+    keys = ("mean", "std", "min", "p5", "median", "p95", "max")
+    if fin.size == 0:
+        out.update({k: None for k in keys})
+        return out
+    p5, med, p95 = np.percentile(fin, [5, 50, 95])
+    out.update(mean=float(fin.mean()), std=float(fin.std()), min=float(fin.min()),
+               p5=float(p5), median=float(med), p95=float(p95), max=float(fin.max()))
+    return out
+
+
+def histogram_values(values: np.ndarray, *, bins: int = 50,
+                     value_range: tuple[float, float] | None = None) -> dict:
+    """Histogram of the finite entries of ``values``.
+
+    Parameters
+    ----------
+    values : array_like
+    bins : int, default: 50
+        Number of equal-width bins, at least 1.
+    value_range : (float, float), optional
+        Lower and upper edge; default the finite min and max. Values outside are
+        counted in ``below`` / ``above``.
+
+    Returns
+    -------
+    dict
+        ``counts`` (bins,) int list, ``edges`` (bins + 1,) float list, ``below``,
+        ``above`` and ``n_nonfinite`` (int).
+    """
+    if int(bins) != bins or bins < 1:
+        raise ParameterError(f"bins must be an integer >= 1, got {bins!r}")
+    a = np.asarray(values, dtype=np.float64).ravel()
+    fin = a[np.isfinite(a)]
+    if value_range is None:
+        lo, hi = (float(fin.min()), float(fin.max())) if fin.size else (0.0, 1.0)
+    else:
+        lo, hi = map(float, value_range)
+        if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
+            raise ParameterError(f"value_range must be finite (lo, hi) with hi > lo, got {value_range!r}")
+    if hi <= lo:
+        hi = lo + 1.0
+    counts, edges = np.histogram(fin, bins=int(bins), range=(lo, hi))
+    return {
+        "counts": counts.astype(int).tolist(),
+        "edges": edges.tolist(),
+        "below": int(np.count_nonzero(fin < lo)),
+        "above": int(np.count_nonzero(fin > hi)),
+        "n_nonfinite": int(a.size - fin.size),
+    }
+
+
+# ---------------------------------------------------------------------------
+# Self-intersections: a uniform grid over the face bounding boxes gives the
+# candidate pairs; exact segment-triangle crossing tests decide them.
+# ---------------------------------------------------------------------------
+
+def _grid_buckets(v, f, cell):
+    """Bucket faces into the grid cells their bounding boxes overlap.
+
+    Returns per-face boxes (``bmin``, ``bmax`` in mm, ``lo`` in cells), and the
+    bucket entries sorted by cell: the face of each entry, the integer cell of
+    each entry (k, 3) and the start/end of each bucket.
+    """
+    tri = v[f]
+    bmin = tri.min(axis=1)
+    bmax = tri.max(axis=1)
+    origin = bmin.min(axis=0)
+    lo = np.floor((bmin - origin) / cell).astype(np.int64)
+    hi = np.floor((bmax - origin) / cell).astype(np.int64)
+    span = hi - lo + 1
+    dims = hi.max(axis=0) + 1
+    ncell = span.prod(axis=1)
+    face_of = np.repeat(np.arange(len(f), dtype=np.int64), ncell)
+    local = _ranges(np.zeros(len(f), np.int64), ncell)
+    sy, sz = span[face_of, 1], span[face_of, 2]
+    cz = lo[face_of, 2] + local % sz
+    cy = lo[face_of, 1] + (local // sz) % sy
+    cx = lo[face_of, 0] + local // (sz * sy)
+    key = (cx * dims[1] + cy) * dims[2] + cz
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    face_of = face_of[order]
+    ecell = np.stack([cx[order], cy[order], cz[order]], axis=1)
+    bounds = np.flatnonzero(np.diff(key)) + 1
+    starts = np.concatenate([[0], bounds]).astype(np.int64)
+    ends = np.concatenate([bounds, [len(key)]]).astype(np.int64)
+    keep = (ends - starts) > 1
+    return bmin, bmax, lo, face_of, ecell, starts[keep], ends[keep]
+
+
+def _ranges(starts, sizes):
+    """Concatenated ``arange(s, s + n)`` for each ``(s, n)``."""
+    sizes = np.asarray(sizes, np.int64)
+    first = np.cumsum(sizes) - sizes
+    return np.repeat(np.asarray(starts, np.int64) - first, sizes) + np.arange(int(sizes.sum()))
+
+
+def _orient(a, b, c, d):
+    """Six times the signed volume of tetrahedron abcd, per row."""
+    return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a)
+
+
+def _segments_cross_triangles(p, q, a, b, c):
+    """Whether segment pq crosses the interior of triangle abc, per row."""
+    straddle = _orient(a, b, c, p) * _orient(a, b, c, q) < 0
+    o1 = _orient(p, q, a, b)
+    o2 = _orient(p, q, b, c)
+    o3 = _orient(p, q, c, a)
+    same = ((o1 > 0) & (o2 > 0) & (o3 > 0)) | ((o1 < 0) & (o2 < 0) & (o3 < 0))
+    return straddle & same
+
+
+def _triangles_cross_numpy(t1, t2):
+    """Exact crossing test of triangle pairs ``t1, t2`` (k, 3, 3)."""
+    hit = np.zeros(len(t1), dtype=bool)
+    for ta, tb in ((t1, t2), (t2, t1)):
+        for i in range(3):
+            todo = np.flatnonzero(~hit)
+            if todo.size == 0:
+                return hit
+            hit[todo] = _segments_cross_triangles(
+                ta[todo, i], ta[todo, (i + 1) % 3], tb[todo, 0], tb[todo, 1], tb[todo, 2])
+    return hit
+
+
+def _self_intersections_numpy(v, f, bmin, bmax, lo, face_of, ecell, starts, ends,
+                              chunk=2_000_000):
+    sizes = ends - starts
+    cum = np.cumsum(sizes * (sizes - 1) // 2)
+    out = []
+    b0, done = 0, 0
+    while b0 < len(starts):
+        b1 = max(int(np.searchsorted(cum, done + chunk, side="right")), b0 + 1)
+        st, sz = starts[b0:b1], sizes[b0:b1]
+        pos = _ranges(st, sz)
+        later = np.repeat(st + sz, sz) - pos - 1
+        i_pos = np.repeat(pos, later)
+        j_pos = i_pos + 1 + _ranges(np.zeros(len(later), np.int64), later)
+        done, b0 = int(cum[b1 - 1]), b1
+        fa, fb = face_of[i_pos], face_of[j_pos]
+        ok = np.all((bmin[fa] <= bmax[fb]) & (bmin[fb] <= bmax[fa]), axis=1)
+        # Count each pair once: in the bucket holding the lower corner of the box overlap.
+        ok &= np.all(ecell[i_pos] == np.maximum(lo[fa], lo[fb]), axis=1)
+        fa, fb = fa[ok], fb[ok]
+        ga, gb = f[fa], f[fb]
+        shared = (ga[:, :, None] == gb[:, None, :]).any(axis=(1, 2))
+        fa, fb = fa[~shared], fb[~shared]
+        if fa.size:
+            hit = _triangles_cross_numpy(v[f[fa]], v[f[fb]])
+            out.append(np.stack([fa[hit], fb[hit]], axis=1))
+    if not out:
+        return np.zeros((0, 2), np.int64)
+    return np.concatenate(out)
+
+
+def _self_intersections_numba(v, f, bmin, bmax, lo, face_of, ecell, starts, ends):
+    from ._metric_kernels import self_intersection_count, self_intersection_fill
+
+    counts = self_intersection_count(v, f, bmin, bmax, lo, face_of, ecell, starts, ends)
+    nz = np.flatnonzero(counts)
+    if nz.size == 0:
+        return np.zeros((0, 2), np.int64)
+    offsets = np.concatenate([[0], np.cumsum(counts[nz])]).astype(np.int64)
+    pairs = np.empty((int(offsets[-1]), 2), np.int64)
+    self_intersection_fill(v, f, bmin, bmax, lo, face_of, ecell, starts[nz], ends[nz],
+                           offsets, pairs)
+    return pairs
+
+
+def find_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
+                            backend: str = "auto") -> np.ndarray:
+    """Pairs of faces that share no vertex and cross each other.
+
+    Faces are bucketed in a uniform grid (cell = twice the median face bounding-box
+    size) so only faces with overlapping bounding boxes in a common cell are
+    tested; each pair is tested exactly once, by exact orientation predicates
+    (an edge of one triangle crossing the interior of the other).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        World mm.
+    faces : (m, 3) int
+    backend : {"auto", "numba", "numpy"}, default: "auto"
+        ``"auto"`` uses the compiled kernel when numba imports, else NumPy. Both
+        give the same pairs.
+
+    Returns
+    -------
+    (k, 2) int
+        Face index pairs ``(a, b)``, ``a != b``, sorted by row; empty on a clean mesh.
+    """
+    if backend not in ("auto", "numba", "numpy"):
+        raise ParameterError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
+    v, f = _as_arrays(vertices, faces)
+    if len(f) < 2:
+        return np.zeros((0, 2), np.int64)
+    ext = (v[f].max(axis=1) - v[f].min(axis=1)).max(axis=1)
+    cell = 2.0 * float(np.median(ext))
+    if not cell > 0:
+        cell = float(ext.max()) or 1.0
+    parts = _grid_buckets(v, f, cell)
+    use_numba = backend == "numba" or (backend == "auto" and _numba_available())
+    if use_numba:
+        pairs = _self_intersections_numba(v, f, *parts)
+    else:
+        pairs = _self_intersections_numpy(v, f, *parts)
+    pairs = np.sort(pairs, axis=1)
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+
+def count_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
+                             backend: str = "auto") -> dict:
+    """Number of self-intersecting face pairs and of faces involved.
+
+    Returns
+    -------
+    dict
+        ``pairs`` (int): crossing pairs of vertex-disjoint faces;
+        ``faces`` (int): distinct faces in at least one such pair.
+    """
+    pairs = find_self_intersections(vertices, faces, backend=backend)
+    return {"pairs": int(len(pairs)), "faces": int(np.unique(pairs).size)}
+
+
+def _numba_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True

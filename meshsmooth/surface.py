@@ -1,0 +1,193 @@
+"""Surface extraction: marching cubes on a label's binary mask, to world millimetres.
+
+Steps, each fixing a measured trap (see ``FACTS.md`` of the project):
+
+1. crop to the selection's bounding box with a one-voxel background margin (the
+   margin also pads labels touching the volume border, so surfaces are closed);
+2. scikit-image marching cubes (Lewiner) at 0.5 with ``gradient_direction='ascent'``
+   so triangles face outward in voxel-index space;
+3. drop triangles emitted twice with opposite windings (they cancel);
+4. split vertices where sheets meet only along an edge or at a point (voxels
+   touching diagonally), so every edge has exactly two faces;
+5. map vertices through the affine to world mm (RAS) and flip the winding when
+   the affine's determinant is negative, so the signed volume stays positive.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import EmptyLabelError
+from .mesh import Mesh, unique_rows
+from .volume import LabelVolume, crop_to_labels
+
+__all__ = ["extract_surface", "extract_surfaces", "mask_surface_ijk", "split_nonmanifold", "remove_cancelling_faces"]
+
+
+def remove_cancelling_faces(faces: np.ndarray) -> np.ndarray:
+    """Drop pairs of faces on the same three vertices with opposite windings.
+
+    Exact duplicates with the same winding keep one copy; degenerate faces
+    (a repeated vertex) are dropped.
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return faces
+    ok = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    faces = faces[ok]
+    key = np.sort(faces, axis=1)
+    # Winding relative to the sorted order: a rotation of (x < y < z) is "even".
+    a, b, c = faces.T
+    even = ((a < b).astype(np.int8) + (b < c) + (c < a)) == 2
+    _, inv, counts = unique_rows(key, return_inverse=True, return_counts=True)
+    keep = counts[inv] == 1
+    if np.any(counts > 1):
+        net = np.bincount(inv, weights=np.where(even, 1.0, -1.0), minlength=len(counts))
+        # Among repeated triangles keep one face of the winding in the majority, if any.
+        idx = np.flatnonzero(counts[inv] > 1)
+        want_even = net[inv[idx]] > 0
+        want_odd = net[inv[idx]] < 0
+        cand = idx[(want_even & even[idx]) | (want_odd & ~even[idx])]
+        _, first = np.unique(inv[cand], return_index=True)
+        keep[cand[first]] = True
+    return faces[keep]
+
+
+def split_nonmanifold(vertices: np.ndarray, faces: np.ndarray):
+    """Split vertices so that faces meet only across consistently oriented manifold edges.
+
+    Face corners around a vertex are grouped into fans joined across edges that
+    have exactly two faces with opposite directions; each fan gets its own copy
+    of the vertex. Sheets that touched along an edge (four faces on it) or at a
+    point then become separate, each closed. Unused vertices are dropped.
+
+    Returns
+    -------
+    vertices : (n', 3) float
+    faces : (m, 3) int
+    source : (n',) int
+        Index of the input vertex each output vertex copies.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    faces = np.asarray(faces, dtype=np.int64)
+    m = len(faces)
+    if m == 0:
+        return np.zeros((0, 3)), faces, np.zeros(0, np.int64)
+    corner_vertex = faces.ravel()
+    c0 = np.arange(3 * m)
+    c1 = (c0 // 3) * 3 + (c0 % 3 + 1) % 3  # corner at the end of half-edge c0 -> c1
+    a, b = corner_vertex[c0], corner_vertex[c1]
+    n = int(corner_vertex.max()) + 1
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    sizes = np.diff(np.r_[starts, len(ks)])
+    pair = starts[sizes == 2]
+    h1, h2 = order[pair], order[pair + 1]
+    opposite = (a[h1] == b[h2]) & (b[h1] == a[h2])
+    h1, h2 = h1[opposite], h2[opposite]
+    rows = np.concatenate([c0[h1], c1[h1]])
+    cols = np.concatenate([c1[h2], c0[h2]])
+    g = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(3 * m, 3 * m))
+    _, comp = connected_components(g, directed=False)
+    new_faces = comp.reshape(m, 3).astype(np.int64)
+    source = np.zeros(comp.max() + 1, dtype=np.int64)
+    source[comp] = corner_vertex
+    return np.asarray(vertices)[source], new_faces, source
+
+
+def mask_surface_ijk(mask: np.ndarray):
+    """Closed, outward marching-cubes surface of a boolean mask, in voxel indices.
+
+    The mask must already carry a background margin on every side.
+
+    Returns
+    -------
+    vertices : (n, 3) float
+        Voxel-index coordinates (ijk; voxel centres at integers).
+    faces : (m, 3) int
+        Counter-clockwise seen from outside in ijk space (positive signed volume
+        for a right-handed ijk frame).
+    """
+    from skimage.measure import marching_cubes
+
+    vol = mask.astype(np.float32)
+    verts, faces, _, _ = marching_cubes(vol, level=0.5, gradient_direction="ascent", allow_degenerate=False)
+    faces = remove_cancelling_faces(faces)
+    verts, faces, _ = split_nonmanifold(verts.astype(np.float64), faces)
+    return verts, faces
+
+
+def extract_surface(volume: LabelVolume, labels=None, *, name: str | None = None, schema=None) -> Mesh:
+    """Marching-cubes surface of the union of ``labels``, in world millimetres (RAS).
+
+    Parameters
+    ----------
+    volume : LabelVolume
+    labels : int, str, or sequence of int/str, optional
+        Label values, label names or a region name (``"whole_tumor"``); default
+        every non-zero label (their union).
+    name : str, optional
+        Name of the mesh; default from the selection.
+    schema : meshsmooth.labels.Schema, optional
+        For resolving names; default detected.
+
+    Returns
+    -------
+    Mesh
+        Watertight (unless reported otherwise in ``meta['topology']``), outward,
+        vertices in world mm. ``meta`` holds ``labels``, ``voxel_count``,
+        ``voxel_volume_mm3`` and ``voxel_truth_mm3`` (voxel count x voxel volume).
+    """
+    from .labels import resolve_selection
+    from .mesh import topology_report
+
+    if labels is None:
+        values = volume.present_labels
+        mesh_name = name or "foreground"
+    else:
+        sel = resolve_selection(volume, labels, schema=schema)
+        values = sorted({v for vals in sel.values() for v in vals})
+        mesh_name = name or "_".join(sel.keys())
+    if not values:
+        raise EmptyLabelError("the volume has no foreground labels to mesh")
+    cropped = crop_to_labels(volume, values, margin=1)
+    mask = np.isin(cropped.labels, values)
+    nvox = int(mask.sum())
+    verts_ijk, faces = mask_surface_ijk(mask)
+    vertices = cropped.voxel_to_world(verts_ijk)
+    if np.linalg.det(volume.affine[:3, :3]) < 0:
+        faces = faces[:, ::-1].copy()
+    topo = topology_report(faces, len(vertices))
+    return Mesh(
+        vertices,
+        faces,
+        name=mesh_name,
+        meta={
+            "labels": [int(v) for v in values],
+            "voxel_count": nvox,
+            "voxel_volume_mm3": volume.voxel_volume,
+            "voxel_truth_mm3": nvox * volume.voxel_volume,
+            "topology": topo,
+            "case": volume.name,
+        },
+    )
+
+
+def extract_surfaces(volume: LabelVolume, selection=None, *, schema=None) -> dict:
+    """One surface per label/region of ``selection`` (see :func:`meshsmooth.labels.resolve_selection`)."""
+    from .labels import resolve_selection
+
+    sel = resolve_selection(volume, selection, schema=schema)
+    values = sorted({v for vals in sel.values() for v in vals})
+    # Crop once to the selection: each label's own crop then works on a small array.
+    cropped = crop_to_labels(volume, values, margin=1)
+    out = {}
+    for name, vals in sel.items():
+        mesh = extract_surface(cropped, vals, name=name, schema=schema)
+        mesh.meta["case"] = volume.name
+        out[name] = mesh
+    return out
