@@ -47,7 +47,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from .errors import InputFileError, MeshsmoothError, ParameterError
-from .naming import case_name_from_filename, output_filename, sanitize_name
+from .naming import case_name_from_filename, sanitize_name
 
 __all__ = [
     "BatchCase",
@@ -231,8 +231,9 @@ class BatchSettings:
         Smoothing iterations, >= 0.
     params : tuple of (str, value), optional
         Method parameters (``lam``, ``mu``...), as sorted pairs.
-    multilabel : str, optional
-        Multi-label mode, passed to ``run_pipeline`` as is.
+    multilabel : bool, default: False
+        One conforming multi-label surface instead of separate surfaces
+        (``run_pipeline(multilabel=True)``).
     fmt : {"stl", "obj", "ply"}, default: ``"stl"``
         Mesh file format.
     frame : {"RAS", "LPS"}, default: ``"RAS"``
@@ -243,7 +244,7 @@ class BatchSettings:
     method: str = "taubin"
     iterations: int = 15
     params: tuple = ()
-    multilabel: str | None = None
+    multilabel: bool = False
     fmt: str = "stl"
     frame: str = "RAS"
 
@@ -253,6 +254,7 @@ class BatchSettings:
             object.__setattr__(self, "selection", tuple(str(s) for s in sel))
         p = self.params.items() if isinstance(self.params, dict) else self.params
         object.__setattr__(self, "params", tuple(sorted((str(k), v) for k, v in p)))
+        object.__setattr__(self, "multilabel", bool(self.multilabel))
         if not isinstance(self.iterations, int) or isinstance(self.iterations, bool) or self.iterations < 0:
             raise ParameterError(f"iterations must be an integer >= 0, got {self.iterations!r}")
         fmt = str(self.fmt).lower()
@@ -277,10 +279,12 @@ class BatchSettings:
         return hashlib.sha256(blob.encode()).hexdigest()
 
     def pipeline_selection(self):
-        """Selection as ``run_pipeline`` takes it: label ints where numeric, region names as str."""
+        """Selection as ``run_pipeline`` takes it (see :func:`meshsmooth.labels.resolve_selection`)."""
         if self.selection is None:
             return None
-        return [int(s) if s.lstrip("-").isdigit() else s for s in self.selection]
+        if len(self.selection) == 1 and self.selection[0] in ("all", "labels", "regions"):
+            return self.selection[0]
+        return list(self.selection)
 
 
 # --------------------------------------------------------------------------- atomic files
@@ -401,17 +405,6 @@ def _mesh_columns(item) -> dict:
     return cols
 
 
-def _write_meshes(result, case_dir: Path, case_name: str, settings: BatchSettings) -> list[str]:
-    from .export import export
-
-    written = []
-    for label, item in sorted(result.items.items()):
-        fname = output_filename(case_name, str(label), settings.fmt)
-        export(item.smoothed, case_dir / fname, frame=settings.frame)  # atomic
-        written.append(fname)
-    return written
-
-
 def _error_record(case: BatchCase, settings_hash: str, input_sha: str | None, exc: BaseException,
                   tb: str) -> dict:
     return {
@@ -463,7 +456,7 @@ def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha
             stale.unlink()
         sha = input_sha256 or hash_file(case.path)
         from .nifti import load_labels
-        from .pipeline import run_pipeline
+        from .pipeline import run_pipeline, write_outputs
 
         volume = load_labels(case.path, name=case.name)
         t1 = time.perf_counter()
@@ -476,7 +469,11 @@ def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha
             multilabel=settings.multilabel,
         )
         t2 = time.perf_counter()
-        files = _write_meshes(result, case_dir, case.name, settings)
+        # The same outputs as `meshsmooth run` (meshes, then the pipeline's metrics.json),
+        # each atomic; the batch record below replaces that metrics.json last, and only a
+        # record with this run's settings_hash marks the case finished.
+        written = write_outputs(result, case_dir, fmt=settings.fmt, frame=settings.frame)
+        files = sorted(p.name for p in written if p.name != METRICS_FILE)
         t3 = time.perf_counter()
         rows = []
         for label, item in sorted(result.items.items()):
@@ -487,18 +484,22 @@ def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha
             rows.append(row)
         timing = {"load_s": t1 - t0, "pipeline_s": t2 - t1, "write_s": t3 - t2,
                   "total_s": time.perf_counter() - t0}
+        step_times = {TIMING_PREFIX + "case_" + k: v for k, v in timing.items()}
+        step_times.update({TIMING_PREFIX + "pipeline_" + str(k) + "_s": float(v)
+                           for k, v in (result.timings or {}).items()})
         for row in rows:
-            row.update({TIMING_PREFIX + "case_" + k: v for k, v in timing.items()})
+            row.update(step_times)
         record = {
+            **result.metrics_record(),
             "case": case.name,
             "input": case.relpath,
             "status": "ok",
+            "frame": settings.frame,
             "settings": settings.to_dict(),
             "settings_hash": settings_hash,
             "input_sha256": sha,
+            "pipeline_settings": result.settings,
             "labels_present": volume.present_labels,
-            "shape": list(volume.shape),
-            "voxel_volume_mm3": volume.voxel_volume,
             "files": files,
             "rows": rows,
             "timing": timing,
@@ -826,7 +827,8 @@ def add_batch_parser(subparsers):
     p.add_argument("--mu", type=float, default=None, help="Taubin inflate factor (mu < -lam)")
     p.add_argument("--format", "-f", default="stl", choices=MESH_FORMATS, help="mesh format (default stl)")
     p.add_argument("--frame", default="RAS", choices=("RAS", "LPS"), help="world frame of mesh files")
-    p.add_argument("--multilabel", default=None, help="multi-label mode (as `meshsmooth run`)")
+    p.add_argument("--multilabel", action="store_true",
+                   help="one conforming multi-label surface (shared interfaces) instead of separate surfaces")
     p.add_argument("--no-report", action="store_true", help="write results.csv only")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     p.set_defaults(func=run_batch_command)
@@ -844,7 +846,7 @@ def settings_from_args(args) -> BatchSettings:
         if v is not None:
             params[k] = float(v)
     return BatchSettings(selection=sel, method=args.method, iterations=args.iterations, params=params,
-                         multilabel=getattr(args, "multilabel", None), fmt=getattr(args, "format", "stl"),
+                         multilabel=bool(getattr(args, "multilabel", False)), fmt=getattr(args, "format", "stl"),
                          frame=getattr(args, "frame", "RAS"))
 
 
