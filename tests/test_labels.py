@@ -1,0 +1,71 @@
+"""Schemas, composite regions and label statistics against voxel counts."""
+
+import numpy as np
+import pytest
+
+from meshsmooth.errors import EmptyLabelError, ParameterError
+from meshsmooth.labels import detect_schema, label_table, resolve_selection
+from meshsmooth.nifti import load_labels
+from meshsmooth.volume import LabelVolume
+from tests.conftest import BRATS_VOXELS
+
+
+def vol_with(values, spacing=(1, 1, 1)):
+    lab = np.zeros((20, 6, 6), np.uint8)
+    for i, v in enumerate(values):
+        lab[1 + 3 * i: 3 + 3 * i, 1:5, 1:5] = v
+    return LabelVolume(lab, np.diag([*spacing, 1.0]))
+
+
+@pytest.mark.parametrize("values, key", [
+    ([1, 2, 3, 4], "brats2015"), ([1, 2, 4], "brats2021"), ([2, 4], "brats2021"),
+    ([1, 2, 3], "brats2023"), ([1, 7], "generic"), ([5], "generic"), ([1], "generic"),
+])
+def test_detection(values, key):
+    assert detect_schema(vol_with(values)).schema.key == key
+
+
+def test_outside_schema_says_why_and_override_wins():
+    det = detect_schema(vol_with([1, 2, 9]))
+    assert det.schema.key == "generic" and "outside" in det.reason
+    over = detect_schema(vol_with([1, 2, 9]), override="brats2023")
+    assert over.schema.key == "brats2023" and over.overridden and "[9]" in over.reason
+    with pytest.raises(ParameterError, match="unknown label schema"):
+        detect_schema(vol_with([1]), override="brats1999")
+
+
+def test_regions_of_brats2023():
+    sel = resolve_selection(vol_with([1, 2, 3]))
+    assert sel == {"necrotic": [1], "edema": [2], "enhancing": [3], "whole_tumor": [1, 2, 3],
+                   "tumor_core": [1, 3], "enhancing_tumor": [3]}
+
+
+def test_selection_by_value_name_and_region():
+    v = vol_with([1, 2, 4])
+    assert resolve_selection(v, ["2", "enhancing", "tumor_core"]) == {"edema": [2], "enhancing": [4],
+                                                                       "tumor_core": [1, 4]}
+    with pytest.raises(EmptyLabelError, match="label 3 is not in the volume"):
+        resolve_selection(v, [3])
+    with pytest.raises(ParameterError, match="unknown label or region 'tumour'"):
+        resolve_selection(v, ["tumour"])
+
+
+def test_table_counts_volumes_and_components():
+    v = vol_with([1, 2, 1], spacing=(0.5, 1.0, 2.0))
+    rows = {r["name"]: r for r in label_table(v)}
+    assert rows["necrotic"]["voxels"] == 64 and rows["necrotic"]["components"] == 2
+    assert rows["edema"]["volume_mm3"] == pytest.approx(32 * 1.0)
+    # Labels {1, 2} read as BraTS 2023; the three blocks are a voxel apart.
+    assert rows["whole_tumor"]["voxels"] == 96 and rows["whole_tumor"]["components"] == 3
+    assert rows["tumor_core"]["labels"] == [1]
+    assert rows["necrotic"]["volume_ml"] == pytest.approx(0.064)
+
+
+def test_real_brats_table(brats_case):
+    case, path = brats_case
+    rows = {r["name"]: r for r in label_table(load_labels(path))}
+    counts = BRATS_VOXELS[case]
+    assert rows["necrotic"]["voxels"] == counts[1]
+    assert rows["whole_tumor"]["voxels"] == sum(counts.values())
+    assert rows["tumor_core"]["voxels"] == counts[1] + counts[3] + counts[4]
+    assert rows["non_enhancing"]["components"] > 10  # fragmented, as real data is

@@ -1,0 +1,62 @@
+"""Cropping and coarsening keep world positions and labels right."""
+
+import numpy as np
+import pytest
+
+from meshsmooth.errors import AffineError, EmptyLabelError, ParameterError
+from meshsmooth.volume import LabelVolume, coarsen, crop_to_labels
+
+
+def test_crop_keeps_world_positions_and_pads_at_the_border():
+    lab = np.zeros((10, 12, 8), np.uint8)
+    lab[0:3, 4:6, 2:7] = 2
+    aff = np.diag([-1.5, 2.0, 3.0, 1.0])
+    aff[:3, 3] = [5, -7, 9]
+    vol = LabelVolume(lab, aff)
+    c = crop_to_labels(vol, [2], margin=1)
+    assert c.shape == (5, 4, 7)
+    assert c.meta["crop_offset"] == (-1, 3, 1)
+    ijk = np.argwhere(c.labels == 2)
+    world_c = c.voxel_to_world(ijk)
+    world_o = vol.voxel_to_world(np.argwhere(lab == 2))
+    assert np.allclose(np.sort(world_c, 0), np.sort(world_o, 0))
+    assert c.labels[0].sum() == 0  # the padded layer outside the array is background
+
+
+def test_crop_of_absent_label_is_an_error():
+    with pytest.raises(EmptyLabelError, match="no voxels"):
+        crop_to_labels(LabelVolume(np.ones((3, 3, 3), np.uint8), np.eye(4)), [5])
+
+
+def test_coarsen_majority_and_affine():
+    lab = np.zeros((4, 4, 4), np.uint8)
+    lab[:2, :2, :2] = 1
+    lab[0, 0, 0] = 2
+    lab[2:, 2:, 2:] = 3
+    lab[2, 2, 2] = 0
+    lab[3, 3, 3] = 0
+    lab[2, 3, 3] = 0
+    lab[3, 2, 3] = 0  # 4 of 8 are 3, 4 are 0: the tie goes to the label
+    vol = LabelVolume(lab, np.diag([2.0, 2.0, 2.0, 1.0]))
+    c = coarsen(vol, 2)
+    assert c.labels[0, 0, 0] == 1 and c.labels[1, 1, 1] == 3 and c.labels[1, 0, 0] == 0
+    # Centre of block 0 = centre of input voxels 0..1 = index 0.5 -> 1 mm.
+    assert np.allclose(c.voxel_to_world([[0, 0, 0]]), [[1.0, 1.0, 1.0]])
+    assert np.allclose(c.spacing, [4, 4, 4])
+    assert np.allclose(c.voxel_to_world([[1, 1, 1]]), vol.voxel_to_world([[2.5, 2.5, 2.5]]))
+
+
+def test_coarsen_rejects_bad_factors():
+    vol = LabelVolume(np.ones((4, 4, 4), np.uint8), np.eye(4))
+    for f in (0, -2, 1.5):
+        with pytest.raises(ParameterError, match="integer >= 1"):
+            coarsen(vol, f)
+
+
+def test_singular_and_nan_affines_are_refused():
+    with pytest.raises(AffineError, match="singular"):
+        LabelVolume(np.ones((2, 2, 2), np.uint8), np.diag([1.0, 0.0, 1.0, 1.0]))
+    a = np.eye(4)
+    a[1, 1] = np.nan
+    with pytest.raises(AffineError, match="NaN"):
+        LabelVolume(np.ones((2, 2, 2), np.uint8), a)
