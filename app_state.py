@@ -42,9 +42,15 @@ LIGHT_POS_PREFIX = "w_lightpos:"       # w_lightpos:<x|y|z> -> float
 MAX_DISPLAY_FACES = "w_max_faces"      # display decimation budget, triangles per mesh
 RENDERER = "w_renderer"                # "in-place" or "st.plotly_chart" (reference)
 
+# --- Metrics page ------------------------------------------------------------
+METRICS_MESH = "w_metrics_mesh"        # mesh whose distributions are plotted
+CONVERGENCE = "w_convergence"          # compute the convergence curves
+
 # --- Export page -------------------------------------------------------------
 EXPORT_FORMAT = "w_export_format"      # "stl", "obj" or "ply"
 EXPORT_FRAME = "w_export_frame"        # "RAS" or "LPS"
+EXPORT_METRICS = "w_export_metrics"    # put metrics.json in the zip
+DOWNLOAD_PREFIX = "dl_"                # dl_<mesh name>, dl_zip: download buttons
 
 SAMPLE = "sample"
 UPLOAD = "upload"
@@ -65,8 +71,10 @@ DEFAULTS = {
     SHOW_BEFORE: True,
     MAX_DISPLAY_FACES: 60_000,
     RENDERER: RENDERERS[0],
+    CONVERGENCE: False,
     EXPORT_FORMAT: "stl",
     EXPORT_FRAME: "RAS",
+    EXPORT_METRICS: True,
 }
 
 _WIDGET_PREFIXES = ("w_",)
@@ -102,6 +110,11 @@ def light_key(name: str) -> str:
 def light_pos_key(axis: str) -> str:
     """State key of the light position coordinate ``axis`` (x, y or z)."""
     return f"{LIGHT_POS_PREFIX}{axis}"
+
+
+def download_key(name: str) -> str:
+    """Element key of the download button of mesh ``name`` (``"zip"`` for the archive)."""
+    return f"{DOWNLOAD_PREFIX}{name}"
 
 
 def ensure_default(key: str, value) -> None:

@@ -1,0 +1,33 @@
+"""meshsmooth app: entry point and navigation (``streamlit run app.py``).
+
+Pages are thin views in ``pages/``; shared values live in ``st.session_state``
+under the keys of :mod:`app_state`; everything computed comes from
+:mod:`app_services` (cached calls into the ``meshsmooth`` package).
+"""
+
+from pathlib import Path
+
+import streamlit as st
+
+import app_state as S
+
+ROOT = Path(__file__).resolve().parent
+
+st.set_page_config(page_title="meshsmooth", page_icon=":material/deployed_code:", layout="wide")
+S.init_state()
+S.keep_widget_values()
+
+pages = [
+    st.Page("pages/load.py", title="Load", icon=":material/upload_file:", default=True),
+    st.Page("pages/smooth.py", title="Smooth", icon=":material/tune:"),
+    st.Page("pages/view.py", title="View", icon=":material/view_in_ar:"),
+    st.Page("pages/metrics.py", title="Metrics", icon=":material/analytics:"),
+    st.Page("pages/export.py", title="Export", icon=":material/download:"),
+]
+if (ROOT / "pages" / "batch_report.py").exists():
+    pages.append(st.Page("pages/batch_report.py", title="Batch report", icon=":material/table_view:"))
+
+nav = st.navigation(pages)
+with st.sidebar:
+    st.caption("Label map to smooth, watertight surface meshes. Uploads stay in memory only.")
+nav.run()

@@ -1,0 +1,519 @@
+"""Cached calls from the app into ``meshsmooth``: the only place pages get data from.
+
+Pages are thin views; everything they show comes from these functions, which
+call the library and cache its results:
+
+- loading is keyed by the file's SHA-256 digest (``st.cache_resource``: the
+  volume is immutable, so no copy is made);
+- surface extraction by digest, schema and label selection;
+- smoothing operators by mesh, smoothed positions by method and parameters;
+- display decimation by mesh (once per mesh: smoothed versions reuse it);
+- metrics by mesh and parameters.
+
+Every cache has ``max_entries`` and a ``ttl``: medical data is not kept longer
+than needed, and memory stays bounded. Nothing is written to disk.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import streamlit as st
+
+from meshsmooth.errors import MeshsmoothError
+
+ROOT = Path(__file__).resolve().parent
+SAMPLE_DIR = ROOT / "sample_data"
+TTL_S = 3600
+
+MeshKey = tuple  # (digest, schema key, name, multilabel flag, selection)
+
+
+# --------------------------------------------------------------------------- loading
+def sample_path() -> Path | None:
+    """The built-in sample label map (:data:`meshsmooth.sample.SAMPLE_PATH`), or None if absent."""
+    from meshsmooth.sample import SAMPLE_PATH
+
+    return Path(SAMPLE_PATH) if Path(SAMPLE_PATH).exists() else None
+
+
+@st.cache_resource(max_entries=1, ttl=TTL_S, show_spinner=False)
+def _load_sample(path: str, mtime: float):
+    from meshsmooth.nifti import load_labels
+
+    return load_labels(path)
+
+
+@st.cache_resource(max_entries=3, ttl=TTL_S, show_spinner=False)
+def _load_upload(digest: str, name: str, _data: bytes):
+    # Keyed by digest (hashing hundreds of MB on every rerun would be slow);
+    # _data is not hashed by Streamlit because of its leading underscore.
+    from meshsmooth.naming import case_name_from_filename
+    from meshsmooth.nifti import load_labels
+
+    return load_labels(_data, name=case_name_from_filename(name))
+
+
+def load_current(state) -> tuple:
+    """The label map the user chose: ``(volume or None, error message or None)``.
+
+    Errors of the package (:class:`MeshsmoothError`) become a message; nothing else
+    is swallowed.
+    """
+    import app_state as S
+
+    try:
+        if state.get(S.SOURCE) == S.UPLOAD and state.get(S.UPLOAD_BYTES) is not None:
+            vol = _load_upload(state[S.UPLOAD_DIGEST], state[S.UPLOAD_NAME] or "upload.nii.gz",
+                               state[S.UPLOAD_BYTES])
+        else:
+            path = sample_path()
+            if path is None:
+                return None, ("the built-in sample is missing (sample_data/ has no .nii.gz); "
+                              "upload a label map instead")
+            vol = _load_sample(str(path), path.stat().st_mtime)
+    except MeshsmoothError as exc:
+        return None, str(exc)
+    return vol, None
+
+
+def volume_digest(volume) -> str:
+    """Cache key of a volume: the SHA-256 digest of its file."""
+    return str(volume.meta.get("digest") or volume.name)
+
+
+# --------------------------------------------------------------------------- labels
+def detect(volume, override: str):
+    """Schema detection with the user's override (``"auto"`` for none)."""
+    from meshsmooth.labels import detect_schema
+
+    return detect_schema(volume, override=None if override in (None, "auto") else override)
+
+
+@st.cache_data(max_entries=8, ttl=TTL_S, show_spinner=False)
+def label_rows(digest: str, schema_key: str, _volume) -> list:
+    """Rows of :func:`meshsmooth.labels.label_table` (voxels, mL, components per label and region)."""
+    from meshsmooth.labels import SCHEMAS, label_table
+
+    return label_table(_volume, schema=SCHEMAS[schema_key])
+
+
+@st.cache_data(max_entries=8, ttl=TTL_S, show_spinner=False)
+def selection_options(digest: str, schema_key: str, _volume) -> dict:
+    """``{name: [label values]}`` of every label and region the user can choose."""
+    from meshsmooth.labels import SCHEMAS, resolve_selection
+
+    return resolve_selection(_volume, "all", schema=SCHEMAS[schema_key])
+
+
+def default_selection(options: dict, volume) -> list:
+    """Labels only (not composite regions): the per-label model clinicians look at."""
+    n = len(volume.present_labels)
+    return list(options)[:n]
+
+
+@st.cache_data(max_entries=8, ttl=TTL_S, show_spinner=False)
+def slice_image(digest: str, axis: int, schema_key: str, _volume) -> np.ndarray:
+    """Colour image of the slice with most labelled voxels, normal to voxel ``axis``."""
+    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.viz import label_slice_rgb
+
+    sch = SCHEMAS[schema_key]
+    colors = {v: sch.colors.get(sch.label_name(v), None) for v in _volume.present_labels}
+    palette = ("#4a7bd0", "#f2c84b", "#8e5fc2", "#e0413a", "#2ca58d", "#f28e2b")
+    colors = {v: c or palette[i % len(palette)] for i, (v, c) in enumerate(colors.items())}
+    return label_slice_rgb(_volume.labels, axis=axis, colors=colors)
+
+
+# --------------------------------------------------------------------------- smoothing methods
+def method_specs() -> dict:
+    """``{method: [ParamSpec, ...]}`` of every smoother, iterations left out (it has its own slider)."""
+    from meshsmooth.smoothing import SMOOTHING_METHODS
+
+    return {name: [p for p in spec.params if p.name != "iterations"] for name, spec in SMOOTHING_METHODS.items()}
+
+
+def method_help(method: str) -> str:
+    """One-line description of a smoother and its reference."""
+    from meshsmooth.smoothing import SMOOTHING_METHODS
+
+    spec = SMOOTHING_METHODS[method]
+    return f"{spec.help} ({spec.reference})" if spec.reference else spec.help
+
+
+# --------------------------------------------------------------------------- surfaces and smoothing
+def _selection_items(selection: tuple) -> list:
+    return [str(s) for s in selection]
+
+
+@st.cache_resource(max_entries=6, ttl=TTL_S, show_spinner=False)
+def surfaces(digest: str, schema_key: str, selection: tuple, _volume) -> dict:
+    """Unsmoothed surfaces ``{name: Mesh}`` (world mm, RAS) of the selected labels / regions."""
+    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.surface import extract_surfaces
+
+    return extract_surfaces(_volume, _selection_items(selection), schema=SCHEMAS[schema_key])
+
+
+@st.cache_resource(max_entries=24, ttl=TTL_S, show_spinner=False)
+def _operator(mesh_key: tuple, _mesh):
+    """Uniform-weight operator (connectivity only) of a mesh: built once, reused by every smoothing."""
+    from meshsmooth.operators import build_operator
+
+    return build_operator(_mesh.vertices, _mesh.faces, weights="uniform")
+
+
+@st.cache_resource(max_entries=8, ttl=TTL_S, show_spinner=False)
+def _vertex_labels(mesh_key: tuple, _mesh, _volume) -> np.ndarray:
+    from meshsmooth.smoothing import vertex_labels_from_volume
+
+    return vertex_labels_from_volume(_mesh.vertices, _volume)
+
+
+@st.cache_resource(max_entries=48, ttl=TTL_S, show_spinner=False)
+def _smoothed_vertices(mesh_key: tuple, method: str, iterations: int, params: tuple, _mesh,
+                       _volume=None) -> np.ndarray:
+    from meshsmooth.smoothing import SMOOTHING_METHODS, smooth
+
+    kwargs = dict(params)
+    # Cotangent weights depend on the positions; smooth() builds that operator itself.
+    if kwargs.get("weights", "uniform") == "uniform":
+        kwargs["operator"] = _operator(mesh_key, _mesh)
+    if "vertex_labels" in SMOOTHING_METHODS[method].requires and _volume is not None:
+        kwargs["vertex_labels"] = _vertex_labels(mesh_key, _mesh, _volume)
+    v = smooth(_mesh.vertices, _mesh.faces, method=method, iterations=int(iterations), **kwargs)
+    v = np.asarray(v, dtype=np.float64)
+    v.setflags(write=False)
+    return v
+
+
+@st.cache_resource(max_entries=12, ttl=TTL_S, show_spinner=False)
+def _multilabel(digest: str, schema_key: str, selection: tuple, method: str, iterations: int, params: tuple,
+                _volume) -> dict:
+    from meshsmooth.labels import SCHEMAS, resolve_selection
+    from meshsmooth.multilabel import multilabel_pipeline
+
+    sel = resolve_selection(_volume, _selection_items(selection), schema=SCHEMAS[schema_key])
+    pairs, notes = multilabel_pipeline(_volume, sel, method=method, iterations=int(iterations), params=dict(params))
+    return {"pairs": pairs, "notes": list(notes)}
+
+
+def multilabel_available() -> bool:
+    """Whether :mod:`meshsmooth.multilabel` (conforming surfaces) is installed in this tree."""
+    try:
+        from meshsmooth.multilabel import multilabel_pipeline  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def smoothed_pairs(volume, schema_key: str, selection: tuple, method: str, iterations: int, params: dict,
+                   *, multilabel: bool) -> tuple:
+    """``({name: (original Mesh, smoothed Mesh)}, notes)`` for the current settings, cached.
+
+    Separate surfaces: one surface per name, smoothed independently (the operator
+    of each mesh is built once). Multi-label: one conforming surface whose
+    shared interfaces move together (:mod:`meshsmooth.multilabel`).
+    """
+    digest = volume_digest(volume)
+    ptuple = tuple(sorted(params.items()))
+    if multilabel:
+        res = _multilabel(digest, schema_key, tuple(selection), method, int(iterations), ptuple, volume)
+        return res["pairs"], res["notes"]
+    meshes = surfaces(digest, schema_key, tuple(selection), volume)
+    out = {}
+    for name, mesh in meshes.items():
+        key = (digest, schema_key, name, False)
+        v = _smoothed_vertices(key, method, int(iterations), ptuple, mesh, volume)
+        out[name] = (mesh, mesh.with_vertices(v, smoothing={"method": method, "iterations": int(iterations),
+                                                           **dict(ptuple)}))
+    return out, []
+
+
+# --------------------------------------------------------------------------- display
+@st.cache_resource(max_entries=24, ttl=TTL_S, show_spinner=False)
+def display_mesh(mesh_key: tuple, max_faces: int, _mesh):
+    """Display decimation of a mesh (:func:`meshsmooth.viz.decimate_for_display`), once per mesh."""
+    from meshsmooth.viz import decimate_for_display
+
+    return decimate_for_display(_mesh.vertices, _mesh.faces, max_faces=int(max_faces))
+
+
+def mesh_key(volume, schema_key: str, name: str, multilabel: bool, selection: tuple) -> tuple:
+    """Cache key of the unsmoothed mesh ``name`` (its display decimation is shared by every smoothing)."""
+    return (volume_digest(volume), schema_key, name, bool(multilabel), tuple(selection) if multilabel else ())
+
+
+@st.cache_resource(max_entries=24, ttl=TTL_S, show_spinner=False)
+def vertex_scalars(mesh_key: tuple, mode: str, settings: tuple, _original, _smoothed) -> np.ndarray:
+    """Per-vertex values of the full smoothed mesh for colour mode ``mode``.
+
+    ``mean_curvature`` (1/mm), ``aspect_ratio`` (mean over the triangles around
+    each vertex) or ``displacement`` (mm from the unsmoothed vertex).
+    """
+    from meshsmooth import viz
+
+    v, f = _smoothed.vertices, _smoothed.faces
+    if mode == "displacement":
+        return viz.vertex_displacement(_original.vertices, v)
+    if mode == "aspect_ratio":
+        from meshsmooth.quality import compute_aspect_ratio
+
+        ar = compute_aspect_ratio(v, f)
+        return viz.vertex_face_average(np.minimum(ar, 50.0), f, len(v))
+    if mode == "mean_curvature":
+        from meshsmooth.curvature import compute_mean_curvature
+
+        return np.asarray(compute_mean_curvature(v, f), dtype=np.float64)
+    raise ValueError(f"unknown colour mode {mode!r}")
+
+
+# --------------------------------------------------------------------------- metrics
+@st.cache_data(max_entries=16, ttl=TTL_S, show_spinner=False)
+def metrics(mesh_key: tuple, settings: tuple, _original, _smoothed) -> dict:
+    """``{"before": measure(original), "after": measure(smoothed, reference=original)}``."""
+    from meshsmooth.metrics import measure
+
+    return {"before": measure(_original), "after": measure(_smoothed, reference=_original)}
+
+
+@st.cache_data(max_entries=8, ttl=TTL_S, show_spinner=False)
+def convergence(mesh_key: tuple, methods: tuple, max_iterations: int, step: int, _mesh) -> dict:
+    """Volume change (%) and mean aspect ratio every ``step`` iterations, per method (default parameters).
+
+    Each point continues from the previous one (``step`` more iterations), which
+    equals smoothing from scratch for the stateless Laplacian and Taubin filters.
+    """
+    from meshsmooth.quality import compute_aspect_ratio, compute_signed_volume
+    from meshsmooth.smoothing import smooth
+
+    v0 = _mesh.vertices
+    vol0 = compute_signed_volume(v0, _mesh.faces)
+    out = {}
+    for method in methods:
+        its, dv, ar = [0], [0.0], [float(np.mean(np.minimum(compute_aspect_ratio(v0, _mesh.faces), 50.0)))]
+        op = _operator(mesh_key, _mesh)
+        v = v0
+        for it in range(step, max_iterations + 1, step):
+            v = smooth(v, _mesh.faces, method=method, iterations=step, operator=op)
+            its.append(it)
+            dv.append(100.0 * (compute_signed_volume(v, _mesh.faces) - vol0) / vol0)
+            ar.append(float(np.mean(np.minimum(compute_aspect_ratio(v, _mesh.faces), 50.0))))
+        out[method] = {"iterations": its, "volume_change_pct": dv, "aspect_ratio": ar}
+    return out
+
+
+# --------------------------------------------------------------------------- export
+def mesh_bytes(mesh, fmt: str, frame: str) -> bytes:
+    """The mesh file (``meshsmooth.export``) in ``fmt`` and ``frame``."""
+    from meshsmooth.export import export
+
+    return export(mesh, fmt, frame=frame)
+
+
+def zip_bytes(case: str, meshes: dict, fmt: str, frame: str, record: dict) -> bytes:
+    """A zip (in memory) of one file per mesh, named ``<case>_<label>.<fmt>``, plus ``metrics.json``."""
+    from meshsmooth.naming import output_filename
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        files = {}
+        for name, mesh in meshes.items():
+            fname = output_filename(case, name, fmt)
+            zf.writestr(fname, mesh_bytes(mesh, fmt, frame))
+            files[name] = fname
+        zf.writestr("metrics.json", json.dumps({**record, "files": files, "frame": frame}, indent=2,
+                                               default=_json_default))
+    return buf.getvalue()
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+# --------------------------------------------------------------------------- 3D figure
+def view_figure(volume, schema_key: str, pairs: dict, *, selection: tuple, multilabel: bool,
+                color_mode: str = "label", show_before: bool = False, lighting: dict | None = None,
+                light_position: dict | None = None, max_faces: int = 60_000, settings: tuple = (),
+                height: int = 560) -> tuple:
+    """The 3D figure of the current meshes: ``(figure, revision, notes)``.
+
+    Each mesh is decimated once for display (cached per mesh); smoothed positions
+    and colours are sampled at the same display vertices. ``notes`` says which
+    meshes are shown decimated. ``revision`` identifies the figure's content.
+    """
+    import hashlib
+
+    from meshsmooth import viz
+    from meshsmooth.labels import SCHEMAS
+
+    sch = SCHEMAS[schema_key]
+    title, scale = viz.COLOR_MODES[color_mode]
+    after_traces, before_traces, notes = [], [], []
+    values = {}
+    if color_mode != "label":
+        for name, (orig, smoothed) in pairs.items():
+            key = mesh_key(volume, schema_key, name, multilabel, selection)
+            values[name] = vertex_scalars(key, color_mode, settings, orig, smoothed)
+            if show_before:
+                values[name + "\0before"] = vertex_scalars(key, color_mode, ("before",), orig, orig)
+        allv = np.concatenate([v[np.isfinite(v)] for v in values.values()] or [np.zeros(1)])
+        if color_mode == "mean_curvature":
+            m = float(np.percentile(np.abs(allv), 98)) or 1.0
+            cmin, cmax = -m, m
+        else:
+            cmin, cmax = float(np.percentile(allv, 1)), float(np.percentile(allv, 99))
+            if cmax <= cmin:
+                cmax = cmin + 1e-6
+    for idx, (name, (orig, smoothed)) in enumerate(pairs.items()):
+        key = mesh_key(volume, schema_key, name, multilabel, selection)
+        disp = display_mesh(key, int(max_faces), orig)
+        if disp.decimated:
+            notes.append(f"{name}: {disp.n_faces:,} of {disp.n_full_faces:,} triangles shown")
+        color, opacity = viz.label_style(name, idx)
+        color = sch.colors.get(name, color)
+        for which, mesh, bucket in (("after", smoothed, after_traces), ("before", orig, before_traces)):
+            if which == "before" and not show_before:
+                continue
+            common = dict(name=name, opacity=opacity, lighting=lighting, light_position=light_position)
+            pos = viz.display_positions(disp, mesh.vertices)
+            if color_mode == "label":
+                tr = viz.build_mesh_trace(pos, disp.faces, color=color, **common)
+            else:
+                vals = values[name if which == "after" else name + "\0before"]
+                tr = viz.build_mesh_trace(pos, disp.faces, intensity=viz.display_values(disp, vals),
+                                          colorscale=scale, cmin=cmin, cmax=cmax, colorbar_title=title,
+                                          showscale=(idx == 0 and which == "after"), **common)
+            bucket.append(tr)
+    revision = hashlib.sha1(repr((volume_digest(volume), schema_key, tuple(selection), multilabel, color_mode,
+                                  show_before, sorted((lighting or {}).items()),
+                                  sorted((light_position or {}).items()), int(max_faces),
+                                  settings)).encode()).hexdigest()[:16]
+    panels = [before_traces, after_traces] if show_before else [after_traces]
+    titles = ["Before (marching cubes)", "After smoothing"] if show_before else None
+    # uirevision: constant for one case and selection, so the camera survives parameter changes.
+    uirev = hashlib.sha1(repr((volume_digest(volume), tuple(selection), show_before)).encode()).hexdigest()[:12]
+    fig = viz.build_mesh_figure(panels, titles=titles, height=height, uirevision=uirev, meta=revision)
+    return fig, revision, notes
+
+
+def show_figure(fig, revision: str, *, key: str, renderer: str = "in-place", height: int = 560) -> None:
+    """Draw ``fig``: in the in-place chart (keeps the camera) or, as a reference, ``st.plotly_chart``."""
+    if renderer == "st.plotly_chart":
+        st.plotly_chart(fig, key=key + "_plain", config={"displaylogo": False})
+        return
+    from app_components.plotly_view import plotly_view
+
+    plotly_view(fig, key=key, revision=revision, height=height, link_cameras=True)
+
+
+def quick_summary(pairs: dict) -> dict:
+    """Columns of a small table: size, volume before / after and against the voxel count (mm^3, %)."""
+    from meshsmooth.quality import compute_signed_volume
+
+    cols = {"mesh": [], "vertices": [], "triangles": [], "voxel volume (mm³)": [],
+            "before (mm³)": [], "after (mm³)": [], "after vs voxels (%)": []}
+    for name, (orig, smoothed) in pairs.items():
+        truth = orig.meta.get("voxel_truth_mm3")
+        before = compute_signed_volume(orig.vertices, orig.faces)
+        after = compute_signed_volume(smoothed.vertices, smoothed.faces)
+        cols["mesh"].append(name)
+        cols["vertices"].append(orig.n_vertices)
+        cols["triangles"].append(orig.n_faces)
+        cols["voxel volume (mm³)"].append(round(float(truth), 1) if truth else None)
+        cols["before (mm³)"].append(round(before, 1))
+        cols["after (mm³)"].append(round(after, 1))
+        cols["after vs voxels (%)"].append(round(100.0 * (after - truth) / truth, 2) if truth else None)
+    return cols
+
+
+def current_pairs(state) -> tuple:
+    """The meshes for the settings in session ``state``: ``(volume, schema_key, selection, pairs, notes, settings)``.
+
+    Raises
+    ------
+    MeshsmoothError
+        Loading, meshing or smoothing failed (the page shows the message).
+    """
+    import app_state as S
+    from meshsmooth.errors import InputFileError
+
+    volume, error = load_current(state)
+    if error:
+        raise InputFileError(error)
+    schema_key = detect(volume, state[S.SCHEMA_OVERRIDE]).schema.key
+    options = selection_options(volume_digest(volume), schema_key, volume)
+    selection = tuple(n for n in (state.get(S.SELECTION) or []) if n in options) or tuple(
+        default_selection(options, volume))
+    specs = method_specs()
+    method = state[S.METHOD] if state[S.METHOD] in specs else "taubin"
+    params = {}
+    for spec in specs[method]:
+        value = state.get(S.param_key(method, spec.name), spec.default)
+        if value is not None:
+            params[spec.name] = value
+    iterations = int(state[S.ITERATIONS])
+    multilabel = bool(state[S.MULTILABEL])
+    pairs, notes = smoothed_pairs(volume, schema_key, selection, method, iterations, params, multilabel=multilabel)
+    settings = (method, iterations, tuple(sorted(params.items())))
+    return volume, schema_key, selection, pairs, notes, settings
+
+
+def metrics_table(all_metrics: dict) -> dict:
+    """Columns of the before / after table: one row per mesh and stage, scalar metrics only.
+
+    Nested dicts are flattened with ``.`` (``aspect_ratio.mean``); lists and arrays
+    (histograms) are left out.
+    """
+    rows = []
+    for name, m in all_metrics.items():
+        for stage in ("before", "after"):
+            flat = {"mesh": name, "stage": stage}
+            flat.update(_flatten(m.get(stage, {})))
+            rows.append(flat)
+    columns = []
+    for r in rows:
+        for k in r:
+            if k not in columns:
+                columns.append(k)
+    return {c: [r.get(c) for r in rows] for c in columns}
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        elif isinstance(v, (bool, np.bool_)):
+            out[key] = bool(v)
+        elif isinstance(v, (int, float, np.integer, np.floating)):
+            out[key] = float(v) if isinstance(v, (float, np.floating)) else int(v)
+        elif isinstance(v, str):
+            out[key] = v
+    return out
+
+
+@st.cache_resource(max_entries=16, ttl=TTL_S, show_spinner=False)
+def distributions(mesh_key: tuple, settings: tuple, _original, _smoothed) -> dict:
+    """Per-face aspect ratio and per-vertex mean curvature (1/mm), before and after."""
+    from meshsmooth.curvature import compute_mean_curvature
+    from meshsmooth.quality import compute_aspect_ratio
+
+    out = {}
+    for stage, mesh in (("before", _original), ("after", _smoothed)):
+        out[stage] = {
+            "aspect_ratio": compute_aspect_ratio(mesh.vertices, mesh.faces),
+            "mean_curvature": compute_mean_curvature(mesh.vertices, mesh.faces),
+        }
+    return out

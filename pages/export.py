@@ -1,0 +1,56 @@
+"""Export page: download the smoothed meshes (OBJ / STL / PLY, RAS or LPS), one by one or as a zip."""
+
+import streamlit as st
+
+import app_services as svc
+import app_state as S
+from meshsmooth.errors import MeshsmoothError
+from meshsmooth.naming import output_filename
+
+S.init_state()
+st.title("Export")
+
+try:
+    volume, schema_key, selection, pairs, notes, settings = svc.current_pairs(st.session_state)
+except MeshsmoothError as exc:
+    st.error(str(exc))
+    st.stop()
+
+c1, c2 = st.columns(2)
+c1.radio("Format", ["stl", "obj", "ply"], key=S.EXPORT_FORMAT, horizontal=True,
+         format_func=str.upper, help="STL binary, OBJ text, PLY binary.")
+c2.radio("Coordinate frame", ["RAS", "LPS"], key=S.EXPORT_FRAME, horizontal=True,
+         help="RAS: NIfTI world mm. LPS: DICOM / 3D Slicer's default (x and y negated).")
+fmt = st.session_state[S.EXPORT_FORMAT]
+frame = st.session_state[S.EXPORT_FRAME]
+mime = {"stl": "model/stl", "obj": "model/obj", "ply": "application/octet-stream"}[fmt]
+
+method, iterations, params = settings
+st.caption(f"Full-resolution smoothed meshes of {volume.name} ({method}, {iterations} iterations), "
+           f"world mm, {frame}.")
+try:
+    for name, (orig, smoothed) in pairs.items():
+        fname = output_filename(volume.name, name, fmt)
+        cols = st.columns([2, 1, 1])
+        cols[0].markdown(f"**{name}** · {smoothed.n_vertices:,} vertices, {smoothed.n_faces:,} triangles")
+        cols[1].download_button(f"Download {fmt.upper()}", data=svc.mesh_bytes(smoothed, fmt, frame),
+                                file_name=fname, mime=mime, key=S.download_key(name), on_click="ignore",
+                                help=fname)
+    record = {
+        "case": volume.name,
+        "schema": schema_key,
+        "settings": {"method": method, "iterations": iterations, "params": dict(params),
+                     "multilabel": bool(st.session_state[S.MULTILABEL])},
+        "meshes": {},
+    }
+    if st.toggle("Include metrics.json in the zip (measures every mesh)", key=S.EXPORT_METRICS):
+        multilabel = bool(st.session_state[S.MULTILABEL])
+        for name, (orig, smoothed) in pairs.items():
+            key = svc.mesh_key(volume, schema_key, name, multilabel, selection)
+            record["meshes"][name] = svc.metrics(key, settings, orig, smoothed)
+    st.download_button("Download all as zip", type="primary",
+                       data=svc.zip_bytes(volume.name, {n: p[1] for n, p in pairs.items()}, fmt, frame, record),
+                       file_name=output_filename(volume.name, "meshes", "zip"), mime="application/zip",
+                       key=S.download_key("zip"), on_click="ignore")
+except MeshsmoothError as exc:
+    st.error(str(exc))

@@ -1,0 +1,83 @@
+"""Load page: choose the built-in sample or upload a NIfTI label map; see what it holds."""
+
+import streamlit as st
+
+import app_services as svc
+import app_state as S
+from meshsmooth.labels import SCHEMAS
+
+S.init_state()
+
+
+def _on_upload():
+    f = st.session_state.get(S.UPLOADER)
+    if f is None:
+        return
+    S.set_upload(f.name, f.getvalue())
+
+
+st.title("Load a label map")
+left, right = st.columns([3, 2])
+with left:
+    st.file_uploader(
+        "Upload a NIfTI label map (.nii or .nii.gz)",
+        type=["nii", "gz"],
+        key=S.UPLOADER,
+        on_change=_on_upload,
+        help="BraTS segmentations (labels 1, 2, 3/4) or any integer label map. "
+             "The file stays in this session's memory; nothing is written to disk.",
+    )
+with right:
+    st.write("")
+    st.button("Use the built-in sample", on_click=S.use_sample,
+              disabled=st.session_state[S.SOURCE] == S.SAMPLE,
+              help="A deterministic BraTS-like phantom, 240 x 240 x 155 voxels, BraTS 2023 labels.")
+
+volume, error = svc.load_current(st.session_state)
+if error:
+    st.session_state[S.UPLOAD_ERROR] = error
+    which = st.session_state.get(S.UPLOAD_NAME) or "the file"
+    st.error(f"Could not load {which}: {error}")
+    st.stop()
+
+source = "built-in sample" if st.session_state[S.SOURCE] == S.SAMPLE else "upload"
+st.subheader(f"{volume.name}  ·  {source}")
+
+shape = volume.shape
+spacing = volume.spacing
+c1, c2, c3, c4 = st.columns(4)
+c1.metric("Dimensions (voxels)", " x ".join(str(s) for s in shape))
+c2.metric("Voxel spacing (mm)", " x ".join(f"{s:.3g}" for s in spacing))
+c3.metric("Orientation", "".join(volume.axcodes))
+c4.metric("Voxel volume (mm³)", f"{volume.voxel_volume:.3g}")
+
+options = ["auto"] + list(SCHEMAS)
+st.selectbox("Label schema", options, key=S.SCHEMA_OVERRIDE,
+             format_func=lambda k: "detect automatically" if k == "auto" else SCHEMAS[k].title,
+             help="How label values are named, and which composite regions exist.")
+detection = svc.detect(volume, st.session_state[S.SCHEMA_OVERRIDE])
+st.caption(f"Schema: **{detection.schema.title}** ({detection.reason}).")
+
+digest = svc.volume_digest(volume)
+rows = svc.label_rows(digest, detection.schema.key, volume)
+table = {
+    "name": [r["name"] for r in rows],
+    "kind": [r["kind"] for r in rows],
+    "labels": [", ".join(str(v) for v in r["labels"]) for r in rows],
+    "voxels": [r["voxels"] for r in rows],
+    "volume (mL)": [round(r["volume_ml"], 3) for r in rows],
+    "components": [r["components"] for r in rows],
+}
+tcol, icol = st.columns([3, 2])
+with tcol:
+    st.markdown("**Labels and composite regions**")
+    st.dataframe(table, hide_index=True, width="stretch")
+with icol:
+    st.radio("Slice normal to voxel axis", [0, 1, 2], key=S.SLICE_AXIS, horizontal=True,
+             format_func=lambda a: "ijk"[a])
+    axis = int(st.session_state[S.SLICE_AXIS])
+    img = svc.slice_image(digest, axis, detection.schema.key, volume)
+    other = [a for a in range(3) if a != axis]
+    st.image(img, caption=f"Slice with most labelled voxels, normal to voxel axis {'ijk'[axis]} "
+                          f"(horizontal: {'ijk'[other[0]]}, vertical: {'ijk'[other[1]]})",
+             width="stretch", clamp=True)

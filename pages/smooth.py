@@ -1,0 +1,94 @@
+"""Smooth page: labels, algorithm and its parameters, with a live 3D preview."""
+
+import streamlit as st
+
+import app_services as svc
+import app_state as S
+from meshsmooth.errors import MeshsmoothError
+
+S.init_state()
+st.title("Smooth")
+
+volume, error = svc.load_current(st.session_state)
+if error:
+    st.error(f"No label map loaded: {error}")
+    st.stop()
+detection = svc.detect(volume, st.session_state[S.SCHEMA_OVERRIDE])
+schema_key = detection.schema.key
+digest = svc.volume_digest(volume)
+options = svc.selection_options(digest, schema_key, volume)
+
+# A selection made for another file or schema is replaced by the default.
+chosen = [n for n in (st.session_state.get(S.SELECTION) or []) if n in options]
+if not chosen:
+    chosen = svc.default_selection(options, volume)
+st.session_state[S.SELECTION] = chosen
+
+specs = svc.method_specs()
+if st.session_state[S.METHOD] not in specs:
+    st.session_state[S.METHOD] = "taubin" if "taubin" in specs else next(iter(specs))
+
+controls, preview = st.columns([1, 2.4], gap="medium")
+with controls:
+    st.multiselect("Labels and regions", list(options), key=S.SELECTION,
+                   format_func=lambda n: f"{n} ({', '.join(str(v) for v in options[n])})",
+                   help="Each is meshed and smoothed on its own; regions are unions of labels.")
+    ml_ok = svc.multilabel_available()
+    st.checkbox("Conforming multi-label surfaces", key=S.MULTILABEL, disabled=not ml_ok,
+                help="One surface for all selected labels: shared interfaces move together, no gaps "
+                     "or overlaps between labels." if ml_ok else "meshsmooth.multilabel is not available.")
+    st.selectbox("Algorithm", list(specs), key=S.METHOD, help=svc.method_help(st.session_state[S.METHOD]))
+    method = st.session_state[S.METHOD]
+    st.caption(svc.method_help(method))
+    st.slider("Iterations", 0, 200, key=S.ITERATIONS, step=1,
+              help="For Taubin one iteration is a shrink step (lam) and an inflate step (mu).")
+    params = {}
+    for spec in specs[method]:
+        key = S.param_key(method, spec.name)
+        S.ensure_default(key, spec.default)
+        hint = f"{spec.help}; {spec.range_text()}"
+        if spec.kind == "choice":
+            st.selectbox(spec.name, list(spec.choices), key=key, help=hint)
+        elif spec.kind == "bool":
+            st.checkbox(spec.name, key=key, help=hint)
+        elif spec.low is not None and spec.high is not None:
+            lo, hi = float(spec.low), float(spec.high)
+            if spec.kind == "int":
+                st.slider(spec.name, int(lo), int(hi), key=key, step=1, help=hint)
+            else:
+                st.slider(spec.name, lo, hi, key=key, step=0.01, help=hint)
+        else:
+            st.number_input(f"{spec.name} (empty: automatic)", key=key, help=hint,
+                            min_value=None if spec.low is None else float(spec.low), format="%.4g")
+        if st.session_state[key] is not None:
+            params[spec.name] = st.session_state[key]
+
+selection = tuple(st.session_state[S.SELECTION])
+if not selection:
+    with preview:
+        st.info("Choose at least one label or region.")
+    st.stop()
+
+try:
+    with st.spinner("Meshing and smoothing..."):
+        pairs, notes = svc.smoothed_pairs(volume, schema_key, selection, method,
+                                          int(st.session_state[S.ITERATIONS]), params,
+                                          multilabel=bool(st.session_state[S.MULTILABEL]))
+except MeshsmoothError as exc:
+    with preview:
+        st.error(str(exc))
+    st.stop()
+
+settings = (method, int(st.session_state[S.ITERATIONS]), tuple(sorted(params.items())))
+with preview:
+    summary = svc.quick_summary(pairs)
+    st.dataframe(summary, hide_index=True, width="stretch")
+    for note in notes:
+        st.caption(note)
+    fig, revision, dnotes = svc.view_figure(
+        volume, schema_key, pairs, selection=selection, multilabel=bool(st.session_state[S.MULTILABEL]),
+        max_faces=int(st.session_state[S.MAX_DISPLAY_FACES]), settings=settings, height=520)
+    svc.show_figure(fig, revision, key="smooth_view", renderer=st.session_state[S.RENDERER], height=520)
+    if dnotes:
+        st.caption("Shown decimated for display only (exports and metrics use the full mesh): "
+                   + "; ".join(dnotes))
