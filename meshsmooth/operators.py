@@ -139,10 +139,8 @@ class MeshOperator:
         w = np.asarray(entry_weights, dtype=np.float64)
         if self.weights is not None:
             w = w * self.weights
-        sums = np.add.reduceat(w, self.indptr[:-1]) if self.nnz else np.zeros(0)
-        sums = np.where(self.degree > 0, sums, 0.0) if self.nnz else np.zeros(self.n_vertices)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = np.where(sums > 0, 1.0 / np.where(sums > 0, sums, 1.0), 0.0)
+        sums = np.bincount(self.rows, weights=w, minlength=self.n_vertices)
+        inv = np.where(sums > 0, 1.0 / np.where(sums > 0, sums, 1.0), 0.0)
         return w * np.repeat(inv, self.degree)
 
 
@@ -246,7 +244,7 @@ def compute_cotangent_weights(vertices: np.ndarray, faces: np.ndarray, indptr: n
 
 
 def build_operator(vertices: np.ndarray, faces: np.ndarray, *, weights: str = "uniform",
-                   boundary: str = "curve") -> MeshOperator:
+                   boundary: str = "curve", corner_angle: float = 15.0) -> MeshOperator:
     """Build the smoothing operator of a triangle mesh.
 
     Parameters
@@ -259,6 +257,10 @@ def build_operator(vertices: np.ndarray, faces: np.ndarray, *, weights: str = "u
         Neighbour weights; see the module notes for the cotangent clamping.
     boundary : {"curve", "fixed", "free"}, default: "curve"
         How open-boundary vertices smooth (module notes).
+    corner_angle : float, default: 15
+        Degrees, in [0, 180]. With ``boundary="curve"``, a boundary vertex
+        where the boundary curve turns by more than this stays fixed (as VTK's
+        ``EdgeAngle``), so the corners of an open sheet are kept.
 
     Returns
     -------
@@ -275,6 +277,8 @@ def build_operator(vertices: np.ndarray, faces: np.ndarray, *, weights: str = "u
         raise ParameterError(f"weights must be one of {WEIGHT_SCHEMES}, got {weights!r}")
     if boundary not in BOUNDARY_POLICIES:
         raise ParameterError(f"boundary must be one of {BOUNDARY_POLICIES}, got {boundary!r}")
+    if not (0.0 <= float(corner_angle) <= 180.0):
+        raise ParameterError(f"corner_angle must be in [0, 180] degrees, got {corner_angle!r}")
     v = _validate_vertices(vertices)
     n = len(v)
     f = _validate_faces(faces, n)
@@ -311,6 +315,20 @@ def build_operator(vertices: np.ndarray, faces: np.ndarray, *, weights: str = "u
         else:
             n_bedges = np.bincount(r[is_b_entry], minlength=n)
             curve = boundary_mask & (n_bedges == 2)
+            cv = np.flatnonzero(curve)
+            if len(cv):
+                # The two boundary neighbours of each curve vertex, in CSR order.
+                nb = indices[curve[r] & is_b_entry].reshape(-1, 2).astype(np.int64)
+                d1 = v[cv] - v[nb[:, 0]]
+                d2 = v[nb[:, 1]] - v[cv]
+                n1 = np.linalg.norm(d1, axis=1)
+                n2 = np.linalg.norm(d2, axis=1)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    cosang = np.einsum("ij,ij->i", d1, d2) / (n1 * n2)
+                # Either order of the pair gives the same turning angle (0: straight through).
+                turn = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
+                turn = np.where(np.isfinite(cosang), turn, 0.0)
+                curve[cv[turn > float(corner_angle)]] = False
             fixed = boundary_mask & ~curve
             keep = np.where(boundary_mask[r], curve[r] & is_b_entry, True)
         s_indices = indices[keep]
@@ -324,10 +342,8 @@ def build_operator(vertices: np.ndarray, faces: np.ndarray, *, weights: str = "u
     norm_w = None
     if raw_w is not None:
         sdeg = np.diff(s_indptr)
-        sums = np.zeros(n)
         nonempty = sdeg > 0
-        if len(raw_w):
-            sums[nonempty] = np.add.reduceat(raw_w, s_indptr[:-1][nonempty])
+        sums = np.bincount(np.repeat(np.arange(n), sdeg), weights=raw_w, minlength=n)
         inv = np.where(sums > 0, 1.0 / np.where(sums > 0, sums, 1.0), 0.0)
         norm_w = raw_w * np.repeat(inv, sdeg)
         # A row whose cotangents all clamp to 0 (every opposite angle obtuse) would
