@@ -1,0 +1,536 @@
+"""One conforming multi-label surface for all labels of a case, and its extraction.
+
+The surface is the *cuberille* of the label map: every voxel face between two
+voxels of different labels becomes a quad (split in triangles), so adjacent
+labels share their interface exactly (the same vertices and faces) and each
+face knows the two labels it separates. Before smoothing, every label's surface
+encloses exactly its voxels (voxel count x voxel volume), single voxels included.
+
+Non-manifold configurations are resolved so that every label's surface is
+watertight (each edge in exactly two of its faces, consistently oriented):
+
+* a lattice edge around which one label occupies two diagonal voxels (the other
+  two holding other labels) is split into two edges, one per *wedge*; each copy
+  gets its own mid-edge vertex and the quads using it are fanned from a new
+  centre vertex. Where two labels are both diagonal at an edge, the higher label
+  is kept connected across the edge (the lower one is separated);
+* lattice corners are split into one vertex per fan of faces that are linked
+  through shared (wedge-resolved) edges, so voxels of a label that touch only at a
+  corner get separate vertices.
+
+Smoothing (:func:`smooth_multilabel` in :mod:`meshsmooth.multilabel_smooth`) moves
+each shared vertex once, so no gap or overlap can open between labels.
+
+Frames: lattice and voxel coordinates are ijk of the cropped grid (voxel centres at
+integer indices, corners at half-integers); :class:`MultiLabelSurface` vertices
+are world millimetres (RAS) through the volume's affine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .errors import EmptyLabelError, MeshError, ParameterError
+from .mesh import Mesh
+from .volume import LabelVolume, crop_to_labels
+
+__all__ = [
+    "MultiLabelSurface",
+    "extract_multilabel_surface",
+    "drop_small_components",
+    "compute_component_volumes",
+]
+
+
+@dataclass(frozen=True)
+class MultiLabelSurface:
+    """A conforming triangle surface separating every pair of adjacent labels.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        Vertex positions, world millimetres (RAS).
+    faces : (m, 3) int
+        Triangles; the normal (counter-clockwise winding) points out of
+        ``face_labels[:, 0]`` into ``face_labels[:, 1]``.
+    face_labels : (m, 2) int
+        The two labels each face separates (0 = background), inside label first.
+    voxel_counts : dict
+        ``{label: voxels}`` of the (possibly cleaned) label map the surface encloses.
+    voxel_volume : float
+        Volume of one voxel, mm^3.
+    staircase_vertices : (n, 3) float
+        Vertex positions on the voxel boundary (the unsmoothed cuberille), world mm.
+        Equal to ``vertices`` straight after extraction; kept by smoothing, as the
+        reference for volume targets and distance bounds.
+    name : str
+    meta : dict
+        ``labels``, ``dropped_components`` (list of dicts), ``split_edges``,
+        ``split_corners``, ``crop_offset``, ``affine`` (of the cropped grid) and, after
+        smoothing, its parameters and volume-correction residuals.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    face_labels: np.ndarray
+    voxel_counts: dict
+    voxel_volume: float
+    staircase_vertices: np.ndarray
+    name: str = "multilabel"
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        v = np.asarray(self.vertices, dtype=np.float64)
+        f = np.asarray(self.faces, dtype=np.int64)
+        fl = np.asarray(self.face_labels, dtype=np.int64)
+        s = np.asarray(self.staircase_vertices, dtype=np.float64)
+        if fl.shape != (len(f), 2):
+            raise MeshError(f"face_labels must have shape ({len(f)}, 2), got {fl.shape}")
+        if s.shape != v.shape:
+            raise MeshError(f"staircase_vertices must have shape {v.shape}, got {s.shape}")
+        Mesh(v, f)  # validates shapes, finiteness and index range
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "faces", f)
+        object.__setattr__(self, "face_labels", fl)
+        object.__setattr__(self, "staircase_vertices", s)
+
+    @property
+    def labels(self) -> list:
+        """Sorted non-zero labels that have faces."""
+        u = np.unique(self.face_labels)
+        return [int(x) for x in u if x != 0]
+
+    @property
+    def n_vertices(self) -> int:
+        return int(len(self.vertices))
+
+    @property
+    def n_faces(self) -> int:
+        return int(len(self.faces))
+
+    def with_vertices(self, vertices: np.ndarray, **meta) -> "MultiLabelSurface":
+        """Return a new surface with the same faces and new vertex positions (world mm)."""
+        return replace(self, vertices=np.asarray(vertices, dtype=np.float64),
+                       meta={**self.meta, **meta})
+
+    def region_faces(self, labels) -> tuple:
+        """Faces bounding the union of ``labels``, oriented outward from it.
+
+        Returns
+        -------
+        faces : (k, 3) int
+            Triangles indexing :attr:`vertices`, normals pointing out of the region.
+        index : (k,) int
+            Their rows in :attr:`faces`.
+        """
+        region = _as_label_list(labels, name="labels")
+        inside = np.isin(self.face_labels, region)
+        keep = inside[:, 0] ^ inside[:, 1]
+        idx = np.flatnonzero(keep)
+        f = self.faces[idx].copy()
+        flip = ~inside[idx, 0]
+        f[flip] = f[flip][:, ::-1]
+        return f, idx
+
+    def region_mesh(self, labels, *, name: str | None = None, staircase: bool = False) -> Mesh:
+        """Closed, outward surface of the union of ``labels`` as a :class:`Mesh`.
+
+        Faces between two labels both inside the region are dropped; the others
+        are reoriented so their normals point out of the region. Vertices are
+        compacted (only those used), world mm (RAS).
+
+        Parameters
+        ----------
+        labels : int or sequence of int
+            Label values forming the region (e.g. ``[1, 3, 4]`` for a tumour core).
+        name : str, optional
+            Default ``"label_<k>"`` for one label, ``"region_<a>_<b>..."`` otherwise.
+        staircase : bool, default: False
+            Use the unsmoothed voxel-boundary positions.
+
+        Raises
+        ------
+        EmptyLabelError
+            None of ``labels`` has faces on this surface.
+        """
+        region = _as_label_list(labels, name="labels")
+        f, idx = self.region_faces(region)
+        if len(f) == 0:
+            raise EmptyLabelError(
+                f"labels {region} have no faces on this surface; labels present: {self.labels}"
+            )
+        used, inv = np.unique(f, return_inverse=True)
+        pos = self.staircase_vertices if staircase else self.vertices
+        if name is None:
+            name = f"label_{region[0]}" if len(region) == 1 else "region_" + "_".join(map(str, region))
+        count = int(sum(self.voxel_counts.get(v, 0) for v in region))
+        meta = {
+            "labels": region,
+            "voxel_count": count,
+            "voxel_volume_mm3": float(self.voxel_volume),
+            "multilabel_vertex_index": used,
+            "multilabel_face_index": idx,
+        }
+        return Mesh(pos[used], inv.reshape(-1, 3), name=name, meta=meta)
+
+    def label_mesh(self, label: int, *, name: str | None = None, staircase: bool = False) -> Mesh:
+        """Closed, outward surface of one label (see :meth:`region_mesh`)."""
+        return self.region_mesh([label], name=name, staircase=staircase)
+
+
+def _as_label_list(labels, *, name: str) -> list:
+    if isinstance(labels, (int, np.integer)):
+        labels = [labels]
+    try:
+        vals = [int(x) for x in labels]
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be an int or a sequence of ints, got {labels!r}") from None
+    if any(int(x) != x for x in labels):
+        raise ParameterError(f"{name} must be integers, got {list(labels)!r}")
+    if not vals:
+        raise ParameterError(f"{name} must not be empty")
+    if 0 in vals:
+        raise ParameterError(f"{name} must be foreground labels (non-zero), got {vals}")
+    return sorted(set(vals))
+
+
+# ----------------------------------------------------------------------------
+# Small components
+# ----------------------------------------------------------------------------
+
+def drop_small_components(labels: np.ndarray, min_voxels: int) -> tuple:
+    """Relabel connected components of fewer than ``min_voxels`` voxels.
+
+    Components are 6-connected per label. A dropped component takes the most
+    frequent label among the voxels face-adjacent to it (background when it
+    touches only background), so a speck of one label inside another does not
+    become a hole.
+
+    Parameters
+    ----------
+    labels : (i, j, k) int
+        Label map (not modified).
+    min_voxels : int
+        Components strictly smaller are dropped; 0 or 1 keeps everything.
+
+    Returns
+    -------
+    cleaned : (i, j, k) int
+        A new label map.
+    dropped : list of dict
+        One per dropped component: ``label``, ``voxels``, ``relabelled_to``,
+        ``first_voxel_ijk`` (voxel index of its first voxel in C order).
+    """
+    from scipy import ndimage
+
+    if int(min_voxels) != min_voxels or min_voxels < 0:
+        raise ParameterError(f"min_component_voxels must be an integer >= 0, got {min_voxels!r}")
+    out = np.array(labels, copy=True)
+    dropped = []
+    if min_voxels <= 1:
+        return out, dropped
+    struct = ndimage.generate_binary_structure(3, 1)
+    for lab in [int(x) for x in np.unique(labels) if x != 0]:
+        comp, n = ndimage.label(labels == lab, structure=struct)
+        if n == 0:
+            continue
+        sizes = np.bincount(comp.ravel(), minlength=n + 1)
+        small = np.flatnonzero(sizes[1:] < min_voxels) + 1
+        if len(small) == 0:
+            continue
+        objs = ndimage.find_objects(comp)
+        for c in small:
+            sl = tuple(slice(max(s.start - 1, 0), s.stop + 1) for s in objs[c - 1])
+            m = comp[sl] == c
+            ring = ndimage.binary_dilation(m, structure=struct) & ~m
+            around = labels[sl][ring]
+            around = around[around != lab]
+            if around.size:
+                vals, cnt = np.unique(around, return_counts=True)
+                # Ties go to the larger label, as in meshsmooth.volume.coarsen.
+                new = int(vals[np.flatnonzero(cnt == cnt.max())[-1]])
+            else:
+                new = 0
+            out[sl][m] = new
+            first = np.argwhere(m)[0] + np.array([s.start for s in sl])
+            dropped.append({"label": lab, "voxels": int(sizes[c]), "relabelled_to": new,
+                            "first_voxel_ijk": tuple(int(x) for x in first)})
+    return out, dropped
+
+
+# ----------------------------------------------------------------------------
+# Cuberille with wedge-resolved edges and fan-resolved corners
+# ----------------------------------------------------------------------------
+
+# Corner offsets (u, w) of a quad normal to axis d, with (d, u, w) cyclic, wound so
+# that the normal is +e_d (e_u x e_w = e_d).
+_QUAD_UW = np.array([[0, 0], [1, 0], [1, 1], [0, 1]])
+# Group of each face f01, f12, f23, f30 around a split edge.
+_GROUP_AROUND_ODD = np.array([0, 0, 1, 1])   # wedges around v1 and v3
+_GROUP_AROUND_EVEN = np.array([0, 1, 1, 0])  # wedges around v0 and v2
+
+
+def _quads(lab: np.ndarray):
+    """Every voxel face between different labels: axis, lower voxel, labels."""
+    axes, lows, la, lb = [], [], [], []
+    for d in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[d] = slice(0, -1)
+        hi[d] = slice(1, None)
+        a, b = lab[tuple(lo)], lab[tuple(hi)]
+        idx = np.argwhere(a != b)
+        axes.append(np.full(len(idx), d, np.int64))
+        lows.append(idx.astype(np.int64))
+        t = tuple(idx.T)
+        la.append(a[t].astype(np.int64))
+        lb.append(b[t].astype(np.int64))
+    return (np.concatenate(axes), np.concatenate(lows), np.concatenate(la), np.concatenate(lb))
+
+
+def _cuberille(lab: np.ndarray):
+    """Conforming cuberille of a label grid whose border voxels are all background.
+
+    Returns
+    -------
+    verts_ijk : (n, 3) float
+        Vertex positions in voxel coordinates (ijk) of ``lab``.
+    tris : (m, 3) int
+        Triangles, normal out of ``tri_labels[:, 0]`` in ijk space.
+    tri_labels : (m, 2) int
+    info : dict
+        ``split_edges``, ``split_corners`` counts.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    shape_c = np.array(lab.shape) + 1
+    axis, low, la, lb = _quads(lab)
+    nq = len(axis)
+    if nq == 0:
+        raise EmptyLabelError("the label map has no boundary between different labels")
+    u = (axis + 1) % 3
+    w = (axis + 2) % 3
+    rows = np.arange(nq)
+    base = low.copy()
+    base[rows, axis] += 1
+    corners = np.repeat(base[:, None, :], 4, axis=1)  # (nq, 4, 3) lattice coords
+    corners[rows[:, None], np.arange(4)[None, :], u[:, None]] += _QUAD_UW[None, :, 0]
+    corners[rows[:, None], np.arange(4)[None, :], w[:, None]] += _QUAD_UW[None, :, 1]
+    cid = np.ravel_multi_index(tuple(corners.reshape(-1, 3).T), shape_c).reshape(nq, 4)
+
+    # Edges s = corner s -> corner s+1 of each quad.
+    c0 = corners
+    c1 = np.roll(corners, -1, axis=1)
+    eax = np.argmax(np.abs(c1 - c0), axis=2)  # (nq, 4)
+    elo = np.minimum(c0, c1)  # lower lattice corner of each edge
+    eu = (eax + 1) % 3
+    ew = (eax + 2) % 3
+    padded = np.pad(lab, 1)  # lattice corner c is surrounded by voxels c-1 and c; +1 for the pad
+
+    def gather(offu, offw):
+        p = elo + 1  # into padded
+        p = p.copy()
+        r = np.arange(nq)[:, None]
+        s = np.arange(4)[None, :]
+        p[r, s, eu] -= offu
+        p[r, s, ew] -= offw
+        return padded[p[..., 0], p[..., 1], p[..., 2]]
+
+    L0 = gather(1, 1)
+    L1 = gather(0, 1)
+    L2 = gather(0, 0)
+    L3 = gather(1, 0)
+    case_a = (L0 == L2) & (L1 != L0) & (L3 != L0)
+    case_b = (L1 == L3) & (L0 != L1) & (L2 != L1)
+    split = case_a | case_b
+    around_odd = case_a & (~case_b | (L0 > L1))
+    # Position of this quad among the four faces f01, f12, f23, f30 of the edge.
+    d = axis[:, None]
+    pw = low[np.arange(nq)[:, None], ew]
+    pu = low[np.arange(nq)[:, None], eu]
+    cw = elo[np.arange(nq)[:, None], np.arange(4)[None, :], ew]
+    cu = elo[np.arange(nq)[:, None], np.arange(4)[None, :], eu]
+    fidx = np.where(d == eu, np.where(pw == cw - 1, 0, 2), np.where(pu == cu - 1, 3, 1))
+    group = np.where(split, np.where(around_odd, _GROUP_AROUND_ODD[fidx], _GROUP_AROUND_EVEN[fidx]), 0)
+    nc = int(np.prod(shape_c))
+    eid = eax * nc + np.ravel_multi_index(tuple(elo.reshape(-1, 3).T), shape_c).reshape(nq, 4)
+    key = (eid * 2 + group).ravel()
+
+    # Link corner incidences (node = 4 q + s) of quads sharing an edge group.
+    node0 = (4 * rows[:, None] + np.arange(4)[None, :]).ravel()
+    node1 = (4 * rows[:, None] + (np.arange(4)[None, :] + 1) % 4).ravel()
+    cid0 = cid.ravel()
+    cid1 = np.roll(cid, -1, axis=1).ravel()
+    first = np.where(cid0 < cid1, node0, node1)
+    second = np.where(cid0 < cid1, node1, node0)
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    same = ks[1:] == ks[:-1]
+    a = np.concatenate([first[order][:-1][same], second[order][:-1][same]])
+    b = np.concatenate([first[order][1:][same], second[order][1:][same]])
+    n_nodes = 4 * nq
+    g = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(n_nodes, n_nodes))
+    n_comp, comp = connected_components(g, directed=False)
+    # Number the corner vertices in order of first appearance, for determinism.
+    first_seen = np.full(n_comp, n_nodes, np.int64)
+    np.minimum.at(first_seen, comp, np.arange(n_nodes))
+    renum = np.empty(n_comp, np.int64)
+    renum[np.argsort(first_seen, kind="stable")] = np.arange(n_comp)
+    vnode = renum[comp].reshape(nq, 4)
+    corner_pos = np.empty((n_comp, 3))
+    corner_pos[vnode.ravel()] = corners.reshape(-1, 3)
+    n_split_corners = int(n_comp - np.count_nonzero(np.bincount(cid.ravel())))
+
+    verts = [corner_pos - 0.5]
+    nv = n_comp
+    quad_split = split.any(axis=1)
+    plain = ~quad_split
+    vp = vnode[plain]
+    tris_plain = np.concatenate([vp[:, [0, 1, 2]], vp[:, [0, 2, 3]]])
+    lab_plain = np.concatenate([np.stack([la[plain], lb[plain]], 1)] * 2)
+    tris_split = np.zeros((0, 3), np.int64)
+    lab_split = np.zeros((0, 2), np.int64)
+    n_split_edges = 0
+    if quad_split.any():
+        skey = key.reshape(nq, 4)
+        mkeys, minv = np.unique(skey[split], return_inverse=True)
+        n_split_edges = len(np.unique(mkeys // 2))
+        mid_ids = np.full((nq, 4), -1, np.int64)
+        mid_ids[split] = nv + minv
+        mid_pos = np.empty((len(mkeys), 3))
+        mid_pos[minv] = (0.5 * (c0 + c1))[split]
+        verts.append(mid_pos - 0.5)
+        nv += len(mkeys)
+        qs = np.flatnonzero(quad_split)
+        centre = nv + np.arange(len(qs))
+        verts.append(corners[qs].mean(axis=1) - 0.5)
+        nv += len(qs)
+        out_t, out_l = [], []
+        for s in range(4):
+            va = vnode[qs, s]
+            vb = vnode[qs, (s + 1) % 4]
+            m = mid_ids[qs, s]
+            has = m >= 0
+            ql = np.stack([la[qs], lb[qs]], 1)
+            out_t.append(np.stack([centre[~has], va[~has], vb[~has]], 1))
+            out_l.append(ql[~has])
+            out_t.append(np.stack([centre[has], va[has], m[has]], 1))
+            out_l.append(ql[has])
+            out_t.append(np.stack([centre[has], m[has], vb[has]], 1))
+            out_l.append(ql[has])
+        tris_split = np.concatenate(out_t)
+        lab_split = np.concatenate(out_l)
+    tris = np.concatenate([tris_plain, tris_split]).astype(np.int64)
+    tri_labels = np.concatenate([lab_plain, lab_split]).astype(np.int64)
+    info = {"split_edges": n_split_edges, "split_corners": n_split_corners,
+            "quads": int(nq)}
+    return np.concatenate(verts), tris, tri_labels, info
+
+
+def extract_multilabel_surface(volume: LabelVolume, labels=None, *,
+                               min_component_voxels: int = 0,
+                               name: str | None = None) -> MultiLabelSurface:
+    """Extract one conforming surface for all labels of ``volume``.
+
+    Parameters
+    ----------
+    volume : LabelVolume
+        Integer label map and its voxel-to-world affine (any orientation,
+        negative determinant included).
+    labels : sequence of int, optional
+        Labels to mesh; the others are treated as background. Default: every
+        non-zero label present.
+    min_component_voxels : int, default: 0
+        Drop (relabel to the surrounding label, see :func:`drop_small_components`)
+        6-connected components of fewer voxels; 0 keeps everything, single voxels
+        included. Dropped components are listed in ``meta['dropped_components']``.
+    name : str, optional
+        Default: the volume's name.
+
+    Returns
+    -------
+    MultiLabelSurface
+        Vertices in world mm (RAS); each label's surface (:meth:`~MultiLabelSurface.label_mesh`)
+        is watertight, outward, and encloses exactly its voxel volume.
+
+    Raises
+    ------
+    EmptyLabelError
+        A requested label is absent, or nothing is left to mesh.
+    ParameterError
+        ``labels`` or ``min_component_voxels`` is malformed.
+    """
+    if not isinstance(volume, LabelVolume):
+        raise ParameterError(f"volume must be a meshsmooth LabelVolume, got {type(volume).__name__}")
+    present = volume.present_labels
+    if labels is None:
+        sel = present
+        if not sel:
+            raise EmptyLabelError("the label map has no foreground (every voxel is 0)")
+    else:
+        sel = _as_label_list(labels, name="labels")
+        missing = [v for v in sel if v not in present]
+        if missing:
+            raise EmptyLabelError(f"labels {missing} are not in the volume; labels present: {present}")
+    # Crop first (one pass over the full map), then work on the small box.
+    cropped = crop_to_labels(volume, None if labels is None else sel, margin=1)
+    box = cropped.labels
+    lab = (box if labels is None else np.where(np.isin(box, sel), box, 0)).astype(np.int32)
+    lab, dropped = drop_small_components(lab, min_component_voxels)
+    if not lab.any():
+        raise EmptyLabelError(
+            f"every component of labels {sel} is smaller than min_component_voxels="
+            f"{min_component_voxels}; nothing is left to mesh"
+        )
+    # Report voxel indices in the input volume, not in the crop box.
+    shift = (np.asarray(cropped.meta.get("crop_offset", (0, 0, 0)))
+             - np.asarray(volume.meta.get("crop_offset", (0, 0, 0))))
+    for item in dropped:
+        item["first_voxel_ijk"] = tuple(int(x) for x in np.asarray(item["first_voxel_ijk"]) + shift)
+    if dropped:
+        cropped = crop_to_labels(cropped.with_labels(lab), margin=1)
+        lab = cropped.labels
+    grid = lab
+    verts_ijk, tris, tri_labels, info = _cuberille(grid)
+    aff = cropped.affine
+    verts = verts_ijk @ aff[:3, :3].T + aff[:3, 3]
+    if np.linalg.det(aff[:3, :3]) < 0:
+        # A mirroring affine reverses the winding seen in world space.
+        tris = tris[:, ::-1].copy()
+    vals, counts = np.unique(grid, return_counts=True)
+    voxel_counts = {int(v): int(c) for v, c in zip(vals, counts) if v != 0}
+    meta = {
+        "labels": [int(v) for v in voxel_counts],
+        "dropped_components": dropped,
+        "min_component_voxels": int(min_component_voxels),
+        "crop_offset": cropped.meta.get("crop_offset"),
+        "affine": aff,
+        **info,
+    }
+    return MultiLabelSurface(verts, tris, tri_labels, voxel_counts, volume.voxel_volume,
+                             verts.copy(), name=name or volume.name, meta=meta)
+
+
+def compute_component_volumes(surface: MultiLabelSurface, *, staircase: bool = False) -> dict:
+    """Signed volume (mm^3) of every connected component of every label's surface.
+
+    Components are those of each label's closed surface (faces linked through
+    shared vertices): an outer shell has positive volume, a cavity's shell negative.
+
+    Returns
+    -------
+    dict
+        ``component_label`` (c,) int, ``volume`` (c,) float mm^3, and
+        ``face_component`` (m, 2) int: the component of each face for its first
+        and second label (-1 for background).
+    """
+    from .multilabel_volume import label_components, signed_volumes
+
+    comp = label_components(surface.faces, surface.face_labels, surface.n_vertices)
+    pos = surface.staircase_vertices if staircase else surface.vertices
+    vol = signed_volumes(pos, surface.faces, comp["face_component"], comp["n_components"])
+    return {"component_label": comp["component_label"], "volume": vol,
+            "face_component": comp["face_component"]}

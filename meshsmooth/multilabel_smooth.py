@@ -1,0 +1,215 @@
+"""Junction-aware, label-aware Taubin smoothing of a conforming multi-label surface.
+
+Vertices are classified by the label pairs (interfaces) of their faces:
+
+* **interface** vertices (all faces on one label pair) are smoothed within their
+  interface: the umbrella operator over all their neighbours, which all lie on
+  that interface or on its bounding junction curves;
+* **curve** vertices (faces of two or more label pairs, i.e. three labels, and
+  exactly two junction-edge neighbours) are smoothed along their junction curve:
+  weight 1 for the two curve neighbours and ``w_cross`` for each neighbour off the
+  curve, on the adjacent interfaces (across labels). ``w_cross = 0`` is strict
+  curve smoothing; a small positive weight lets a staircase junction relax toward
+  the surfaces that meet there instead of keeping its voxel ridge. This is the
+  only place where ``w_cross`` acts: on an interface every neighbour belongs to
+  the same label pair, so no neighbour is "cross-label" there;
+* **corner** vertices (curve ends, branch points, four or more labels) stay fixed.
+
+One iteration is one shrink step (``lam > 0``) and one inflate step (``mu < -lam``),
+with one sparse CSR operator built once. Every vertex is moved once for all the
+labels that share it, so no gap or overlap can open between labels. Afterwards
+each component of each label is brought back to its voxel volume by
+:func:`meshsmooth.multilabel_volume.correct_volumes`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ParameterError
+from .multilabel import MultiLabelSurface
+from .multilabel_volume import correct_volumes, label_components, signed_volumes
+
+__all__ = ["INTERFACE", "CURVE", "CORNER", "classify_vertices", "build_multilabel_operator",
+           "smooth_multilabel"]
+
+INTERFACE, CURVE, CORNER = 0, 1, 2
+
+
+def _pair_ids(face_labels):
+    lo = face_labels.min(axis=1)
+    hi = face_labels.max(axis=1)
+    base = int(face_labels.max()) + 1
+    return lo * base + hi, base
+
+
+def _unique_edges(faces, n_vertices):
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key = np.minimum(e[:, 0], e[:, 1]) * n_vertices + np.maximum(e[:, 0], e[:, 1])
+    ukey, inv = np.unique(key, return_inverse=True)
+    edges = np.stack([ukey // n_vertices, ukey % n_vertices], axis=1)
+    return edges, inv.ravel()
+
+
+def _spread(index, values, size):
+    """Smallest and largest of ``values`` per ``index`` (empty slots: +-1)."""
+    lo = np.full(size, np.iinfo(np.int64).max)
+    hi = np.full(size, -1, np.int64)
+    np.minimum.at(lo, index, values)
+    np.maximum.at(hi, index, values)
+    return lo, hi
+
+
+def classify_vertices(faces: np.ndarray, face_labels: np.ndarray, n_vertices: int) -> dict:
+    """Classify vertices of a multi-label surface as interface, curve or corner.
+
+    Parameters
+    ----------
+    faces : (m, 3) int
+    face_labels : (m, 2) int
+    n_vertices : int
+
+    Returns
+    -------
+    dict
+        ``kind`` (n,) int8 (``INTERFACE`` 0, ``CURVE`` 1, ``CORNER`` 2),
+        ``edges`` (e, 2) int (unique, sorted), ``junction_edge`` (e,) bool (faces of
+        two or more label pairs meet there), ``n_labels`` (n,) int (distinct labels
+        around each vertex; counted exactly where it is above 2, else 2 or 0).
+    """
+    faces = np.asarray(faces, np.int64)
+    fl = np.asarray(face_labels, np.int64)
+    n = int(n_vertices)
+    pid, _ = _pair_ids(fl)
+    lo, hi = _spread(faces.ravel(), np.repeat(pid, 3), n)
+    used = hi >= 0
+    multi = used & (lo != hi)
+    edges, inv = _unique_edges(faces, n)
+    elo, ehi = _spread(inv, np.tile(pid, 3), len(edges))
+    junction = elo != ehi
+    valence = np.bincount(edges[junction].ravel(), minlength=n)
+    n_labels = np.where(used, 2, 0)
+    # Exact label counts only where several label pairs meet (a few percent of vertices).
+    fm = np.flatnonzero(multi[faces].any(axis=1))
+    corner_v = faces[fm].ravel()
+    keep = multi[corner_v]
+    base = int(fl.max()) + 1
+    vl = np.unique(np.concatenate([corner_v[keep] * base + np.repeat(fl[fm, 0], 3)[keep],
+                                   corner_v[keep] * base + np.repeat(fl[fm, 1], 3)[keep]]))
+    n_labels[multi] = np.bincount(vl // base, minlength=n)[multi]
+    kind = np.full(n, INTERFACE, np.int8)
+    kind[multi] = CURVE
+    kind[multi & ((n_labels >= 4) | (valence != 2))] = CORNER
+    kind[~used] = CORNER  # unused vertices never move
+    return {"kind": kind, "edges": edges, "junction_edge": junction, "n_labels": n_labels}
+
+
+def build_multilabel_operator(faces: np.ndarray, face_labels: np.ndarray, n_vertices: int, *,
+                              w_cross: float = 0.3, classes: dict | None = None):
+    """Sparse umbrella operator ``L = D^-1 W - I`` restricted by vertex class.
+
+    Rows of corner vertices are zero (they stay fixed).
+
+    Returns
+    -------
+    L : scipy.sparse.csr_matrix, shape (n, n)
+    classes : dict
+        From :func:`classify_vertices`.
+    """
+    from scipy.sparse import coo_matrix, identity
+
+    cls = classes if classes is not None else classify_vertices(faces, face_labels, n_vertices)
+    kind = cls["kind"]
+    edges = cls["edges"]
+    junc = cls["junction_edge"]
+    rows, cols, vals = [], [], []
+    for a, b in ((edges[:, 0], edges[:, 1]), (edges[:, 1], edges[:, 0])):
+        ka = kind[a]
+        wgt = np.where(ka == INTERFACE, 1.0,
+                       np.where(ka == CURVE, np.where(junc, 1.0, float(w_cross)), 0.0))
+        keep = wgt > 0
+        rows.append(a[keep])
+        cols.append(b[keep])
+        vals.append(wgt[keep])
+    n = int(n_vertices)
+    w = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                   shape=(n, n)).tocsr()
+    deg = np.asarray(w.sum(axis=1)).ravel()
+    movable = deg > 0
+    inv = np.zeros(n)
+    inv[movable] = 1.0 / deg[movable]
+    lap = (w.multiply(inv[:, None])).tocsr() - identity(n, format="csr").multiply(movable[:, None])
+    return lap.tocsr(), cls
+
+
+def _check_params(iterations, lam, mu, w_cross, newton_steps):
+    if int(iterations) != iterations or iterations < 0:
+        raise ParameterError(f"iterations must be an integer >= 0, got {iterations!r}")
+    if not 0.0 < lam < 1.0:
+        raise ParameterError(f"lam must be in (0, 1), got {lam!r}")
+    if not -1.0 < mu < -lam:
+        raise ParameterError(f"mu must be in (-1, -lam) = (-1, {-lam:g}), got {mu!r}")
+    if not 0.0 <= w_cross <= 1.0:
+        raise ParameterError(f"w_cross must be in [0, 1], got {w_cross!r}")
+    if int(newton_steps) != newton_steps or newton_steps < 0:
+        raise ParameterError(f"newton_steps must be an integer >= 0, got {newton_steps!r}")
+
+
+def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: float = 0.5,
+                      mu: float = -0.53, w_cross: float = 0.3, preserve_volume: bool = True,
+                      newton_steps: int = 4, operator=None) -> MultiLabelSurface:
+    """Smooth a conforming multi-label surface, keeping every component's voxel volume.
+
+    Parameters
+    ----------
+    surface : MultiLabelSurface
+        Not modified.
+    iterations : int, default: 15
+        Taubin iterations (one shrink + one inflate step each), >= 0.
+    lam : float, default: 0.5
+        Shrink factor, in (0, 1).
+    mu : float, default: -0.53
+        Inflate factor, in (-1, -lam).
+    w_cross : float, default: 0.3
+        Weight, in [0, 1], of the off-curve (cross-label) neighbours of a
+        junction-curve vertex; see the module notes.
+    preserve_volume : bool, default: True
+        Restore the voxel volume of every connected component of every label
+        (Newton steps on the exact volume constraints).
+    newton_steps : int, default: 4
+    operator : scipy.sparse matrix, optional
+        A Laplacian from :func:`build_multilabel_operator` for the same faces and
+        ``w_cross``, to reuse across calls.
+
+    Returns
+    -------
+    MultiLabelSurface
+        New vertex positions (world mm); ``meta['smoothing']`` holds the parameters,
+        vertex-class counts and the volume-correction residual.
+    """
+    _check_params(iterations, lam, mu, w_cross, newton_steps)
+    if operator is None:
+        lap, cls = build_multilabel_operator(surface.faces, surface.face_labels,
+                                             surface.n_vertices, w_cross=w_cross)
+        kinds = cls["kind"]
+    else:
+        lap = operator
+        kinds = None
+    x = surface.vertices.copy()
+    for _ in range(int(iterations)):
+        x += lam * (lap @ x)
+        x += mu * (lap @ x)
+    info = {"iterations": int(iterations), "lam": float(lam), "mu": float(mu),
+            "w_cross": float(w_cross)}
+    if kinds is not None:
+        info["vertex_classes"] = {"interface": int(np.sum(kinds == INTERFACE)),
+                                  "curve": int(np.sum(kinds == CURVE)),
+                                  "corner": int(np.sum(kinds == CORNER))}
+    if preserve_volume:
+        comp = label_components(surface.faces, surface.face_labels, surface.n_vertices)
+        targets = signed_volumes(surface.staircase_vertices, surface.faces,
+                                 comp["face_component"], comp["n_components"])
+        x, vinfo = correct_volumes(x, surface.faces, comp["face_component"], targets,
+                                   steps=newton_steps)
+        info["volume_correction"] = {**vinfo, "components": comp["n_components"]}
+    return surface.with_vertices(x, smoothing=info)

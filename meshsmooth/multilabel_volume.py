@@ -1,0 +1,314 @@
+"""Per-component volume constraints on a conforming multi-label surface.
+
+Every connected component of every label's closed surface must enclose the
+volume of its voxels. The enclosed volume ``V_c(x)`` of component ``c`` is a
+cubic polynomial of the vertex positions ``x``; its gradient is exact and sparse
+(``dV/dx_a = (x_b x x_c) / 6`` summed over the component's faces ``(a, b, c)``).
+A Newton step moves the vertices by the minimum-norm displacement that meets
+all constraints to first order::
+
+    dx = -J^T (J J^T)^-1 (V(x) - V_target)
+
+so each component is inflated or deflated along its own (area-weighted) normals,
+not rescaled about an origin. A vertex on the interface of two labels is moved
+once; the move changes both labels' volumes by opposite amounts, which the
+coupled system accounts for. Two or three steps reach round-off.
+
+Frames: world millimetres; volumes mm^3.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import MeshError
+
+__all__ = ["label_components", "signed_volumes", "volume_jacobian", "correct_volumes"]
+
+
+def label_components(faces: np.ndarray, face_labels: np.ndarray, n_vertices: int) -> dict:
+    """Connected components of each label's surface on a multi-label mesh.
+
+    Parameters
+    ----------
+    faces : (m, 3) int
+    face_labels : (m, 2) int
+        Labels on the two sides of each face (0 = background, not counted).
+    n_vertices : int
+
+    Returns
+    -------
+    dict
+        ``face_component`` (m, 2) int (component of each side, -1 for background),
+        ``component_label`` (c,) int and ``n_components`` int. Components are
+        numbered by label, then by first face.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    faces = np.asarray(faces, np.int64)
+    fl = np.asarray(face_labels, np.int64)
+    labs = np.unique(fl[fl != 0])
+    out = np.full(fl.shape, -1, np.int64)
+    if len(labs) == 0:
+        return {"face_component": out, "component_label": np.zeros(0, np.int64), "n_components": 0}
+    li = np.searchsorted(labs, fl)
+    fside, side = np.nonzero(fl != 0)
+    node = li[fside, side][:, None] * n_vertices + faces[fside]  # (k, 3)
+    a = np.concatenate([node[:, 0], node[:, 1]])
+    b = np.concatenate([node[:, 1], node[:, 2]])
+    nn = len(labs) * n_vertices
+    g = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(nn, nn))
+    _, comp = connected_components(g, directed=False)
+    raw = comp[node[:, 0]]
+    # Renumber: by label, then by the first face that uses the component.
+    lab_of = labs[li[fside, side]]
+    order = np.lexsort((fside, lab_of))
+    _, first = np.unique(raw[order], return_index=True)
+    seq = raw[order][np.sort(first)]
+    remap = np.full(comp.max() + 1, -1, np.int64)
+    remap[seq] = np.arange(len(seq))
+    out[fside, side] = remap[raw]
+    comp_label = np.empty(len(seq), np.int64)
+    comp_label[out[fside, side]] = lab_of
+    return {"face_component": out, "component_label": comp_label, "n_components": int(len(seq))}
+
+
+def _centre(vertices):
+    # Volumes and gradients are exact in any frame for closed components; a local
+    # origin keeps the cubic terms well conditioned far from the world origin.
+    return vertices - 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+
+
+def signed_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.ndarray,
+                   n_components: int) -> np.ndarray:
+    """Signed enclosed volume of each component, mm^3.
+
+    A face counts positively for the component of its first label (its normal
+    points out of it) and negatively for that of its second.
+
+    Returns
+    -------
+    (c,) float
+    """
+    v = _centre(np.asarray(vertices, np.float64))
+    p0, p1, p2 = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
+    det = np.einsum("ij,ij->i", p0, np.cross(p1, p2)) / 6.0
+    vol = np.zeros(n_components)
+    for side, sign in ((0, 1.0), (1, -1.0)):
+        c = face_component[:, side]
+        ok = c >= 0
+        vol += sign * np.bincount(c[ok], weights=det[ok], minlength=n_components)
+    return vol
+
+
+class _VolumeSystem:
+    """Fixed sparsity of the volume constraints of one mesh, built once.
+
+    A *slot* is one (component, vertex) pair; the gradient of component ``c``
+    with respect to vertex ``v`` is accumulated in its slot, and ``J J^T`` only
+    couples components through the vertices they share.
+    """
+
+    def __init__(self, faces, face_component, n_vertices, n_components, movable=None):
+        fidx, side = np.nonzero(face_component >= 0)
+        comp = face_component[fidx, side]
+        self.n = int(n_vertices)
+        self.nc = int(n_components)
+        self.faces = faces
+        self.ent_face = np.repeat(fidx, 3)
+        self.ent_corner = np.tile(np.arange(3), len(fidx))
+        self.ent_sign = np.repeat(np.where(side == 0, 1.0, -1.0), 3)
+        ent_c = np.repeat(comp, 3)
+        ent_v = faces[self.ent_face, self.ent_corner]
+        keys, self.slot_of_ent = np.unique(ent_c * self.n + ent_v, return_inverse=True)
+        self.slot_c = keys // self.n
+        self.slot_v = keys % self.n
+        self.slot_free = (np.ones(len(keys), bool) if movable is None
+                          else np.asarray(movable, bool)[self.slot_v])
+        # All ordered pairs of slots sharing a vertex.
+        order = np.argsort(self.slot_v, kind="stable")
+        sizes = np.bincount(self.slot_v, minlength=self.n)
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        k = sizes[self.slot_v[order]]
+        a = np.repeat(order, k)
+        first = np.repeat(starts[self.slot_v[order]], k)
+        offs = np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k)
+        b = order[first + offs]
+        pk = self.slot_c[a] * self.nc + self.slot_c[b]
+        pkeys, self.pair_out = np.unique(pk, return_inverse=True)
+        self.pair_a, self.pair_b = a, b
+        self.pat_r = pkeys // self.nc
+        self.pat_c = pkeys % self.nc
+
+    def gradients(self, x):
+        """(slots, 3) gradient of each slot's component volume at its vertex, mm^2."""
+        v = _centre(x)
+        p = v[self.faces]
+        g = np.stack([np.cross(p[:, 1], p[:, 2]), np.cross(p[:, 2], p[:, 0]),
+                      np.cross(p[:, 0], p[:, 1])], axis=1) / 6.0  # (m, 3, 3)
+        ge = g[self.ent_face, self.ent_corner] * self.ent_sign[:, None]
+        ns = len(self.slot_c)
+        out = np.stack([np.bincount(self.slot_of_ent, weights=ge[:, k], minlength=ns)
+                        for k in range(3)], axis=1)
+        out[~self.slot_free] = 0.0
+        return out
+
+    def normal_matrix(self, grads):
+        """``J J^T`` as a sparse (c, c) CSC matrix, mm^4."""
+        from scipy.sparse import coo_matrix
+
+        vals = np.einsum("ij,ij->i", grads[self.pair_a], grads[self.pair_b])
+        data = np.bincount(self.pair_out, weights=vals, minlength=len(self.pat_r))
+        return coo_matrix((data, (self.pat_r, self.pat_c)), shape=(self.nc, self.nc)).tocsc()
+
+    def transpose_apply(self, grads, lam):
+        """``J^T lam`` as an (n, 3) displacement, mm."""
+        w = lam[self.slot_c]
+        return np.stack([np.bincount(self.slot_v, weights=w * grads[:, k], minlength=self.n)
+                         for k in range(3)], axis=1)
+
+
+def volume_jacobian(vertices: np.ndarray, faces: np.ndarray, face_component: np.ndarray,
+                    n_components: int, *, movable: np.ndarray | None = None):
+    """Sparse Jacobian of the component volumes with respect to vertex coordinates.
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix, shape (c, 3 n)
+        Column ``3 v + k`` is coordinate ``k`` of vertex ``v``; mm^2. Columns of
+        vertices not ``movable`` are zero.
+    """
+    from scipy.sparse import coo_matrix
+
+    faces = np.asarray(faces, np.int64)
+    system = _VolumeSystem(faces, np.asarray(face_component), len(vertices), n_components, movable)
+    g = system.gradients(np.asarray(vertices, np.float64))
+    rows = np.repeat(system.slot_c, 3)
+    cols = (3 * system.slot_v[:, None] + np.arange(3)[None, :]).ravel()
+    return coo_matrix((g.ravel(), (rows, cols)), shape=(n_components, 3 * len(vertices))).tocsr()
+
+
+def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.ndarray,
+                    targets: np.ndarray, *, steps: int = 3, movable: np.ndarray | None = None,
+                    rtol: float = 1e-10) -> tuple:
+    """Move vertices so every component encloses its target volume.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+        World mm (not modified).
+    faces : (m, 3) int
+    face_component : (m, 2) int
+        From :func:`label_components`.
+    targets : (c,) float
+        Target signed volume of each component, mm^3.
+    steps : int, default: 3
+        Newton steps (each a minimum-norm correction); stops early once every
+        residual is below ``rtol`` times its target.
+    movable : (n,) bool, optional
+        Vertices allowed to move; default all.
+
+    Returns
+    -------
+    vertices : (n, 3) float
+        A new array.
+    info : dict
+        ``steps`` taken, ``max_rel_residual`` after the last step, ``max_move_mm``
+        (largest displacement of a vertex by the correction).
+    """
+    from scipy.sparse import identity
+    from scipy.sparse.linalg import splu
+
+    x = np.array(vertices, dtype=np.float64, copy=True)
+    faces = np.asarray(faces, np.int64)
+    face_component = np.asarray(face_component, np.int64)
+    targets = np.asarray(targets, np.float64)
+    nc = len(targets)
+    if nc == 0:
+        return x, {"steps": 0, "max_rel_residual": 0.0, "max_move_mm": 0.0}
+    scale = np.maximum(np.abs(targets), 1e-12)
+    x0 = x.copy()
+    taken = 0
+    vols = signed_volumes(x, faces, face_component, nc)
+    x, n_rescued = _rescue_collapsed(x, faces, face_component, targets, vols, movable)
+    res = signed_volumes(x, faces, face_component, nc) - targets
+    system = None
+    for _ in range(int(steps)):
+        err = np.max(np.abs(res) / scale)
+        if err < rtol:
+            break
+        if system is None:
+            system = _VolumeSystem(faces, face_component, len(x), nc, movable)
+        grads = system.gradients(x)
+        jjt = system.normal_matrix(grads)
+        diag = jjt.diagonal()
+        if np.any(diag <= 0):
+            bad = int(np.flatnonzero(diag <= 0)[0])
+            raise MeshError(f"component {bad} has no movable vertex; its volume cannot be corrected")
+        # Nested shells (a cavity's wall and the label filling it) give opposite,
+        # identical rows; a tiny ridge keeps the consistent system solvable.
+        jjt = jjt + identity(nc, format="csc") * (1e-12 * float(diag.mean()))
+        dx = system.transpose_apply(grads, splu(jjt).solve(res))
+        # Backtrack if the cubic terms make the full step overshoot.
+        for _half in range(8):
+            trial = x - dx
+            tres = signed_volumes(trial, faces, face_component, nc) - targets
+            if np.max(np.abs(tres) / scale) < err:
+                break
+            dx *= 0.5
+        x, res = trial, tres
+        taken += 1
+    info = {
+        "steps": taken,
+        "rescaled_components": n_rescued,
+        "max_rel_residual": float(np.max(np.abs(res) / scale)),
+        "max_move_mm": float(np.linalg.norm(x - x0, axis=1).max()),
+    }
+    return x, info
+
+
+def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0.5, high=2.0):
+    """Rescale badly shrunk or swollen components about their own centroid.
+
+    Taubin smoothing collapses a single voxel (8 vertices) to almost a point,
+    where the volume's gradient vanishes and Newton steps overshoot. Such a
+    component (volume ratio outside [low, high]) is first scaled about its own
+    centroid to its target volume (never about the world origin); a component whose
+    volume changed sign is put back on its staircase-free fallback, its centroid.
+    A vertex shared by several such components is moved by the smallest one
+    (its neighbours are re-balanced by the Newton steps that follow).
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = vols / targets
+    bad = ~((ratio >= low) & (ratio <= high))
+    if not bad.any():
+        return x, 0
+    comp_s, vert_s = [], []
+    for side in (0, 1):
+        c = face_component[:, side]
+        ok = c >= 0
+        ok[ok] = bad[c[ok]]
+        comp_s.append(np.repeat(c[ok], 3))
+        vert_s.append(faces[ok].ravel())
+    comp_s = np.concatenate(comp_s)
+    vert_s = np.concatenate(vert_s)
+    pair = np.unique(comp_s * len(x) + vert_s)
+    comp_s, vert_s = pair // len(x), pair % len(x)
+    nc = len(targets)
+    cnt = np.bincount(comp_s, minlength=nc).astype(float)
+    cen = np.stack([np.bincount(comp_s, weights=x[vert_s, k], minlength=nc) for k in range(3)], 1)
+    cen /= np.maximum(cnt, 1)[:, None]
+    with np.errstate(invalid="ignore"):
+        s = np.cbrt(np.where(ratio > 0, 1.0 / ratio, np.nan))
+    s = np.where(np.isfinite(s), s, 1.0)
+    order = np.lexsort((np.abs(targets)[comp_s], vert_s))
+    vs, cs = vert_s[order], comp_s[order]
+    firstv = np.r_[True, vs[1:] != vs[:-1]]
+    vs, cs = vs[firstv], cs[firstv]
+    if movable is not None:
+        keep = np.asarray(movable, bool)[vs]
+        vs, cs = vs[keep], cs[keep]
+    out = x.copy()
+    out[vs] = cen[cs] + s[cs][:, None] * (x[vs] - cen[cs])
+    return out, int(bad.sum())
