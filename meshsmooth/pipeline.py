@@ -163,7 +163,13 @@ def run_pipeline(
         pairs = {}
         for i, (name, mesh) in enumerate(originals.items()):
             report(0.1 + 0.5 * i / max(n, 1), f"smoothing {name} ({method}, {iterations} iterations)")
-            v = smooth(mesh.vertices, mesh.faces, method=method, iterations=iterations, **params)
+            extra = {}
+            if method == "label_aware_taubin" and "vertex_labels" not in params:
+                from .smoothing import vertex_labels_from_volume
+
+                # Each vertex takes the label of the nearest voxel of this surface's labels.
+                extra["vertex_labels"] = vertex_labels_from_volume(mesh.vertices, volume, labels=sel[name])
+            v = smooth(mesh.vertices, mesh.faces, method=method, iterations=iterations, **params, **extra)
             pairs[name] = (mesh, mesh.with_vertices(v, smoothing={"method": method, "iterations": iterations, **params}))
         timings["smoothing"] = time.perf_counter() - t
 
