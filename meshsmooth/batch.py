@@ -234,6 +234,14 @@ class BatchSettings:
     multilabel : bool, default: False
         One conforming multi-label surface instead of separate surfaces
         (``run_pipeline(multilabel=True)``).
+    coarsen_factor : int or tuple of 3 int, default: 1
+        Majority-pooling factor before meshing.
+    schema : str, optional
+        Label schema override (``"brats2015"``...); default detected per case.
+    min_component_voxels : int, default: 0
+        Multi-label only: components smaller than this are dropped.
+    threshold : float, optional
+        Read probability maps: voxels ``>= threshold`` become label 1.
     fmt : {"stl", "obj", "ply"}, default: ``"stl"``
         Mesh file format.
     frame : {"RAS", "LPS"}, default: ``"RAS"``
@@ -245,6 +253,10 @@ class BatchSettings:
     iterations: int = 15
     params: tuple = ()
     multilabel: bool = False
+    coarsen_factor: int | tuple = 1
+    schema: str | None = None
+    min_component_voxels: int = 0
+    threshold: float | None = None
     fmt: str = "stl"
     frame: str = "RAS"
 
@@ -255,6 +267,11 @@ class BatchSettings:
         p = self.params.items() if isinstance(self.params, dict) else self.params
         object.__setattr__(self, "params", tuple(sorted((str(k), v) for k, v in p)))
         object.__setattr__(self, "multilabel", bool(self.multilabel))
+        cf = self.coarsen_factor
+        if not isinstance(cf, int):
+            cf = tuple(int(x) for x in cf)
+            cf = cf[0] if len(set(cf)) == 1 else cf
+        object.__setattr__(self, "coarsen_factor", cf)
         if not isinstance(self.iterations, int) or isinstance(self.iterations, bool) or self.iterations < 0:
             raise ParameterError(f"iterations must be an integer >= 0, got {self.iterations!r}")
         fmt = str(self.fmt).lower()
@@ -268,7 +285,22 @@ class BatchSettings:
         d = asdict(self)
         d["selection"] = list(self.selection) if self.selection is not None else None
         d["params"] = {k: v for k, v in self.params}
+        if not isinstance(self.coarsen_factor, int):
+            d["coarsen_factor"] = list(self.coarsen_factor)
         return d
+
+    def pipeline_kwargs(self) -> dict:
+        """Keyword arguments of :func:`meshsmooth.pipeline.run_pipeline`."""
+        return {
+            "selection": self.pipeline_selection(),
+            "method": self.method,
+            "iterations": self.iterations,
+            "params": dict(self.params),
+            "multilabel": self.multilabel,
+            "coarsen_factor": self.coarsen_factor,
+            "schema": self.schema,
+            "min_component_voxels": self.min_component_voxels,
+        }
 
     def digest(self) -> str:
         """SHA-256 of the settings and the meshsmooth version (JSON, sorted keys)."""
@@ -458,16 +490,9 @@ def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha
         from .nifti import load_labels
         from .pipeline import run_pipeline, write_outputs
 
-        volume = load_labels(case.path, name=case.name)
+        volume = load_labels(case.path, name=case.name, threshold=settings.threshold)
         t1 = time.perf_counter()
-        result = run_pipeline(
-            volume,
-            selection=settings.pipeline_selection(),
-            method=settings.method,
-            iterations=settings.iterations,
-            params=dict(settings.params) or None,
-            multilabel=settings.multilabel,
-        )
+        result = run_pipeline(volume, **settings.pipeline_kwargs())
         t2 = time.perf_counter()
         # The same outputs as `meshsmooth run` (meshes, then the pipeline's metrics.json),
         # each atomic; the batch record below replaces that metrics.json last, and only a
@@ -802,7 +827,13 @@ def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, work
 
 
 def add_batch_parser(subparsers):
-    """Add the ``batch`` subcommand to an ``argparse`` subparsers object; returns its parser."""
+    """Add the ``batch`` subcommand to an ``argparse`` subparsers object; returns its parser.
+
+    The pipeline options are those of ``meshsmooth run``
+    (:func:`meshsmooth.cli.add_pipeline_options`), plus ``--format`` and ``--frame``.
+    """
+    from .cli import add_pipeline_options
+
     p = subparsers.add_parser(
         "batch",
         help="smooth every label map of a folder; results.csv + report.html",
@@ -810,44 +841,39 @@ def add_batch_parser(subparsers):
             "Run the meshsmooth pipeline on every label map under INPUT_DIR (*.nii, *.nii.gz, "
             "recursively; BraTS *-seg / *_seg / OTMultiClass understood, image modalities skipped). "
             "Writes OUT_DIR/<case>/ (meshes, metrics.json), OUT_DIR/results.csv and OUT_DIR/report.html. "
-            "Restartable: finished cases (same settings, same input) are skipped."
+            "Restartable: finished cases (same settings, same input bytes) are skipped."
         ),
     )
     p.add_argument("input_dir", metavar="INPUT_DIR", help="folder of label maps (searched recursively)")
     p.add_argument("--out", "-o", required=True, metavar="OUT_DIR", help="output folder")
     p.add_argument("--workers", "-j", type=int, default=None,
-                   help=f"local worker processes (default min(2, cores) = {default_workers()}; 0 = no pool)")
+                   help=f"local worker processes (default min(2, cores) = {default_workers()}; "
+                        "0 = in this process)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="address of a running Dask scheduler (e.g. tcp://host:8786); default: local pool")
-    p.add_argument("--labels", "-l", default=None,
-                   help="comma-separated labels or regions (e.g. 1,2,4 or whole_tumor,tumor_core); default all")
-    p.add_argument("--method", "-m", default="taubin", help="smoothing method (default taubin)")
-    p.add_argument("--iterations", "-n", type=int, default=15, help="smoothing iterations (default 15)")
-    p.add_argument("--lam", type=float, default=None, help="Taubin shrink factor (0 < lam < 1)")
-    p.add_argument("--mu", type=float, default=None, help="Taubin inflate factor (mu < -lam)")
-    p.add_argument("--format", "-f", default="stl", choices=MESH_FORMATS, help="mesh format (default stl)")
-    p.add_argument("--frame", default="RAS", choices=("RAS", "LPS"), help="world frame of mesh files")
-    p.add_argument("--multilabel", action="store_true",
-                   help="one conforming multi-label surface (shared interfaces) instead of separate surfaces")
-    p.add_argument("--no-report", action="store_true", help="write results.csv only")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+                   help="address of a running Dask scheduler (e.g. tcp://host:8786); its workers must see "
+                        "INPUT_DIR and OUT_DIR at the same paths. Default: the local pool")
+    add_pipeline_options(p)
+    p.add_argument("--format", choices=MESH_FORMATS, default="stl", help="mesh format (default stl)")
+    p.add_argument("--frame", choices=("RAS", "LPS"), default="RAS",
+                   help="world frame of the written coordinates (default RAS; LPS for DICOM tools)")
+    p.add_argument("--no-report", action="store_true", help="write results.csv only, no report.html")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_batch_command)
     return p
 
 
 def settings_from_args(args) -> BatchSettings:
-    """:class:`BatchSettings` from parsed ``batch`` (or ``run``) arguments."""
-    sel = None
-    if getattr(args, "labels", None):
-        sel = tuple(s.strip() for s in str(args.labels).split(",") if s.strip()) or None
-    params = {}
-    for k in ("lam", "mu"):
-        v = getattr(args, k, None)
-        if v is not None:
-            params[k] = float(v)
-    return BatchSettings(selection=sel, method=args.method, iterations=args.iterations, params=params,
-                         multilabel=bool(getattr(args, "multilabel", False)), fmt=getattr(args, "format", "stl"),
-                         frame=getattr(args, "frame", "RAS"))
+    """:class:`BatchSettings` from parsed ``batch`` arguments (the options of ``meshsmooth run``)."""
+    from .cli import pipeline_kwargs
+
+    kw = pipeline_kwargs(args)
+    return BatchSettings(
+        selection=tuple(kw["selection"]) if kw["selection"] else None,
+        method=kw["method"], iterations=kw["iterations"], params=kw["params"],
+        multilabel=kw["multilabel"], coarsen_factor=kw["coarsen_factor"], schema=kw["schema"],
+        min_component_voxels=kw["min_component_voxels"], threshold=getattr(args, "threshold", None),
+        fmt=args.format, frame=args.frame,
+    )
 
 
 def run_batch_command(args) -> int:
@@ -863,15 +889,14 @@ def run_batch_command(args) -> int:
     except MeshsmoothError as exc:
         print(f"meshsmooth batch: error: {exc}", file=sys.stderr)
         return 2
-    ok = summary.n_cases - sum(1 for r in summary.records if r.get("status") != "ok")
+    failed = [r for r in summary.records if r.get("status") != "ok"]
     print(
-        f"{summary.n_cases} cases: {ok} done ({summary.processed - summary.failed} now, "
-        f"{summary.skipped} skipped as finished), {summary.n_cases - ok} failed; "
-        f"{summary.wall_s:.1f} s\n"
+        f"{summary.n_cases} cases: {summary.n_cases - len(failed)} done "
+        f"({summary.processed - summary.failed} now, {summary.skipped} skipped as finished), "
+        f"{len(failed)} failed; {summary.wall_s:.1f} s\n"
         f"results: {summary.results_csv}" + (f"\nreport:  {summary.report_html}" if summary.report_html else ""),
         file=sys.stdout,
     )
-    failed = [r for r in summary.records if r.get("status") != "ok"]
     for r in failed:
         print(f"  failed {r['case']} ({r.get('input')}): {r.get('error_type')}: {r.get('error_message')}",
               file=sys.stderr)

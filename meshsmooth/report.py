@@ -6,16 +6,20 @@ one dict per case and label. Nothing here does geometry; the app's batch page
 
 Criteria (per label; a case passes when every label passes every criterion)
     volume
-        ``|smoothed volume - voxel volume| / voxel volume < 1 %`` (voxel truth:
-        voxel count x voxel volume, mm^3).
+        ``|smoothed volume - voxel truth| / voxel truth < 1 %`` (voxel truth:
+        voxel count x voxel volume, mm^3; ``after.volume_error_pct``).
     aspect ratio
-        Mean triangle aspect ratio (``R / 2r``, 1 = equilateral) improves:
-        ``before - after > 0``.
+        The mean triangle aspect ratio (``R / 2r``, 1 = equilateral) improves:
+        ``after.aspect_ratio_improvement_pct > 0``.
     curvature
-        The standard deviation of mean curvature drops: ``sigma_before - sigma_after > 0``
-        (1/mm).
+        The standard deviation of mean curvature drops:
+        ``after.curvature_sigma_reduction_pct > 0``.
     watertight
-        The smoothed mesh is closed and consistently oriented.
+        The smoothed mesh is closed and consistently oriented (``after.watertight``).
+
+    Column names are those of :func:`meshsmooth.metrics.measure` flattened by
+    :func:`meshsmooth.batch.flatten_record` (``before.*``, ``after.*``); the batch's
+    own ``mesh.*`` columns are the fallback.
 
 A criterion whose metric is absent from the results is reported as ``n/a`` and
 the case does not pass (nothing is assumed).
@@ -129,38 +133,40 @@ def _pair(metric: str, stats=("mean",)) -> tuple:
 
 CRITERIA = (
     Criterion(
-        "volume", "volume error vs voxel truth under 1 %",
-        value_columns=("mesh.smoothed_volume_error_pct",), test="abs_lt", threshold=1.0, unit="%",
+        "volume", "volume error of the smoothed mesh vs voxel truth under 1 % (|after.volume_error_pct| < 1)",
+        value_columns=("after.volume_error_pct", "mesh.smoothed_volume_error_pct"),
+        test="abs_lt", threshold=1.0, unit="%",
     ),
     Criterion(
-        "aspect_ratio", "mean aspect-ratio improvement > 0 (before - after; 1 = equilateral)",
-        value_columns=("mesh.aspect_ratio_improvement",),
-        diff_columns=_pair("aspect_ratio") + (("mesh.original_aspect_ratio_mean", "mesh.smoothed_aspect_ratio_mean"),),
-        test="gt", threshold=0.0,
+        "aspect_ratio", "mean aspect-ratio improvement > 0 (after.aspect_ratio_improvement_pct: "
+        "share of the excess over 1 removed)",
+        value_columns=("after.aspect_ratio_improvement_pct",),
+        diff_columns=_pair("aspect_ratio", ("mean",)),
+        test="gt", threshold=0.0, unit="%",
     ),
     Criterion(
-        "curvature", "mean-curvature sigma reduction > 0 (before - after, 1/mm)",
-        value_columns=("mesh.curvature_sigma_reduction",),
-        diff_columns=_pair("mean_curvature", ("std", "sigma")) + _pair("curvature", ("std", "sigma")),
-        test="gt", threshold=0.0, unit="1/mm",
+        "curvature", "mean-curvature sigma reduction > 0 (after.curvature_sigma_reduction_pct)",
+        value_columns=("after.curvature_sigma_reduction_pct",),
+        diff_columns=_pair("mean_curvature", ("std",)),
+        test="gt", threshold=0.0, unit="%",
     ),
     Criterion(
-        "watertight", "smoothed mesh watertight (closed, consistently oriented)",
-        value_columns=("mesh.smoothed_watertight", "after.watertight", "after.topology.watertight"),
+        "watertight", "smoothed mesh watertight (closed, consistently oriented; after.watertight)",
+        value_columns=("after.watertight", "mesh.smoothed_watertight"),
         test="true",
     ),
 )
 
 #: Metrics plotted and listed first: (title, unit, candidate columns or a Criterion key).
 KEY_METRICS = (
-    ("volume error (smoothed vs voxels)", "%", ("mesh.smoothed_volume_error_pct",)),
-    ("volume error (marching cubes vs voxels)", "%", ("mesh.original_volume_error_pct",)),
-    ("aspect-ratio improvement", "", "aspect_ratio"),
-    ("curvature sigma reduction", "1/mm", "curvature"),
-    ("Hausdorff distance (smoothed to original)", "mm",
-     ("deviation.hausdorff_mm", "after.hausdorff_mm", "deviation.hausdorff", "after.deviation.hausdorff_mm")),
-    ("mean deviation (smoothed to original)", "mm",
-     ("deviation.mean_mm", "after.mean_deviation_mm", "deviation.mean", "after.deviation.mean_mm")),
+    ("volume error, smoothed vs voxels", "%", ("after.volume_error_pct", "mesh.smoothed_volume_error_pct")),
+    ("volume error, marching cubes vs voxels", "%",
+     ("before.volume_error_pct", "mesh.original_volume_error_pct")),
+    ("aspect-ratio improvement", "%", "aspect_ratio"),
+    ("curvature sigma reduction", "%", "curvature"),
+    ("Hausdorff distance, smoothed vs original", "mm", ("after.hausdorff_mm",)),
+    ("HD95, smoothed vs original", "mm", ("after.hd95_mm",)),
+    ("mean deviation, smoothed vs original", "mm", ("after.mean_deviation_mm",)),
 )
 
 

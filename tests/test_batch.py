@@ -39,6 +39,7 @@ from meshsmooth.batch import (
     write_results,
 )
 from meshsmooth.errors import InputFileError, ParameterError
+from meshsmooth.naming import output_filename
 
 # Small settings keep the cohort fast: labels only (no composite regions), 10 iterations.
 FAST = BatchSettings(selection=("labels",), iterations=10, fmt="stl")
@@ -242,7 +243,9 @@ def dask_run(cohort, tmp_path_factory):
     distributed = pytest.importorskip("dask.distributed")
     root, _ = cohort
     out = tmp_path_factory.mktemp("out_dask")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+    # Threads in this process (processes=False): no interpreter start-up or JIT compile per
+    # worker; the spawn pool of the local run covers separate processes.
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster:
         summary = run_batch(root, out, settings=FAST, scheduler=cluster.scheduler_address, progress=False)
     return out, summary
@@ -284,14 +287,14 @@ def test_batch_rows_match_voxel_truth_and_mesh_files(cohort, local_run):
         assert {k: r["mesh.voxel_count"] for k, r in mine.items()} == expected
         if t != "brats":
             for v, r in mine.items():
-                assert r["mesh.voxel_truth_mm3"] == pytest.approx(expected[v] * t[1], rel=1e-12)
+                assert r["mesh.voxel_truth_mm3"] == pytest.approx(expected[v] * t[1], rel=1e-6)  # float32 header
         rec = json.loads((out / name / METRICS_FILE).read_text())
         assert rec["settings"] == FAST.to_dict() and rec["settings_hash"] == FAST.digest()
         assert rec["files"] and all((out / name / f).is_file() for f in rec["files"])
         for r in mine.values():
-            fname = [f for f in rec["files"] if f.endswith(f"_{r['label']}.stl")]
-            assert len(fname) == 1
-            tm = trimesh.load(out / name / fname[0], process=True)
+            fname = output_filename(name, r["label"], "stl")
+            assert fname in rec["files"]
+            tm = trimesh.load(out / name / fname, process=True)
             # Independent volume (trimesh, after STL's vertex merge) vs the batch's own column.
             assert tm.volume == pytest.approx(r["mesh.smoothed_volume_mm3"], rel=1e-5)
             assert tm.is_watertight == r["mesh.smoothed_watertight"]
@@ -360,9 +363,9 @@ def test_report_is_self_contained_and_states_verdicts(cohort, local_run):
     out, _ = local_run
     text = (out / "report.html").read_text()
     # plotly.js inlined exactly once, nothing fetched from the network.
-    assert text.count("plotly.js v") >= 1
-    assert len(re.findall(r"<script type=\"text/javascript\">/\*\*\s*\* plotly\.js", text)) == 1
-    assert not re.search(r"<script[^>]+src=", text) and "cdn.plot.ly" not in text
+    assert len(re.findall(r"<script>/\*\*\s*\* plotly\.js v\d", text)) == 1
+    assert text.count('class="plotly-graph-div"') >= 8  # distributions and per-case bars
+    assert not re.search(r"<(script|link|img|iframe)\b[^>]*\b(src|href)=", text)
     for name in truth:
         assert name in text
     assert "truncated gzip" in text
@@ -391,7 +394,7 @@ def test_cli_batch_command(tmp_path, capsys):
     sub = parser.add_subparsers(dest="command")
     add_batch_parser(sub)
     args = parser.parse_args(["batch", str(root), "--out", str(tmp_path / "out"), "--workers", "0",
-                              "--labels", "labels", "--iterations", "5", "--lam", "0.5", "--mu", "-0.53",
+                              "--labels", "2", "4", "--iterations", "5", "--lam", "0.5", "--mu", "-0.53",
                               "--format", "obj", "--quiet"])
     assert args.func is run_batch_command
     assert run_batch_command(args) == 1  # one case failed
@@ -400,7 +403,8 @@ def test_cli_batch_command(tmp_path, capsys):
     assert "failed broken_case" in cap.err and "InputFileError" in cap.err
     rec = json.loads((tmp_path / "out" / "synth_003" / METRICS_FILE).read_text())
     assert rec["settings"]["params"] == {"lam": 0.5, "mu": -0.53} and rec["settings"]["fmt"] == "obj"
-    assert all(f.endswith(".obj") for f in rec["files"])
+    assert rec["settings"]["selection"] == ["2", "4"] and rec["settings"]["iterations"] == 5
+    assert len(rec["files"]) == 2 and all(f.endswith(".obj") for f in rec["files"])
     bad = parser.parse_args(["batch", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o2")])
     assert run_batch_command(bad) == 2
     assert "is not a folder" in capsys.readouterr().err
