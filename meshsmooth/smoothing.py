@@ -66,6 +66,9 @@ __all__ = [
     "smooth_windowed_sinc",
     "validate_params",
     "vertex_labels_from_volume",
+    "label_aware_weights",
+    "label_aware_step_scale",
+    "curvature_step_scale",
     "windowed_sinc_coefficients",
     "WINDOW_FUNCTIONS",
     "MAX_ITERATIONS",
@@ -391,8 +394,10 @@ def label_aware_weights(op: MeshOperator, vertex_labels, w_cross: float) -> np.n
     Returns
     -------
     (nnz,) float64
-        Aligned with ``op.indices``; a row whose weights are all 0 (every
-        neighbour of another label with ``w_cross = 0``) is all 0 and its vertex stays.
+        Aligned with ``op.indices`` (multiplied into the operator's own
+        weights, then each row normalised); a row whose weights are all 0
+        (every neighbour of another label with ``w_cross = 0``) is all 0 and
+        its vertex stays.
     """
     lab = np.asarray(vertex_labels)
     same = lab[op.rows] == lab[op.indices]
@@ -400,15 +405,45 @@ def label_aware_weights(op: MeshOperator, vertex_labels, w_cross: float) -> np.n
     return op.with_row_weights(raw)
 
 
+def label_aware_step_scale(op: MeshOperator, vertex_labels, w_cross: float) -> np.ndarray:
+    """(n,) per-vertex step factor of the ``"damped"`` label-aware mode, in [w_cross, 1].
+
+    The operator-weighted mean, over a vertex's neighbours, of 1 (same label)
+    or ``w_cross`` (other label): 1 inside a region, less on a label border.
+    """
+    lab = np.asarray(vertex_labels)
+    same = lab[op.rows] == lab[op.indices]
+    raw = np.where(same, 1.0, float(w_cross))
+    w = op.weights if op.weights is not None else np.repeat(1.0 / np.maximum(op.degree, 1),
+                                                             op.degree)
+    s = np.bincount(op.rows, weights=raw * w, minlength=op.n_vertices)
+    return np.where(op.degree > 0, s, 1.0)
+
+
+LABEL_AWARE_MODES = ("damped", "weighted")
+
+
 def smooth_label_aware_taubin(vertices, faces, *, vertex_labels, iterations=15, lam=0.5,
-                              mu=-0.53, w_cross=0.3, operator=None, pinned=None,
+                              mu=-0.53, w_cross=0.3, mode="damped", operator=None, pinned=None,
                               boundary="curve") -> np.ndarray:
-    """Taubin smoothing whose neighbour weights respect sub-region labels.
+    """Taubin smoothing that respects sub-region labels drawn on one surface.
 
     Neighbours with the same label weigh 1, neighbours across a label border
-    weigh ``w_cross``; rows are then normalised. Label borders drawn on a
-    surface (a whole-tumour surface coloured by sub-region) are smoothed along,
-    not across. With all labels equal (or ``w_cross = 1``) this is exactly
+    weigh ``w_cross``. Two ways to apply the weights:
+
+    - ``mode="damped"`` (default): each vertex moves towards its ordinary
+      (operator-weighted) neighbour average, with its step multiplied by the
+      mean weight of its neighbours (:func:`label_aware_step_scale`). Border
+      vertices move less; nothing pulls them sideways, so a label border drawn
+      on the surface stays where the voxels put it.
+    - ``mode="weighted"``: the weights enter the average itself (rows
+      normalised, :func:`label_aware_weights`). A border vertex then averages
+      mostly over neighbours on its own side, and the rows of vertices on
+      either side of a border are pulled apart, into their own regions (on a
+      two-label box, border vertices move about 4x more than with plain
+      Taubin: ``tests/test_smoothing.py`` measures it). Kept for comparison.
+
+    With all labels equal (or ``w_cross = 1``) both are exactly
     :func:`smooth_taubin`.
 
     Parameters
@@ -422,16 +457,19 @@ def smooth_label_aware_taubin(vertices, faces, *, vertex_labels, iterations=15, 
         As in :func:`smooth_taubin`.
     w_cross : float, default: 0.3
         Weight of a neighbour with another label, in [0, 1].
+    mode : {"damped", "weighted"}, default: "damped"
 
     Returns
     -------
     (n, 3) float64
     """
     name = "label_aware_taubin"
+    spec = SMOOTHING_METHODS[name]
     lam = _LAM.validate(lam, method=name)
     mu = _MU.validate(mu, method=name)
     _check_taubin_pair(lam, mu, name)
-    w_cross = SMOOTHING_METHODS[name].param("w_cross").validate(w_cross, method=name)
+    w_cross = spec.param("w_cross").validate(w_cross, method=name)
+    mode = spec.param("mode").validate(mode, method=name)
     v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
                              boundary=boundary)
     if vertex_labels is None:
@@ -439,8 +477,12 @@ def smooth_label_aware_taubin(vertices, faces, *, vertex_labels, iterations=15, 
     lab = np.asarray(vertex_labels)
     if lab.shape != (len(v),):
         raise ParameterError(f"{name}: vertex_labels must have shape ({len(v)},), got {lab.shape}")
-    w = label_aware_weights(op, lab, w_cross)
     scale = (~pm).astype(np.float64)
+    if mode == "weighted":
+        w = label_aware_weights(op, lab, w_cross)
+    else:
+        w = op.weights
+        scale *= label_aware_step_scale(op, lab, w_cross)
     return _kernels.run_laplacian_steps(v, op.indptr, op.indices, w, scale,
                                         _taubin_factors(lam, mu, it))
 
@@ -606,7 +648,10 @@ def smooth_curvature_adaptive(vertices, faces, *, iterations=15, lam=0.5, mu=-0.
     iterations, lam, mu, operator, pinned, boundary
         As in :func:`smooth_taubin`.
     feature_percentile : float, default: 90
-        Percentile of |H| above which a vertex is a feature, in [50, 100].
+        Percentile of |H| above which a vertex is a feature, in [50, 100]:
+        100 minus the share of vertices expected on features (on a coarse
+        cube, 24 % of vertices lie on edges and 70 spares them; with the
+        default 90 they are barely spared).
     strength : float, default: 2
         Exponent of the step reduction, in [0, 10].
 
@@ -878,7 +923,10 @@ SMOOTHING_METHODS: dict = {
     "label_aware_taubin": MethodSpec(
         "label_aware_taubin", smooth_label_aware_taubin,
         (_ITER, _LAM, _MU,
-         ParamSpec("w_cross", 0.3, 0.0, 1.0, "weight of a neighbour across a label border")),
+         ParamSpec("w_cross", 0.3, 0.0, 1.0, "weight of a neighbour across a label border"),
+         ParamSpec("mode", "damped", None, None,
+                   "damped: border vertices take shorter steps; weighted: weights in the average",
+                   kind="choice", choices=LABEL_AWARE_MODES)),
         "Taubin smoothing that smooths along label borders, not across them",
         "semantic (label-aware) Taubin", requires=("vertex_labels",)),
     "bilateral": MethodSpec(
