@@ -1,0 +1,102 @@
+"""The end-to-end pipeline: ball volumes under Taubin and Laplacian, outputs, real cases, compare."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from meshsmooth.compare import compare_methods, format_table
+from meshsmooth.nifti import load_labels
+from meshsmooth.pipeline import run_pipeline, write_outputs
+from meshsmooth.sample import load_sample
+from meshsmooth.surface import extract_surface
+from meshsmooth.smoothing import smooth
+from meshsmooth.volume import LabelVolume
+
+
+def ball_volume(n=64, r=25.0):
+    g = np.mgrid[:n, :n, :n].astype(float) - (n - 1) / 2
+    return LabelVolume((np.sqrt((g**2).sum(0)) <= r).astype(np.uint8), np.eye(4)), r
+
+
+def enclosed(v, f):
+    return trimesh.Trimesh(v, f, process=False).volume
+
+
+def test_ball_taubin_keeps_volume_laplacian_shrinks():
+    vol, r = ball_volume()
+    mesh = extract_surface(vol)
+    v0 = enclosed(mesh.vertices, mesh.faces)
+    assert v0 == pytest.approx(4 / 3 * np.pi * r**3, rel=0.01)
+    taubin = enclosed(smooth(mesh.vertices, mesh.faces, "taubin", 15), mesh.faces)
+    lap = enclosed(smooth(mesh.vertices, mesh.faces, "laplacian", 15), mesh.faces)
+    assert abs(taubin / v0 - 1) < 0.001
+    assert lap / v0 - 1 < -0.005  # visibly shrunk
+
+
+def test_pipeline_on_the_sample_and_outputs(tmp_path):
+    vol = load_sample()
+    res = run_pipeline(vol)
+    assert res.schema == "brats2023"
+    assert list(res.items) == ["necrotic", "edema", "enhancing", "whole_tumor", "tumor_core", "enhancing_tumor"]
+    for name, it in res.items.items():
+        after = it.metrics["after"]
+        assert after["watertight"]
+        assert abs(after["volume_error_pct"]) < 1.0, name
+        assert after["aspect_ratio_mean"] < it.metrics["before"]["aspect_ratio_mean"]
+        assert not np.shares_memory(it.original.vertices, it.smoothed.vertices)
+    files = write_outputs(res, tmp_path, fmt="ply")
+    assert files[-1].name == "metrics.json"
+    record = json.loads(files[-1].read_text())
+    assert record["meshes"]["edema"]["after"]["watertight"] is True
+    back = trimesh.load(tmp_path / record["files"]["edema"])
+    assert back.is_watertight
+    assert back.volume == pytest.approx(res.items["edema"].metrics["after"]["volume_mm3"], rel=1e-6)
+
+
+def test_pipeline_coarsen_and_selection():
+    res = run_pipeline(load_sample(), selection=["whole_tumor"], coarsen_factor=2, iterations=5)
+    assert list(res.items) == ["whole_tumor"]
+    assert np.allclose(res.volume.spacing, 2.0)
+    assert res.items["whole_tumor"].metrics["after"]["watertight"]
+
+
+def test_label_aware_taubin_differs_from_taubin_on_a_surface_spanning_labels():
+    lab = np.zeros((24, 14, 14), np.uint8)
+    lab[2:12, 2:12, 2:12] = 1
+    lab[12:22, 2:12, 2:12] = 2  # two boxes side by side: the whole-tumour surface spans both
+    vol = LabelVolume(lab, np.eye(4))
+    t = run_pipeline(vol, selection=["whole_tumor"], method="taubin").items["whole_tumor"].smoothed
+    la = run_pipeline(vol, selection=["whole_tumor"], method="label_aware_taubin",
+                      params={"w_cross": 0.0}).items["whole_tumor"].smoothed
+    assert np.abs(t.vertices - la.vertices).max() > 1e-2
+    # Same label everywhere (w_cross irrelevant) reduces exactly to Taubin.
+    one = run_pipeline(vol, selection=["necrotic"], method="label_aware_taubin").items["necrotic"].smoothed
+    ref = run_pipeline(vol, selection=["necrotic"], method="taubin").items["necrotic"].smoothed
+    assert np.allclose(one.vertices, ref.vertices, atol=1e-12)
+
+
+def test_real_case_pipeline_reports_voxel_truth(brats_case):
+    case, path = brats_case
+    res = run_pipeline(load_labels(path), iterations=15)
+    for name, it in res.items.items():
+        a = it.metrics["after"]
+        assert a["watertight"], (case, name)
+        assert a["voxel_truth_mm3"] == it.original.meta["voxel_truth_mm3"]
+        print(f"{case} {name}: volume error vs voxels {a['volume_error_pct']:+.2f}%")
+    # Bulky labels stay within 1.5% of voxel truth with plain Taubin; fragmented ones do not (issue 5).
+    assert abs(res.items["whole_tumor"].metrics["after"]["volume_error_pct"]) < 1.5
+
+
+def test_compare_table_has_every_method():
+    from meshsmooth.smoothing import SMOOTHING_METHODS
+
+    vol, _ = ball_volume(24, 8.0)  # small: every method runs; volume bounds are looser here
+    rows = compare_methods(vol, repeats=1)
+    assert {r["method"] for r in rows} == set(SMOOTHING_METHODS)
+    by = {r["method"]: r for r in rows}
+    assert abs(by["taubin"]["volume_change_pct"]) < 1.0  # r = 8 voxels: staircase fill-in ~ 1/r
+    assert by["laplacian"]["volume_change_pct"] < by["taubin"]["volume_change_pct"]
+    table = format_table(rows)
+    assert "windowed_sinc" in table and table.count("\n") == len(rows) + 1
