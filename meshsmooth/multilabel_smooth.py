@@ -157,7 +157,8 @@ def _check_params(iterations, lam, mu, w_cross, newton_steps):
 
 def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: float = 0.5,
                       mu: float = -0.53, w_cross: float = 0.3, preserve_volume: bool = True,
-                      newton_steps: int = 4, operator=None) -> MultiLabelSurface:
+                      newton_steps: int = 6, relax_iterations: int = 10,
+                      operator=None) -> MultiLabelSurface:
     """Smooth a conforming multi-label surface, keeping every component's voxel volume.
 
     Parameters
@@ -176,7 +177,12 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     preserve_volume : bool, default: True
         Restore the voxel volume of every connected component of every label
         (Newton steps on the exact volume constraints).
-    newton_steps : int, default: 4
+    newton_steps : int, default: 6
+    relax_iterations : int, default: 10
+        Tangential relaxation steps after smoothing: the umbrella displacement
+        projected on each interface vertex's tangent plane (on the curve tangent at
+        junction-curve vertices), which evens out triangles at former voxel steps
+        without moving the surface across itself; 0 turns it off.
     operator : scipy.sparse matrix, optional
         A Laplacian from :func:`build_multilabel_operator` for the same faces and
         ``w_cross``, to reuse across calls.
@@ -199,6 +205,9 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     for _ in range(int(iterations)):
         x += lam * (lap @ x)
         x += mu * (lap @ x)
+    if relax_iterations and kinds is not None:
+        x = _relax_tangentially(x, lap, surface.faces, surface.face_labels, kinds,
+                                cls["edges"][cls["junction_edge"]], iterations=relax_iterations)
     info = {"iterations": int(iterations), "lam": float(lam), "mu": float(mu),
             "w_cross": float(w_cross)}
     if kinds is not None:
@@ -213,3 +222,43 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
                                    steps=newton_steps)
         info["volume_correction"] = {**vinfo, "components": comp["n_components"]}
     return surface.with_vertices(x, smoothing=info)
+
+
+def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, iterations=5,
+                        step=0.5):
+    """Move vertices within their surface (or along their curve) to even out triangles.
+
+    Normals of interface vertices come from faces oriented out of their smaller
+    label, so both windings of one interface agree. Curve vertices move along the
+    chord of their two curve neighbours; corners stay.
+    """
+    f = faces.copy()
+    flip = face_labels[:, 0] > face_labels[:, 1]
+    f[flip] = f[flip][:, ::-1]
+    n = len(x)
+    ends = np.full((n, 2), -1, np.int64)
+    je = junction_edges
+    half = np.concatenate([je, je[:, ::-1]])
+    half = half[kinds[half[:, 0]] == CURVE]
+    order = np.argsort(half[:, 0], kind="stable")
+    half = half[order]
+    first = np.r_[True, half[1:, 0] != half[:-1, 0]]
+    ends[half[first, 0], 0] = half[first, 1]
+    ends[half[~first, 0], 1] = half[~first, 1]
+    curve = np.flatnonzero((kinds == CURVE) & (ends[:, 1] >= 0))
+    iface = kinds == INTERFACE
+    x = x.copy()
+    for _ in range(int(iterations)):
+        d = lap @ x
+        fn = np.cross(x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]])
+        vn = np.stack([np.bincount(f.ravel(), weights=np.repeat(fn[:, c], 3), minlength=n)
+                       for c in range(3)], axis=1)
+        vn /= np.maximum(np.linalg.norm(vn, axis=1), 1e-300)[:, None]
+        dt = np.zeros_like(x)
+        di = d[iface]
+        dt[iface] = di - np.einsum("ij,ij->i", di, vn[iface])[:, None] * vn[iface]
+        t = x[ends[curve, 1]] - x[ends[curve, 0]]
+        t /= np.maximum(np.linalg.norm(t, axis=1), 1e-300)[:, None]
+        dt[curve] = np.einsum("ij,ij->i", d[curve], t)[:, None] * t
+        x += step * dt
+    return x

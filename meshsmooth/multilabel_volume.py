@@ -276,8 +276,9 @@ def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0
     component (volume ratio outside [low, high]) is first scaled about its own
     centroid to its target volume (never about the world origin); a component whose
     volume changed sign is put back on its staircase-free fallback, its centroid.
-    A vertex shared by several such components is moved by the smallest one
-    (its neighbours are re-balanced by the Newton steps that follow).
+    Only vertices all of whose components are such are moved (by the smallest
+    of them); vertices shared with a well-behaved component are left to the
+    Newton steps that follow, so large neighbours are not dented.
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = vols / targets
@@ -285,14 +286,21 @@ def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0
     if not bad.any():
         return x, 0
     comp_s, vert_s = [], []
+    shared_good = np.zeros(len(x), bool)
     for side in (0, 1):
         c = face_component[:, side]
         ok = c >= 0
+        good = ok.copy()
         ok[ok] = bad[c[ok]]
+        good[good] = ~bad[c[good]]
+        shared_good[faces[good].ravel()] = True
         comp_s.append(np.repeat(c[ok], 3))
         vert_s.append(faces[ok].ravel())
     comp_s = np.concatenate(comp_s)
     vert_s = np.concatenate(vert_s)
+    # Vertices shared with a component that is fine stay where smoothing put them.
+    own = ~shared_good[vert_s]
+    comp_s, vert_s = comp_s[own], vert_s[own]
     pair = np.unique(comp_s * len(x) + vert_s)
     comp_s, vert_s = pair // len(x), pair % len(x)
     nc = len(targets)
