@@ -43,6 +43,7 @@ __all__ = [
     "evaluate_rows",
     "evaluate_cases",
     "summarize_metrics",
+    "summarize_key_metrics",
     "build_figures",
     "render_report",
     "write_report",
@@ -311,6 +312,26 @@ def _key_metric_values(rows):
     return out
 
 
+def summarize_key_metrics(rows) -> list[dict]:
+    """Mean +- std of the :data:`KEY_METRICS` present, over all labels and per label.
+
+    Returns
+    -------
+    list of dict
+        ``metric`` (title), ``unit``, ``label`` (``"all"`` or a label name), ``n``,
+        ``mean``, ``std`` (population), ``min``, ``max``.
+    """
+    out = []
+    for title, unit, vals in _key_metric_values(rows):
+        for lab in ["all"] + sorted({v[1] for v in vals}):
+            xs = [v[2] for v in vals if lab == "all" or v[1] == lab]
+            m = sum(xs) / len(xs)
+            sd = math.sqrt(sum((x - m) ** 2 for x in xs) / len(xs))
+            out.append({"metric": title, "unit": unit, "label": lab, "n": len(xs), "mean": m, "std": sd,
+                        "min": min(xs), "max": max(xs)})
+    return out
+
+
 def build_figures(rows) -> list:
     """Plotly figures of a batch: distributions per key metric, per-case bars.
 
@@ -436,18 +457,12 @@ def render_report(rows, *, title: str = "meshsmooth batch report", settings: dic
                             [[e["case"], e["label"]] + [e[f"value.{c.key}"] for c in criteria] + [e["pass"]]
                              for e in per_row]))
         parts.append("</details>")
-    metrics = _key_metric_values(rows)
-    if metrics:
+    key = summarize_key_metrics(rows)
+    if key:
         parts.append("<h2>Key metrics (mean &plusmn; std)</h2>")
-        body = []
-        for t, unit, vals in metrics:
-            for lab in ["all"] + sorted({v[1] for v in vals}):
-                xs = [v[2] for v in vals if lab == "all" or v[1] == lab]
-                m = sum(xs) / len(xs)
-                sd = math.sqrt(sum((x - m) ** 2 for x in xs) / len(xs))
-                body.append([t + (f" ({unit})" if unit else ""), lab, len(xs), f"{m:.4g} ± {sd:.3g}",
-                             min(xs), max(xs)])
-        parts.append(_table(["metric", "label", "n", "mean ± std", "min", "max"], body))
+        parts.append(_table(["metric", "label", "n", "mean ± std", "min", "max"],
+                            [[k["metric"] + (f" ({k['unit']})" if k["unit"] else ""), k["label"], k["n"],
+                              f"{k['mean']:.4g} ± {k['std']:.3g}", k["min"], k["max"]] for k in key]))
     summary = summarize_metrics(rows)
     if summary:
         parts.append("<details><summary>Every metric, all labels (mean &plusmn; std)</summary>")

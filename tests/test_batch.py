@@ -408,3 +408,27 @@ def test_cli_batch_command(tmp_path, capsys):
     bad = parser.parse_args(["batch", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o2")])
     assert run_batch_command(bad) == 2
     assert "is not a folder" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- app page
+
+
+def test_batch_report_page(local_run, tmp_path):
+    from streamlit.testing.v1 import AppTest
+
+    from conftest import ROOT
+
+    out, summary = local_run
+    at = AppTest.from_file(str(ROOT / "pages" / "batch_report.py"), default_timeout=60).run()
+    assert not at.exception and at.info  # asks for a folder
+    at.text_input(key="batch_report_folder").input(str(tmp_path)).run()
+    assert not at.exception and "No results.csv" in at.error[0].value
+    at.text_input(key="batch_report_folder").input(str(out)).run()
+    assert not at.exception
+    shown = {m.label: m.value for m in at.metric}
+    assert shown["Cases"] == str(summary.n_cases) and shown["Failed with an error"] == "1"
+    cases = at.dataframe[0].value
+    assert sorted(cases["case"]) == sorted(r["case"] for r in summary.records)
+    assert cases.set_index("case").loc["broken_case", "verdict"] == "FAIL"
+    assert "InputFileError" in cases.set_index("case").loc["broken_case", "error"]
+    assert len(at.get("plotly_chart")) >= 8

@@ -1,0 +1,92 @@
+"""Batch report page: a ``meshsmooth batch`` output folder -> verdicts, mean +- std, plots.
+
+A thin view over :mod:`meshsmooth.report` (the same tables and figures as the
+folder's ``report.html``); it reads ``results.csv`` and does no geometry.
+"""
+
+from pathlib import Path
+
+import streamlit as st
+
+from meshsmooth.batch import REPORT_FILE, RESULTS_FILE, read_results
+from meshsmooth.errors import MeshsmoothError
+from meshsmooth import report as R
+
+# Widget key of this page (kept here: no other page shares it).
+FOLDER_KEY = "batch_report_folder"
+
+
+@st.cache_data(max_entries=8, ttl=3600, show_spinner=False)
+def _load_rows(csv_path: str, mtime_ns: int) -> list:
+    # mtime_ns is part of the key: a rerun of the batch rewrites results.csv.
+    return read_results(csv_path)
+
+
+def _criterion_cells(case: dict) -> dict:
+    return {c.key: ("pass" if case[f"pass.{c.key}"] else ("n/a" if case[f"pass.{c.key}"] is None else "FAIL"))
+            for c in R.CRITERIA}
+
+
+st.title("Batch report")
+st.caption("Results of `meshsmooth batch INPUT_DIR --out OUT_DIR`: enter OUT_DIR (the folder that holds "
+           f"`{RESULTS_FILE}`). Criteria per label: "
+           + "; ".join(f"**{c.key}**: {c.description}" for c in R.CRITERIA) + ".")
+folder = st.text_input("Batch output folder", key=FOLDER_KEY, placeholder="/path/to/batch-out")
+if not folder.strip():
+    st.info(f"Enter the output folder of a batch run to see its `{RESULTS_FILE}`.")
+    st.stop()
+
+out = Path(folder.strip()).expanduser()
+csv_path = out / RESULTS_FILE
+if not csv_path.is_file():
+    st.error(f"No {RESULTS_FILE} in {out}: expected the --out folder of `meshsmooth batch` "
+             "(it is written when the batch ends).")
+    st.stop()
+try:
+    rows = _load_rows(str(csv_path), csv_path.stat().st_mtime_ns)
+except MeshsmoothError as exc:
+    st.error(str(exc))
+    st.stop()
+
+cases = R.evaluate_cases(rows)
+n_err = sum(1 for c in cases if c["status"] != "ok")
+c1, c2, c3, c4 = st.columns(4)
+c1.metric("Cases", len(cases))
+c2.metric("Processed", len(cases) - n_err)
+c3.metric("Failed with an error", n_err)
+c4.metric("Pass every criterion", sum(1 for c in cases if c["pass"]))
+
+st.subheader("Cases")
+st.dataframe(
+    [{"case": c["case"], "status": c["status"], "labels": c["labels"], **_criterion_cells(c),
+      "verdict": "pass" if c["pass"] else "FAIL", "failed (label: criterion)": ", ".join(c["failed_labels"]),
+      "error": c["error"]} for c in cases],
+    hide_index=True, use_container_width=True,
+)
+
+key = R.summarize_key_metrics(rows)
+if key:
+    st.subheader("Key metrics (mean ± std)")
+    st.dataframe(
+        [{"metric": k["metric"] + (f" ({k['unit']})" if k["unit"] else ""), "label": k["label"], "n": k["n"],
+          "mean ± std": f"{k['mean']:.4g} ± {k['std']:.3g}", "min": k["min"], "max": k["max"]} for k in key],
+        hide_index=True, use_container_width=True,
+    )
+with st.expander("Every metric, all labels (mean ± std)"):
+    st.dataframe(R.summarize_metrics(rows), hide_index=True, use_container_width=True)
+
+figures = R.build_figures(rows)
+if figures:
+    st.subheader("Figures")
+    left, right = st.columns(2)
+    dists = [f for f in figures if f[0].startswith("distribution")]
+    bars = [f for f in figures if not f[0].startswith("distribution")]
+    for col, group in ((left, dists), (right, bars)):
+        with col:
+            for name, fig in group:
+                st.plotly_chart(fig, use_container_width=True, key=f"batch_fig_{name}")
+
+report_path = out / REPORT_FILE
+if report_path.is_file():
+    st.download_button(f"Download {REPORT_FILE} (self-contained, opens offline)", report_path.read_bytes(),
+                       file_name=f"{out.name}_{REPORT_FILE}", mime="text/html")
