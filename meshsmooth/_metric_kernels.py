@@ -160,3 +160,266 @@ def nearest_among_candidates(points, tris, cand):
         best[i] = bd
         arg[i] = ba
     return best, arg
+
+
+@numba.njit(**_JIT)
+def face_geometry(v, f):
+    """Per-face edge lengths, double areas, unit normals, corner dots, cotangents
+    and angles (the arrays of :class:`meshsmooth.quality.FaceGeometry`)."""
+    m = f.shape[0]
+    lengths = np.empty((m, 3))
+    dbl = np.empty(m)
+    normals = np.empty((m, 3))
+    dots = np.empty((m, 3))
+    cot = np.empty((m, 3))
+    angles = np.empty((m, 3))
+    for t in range(m):
+        i0, i1, i2 = f[t, 0], f[t, 1], f[t, 2]
+        # e0 = p2 - p1, e1 = p0 - p2, e2 = p1 - p0
+        e0x, e0y, e0z = v[i2, 0] - v[i1, 0], v[i2, 1] - v[i1, 1], v[i2, 2] - v[i1, 2]
+        e1x, e1y, e1z = v[i0, 0] - v[i2, 0], v[i0, 1] - v[i2, 1], v[i0, 2] - v[i2, 2]
+        e2x, e2y, e2z = v[i1, 0] - v[i0, 0], v[i1, 1] - v[i0, 1], v[i1, 2] - v[i0, 2]
+        # (p1 - p0) x (p2 - p0) = e2 x (-e1)
+        cx = -(e2y * e1z - e2z * e1y)
+        cy = -(e2z * e1x - e2x * e1z)
+        cz = -(e2x * e1y - e2y * e1x)
+        d = np.sqrt(cx * cx + cy * cy + cz * cz)
+        dbl[t] = d
+        s0 = e0x * e0x + e0y * e0y + e0z * e0z
+        s1 = e1x * e1x + e1y * e1y + e1z * e1z
+        s2 = e2x * e2x + e2y * e2y + e2z * e2z
+        lengths[t, 0] = np.sqrt(s0)
+        lengths[t, 1] = np.sqrt(s1)
+        lengths[t, 2] = np.sqrt(s2)
+        d0 = 0.5 * (s1 + s2 - s0)
+        d1 = 0.5 * (s2 + s0 - s1)
+        d2 = 0.5 * (s0 + s1 - s2)
+        dots[t, 0] = d0
+        dots[t, 1] = d1
+        dots[t, 2] = d2
+        angles[t, 0] = np.arctan2(d, d0)
+        angles[t, 1] = np.arctan2(d, d1)
+        angles[t, 2] = np.arctan2(d, d2)
+        if d > 0:
+            normals[t, 0] = cx / d
+            normals[t, 1] = cy / d
+            normals[t, 2] = cz / d
+            cot[t, 0] = d0 / d
+            cot[t, 1] = d1 / d
+            cot[t, 2] = d2 / d
+        else:
+            for k in range(3):
+                normals[t, k] = 0.0
+                cot[t, k] = 0.0
+    return lengths, dbl, normals, dots, cot, angles
+
+
+@numba.njit(**_JIT)
+def vertex_corner_csr(f, n):
+    """Corners incident to each vertex, by counting sort: ``indptr`` (n + 1,) and,
+    per corner in vertex order, its face, its index k in the face, and the next
+    and previous vertex of the face."""
+    m = f.shape[0]
+    indptr = np.zeros(n + 1, np.int64)
+    for t in range(m):
+        for k in range(3):
+            indptr[f[t, k] + 1] += 1
+    for i in range(n):
+        indptr[i + 1] += indptr[i]
+    fill = indptr[:-1].copy()
+    cface = np.empty(3 * m, np.int64)
+    ck = np.empty(3 * m, np.int8)
+    cnext = np.empty(3 * m, np.int64)
+    cprev = np.empty(3 * m, np.int64)
+    for t in range(m):
+        for k in range(3):
+            i = f[t, k]
+            c = fill[i]
+            cface[c] = t
+            ck[c] = k
+            cnext[c] = f[t, (k + 1) % 3]
+            cprev[c] = f[t, (k + 2) % 3]
+            fill[i] += 1
+    return indptr, cface, ck, cnext, cprev
+
+
+@numba.njit(**_JIT)
+def vertex_curvature_sums(v, indptr, cface, ck, cnext, cprev, lengths, dbl, normals, dots,
+                          cot, angles):
+    """Per vertex: mixed area, corner-angle sum, area-weighted normal sum,
+    cotangent Laplacian sum and the open-fan (boundary) flag."""
+    n = v.shape[0]
+    area = np.zeros(n)
+    angle_sum = np.zeros(n)
+    nsum = np.zeros((n, 3))
+    lap = np.zeros((n, 3))
+    boundary = np.zeros(n, np.bool_)
+    for i in range(n):
+        s, e = indptr[i], indptr[i + 1]
+        a = 0.0
+        ang = 0.0
+        nx = ny = nz = 0.0
+        lx = ly = lz = 0.0
+        for c in range(s, e):
+            t = cface[c]
+            k = ck[c]
+            k1 = k + 1 if k < 2 else 0
+            k2 = k1 + 1 if k1 < 2 else 0
+            j1, j2 = cnext[c], cprev[c]
+            ang += angles[t, k]
+            d = dbl[t]
+            nx += normals[t, 0] * d
+            ny += normals[t, 1] * d
+            nz += normals[t, 2] * d
+            w1, w2 = cot[t, k2], cot[t, k1]
+            lx += w1 * (v[i, 0] - v[j1, 0]) + w2 * (v[i, 0] - v[j2, 0])
+            ly += w1 * (v[i, 1] - v[j1, 1]) + w2 * (v[i, 1] - v[j2, 1])
+            lz += w1 * (v[i, 2] - v[j1, 2]) + w2 * (v[i, 2] - v[j2, 2])
+            # Meyer's mixed area share of this corner.
+            if dots[t, 0] < 0 or dots[t, 1] < 0 or dots[t, 2] < 0:
+                a += 0.25 * d if dots[t, k] < 0 else 0.125 * d
+            else:
+                l1, l2 = lengths[t, k1], lengths[t, k2]
+                a += (l2 * l2 * cot[t, k2] + l1 * l1 * cot[t, k1]) * 0.125
+        area[i] = a
+        angle_sum[i] = ang
+        nsum[i, 0] = nx
+        nsum[i, 1] = ny
+        nsum[i, 2] = nz
+        lap[i, 0] = lx
+        lap[i, 1] = ly
+        lap[i, 2] = lz
+        # A closed, consistently oriented fan: each corner's next vertex is the
+        # next vertex of no other corner and the previous vertex of exactly one.
+        bad = False
+        for c in range(s, e):
+            jn = cnext[c]
+            as_next = 0
+            as_prev = 0
+            for c2 in range(s, e):
+                if cnext[c2] == jn:
+                    as_next += 1
+                if cprev[c2] == jn:
+                    as_prev += 1
+            if as_next != 1 or as_prev != 1:
+                bad = True
+                break
+        boundary[i] = bad
+    return area, angle_sum, nsum, lap, boundary
+
+
+@numba.njit(**_JIT)
+def build_triangle_grid(tris, origin, h, dims):
+    """Dense uniform grid of cell size ``h``: every triangle is listed in each
+    cell its bounding box overlaps. Returns ``indptr`` (cells + 1,) and ``items``."""
+    m = tris.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    ncell = nx * ny * nz
+    lo = np.empty((m, 3), np.int64)
+    hi = np.empty((m, 3), np.int64)
+    counts = np.zeros(ncell + 1, np.int64)
+    for t in range(m):
+        for d in range(3):
+            a = min(tris[t, 0, d], tris[t, 1, d], tris[t, 2, d])
+            b = max(tris[t, 0, d], tris[t, 1, d], tris[t, 2, d])
+            la = int(np.floor((a - origin[d]) / h))
+            lb = int(np.floor((b - origin[d]) / h))
+            lo[t, d] = min(max(la, 0), dims[d] - 1)
+            hi[t, d] = min(max(lb, 0), dims[d] - 1)
+        for x in range(lo[t, 0], hi[t, 0] + 1):
+            for y in range(lo[t, 1], hi[t, 1] + 1):
+                for z in range(lo[t, 2], hi[t, 2] + 1):
+                    counts[(x * ny + y) * nz + z + 1] += 1
+    for c in range(ncell):
+        counts[c + 1] += counts[c]
+    fill = counts[:-1].copy()
+    items = np.empty(counts[ncell], np.int64)
+    for t in range(m):
+        for x in range(lo[t, 0], hi[t, 0] + 1):
+            for y in range(lo[t, 1], hi[t, 1] + 1):
+                for z in range(lo[t, 2], hi[t, 2] + 1):
+                    c = (x * ny + y) * nz + z
+                    items[fill[c]] = t
+                    fill[c] += 1
+    return counts, items
+
+
+@numba.njit(**_JIT)
+def _visit_cell(px, py, pz, tris, boxes, indptr, items, c, best, arg):
+    for q in range(indptr[c], indptr[c + 1]):
+        t = items[q]
+        # Lower bound first: squared distance to the triangle's bounding box.
+        dx = max(boxes[t, 0] - px, 0.0, px - boxes[t, 3])
+        dy = max(boxes[t, 1] - py, 0.0, py - boxes[t, 4])
+        dz = max(boxes[t, 2] - pz, 0.0, pz - boxes[t, 5])
+        if dx * dx + dy * dy + dz * dz >= best:
+            continue
+        d = point_triangle_dist2(px, py, pz, tris[t])
+        if d < best:
+            best = d
+            arg = t
+    return best, arg
+
+
+@numba.njit(**_JIT)
+def grid_nearest(points, tris, boxes, indptr, items, origin, h, dims):
+    """Exact nearest triangle of each point by an expanding search of the grid.
+
+    Rings of cells around the point's cell are searched until a triangle is
+    found; then every cell that the ball of the best distance overlaps is
+    searched. A triangle nearer than ``best`` has its nearest point inside that
+    ball, and so is listed in one of those cells."""
+    n = points.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    out_d = np.empty(n)
+    out_t = np.empty(n, np.int64)
+    for i in range(n):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        cx = int(np.floor((px - origin[0]) / h))
+        cy = int(np.floor((py - origin[1]) / h))
+        cz = int(np.floor((pz - origin[2]) / h))
+        # Rings wholly outside the grid hold nothing: start at the first that reaches it.
+        r0 = 0
+        r0 = max(r0, -cx, cx - (nx - 1), -cy, cy - (ny - 1), -cz, cz - (nz - 1))
+        best = np.inf
+        arg = -1
+        r = r0
+        while best == np.inf:
+            x0, x1 = max(cx - r, 0), min(cx + r, nx - 1)
+            y0, y1 = max(cy - r, 0), min(cy + r, ny - 1)
+            z0, z1 = max(cz - r, 0), min(cz + r, nz - 1)
+            for x in range(x0, x1 + 1):
+                for y in range(y0, y1 + 1):
+                    if abs(x - cx) == r or abs(y - cy) == r:
+                        for z in range(z0, z1 + 1):
+                            best, arg = _visit_cell(px, py, pz, tris, boxes, indptr, items,
+                                                    (x * ny + y) * nz + z, best, arg)
+                    else:
+                        if cz - r >= 0:
+                            best, arg = _visit_cell(px, py, pz, tris, boxes, indptr, items,
+                                                    (x * ny + y) * nz + cz - r, best, arg)
+                        if r > 0 and cz + r <= nz - 1:
+                            best, arg = _visit_cell(px, py, pz, tris, boxes, indptr, items,
+                                                    (x * ny + y) * nz + cz + r, best, arg)
+            if best == np.inf:
+                r += 1
+                if r > r0 + nx + ny + nz:
+                    break
+        # Cells the ball of radius sqrt(best) overlaps, outside the cube already searched.
+        rad = np.sqrt(best)
+        bx0 = max(int(np.floor((px - rad - origin[0]) / h)), 0)
+        bx1 = min(int(np.floor((px + rad - origin[0]) / h)), nx - 1)
+        by0 = max(int(np.floor((py - rad - origin[1]) / h)), 0)
+        by1 = min(int(np.floor((py + rad - origin[1]) / h)), ny - 1)
+        bz0 = max(int(np.floor((pz - rad - origin[2]) / h)), 0)
+        bz1 = min(int(np.floor((pz + rad - origin[2]) / h)), nz - 1)
+        for x in range(bx0, bx1 + 1):
+            for y in range(by0, by1 + 1):
+                for z in range(bz0, bz1 + 1):
+                    if abs(x - cx) <= r and abs(y - cy) <= r and abs(z - cz) <= r:
+                        continue
+                    best, arg = _visit_cell(px, py, pz, tris, boxes, indptr, items,
+                                            (x * ny + y) * nz + z, best, arg)
+        out_d[i] = best
+        out_t[i] = arg
+    return out_d, out_t

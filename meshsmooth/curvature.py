@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .quality import FaceGeometry, _as_arrays, compute_face_geometry
+from .quality import FaceGeometry, _as_arrays, _use_numba, compute_face_geometry
 
 __all__ = [
     "Curvature",
@@ -90,9 +90,9 @@ class Curvature:
         return np.isfinite(self.mean) & np.isfinite(self.gaussian)
 
 
-def _geometry(vertices, faces, geometry):
+def _geometry(vertices, faces, geometry, backend="auto"):
     v, f = _as_arrays(vertices, faces)
-    g = geometry if geometry is not None else compute_face_geometry(v, f)
+    g = geometry if geometry is not None else compute_face_geometry(v, f, backend=backend)
     if len(g.double_areas) != len(f):
         raise ValueError(
             f"geometry was computed for {len(g.double_areas)} faces, but faces has {len(f)}"
@@ -196,7 +196,8 @@ def find_boundary_vertices(faces: np.ndarray, n_vertices: int) -> np.ndarray:
 
 
 def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
-                      geometry: FaceGeometry | None = None) -> Curvature:
+                      geometry: FaceGeometry | None = None,
+                      backend: str = "auto") -> Curvature:
     """Mean and Gaussian curvature at every vertex (Meyer et al. 2003).
 
     Parameters
@@ -209,6 +210,10 @@ def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
     geometry : FaceGeometry, optional
         From :func:`meshsmooth.quality.compute_face_geometry` on the same arrays,
         to share the per-face work with the quality measures.
+    backend : {"auto", "numba", "numpy"}, default: "auto"
+        ``"auto"``: compiled kernels where numba imports (per-vertex gather over a
+        vertex-to-corner table, in parallel), else ``np.bincount`` scatters. Both
+        give the same values to rounding.
 
     Returns
     -------
@@ -216,21 +221,36 @@ def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
         H (1/mm), K (1/mm^2), mixed areas (mm^2), angle defects, vertex normals
         and the boundary flags. See the module docstring for the definitions.
     """
-    v, f, g = _geometry(vertices, faces, geometry)
+    use_numba = _use_numba(backend)
+    v, f, g = _geometry(vertices, faces, geometry, backend)
     n = len(v)
-    area = compute_mixed_areas(v, f, geometry=g)
-    defect = compute_angle_defects(v, f, geometry=g)
-    normals = compute_vertex_normals(v, f, geometry=g)
-    # Cotangent Laplacian: the edge opposite corner k, between corners k+1 and k+2,
-    # carries cot(k) (the other half comes from the face across the edge).
-    lap = np.zeros((n, 3))
-    flat_a = f[:, [1, 2, 0]]
-    flat_b = f[:, [2, 0, 1]]
-    for d in range(3):
-        diff = (v[flat_a, d] - v[flat_b, d]) * g.cotangents
-        lap[:, d] = (np.bincount(flat_a.ravel(), weights=diff.ravel(), minlength=n)
-                     - np.bincount(flat_b.ravel(), weights=diff.ravel(), minlength=n))
-    boundary = find_boundary_vertices(f, n)
+    if use_numba:
+        from ._metric_kernels import vertex_corner_csr, vertex_curvature_sums
+
+        fc = np.ascontiguousarray(f)
+        csr = vertex_corner_csr(fc, n)
+        area, angle_sum, nsum, lap, boundary = vertex_curvature_sums(
+            np.ascontiguousarray(v), *csr, *(np.ascontiguousarray(a) for a in (
+                g.edge_lengths, g.double_areas, g.normals, g.corner_dots, g.cotangents, g.angles)))
+        defect = 2.0 * np.pi - angle_sum
+        norm = np.sqrt(np.einsum("ij,ij->i", nsum, nsum))
+        normals = np.zeros_like(nsum)
+        has = norm > 0
+        normals[has] = nsum[has] / norm[has, None]
+    else:
+        area = compute_mixed_areas(v, f, geometry=g)
+        defect = compute_angle_defects(v, f, geometry=g)
+        normals = compute_vertex_normals(v, f, geometry=g)
+        # Cotangent Laplacian: the edge opposite corner k, between corners k+1 and
+        # k+2, carries cot(k) (the other half comes from the face across the edge).
+        lap = np.zeros((n, 3))
+        flat_a = f[:, [1, 2, 0]]
+        flat_b = f[:, [2, 0, 1]]
+        for d in range(3):
+            diff = (v[flat_a, d] - v[flat_b, d]) * g.cotangents
+            lap[:, d] = (np.bincount(flat_a.ravel(), weights=diff.ravel(), minlength=n)
+                         - np.bincount(flat_b.ravel(), weights=diff.ravel(), minlength=n))
+        boundary = find_boundary_vertices(f, n)
     ok = (area > 0) & ~boundary
     mean = np.full(n, np.nan)
     gauss = np.full(n, np.nan)
@@ -241,27 +261,23 @@ def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
 
 
 def compute_mean_curvature(vertices: np.ndarray, faces: np.ndarray, *,
-                           geometry: FaceGeometry | None = None) -> np.ndarray:
+                           geometry: FaceGeometry | None = None,
+                           backend: str = "auto") -> np.ndarray:
     """Mean curvature H at every vertex, 1/mm (NaN at boundary vertices).
 
     See :func:`compute_curvature`.
     """
-    return compute_curvature(vertices, faces, geometry=geometry).mean
+    return compute_curvature(vertices, faces, geometry=geometry, backend=backend).mean
 
 
 def compute_gaussian_curvature(vertices: np.ndarray, faces: np.ndarray, *,
-                               geometry: FaceGeometry | None = None) -> np.ndarray:
+                               geometry: FaceGeometry | None = None,
+                               backend: str = "auto") -> np.ndarray:
     """Gaussian curvature K at every vertex, 1/mm^2 (NaN at boundary vertices).
 
     ``K_i = angle defect / mixed area``; see :func:`compute_curvature`.
     """
-    v, f, g = _geometry(vertices, faces, geometry)
-    area = compute_mixed_areas(v, f, geometry=g)
-    defect = compute_angle_defects(v, f, geometry=g)
-    ok = (area > 0) & ~find_boundary_vertices(f, len(v))
-    out = np.full(len(v), np.nan)
-    out[ok] = defect[ok] / area[ok]
-    return out
+    return compute_curvature(vertices, faces, geometry=geometry, backend=backend).gaussian
 
 
 def compute_total_gaussian_curvature(vertices: np.ndarray, faces: np.ndarray, *,

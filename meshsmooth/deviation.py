@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import MeshError, ParameterError
-from .quality import _as_arrays, _numba_available
+from .quality import _as_arrays, _use_numba
 
 __all__ = [
     "SurfaceDeviation",
@@ -147,10 +147,7 @@ def compute_point_to_surface_distances(points: np.ndarray, vertices: np.ndarray,
     nearest_faces : (p,) int
         Only when ``return_faces``.
     """
-    from scipy.spatial import cKDTree
-
-    if backend not in ("auto", "numba", "numpy"):
-        raise ParameterError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
+    use_numba = _use_numba(backend)
     if int(k) != k or not 1 <= k <= 64:
         raise ParameterError(f"k must be an integer in [1, 64], got {k!r}")
     p = np.asarray(points, dtype=np.float64)
@@ -161,16 +158,52 @@ def compute_point_to_surface_distances(points: np.ndarray, vertices: np.ndarray,
     v, f = _as_arrays(vertices, faces)
     if len(f) == 0:
         raise MeshError("the surface has no faces; a distance to it is undefined")
-    use_numba = backend == "numba" or (backend == "auto" and _numba_available())
-    if use_numba:
-        from ._metric_kernels import nearest_among_candidates as nearest
-    else:
-        nearest = _nearest_numpy
     tris = np.ascontiguousarray(v[f])
+    if use_numba:
+        best, arg = _nearest_grid(np.ascontiguousarray(p), tris)
+    else:
+        best, arg = _nearest_kdtree(p, tris, int(k))
+    dist = np.sqrt(best)
+    return (dist, arg) if return_faces else dist
+
+
+#: Upper bound on the cells of the dense search grid (8 bytes each).
+_MAX_GRID_CELLS = 8_000_000
+
+
+def _nearest_grid(p, tris):
+    """Compiled exact search in a uniform grid of triangles (see ``grid_nearest``)."""
+    from ._metric_kernels import build_triangle_grid, grid_nearest
+
+    lo = tris.min(axis=(0, 1))
+    hi = tris.max(axis=(0, 1))
+    ext = np.ptp(tris, axis=1).max(axis=1)
+    # 1.5 x the median triangle size: measured fastest among 0.75-2 x on BraTS surfaces.
+    h = 1.5 * float(np.median(ext))
+    size = np.maximum(hi - lo, 1e-9)
+    h = max(h, float(np.prod(size) / _MAX_GRID_CELLS) ** (1.0 / 3.0), 1e-9)
+    dims = np.minimum(np.floor(size / h).astype(np.int64) + 1, _MAX_GRID_CELLS)
+    while np.prod(dims) > _MAX_GRID_CELLS:  # flat meshes: keep the grid within budget
+        h *= 1.26
+        dims = np.floor(size / h).astype(np.int64) + 1
+    # Offset the grid from the mesh's own lattice (marching-cubes vertices sit on
+    # voxel planes), so fewer triangles straddle cell walls.
+    origin = lo - 0.37 * h
+    dims = np.floor((hi - origin) / h).astype(np.int64) + 1
+    indptr, items = build_triangle_grid(tris, origin, h, dims)
+    boxes = np.ascontiguousarray(np.concatenate([tris.min(axis=1), tris.max(axis=1)], axis=1))
+    return grid_nearest(p, tris, boxes, indptr, items, origin, h, dims)
+
+
+def _nearest_kdtree(p, tris, k):
+    """NumPy/scipy exact search: k-d tree over centroids, refined until exact."""
+    from scipy.spatial import cKDTree
+
+    nearest = _nearest_numpy
+    m = len(tris)
     cent = tris.mean(axis=1)
     r_max = float(np.sqrt(((tris - cent[:, None, :]) ** 2).sum(axis=2)).max())
     tree = cKDTree(cent)
-    m = len(f)
     best = np.full(len(p), np.inf)
     arg = np.full(len(p), -1, np.int64)
     todo = np.arange(len(p))
@@ -192,8 +225,7 @@ def compute_point_to_surface_distances(points: np.ndarray, vertices: np.ndarray,
             _resolve_by_ball(p, todo, tree, tris, r_max, best, arg, nearest)
             break
         kk = int(min(kk * 4, m))
-    dist = np.sqrt(best)
-    return (dist, arg) if return_faces else dist
+    return best, arg
 
 
 def _resolve_by_ball(p, todo, tree, tris, r_max, best, arg, nearest):

@@ -32,6 +32,7 @@ self-intersection
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,7 +106,8 @@ class FaceGeometry:
         return 0.5 * self.double_areas
 
 
-def compute_face_geometry(vertices: np.ndarray, faces: np.ndarray) -> FaceGeometry:
+def compute_face_geometry(vertices: np.ndarray, faces: np.ndarray, *,
+                          backend: str = "auto") -> FaceGeometry:
     """Edge lengths, areas, unit normals, corner angles and cotangents of every face.
 
     Parameters
@@ -113,6 +115,9 @@ def compute_face_geometry(vertices: np.ndarray, faces: np.ndarray) -> FaceGeomet
     vertices : (n, 3) float
         World mm (any Cartesian frame).
     faces : (m, 3) int
+    backend : {"auto", "numba", "numpy"}, default: "auto"
+        ``"auto"``: the compiled kernel where numba imports, else NumPy (same
+        values to rounding).
 
     Returns
     -------
@@ -121,6 +126,10 @@ def compute_face_geometry(vertices: np.ndarray, faces: np.ndarray) -> FaceGeomet
         and quality functions (``geometry=``) to avoid recomputing it.
     """
     v, f = _as_arrays(vertices, faces)
+    if _use_numba(backend):
+        from ._metric_kernels import face_geometry
+
+        return FaceGeometry(*face_geometry(np.ascontiguousarray(v), np.ascontiguousarray(f)))
     p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     e0 = p2 - p1  # opposite corner 0
     e1 = p0 - p2  # opposite corner 1
@@ -441,8 +450,7 @@ def find_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
     (k, 2) int
         Face index pairs ``(a, b)``, ``a != b``, sorted by row; empty on a clean mesh.
     """
-    if backend not in ("auto", "numba", "numpy"):
-        raise ParameterError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
+    use_numba = _use_numba(backend)
     v, f = _as_arrays(vertices, faces)
     if len(f) < 2:
         return np.zeros((0, 2), np.int64)
@@ -451,7 +459,6 @@ def find_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
     if not cell > 0:
         cell = float(ext.max()) or 1.0
     parts = _grid_buckets(v, f, cell)
-    use_numba = backend == "numba" or (backend == "auto" and _numba_available())
     if use_numba:
         pairs = _self_intersections_numba(v, f, *parts)
     else:
@@ -474,9 +481,20 @@ def count_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
     return {"pairs": int(len(pairs)), "faces": int(np.unique(pairs).size)}
 
 
+@functools.lru_cache(maxsize=1)
 def _numba_available() -> bool:
     try:
         import numba  # noqa: F401
     except ImportError:
         return False
     return True
+
+
+def _use_numba(backend: str) -> bool:
+    """Resolve a ``backend`` option ("auto", "numba", "numpy") to a yes/no."""
+    if backend not in ("auto", "numba", "numpy"):
+        raise ParameterError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
+    if backend == "numba" and not _numba_available():
+        raise ParameterError("backend='numba' was asked for but numba is not installed; "
+                             "use 'auto' or 'numpy'")
+    return backend == "numba" or (backend == "auto" and _numba_available())
