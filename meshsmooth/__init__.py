@@ -7,7 +7,13 @@ Public API (everything else is an implementation detail):
 - :func:`smooth` smooths vertices with any method of :data:`SMOOTHING_METHODS`.
 - :func:`measure` computes the quality metrics of a mesh.
 - :func:`export` writes OBJ / STL / PLY to a file or to bytes.
+- :func:`run_pipeline` does all of it for every label and region, as the CLI and the app do.
+
+Heavy modules (scipy, scikit-image, numba) load on first use, so ``import meshsmooth``
+and ``meshsmooth --help`` stay fast.
 """
+
+from importlib import import_module
 
 from .errors import *  # noqa: F401,F403
 from .errors import __all__ as _errors_all
@@ -16,6 +22,24 @@ from .volume import LabelVolume, coarsen, crop_to_labels
 
 __version__ = "0.1.0"
 
+_LAZY = {
+    "load_labels": "nifti",
+    "extract_surface": "surface",
+    "extract_surfaces": "surface",
+    "smooth": "smoothing",
+    "SMOOTHING_METHODS": "smoothing",
+    "build_operator": "operators",
+    "measure": "metrics",
+    "export": "export",
+    "run_pipeline": "pipeline",
+    "write_outputs": "pipeline",
+    "detect_schema": "labels",
+    "label_table": "labels",
+    "resolve_selection": "labels",
+    "compare_methods": "compare",
+    "load_sample": "sample",
+}
+
 __all__ = [
     *_errors_all,
     "Mesh",
@@ -23,4 +47,17 @@ __all__ = [
     "topology_report",
     "coarsen",
     "crop_to_labels",
+    *_LAZY,
 ]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        value = getattr(import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'meshsmooth' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(__all__)

@@ -24,8 +24,8 @@ __all__ = ["main", "build_parser"]
 METHOD_CHOICES = (
     "laplacian",
     "taubin",
-    "bilateral",
     "label_aware_taubin",
+    "bilateral",
     "curvature_adaptive",
     "hc_laplacian",
     "windowed_sinc",
