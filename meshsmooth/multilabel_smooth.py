@@ -247,12 +247,17 @@ def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, it
     ends[half[~first, 0], 1] = half[~first, 1]
     curve = np.flatnonzero((kinds == CURVE) & (ends[:, 1] >= 0))
     iface = kinds == INTERFACE
+    from scipy.sparse import csr_matrix
+
+    from .multilabel_volume import cross_rows
+
+    m = len(f)
+    incidence = csr_matrix((np.ones(3 * m), (f.ravel(), np.repeat(np.arange(m), 3))), shape=(n, m))
     x = x.copy()
     for _ in range(int(iterations)):
         d = lap @ x
-        fn = np.cross(x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]])
-        vn = np.stack([np.bincount(f.ravel(), weights=np.repeat(fn[:, c], 3), minlength=n)
-                       for c in range(3)], axis=1)
+        fn = cross_rows(x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]])
+        vn = incidence @ fn
         vn /= np.maximum(np.linalg.norm(vn, axis=1), 1e-300)[:, None]
         dt = np.zeros_like(x)
         di = d[iface]

@@ -23,7 +23,16 @@ import numpy as np
 
 from .errors import MeshError
 
-__all__ = ["label_components", "signed_volumes", "volume_jacobian", "correct_volumes"]
+__all__ = ["label_components", "signed_volumes", "volume_jacobian", "correct_volumes", "cross_rows"]
+
+
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two (k, 3) arrays (faster than ``np.cross`` here)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def label_components(faces: np.ndarray, face_labels: np.ndarray, n_vertices: int) -> dict:
@@ -93,7 +102,7 @@ def signed_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.n
     """
     v = _centre(np.asarray(vertices, np.float64))
     p0, p1, p2 = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
-    det = np.einsum("ij,ij->i", p0, np.cross(p1, p2)) / 6.0
+    det = np.einsum("ij,ij->i", p0, cross_rows(p1, p2)) / 6.0
     vol = np.zeros(n_components)
     for side, sign in ((0, 1.0), (1, -1.0)):
         c = face_component[:, side]
@@ -122,6 +131,12 @@ class _VolumeSystem:
         ent_c = np.repeat(comp, 3)
         ent_v = faces[self.ent_face, self.ent_corner]
         keys, self.slot_of_ent = np.unique(ent_c * self.n + ent_v, return_inverse=True)
+        from scipy.sparse import csr_matrix
+
+        # Sums signed per-corner gradients (rows 3 f + corner) into slots.
+        self.scatter = csr_matrix(
+            (self.ent_sign, (self.slot_of_ent.ravel(), 3 * self.ent_face + self.ent_corner)),
+            shape=(len(keys), 3 * len(faces)))
         self.slot_c = keys // self.n
         self.slot_v = keys % self.n
         self.slot_free = (np.ones(len(keys), bool) if movable is None
@@ -144,13 +159,10 @@ class _VolumeSystem:
     def gradients(self, x):
         """(slots, 3) gradient of each slot's component volume at its vertex, mm^2."""
         v = _centre(x)
-        p = v[self.faces]
-        g = np.stack([np.cross(p[:, 1], p[:, 2]), np.cross(p[:, 2], p[:, 0]),
-                      np.cross(p[:, 0], p[:, 1])], axis=1) / 6.0  # (m, 3, 3)
-        ge = g[self.ent_face, self.ent_corner] * self.ent_sign[:, None]
-        ns = len(self.slot_c)
-        out = np.stack([np.bincount(self.slot_of_ent, weights=ge[:, k], minlength=ns)
-                        for k in range(3)], axis=1)
+        p0, p1, p2 = v[self.faces[:, 0]], v[self.faces[:, 1]], v[self.faces[:, 2]]
+        g = np.stack([cross_rows(p1, p2), cross_rows(p2, p0), cross_rows(p0, p1)],
+                     axis=1) / 6.0  # (m, 3 corners, 3)
+        out = self.scatter @ g.reshape(-1, 3)
         out[~self.slot_free] = 0.0
         return out
 
@@ -164,9 +176,12 @@ class _VolumeSystem:
 
     def transpose_apply(self, grads, lam):
         """``J^T lam`` as an (n, 3) displacement, mm."""
-        w = lam[self.slot_c]
-        return np.stack([np.bincount(self.slot_v, weights=w * grads[:, k], minlength=self.n)
-                         for k in range(3)], axis=1)
+        from scipy.sparse import csr_matrix
+
+        if not hasattr(self, "_gather"):
+            ns = len(self.slot_v)
+            self._gather = csr_matrix((np.ones(ns), (self.slot_v, np.arange(ns))), shape=(self.n, ns))
+        return self._gather @ (lam[self.slot_c][:, None] * grads)
 
 
 def volume_jacobian(vertices: np.ndarray, faces: np.ndarray, face_component: np.ndarray,
