@@ -1,0 +1,182 @@
+"""Multi-label conforming surfaces against per-label marching cubes + Taubin and VTK SurfaceNets.
+
+For each real BraTS 2015 case (``../shared/data/brats2015``), per label and composite
+region, measured in the same run:
+
+(a) ours: one conforming cuberille surface, junction-aware Taubin (15 iterations,
+    lam 0.5, mu -0.53, w_cross 0.3) and per-component volume constraints;
+(b) skimage marching cubes per label/region (``meshsmooth.surface.extract_surface``)
+    + plain Taubin, 15 iterations (``meshsmooth.smoothing.smooth_taubin``);
+(c) ``pyvista.ImageData.contour_labels`` (VTK SurfaceNets3D) with its own
+    constrained smoothing (defaults: 16 iterations, relaxation 0.5).
+
+Columns: volume error against voxel truth (%), Dice of the re-voxelised surface
+with the voxel mask, mean triangle aspect ratio R/(2r) before -> after smoothing,
+area-weighted standard deviation of the mean curvature (1/mm) before -> after,
+whether the label's surface is watertight, and the largest distance of a
+vertex from the voxel-boundary (staircase) surface for (a). Times are medians of
+three runs, given as ratios to (a).
+
+Run: ``python3 benchmarks/bench_multilabel.py``
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from meshsmooth.curvature import compute_curvature  # noqa: E402
+from meshsmooth.labels import detect_schema  # noqa: E402
+from meshsmooth.mesh import topology_report  # noqa: E402
+from meshsmooth.multilabel import extract_multilabel_surface  # noqa: E402
+from meshsmooth.multilabel_measure import compute_staircase_distance  # noqa: E402
+from meshsmooth.multilabel_smooth import smooth_multilabel  # noqa: E402
+from meshsmooth.nifti import load_labels  # noqa: E402
+from meshsmooth.quality import compute_aspect_ratio, compute_signed_volume  # noqa: E402
+from meshsmooth.revoxelize import compute_dice, voxelize_mesh  # noqa: E402
+from meshsmooth.smoothing import smooth_taubin  # noqa: E402
+from meshsmooth.surface import extract_surface  # noqa: E402
+from meshsmooth.volume import crop_to_labels  # noqa: E402
+
+CASES = ("brats_2013_pat0001_1", "brats_2013_pat0002_1")
+DATA = ROOT.parent / "shared" / "data" / "brats2015"
+
+
+def quality(v, f):
+    """Mean aspect ratio and area-weighted sigma of the mean curvature (1/mm)."""
+    ar = compute_aspect_ratio(v, f)
+    cur = compute_curvature(v, f)
+    h, w = cur.mean, cur.mixed_area
+    ok = np.isfinite(h) & (w > 0)
+    mean = np.average(h[ok], weights=w[ok])
+    sigma = float(np.sqrt(np.average((h[ok] - mean) ** 2, weights=w[ok])))
+    return float(np.mean(ar[np.isfinite(ar)])), sigma
+
+
+def median_time(fn, repeats=3):
+    ts, out = [], None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts)), out
+
+
+def run_ours(vol):
+    s = extract_multilabel_surface(vol)
+    return s, smooth_multilabel(s)
+
+
+def run_mc_taubin(vol, regions):
+    out = {}
+    for name, vals in regions.items():
+        m = extract_surface(vol, list(vals))
+        out[name] = (m.vertices, m.faces, smooth_taubin(m.vertices, m.faces, iterations=15))
+    return out
+
+
+def _vtk_faces(poly):
+    return np.asarray(poly.faces).reshape(-1, 4)[:, 1:].astype(np.int64)
+
+
+def run_surface_nets(crop):
+    import pyvista as pv
+
+    img = pv.ImageData(dimensions=crop.shape)
+    img.point_data["labels"] = crop.labels.ravel(order="F")
+    res = {}
+    for smooth in (False, True):
+        poly = img.contour_labels("all", smoothing=smooth, output_mesh_type="triangles")
+        v = np.asarray(poly.points, np.float64) @ crop.affine[:3, :3].T + crop.affine[:3, 3]
+        f = _vtk_faces(poly)
+        if np.linalg.det(crop.affine[:3, :3]) < 0:
+            f = f[:, ::-1]
+        res[smooth] = (v, f, np.asarray(poly.cell_data["boundary_labels"], np.int64))
+    return res
+
+
+def region_faces(f, bl, vals):
+    """Faces of a region from a two-label face array, oriented out of the region."""
+    inside = np.isin(bl, vals)
+    keep = inside[:, 0] ^ inside[:, 1]
+    ff = f[keep].copy()
+    flip = ~inside[keep, 0]
+    ff[flip] = ff[flip][:, ::-1]
+    return ff
+
+
+def measure_row(v0, f0, v1, f1, truth_mask, vv, crop):
+    truth = float(truth_mask.sum()) * vv
+    vol = compute_signed_volume(v1, f1)
+    dice = compute_dice(voxelize_mesh(v1, f1, crop.shape, crop.affine), truth_mask)
+    a0, h0 = quality(v0, f0)
+    a1, h1 = quality(v1, f1)
+    wt = topology_report(f1)["watertight"]
+    return {"err": 100 * (vol - truth) / truth, "dice": dice, "ar": (a0, a1), "h": (h0, h1), "wt": wt}
+
+
+def bench_case(case):
+    path = DATA / case / "OTMultiClass.nii.gz"
+    if not path.exists():
+        print(f"{case}: data not found at {path}, skipped")
+        return
+    vol = load_labels(path)
+    schema = detect_schema(vol).schema
+    present = vol.present_labels
+    regions = {schema.label_name(v): [v] for v in present}
+    for name, vals in schema.regions.items():
+        have = [v for v in vals if v in present]
+        if have:
+            regions[name] = have
+    crop = crop_to_labels(vol, margin=1)
+    vv = vol.voxel_volume
+
+    t_a, (orig, ours) = median_time(lambda: run_ours(vol))
+    t_b, mc = median_time(lambda: run_mc_taubin(vol, regions))
+    t_c, sn = median_time(lambda: run_surface_nets(crop))
+    print(f"\n## {case}  (schema {schema.key}; {orig.n_faces} faces in our conforming surface; "
+          f"split edges {orig.meta['split_edges']}, split corners {orig.meta['split_corners']})")
+    print(f"time (median of 3, all labels+regions): ours {t_a:.2f} s, MC+Taubin {t_b:.2f} s "
+          f"(x{t_b / t_a:.2f}), SurfaceNets {t_c:.2f} s (x{t_c / t_a:.2f})")
+    vc = ours.meta["smoothing"]["volume_correction"]
+    print(f"ours: {vc['components']} label components volume-constrained, Newton steps {vc['steps']}, "
+          f"max relative residual {vc['max_rel_residual']:.1e}")
+    hdr = (f"{'region':16s} {'method':10s} {'vol err %':>10s} {'Dice':>7s} {'AR before->after':>18s}"
+           f" {'H sigma before->after':>22s} {'watertight':>10s} {'max dist mm':>11s}")
+    print(hdr)
+    print("-" * len(hdr))
+    for name, vals in regions.items():
+        truth_mask = np.isin(crop.labels, vals)
+        m0 = orig.region_mesh(vals)
+        m1 = ours.region_mesh(vals)
+        rows = {"ours": measure_row(m0.vertices, m0.faces, m1.vertices, m1.faces, truth_mask, vv, crop)}
+        v0, f0, v1 = mc[name]
+        rows["MC+Taubin"] = measure_row(v0, f0, v1, f0, truth_mask, vv, crop)
+        (sv0, sf0, sb0), (sv1, sf1, sb1) = sn[False], sn[True]
+        rows["SurfNets"] = measure_row(sv0, region_faces(sf0, sb0, vals), sv1,
+                                       region_faces(sf1, sb1, vals), truth_mask, vv, crop)
+        dist = float(compute_staircase_distance(ours, vals).max())
+        for method, r in rows.items():
+            d = f"{dist:11.2f}" if method == "ours" else f"{'':11s}"
+            print(f"{name:16s} {method:10s} {r['err']:10.3f} {r['dice']:7.4f} "
+                  f"{r['ar'][0]:8.3f}->{r['ar'][1]:6.3f}   {r['h'][0]:10.3f}->{r['h'][1]:7.3f}  "
+                  f"{str(r['wt']):>10s} {d}")
+    d_all = compute_staircase_distance(ours)
+    p50, p99 = np.percentile(d_all, [50, 99])
+    print(f"ours: vertex distance from the voxel-boundary surface: median {p50:.2f} mm, "
+          f"99th percentile {p99:.2f} mm, max {d_all.max():.2f} mm (voxel {vol.spacing.min():.2f} mm)")
+
+
+def main():
+    for case in CASES:
+        bench_case(case)
+
+
+if __name__ == "__main__":
+    main()
