@@ -19,37 +19,64 @@ import numpy as np
 
 from .errors import EmptyLabelError
 from .mesh import Mesh, unique_rows
-from .volume import LabelVolume, crop_to_labels
+from .volume import LabelVolume, crop_to_labels, select_labels
 
 __all__ = ["extract_surface", "extract_surfaces", "mask_surface_ijk", "split_nonmanifold", "remove_cancelling_faces"]
+
+
+def _pack_rows(rows: np.ndarray):
+    """One int64 key per row of small non-negative ints (row order kept), or None on overflow."""
+    base = int(rows.max()) + 1 if rows.size else 1
+    if base ** rows.shape[1] >= 2**62:
+        return None
+    key = rows[:, 0].astype(np.int64)
+    for j in range(1, rows.shape[1]):
+        key = key * base + rows[:, j]
+    return key
 
 
 def remove_cancelling_faces(faces: np.ndarray) -> np.ndarray:
     """Drop pairs of faces on the same three vertices with opposite windings.
 
     Exact duplicates with the same winding keep one copy; degenerate faces
-    (a repeated vertex) are dropped.
+    (a repeated vertex) are dropped. Faces keep their order.
     """
     faces = np.asarray(faces, dtype=np.int64)
     if len(faces) == 0:
         return faces
     ok = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
     faces = faces[ok]
+    if len(faces) == 0:
+        return faces
     key = np.sort(faces, axis=1)
+    packed = _pack_rows(key)
+    # Repeated triangles are rare: find them with one (unstable, fast) sort of packed
+    # keys and work on those faces only.
+    if packed is None:
+        _, inv, counts = unique_rows(key, return_inverse=True, return_counts=True)
+        dup = np.flatnonzero(counts[inv] > 1)
+        group = inv[dup]
+    else:
+        sk = np.sort(packed)
+        repeated = np.unique(sk[1:][sk[1:] == sk[:-1]])
+        if len(repeated) == 0:
+            return faces
+        pos = np.minimum(np.searchsorted(repeated, packed), len(repeated) - 1)
+        dup = np.flatnonzero(repeated[pos] == packed)
+        group = pos[dup]
+    if len(dup) == 0:
+        return faces
+    keep = np.ones(len(faces), dtype=bool)
+    keep[dup] = False
     # Winding relative to the sorted order: a rotation of (x < y < z) is "even".
-    a, b, c = faces.T
+    a, b, c = faces[dup].T
     even = ((a < b).astype(np.int8) + (b < c) + (c < a)) == 2
-    _, inv, counts = unique_rows(key, return_inverse=True, return_counts=True)
-    keep = counts[inv] == 1
-    if np.any(counts > 1):
-        net = np.bincount(inv, weights=np.where(even, 1.0, -1.0), minlength=len(counts))
-        # Among repeated triangles keep one face of the winding in the majority, if any.
-        idx = np.flatnonzero(counts[inv] > 1)
-        want_even = net[inv[idx]] > 0
-        want_odd = net[inv[idx]] < 0
-        cand = idx[(want_even & even[idx]) | (want_odd & ~even[idx])]
-        _, first = np.unique(inv[cand], return_index=True)
-        keep[cand[first]] = True
+    net = np.bincount(group, weights=np.where(even, 1.0, -1.0))
+    # Among repeated triangles keep one face of the winding in the majority, if any.
+    pick = ((net[group] > 0) & even) | ((net[group] < 0) & ~even)
+    cand, cand_group = dup[pick], group[pick]
+    _, first = np.unique(cand_group, return_index=True)
+    keep[cand[first]] = True
     return faces[keep]
 
 
@@ -77,12 +104,20 @@ def split_nonmanifold(vertices: np.ndarray, faces: np.ndarray):
         return np.zeros((0, 3)), faces, np.zeros(0, np.int64)
     corner_vertex = faces.ravel()
     c0 = np.arange(3 * m)
-    c1 = (c0 // 3) * 3 + (c0 % 3 + 1) % 3  # corner at the end of half-edge c0 -> c1
-    a, b = corner_vertex[c0], corner_vertex[c1]
+    # Corner at the end of half-edge c0 -> c1: the next corner of the same face.
+    c1 = (c0.reshape(m, 3)[:, [1, 2, 0]]).ravel()
+    a, b = corner_vertex, corner_vertex[c1]
     n = int(corner_vertex.max()) + 1
     key = np.minimum(a, b) * n + np.maximum(a, b)
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
+    shift = (3 * m - 1).bit_length()
+    if int(key.max()) < 2 ** (62 - shift):
+        # A stable argsort of the edge keys, as one fast sort of (key, index) packed in int64.
+        packed = np.sort((key << shift) | c0)
+        order = packed & ((1 << shift) - 1)
+        ks = packed >> shift
+    else:
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
     starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
     sizes = np.diff(np.r_[starts, len(ks)])
     pair = starts[sizes == 2]
@@ -97,6 +132,43 @@ def split_nonmanifold(vertices: np.ndarray, faces: np.ndarray):
     source = np.zeros(comp.max() + 1, dtype=np.int64)
     source[comp] = corner_vertex
     return np.asarray(vertices)[source], new_faces, source
+
+
+def _report_topology(faces: np.ndarray, n_vertices: int) -> dict:
+    """:func:`meshsmooth.mesh.topology_report`, the same dict, from sorted packed edge keys.
+
+    ``topology_report`` counts edges with ``np.unique(..., return_inverse=True)``
+    (a stable argsort, three times); plain sorts of int64 keys give the same
+    counts several times faster on these surfaces.
+    """
+    from .mesh import topology_report
+
+    faces = np.asarray(faces, dtype=np.int64)
+    nv = int(n_vertices)
+    if len(faces) == 0 or int(faces.max()) >= nv or nv * nv >= 2**62:
+        return topology_report(faces, n_vertices)
+    a = faces.ravel()
+    b = faces[:, [1, 2, 0]].ravel()
+    directed = np.sort(a * nv + b)
+    oriented = bool(np.all(directed[1:] != directed[:-1]))
+    undirected = np.sort(np.minimum(a, b) * nv + np.maximum(a, b))
+    starts = np.flatnonzero(np.r_[True, undirected[1:] != undirected[:-1]])
+    counts = np.diff(np.r_[starts, len(undirected)])
+    n_edges = len(starts)
+    boundary = int(np.count_nonzero(counts == 1))
+    nonmanifold = int(np.count_nonzero(counts > 2))
+    used = int(np.count_nonzero(np.bincount(a, minlength=nv)))
+    closed = boundary == 0 and nonmanifold == 0
+    return {
+        "watertight": bool(closed and oriented),
+        "closed": bool(closed),
+        "edge_manifold": nonmanifold == 0,
+        "oriented": oriented,
+        "boundary_edges": boundary,
+        "nonmanifold_edges": nonmanifold,
+        "unused_vertices": int(nv - used),
+        "euler_characteristic": int(used - n_edges + len(faces)),
+    }
 
 
 def mask_surface_ijk(mask: np.ndarray):
@@ -143,7 +215,6 @@ def extract_surface(volume: LabelVolume, labels=None, *, name: str | None = None
         ``voxel_volume_mm3`` and ``voxel_truth_mm3`` (voxel count x voxel volume).
     """
     from .labels import resolve_selection
-    from .mesh import topology_report
 
     if labels is None:
         values = volume.present_labels
@@ -155,13 +226,13 @@ def extract_surface(volume: LabelVolume, labels=None, *, name: str | None = None
     if not values:
         raise EmptyLabelError("the volume has no foreground labels to mesh")
     cropped = crop_to_labels(volume, values, margin=1)
-    mask = np.isin(cropped.labels, values)
-    nvox = int(mask.sum())
+    mask = select_labels(cropped.labels, values)
+    nvox = int(np.count_nonzero(mask))
     verts_ijk, faces = mask_surface_ijk(mask)
     vertices = cropped.voxel_to_world(verts_ijk)
     if np.linalg.det(volume.affine[:3, :3]) < 0:
         faces = faces[:, ::-1].copy()
-    topo = topology_report(faces, len(vertices))
+    topo = _report_topology(faces, len(vertices))
     return Mesh(
         vertices,
         faces,

@@ -14,7 +14,7 @@ import numpy as np
 
 from .errors import AffineError, EmptyLabelError, LabelMapError, ParameterError
 
-__all__ = ["LabelVolume", "crop_to_labels", "coarsen", "validate_affine"]
+__all__ = ["LabelVolume", "crop_to_labels", "coarsen", "validate_affine", "select_labels"]
 
 
 def validate_affine(affine: np.ndarray, *, name: str = "affine") -> np.ndarray:
@@ -118,6 +118,54 @@ class LabelVolume:
                        meta={**self.meta, **meta})
 
 
+def select_labels(labels: np.ndarray, values) -> np.ndarray:
+    """Boolean mask of the voxels whose label is one of ``values``.
+
+    Same result as ``np.isin(labels, values)``, several times faster on label
+    maps: one comparison per value for a few values, a lookup table for small
+    unsigned label types.
+
+    Parameters
+    ----------
+    labels : (i, j, k) int
+    values : int or sequence of int
+
+    Returns
+    -------
+    (i, j, k) bool
+    """
+    lab = np.asarray(labels)
+    if np.ndim(values) == 0 and not isinstance(values, (set, frozenset, dict)):
+        vals = [int(values)]
+    else:
+        vals = [int(v) for v in values]
+    if not vals:
+        return np.zeros(lab.shape, dtype=bool)
+    if len(vals) <= 4:
+        mask = lab == vals[0]
+        for v in vals[1:]:
+            mask |= lab == v
+        return mask
+    if lab.dtype.kind == "u" and lab.dtype.itemsize <= 2:
+        lut = np.zeros(np.iinfo(lab.dtype).max + 1, dtype=bool)
+        inside = [v for v in vals if 0 <= v < len(lut)]
+        lut[inside] = True
+        return lut[lab]
+    return np.isin(lab, vals)
+
+
+def _mask_bounds(mask: np.ndarray):
+    """Per axis ``(first, last + 1)`` voxel index of a 3D boolean mask, or None when empty."""
+    ij = mask.any(axis=2)
+    if not ij.any():
+        return None
+    out = []
+    for proj in (ij.any(axis=1), ij.any(axis=0), mask.any(axis=(0, 1))):
+        nz = np.flatnonzero(proj)
+        out.append((int(nz[0]), int(nz[-1]) + 1))
+    return out
+
+
 def crop_to_labels(volume: LabelVolume, labels=None, *, margin: int = 1) -> LabelVolume:
     """Crop to the bounding box of ``labels`` plus ``margin`` voxels, affine kept right.
 
@@ -141,19 +189,15 @@ def crop_to_labels(volume: LabelVolume, labels=None, *, margin: int = 1) -> Labe
     if margin < 0:
         raise ParameterError(f"margin must be >= 0 voxels, got {margin}")
     lab = volume.labels
-    mask = lab != 0 if labels is None else np.isin(lab, list(labels))
-    if not mask.any():
+    mask = lab != 0 if labels is None else select_labels(lab, labels)
+    bounds = _mask_bounds(mask)
+    if bounds is None:
         raise EmptyLabelError(
             f"no voxels carry the selected labels {list(labels) if labels is not None else 'any'}; "
             f"labels present: {volume.present_labels}"
         )
-    lo = []
-    hi = []
-    for ax in range(3):
-        other = tuple(a for a in range(3) if a != ax)
-        nz = np.flatnonzero(mask.any(axis=other))
-        lo.append(int(nz[0]) - margin)
-        hi.append(int(nz[-1]) + 1 + margin)
+    lo = [b[0] - margin for b in bounds]
+    hi = [b[1] + margin for b in bounds]
     out_shape = tuple(h - l for l, h in zip(lo, hi))
     out = np.zeros(out_shape, dtype=lab.dtype)
     src = tuple(slice(max(l, 0), min(h, s)) for l, h, s in zip(lo, hi, lab.shape))
