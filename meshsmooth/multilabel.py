@@ -162,7 +162,15 @@ class MultiLabelSurface:
                 f"labels {region} have no faces on this surface; labels present: {self.labels}"
             )
         used, inv = np.unique(f, return_inverse=True)
-        pos = self.staircase_vertices if staircase else self.vertices
+        pos = self.staircase_vertices[used] if staircase else self.vertices[used]
+        faces = inv.reshape(-1, 3)
+        vindex = used
+        n_split = 0
+        if len(region) > 1:
+            # Two labels of a region can touch diagonally across an edge whose other
+            # two voxels are outside: split such edges for the region alone.
+            faces, pos, n_split = _split_region_edges(faces, pos, self.staircase_vertices[used])
+            vindex = np.concatenate([used, np.full(len(pos) - len(used), -1, np.int64)])
         if name is None:
             name = f"label_{region[0]}" if len(region) == 1 else "region_" + "_".join(map(str, region))
         count = int(sum(self.voxel_counts.get(v, 0) for v in region))
@@ -170,14 +178,100 @@ class MultiLabelSurface:
             "labels": region,
             "voxel_count": count,
             "voxel_volume_mm3": float(self.voxel_volume),
-            "multilabel_vertex_index": used,
+            "multilabel_vertex_index": vindex,
             "multilabel_face_index": idx,
+            "region_split_edges": n_split,
         }
-        return Mesh(pos[used], inv.reshape(-1, 3), name=name, meta=meta)
+        return Mesh(pos, faces, name=name, meta=meta)
 
     def label_mesh(self, label: int, *, name: str | None = None, staircase: bool = False) -> Mesh:
         """Closed, outward surface of one label (see :meth:`region_mesh`)."""
         return self.region_mesh([label], name=name, staircase=staircase)
+
+
+def _split_region_edges(faces, pos, stair):
+    """Make a region's surface edge-manifold where it has edges with four faces.
+
+    At such an edge two faces run a->b and two b->a. Each a->b face is paired
+    with the b->a face next to it around the edge, on the side of the lower-index
+    quadrant (a fixed rule on the axis-aligned staircase directions), and each
+    pair gets its own mid-edge vertex; the faces are split there (planar, so
+    areas and volumes are unchanged).
+
+    Returns
+    -------
+    faces : (k, 3) int, pos : (p, 3) float, n_split : int
+    """
+    if len(faces) == 0:
+        return faces, pos, 0
+    n = len(pos)
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key = np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])
+    ukey, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    bad = np.flatnonzero(cnt == 4)
+    if len(bad) == 0:
+        return faces, pos, 0
+    m = len(faces)
+    occ = np.flatnonzero(np.isin(inv, bad))  # half-edge occurrences on bad edges
+    occ = occ[np.argsort(inv[occ], kind="stable")].reshape(-1, 4)
+    face_of = occ % m
+    local = occ // m  # the edge runs local -> local + 1 in that face
+    a = faces[face_of, local]
+    b = faces[face_of, (local + 1) % 3]
+    c = faces[face_of, (local + 2) % 3]
+    lo = np.minimum(a, b)
+    hi = np.maximum(a, b)
+    forward = a == lo[:, :1]
+    axis = stair[hi[:, 0]] - stair[lo[:, 0]]
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    d = stair[c] - stair[lo]
+    d -= np.einsum("ijk,ik->ij", d, axis)[:, :, None] * axis[:, None, :]
+    ref = np.cross(axis, [0.0, 0.0, 1.0])
+    small = np.linalg.norm(ref, axis=1) < 0.5
+    ref[small] = np.cross(axis[small], [1.0, 0.0, 0.0])
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    ref2 = np.cross(axis, ref)
+    ang = np.arctan2(np.einsum("ijk,ik->ij", d, ref2), np.einsum("ijk,ik->ij", d, ref))
+    order = np.argsort(ang, axis=1, kind="stable")
+    fwd_sorted = np.take_along_axis(forward, order, axis=1)
+    # Rotate so a forward face comes first; faces then alternate around the edge.
+    start = np.where(fwd_sorted[:, 0], 0, 1)
+    rot = (start[:, None] + np.arange(4)[None, :]) % 4
+    order = np.take_along_axis(order, rot, axis=1)
+    group = np.empty_like(order)
+    rows = np.arange(len(order))[:, None]
+    group[rows, order] = np.array([0, 0, 1, 1])[None, :]
+    nb = len(bad)
+    mid = n + 2 * np.arange(nb)[:, None] + group  # (nb, 4)
+    new_pos = np.empty((2 * nb, 3))
+    mp = 0.5 * (pos[lo[:, 0]] + pos[hi[:, 0]])
+    new_pos[0::2] = mp
+    new_pos[1::2] = mp
+    # A face may carry more than one split edge: split the faces one edge at a time.
+    out = faces.tolist()
+    pending = {}
+    for r in range(nb):
+        for k in range(4):
+            pending.setdefault(int(face_of[r, k]), []).append(
+                (int(a[r, k]), int(b[r, k]), int(mid[r, k])))
+    extra = []
+    for fi, splits in pending.items():
+        tris = [tuple(out[fi])]
+        for (ea, eb, em) in splits:
+            nxt = []
+            for t in tris:
+                for j in range(3):
+                    if t[j] == ea and t[(j + 1) % 3] == eb:
+                        oc = t[(j + 2) % 3]
+                        nxt += [(ea, em, oc), (em, eb, oc)]
+                        break
+                else:
+                    nxt.append(t)
+            tris = nxt
+        out[fi] = tris[0]
+        extra += tris[1:]
+    faces = np.array(out + extra, dtype=np.int64).reshape(-1, 3)
+    return faces, np.concatenate([pos, new_pos]), int(nb)
 
 
 def _as_label_list(labels, *, name: str) -> list:
