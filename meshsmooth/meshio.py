@@ -12,7 +12,7 @@ face index out of range    refused (the index and the valid range are named)
 NaN / infinite vertex      refused (the count is named; positions are unknown)
 coincident vertices        merged (an STL is a triangle soup: this restores topology)
 degenerate faces           removed (a repeated vertex, or zero area)
-duplicate faces            one copy kept; a pair with opposite windings removed (it cancels)
+duplicate faces            one copy kept (its winding then fixed with its neighbours)
 inconsistent winding       faces flipped so each connected part is consistently oriented
 inward closed parts        flipped so their signed volume is positive (outward normals)
 non-manifold edges         vertices split so every edge has at most two faces
@@ -340,7 +340,7 @@ def repair_mesh(vertices, faces, *, display: str = "mesh", max_faces: int = DEFA
         ``actions`` (list of sentences, one per change made; empty if none),
         ``warnings`` (what is still not ideal, e.g. open boundaries), the counts
         ``merged_vertices``, ``degenerate_faces_removed``,
-        ``duplicate_faces_removed``, ``cancelling_pairs_removed``,
+        ``duplicate_faces_removed``,
         ``faces_flipped``, ``nonmanifold_edges_split``, ``unused_vertices_removed``,
         and the final ``topology`` (see :func:`meshsmooth.mesh.topology_report`).
 
@@ -375,32 +375,22 @@ def repair_mesh(vertices, faces, *, display: str = "mesh", max_faces: int = DEFA
                        "(a repeated vertex or zero area)")
     f = f[~degenerate]
 
-    # Duplicates: same-winding copies keep one; opposite-winding pairs cancel (a two-sided sheet).
-    key = np.sort(f, axis=1) if len(f) else f
+    # Duplicates keep their first copy; the orientation pass below then fixes its winding.
     rep["duplicate_faces_removed"] = 0
-    rep["cancelling_pairs_removed"] = 0
     if len(f):
-        _, inv, counts = unique_rows(key, return_inverse=True, return_counts=True)
-        if np.any(counts > 1):
+        key = np.sort(f, axis=1)
+        _, first, inv = np.unique(unique_rows(key, return_inverse=True)[1], return_index=True, return_inverse=True)
+        if len(first) < len(f):
+            keep = np.zeros(len(f), dtype=bool)
+            keep[first] = True
             a, b, c = f.T
             even = ((a < b).astype(np.int8) + (b < c) + (c < a)) == 2
-            net = np.bincount(inv, weights=np.where(even, 1.0, -1.0), minlength=len(counts))
-            first_even = np.full(len(counts), -1)
-            first_odd = np.full(len(counts), -1)
-            for i in np.flatnonzero(counts[inv] > 1)[::-1]:
-                (first_even if even[i] else first_odd)[inv[i]] = i
-            keep = counts[inv] == 1
-            multi = np.flatnonzero(counts > 1)
-            pick = np.where(net[multi] > 0, first_even[multi], np.where(net[multi] < 0, first_odd[multi], -1))
-            keep[pick[pick >= 0]] = True
-            n_cancel_groups = int(np.count_nonzero(pick < 0))
-            removed = int(len(f) - keep.sum())
-            rep["cancelling_pairs_removed"] = n_cancel_groups
+            opposite = int(np.count_nonzero(~keep & (even != even[first][inv.ravel()])))
+            removed = int(len(f) - len(first))
             rep["duplicate_faces_removed"] = removed
-            actions.append(f"removed {removed:,} duplicate faces"
-                           + (f" ({n_cancel_groups:,} triangles present with both windings, which cancel, "
-                              "were removed entirely)" if n_cancel_groups else ""))
-            f = f[keep]
+            actions.append(f"removed {removed:,} duplicate faces (same three vertices"
+                           + (f"; {opposite:,} of them with the opposite winding" if opposite else "") + ")")
+            f = f[np.sort(first)]
     if len(f) == 0:
         raise MeshError(f"{display}: no triangles are left after removing degenerate and duplicate faces")
 
@@ -511,7 +501,7 @@ def load_mesh(source, *, fmt: str | None = None, name: str | None = None, frame:
     if frame not in ("RAS", "LPS"):
         raise ParameterError(f"unknown coordinate frame {frame!r}; expected 'RAS' or 'LPS'")
     vertices, faces, fmt, display = parse_mesh(source, fmt=fmt, max_bytes=max_bytes)
-    safe_display = sanitize_name(display, default="mesh")
+    safe_display = display if display == "uploaded mesh" else sanitize_name(display, default="mesh")
     diagnosis = repair_report(vertices, faces)
     v, f, rep = repair_mesh(vertices, faces, display=safe_display, max_faces=max_faces)
     if require_watertight and not rep["topology"]["watertight"]:
