@@ -6,7 +6,8 @@ Run from the project root::
     python3 benchmarks/bench_metrics.py --quick    # BraTS surface (or a ball) only, 3 runs
 
 Each figure is the median of ``--runs`` (>= 3) timed runs after one warm-up run
-(which also compiles the numba kernels). Ratios are ours / VTK's, measured in
+(which also compiles the numba kernels); ours and VTK's runs alternate, so a
+load change on a shared machine hits both. Ratios are ours / VTK's, measured in
 the same run on the same mesh: below 1 means faster than VTK.
 
 References (VTK through pyvista, single-threaded in the PyPI wheel):
@@ -15,8 +16,7 @@ References (VTK through pyvista, single-threaded in the PyPI wheel):
   (vtkCurvatures, twice: it computes one kind per call) against
   :func:`meshsmooth.curvature.compute_curvature` (H and K together).
 - quality: ``cell_quality(['radius_ratio', 'min_angle'])`` (vtkCellQuality)
-  against :func:`compute_aspect_ratio` + :func:`compute_min_angle` sharing one
-  :func:`compute_face_geometry`.
+  against :func:`meshsmooth.quality.compute_triangle_quality` (both in one pass).
 - deviation: ``compute_implicit_distance`` (vtkImplicitPolyDataDistance, exact
   unsigned distance = |signed|, one direction, vertices of the smoothed mesh to
   the original surface) against
@@ -42,14 +42,18 @@ ROOT = Path(__file__).resolve().parents[1]
 BRATS = ROOT.parent / "shared" / "data" / "brats2015" / "brats_2013_pat0001_1" / "OTMultiClass.nii.gz"
 
 
-def _median_time(fn, runs):
-    fn()  # warm-up (and numba compilation)
-    times = []
+def _median_times(ours, ref, runs):
+    """Medians of ``runs`` timings of each, run alternately (so load drifts on a
+    shared machine hit both alike), after one warm-up of each."""
+    ours()  # warm-up (and numba compilation)
+    ref()
+    t_ours, t_ref = [], []
     for _ in range(runs):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+        for fn, acc in ((ours, t_ours), (ref, t_ref)):
+            t = time.perf_counter()
+            fn()
+            acc.append(time.perf_counter() - t)
+    return statistics.median(t_ours), statistics.median(t_ref)
 
 
 def _marching_cubes(mask, spacing=(1.0, 1.0, 1.0)):
@@ -130,7 +134,7 @@ def _bench_mesh(name, v, f, runs):
 
     from meshsmooth.curvature import compute_curvature
     from meshsmooth.deviation import compute_deviation, compute_point_to_surface_distances
-    from meshsmooth.quality import compute_aspect_ratio, compute_face_geometry, compute_min_angle
+    from meshsmooth.quality import compute_aspect_ratio, compute_triangle_quality
 
     poly = pv.PolyData(v, np.hstack([np.full((len(f), 1), 3), f]).ravel())
     vs = _laplacian_smooth(v, f)
@@ -147,8 +151,7 @@ def _bench_mesh(name, v, f, runs):
         return poly.curvature("mean")
 
     def ours_quality():
-        g = compute_face_geometry(v, f)
-        return compute_aspect_ratio(v, f, geometry=g), compute_min_angle(v, f, geometry=g)
+        return compute_triangle_quality(v, f)
 
     def vtk_quality():
         return poly.cell_quality(["radius_ratio", "min_angle"])
@@ -173,8 +176,7 @@ def _bench_mesh(name, v, f, runs):
         ("deviation both ways", ours_sym, vtk_sym, "2 x vtkImplicitPolyDataDistance"),
     ]
     for label, ours, ref, ref_name in pairs:
-        t_ours = _median_time(ours, runs)
-        t_ref = _median_time(ref, runs)
+        t_ours, t_ref = _median_times(ours, ref, runs)
         rows.append((name, len(v), label, t_ours, ref_name, t_ref, t_ours / t_ref))
     # Agreement (not timed).
     d_ours = compute_point_to_surface_distances(vs, v, f)
@@ -189,7 +191,7 @@ def _bench_mesh(name, v, f, runs):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="BraTS surface only")
-    ap.add_argument("--runs", type=int, default=3, help="timed runs per figure (>= 3)")
+    ap.add_argument("--runs", type=int, default=5, help="timed runs per figure (>= 3)")
     args = ap.parse_args(argv)
     if args.runs < 3:
         ap.error(f"--runs must be >= 3, got {args.runs}")

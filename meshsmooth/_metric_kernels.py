@@ -423,3 +423,40 @@ def grid_nearest(points, tris, boxes, indptr, items, origin, h, dims):
         out_d[i] = best
         out_t[i] = arg
     return out_d, out_t
+
+
+@numba.njit(**_JIT)
+def triangle_quality(v, f):
+    """Aspect ratio R / (2 r) (inf for zero area) and minimum angle (degrees) per face."""
+    m = f.shape[0]
+    ar = np.empty(m)
+    amin = np.empty(m)
+    to_deg = 180.0 / np.pi
+    for t in range(m):
+        i0, i1, i2 = f[t, 0], f[t, 1], f[t, 2]
+        e0x, e0y, e0z = v[i2, 0] - v[i1, 0], v[i2, 1] - v[i1, 1], v[i2, 2] - v[i1, 2]
+        e1x, e1y, e1z = v[i0, 0] - v[i2, 0], v[i0, 1] - v[i2, 1], v[i0, 2] - v[i2, 2]
+        e2x, e2y, e2z = v[i1, 0] - v[i0, 0], v[i1, 1] - v[i0, 1], v[i1, 2] - v[i0, 2]
+        cx = -(e2y * e1z - e2z * e1y)
+        cy = -(e2z * e1x - e2x * e1z)
+        cz = -(e2x * e1y - e2y * e1x)
+        dd = cx * cx + cy * cy + cz * cz
+        d = np.sqrt(dd)
+        s0 = e0x * e0x + e0y * e0y + e0z * e0z
+        s1 = e1x * e1x + e1y * e1y + e1z * e1z
+        s2 = e2x * e2x + e2y * e2y + e2z * e2z
+        l0, l1, l2 = np.sqrt(s0), np.sqrt(s1), np.sqrt(s2)
+        if dd > 0:
+            r = l0 * l1 * l2 * 0.5 * (l0 + l1 + l2) / (2.0 * dd)
+            ar[t] = r if r > 1.0 else 1.0
+        else:
+            ar[t] = np.inf
+        # The smallest angle is opposite the shortest edge.
+        if s0 <= s1 and s0 <= s2:
+            dot = 0.5 * (s1 + s2 - s0)
+        elif s1 <= s2:
+            dot = 0.5 * (s2 + s0 - s1)
+        else:
+            dot = 0.5 * (s0 + s1 - s2)
+        amin[t] = np.arctan2(d, dot) * to_deg
+    return ar, amin

@@ -48,6 +48,7 @@ __all__ = [
     "compute_signed_volume",
     "compute_aspect_ratio",
     "compute_min_angle",
+    "compute_triangle_quality",
     "summarize_values",
     "histogram_values",
     "find_self_intersections",
@@ -201,9 +202,52 @@ def compute_signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", p0, np.cross(p1, p2)).sum() / 6.0)
 
 
+def compute_triangle_quality(vertices: np.ndarray, faces: np.ndarray, *,
+                             geometry: FaceGeometry | None = None,
+                             backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+    """Aspect ratio and minimum angle of every face, in one pass.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+    geometry : FaceGeometry, optional
+        Precomputed by :func:`compute_face_geometry` for the same arrays (then
+        no kernel runs).
+    backend : {"auto", "numba", "numpy"}, default: "auto"
+
+    Returns
+    -------
+    aspect_ratio : (m,) float
+        ``R / (2 r)``: 1 for an equilateral triangle, 1.25 for a 3-4-5 triangle,
+        ``inf`` for zero-area faces (VTK's triangle radius ratio).
+    min_angle : (m,) float
+        Smallest interior angle, degrees (0 for a zero-area face).
+    """
+    if geometry is None and _use_numba(backend):
+        from ._metric_kernels import triangle_quality
+
+        v, f = _as_arrays(vertices, faces)
+        return triangle_quality(np.ascontiguousarray(v), np.ascontiguousarray(f))
+    g = geometry if geometry is not None else compute_face_geometry(vertices, faces,
+                                                                    backend=backend)
+    l = g.edge_lengths
+    s = 0.5 * l.sum(axis=1)
+    dd = g.double_areas**2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ar = l[:, 0] * l[:, 1] * l[:, 2] * s / (2.0 * dd)
+    ar[~(dd > 0)] = np.inf
+    # Rounding can put a near-equilateral triangle a hair under 1.
+    return np.maximum(ar, 1.0), np.degrees(g.angles.min(axis=1))
+
+
 def compute_aspect_ratio(vertices: np.ndarray, faces: np.ndarray, *,
-                         geometry: FaceGeometry | None = None) -> np.ndarray:
+                         geometry: FaceGeometry | None = None,
+                         backend: str = "auto") -> np.ndarray:
     """Triangle aspect ratio ``R / (2 r)`` (circumradius over twice the inradius).
+
+    ``R / (2 r) = a b c s / (8 A^2)`` with edge lengths ``a, b, c``, semi-perimeter
+    ``s`` and area ``A``.
 
     Parameters
     ----------
@@ -211,6 +255,7 @@ def compute_aspect_ratio(vertices: np.ndarray, faces: np.ndarray, *,
     faces : (m, 3) int
     geometry : FaceGeometry, optional
         Precomputed by :func:`compute_face_geometry` for the same arrays.
+    backend : {"auto", "numba", "numpy"}, default: "auto"
 
     Returns
     -------
@@ -219,20 +264,12 @@ def compute_aspect_ratio(vertices: np.ndarray, faces: np.ndarray, *,
         worse shapes; ``inf`` for zero-area faces. Equals VTK's triangle radius
         ratio.
     """
-    g = geometry if geometry is not None else compute_face_geometry(vertices, faces)
-    l = g.edge_lengths
-    s = 0.5 * l.sum(axis=1)
-    area_sq = 0.25 * g.double_areas**2
-    num = l[:, 0] * l[:, 1] * l[:, 2] * s
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ar = num / (8.0 * area_sq)
-    ar[~(area_sq > 0)] = np.inf
-    # Rounding can put a near-equilateral triangle a hair under 1.
-    return np.maximum(ar, 1.0)
+    return compute_triangle_quality(vertices, faces, geometry=geometry, backend=backend)[0]
 
 
 def compute_min_angle(vertices: np.ndarray, faces: np.ndarray, *,
-                      geometry: FaceGeometry | None = None) -> np.ndarray:
+                      geometry: FaceGeometry | None = None,
+                      backend: str = "auto") -> np.ndarray:
     """Smallest interior angle of each face, degrees.
 
     Returns
@@ -240,8 +277,7 @@ def compute_min_angle(vertices: np.ndarray, faces: np.ndarray, *,
     (m,) float
         In (0, 60] for a non-degenerate triangle; 0 for a zero-area face.
     """
-    g = geometry if geometry is not None else compute_face_geometry(vertices, faces)
-    return np.degrees(g.angles.min(axis=1))
+    return compute_triangle_quality(vertices, faces, geometry=geometry, backend=backend)[1]
 
 
 def summarize_values(values: np.ndarray) -> dict:
