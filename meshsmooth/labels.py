@@ -223,17 +223,21 @@ def label_table(volume: LabelVolume, *, schema: Schema | None = None, connectivi
     if not volume.present_labels:
         raise EmptyLabelError("the volume has no foreground labels")
     schema = schema or detect_schema(volume).schema
-    # Statistics on the foreground's bounding box: the same counts, far less work.
-    from .volume import crop_to_labels
+    # Components are counted on each label's (or region's) own bounding box: the
+    # same count (a component never leaves the box of its mask), far less work.
+    from .volume import _mask_bounds, crop_to_labels, select_labels
 
     lab = crop_to_labels(volume, margin=0).labels
     vv = volume.voxel_volume
     rows = []
     sel = resolve_selection(volume, "all", schema=schema)
     n_labels = len(volume.present_labels)
-    counts = dict(zip(*np.unique(lab, return_counts=True)))
+    counts = volume.label_counts
+    bounds = {v: _mask_bounds(lab == v) for v in volume.present_labels}
     for i, (name, vals) in enumerate(sel.items()):
-        mask = np.isin(lab, vals) if len(vals) > 1 else lab == vals[0]
+        boxes = [bounds[v] for v in vals if bounds.get(v) is not None]
+        box = tuple(slice(min(b[ax][0] for b in boxes), max(b[ax][1] for b in boxes)) for ax in range(3))
+        mask = select_labels(lab[box], vals)
         nvox = int(sum(int(counts.get(v, 0)) for v in vals))
         rows.append(
             {
