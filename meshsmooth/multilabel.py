@@ -41,6 +41,7 @@ __all__ = [
     "extract_multilabel_surface",
     "drop_small_components",
     "compute_component_volumes",
+    "multilabel_pipeline",
 ]
 
 
@@ -628,3 +629,10 @@ def compute_component_volumes(surface: MultiLabelSurface, *, staircase: bool = F
     vol = signed_volumes(pos, surface.faces, comp["face_component"], comp["n_components"])
     return {"component_label": comp["component_label"], "volume": vol,
             "face_component": comp["face_component"]}
+
+
+def multilabel_pipeline(volume: LabelVolume, selection=None, **options):
+    """Extract, smooth and cut per label/region; see :func:`meshsmooth.multilabel_pipeline.multilabel_pipeline`."""
+    from .multilabel_pipeline import multilabel_pipeline as run
+
+    return run(volume, selection, **options)

@@ -34,64 +34,90 @@ def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 1
     return original, smoothed
 
 
-def multilabel_pipeline(volume: LabelVolume, labels=None, regions=None, *, iterations: int = 15,
-                        lam: float = 0.5, mu: float = -0.53, w_cross: float = 0.3,
-                        min_component_voxels: int = 0, relax_iterations: int = 10,
-                        schema=None) -> dict:
+_TAUBIN_METHODS = ("taubin", "label_aware_taubin")
+_PARAMS = ("lam", "mu", "w_cross", "relax_iterations")
+
+
+def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "taubin",
+                        iterations: int = 15, params: dict | None = None,
+                        min_component_voxels: int = 0, schema=None) -> tuple:
     """Per label and region, the voxel-boundary mesh and the smoothed mesh.
 
     Parameters
     ----------
     volume : LabelVolume
-    labels : sequence of int, optional
-        Labels to mesh (others are background); default every label present.
-    regions : dict or None, optional
-        ``{name: [label values]}`` composite regions cut from the same surface (faces
-        between two labels of the region are dropped). ``None``: the regions of the
-        detected schema (whole tumour, tumour core, enhancing tumour for BraTS) whose
-        labels are meshed; ``{}``: none.
-    iterations, lam, mu, w_cross
-        See :func:`meshsmooth.multilabel_smooth.smooth_multilabel`.
+    selection : dict, sequence or None, optional
+        ``{name: [label values]}`` (as :func:`meshsmooth.labels.resolve_selection`
+        returns), or anything that function accepts; default every label present and
+        every composite region of the schema. The union of the selected labels is
+        meshed as one conforming surface (other labels become background); each
+        name is cut from it (faces between two labels of a region are dropped).
+    method : {"taubin", "label_aware_taubin"}, default: "taubin"
+        The multi-label smoother is junction-aware Taubin; both names select it.
+    iterations : int, default: 15
+    params : dict, optional
+        ``lam`` (0.5), ``mu`` (-0.53), ``w_cross`` (0.3), ``relax_iterations`` (10);
+        see :func:`meshsmooth.multilabel_smooth.smooth_multilabel`.
     min_component_voxels : int, default: 0
         See :func:`meshsmooth.multilabel.extract_multilabel_surface`.
-    relax_iterations : int, default: 10
     schema : meshsmooth.labels.Schema, optional
         Names labels and default regions; default :func:`meshsmooth.labels.detect_schema`.
 
     Returns
     -------
-    dict
-        ``{name: (original Mesh, smoothed Mesh)}``, labels first (by value), then
-        regions. Each mesh is closed and outward, world mm (RAS); ``meta`` holds
-        ``labels``, ``voxel_count``, ``voxel_volume_mm3`` and, on the smoothed mesh,
-        ``smoothing`` (parameters, vertex classes, volume residual) and
-        ``dropped_components``.
-    """
-    from .labels import detect_schema
+    pairs : dict
+        ``{name: (original Mesh, smoothed Mesh)}`` in selection order. Each mesh is
+        closed and outward, world mm (RAS); ``meta`` holds ``labels``,
+        ``voxel_count``, ``voxel_volume_mm3``; the smoothed one also ``smoothing``
+        (parameters, vertex classes, volume residual) and ``dropped_components``.
+    notes : list of str
+        What a user should know (dropped components, volume residual).
 
+    Raises
+    ------
+    ParameterError
+        Unknown method or parameter.
+    """
+    from .labels import detect_schema, resolve_selection
+
+    if method not in _TAUBIN_METHODS:
+        raise ParameterError(
+            f"multi-label smoothing supports methods {list(_TAUBIN_METHODS)}, got {method!r}"
+        )
+    params = dict(params or {})
+    unknown = sorted(set(params) - set(_PARAMS))
+    if unknown:
+        raise ParameterError(
+            f"unknown multi-label smoothing parameters {unknown}; expected any of {list(_PARAMS)}"
+        )
     schema = schema or detect_schema(volume).schema
+    if not isinstance(selection, dict):
+        selection = resolve_selection(volume, selection, schema=schema)
+    values = sorted({int(v) for vals in selection.values() for v in vals})
     original, smoothed = multilabel_surfaces(
-        volume, labels, iterations=iterations, lam=lam, mu=mu, w_cross=w_cross,
-        min_component_voxels=min_component_voxels, relax_iterations=relax_iterations)
+        volume, values, iterations=iterations, min_component_voxels=min_component_voxels,
+        lam=params.get("lam", 0.5), mu=params.get("mu", -0.53),
+        w_cross=params.get("w_cross", 0.3), relax_iterations=params.get("relax_iterations", 10))
     meshed = original.labels
-    out = {}
-    for v in meshed:
-        out[schema.label_name(v)] = _pair(original, smoothed, [v], schema.label_name(v))
-    if regions is None:
-        regions = {k: [v for v in vals if v in meshed] for k, vals in schema.regions.items()}
-        if schema.key == "generic" and len(meshed) > 1:
-            regions = {"foreground": list(meshed)}
-        # A region equal to one label (enhancing tumour = enhancing) is still listed.
-        regions = {k: v for k, v in regions.items() if v}
-    for name, vals in regions.items():
-        vals = [int(v) for v in vals]
-        missing = [v for v in vals if v not in meshed]
-        if missing:
-            raise ParameterError(
-                f"region {name!r} needs labels {missing} that are not meshed; meshed labels: {meshed}"
-            )
-        out[name] = _pair(original, smoothed, vals, name)
-    return out
+    pairs = {}
+    for name, vals in selection.items():
+        vals = [int(v) for v in vals if int(v) in meshed]
+        if vals:
+            pairs[name] = _pair(original, smoothed, vals, name)
+    notes = []
+    dropped = original.meta.get("dropped_components", [])
+    if dropped:
+        vox = sum(d["voxels"] for d in dropped)
+        notes.append(f"multi-label: dropped {len(dropped)} components under {min_component_voxels} "
+                     f"voxels ({vox} voxels relabelled to their surrounding label)")
+    gone = [name for name in selection if name not in pairs]
+    if gone:
+        notes.append(f"multi-label: {gone} have no voxels left after dropping small components")
+    vc = smoothed.meta.get("smoothing", {}).get("volume_correction")
+    if vc:
+        notes.append(f"multi-label: {vc['components']} components held at their voxel volume "
+                     f"(largest relative residual {vc['max_rel_residual']:.1e})")
+    return pairs, notes
 
 
 def _pair(original: MultiLabelSurface, smoothed: MultiLabelSurface, vals, name) -> tuple:
