@@ -15,7 +15,6 @@ ROOT = Path(__file__).resolve().parent
 
 st.set_page_config(page_title="meshsmooth", page_icon=":material/deployed_code:", layout="wide")
 S.init_state()
-S.keep_widget_values()
 
 pages = [
     st.Page("pages/load.py", title="Load", icon=":material/upload_file:", default=True),

@@ -421,8 +421,8 @@ def quick_summary(pairs: dict) -> dict:
     """Columns of a small table: size, volume before / after and against the voxel count (mm^3, %)."""
     from meshsmooth.quality import compute_signed_volume
 
-    cols = {"mesh": [], "vertices": [], "triangles": [], "voxel volume (mm³)": [],
-            "before (mm³)": [], "after (mm³)": [], "after vs voxels (%)": []}
+    cols = {"mesh": [], "vertices": [], "triangles": [], "voxels (mm³)": [],
+            "before (mm³)": [], "after (mm³)": [], "after vs voxels": []}
     for name, (orig, smoothed) in pairs.items():
         truth = orig.meta.get("voxel_truth_mm3")
         before = compute_signed_volume(orig.vertices, orig.faces)
@@ -430,10 +430,10 @@ def quick_summary(pairs: dict) -> dict:
         cols["mesh"].append(name)
         cols["vertices"].append(orig.n_vertices)
         cols["triangles"].append(orig.n_faces)
-        cols["voxel volume (mm³)"].append(round(float(truth), 1) if truth else None)
+        cols["voxels (mm³)"].append(round(float(truth), 1) if truth else None)
         cols["before (mm³)"].append(round(before, 1))
         cols["after (mm³)"].append(round(after, 1))
-        cols["after vs voxels (%)"].append(round(100.0 * (after - truth) / truth, 2) if truth else None)
+        cols["after vs voxels"].append(f"{100.0 * (after - truth) / truth:+.2f} %" if truth else None)
     return cols
 
 

@@ -1,9 +1,9 @@
 """Every ``st.session_state`` key of the app, its default, and the upload handler.
 
 Pages read and write shared values only through the names defined here, so a
-value set on one page survives switching to another. Widget values are kept
-across pages by :func:`keep_widget_values` (Streamlit drops the state of a
-widget whose page is not running).
+value set on one page survives switching to another. Every keyed widget is
+created with ``persist_state=PERSIST`` ("session"), so its value is kept while
+its page is not shown.
 
 Uploads are held in memory only (``st.session_state``), never written to disk
 or logged.
@@ -52,6 +52,9 @@ EXPORT_FRAME = "w_export_frame"        # "RAS" or "LPS"
 EXPORT_METRICS = "w_export_metrics"    # put metrics.json in the zip
 DOWNLOAD_PREFIX = "dl_"                # dl_<mesh name>, dl_zip: download buttons
 
+#: Widget values live for the whole session (kept across page switches).
+PERSIST = "session"
+
 SAMPLE = "sample"
 UPLOAD = "upload"
 RENDERERS = ("in-place", "st.plotly_chart")
@@ -77,24 +80,11 @@ DEFAULTS = {
     EXPORT_METRICS: True,
 }
 
-_WIDGET_PREFIXES = ("w_",)
-
-
 def init_state() -> None:
     """Set every key that is missing to its default (safe to call on every run)."""
     for key, value in DEFAULTS.items():
         if key not in st.session_state:
             st.session_state[key] = value
-
-
-def keep_widget_values() -> None:
-    """Re-assign widget values so Streamlit keeps them while their page is not shown.
-
-    The file uploader is excluded: its value cannot be set through the state API.
-    """
-    for key in list(st.session_state.keys()):
-        if isinstance(key, str) and key.startswith(_WIDGET_PREFIXES) and key != UPLOADER:
-            st.session_state[key] = st.session_state[key]
 
 
 def param_key(method: str, name: str) -> str:

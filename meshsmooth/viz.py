@@ -45,18 +45,20 @@ __all__ = [
     "label_slice_rgb",
 ]
 
-#: Plotly Mesh3d lighting coefficients (each in [0, 1], fresnel in [0, 5]).
-#: Enough ambient light that the shadowed side of a tumour still reads, a
-#: moderate specular highlight that shows the smoothness of the surface.
+#: Plotly Mesh3d lighting coefficients (each in [0, 1], specular in [0, 2], fresnel in [0, 5]).
+#: Plotly's light is fixed in the scene, not at the camera: enough ambient light
+#: that the side turned away from it still reads, a moderate specular highlight
+#: that shows how smooth the surface is.
 DEFAULT_LIGHTING = {
-    "ambient": 0.35,
-    "diffuse": 0.8,
-    "specular": 0.35,
-    "roughness": 0.45,
-    "fresnel": 0.15,
+    "ambient": 0.5,
+    "diffuse": 0.7,
+    "specular": 0.3,
+    "roughness": 0.5,
+    "fresnel": 0.1,
 }
-#: Light position in Plotly's Mesh3d units (each coordinate in [-1e5, 1e5]).
-DEFAULT_LIGHT_POSITION = {"x": 1.0e4, "y": 2.0e4, "z": 3.0e4}
+#: Light position in Plotly's Mesh3d units (each coordinate in [-1e5, 1e5]):
+#: above and in front of the default camera.
+DEFAULT_LIGHT_POSITION = {"x": 2.0e4, "y": 2.0e4, "z": 3.0e4}
 
 LIGHTING_RANGES = {
     "ambient": (0.0, 1.0),
@@ -392,7 +394,8 @@ def build_mesh_figure(
                     bgcolor="rgba(255,255,255,0.7)"),
         annotations=[],
     )
-    default_camera = camera or dict(eye=dict(x=1.5, y=1.5, z=0.9), up=dict(x=0, y=0, z=1))
+    default_camera = camera or dict(eye=dict(x=1.3, y=1.3, z=0.75), up=dict(x=0, y=0, z=1),
+                                    center=dict(x=0, y=0, z=-0.05))
     for idx, traces in enumerate(panels):
         sid = "scene" if idx == 0 else f"scene{idx + 1}"
         x0 = idx * (width + gap)

@@ -17,9 +17,9 @@ except MeshsmoothError as exc:
     st.stop()
 
 c1, c2 = st.columns(2)
-c1.radio("Format", ["stl", "obj", "ply"], key=S.EXPORT_FORMAT, horizontal=True,
+c1.radio("Format", ["stl", "obj", "ply"], key=S.EXPORT_FORMAT, persist_state=S.PERSIST, horizontal=True,
          format_func=str.upper, help="STL binary, OBJ text, PLY binary.")
-c2.radio("Coordinate frame", ["RAS", "LPS"], key=S.EXPORT_FRAME, horizontal=True,
+c2.radio("Coordinate frame", ["RAS", "LPS"], key=S.EXPORT_FRAME, persist_state=S.PERSIST, horizontal=True,
          help="RAS: NIfTI world mm. LPS: DICOM / 3D Slicer's default (x and y negated).")
 fmt = st.session_state[S.EXPORT_FORMAT]
 frame = st.session_state[S.EXPORT_FRAME]
@@ -43,7 +43,7 @@ try:
                      "multilabel": bool(st.session_state[S.MULTILABEL])},
         "meshes": {},
     }
-    if st.toggle("Include metrics.json in the zip (measures every mesh)", key=S.EXPORT_METRICS):
+    if st.toggle("Include metrics.json in the zip (measures every mesh)", key=S.EXPORT_METRICS, persist_state=S.PERSIST):
         multilabel = bool(st.session_state[S.MULTILABEL])
         for name, (orig, smoothed) in pairs.items():
             key = svc.mesh_key(volume, schema_key, name, multilabel, selection)

@@ -52,7 +52,7 @@ c3.metric("Orientation", "".join(volume.axcodes))
 c4.metric("Voxel volume (mm³)", f"{volume.voxel_volume:.3g}")
 
 options = ["auto"] + list(SCHEMAS)
-st.selectbox("Label schema", options, key=S.SCHEMA_OVERRIDE,
+st.selectbox("Label schema", options, key=S.SCHEMA_OVERRIDE, persist_state=S.PERSIST,
              format_func=lambda k: "detect automatically" if k == "auto" else SCHEMAS[k].title,
              help="How label values are named, and which composite regions exist.")
 detection = svc.detect(volume, st.session_state[S.SCHEMA_OVERRIDE])
@@ -73,7 +73,7 @@ with tcol:
     st.markdown("**Labels and composite regions**")
     st.dataframe(table, hide_index=True, width="stretch")
 with icol:
-    st.radio("Slice normal to voxel axis", [0, 1, 2], key=S.SLICE_AXIS, horizontal=True,
+    st.radio("Slice normal to voxel axis", [0, 1, 2], key=S.SLICE_AXIS, persist_state=S.PERSIST, horizontal=True,
              format_func=lambda a: "ijk"[a])
     axis = int(st.session_state[S.SLICE_AXIS])
     img = svc.slice_image(digest, axis, detection.schema.key, volume)

@@ -34,7 +34,7 @@ st.dataframe(svc.metrics_table(all_metrics), hide_index=True, width="stretch")
 st.subheader("Distributions")
 if st.session_state.get(S.METRICS_MESH) not in pairs:
     st.session_state[S.METRICS_MESH] = next(iter(pairs))
-name = st.selectbox("Mesh", list(pairs), key=S.METRICS_MESH)
+name = st.selectbox("Mesh", list(pairs), key=S.METRICS_MESH, persist_state=S.PERSIST)
 orig, smoothed = pairs[name]
 dist = svc.distributions(svc.mesh_key(volume, schema_key, name, multilabel, selection), settings, orig, smoothed)
 c1, c2 = st.columns(2)
@@ -53,7 +53,7 @@ with c2:
 st.subheader("Convergence: Laplacian vs Taubin")
 specs = svc.method_specs()
 methods = tuple(m for m in ("laplacian", "taubin") if m in specs)
-if st.toggle("Compute convergence curves (default parameters)", key=S.CONVERGENCE):
+if st.toggle("Compute convergence curves (default parameters)", key=S.CONVERGENCE, persist_state=S.PERSIST):
     with st.spinner("Smoothing step by step..."):
         curves = svc.convergence(svc.mesh_key(volume, schema_key, name, multilabel, selection), methods,
                                  60, 5, orig)

@@ -30,17 +30,17 @@ if st.session_state[S.METHOD] not in specs:
 
 controls, preview = st.columns([1, 2.4], gap="medium")
 with controls:
-    st.multiselect("Labels and regions", list(options), key=S.SELECTION,
+    st.multiselect("Labels and regions", list(options), key=S.SELECTION, persist_state=S.PERSIST,
                    format_func=lambda n: f"{n} ({', '.join(str(v) for v in options[n])})",
                    help="Each is meshed and smoothed on its own; regions are unions of labels.")
     ml_ok = svc.multilabel_available()
-    st.checkbox("Conforming multi-label surfaces", key=S.MULTILABEL, disabled=not ml_ok,
+    st.checkbox("Conforming multi-label surfaces", key=S.MULTILABEL, persist_state=S.PERSIST, disabled=not ml_ok,
                 help="One surface for all selected labels: shared interfaces move together, no gaps "
                      "or overlaps between labels." if ml_ok else "meshsmooth.multilabel is not available.")
-    st.selectbox("Algorithm", list(specs), key=S.METHOD, help=svc.method_help(st.session_state[S.METHOD]))
+    st.selectbox("Algorithm", list(specs), key=S.METHOD, persist_state=S.PERSIST, help=svc.method_help(st.session_state[S.METHOD]))
     method = st.session_state[S.METHOD]
     st.caption(svc.method_help(method))
-    st.slider("Iterations", 0, 200, key=S.ITERATIONS, step=1,
+    st.slider("Iterations", 0, 200, key=S.ITERATIONS, persist_state=S.PERSIST, step=1,
               help="For Taubin one iteration is a shrink step (lam) and an inflate step (mu).")
     params = {}
     for spec in specs[method]:
@@ -48,17 +48,17 @@ with controls:
         S.ensure_default(key, spec.default)
         hint = f"{spec.help}; {spec.range_text()}"
         if spec.kind == "choice":
-            st.selectbox(spec.name, list(spec.choices), key=key, help=hint)
+            st.selectbox(spec.name, list(spec.choices), key=key, persist_state=S.PERSIST, help=hint)
         elif spec.kind == "bool":
-            st.checkbox(spec.name, key=key, help=hint)
+            st.checkbox(spec.name, key=key, persist_state=S.PERSIST, help=hint)
         elif spec.low is not None and spec.high is not None:
             lo, hi = float(spec.low), float(spec.high)
             if spec.kind == "int":
-                st.slider(spec.name, int(lo), int(hi), key=key, step=1, help=hint)
+                st.slider(spec.name, int(lo), int(hi), key=key, persist_state=S.PERSIST, step=1, help=hint)
             else:
-                st.slider(spec.name, lo, hi, key=key, step=0.01, help=hint)
+                st.slider(spec.name, lo, hi, key=key, persist_state=S.PERSIST, step=0.01, help=hint)
         else:
-            st.number_input(f"{spec.name} (empty: automatic)", key=key, help=hint,
+            st.number_input(f"{spec.name} (empty: automatic)", key=key, persist_state=S.PERSIST, help=hint,
                             min_value=None if spec.low is None else float(spec.low), format="%.4g")
         if st.session_state[key] is not None:
             params[spec.name] = st.session_state[key]

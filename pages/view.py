@@ -19,11 +19,11 @@ except MeshsmoothError as exc:
 mode_names = {"label": "label", "mean_curvature": "mean curvature", "aspect_ratio": "aspect ratio",
               "displacement": "displacement from the unsmoothed surface"}
 top = st.columns([2, 1, 1])
-top[0].radio("Colour by", list(viz.COLOR_MODES), key=S.COLOR_MODE, horizontal=True,
+top[0].radio("Colour by", list(viz.COLOR_MODES), key=S.COLOR_MODE, persist_state=S.PERSIST, horizontal=True,
              format_func=lambda m: mode_names.get(m, m))
-top[1].toggle("Before / after side by side", key=S.SHOW_BEFORE,
+top[1].toggle("Before / after side by side", key=S.SHOW_BEFORE, persist_state=S.PERSIST,
               help="Both views share one camera: rotate either.")
-top[2].selectbox("Chart", S.RENDERERS, key=S.RENDERER,
+top[2].selectbox("Chart", S.RENDERERS, key=S.RENDERER, persist_state=S.PERSIST,
                  help="in-place keeps your camera and updates fast; st.plotly_chart is the plain "
                       "Streamlit chart, kept as a reference.")
 
@@ -34,16 +34,16 @@ with st.expander("Lighting and display"):
         key = S.light_key(name)
         S.ensure_default(key, float(value))
         lo, hi = viz.LIGHTING_RANGES[name]
-        col.slider(name, float(lo), float(hi), key=key, step=0.05)
+        col.slider(name, float(lo), float(hi), key=key, persist_state=S.PERSIST, step=0.05)
         lighting[name] = float(st.session_state[key])
     pcols = st.columns(4)
     light_position = {}
     for col, (axis, value) in zip(pcols, viz.DEFAULT_LIGHT_POSITION.items()):
         key = S.light_pos_key(axis)
         S.ensure_default(key, float(value))
-        col.slider(f"light {axis}", -1e5, 1e5, key=key, step=1000.0)
+        col.slider(f"light {axis}", -1e5, 1e5, key=key, persist_state=S.PERSIST, step=1000.0)
         light_position[axis] = float(st.session_state[key])
-    pcols[3].number_input("Most triangles drawn per mesh", 2_000, 500_000, key=S.MAX_DISPLAY_FACES,
+    pcols[3].number_input("Most triangles drawn per mesh", 2_000, 500_000, key=S.MAX_DISPLAY_FACES, persist_state=S.PERSIST,
                           step=10_000, help="Larger meshes are decimated for display only.")
 
 mode = st.session_state[S.COLOR_MODE]

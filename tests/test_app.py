@@ -1,0 +1,343 @@
+"""The Streamlit app, page by page, without a browser (``streamlit.testing.v1.AppTest``).
+
+Each page runs on the built-in sample (or an injected upload) without an
+exception; widgets exist with their defaults; the numbers shown agree with
+independent counts; a parameter change changes the reported metrics; bad
+uploads give an error message, never a traceback. Rendering, the camera and
+download contents are covered by ``test_browser.py``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import sys
+import zipfile
+
+import nibabel as nib
+import numpy as np
+import pytest
+from streamlit.testing.v1 import AppTest
+
+from conftest import BRATS_VOXELS, ROOT, brats_path
+
+sys.path.insert(0, str(ROOT))  # the app's modules (app_state, app_services) live at the root
+
+import app_state as S  # noqa: E402
+
+APP = str(ROOT / "app.py")
+TIMEOUT = 240
+
+
+def _sample_counts() -> dict:
+    from meshsmooth.sample import SAMPLE_PATH
+
+    arr = np.asarray(nib.load(str(SAMPLE_PATH)).dataobj)
+    values, counts = np.unique(np.rint(arr).astype(int), return_counts=True)
+    return {int(v): int(c) for v, c in zip(values, counts) if v != 0}
+
+
+def _new_app(**state) -> AppTest:
+    at = AppTest.from_file(APP, default_timeout=TIMEOUT)
+    for k, v in state.items():
+        at.session_state[k] = v
+    return at
+
+
+def _run(at: AppTest, page: str | None = None) -> AppTest:
+    if page is not None:
+        at.switch_page(page)
+    at.run()
+    assert not at.exception, [e.value for e in at.exception]
+    return at
+
+
+def _table(at: AppTest, index: int = 0) -> dict:
+    df = at.dataframe[index].value
+    return {c: list(df[c]) for c in df.columns}
+
+
+def _inject_upload(at: AppTest, name: str, data: bytes) -> None:
+    """What the uploader's callback does (app_state.set_upload), done through session state."""
+    import hashlib
+
+    at.session_state[S.UPLOAD_NAME] = name
+    at.session_state[S.UPLOAD_BYTES] = data
+    at.session_state[S.UPLOAD_DIGEST] = hashlib.sha256(data).hexdigest()
+    at.session_state[S.SOURCE] = S.UPLOAD
+
+
+# --------------------------------------------------------------------------- Load
+def test_load_page_shows_the_sample_with_true_counts():
+    at = _run(_new_app())
+    assert at.title[0].value == "Load a label map"
+    metrics = {m.label: m.value for m in at.metric}
+    assert metrics["Dimensions (voxels)"] == "240 x 240 x 155"
+    assert metrics["Voxel spacing (mm)"] == "1 x 1 x 1"
+    assert metrics["Orientation"] == "LPS"  # affine diag(-1, -1, 1)
+    assert at.selectbox(key=S.SCHEMA_OVERRIDE).value == "auto"
+    assert any("BraTS 2023" in c.value for c in at.caption)
+    table = _table(at)
+    truth = _sample_counts()
+    by_name = dict(zip(table["name"], table["voxels"]))
+    assert by_name["necrotic"] == truth[1]
+    assert by_name["edema"] == truth[2]
+    assert by_name["enhancing"] == truth[3]
+    assert by_name["whole_tumor"] == sum(truth.values())
+    assert by_name["tumor_core"] == truth[1] + truth[3]
+    assert at.image, "the mid-slice preview is missing"
+
+
+def test_schema_override_renames_labels():
+    at = _run(_new_app())
+    at.selectbox(key=S.SCHEMA_OVERRIDE).set_value("generic")
+    _run(at)
+    names = _table(at)["name"]
+    assert "label_1" in names and "necrotic" not in names
+    assert any("chosen by the user" in c.value for c in at.caption)
+
+
+def test_uploaded_real_brats_case(brats_case):
+    case, path = brats_case
+    at = _run(_new_app())
+    at.file_uploader(key=S.UPLOADER).upload(path.name, path.read_bytes(), "application/gzip")
+    _run(at)
+    assert at.session_state[S.SOURCE] == S.UPLOAD
+    assert any("upload" in s.value for s in at.subheader)
+    assert any("BraTS 2015" in c.value for c in at.caption)
+    by_name = dict(zip(*[_table(at)[k] for k in ("name", "voxels")]))
+    truth = BRATS_VOXELS[case]
+    assert [by_name[n] for n in ("necrotic", "edema", "non_enhancing", "enhancing")] == [truth[v] for v in (1, 2, 3, 4)]
+    assert by_name["whole_tumor"] == sum(truth.values())
+
+
+@pytest.mark.parametrize("name, data, reason", [
+    ("garbage.nii.gz", os.urandom(3000), ""),
+    ("empty.nii", b"", "empty"),
+    ("truncated.nii.gz", None, ""),
+])
+def test_bad_upload_shows_an_error(name, data, reason):
+    if data is None:
+        data = brats_path("brats_2013_pat0001_1").read_bytes()[:5000]
+    at = _new_app()
+    _inject_upload(at, name, data)
+    _run(at)
+    assert at.error, "no error shown for a bad upload"
+    msg = at.error[0].value
+    assert msg.startswith(f"Could not load {name}")
+    assert reason in msg
+    # The other pages say so too, instead of failing.
+    for page in ("pages/smooth.py", "pages/view.py", "pages/metrics.py", "pages/export.py"):
+        _run(at, page)
+        assert at.error, f"{page} shows no error for a bad upload"
+
+
+def test_sample_button_replaces_an_upload():
+    at = _new_app()
+    _inject_upload(at, "garbage.nii", b"not a nifti at all" * 40)
+    _run(at)
+    assert at.error
+    at.button[0].click()
+    _run(at)
+    assert not at.error
+    assert at.session_state[S.SOURCE] == S.SAMPLE and at.session_state[S.UPLOAD_BYTES] is None
+
+
+# --------------------------------------------------------------------------- Smooth
+def _smooth_app(selection=("necrotic",)) -> AppTest:
+    at = _new_app(**{S.SELECTION: list(selection)})
+    return _run(at, "pages/smooth.py")
+
+
+def _after_volumes(at: AppTest) -> dict:
+    t = _table(at)
+    return dict(zip(t["mesh"], t["after (mm³)"]))
+
+
+def test_smooth_page_widgets_and_defaults():
+    from meshsmooth.smoothing import SMOOTHING_METHODS
+
+    at = _smooth_app()
+    algo = at.selectbox(key=S.METHOD)
+    assert algo.value == "taubin"
+    assert list(algo.options) == list(SMOOTHING_METHODS)
+    assert at.slider(key=S.ITERATIONS).value == 15
+    assert at.slider(key=S.param_key("taubin", "lam")).value == pytest.approx(0.5)
+    assert at.slider(key=S.param_key("taubin", "mu")).value == pytest.approx(-0.53)
+    assert at.multiselect(key=S.SELECTION).value == ["necrotic"]
+    # The in-place 3D chart: a components-v1 element; its figure holds binary arrays
+    # whose vertices are vertices of the full necrotic mesh (display = subset).
+    comps = at.get("component_instance")
+    assert len(comps) == 1 and comps[0].proto.component_name.endswith("plotly_view")
+    args = json.loads(comps[0].proto.json_args)
+    assert args["revision"] and args["height"] > 0
+    fig = json.loads(args["figure"])
+    assert [t["type"] for t in fig["data"]] == ["mesh3d"]
+    tr = fig["data"][0]
+    xyz = np.stack([np.frombuffer(__import__("base64").b64decode(tr[c]["bdata"]), "<f4") for c in "xyz"], 1)
+    from meshsmooth.nifti import load_labels
+    from meshsmooth.sample import SAMPLE_PATH
+    from meshsmooth.smoothing import smooth
+    from meshsmooth.surface import extract_surface
+
+    mesh = extract_surface(load_labels(SAMPLE_PATH), [1], name="necrotic")
+    full = smooth(mesh.vertices, mesh.faces, "taubin", 15, lam=0.5, mu=-0.53).astype(np.float32)
+    assert len(xyz) <= len(full)
+    found = {tuple(r) for r in full}
+    assert all(tuple(r) in found for r in xyz)
+
+
+def test_smooth_default_selection_is_every_label():
+    at = _run(_new_app(), "pages/smooth.py")
+    assert at.multiselect(key=S.SELECTION).value == ["necrotic", "edema", "enhancing"]
+    assert set(_after_volumes(at)) == {"necrotic", "edema", "enhancing"}
+
+
+def test_parameter_change_changes_reported_volume():
+    at = _smooth_app()
+    v0 = _after_volumes(at)["necrotic"]
+    at.slider(key=S.ITERATIONS).set_value(60)
+    _run(at)
+    v1 = _after_volumes(at)["necrotic"]
+    at.selectbox(key=S.METHOD).set_value("laplacian")
+    _run(at)
+    v2 = _after_volumes(at)["necrotic"]
+    # Taubin keeps the volume; 60 Laplacian steps shrink the necrotic core visibly.
+    truth = _sample_counts()[1]
+    assert abs(v0 - truth) / truth < 0.02
+    assert v1 != v0
+    assert v2 < 0.97 * v1
+
+
+def test_every_method_runs_or_explains():
+    from meshsmooth.smoothing import SMOOTHING_METHODS
+
+    at = _smooth_app()
+    for method in SMOOTHING_METHODS:
+        at.selectbox(key=S.METHOD).set_value(method)
+        _run(at)
+        assert not at.error, f"{method}: {[e.value for e in at.error]}"
+        assert "necrotic" in _after_volumes(at), method
+
+
+def test_invalid_taubin_pair_shows_the_reason():
+    at = _smooth_app()
+    at.slider(key=S.param_key("taubin", "mu")).set_value(-0.2)  # mu must be < -lam
+    _run(at)
+    assert at.error and "mu" in at.error[0].value
+
+
+def test_widget_values_survive_page_switches():
+    at = _smooth_app()
+    at.slider(key=S.ITERATIONS).set_value(33)
+    _run(at)
+    _run(at, "pages/view.py")
+    _run(at, "pages/load.py")
+    _run(at, "pages/smooth.py")
+    assert at.slider(key=S.ITERATIONS).value == 33
+    assert at.multiselect(key=S.SELECTION).value == ["necrotic"]
+
+
+# --------------------------------------------------------------------------- View
+def _figure_spec(at: AppTest) -> dict:
+    charts = at.get("plotly_chart")
+    assert charts, "no st.plotly_chart element"
+    return json.loads(charts[0].proto.spec)
+
+
+def test_view_page_colour_modes_and_reference_chart():
+    from meshsmooth import viz
+
+    at = _new_app(**{S.SELECTION: ["necrotic", "enhancing"], S.RENDERER: "st.plotly_chart"})
+    _run(at, "pages/view.py")
+    assert at.radio(key=S.COLOR_MODE).value == "label"
+    assert at.toggle(key=S.SHOW_BEFORE).value is True
+    for mode in viz.COLOR_MODES:
+        at.radio(key=S.COLOR_MODE).set_value(mode)
+        _run(at)
+        spec = _figure_spec(at)
+        meshes = [t for t in spec["data"] if t["type"] == "mesh3d"]
+        assert len(meshes) == 4, mode  # 2 labels x before / after
+        # Binary arrays, not lists (Plotly >= 6 with float32 / int32 input).
+        assert meshes[0]["x"]["dtype"] == "f4" and meshes[0]["i"]["dtype"] == "i4"
+        assert "lighting" in meshes[0] and "lightposition" in meshes[0]
+        if mode == "label":
+            assert "color" in meshes[0] and "intensity" not in meshes[0]
+        else:
+            assert meshes[0]["intensity"]["dtype"] == "f4"
+            assert any(m.get("showscale") for m in meshes), "no colour bar"
+        assert "scene2" in spec["layout"]
+
+
+def test_view_lighting_slider_reaches_the_figure():
+    at = _new_app(**{S.SELECTION: ["necrotic"], S.RENDERER: "st.plotly_chart"})
+    _run(at, "pages/view.py")
+    at.slider(key=S.light_key("ambient")).set_value(0.9)
+    _run(at)
+    spec = _figure_spec(at)
+    assert spec["data"][0]["lighting"]["ambient"] == pytest.approx(0.9)
+
+
+# --------------------------------------------------------------------------- Metrics
+def _metric_rows(at: AppTest) -> dict:
+    t = _table(at)
+    return {(m, s): {k: t[k][i] for k in t} for i, (m, s) in enumerate(zip(t["mesh"], t["stage"]))}
+
+
+def test_metrics_page_before_after_and_change_with_parameters():
+    at = _new_app(**{S.SELECTION: ["necrotic"]})
+    _run(at, "pages/metrics.py")
+    rows = _metric_rows(at)
+    before, after = rows[("necrotic", "before")], rows[("necrotic", "after")]
+    assert before["voxel_truth_mm3"] == pytest.approx(_sample_counts()[1])
+    assert before["watertight"] is True or before["watertight"] == 1
+    assert after["volume_mm3"] != before["volume_mm3"]
+    assert len(at.get("plotly_chart")) == 2  # aspect ratio and curvature histograms
+    at.session_state[S.ITERATIONS] = 50
+    at.session_state[S.METHOD] = "laplacian"
+    _run(at)
+    after2 = _metric_rows(at)[("necrotic", "after")]
+    assert after2["volume_mm3"] < after["volume_mm3"]
+
+
+def test_metrics_convergence_plot():
+    at = _new_app(**{S.SELECTION: ["necrotic"], S.CONVERGENCE: True})
+    _run(at, "pages/metrics.py")
+    spec = json.loads(at.get("plotly_chart")[-1].proto.spec)
+    names = {t["name"] for t in spec["data"]}
+    assert names == {"laplacian", "taubin"}
+
+
+# --------------------------------------------------------------------------- Export
+def test_export_page_offers_every_mesh_and_a_zip():
+    at = _new_app(**{S.SELECTION: ["necrotic", "enhancing"]})
+    _run(at, "pages/export.py")
+    assert at.radio(key=S.EXPORT_FORMAT).value == "stl"
+    assert at.radio(key=S.EXPORT_FRAME).value == "RAS"
+    buttons = at.get("download_button")
+    assert len(buttons) == 3  # two meshes and the zip
+
+
+def test_zip_holds_meshes_and_metrics(tmp_path):
+    import trimesh
+
+    import app_services as svc
+    from meshsmooth.nifti import load_labels
+    from meshsmooth.sample import SAMPLE_PATH
+    from meshsmooth.smoothing import smooth
+    from meshsmooth.surface import extract_surface
+
+    vol = load_labels(SAMPLE_PATH)
+    mesh = extract_surface(vol, [1], name="necrotic")
+    sm = mesh.with_vertices(smooth(mesh.vertices, mesh.faces))
+    data = svc.zip_bytes("case 1/../x", {"necrotic": sm}, "stl", "LPS", {"case": "x"})
+    zf = zipfile.ZipFile(io.BytesIO(data))
+    names = zf.namelist()
+    assert names == ["x_necrotic.stl", "metrics.json"]
+    record = json.loads(zf.read("metrics.json"))
+    assert record["frame"] == "LPS" and record["files"] == {"necrotic": "x_necrotic.stl"}
+    tm = trimesh.load(io.BytesIO(zf.read("x_necrotic.stl")), file_type="stl")
+    assert tm.is_watertight
+    # LPS: x and y negated.
+    assert np.allclose(np.sort(tm.vertices[:, 0]), np.sort(-sm.vertices[:, 0]), atol=1e-4)

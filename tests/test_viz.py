@@ -1,0 +1,157 @@
+"""Figure building and display decimation (meshsmooth.viz), against truth."""
+
+import base64
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from meshsmooth import viz
+from meshsmooth.errors import MeshError, ParameterError
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    m = trimesh.creation.icosphere(subdivisions=5, radius=10.0)
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+def test_small_mesh_is_drawn_whole(sphere):
+    v, f = sphere
+    d = viz.decimate_for_display(v, f, max_faces=len(f))
+    assert not d.decimated
+    assert np.array_equal(d.vertex_index, np.arange(len(v)))
+    assert np.array_equal(d.faces, f)
+
+
+def test_unused_vertices_are_left_out_of_the_display():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [5, 5, 5], [0, 0, 1]], float)
+    f = np.array([[0, 1, 2], [0, 2, 4], [0, 4, 1], [1, 4, 2]])
+    d = viz.decimate_for_display(v, f, max_faces=100)
+    assert 3 not in d.vertex_index
+    # Display faces index display vertices that are the same points.
+    assert np.allclose(viz.display_positions(d, v)[d.faces], v[f])
+
+
+def test_decimation_maps_display_vertices_onto_the_full_mesh(sphere):
+    v, f = sphere
+    d = viz.decimate_for_display(v, f, max_faces=2000)
+    assert d.decimated and d.n_faces <= 2000 and d.n_full_faces == len(f)
+    assert len(np.unique(d.vertex_index)) == d.n_vertices  # one full vertex per display vertex
+    assert d.faces.max() == d.n_vertices - 1
+    pos = viz.display_positions(d, v)
+    assert pos.dtype == np.float32
+    # Every display vertex is a full-mesh vertex: on the sphere of radius 10.
+    assert np.allclose(np.linalg.norm(pos, axis=1), 10.0, atol=1e-4)
+    # The display mesh is a closed surface close to the sphere: its volume within 2 %.
+    dm = trimesh.Trimesh(pos.astype(float), d.faces, process=False)
+    assert dm.is_watertight
+    assert dm.volume == pytest.approx(4 / 3 * np.pi * 1000, rel=0.02)
+
+
+def test_the_same_index_map_shows_moved_vertices(sphere):
+    v, f = sphere
+    d = viz.decimate_for_display(v, f, max_faces=2000)
+    moved = v * 1.5 + np.array([3.0, -2.0, 1.0])
+    assert np.allclose(viz.display_positions(d, moved), (viz.display_positions(d, v) * 1.5 + [3, -2, 1]),
+                       atol=1e-4)
+    vals = np.arange(len(v), dtype=float)
+    assert np.array_equal(viz.display_values(d, vals), d.vertex_index.astype(np.float32))
+    with pytest.raises(MeshError, match="built for"):
+        viz.display_positions(d, v[:-1])
+
+
+def test_vertex_face_average_against_a_loop():
+    rng = np.random.default_rng(0)
+    f = rng.integers(0, 30, size=(80, 3))
+    vals = rng.random(80)
+    got = viz.vertex_face_average(vals, f, 32)
+    for i in range(32):
+        around = [vals[k] for k in range(80) if i in f[k]]
+        if around:
+            # A face with a repeated index counts once per corner, as bincount does.
+            w = [list(f[k]).count(i) for k in range(80) if i in f[k]]
+            assert got[i] == pytest.approx(np.average(around, weights=w))
+        else:
+            assert np.isnan(got[i])
+
+
+def test_vertex_displacement():
+    a = np.zeros((3, 3))
+    b = np.array([[3.0, 4.0, 0.0], [0, 0, 0], [1, 2, 2]])
+    assert np.allclose(viz.vertex_displacement(a, b), [5.0, 0.0, 3.0])
+
+
+def test_mesh_trace_sends_binary_arrays_with_lighting(sphere):
+    v, f = sphere
+    tr = viz.build_mesh_trace(v, f, name="edema", color="#f2c84b", opacity=0.3,
+                              lighting={"ambient": 0.7}, light_position={"x": -100.0})
+    fig = viz.build_mesh_figure([[tr]], meta="rev1")
+    spec = json.loads(fig.to_json())
+    t = spec["data"][0]
+    assert t["x"]["dtype"] == "f4" and t["i"]["dtype"] == "i4"
+    x = np.frombuffer(base64.b64decode(t["x"]["bdata"]), "<f4")
+    assert np.allclose(x, v[:, 0], atol=1e-5)
+    assert t["lighting"]["ambient"] == 0.7 and t["lighting"]["diffuse"] == viz.DEFAULT_LIGHTING["diffuse"]
+    assert t["lightposition"]["x"] == -100.0
+    assert t["opacity"] == 0.3
+    assert spec["layout"]["meta"] == "rev1"
+    assert spec["layout"]["scene"]["aspectmode"] == "data"
+
+
+def test_intensity_trace_and_side_by_side_scenes(sphere):
+    v, f = sphere
+    a = viz.build_mesh_trace(v, f, intensity=v[:, 2], colorscale="Viridis", cmin=-10, cmax=10,
+                             colorbar_title="z (mm)", showscale=True)
+    b = viz.build_mesh_trace(v, f, color="#ff0000")
+    fig = viz.build_mesh_figure([[a], [b]], titles=["before", "after"], uirevision="case1")
+    spec = json.loads(fig.to_json())
+    assert [t["scene"] for t in spec["data"]] == ["scene", "scene2"]
+    assert spec["layout"]["scene"]["domain"]["x"][1] < spec["layout"]["scene2"]["domain"]["x"][0]
+    assert spec["layout"]["uirevision"] == "case1" and spec["layout"]["scene2"]["uirevision"] == "case1"
+    assert spec["data"][0]["intensity"]["dtype"] == "f4"
+    assert spec["data"][0]["colorbar"]["title"]["text"] == "z (mm)"
+
+
+def test_invalid_options_are_refused(sphere):
+    v, f = sphere
+    with pytest.raises(ParameterError, match="max_faces"):
+        viz.decimate_for_display(v, f, max_faces=10)
+    with pytest.raises(ParameterError, match=r"ambient must lie in \[0.0, 1.0\]"):
+        viz.build_mesh_trace(v, f, lighting={"ambient": 2.0})
+    with pytest.raises(ParameterError, match="unknown lighting"):
+        viz.build_mesh_trace(v, f, lighting={"glow": 1.0})
+    with pytest.raises(ParameterError, match="opacity"):
+        viz.build_mesh_trace(v, f, opacity=1.5)
+    with pytest.raises(MeshError, match="intensity"):
+        viz.build_mesh_trace(v, f, intensity=np.zeros(3))
+    with pytest.raises(ParameterError, match="1 to 3 panels"):
+        viz.build_mesh_figure([])
+
+
+def test_label_styles():
+    assert viz.label_style("edema")[1] < 0.5  # translucent
+    assert viz.label_style("necrotic")[1] == 1.0
+    assert viz.label_style("label_7", 0) != viz.label_style("label_8", 1)
+
+
+def test_label_slice_rgb_orientation():
+    lab = np.zeros((4, 3, 2), np.uint8)
+    lab[3, 0, 1] = 1  # i = 3 (right end), j = 0 (bottom row)
+    img = viz.label_slice_rgb(lab, axis=2, colors={1: "#ff0000"})
+    assert img.shape == (3, 4, 3)
+    assert tuple(img[2, 3]) == (255, 0, 0)  # bottom-right pixel
+    assert np.count_nonzero((img == [255, 0, 0]).all(axis=2)) == 1
+    with pytest.raises(ParameterError, match="slice index"):
+        viz.label_slice_rgb(lab, axis=2, index=5)
+
+
+def test_histogram_and_convergence_figures():
+    fig = viz.build_histogram_figure({"before": np.array([1.0, 1.2, np.nan, 3.0]), "after": np.ones(4)},
+                                     title="t", x_title="x", bins=10, range_=(1.0, 3.0))
+    spec = json.loads(fig.to_json())
+    assert [t["name"] for t in spec["data"]] == ["before", "after"]
+    fig = viz.build_convergence_figure({"taubin": {"iterations": [0, 5], "volume_change_pct": [0, -0.1],
+                                                   "aspect_ratio": [1.5, 1.3]}})
+    assert len(fig.data) == 2
