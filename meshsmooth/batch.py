@@ -40,6 +40,7 @@ import json
 import math
 import os
 import re
+import socket
 import sys
 import time
 import traceback
@@ -478,6 +479,7 @@ def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha
         ``error_message``.
     """
     t0 = time.perf_counter()
+    started = time.time()
     case_dir = Path(out_dir) / case.name
     settings_hash = settings.digest()
     stale = case_dir / METRICS_FILE
@@ -528,6 +530,7 @@ def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha
             "files": files,
             "rows": rows,
             "timing": timing,
+            "worker": {"pid": os.getpid(), "host": socket.gethostname(), "started_unix": started},
         }
         err = case_dir / ERROR_FILE
         if err.exists():
@@ -696,14 +699,19 @@ def _run_local(todo, out_dir, settings, workers, on_done):
                              initializer=_init_worker) as pool:
         futs = {pool.submit(process_case, case, str(out_dir), settings, input_sha256=sha): case
                 for case, sha in todo}
-        for fut in as_completed(futs):
-            case = futs[fut]
-            try:
-                rec = fut.result()
-            except Exception as exc:  # the worker process died (memory, signal)
-                rec = _error_record(case, settings.digest(), None, exc, traceback.format_exc())
-                write_atomic(Path(out_dir) / case.name / ERROR_FILE, _dump_json(rec))
-            on_done(case, rec)
+        try:
+            for fut in as_completed(futs):
+                case = futs[fut]
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # the worker process died (memory, signal)
+                    rec = _error_record(case, settings.digest(), None, exc, traceback.format_exc())
+                    write_atomic(Path(out_dir) / case.name / ERROR_FILE, _dump_json(rec))
+                on_done(case, rec)
+        except BaseException:
+            # Ctrl-C: drop the queued cases (finished ones are on disk; a rerun resumes).
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
 
 
 def _run_dask(todo, out_dir, settings, scheduler, on_done):
@@ -717,14 +725,18 @@ def _run_dask(todo, out_dir, settings, scheduler, on_done):
             f = client.submit(process_case, case, str(out_dir), settings, input_sha256=sha,
                               pure=False, key=f"meshsmooth-case-{case.name}-{os.urandom(4).hex()}")
             futs[f] = case
-        for fut in as_completed(list(futs)):
-            case = futs[fut]
-            try:
-                rec = fut.result()
-            except Exception as exc:  # a worker was lost, or the task could not be run
-                rec = _error_record(case, settings.digest(), None, exc, traceback.format_exc())
-                write_atomic(Path(out_dir) / case.name / ERROR_FILE, _dump_json(rec))
-            on_done(case, rec)
+        try:
+            for fut in as_completed(list(futs)):
+                case = futs[fut]
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # a worker was lost, or the task could not be run
+                    rec = _error_record(case, settings.digest(), None, exc, traceback.format_exc())
+                    write_atomic(Path(out_dir) / case.name / ERROR_FILE, _dump_json(rec))
+                on_done(case, rec)
+        except BaseException:
+            client.cancel(list(futs))
+            raise
     finally:
         if own:
             client.close()
@@ -787,6 +799,8 @@ def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, work
         else:
             todo.append((case, sha))
     summary = BatchSummary(skipped=len(done))
+    # Largest files first: the long cases start early, so the pool does not idle at the end.
+    todo.sort(key=lambda cs: (-os.path.getsize(cs[0].path), cs[0].name))
 
     from tqdm.auto import tqdm
 

@@ -209,7 +209,8 @@ def evaluate_cases(rows, *, criteria=CRITERIA) -> list[dict]:
         Sorted by case: ``case``, ``status`` (``"ok"``/``"error"``), ``labels``
         (count), per criterion ``pass.<key>`` (True only if every label passed,
         None if any label lacked the metric), ``failed_labels`` (list of
-        ``"label: criterion"``), ``pass`` and, for failed cases, ``error``.
+        ``"label: criterion"``), ``pass`` and, for failed cases, ``error`` (their
+        criteria are None: nothing was measured).
     """
     per_row = evaluate_rows(rows, criteria=criteria)
     cases: dict = {}
@@ -226,7 +227,7 @@ def evaluate_cases(rows, *, criteria=CRITERIA) -> list[dict]:
         for crit in criteria:
             vals = [e[f"pass.{crit.key}"] for e in mine]
             if c["status"] != "ok" or not vals:
-                c[f"pass.{crit.key}"] = None if c["status"] == "ok" else False
+                c[f"pass.{crit.key}"] = None  # not measured: the case failed before any mesh
             elif any(v is None for v in vals):
                 c[f"pass.{crit.key}"] = None
             else:
@@ -332,6 +333,13 @@ def summarize_key_metrics(rows) -> list[dict]:
     return out
 
 
+def _label_colors() -> dict:
+    """Label / region name -> colour of the label schemas (the app's colours)."""
+    from .labels import SCHEMAS
+
+    return {k: v for s in SCHEMAS.values() for k, v in (s.colors or {}).items()}
+
+
 def build_figures(rows) -> list:
     """Plotly figures of a batch: distributions per key metric, per-case bars.
 
@@ -345,6 +353,7 @@ def build_figures(rows) -> list:
     import plotly.graph_objects as go
 
     figs = []
+    colors = _label_colors()
     metrics = _key_metric_values(rows)
     for title, unit, vals in metrics:
         labels = sorted({v[1] for v in vals})
@@ -353,6 +362,7 @@ def build_figures(rows) -> list:
             ys = np.array([v[2] for v in vals if v[1] == lab], dtype=np.float64)
             cs = [v[0] for v in vals if v[1] == lab]
             fig.add_trace(go.Box(y=ys, name=lab, boxpoints="all", jitter=0.4, pointpos=0, text=cs,
+                                 marker_color=colors.get(lab), line_color=colors.get(lab),
                                  hovertemplate="%{text}: %{y:.4g}<extra>" + html.escape(lab) + "</extra>"))
         fig.update_layout(title=f"{title} per label", yaxis_title=f"{title}" + (f" ({unit})" if unit else ""),
                           showlegend=False, height=380, margin=dict(l=60, r=20, t=50, b=40))
@@ -364,7 +374,7 @@ def build_figures(rows) -> list:
         for lab in labels:
             d = {v[0]: v[2] for v in vals if v[1] == lab}
             fig.add_trace(go.Bar(x=cases, y=np.array([d.get(c, np.nan) for c in cases], dtype=np.float64),
-                                 name=lab))
+                                 name=lab, marker_color=colors.get(lab)))
         fig.update_layout(title=f"{title} per case", barmode="group",
                           yaxis_title=f"{title}" + (f" ({unit})" if unit else ""), height=380,
                           margin=dict(l=60, r=20, t=50, b=80), legend_title_text="label")
@@ -393,6 +403,8 @@ def _table(headers, body, *, cls="") -> str:
                 css = ' class="pass"' if x else ' class="fail"'
             elif x is None:
                 css = ' class="na"'
+            elif isinstance(x, str) and len(x) > 40:
+                css = ' class="text"'
             cells.append(f"<td{css}>{html.escape(_fmt(x))}</td>")
         rows.append("<tr>" + "".join(cells) + "</tr>")
     return f'<table class="{cls}"><thead><tr>{h}</tr></thead><tbody>{"".join(rows)}</tbody></table>'
@@ -402,9 +414,9 @@ _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:24px;color:#222;max-width:1200px}
 table{border-collapse:collapse;margin:8px 0 20px;font-size:13px}
 th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}
-th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}
+th{background:#f3f3f3;text-align:left}td:first-child,th:first-child{text-align:left}
 td.pass{background:#e6f4ea;color:#1e6b34}td.fail{background:#fce8e6;color:#a50e0e;font-weight:600}
-td.na{color:#888}.small{color:#555;font-size:13px}details{margin:10px 0}
+td.na{color:#888}td.text{text-align:left;max-width:480px}.small{color:#555;font-size:13px}details{margin:10px 0}
 """
 
 

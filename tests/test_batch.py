@@ -432,3 +432,32 @@ def test_batch_report_page(local_run, tmp_path):
     assert cases.set_index("case").loc["broken_case", "verdict"] == "FAIL"
     assert "InputFileError" in cases.set_index("case").loc["broken_case", "error"]
     assert len(at.get("plotly_chart")) >= 8
+
+
+@pytest.mark.browser
+def test_report_renders_offline_in_chromium(local_run, output_dir):
+    """report.html opened from disk with the network off: every figure draws, no request leaves."""
+    chromium = Path("/usr/bin/chromium")
+    if not chromium.exists():
+        pytest.skip(f"Chromium not found at {chromium}")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+    out, _ = local_run
+    n_divs = (out / "report.html").read_text().count('class="plotly-graph-div"')
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(chromium),
+                              args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+        try:
+            ctx = b.new_context(offline=True, viewport={"width": 1300, "height": 900})
+            page = ctx.new_page()
+            external, errors = [], []
+            page.on("request", lambda r: external.append(r.url) if not r.url.startswith(("file:", "data:")) else None)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto((out / "report.html").as_uri())
+            page.wait_for_function(
+                f"document.querySelectorAll('.plotly-graph-div .main-svg').length >= {n_divs}", timeout=30000)
+            drawn = page.evaluate("document.querySelectorAll('.plotly-graph-div.js-plotly-plot').length")
+            page.screenshot(path=str(output_dir / "batch_report.png"), full_page=True)
+        finally:
+            b.close()
+    assert external == [] and errors == []
+    assert drawn == n_divs >= 8
