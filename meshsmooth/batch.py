@@ -402,39 +402,34 @@ def flatten_record(metrics: dict) -> dict:
     return out
 
 
-def _signed_volume_mm3(vertices, faces) -> float:
-    import numpy as np
-
-    v = vertices[faces]
-    return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
-
-
 def _mesh_columns(item) -> dict:
-    """Columns computed here from the meshes, independent of the metrics' key names."""
-    from .mesh import topology_report
+    """``mesh.*`` columns computed here from the meshes and their provenance.
+
+    They do not depend on the metrics' key names: the voxel truth, the label values,
+    the mesh size and the signed volumes (mm^3) and volume errors (%) before and
+    after smoothing, as a cross-check of ``before.*`` / ``after.*``.
+    """
+    from .quality import compute_signed_volume
 
     orig, smooth = item.original, item.smoothed
     meta = dict(orig.meta or {})
-    cols = {}
     vc, vv = meta.get("voxel_count"), meta.get("voxel_volume_mm3")  # voxel_volume_mm3: one voxel
     truth = meta.get("voxel_truth_mm3")
     if truth is None and vc is not None and vv is not None:
         truth = float(vc) * float(vv)
     truth = float(truth) if truth is not None else None
-    cols["mesh.voxel_count"] = int(vc) if vc is not None else None
-    cols["mesh.voxel_truth_mm3"] = truth
     labs = meta.get("labels")
-    cols["mesh.labels"] = json.dumps([int(x) for x in labs]) if labs is not None else None
-    cols["mesh.n_vertices"] = int(smooth.n_vertices)
-    cols["mesh.n_faces"] = int(smooth.n_faces)
+    cols = {
+        "mesh.voxel_count": int(vc) if vc is not None else None,
+        "mesh.voxel_truth_mm3": truth,
+        "mesh.labels": json.dumps([int(x) for x in labs]) if labs is not None else None,
+        "mesh.n_vertices": int(smooth.n_vertices),
+        "mesh.n_faces": int(smooth.n_faces),
+    }
     for tag, m in (("original", orig), ("smoothed", smooth)):
-        vol = _signed_volume_mm3(m.vertices, m.faces) if m.n_faces else 0.0
+        vol = float(compute_signed_volume(m.vertices, m.faces)) if m.n_faces else 0.0
         cols[f"mesh.{tag}_volume_mm3"] = vol
-        cols[f"mesh.{tag}_volume_error_pct"] = (
-            100.0 * (vol - truth) / truth if truth else None
-        )
-        topo = topology_report(m.faces, m.n_vertices)
-        cols[f"mesh.{tag}_watertight"] = bool(topo["watertight"])
+        cols[f"mesh.{tag}_volume_error_pct"] = 100.0 * (vol - truth) / truth if truth else None
     return cols
 
 

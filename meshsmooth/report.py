@@ -153,7 +153,7 @@ CRITERIA = (
     ),
     Criterion(
         "watertight", "smoothed mesh watertight (closed, consistently oriented; after.watertight)",
-        value_columns=("after.watertight", "mesh.smoothed_watertight"),
+        value_columns=("after.watertight",),
         test="true",
     ),
 )

@@ -297,7 +297,8 @@ def test_batch_rows_match_voxel_truth_and_mesh_files(cohort, local_run):
             tm = trimesh.load(out / name / fname, process=True)
             # Independent volume (trimesh, after STL's vertex merge) vs the batch's own column.
             assert tm.volume == pytest.approx(r["mesh.smoothed_volume_mm3"], rel=1e-5)
-            assert tm.is_watertight == r["mesh.smoothed_watertight"]
+            assert tm.is_watertight == r["after.watertight"]
+            assert r["after.volume_mm3"] == pytest.approx(r["mesh.smoothed_volume_mm3"], rel=1e-9)
 
 
 def test_local_pool_and_dask_give_identical_csv(local_run, dask_run):
@@ -380,7 +381,7 @@ def test_report_is_self_contained_and_states_verdicts(cohort, local_run):
         ref = all(abs(r["mesh.smoothed_volume_mm3"] - r["mesh.voxel_truth_mm3"])
                   < 0.01 * r["mesh.voxel_truth_mm3"] for r in mine)
         assert cases[name]["pass.volume"] is ref
-        assert cases[name]["pass.watertight"] is all(r["mesh.smoothed_watertight"] for r in mine)
+        assert cases[name]["pass.watertight"] is all(r["after.watertight"] for r in mine)
     assert {c.key for c in CRITERIA} == {"volume", "aspect_ratio", "curvature", "watertight"}
 
 
