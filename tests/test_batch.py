@@ -9,10 +9,8 @@ be skipped, and one corrupt file that must be reported without stopping the batc
 
 from __future__ import annotations
 
-import argparse
 import csv
 import gzip
-import io
 import json
 import os
 import re
@@ -27,9 +25,7 @@ from meshsmooth.batch import (
     ID_COLUMNS,
     METRICS_FILE,
     ERROR_FILE,
-    BatchCase,
     BatchSettings,
-    add_batch_parser,
     find_label_maps,
     flatten_record,
     read_results,
@@ -391,9 +387,9 @@ def test_report_is_self_contained_and_states_verdicts(cohort, local_run):
 def test_cli_batch_command(tmp_path, capsys):
     root = tmp_path / "in"
     make_cohort(root, real=False, corrupt=True)
-    parser = argparse.ArgumentParser(prog="meshsmooth")
-    sub = parser.add_subparsers(dest="command")
-    add_batch_parser(sub)
+    from meshsmooth.cli import build_parser, main
+
+    parser = build_parser()  # `meshsmooth batch` as the console script wires it
     args = parser.parse_args(["batch", str(root), "--out", str(tmp_path / "out"), "--workers", "0",
                               "--labels", "2", "4", "--iterations", "5", "--lam", "0.5", "--mu", "-0.53",
                               "--format", "obj", "--quiet"])
@@ -406,9 +402,12 @@ def test_cli_batch_command(tmp_path, capsys):
     assert rec["settings"]["params"] == {"lam": 0.5, "mu": -0.53} and rec["settings"]["fmt"] == "obj"
     assert rec["settings"]["selection"] == ["2", "4"] and rec["settings"]["iterations"] == 5
     assert len(rec["files"]) == 2 and all(f.endswith(".obj") for f in rec["files"])
-    bad = parser.parse_args(["batch", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o2")])
-    assert run_batch_command(bad) == 2
+    assert main(["batch", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o2")]) == 2
     assert "is not a folder" in capsys.readouterr().err
+    # A rerun through the console entry point: every good case skipped, the broken one retried.
+    assert main(["batch", str(root), "--out", str(tmp_path / "out"), "--workers", "0", "--labels", "2", "4",
+                 "--iterations", "5", "--lam", "0.5", "--mu", "-0.53", "--format", "obj", "--quiet"]) == 1
+    assert "3 skipped as finished" in capsys.readouterr().out
 
 
 # --------------------------------------------------------------------------- app page
