@@ -1,0 +1,349 @@
+"""The whole meshsmooth pipeline on the real BraTS cases against a 3D-Slicer-like VTK pipeline.
+
+Run from the project root::
+
+    python3 benchmarks/bench_pipeline.py            # both BraTS cases, 5 timed runs each
+    python3 benchmarks/bench_pipeline.py --quick    # first case, 3 timed runs
+
+Every pipeline starts from the ``.nii.gz`` file on disk and is timed in the same
+process, interleaved (A, B, C, A, B, C, ...), median of ``--runs`` (>= 5 by
+default) after one warm-up call. The warm-up call's time is reported on its own
+("first call"): for ours it includes numba JIT compilation (or cache loading)
+of the smoothing and metric kernels, once per process.
+
+Pipelines
+---------
+ours, run_pipeline
+    :func:`meshsmooth.nifti.load_labels` (checked, rounded labels) ->
+    :func:`meshsmooth.pipeline.run_pipeline` with its defaults: label table,
+    marching-cubes surfaces of the 4 labels and the 3 BraTS regions (7 meshes;
+    watertight, outward, world mm), 15 Taubin iterations each, and every metric
+    before and after (quality, curvature, topology, volume, deviation).
+ours, multilabel
+    The same with ``multilabel=True``: one conforming multi-label surface
+    (shared interfaces), junction-aware smoothing with per-label volume
+    fidelity, then the same metrics.
+ours, core 4 labels
+    ``load_labels`` -> :func:`meshsmooth.surface.extract_surfaces` of the 4 labels
+    -> 15 Taubin iterations each (:func:`meshsmooth.smoothing.smooth`). No metrics,
+    no regions: the same work as the Slicer-like pipeline.
+ours, core 7
+    The same on all 7 labels and regions, still without metrics.
+Slicer-like VTK
+    nibabel load (``dataobj``, rounded to integers) -> crop to the foreground
+    with a 1-voxel pad (Slicer works on the segments' effective extent and pads)
+    -> per label ``vtkDiscreteFlyingEdges3D`` -> ``vtkWindowedSincPolyDataFilter``
+    with 3D Slicer's default smoothing factor 0.5 (pass band 10^(-4*0.5) = 0.01,
+    20 + 40*0.5 = 40 iterations, NormalizeCoordinates on, boundary and feature
+    edge smoothing off, non-manifold smoothing on) -> ijk-to-RAS transform
+    (``vtkTransformFilter``) -> ``vtkPolyDataNormals`` (consistency on,
+    splitting off). 4 labels, no metrics.
+VTK SurfaceNets
+    nibabel load -> crop as above -> pyvista ``contour_labels``
+    (``vtkSurfaceNets3D``: every label at once, internal and external
+    boundaries, triangles, its default constrained smoothing of 16 iterations)
+    -> ijk-to-RAS. No metrics.
+
+Peak memory is the process's peak RSS during one call above its RSS before it
+(kernel high-water mark; see ``_common.py``), measured in a separate call.
+Volume fidelity: each mesh's enclosed volume against the label's voxel count
+times the voxel volume (percent error), for the 4 labels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import (add_common_arguments, describe_machine, measure_peak_rss,  # noqa: E402
+                     print_table, time_interleaved)
+
+ROOT = Path(__file__).resolve().parents[1]
+BRATS_DIR = ROOT.parent / "shared" / "data" / "brats2015"
+CASES = ("brats_2013_pat0001_1", "brats_2013_pat0002_1")
+SLICER_FACTOR = 0.5  # 3D Slicer's default "smoothing factor" for closed surfaces
+
+
+def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Enclosed volume (mm^3) of a closed, consistently wound triangle mesh (divergence theorem)."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+# --------------------------------------------------------------------------- ours
+
+
+def ours_run_pipeline(path, *, multilabel=False):
+    from meshsmooth.nifti import load_labels
+    from meshsmooth.pipeline import run_pipeline
+
+    vol = load_labels(path)
+    res = run_pipeline(vol, multilabel=multilabel)
+    return {name: abs(signed_volume(it.smoothed.vertices, it.smoothed.faces)) for name, it in res.items.items()}
+
+
+def ours_core(path, *, selection):
+    from meshsmooth.labels import label_table
+    from meshsmooth.nifti import load_labels
+    from meshsmooth.smoothing import smooth
+    from meshsmooth.surface import extract_surfaces
+
+    vol = load_labels(path)
+    label_table(vol)
+    out = {}
+    for name, mesh in extract_surfaces(vol, selection).items():
+        v = smooth(mesh.vertices, mesh.faces, method="taubin", iterations=15)
+        out[name] = abs(signed_volume(v, mesh.faces))
+    return out
+
+
+# --------------------------------------------------------------------------- VTK references
+
+
+def _load_cropped_nibabel(path):
+    """nibabel load, integer labels, foreground crop with a 1-voxel pad; ijk-to-RAS affine of the crop."""
+    import nibabel as nib
+
+    img = nib.load(str(path))
+    lab = np.rint(np.asanyarray(img.dataobj)).astype(np.uint8)
+    nz = [np.flatnonzero(lab.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
+    lo = np.array([n[0] for n in nz]) - 1
+    hi = np.array([n[-1] for n in nz]) + 2
+    crop = np.zeros(tuple(hi - lo), np.uint8)
+    src_lo, src_hi = np.maximum(lo, 0), np.minimum(hi, lab.shape)
+    crop[tuple(slice(a - l, b - l) for a, b, l in zip(src_lo, src_hi, lo))] = \
+        lab[tuple(slice(a, b) for a, b in zip(src_lo, src_hi))]
+    aff = img.affine.copy()
+    aff[:3, 3] = img.affine[:3, :3] @ lo + img.affine[:3, 3]
+    return crop, aff
+
+
+def _vtk_image(lab):
+    import pyvista as pv
+
+    grid = pv.ImageData(dimensions=lab.shape)
+    grid.point_data["labels"] = lab.ravel(order="F")
+    grid.point_data.active_scalars_name = "labels"
+    return grid
+
+
+def _vtk_transform(aff):
+    import vtk
+
+    t = vtk.vtkTransform()
+    t.SetMatrix(aff.ravel().tolist())
+    return t
+
+
+def _polydata_arrays(poly):
+    import pyvista as pv
+
+    p = pv.wrap(poly)
+    if p.n_cells == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    return np.asarray(p.points, dtype=np.float64), p.regular_faces.astype(np.int64)
+
+
+def slicer_like(path):
+    """Per label: discrete flying edges -> windowed sinc (Slicer factor 0.5) -> to RAS -> normals."""
+    import vtk
+
+    lab, aff = _load_cropped_nibabel(path)
+    image = _vtk_image(lab)
+    transform = _vtk_transform(aff)
+    out = {}
+    for v in np.unique(lab)[1:]:
+        fe = vtk.vtkDiscreteFlyingEdges3D()
+        fe.SetInputData(image)
+        fe.SetValue(0, int(v))
+        fe.ComputeNormalsOff()
+        fe.ComputeGradientsOff()
+        fe.ComputeScalarsOff()
+        ws = vtk.vtkWindowedSincPolyDataFilter()
+        ws.SetInputConnection(fe.GetOutputPort())
+        ws.SetNumberOfIterations(int(20 + 40 * SLICER_FACTOR))
+        ws.SetPassBand(10.0 ** (-4.0 * SLICER_FACTOR))
+        ws.BoundarySmoothingOff()
+        ws.FeatureEdgeSmoothingOff()
+        ws.SetFeatureAngle(120.0)
+        ws.NonManifoldSmoothingOn()
+        ws.NormalizeCoordinatesOn()
+        tf = vtk.vtkTransformFilter()
+        tf.SetInputConnection(ws.GetOutputPort())
+        tf.SetTransform(transform)
+        nm = vtk.vtkPolyDataNormals()
+        nm.SetInputConnection(tf.GetOutputPort())
+        nm.ConsistencyOn()
+        nm.SplittingOff()
+        nm.Update()
+        pts, faces = _polydata_arrays(nm.GetOutput())
+        out[int(v)] = abs(signed_volume(pts, faces))
+    return out
+
+
+def surface_nets(path):
+    """All labels at once: vtkSurfaceNets3D (through pyvista) with its default smoothing -> to RAS."""
+    lab, aff = _load_cropped_nibabel(path)
+    image = _vtk_image(lab)
+    mesh = image.contour_labels(boundary_style="all", output_mesh_type="triangles")
+    pts = np.asarray(mesh.points, dtype=np.float64) @ aff[:3, :3].T + aff[:3, 3]
+    faces = mesh.regular_faces.astype(np.int64)
+    pairs = np.asarray(mesh.cell_data["boundary_labels"])
+    out = {}
+    for v in np.unique(lab)[1:]:
+        first, second = pairs[:, 0] == v, pairs[:, 1] == v
+        f = np.concatenate([faces[first], faces[second][:, ::-1]])
+        out[int(v)] = abs(signed_volume(pts, f))
+    return out
+
+
+# --------------------------------------------------------------------------- profile
+
+
+_PROFILED = [
+    ("meshsmooth/nifti.py", "load_labels", "load_labels (gzip, header, labels)"),
+    ("meshsmooth/labels.py", "label_table", "label_table (counts, components)"),
+    ("meshsmooth/surface.py", "extract_surfaces", "extract_surfaces (7 meshes)"),
+    ("skimage/measure/_marching_cubes_lewiner.py", "marching_cubes", "  skimage marching cubes"),
+    ("meshsmooth/surface.py", "split_nonmanifold", "  split_nonmanifold"),
+    ("meshsmooth/smoothing.py", "smooth", "smooth (Taubin 15, 7 meshes)"),
+    ("meshsmooth/operators.py", "build_operator", "  build_operator (adjacency/weights)"),
+    ("meshsmooth/_kernels.py", "run_laplacian_steps", "  iterations (numba kernel)"),
+    ("meshsmooth/metrics.py", "measure", "measure (14 calls: before + after)"),
+    ("meshsmooth/metrics.py", "_surface_measures", "  per-mesh quality+curvature+topology"),
+    ("meshsmooth/metrics.py", "_reference_measures", "  reference part of 'after'"),
+    ("meshsmooth/mesh.py", "topology_report", "  topology_report"),
+    ("meshsmooth/curvature.py", "compute_curvature", "  compute_curvature"),
+    ("meshsmooth/deviation.py", "compute_deviation", "  compute_deviation"),
+]
+
+
+def profile_run_pipeline(path) -> list:
+    """cProfile of one warm ``load_labels`` + ``run_pipeline``; cumulative seconds of the main stages."""
+    from meshsmooth.nifti import load_labels
+    from meshsmooth.pipeline import run_pipeline
+
+    prof = cProfile.Profile()
+    prof.enable()
+    run_pipeline(load_labels(path))
+    prof.disable()
+    stats = pstats.Stats(prof).stats
+    total = sum(tt for (_, _, _), (_, _, tt, _, _) in stats.items())
+    top = max((ct for (f, _, name), (_, _, _, ct, _) in stats.items() if name == "run_pipeline"), default=0.0)
+    rows = []
+    for file_end, func, label in _PROFILED:
+        calls, cum = 0, 0.0
+        for (fname, _, name), (cc, nc, tt, ct, _) in stats.items():
+            if name == func and fname.replace("\\", "/").endswith(file_end):
+                calls += nc
+                cum += ct
+        if calls:
+            rows.append({"stage": label, "calls": calls, "cum_s": cum,
+                         "share": f"{100 * cum / max(total, 1e-12):.0f}%"})
+    rows.append({"stage": "total (profiled)", "calls": 1, "cum_s": total, "share": "100%"})
+    del top
+    return rows
+
+
+# --------------------------------------------------------------------------- main
+
+
+def _fidelity_rows(case_path, results):
+    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.nifti import load_labels
+
+    vol = load_labels(case_path)
+    names = SCHEMAS["brats2015"].labels
+    rows = []
+    for v, n in sorted(vol.label_counts.items()):
+        truth = n * vol.voxel_volume
+        row = {"label": f"{v} {names.get(v, '')}", "voxels": n}
+        for key, res in results.items():
+            if res is None:
+                continue
+            got = res.get(names.get(v)) if key.startswith("ours") else res.get(v)
+            row[key] = None if got is None else f"{100 * (got - truth) / truth:+.1f}%"
+        rows.append(row)
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_common_arguments(ap)
+    ap.add_argument("--no-multilabel", action="store_true", help="skip the multi-label pipeline")
+    args = ap.parse_args(argv)
+    runs = args.runs or (3 if args.quick else 5)
+    cases = [c for c in CASES if (BRATS_DIR / c / "OTMultiClass.nii.gz").exists()]
+    if args.quick:
+        cases = cases[:1]
+    print("# Whole pipeline: meshsmooth vs a 3D-Slicer-like VTK pipeline\n")
+    print(f"Machine: {describe_machine()}")
+    print(f"Median of {runs} timed runs after one warm-up, interleaved; ratios = pipeline / Slicer-like "
+          "(below 1 is faster); peak RSS above the start of the call (kernel VmHWM).\n", flush=True)
+    if not cases:
+        print(f"SKIPPED: no BraTS cases found under {BRATS_DIR} (the shared data folder is absent)")
+        return 0
+
+    for case in cases:
+        path = BRATS_DIR / case / "OTMultiClass.nii.gz"
+        fns = {
+            "ours, run_pipeline": lambda p=path: ours_run_pipeline(p),
+            "ours, multilabel": lambda p=path: ours_run_pipeline(p, multilabel=True),
+            "ours, core 4 labels": lambda p=path: ours_core(p, selection="labels"),
+            "ours, core 7": lambda p=path: ours_core(p, selection=None),
+            "Slicer-like VTK": lambda p=path: slicer_like(p),
+            "VTK SurfaceNets": lambda p=path: surface_nets(p),
+        }
+        if args.no_multilabel:
+            del fns["ours, multilabel"]
+        # One call each first, so a broken pipeline is reported and left out instead of stopping all.
+        results, failed = {}, {}
+        for name, fn in list(fns.items()):
+            try:
+                results[name] = fn()
+            except Exception as exc:  # report, keep benchmarking the others
+                failed[name] = f"{type(exc).__name__}: {exc}"
+                del fns[name]
+        timings = time_interleaved(fns, runs=runs, warmup=1)
+        ref = timings["Slicer-like VTK"].median_s
+        rows = []
+        for name, t in timings.items():
+            peak, how = measure_peak_rss(fns[name])
+            rows.append({"pipeline": name, "median_s": t.median_s, "min_s": t.min_s,
+                         "first_s": t.first_s, "ratio": f"{t.median_s / ref:.2f}x",
+                         "spread": f"{100 * t.spread:.0f}%", "peak_mib": peak})
+        for name, why in failed.items():
+            rows.append({"pipeline": f"{name} (FAILED: {why[:80]})"})
+        print_table(rows, [("pipeline", "pipeline"), ("median_s", "median (s)", ".3f"),
+                           ("min_s", "min (s)", ".3f"), ("first_s", "first call (s)", ".2f"),
+                           ("ratio", "vs Slicer-like"), ("spread", "spread"),
+                           ("peak_mib", "peak RSS (MiB)", ".0f")],
+                    title=f"{case}: time from the .nii.gz to smoothed surfaces (first call = warm-up, "
+                          "in this process after the first one-off call)")
+        core = timings.get("ours, core 4 labels")
+        if core is not None:
+            r = core.median_s / ref
+            print(f"Target ours <= 0.5x Slicer-like on the same work (4 labels, no metrics): "
+                  f"{r:.2f}x -> {'met' if r <= 0.5 else 'NOT met'}.\n", flush=True)
+        print_table(_fidelity_rows(path, {k: results.get(k) for k in
+                                          ("ours, run_pipeline", "ours, multilabel",
+                                           "Slicer-like VTK", "VTK SurfaceNets")}),
+                    ["label", "voxels", "ours, run_pipeline", "ours, multilabel", "Slicer-like VTK",
+                     "VTK SurfaceNets"],
+                    title=f"{case}: volume error of the smoothed surfaces against the voxel count")
+
+    prof_rows = profile_run_pipeline(BRATS_DIR / cases[0] / "OTMultiClass.nii.gz")
+    print_table(prof_rows, ["stage", "calls", ("cum_s", "cumulative (s)", ".3f"), "share"],
+                title=f"Where the time of load_labels + run_pipeline goes ({cases[0]}, warm, cProfile; "
+                      "indented rows are part of the row above; profiling adds overhead)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
