@@ -242,7 +242,7 @@ def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, it
     half = half[kinds[half[:, 0]] == CURVE]
     order = np.argsort(half[:, 0], kind="stable")
     half = half[order]
-    first = np.r_[True, half[1:, 0] != half[:-1, 0]]
+    first = np.r_[True, half[1:, 0] != half[:-1, 0]][: len(half)]
     ends[half[first, 0], 0] = half[first, 1]
     ends[half[~first, 0], 1] = half[~first, 1]
     curve = np.flatnonzero((kinds == CURVE) & (ends[:, 1] >= 0))
