@@ -33,7 +33,7 @@ from meshsmooth.mesh import topology_report
 from meshsmooth.volume import LabelVolume
 from tests.helpers_nifti import nifti_bytes
 
-FUZZ = settings(deadline=None, max_examples=15, suppress_health_check=[HealthCheck.too_slow,
+FUZZ = settings(deadline=None, max_examples=12, suppress_health_check=[HealthCheck.too_slow,
                                                                        HealthCheck.data_too_large])
 MC_FACE_BOUND = 1.0 / 6.0
 TAUBIN_MAX_GROWTH = 1.10

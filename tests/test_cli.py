@@ -1,0 +1,144 @@
+"""The ``meshsmooth`` command line as a user runs it: a real subprocess, exit status, stderr, files.
+
+The in-process checks of every bad input are in ``tests/test_reliability.py``;
+here a few go through ``python3 -m meshsmooth.cli`` for real (no traceback, one
+stderr line, nothing in ``--out``), and good runs are checked end to end.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests import make_bad_inputs_doc as doc
+from tests.conftest import BRATS_VOXELS, brats_path
+from tests.helpers_nifti import nifti_bytes
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_cli(*args, cwd=None, timeout=300):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "meshsmooth.cli", *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout, cwd=cwd, env=env)
+
+
+def two_label_file(tmp_path, name="case01.nii.gz"):
+    lab = np.zeros((14, 14, 14), np.uint8)
+    lab[2:9, 2:9, 2:9] = 1
+    lab[6:12, 6:12, 6:12] = 2
+    p = tmp_path / name
+    p.write_bytes(nifti_bytes(lab, np.diag([-1.0, -1.0, 1.0, 1.0])))
+    return p, lab
+
+
+def assert_clean_failure(proc, out: Path, words: str):
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("meshsmooth: error: ") and words in lines[0]
+    assert "Traceback" not in proc.stderr + proc.stdout
+    assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.parametrize("key", ["empty", "random", "truncated_gz", "gzip_not_nifti", "enormous", "4d",
+                                 "probability", "singular"])
+def test_bad_file_fails_cleanly_in_a_real_process(key, tmp_path):
+    case = {c.key: c for c in doc.NIFTI_CASES}[key]
+    src = tmp_path / case.filename
+    src.write_bytes(case.make())
+    out = tmp_path / "out"
+    proc = run_cli("run", src, "--out", out, "--quiet")
+    assert_clean_failure(proc, out, case.words)
+
+
+def test_missing_input_file(tmp_path):
+    out = tmp_path / "out"
+    proc = run_cli("run", tmp_path / "absent.nii.gz", "--out", out)
+    assert_clean_failure(proc, out, "no such file")
+
+
+@pytest.mark.parametrize("args,words", [
+    (["--iterations", "-1"], "[0, 10000]"),
+    (["--iterations", "1000000"], "[0, 10000]"),
+    (["--lam", "0"], "(0, 1]"),
+    (["--lam", "0.5", "--mu", "-0.4"], "mu < -lam"),
+    (["--method", "label_aware_taubin", "--param", "w_cross=1.5"], "[0, 1]"),
+    (["--method", "windowed_sinc", "--param", "pass_band=0"], "(0, 2]"),
+    (["--labels", "9"], "not in the volume"),
+])
+def test_out_of_range_options_fail_cleanly_and_write_nothing(args, words, tmp_path):
+    src, _ = two_label_file(tmp_path)
+    out = tmp_path / "out"
+    proc = run_cli("run", src, "--out", out, "--quiet", *args)
+    assert_clean_failure(proc, out, words)
+
+
+def test_unknown_method_is_an_argparse_error(tmp_path):
+    src, _ = two_label_file(tmp_path)
+    proc = run_cli("run", src, "--method", "gaussian", "--out", tmp_path / "out")
+    assert proc.returncode == 2 and "invalid choice" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_good_run_writes_meshes_and_metrics_last(tmp_path):
+    from meshsmooth.meshio import load_mesh
+
+    src, lab = two_label_file(tmp_path, "Case 01 (test).nii.gz")
+    out = tmp_path / "out"
+    proc = run_cli("run", src, "--out", out, "--iterations", "5", "--format", "obj")
+    assert proc.returncode == 0, proc.stderr
+    rec = json.loads((out / "metrics.json").read_text())
+    assert rec["case"] == "Case_01_test_"
+    assert set(os.listdir(out)) == {"metrics.json", *rec["files"].values()}
+    for name, fname in rec["files"].items():
+        m = load_mesh(out / fname)
+        assert m.meta["repair"]["topology"]["watertight"] and not m.meta["repair"]["actions"], name
+        assert rec["meshes"][name]["after"]["watertight"] is True
+    counts = {name: rec["meshes"][name]["before"]["voxel_truth_mm3"] for name in rec["files"]}
+    assert sorted(int(round(c)) for c in counts.values())[:2] == sorted([int((lab == 1).sum()), int((lab == 2).sum())])
+    assert "case Case_01_test_" in proc.stdout
+
+
+def test_threshold_option_reads_a_probability_map(tmp_path):
+    prob = np.zeros((12, 12, 12), np.float32)
+    prob[3:9, 3:9, 3:9] = 0.8
+    prob[0, 0, 0] = 0.2
+    src = tmp_path / "prob.nii.gz"
+    src.write_bytes(nifti_bytes(prob))
+    out = tmp_path / "out"
+    bad = run_cli("run", src, "--out", out, "--quiet")
+    assert_clean_failure(bad, out, "--threshold 0.5")
+    good = run_cli("run", src, "--out", out, "--quiet", "--threshold", "0.5", "--iterations", "3")
+    assert good.returncode == 0, good.stderr
+    rec = json.loads((out / "metrics.json").read_text())
+    assert rec["label_table"][0]["voxels"] == 216
+
+
+def test_real_brats_case_small_label(tmp_path):
+    src = brats_path("brats_2013_pat0001_1")
+    out = tmp_path / "out"
+    proc = run_cli("run", src, "--out", out, "--quiet", "--labels", "3", "--iterations", "10", "--format", "stl")
+    assert proc.returncode == 0, proc.stderr
+    rec = json.loads((out / "metrics.json").read_text())
+    assert rec["case"] == "brats_2013_pat0001_1"
+    (name,) = rec["files"]
+    m = rec["meshes"][name]
+    assert m["before"]["voxel_truth_mm3"] == pytest.approx(BRATS_VOXELS["brats_2013_pat0001_1"][3])
+    assert m["after"]["watertight"] is True and m["after"]["volume_mm3"] > 0
+
+
+def test_help_answers_without_the_scientific_stack():
+    code = ("import sys, meshsmooth.cli as c\n"
+            "try:\n    c.main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('numpy', 'scipy', 'skimage', 'trimesh', 'streamlit') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0
+    assert "streamlit" not in proc.stdout.splitlines()[-1]
+    assert "usage: meshsmooth" in proc.stdout
