@@ -12,6 +12,8 @@ Numba is imported lazily, on the first call that needs a kernel, so
 (``cache=False``: numba's on-disk cache would write next to the installed
 package). Setting the environment variable ``MESHSMOOTH_NO_NUMBA=1`` forces the
 fallback; so does a numba that is missing or fails to import or compile.
+Each kernel exists in a serial and a parallel (``prange`` over rows) build;
+:func:`thread_count` picks one per call (``MESHSMOOTH_THREADS`` overrides).
 
 All arrays are row-major: ``vertices (n, 3) float64``, ``indptr (n + 1,) int64``,
 ``indices (nnz,) int32`` (neighbour ids of each row, sorted, unique).
@@ -26,6 +28,7 @@ import numpy as np
 
 __all__ = [
     "numba_enabled",
+    "thread_count",
     "build_adjacency",
     "run_laplacian_steps",
     "average_neighbours",
@@ -43,7 +46,6 @@ def _compile():
     import numba
     from numba import njit, prange
 
-    jit = njit(parallel=True, cache=False, fastmath=False, nogil=True)
     jit_serial = njit(parallel=False, cache=False, fastmath=False, nogil=True)
 
     @jit_serial
@@ -73,128 +75,134 @@ def _compile():
                     fill[b] += 1
         return counts, raw
 
-    @jit
-    def dedupe_rows(counts, raw, n):
-        # Sort each row (rows are short: insertion sort), collapse duplicates in place,
-        # and keep how many faces used each edge (saturating at 255).
-        uniq = np.zeros(n + 1, np.int64)
-        mult = np.zeros(raw.shape[0], np.uint8)
-        for i in prange(n):
-            s = counts[i]
-            e = counts[i + 1]
-            for p in range(s + 1, e):
-                v = raw[p]
-                q = p - 1
-                while q >= s and raw[q] > v:
-                    raw[q + 1] = raw[q]
-                    q -= 1
-                raw[q + 1] = v
-            w = s
-            p = s
-            while p < e:
-                v = raw[p]
-                c = 0
-                while p < e and raw[p] == v:
-                    c += 1
-                    p += 1
-                raw[w] = v
-                mult[w] = c if c < 255 else 255
-                w += 1
-            uniq[i + 1] = w - s
-        return uniq, mult
+    def make(parallel):
+        jit = njit(parallel=parallel, cache=False, fastmath=False, nogil=True)
+        @jit
+        def dedupe_rows(counts, raw, n):
+            # Sort each row (rows are short: insertion sort), collapse duplicates in place,
+            # and keep how many faces used each edge (saturating at 255).
+            uniq = np.zeros(n + 1, np.int64)
+            mult = np.zeros(raw.shape[0], np.uint8)
+            for i in prange(n):
+                s = counts[i]
+                e = counts[i + 1]
+                for p in range(s + 1, e):
+                    v = raw[p]
+                    q = p - 1
+                    while q >= s and raw[q] > v:
+                        raw[q + 1] = raw[q]
+                        q -= 1
+                    raw[q + 1] = v
+                w = s
+                p = s
+                while p < e:
+                    v = raw[p]
+                    c = 0
+                    while p < e and raw[p] == v:
+                        c += 1
+                        p += 1
+                    raw[w] = v
+                    mult[w] = c if c < 255 else 255
+                    w += 1
+                uniq[i + 1] = w - s
+            return uniq, mult
 
-    @jit
-    def compact(counts, raw, mult, indptr, n):
-        nnz = indptr[n]
-        indices = np.empty(nnz, np.int32)
-        outmult = np.empty(nnz, np.uint8)
-        for i in prange(n):
-            s = counts[i]
-            d = indptr[i]
-            for p in range(indptr[i + 1] - indptr[i]):
-                indices[d + p] = raw[s + p]
-                outmult[d + p] = mult[s + p]
-        return indices, outmult
+        @jit
+        def compact(counts, raw, mult, indptr, n):
+            nnz = indptr[n]
+            indices = np.empty(nnz, np.int32)
+            outmult = np.empty(nnz, np.uint8)
+            for i in prange(n):
+                s = counts[i]
+                d = indptr[i]
+                for p in range(indptr[i + 1] - indptr[i]):
+                    indices[d + p] = raw[s + p]
+                    outmult[d + p] = mult[s + p]
+            return indices, outmult
 
-    @jit
-    def laplacian_step(x, out, indptr, indices, weights, scale, factor, weighted):
-        # out_i = x_i + factor * scale_i * (sum_j w_ij x_j - x_i), weights row-normalised.
-        n = x.shape[0]
-        for i in prange(n):
-            s = indptr[i]
-            e = indptr[i + 1]
-            a = scale[i] * factor
-            if e == s or a == 0.0:
-                out[i, 0] = x[i, 0]
-                out[i, 1] = x[i, 1]
-                out[i, 2] = x[i, 2]
-                continue
-            ax = 0.0
-            ay = 0.0
-            az = 0.0
-            if weighted:
-                for p in range(s, e):
-                    j = indices[p]
-                    w = weights[p]
-                    ax += w * x[j, 0]
-                    ay += w * x[j, 1]
-                    az += w * x[j, 2]
-            else:
-                for p in range(s, e):
-                    j = indices[p]
-                    ax += x[j, 0]
-                    ay += x[j, 1]
-                    az += x[j, 2]
-                inv = 1.0 / (e - s)
-                ax *= inv
-                ay *= inv
-                az *= inv
-            out[i, 0] = x[i, 0] + a * (ax - x[i, 0])
-            out[i, 1] = x[i, 1] + a * (ay - x[i, 1])
-            out[i, 2] = x[i, 2] + a * (az - x[i, 2])
-
-    @jit_serial
-    def run_steps(x0, indptr, indices, weights, scale, factors, weighted):
-        a = x0.copy()
-        b = np.empty_like(x0)
-        for k in range(factors.shape[0]):
-            laplacian_step(a, b, indptr, indices, weights, scale, factors[k], weighted)
-            a, b = b, a
-        return a
-
-    @jit
-    def average(x, out, indptr, indices, weights, weighted):
-        # out_i = sum_j w_ij x_j (row-normalised); rows without neighbours keep x_i.
-        n = x.shape[0]
-        c = x.shape[1]
-        for i in prange(n):
-            s = indptr[i]
-            e = indptr[i + 1]
-            if e == s:
-                for k in range(c):
-                    out[i, k] = x[i, k]
-                continue
-            for k in range(c):
-                acc = 0.0
+        @jit
+        def laplacian_step(x, out, indptr, indices, weights, scale, factor, weighted):
+            # out_i = x_i + factor * scale_i * (sum_j w_ij x_j - x_i), weights row-normalised.
+            n = x.shape[0]
+            for i in prange(n):
+                s = indptr[i]
+                e = indptr[i + 1]
+                a = scale[i] * factor
+                if e == s or a == 0.0:
+                    out[i, 0] = x[i, 0]
+                    out[i, 1] = x[i, 1]
+                    out[i, 2] = x[i, 2]
+                    continue
+                ax = 0.0
+                ay = 0.0
+                az = 0.0
                 if weighted:
                     for p in range(s, e):
-                        acc += weights[p] * x[indices[p], k]
+                        j = indices[p]
+                        w = weights[p]
+                        ax += w * x[j, 0]
+                        ay += w * x[j, 1]
+                        az += w * x[j, 2]
                 else:
                     for p in range(s, e):
-                        acc += x[indices[p], k]
-                    acc /= e - s
-                out[i, k] = acc
+                        j = indices[p]
+                        ax += x[j, 0]
+                        ay += x[j, 1]
+                        az += x[j, 2]
+                    inv = 1.0 / (e - s)
+                    ax *= inv
+                    ay *= inv
+                    az *= inv
+                out[i, 0] = x[i, 0] + a * (ax - x[i, 0])
+                out[i, 1] = x[i, 1] + a * (ay - x[i, 1])
+                out[i, 2] = x[i, 2] + a * (az - x[i, 2])
+
+        @jit_serial
+        def run_steps(x0, indptr, indices, weights, scale, factors, weighted):
+            a = x0.copy()
+            b = np.empty_like(x0)
+            for k in range(factors.shape[0]):
+                laplacian_step(a, b, indptr, indices, weights, scale, factors[k], weighted)
+                a, b = b, a
+            return a
+
+        @jit
+        def average(x, out, indptr, indices, weights, weighted):
+            # out_i = sum_j w_ij x_j (row-normalised); rows without neighbours keep x_i.
+            n = x.shape[0]
+            c = x.shape[1]
+            for i in prange(n):
+                s = indptr[i]
+                e = indptr[i + 1]
+                if e == s:
+                    for k in range(c):
+                        out[i, k] = x[i, k]
+                    continue
+                for k in range(c):
+                    acc = 0.0
+                    if weighted:
+                        for p in range(s, e):
+                            acc += weights[p] * x[indices[p], k]
+                    else:
+                        for p in range(s, e):
+                            acc += x[indices[p], k]
+                        acc /= e - s
+                    out[i, k] = acc
+
+
+        return dedupe_rows, compact, run_steps, average
 
     class K:
         pass
 
     k = K()
     k.count_and_fill = count_and_fill
-    k.dedupe_rows = dedupe_rows
-    k.compact = compact
-    k.run_steps = run_steps
-    k.average = average
+    k.serial = K()
+    k.parallel = K()
+    for flag, ns in ((False, k.serial), (True, k.parallel)):
+        ns.dedupe_rows, ns.compact, ns.run_steps, ns.average = make(flag)
     k.version = numba.__version__
+    k.numba = numba
     return k
 
 
@@ -215,6 +223,40 @@ def numba_enabled() -> bool:
     if _env_disables_numba():
         return False
     return _kernels() is not None
+
+
+def thread_count() -> int:
+    """Threads the numba kernels use for the next call (1 means the serial kernels).
+
+    ``MESHSMOOTH_THREADS`` (an integer >= 1) decides if set. Otherwise every
+    core numba sees, except on an oversubscribed machine (1-minute load average
+    at or above the core count), where the serial kernels run: a parallel
+    step waits at its barrier for a descheduled thread, and on this project's
+    shared 2-core machine at load 7 that made 30 steps 1.5x slower than serial
+    (1.01 s vs 0.68 s on 764K vertices).
+    """
+    env = os.environ.get("MESHSMOOTH_THREADS", "").strip()
+    cores = os.cpu_count() or 1
+    if env:
+        try:
+            return max(1, min(int(env), cores))
+        except ValueError:
+            pass
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        load = 0.0
+    return 1 if (cores <= 1 or load >= cores) else cores
+
+
+def _variant(k):
+    """The serial or parallel kernel namespace for this call, with numba's thread count set."""
+    t = thread_count()
+    if t <= 1:
+        return k.serial
+    t = min(t, k.numba.config.NUMBA_NUM_THREADS)
+    k.numba.set_num_threads(t)
+    return k.parallel
 
 
 def _call_or_fallback(name, numba_fn, numpy_fn, *args):
@@ -248,9 +290,10 @@ def _adjacency_numpy(faces: np.ndarray, n: int):
 
 def _adjacency_numba(k, faces: np.ndarray, n: int):
     counts, raw = k.count_and_fill(faces, n)
-    uniq, mult = k.dedupe_rows(counts, raw, n)
+    kv = _variant(k)
+    uniq, mult = kv.dedupe_rows(counts, raw, n)
     indptr = np.cumsum(uniq)
-    indices, outmult = k.compact(counts, raw, mult, indptr, n)
+    indices, outmult = kv.compact(counts, raw, mult, indptr, n)
     return indptr, indices, outmult
 
 
@@ -311,7 +354,7 @@ def _steps_numpy(x0, indptr, indices, weights, scale, factors):
 def _steps_numba(k, x0, indptr, indices, weights, scale, factors):
     weighted = weights is not None
     w = weights if weighted else np.zeros(1, np.float64)
-    return k.run_steps(x0, indptr, indices, w, scale, factors, weighted)
+    return _variant(k).run_steps(x0, indptr, indices, w, scale, factors, weighted)
 
 
 def run_laplacian_steps(vertices, indptr, indices, weights, scale, factors):
@@ -357,7 +400,7 @@ def _average_numba(k, x, indptr, indices, weights):
     weighted = weights is not None
     w = weights if weighted else np.zeros(1, np.float64)
     out = np.empty_like(x)
-    k.average(x, out, indptr, indices, w, weighted)
+    _variant(k).average(x, out, indptr, indices, w, weighted)
     return out
 
 

@@ -65,7 +65,7 @@ def digest_faces(faces: np.ndarray, n_vertices: int) -> str:
     h = hashlib.blake2b(digest_size=16)
     h.update(np.int64(n_vertices).tobytes())
     h.update(np.int64(f.shape[0]).tobytes())
-    h.update(f.tobytes())
+    h.update(memoryview(f).cast("B"))  # no copy of a large face array
     return h.hexdigest()
 
 
@@ -294,12 +294,16 @@ def build_operator(vertices: np.ndarray, faces: np.ndarray, *, weights: str = "u
             rows = np.repeat(np.arange(n, dtype=np.int64), deg)
         return rows
 
+    def rows_of(entry_mask):
+        # Row of each flagged entry without materialising the (nnz,) row array.
+        pos = np.flatnonzero(entry_mask)
+        return np.searchsorted(indptr, pos, side="right") - 1
+
     boundary_mask = np.zeros(n, bool)
     nonmanifold = np.zeros(n, bool)
-    if is_b_entry.any():
-        boundary_mask[entry_rows()[is_b_entry]] = True
-    if is_nm_entry.any():
-        nonmanifold[entry_rows()[is_nm_entry]] = True
+    boundary_mask[rows_of(is_b_entry)] = True
+    nonmanifold[rows_of(is_nm_entry)] = True
+    del is_nm_entry
 
     raw_w = None
     if weights == "cotangent":

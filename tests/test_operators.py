@@ -19,11 +19,13 @@ from meshsmooth.operators import (
 )
 
 
-@pytest.fixture(params=["numba", "scipy"])
+@pytest.fixture(params=["numba-serial", "numba-parallel", "scipy"])
 def kernel_path(request, monkeypatch):
-    """Run a test once with the numba kernels and once with the scipy fallback."""
-    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "0" if request.param == "numba" else "1")
-    if request.param == "numba" and not _kernels.numba_enabled():
+    """Run a test with the serial and parallel numba kernels and with the scipy fallback."""
+    use_numba = request.param.startswith("numba")
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "0" if use_numba else "1")
+    monkeypatch.setenv("MESHSMOOTH_THREADS", "2" if request.param == "numba-parallel" else "1")
+    if use_numba and not _kernels.numba_enabled():
         pytest.skip("numba is not importable here")
     return request.param
 
