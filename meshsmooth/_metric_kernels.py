@@ -163,9 +163,10 @@ def nearest_among_candidates(points, tris, cand):
 
 
 @numba.njit(**_JIT)
-def face_geometry(v, f):
+def face_geometry(v, f, rtol):
     """Per-face edge lengths, double areas, unit normals, corner dots, cotangents
-    and angles (the arrays of :class:`meshsmooth.quality.FaceGeometry`)."""
+    and angles (the arrays of :class:`meshsmooth.quality.FaceGeometry`); faces
+    with double area <= rtol x longest edge^2 get zero normals and cotangents."""
     m = f.shape[0]
     lengths = np.empty((m, 3))
     dbl = np.empty(m)
@@ -200,7 +201,7 @@ def face_geometry(v, f):
         angles[t, 0] = np.arctan2(d, d0)
         angles[t, 1] = np.arctan2(d, d1)
         angles[t, 2] = np.arctan2(d, d2)
-        if d > 0:
+        if d > rtol * max(s0, s1, s2):
             normals[t, 0] = cx / d
             normals[t, 1] = cy / d
             normals[t, 2] = cz / d
@@ -426,8 +427,9 @@ def grid_nearest(points, tris, boxes, indptr, items, origin, h, dims):
 
 
 @numba.njit(**_JIT)
-def triangle_quality(v, f):
-    """Aspect ratio R / (2 r) (inf for zero area) and minimum angle (degrees) per face."""
+def triangle_quality(v, f, rtol):
+    """Aspect ratio R / (2 r) and minimum angle (degrees) per face; inf and 0 for
+    faces with double area <= rtol x longest edge^2."""
     m = f.shape[0]
     ar = np.empty(m)
     amin = np.empty(m)
@@ -446,11 +448,13 @@ def triangle_quality(v, f):
         s1 = e1x * e1x + e1y * e1y + e1z * e1z
         s2 = e2x * e2x + e2y * e2y + e2z * e2z
         l0, l1, l2 = np.sqrt(s0), np.sqrt(s1), np.sqrt(s2)
-        if dd > 0:
+        if d > rtol * max(s0, s1, s2):
             r = l0 * l1 * l2 * 0.5 * (l0 + l1 + l2) / (2.0 * dd)
             ar[t] = r if r > 1.0 else 1.0
         else:
             ar[t] = np.inf
+            amin[t] = 0.0
+            continue
         # The smallest angle is opposite the shortest edge.
         if s0 <= s1 and s0 <= s2:
             dot = 0.5 * (s1 + s2 - s0)

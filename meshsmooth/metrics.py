@@ -13,8 +13,8 @@ Keys of :func:`measure` (units in the names or stated)
     a volume only when the mesh is closed (see ``closed``).
 ``area_mm2``
 ``aspect_ratio_mean|median|p95|max``
-    ``R / (2 r)`` over faces of non-zero area (1 = equilateral);
-    ``n_degenerate_faces`` counts the zero-area faces left out.
+    ``R / (2 r)`` over non-degenerate faces (1 = equilateral);
+    ``n_degenerate_faces`` counts the zero-area faces (to rounding) left out.
 ``min_angle_mean|min|p5``
     Per-face minimum angle, degrees.
 ``mean_curvature_mean|std`` (1/mm), ``gaussian_curvature_mean|std`` (1/mm^2)
@@ -137,7 +137,7 @@ def _surface_measures(v, f):
         "aspect_ratio_median": ar_s["median"],
         "aspect_ratio_p95": ar_s["p95"],
         "aspect_ratio_max": ar_s["max"],
-        "n_degenerate_faces": int(np.count_nonzero(~(g.double_areas > 0))),
+        "n_degenerate_faces": int(np.count_nonzero(g.degenerate)),
         "min_angle_mean": ang_s["mean"],
         "min_angle_min": ang_s["min"],
         "min_angle_p5": ang_s["p5"],

@@ -11,7 +11,9 @@ aspect ratio
     ``R / (2 r)`` with ``R`` the circumradius and ``r`` the inradius of the
     triangle; ``= a b c s / (8 A^2)`` with ``a, b, c`` the edge lengths, ``s`` the
     semi-perimeter and ``A`` the area. 1 for an equilateral triangle, growing
-    without bound as a triangle degenerates; ``inf`` for a zero-area triangle.
+    without bound as a triangle degenerates; ``inf`` for a degenerate triangle
+    (twice its area at most ``DEGENERATE_RTOL = 1e-12`` times its longest edge
+    squared: zero area to rounding).
     This is VTK's / Verdict's triangle *radius ratio*
     (``vtkMeshQuality.SetTriangleQualityMeasureToRadiusRatio``, pyvista
     ``cell_quality('radius_ratio')``). VTK's *aspect ratio* is another measure,
@@ -19,7 +21,7 @@ aspect ratio
     radius ratio is 1.25).
 minimum angle
     The smallest interior angle of the triangle, degrees (60 for equilateral,
-    0 for a zero-area triangle).
+    0 for a degenerate triangle).
 signed volume
     ``sum_f (v0 . (v1 x v2)) / 6`` (divergence theorem); positive for a closed
     mesh whose faces are wound counter-clockwise seen from outside.
@@ -39,7 +41,12 @@ import numpy as np
 
 from .errors import MeshError, ParameterError
 
+#: A face is degenerate (zero area to rounding) when twice its area is at most
+#: this times its longest edge squared (a height under 1e-12 of that edge).
+DEGENERATE_RTOL = 1e-12
+
 __all__ = [
+    "DEGENERATE_RTOL",
     "FaceGeometry",
     "compute_face_geometry",
     "compute_face_areas",
@@ -84,11 +91,11 @@ class FaceGeometry:
     double_areas : (m,) float
         Twice the triangle area, mm^2 (norm of the edge cross product).
     normals : (m, 3) float
-        Unit face normals (right-hand rule on the winding); zero for zero-area faces.
+        Unit face normals (right-hand rule on the winding); zero for degenerate faces.
     corner_dots : (m, 3) float
         Dot product of the two edges leaving each corner, mm^2.
     cotangents : (m, 3) float
-        Cotangent of each corner angle; 0 on zero-area faces (which so carry no
+        Cotangent of each corner angle; 0 on degenerate faces (which so carry no
         cotangent weight).
     angles : (m, 3) float
         Interior corner angles, radians (sum pi per non-degenerate face).
@@ -105,6 +112,11 @@ class FaceGeometry:
     def areas(self) -> np.ndarray:
         """(m,) float: triangle areas, mm^2."""
         return 0.5 * self.double_areas
+
+    @property
+    def degenerate(self) -> np.ndarray:
+        """(m,) bool: zero-area faces to rounding (see :data:`DEGENERATE_RTOL`)."""
+        return _degenerate(self)
 
 
 def compute_face_geometry(vertices: np.ndarray, faces: np.ndarray, *,
@@ -130,7 +142,8 @@ def compute_face_geometry(vertices: np.ndarray, faces: np.ndarray, *,
     if _use_numba(backend):
         from ._metric_kernels import face_geometry
 
-        return FaceGeometry(*face_geometry(np.ascontiguousarray(v), np.ascontiguousarray(f)))
+        return FaceGeometry(*face_geometry(np.ascontiguousarray(v), np.ascontiguousarray(f),
+                                           DEGENERATE_RTOL))
     p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     e0 = p2 - p1  # opposite corner 0
     e1 = p0 - p2  # opposite corner 1
@@ -141,12 +154,16 @@ def compute_face_geometry(vertices: np.ndarray, faces: np.ndarray, *,
     lengths = np.sqrt(sq)
     # Corner k: edges to the other two corners; law of cosines avoids 3 more dot products.
     dots = 0.5 * (sq[:, [1, 2, 0]] + sq[:, [2, 0, 1]] - sq)
-    ok = dbl > 0
+    ok = dbl > DEGENERATE_RTOL * sq.max(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         normals = np.where(ok[:, None], cross / np.where(ok, dbl, 1.0)[:, None], 0.0)
         cot = np.where(ok[:, None], dots / np.where(ok, dbl, 1.0)[:, None], 0.0)
     angles = np.arctan2(np.broadcast_to(dbl[:, None], dots.shape), dots)
     return FaceGeometry(lengths, dbl, normals, dots, cot, angles)
+
+
+def _degenerate(g: FaceGeometry) -> np.ndarray:
+    return ~(g.double_areas > DEGENERATE_RTOL * g.edge_lengths.max(axis=1) ** 2)
 
 
 def compute_face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -169,7 +186,7 @@ def compute_face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     -------
     (m, 3) float
         Unit normal per face (outward on an outward-wound mesh); zero rows for
-        zero-area faces.
+        degenerate faces.
     """
     v, f = _as_arrays(vertices, faces)
     c = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
@@ -220,25 +237,28 @@ def compute_triangle_quality(vertices: np.ndarray, faces: np.ndarray, *,
     -------
     aspect_ratio : (m,) float
         ``R / (2 r)``: 1 for an equilateral triangle, 1.25 for a 3-4-5 triangle,
-        ``inf`` for zero-area faces (VTK's triangle radius ratio).
+        ``inf`` for degenerate faces (VTK's triangle radius ratio).
     min_angle : (m,) float
-        Smallest interior angle, degrees (0 for a zero-area face).
+        Smallest interior angle, degrees (0 for a degenerate face).
     """
     if geometry is None and _use_numba(backend):
         from ._metric_kernels import triangle_quality
 
         v, f = _as_arrays(vertices, faces)
-        return triangle_quality(np.ascontiguousarray(v), np.ascontiguousarray(f))
+        return triangle_quality(np.ascontiguousarray(v), np.ascontiguousarray(f), DEGENERATE_RTOL)
     g = geometry if geometry is not None else compute_face_geometry(vertices, faces,
                                                                     backend=backend)
     l = g.edge_lengths
     s = 0.5 * l.sum(axis=1)
     dd = g.double_areas**2
+    bad = _degenerate(g)
     with np.errstate(divide="ignore", invalid="ignore"):
         ar = l[:, 0] * l[:, 1] * l[:, 2] * s / (2.0 * dd)
-    ar[~(dd > 0)] = np.inf
+    ar[bad] = np.inf
+    ang = np.degrees(g.angles.min(axis=1))
+    ang[bad] = 0.0
     # Rounding can put a near-equilateral triangle a hair under 1.
-    return np.maximum(ar, 1.0), np.degrees(g.angles.min(axis=1))
+    return np.maximum(ar, 1.0), ang
 
 
 def compute_aspect_ratio(vertices: np.ndarray, faces: np.ndarray, *,
@@ -261,7 +281,7 @@ def compute_aspect_ratio(vertices: np.ndarray, faces: np.ndarray, *,
     -------
     (m,) float
         1 for an equilateral triangle, 1.25 for a 3-4-5 triangle, larger for
-        worse shapes; ``inf`` for zero-area faces. Equals VTK's triangle radius
+        worse shapes; ``inf`` for degenerate faces. Equals VTK's triangle radius
         ratio.
     """
     return compute_triangle_quality(vertices, faces, geometry=geometry, backend=backend)[0]
@@ -275,7 +295,7 @@ def compute_min_angle(vertices: np.ndarray, faces: np.ndarray, *,
     Returns
     -------
     (m,) float
-        In (0, 60] for a non-degenerate triangle; 0 for a zero-area face.
+        In (0, 60] for a non-degenerate triangle; 0 for a degenerate face.
     """
     return compute_triangle_quality(vertices, faces, geometry=geometry, backend=backend)[1]
 
@@ -287,7 +307,7 @@ def summarize_values(values: np.ndarray) -> dict:
     -------
     dict
         ``count`` (finite entries), ``n_nonfinite`` (inf/NaN entries, e.g. the
-        aspect ratio of zero-area faces), and ``mean``, ``std``, ``min``, ``p5``,
+        aspect ratio of degenerate faces), and ``mean``, ``std``, ``min``, ``p5``,
         ``median``, ``p95``, ``max`` as Python floats (``None`` when there is no
         finite entry).
     """
