@@ -175,6 +175,12 @@ def test_settings_hash_and_validation():
         run_batch(".", ".", workers=-2)
 
 
+def test_run_batch_refuses_output_into_input(tmp_path):
+    write_nifti(tmp_path / "c_seg.nii.gz", synthetic_labels(6, shape=(12, 12, 12)), np.eye(4))
+    with pytest.raises(ParameterError, match="must differ from the input folder"):
+        run_batch(tmp_path, tmp_path, workers=0, progress=False)
+
+
 def test_write_atomic_leaves_no_temp_files(tmp_path):
     p = write_atomic(tmp_path / "sub" / "a.json", '{"x": 1}')
     write_atomic(p, b"second")
@@ -461,3 +467,37 @@ def test_report_renders_offline_in_chromium(local_run, output_dir):
             b.close()
     assert external == [] and errors == []
     assert drawn == n_divs >= 8
+
+
+def test_report_criteria_and_summaries_on_hand_made_rows():
+    from meshsmooth.report import evaluate_cases, evaluate_rows, render_report, summarize_metrics
+
+    rows = [
+        {"case": "a", "label": "edema", "status": "ok", "after.volume_error_pct": 0.5,
+         "after.aspect_ratio_improvement_pct": 10.0, "after.curvature_sigma_reduction_pct": 20.0,
+         "after.watertight": True, "timing.case_total_s": 3.0},
+        {"case": "a", "label": "core", "status": "ok", "after.volume_error_pct": -1.5,
+         "after.aspect_ratio_improvement_pct": 5.0, "after.curvature_sigma_reduction_pct": 1.0,
+         "after.watertight": True},
+        # No improvement column: the (before, after) means give it; no curvature at all: n/a.
+        {"case": "b", "label": "edema", "status": "ok", "after.volume_error_pct": -0.99,
+         "before.aspect_ratio_mean": 1.4, "after.aspect_ratio_mean": 1.2, "after.watertight": False},
+        {"case": "c", "label": "", "status": "error", "error_type": "LabelMapError", "error_message": "4D <image>"},
+    ]
+    per_row = evaluate_rows(rows)
+    assert [e["pass.volume"] for e in per_row] == [True, False, True]
+    assert per_row[2]["value.aspect_ratio"] == pytest.approx(0.2) and per_row[2]["pass.aspect_ratio"] is True
+    assert per_row[2]["pass.curvature"] is None and per_row[2]["pass"] is False
+    cases = {c["case"]: c for c in evaluate_cases(rows)}
+    assert cases["a"]["pass"] is False and cases["a"]["failed_labels"] == ["core: volume"]
+    assert cases["a"]["pass.aspect_ratio"] is True and cases["a"]["labels"] == 2
+    assert cases["b"]["pass.curvature"] is None and cases["b"]["pass.watertight"] is False
+    assert cases["c"]["status"] == "error" and cases["c"]["pass"] is False and "LabelMapError" in cases["c"]["error"]
+    summ = {s["metric"]: s for s in summarize_metrics(rows)}
+    vals = np.array([0.5, -1.5, -0.99])
+    assert summ["after.volume_error_pct"]["mean"] == pytest.approx(vals.mean())
+    assert summ["after.volume_error_pct"]["std"] == pytest.approx(vals.std())
+    assert summ["after.watertight"]["mean"] == pytest.approx(2 / 3)  # fraction True
+    assert "timing.case_total_s" not in summ
+    page = render_report(rows, title="t <x>")
+    assert "t &lt;x&gt;" in page and "4D &lt;image&gt;" in page  # escaped, not injected
