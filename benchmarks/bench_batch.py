@@ -2,7 +2,7 @@
 
 Usage::
 
-    python3 benchmarks/bench_batch.py [--cases 8] [--runs 3] [--shape 96,96,80] [--workers 1,2]
+    python3 benchmarks/bench_batch.py [--cases 8] [--runs 3] [--shape 96,96,80] [--workers 1,2] [--dask]
 
 Cohort (generated here, in a temporary folder): ``--cases`` BraTS-2015-like label
 maps of ``--shape`` voxels at 1 mm, each three nested ellipsoids (2 edema outside,
@@ -18,7 +18,12 @@ For each worker count, ``--runs`` batches into fresh output folders; reported:
   report.html included): what a user waits for.
 - ``warm cases/min``: workers x 60 / the median in-worker time of a case, leaving
   out the first case each worker process ran (the one that pays the JIT compile).
-- ``speed-up``: the median wall cases/min against 1 worker measured in the same run.
+- ``speed-up``: the median wall cases/min against the first engine measured in the same run
+  (the local pool at the first worker count).
+
+With ``--dask``, the same at each worker count on a ``dask.distributed.LocalCluster``
+(``processes=True``, one thread per worker), started once and warmed by one untimed
+batch: a long-lived cluster pays the JIT compile once, not per batch.
 
 Medians over the runs. Timings on a shared machine vary; compare ratios.
 """
@@ -80,6 +85,7 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--shape", default="96,96,80")
     ap.add_argument("--workers", default="1,2")
+    ap.add_argument("--dask", action="store_true", help="also time a warm dask LocalCluster")
     args = ap.parse_args(argv)
     shape = tuple(int(x) for x in args.shape.split(","))
     workers = [int(w) for w in args.workers.split(",")]
@@ -100,17 +106,34 @@ def main(argv=None) -> int:
                 assert s.failed == 0 and s.processed == args.cases, s
                 warm.extend(warm_case_seconds(s.records))
                 print(f"  workers={w} run {k + 1}/{args.runs}: {walls[-1]:.1f} s", file=sys.stderr)
-            results[w] = (statistics.median(walls), statistics.median(warm) if warm else float("nan"))
-    base = args.cases * 60.0 / results[workers[0]][0]
+            results[("local", w)] = (statistics.median(walls), statistics.median(warm) if warm else float("nan"))
+        if args.dask:
+            from dask.distributed import LocalCluster
+
+            for w in workers:
+                with LocalCluster(n_workers=w, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+                    run_batch(tmp / "in", tmp / f"dask_warm_w{w}", scheduler=cluster.scheduler_address,
+                              progress=False)
+                    walls, warm = [], []
+                    for k in range(args.runs):
+                        out = tmp / f"dask_w{w}_r{k}"
+                        t0 = time.perf_counter()
+                        s = run_batch(tmp / "in", out, scheduler=cluster.scheduler_address, progress=False)
+                        walls.append(time.perf_counter() - t0)
+                        assert s.failed == 0 and s.processed == args.cases, s
+                        warm.extend(r["timing"]["total_s"] for r in s.records)
+                        print(f"  dask workers={w} run {k + 1}/{args.runs}: {walls[-1]:.1f} s", file=sys.stderr)
+                results[("dask", w)] = (statistics.median(walls), statistics.median(warm))
+    base = args.cases * 60.0 / results[("local", workers[0])][0]
     print(f"\ncohort: {args.cases} generated cases of {shape[0]}x{shape[1]}x{shape[2]} voxels "
           f"(3 nested labels, 6 meshes each), defaults (taubin x15, stl); {os.cpu_count()} cores; "
           f"median of {args.runs} runs")
-    print(f"{'workers':>8}{'wall s':>9}{'wall cases/min':>16}{'warm s/case':>13}{'warm cases/min':>16}"
+    print(f"{'engine':>8}{'workers':>8}{'wall s':>9}{'wall cases/min':>16}{'warm s/case':>13}{'warm cases/min':>16}"
           f"{'speed-up':>10}")
-    for w in workers:
-        wall, warm = results[w]
+    for (engine, w), (wall, warm) in results.items():
         cpm = args.cases * 60.0 / wall
-        print(f"{w:>8}{wall:>9.1f}{cpm:>16.2f}{warm:>13.2f}{w * 60.0 / warm:>16.2f}{cpm / base:>10.2f}")
+        print(f"{engine:>8}{w:>8}{wall:>9.1f}{cpm:>16.2f}{warm:>13.2f}{w * 60.0 / warm:>16.2f}{cpm / base:>10.2f}")
     return 0
 
 
