@@ -1,0 +1,706 @@
+"""Conforming multi-label surfaces: topology, shared interfaces, junctions, volume fidelity.
+
+Truth: voxel counts, analytic shapes, a dense operator written here, independent
+marching cubes + Taubin on the same labels, and the real BraTS 2015 cases.
+"""
+
+import numpy as np
+import pytest
+
+from conftest import BRATS_VOXELS
+from meshsmooth.curvature import compute_curvature
+from meshsmooth.errors import EmptyLabelError, ParameterError
+from meshsmooth.mesh import Mesh, topology_report
+from meshsmooth.multilabel import (
+    MultiLabelSurface,
+    compute_component_volumes,
+    drop_small_components,
+    extract_multilabel_surface,
+    multilabel_pipeline,
+)
+from meshsmooth.multilabel_measure import compute_staircase_distance
+from meshsmooth.multilabel_smooth import (
+    CORNER,
+    CURVE,
+    INTERFACE,
+    build_multilabel_operator,
+    classify_vertices,
+    smooth_multilabel,
+)
+from meshsmooth.multilabel_volume import correct_volumes, label_components, volume_jacobian
+from meshsmooth.revoxelize import compute_dice, compute_winding_grid, voxelize_mesh
+from meshsmooth.volume import LabelVolume
+
+
+# ---------------------------------------------------------------------------
+# Synthetic label maps
+# ---------------------------------------------------------------------------
+
+def _grid(n):
+    return np.mgrid[:n, :n, :n].astype(float) - (n - 1) / 2
+
+
+def adjacent_boxes():
+    lab = np.zeros((12, 10, 9), np.int16)
+    lab[2:6, 2:8, 2:7] = 1
+    lab[6:10, 3:7, 2:6] = 2
+    return lab
+
+
+def nested_balls():
+    g = _grid(20)
+    r = np.sqrt((g**2).sum(0))
+    lab = np.zeros(r.shape, np.int16)
+    lab[r <= 7] = 2
+    lab[r <= 4] = 1
+    return lab
+
+
+def three_sectors():
+    """A ball cut in three labels meeting along its axis (three-way junction curves)."""
+    g = _grid(18)
+    r = np.sqrt((g**2).sum(0))
+    lab = np.zeros(r.shape, np.int16)
+    inside = r <= 7
+    lab[inside & (g[0] <= 0)] = 2
+    lab[inside & (g[0] > 0) & (g[1] > 0)] = 1
+    lab[inside & (g[0] > 0) & (g[1] <= 0)] = 3
+    return lab
+
+
+def random_labels(seed, shape=(8, 9, 7), n_labels=4):
+    rng = np.random.default_rng(seed)
+    lab = rng.integers(0, n_labels + 1, size=shape).astype(np.int16)
+    lab[rng.random(shape) < 0.3] = 0
+    return lab
+
+
+AFFINES = {
+    "identity": np.eye(4),
+    "anisotropic": np.diag([0.9, 1.1, 2.0, 1.0]),
+    "mirrored": np.array([[-1.0, 0, 0, 10], [0, 1.2, 0, -5], [0, 0, 0.8, 3], [0, 0, 0, 1]]),
+    "brats": np.array([[-1.0, 0, 0, 0], [0, -1, 0, 239], [0, 0, 1, 0], [0, 0, 0, 1]]),
+    "oblique": np.array([[0.8, 0.6, 0, 1], [-0.6, 0.8, 0, 2], [0, 0, 1.5, 3], [0, 0, 0, 1]]),
+}
+
+SYNTHETIC = {
+    "adjacent_boxes": adjacent_boxes,
+    "nested_balls": nested_balls,
+    "three_sectors": three_sectors,
+    "random0": lambda: random_labels(0),
+    "random1": lambda: random_labels(1, n_labels=2),
+    "random2": lambda: random_labels(2, shape=(6, 6, 6), n_labels=5),
+}
+
+
+def signed_volume(v, f):
+    v = v - v.mean(axis=0)
+    return float(np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum() / 6.0)
+
+
+def compute_aspect_ratio(v, f):
+    """R / (2 r) per triangle from its edge lengths (1 for equilateral)."""
+    p = v[f]
+    a = np.linalg.norm(p[:, 1] - p[:, 2], axis=1)
+    b = np.linalg.norm(p[:, 2] - p[:, 0], axis=1)
+    c = np.linalg.norm(p[:, 0] - p[:, 1], axis=1)
+    s = 0.5 * (a + b + c)
+    den = 8.0 * (s - a) * (s - b) * (s - c)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = a * b * c / den
+    return np.where(den > 0, np.maximum(r, 1.0), np.inf)
+
+
+def count_crossings(v, f):
+    """Brute force: pairs of vertex-disjoint triangles where an edge of one pierces the other."""
+    lo, hi = v[f].min(axis=1), v[f].max(axis=1)
+    n = len(f)
+    count = 0
+    for i in range(n - 1):
+        j = np.arange(i + 1, n)
+        j = j[np.all((lo[j] <= hi[i]) & (hi[j] >= lo[i]), axis=1)]
+        j = j[~np.isin(f[j], f[i]).any(axis=1)]
+        if len(j) == 0:
+            continue
+        hit = _edges_pierce(v[f[i]][None], v[f[j]]) | _edges_pierce(v[f[j]], v[f[i]][None])
+        count += int(hit.sum())
+    return count
+
+
+def _edges_pierce(tri_a, tri_b):
+    """Does any edge of triangles ``tri_a`` (k, 3, 3) cross the interior of ``tri_b``?"""
+    tri_a, tri_b = np.broadcast_arrays(tri_a, tri_b)
+    out = np.zeros(len(tri_a), bool)
+    p0, p1, p2 = tri_b[:, 0], tri_b[:, 1], tri_b[:, 2]
+    nrm = np.cross(p1 - p0, p2 - p0)
+    for e in range(3):
+        q0, q1 = tri_a[:, e], tri_a[:, (e + 1) % 3]
+        d0 = np.einsum("ij,ij->i", q0 - p0, nrm)
+        d1 = np.einsum("ij,ij->i", q1 - p0, nrm)
+        straddle = d0 * d1 < 0
+        t = d0 / np.where(straddle, d0 - d1, 1.0)
+        x = q0 + t[:, None] * (q1 - q0)
+        inside = np.ones(len(x), bool)
+        for a, b in ((p0, p1), (p1, p2), (p2, p0)):
+            inside &= np.einsum("ij,ij->i", np.cross(b - a, x - a), nrm) > 0
+        out |= straddle & inside
+    return out
+
+
+def area_weighted_h_sigma(v, f):
+    cur = compute_curvature(v, f)
+    ok = np.isfinite(cur.mean) & (cur.mixed_area > 0)
+    h, w = cur.mean[ok], cur.mixed_area[ok]
+    m = np.average(h, weights=w)
+    return float(np.sqrt(np.average((h - m) ** 2, weights=w)))
+
+
+def check_label_surfaces(surface, lab, vv, *, rel=1e-9):
+    """Every label watertight, outward, enclosing exactly its voxels."""
+    for value in np.unique(lab[lab != 0]):
+        m = surface.label_mesh(int(value))
+        rep = topology_report(m.faces)
+        assert rep["watertight"], (int(value), rep)
+        truth = float((lab == value).sum()) * vv
+        assert signed_volume(m.vertices, m.faces) == pytest.approx(truth, rel=rel)
+
+
+# ---------------------------------------------------------------------------
+# Extraction
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("case", sorted(SYNTHETIC))
+@pytest.mark.parametrize("aff", sorted(AFFINES))
+def test_staircase_encloses_voxels_exactly(case, aff):
+    lab = SYNTHETIC[case]()
+    vol = LabelVolume(lab, AFFINES[aff])
+    s = extract_multilabel_surface(vol)
+    assert s.voxel_counts == {int(v): int((lab == v).sum()) for v in np.unique(lab) if v}
+    check_label_surfaces(s, lab, vol.voxel_volume)
+    # The union of all labels (the background's complement) too.
+    m = s.region_mesh(s.labels)
+    assert topology_report(m.faces)["watertight"]
+    assert signed_volume(m.vertices, m.faces) == pytest.approx((lab != 0).sum() * vol.voxel_volume)
+
+
+@pytest.mark.parametrize("aff", ["identity", "mirrored", "oblique"])
+def test_vertices_lie_on_voxel_corners_in_world_mm(aff):
+    lab = adjacent_boxes()
+    vol = LabelVolume(lab, AFFINES[aff])
+    s = extract_multilabel_surface(vol)
+    m = s.label_mesh(1, staircase=True)
+    inv = np.linalg.inv(vol.affine)
+    ijk = m.vertices @ inv[:3, :3].T + inv[:3, 3]
+    # Label 1 is a box without splits: every vertex is a voxel corner (half-integer).
+    assert np.allclose(ijk + 0.5, np.round(ijk + 0.5), atol=1e-9)
+    idx = np.argwhere(lab == 1)
+    assert np.allclose(ijk.min(axis=0), idx.min(axis=0) - 0.5)
+    assert np.allclose(ijk.max(axis=0), idx.max(axis=0) + 0.5)
+
+
+def test_adjacent_labels_share_interface_vertices_and_faces():
+    lab = adjacent_boxes()
+    s = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, np.eye(4))))
+    shared = np.flatnonzero(np.all(np.sort(s.face_labels, axis=1) == [1, 2], axis=1))
+    # Interface: the 4 x 4 voxel faces at i = 5.5 between the two boxes, 2 triangles each.
+    assert len(shared) == 2 * 4 * 4
+    m1, m2 = s.label_mesh(1), s.label_mesh(2)
+    f1 = set(m1.meta["multilabel_face_index"].tolist())
+    f2 = set(m2.meta["multilabel_face_index"].tolist())
+    assert set(shared.tolist()) == f1 & f2
+    # Zero gap: the same multi-label vertices, at bit-identical positions, in both.
+    v_shared = np.unique(s.faces[shared])
+    for m in (m1, m2):
+        local = np.searchsorted(m.meta["multilabel_vertex_index"], v_shared)
+        assert np.array_equal(m.meta["multilabel_vertex_index"][local], v_shared)
+        assert np.array_equal(m.vertices[local], s.vertices[v_shared])
+    # Shared faces are reoriented: opposite windings in the two label meshes.
+    i1 = np.searchsorted(m1.meta["multilabel_face_index"], shared[0])
+    i2 = np.searchsorted(m2.meta["multilabel_face_index"], shared[0])
+    g1 = m1.meta["multilabel_vertex_index"][m1.faces[i1]]
+    g2 = m2.meta["multilabel_vertex_index"][m2.faces[i2]]
+    assert sorted(g1) == sorted(g2)
+    assert any(np.array_equal(g1, np.roll(g2[::-1], k)) for k in range(3))
+
+
+NONMANIFOLD = {
+    # Two voxels of one label touching along an edge only.
+    "edge_pair": ({(1, 1, 1): 1, (2, 2, 1): 1}, 1, 0),
+    # ... along a corner only: two separate components, split at the corner.
+    "corner_pair": ({(1, 1, 1): 1, (2, 2, 2): 1}, 2, 1),
+    # One label diagonal across an edge, two different labels on the other diagonal.
+    "edge_three_labels": ({(1, 1, 1): 1, (2, 2, 1): 1, (2, 1, 1): 2, (1, 2, 1): 3}, None, None),
+    # Two labels both diagonal at an edge.
+    "edge_two_labels": ({(1, 1, 1): 1, (2, 2, 1): 1, (2, 1, 1): 2, (1, 2, 1): 2}, None, None),
+    # 2 x 2 x 2 checkerboard of two labels.
+    "checker3d": ({(i, j, k): 1 + (i + j + k) % 2 for i in (1, 2) for j in (1, 2) for k in (1, 2)},
+                  None, None),
+    # Four labels around every edge of a corner shared by eight voxels, each label
+    # on two opposite voxels: manifold at every edge, so nothing needs splitting.
+    "four_labels": ({(1, 1, 1): 1, (2, 1, 1): 2, (2, 2, 1): 3, (1, 2, 1): 4,
+                     (1, 1, 2): 3, (2, 1, 2): 4, (2, 2, 2): 1, (1, 2, 2): 2}, None, None),
+}
+
+
+@pytest.mark.parametrize("name", sorted(NONMANIFOLD))
+def test_nonmanifold_contacts_give_watertight_label_surfaces(name):
+    voxels, n_comp_label1, min_corner_splits = NONMANIFOLD[name]
+    lab = np.zeros((4, 4, 4), np.int16)
+    for ijk, v in voxels.items():
+        lab[ijk] = v
+    vol = LabelVolume(lab, np.eye(4))
+    s = extract_multilabel_surface(vol)
+    if name != "four_labels":
+        assert s.meta["split_edges"] + s.meta["split_corners"] > 0
+    check_label_surfaces(s, lab, 1.0)
+    # A consistent orientation survives smoothing (topology does not change) and so
+    # does every label's volume.
+    sm = smooth_multilabel(s)
+    check_label_surfaces(sm, lab, 1.0, rel=1e-7)
+    comps = compute_component_volumes(s)
+    if n_comp_label1 is not None:
+        assert int(np.sum(comps["component_label"] == 1)) == n_comp_label1
+    if min_corner_splits is not None:
+        assert s.meta["split_corners"] >= min_corner_splits
+    # Every composite of two or more labels is watertight as well.
+    labels = s.labels
+    for a in labels:
+        for b in labels:
+            if a < b:
+                m = s.region_mesh([a, b])
+                assert topology_report(m.faces)["watertight"], (a, b)
+                truth = float(np.isin(lab, [a, b]).sum())
+                assert signed_volume(m.vertices, m.faces) == pytest.approx(truth)
+
+
+def test_edge_contact_is_kept_connected_for_the_higher_label():
+    lab = np.zeros((4, 4, 3), np.int16)
+    lab[1, 1, 1] = lab[2, 2, 1] = 1
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    comps = compute_component_volumes(s)
+    # Label 1 (higher than background) stays one component of two voxels (a sphere).
+    assert list(comps["component_label"]) == [1]
+    assert comps["volume"][0] == pytest.approx(2.0)
+    assert topology_report(s.label_mesh(1).faces)["euler_characteristic"] == 2
+
+
+def test_labels_argument_treats_others_as_background():
+    lab = three_sectors()
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)), labels=[1, 3])
+    assert s.labels == [1, 3]
+    check_label_surfaces(s, np.where(np.isin(lab, [1, 3]), lab, 0), 1.0)
+
+
+# ---------------------------------------------------------------------------
+# Smoothing
+# ---------------------------------------------------------------------------
+
+def test_vertex_classes_on_three_way_junctions():
+    lab = three_sectors()
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    cls = classify_vertices(s.faces, s.face_labels, s.n_vertices)
+    kind = cls["kind"]
+    for k in (INTERFACE, CURVE, CORNER):
+        assert np.any(kind == k)
+    # Brute force: labels around each vertex, from its faces.
+    around = [set() for _ in range(s.n_vertices)]
+    pairs = [set() for _ in range(s.n_vertices)]
+    for f, (a, b) in zip(s.faces, s.face_labels):
+        for v in f:
+            around[v].update((int(a), int(b)))
+            pairs[v].add((min(a, b), max(a, b)))
+    n_pairs = np.array([len(p) for p in pairs])
+    n_lab = np.array([len(a) for a in around])
+    assert np.array_equal(kind == INTERFACE, n_pairs == 1)
+    assert np.all(kind[n_lab >= 4] == CORNER)
+    # The axis of the ball (i = j = 8.5 in voxel corners), inside it, is a three-label curve.
+    ijk = s.staircase_vertices
+    c = (lab.shape[0] - 1) / 2
+    on_axis = np.all(np.isclose(ijk[:, :2], [c + 0.5 - 0.5, c + 0.5 - 0.5]), axis=1)
+    assert on_axis.any()
+    inner = on_axis & (n_lab == 3)
+    assert np.all(kind[inner] == CURVE)
+
+
+def test_operator_matches_dense_reference():
+    lab = three_sectors()
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    w_cross = 0.3
+    lap, cls = build_multilabel_operator(s.faces, s.face_labels, s.n_vertices, w_cross=w_cross)
+    n = s.n_vertices
+    kind = cls["kind"]
+    # Dense reference: label pairs of every edge from the faces, then the weights.
+    edge_pairs = {}
+    for f, (a, b) in zip(s.faces, s.face_labels):
+        for i in range(3):
+            e = tuple(sorted((int(f[i]), int(f[(i + 1) % 3]))))
+            edge_pairs.setdefault(e, set()).add((min(a, b), max(a, b)))
+    w = np.zeros((n, n))
+    for (a, b), p in edge_pairs.items():
+        junction = len(p) >= 2
+        for u, v in ((a, b), (b, a)):
+            if kind[u] == INTERFACE:
+                w[u, v] = 1.0
+            elif kind[u] == CURVE:
+                w[u, v] = 1.0 if junction else w_cross
+    deg = w.sum(axis=1)
+    ref = np.zeros((n, n))
+    mov = deg > 0
+    ref[mov] = w[mov] / deg[mov, None]
+    ref[mov, np.flatnonzero(mov)] -= 1.0
+    assert np.allclose(lap.toarray(), ref)
+    # Curve vertices have exactly two curve neighbours; corners have no row.
+    assert np.all(np.abs(lap.toarray()[kind == CORNER]).sum(axis=1) == 0)
+
+
+def test_strict_curve_smoothing_keeps_the_axis_curve_on_its_line():
+    lab = three_sectors()
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    sm = smooth_multilabel(s, w_cross=0.0, preserve_volume=False, relax_iterations=0)
+    kind = classify_vertices(s.faces, s.face_labels, s.n_vertices)["kind"]
+    c = (lab.shape[0] - 1) / 2
+    on_axis = np.all(np.isclose(s.staircase_vertices[:, :2], [c, c]), axis=1) & (kind == CURVE)
+    assert on_axis.sum() >= 4
+    # Along-curve smoothing of a straight curve moves its vertices along it only.
+    assert np.allclose(sm.vertices[on_axis, :2], s.staircase_vertices[on_axis, :2])
+    # Corners never move.
+    corners = kind == CORNER
+    assert np.array_equal(sm.vertices[corners], s.vertices[corners])
+    # Interface vertices do move.
+    assert np.abs(sm.vertices[kind == INTERFACE] - s.vertices[kind == INTERFACE]).max() > 0.1
+
+
+@pytest.mark.parametrize("case", ["nested_balls", "three_sectors", "random0", "random2"])
+@pytest.mark.parametrize("aff", ["anisotropic", "mirrored"])
+def test_smoothing_holds_every_component_at_its_voxel_volume(case, aff):
+    lab = SYNTHETIC[case]()
+    vol = LabelVolume(lab, AFFINES[aff])
+    s = extract_multilabel_surface(vol)
+    sm = smooth_multilabel(s)
+    assert np.abs(sm.vertices - s.vertices).max() > 0.05  # it did smooth
+    before = compute_component_volumes(s)
+    after = compute_component_volumes(sm)
+    assert np.allclose(after["volume"], before["volume"], rtol=1e-8, atol=1e-9)
+    check_label_surfaces(sm, lab, vol.voxel_volume, rel=1e-8)
+    if case == "nested_balls":
+        # Label 2 is a shell: an outer component and a cavity (negative volume).
+        vols2 = before["volume"][before["component_label"] == 2]
+        assert len(vols2) == 2 and (vols2 < 0).sum() == 1
+        assert vols2.sum() == pytest.approx((lab == 2).sum() * vol.voxel_volume)
+
+
+def test_without_volume_constraint_taubin_loses_volume_on_small_parts():
+    lab = random_labels(0)
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    free = smooth_multilabel(s, preserve_volume=False)
+    target = compute_component_volumes(s)["volume"]
+    lost = compute_component_volumes(free)["volume"]
+    # The constraint is doing real work: uncorrected smoothing is far off on specks.
+    assert np.max(np.abs(lost - target) / np.abs(target)) > 0.2
+
+
+def test_volume_jacobian_matches_finite_differences():
+    lab = random_labels(3, shape=(5, 5, 5), n_labels=3)
+    s = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, np.eye(4))), preserve_volume=False)
+    comp = label_components(s.faces, s.face_labels, s.n_vertices)
+    j = volume_jacobian(s.vertices, s.faces, comp["face_component"], comp["n_components"]).toarray()
+    rng = np.random.default_rng(0)
+    from meshsmooth.multilabel_volume import signed_volumes
+
+    for _ in range(5):
+        v, k = int(rng.integers(s.n_vertices)), int(rng.integers(3))
+        h = 1e-6
+        xp, xm = s.vertices.copy(), s.vertices.copy()
+        xp[v, k] += h
+        xm[v, k] -= h
+        fd = (signed_volumes(xp, s.faces, comp["face_component"], comp["n_components"])
+              - signed_volumes(xm, s.faces, comp["face_component"], comp["n_components"])) / (2 * h)
+        assert np.allclose(j[:, 3 * v + k], fd, atol=1e-6)
+
+
+def test_correct_volumes_moves_along_normals_not_about_the_origin():
+    # A unit-voxel cube far from the origin, shrunk about its own centre.
+    lab = np.zeros((3, 3, 3), np.int16)
+    lab[1, 1, 1] = 1
+    aff = np.eye(4)
+    aff[:3, 3] = [100.0, -50.0, 20.0]
+    s = extract_multilabel_surface(LabelVolume(lab, aff))
+    comp = label_components(s.faces, s.face_labels, s.n_vertices)
+    centre = s.vertices.mean(axis=0)
+    shrunk = centre + 0.8 * (s.vertices - centre)
+    x, info = correct_volumes(shrunk, s.faces, comp["face_component"], np.array([1.0]), steps=8)
+    m = s.label_mesh(1)
+    assert signed_volume(x[m.meta["multilabel_vertex_index"]], m.faces) == pytest.approx(1.0, rel=1e-10)
+    # Every vertex moved outward from the cube's own centre (a rescaling about the
+    # world origin, 100 mm away, would have dragged them all one way), ending near
+    # the cube it came from; the input array is untouched.
+    move = x - shrunk
+    assert np.all(np.einsum("ij,ij->i", move, shrunk - centre) > 0)
+    assert np.linalg.norm(x.mean(axis=0) - centre) < 0.05
+    assert np.abs(x - s.vertices).max() < 0.1
+    assert np.allclose(shrunk, centre + 0.8 * (s.vertices - centre))
+
+
+def test_smoothing_improves_a_ball_like_taubin_does_on_marching_cubes(ball_labels):
+    from meshsmooth.smoothing import smooth_taubin
+    from meshsmooth.surface import extract_surface
+
+    mask, radius = ball_labels
+    lab = mask.astype(np.int16)
+    vol = LabelVolume(lab, np.eye(4))
+    s = extract_multilabel_surface(vol)
+    sm = smooth_multilabel(s)
+    m0, m1 = s.label_mesh(1), sm.label_mesh(1)
+    mc = extract_surface(vol, [1])
+    mc_v = smooth_taubin(mc.vertices, mc.faces, iterations=15)
+    # Curvature spread: ours falls by a larger fraction than marching cubes + Taubin's
+    # (measured: 0.67 -> 0.15 vs 0.40 -> 0.10 1/mm), though it ends higher: the
+    # staircase's terraces are partly within Taubin's pass band.
+    h_before = area_weighted_h_sigma(m0.vertices, m0.faces)
+    h_ours = area_weighted_h_sigma(m1.vertices, m1.faces)
+    h_mc0 = area_weighted_h_sigma(mc.vertices, mc.faces)
+    h_mc = area_weighted_h_sigma(mc_v, mc.faces)
+    assert h_ours / h_before <= h_mc / h_mc0
+    assert h_ours < 2.0 * h_mc
+    # Aspect ratio: the staircase starts at 1.207 (right isosceles triangles); it stays
+    # within 10% of marching cubes + Taubin's result (measured 1.22 vs 1.17).
+    ar_ours = compute_aspect_ratio(m1.vertices, m1.faces).mean()
+    ar_mc = compute_aspect_ratio(mc_v, mc.faces).mean()
+    assert ar_ours <= ar_mc * 1.10
+    # Truth: the mean curvature of a ball of radius ~10 voxels is ~1/10.
+    h = compute_curvature(m1.vertices, m1.faces).mean
+    assert np.nanmedian(h) == pytest.approx(1.0 / radius, rel=0.15)
+    # Close to the voxel boundary: within one voxel everywhere.
+    assert compute_staircase_distance(sm, [1]).max() < 1.0
+    assert compute_staircase_distance(s, [1]).max() == pytest.approx(0.0, abs=1e-12)
+
+
+def test_crossing_counter_finds_a_real_crossing():
+    v = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0], [0.5, 0.5, -1], [0.5, 0.5, 1], [3, 3, 0.2]], float)
+    f = np.array([[0, 1, 2], [3, 4, 5]])
+    assert count_crossings(v, f) == 1
+    v[3:5, 2] += 2.0  # lifted clear of the first triangle
+    assert count_crossings(v, f) == 0
+
+
+@pytest.mark.parametrize("case", ["adjacent_boxes", "nested_balls", "three_sectors"])
+def test_no_self_intersections_introduced(case):
+    lab = SYNTHETIC[case]()
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    sm = smooth_multilabel(s)
+    for value in s.labels:
+        for surf in (s, sm):
+            m = surf.label_mesh(value)
+            assert count_crossings(m.vertices, m.faces) == 0, value
+    # The whole conforming surface (all interfaces together) as well.
+    assert count_crossings(sm.vertices, sm.faces) == 0
+
+
+def test_smoothing_is_deterministic_and_leaves_inputs_alone():
+    lab = random_labels(4)
+    keep = lab.copy()
+    vol = LabelVolume(lab, np.eye(4))
+    s1 = extract_multilabel_surface(vol)
+    v_before = s1.vertices.copy()
+    a = smooth_multilabel(s1)
+    b = smooth_multilabel(extract_multilabel_surface(vol))
+    assert np.array_equal(lab, keep)
+    assert np.array_equal(s1.vertices, v_before)
+    assert np.array_equal(a.vertices, b.vertices)
+    assert np.array_equal(a.faces, b.faces)
+    assert a is not s1 and isinstance(a, MultiLabelSurface)
+
+
+# ---------------------------------------------------------------------------
+# Re-voxelisation
+# ---------------------------------------------------------------------------
+
+def test_winding_grid_of_an_analytic_sphere():
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=6.3)
+    aff = np.diag([0.7, 0.9, 1.1, 1.0])
+    aff[:3, 3] = [-10, -9, -8]
+    shape = (30, 22, 18)
+    w = compute_winding_grid(sphere.vertices, sphere.faces, shape, aff)
+    ijk = np.indices(shape).reshape(3, -1).T
+    r = np.linalg.norm(ijk @ aff[:3, :3].T + aff[:3, 3], axis=1).reshape(shape)
+    clear = np.abs(r - 6.3) > 0.05  # the icosphere lies within 0.05 mm of the sphere
+    assert np.array_equal(w[clear], (r < 6.3)[clear].astype(np.int32))
+    # Reversed faces give -1 inside.
+    w2 = compute_winding_grid(sphere.vertices, sphere.faces[:, ::-1], shape, aff)
+    assert np.array_equal(w2, -w)
+
+
+@pytest.mark.parametrize("aff", ["identity", "mirrored", "oblique"])
+def test_revoxelised_staircase_is_the_mask_and_smoothed_is_close(aff):
+    lab = nested_balls()
+    vol = LabelVolume(lab, AFFINES[aff])
+    s = extract_multilabel_surface(vol)
+    sm = smooth_multilabel(s)
+    for value in (1, 2):
+        m0 = s.label_mesh(value)
+        assert np.array_equal(voxelize_mesh(m0.vertices, m0.faces, vol.shape, vol.affine), lab == value)
+        m1 = sm.label_mesh(value)
+        dice = compute_dice(voxelize_mesh(m1.vertices, m1.faces, vol.shape, vol.affine), lab == value)
+        assert dice > 0.95, (value, dice)
+
+
+# ---------------------------------------------------------------------------
+# Small components
+# ---------------------------------------------------------------------------
+
+def specks():
+    g = _grid(16)
+    lab = np.zeros(g.shape[1:], np.int16)
+    lab[np.sqrt((g**2).sum(0)) <= 5] = 2
+    lab[7, 7, 7] = 1          # a single voxel inside label 2
+    lab[1, 1, 1] = 3          # a single voxel in the background
+    lab[13, 2, 2:4] = 1       # two voxels of label 1
+    return lab
+
+
+def test_single_voxels_are_kept_by_default_with_exact_volume():
+    lab = specks()
+    s = extract_multilabel_surface(LabelVolume(lab, np.diag([1.0, 1.0, 1.5, 1.0])))
+    assert s.meta["dropped_components"] == []
+    sm = smooth_multilabel(s)
+    check_label_surfaces(sm, lab, 1.5, rel=1e-8)
+    comps = compute_component_volumes(sm)
+    vol1 = sorted(comps["volume"][comps["component_label"] == 1])
+    assert vol1 == pytest.approx([1.5, 3.0])
+
+
+def test_min_component_voxels_drops_and_reports_small_components():
+    lab = specks()
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)), min_component_voxels=2)
+    dropped = sorted(s.meta["dropped_components"], key=lambda d: d["label"])
+    assert [(d["label"], d["voxels"], d["relabelled_to"]) for d in dropped] == [(1, 1, 2), (3, 1, 0)]
+    assert {d["first_voxel_ijk"] for d in dropped} == {(7, 7, 7), (1, 1, 1)}
+    assert s.voxel_counts == {1: 2, 2: int((lab == 2).sum()) + 1}
+    clean, rep = drop_small_components(lab, 2)
+    assert len(rep) == 2 and clean[7, 7, 7] == 2 and clean[1, 1, 1] == 0
+    assert lab[7, 7, 7] == 1  # input untouched
+    check_label_surfaces(smooth_multilabel(s), clean, 1.0, rel=1e-8)
+
+
+# ---------------------------------------------------------------------------
+# Errors and the pipeline entry point
+# ---------------------------------------------------------------------------
+
+def test_invalid_inputs_raise_with_the_wrong_value():
+    lab = adjacent_boxes()
+    vol = LabelVolume(lab, np.eye(4))
+    s = extract_multilabel_surface(vol)
+    with pytest.raises(EmptyLabelError, match=r"labels \[7\] are not in the volume"):
+        extract_multilabel_surface(vol, labels=[1, 7])
+    with pytest.raises(ParameterError, match="non-zero"):
+        extract_multilabel_surface(vol, labels=[0, 1])
+    with pytest.raises(ParameterError, match="min_component_voxels must be an integer >= 0, got -1"):
+        extract_multilabel_surface(vol, min_component_voxels=-1)
+    with pytest.raises(EmptyLabelError, match="no foreground"):
+        extract_multilabel_surface(LabelVolume(np.zeros((3, 3, 3), np.int16), np.eye(4)))
+    with pytest.raises(EmptyLabelError, match="smaller than min_component_voxels"):
+        extract_multilabel_surface(vol, min_component_voxels=10**6)
+    with pytest.raises(ParameterError, match="LabelVolume"):
+        extract_multilabel_surface(lab)
+    with pytest.raises(ParameterError, match=r"lam must be in \(0, 1\), got 1.5"):
+        smooth_multilabel(s, lam=1.5)
+    with pytest.raises(ParameterError, match=r"mu must be in \(-1, -lam\)"):
+        smooth_multilabel(s, mu=-0.4)
+    with pytest.raises(ParameterError, match=r"w_cross must be in \[0, 1\], got 2"):
+        smooth_multilabel(s, w_cross=2)
+    with pytest.raises(ParameterError, match="iterations must be an integer >= 0, got -1"):
+        smooth_multilabel(s, iterations=-1)
+    with pytest.raises(EmptyLabelError, match=r"labels \[5\] have no faces"):
+        s.label_mesh(5)
+    with pytest.raises(ParameterError, match="multi-label smoothing supports methods"):
+        multilabel_pipeline(vol, method="bilateral")
+    with pytest.raises(ParameterError, match="unknown multi-label smoothing parameters"):
+        multilabel_pipeline(vol, params={"pass_band": 0.1})
+
+
+def test_pipeline_returns_label_and_region_mesh_pairs():
+    lab = three_sectors()
+    vol = LabelVolume(lab, AFFINES["brats"])
+    pairs, notes = multilabel_pipeline(vol, {"a": [1], "b": [2], "c": [3], "ab": [1, 2]},
+                                       iterations=10, params={"w_cross": 0.5})
+    assert list(pairs) == ["a", "b", "c", "ab"]
+    for name, (orig, smoothed) in pairs.items():
+        assert isinstance(orig, Mesh) and isinstance(smoothed, Mesh)
+        assert np.array_equal(orig.faces, smoothed.faces)
+        assert topology_report(smoothed.faces)["watertight"]
+        truth = float(np.isin(lab, orig.meta["labels"]).sum()) * vol.voxel_volume
+        assert orig.meta["voxel_count"] * orig.meta["voxel_volume_mm3"] == pytest.approx(truth)
+        assert signed_volume(smoothed.vertices, smoothed.faces) == pytest.approx(truth, rel=1e-8)
+        assert smoothed.meta["smoothing"]["iterations"] == 10
+    assert any("voxel volume" in n for n in notes)
+
+
+# ---------------------------------------------------------------------------
+# Real BraTS 2015 cases
+# ---------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def brats_results():
+    cache = {}
+
+    def get(case, path):
+        if case not in cache:
+            from meshsmooth.nifti import load_labels
+
+            vol = load_labels(path)
+            s = extract_multilabel_surface(vol)
+            cache[case] = (vol, s, smooth_multilabel(s))
+        return cache[case]
+
+    return get
+
+
+REGIONS_2015 = {"whole_tumor": [1, 2, 3, 4], "tumor_core": [1, 3, 4], "enhancing_tumor": [4]}
+
+
+def test_brats_volume_topology_and_dice(brats_case, brats_results):
+    case, path = brats_case
+    vol, s, sm = brats_results(case, path)
+    assert s.voxel_counts == BRATS_VOXELS[case]
+    items = {**{str(v): [v] for v in BRATS_VOXELS[case]}, **REGIONS_2015}
+    for name, vals in items.items():
+        m = sm.region_mesh(vals)
+        assert topology_report(m.faces)["watertight"], name
+        truth = sum(BRATS_VOXELS[case][v] for v in vals) * vol.voxel_volume
+        err = abs(signed_volume(m.vertices, m.faces) - truth) / truth
+        assert err < 0.005, (name, err)
+        mask = voxelize_mesh(m.vertices, m.faces, vol.shape, vol.affine)
+        dice = compute_dice(mask, np.isin(vol.labels, vals))
+        assert dice > 0.93, (name, dice)
+    # Interfaces are shared: every face of label 3 that borders label 2 is a face of both.
+    both = np.all(np.sort(s.face_labels, axis=1) == [2, 3], axis=1)
+    assert both.any()
+    f2 = set(sm.label_mesh(2).meta["multilabel_face_index"].tolist())
+    f3 = set(sm.label_mesh(3).meta["multilabel_face_index"].tolist())
+    assert set(np.flatnonzero(both).tolist()) <= (f2 & f3)
+
+
+def test_brats_fragmented_label_beats_marching_cubes_taubin(brats_case, brats_results):
+    """On the fragmented non-enhancing label, ours keeps the volume where MC+Taubin loses it,
+    with better triangles and a lower curvature spread."""
+    from meshsmooth.smoothing import smooth_taubin
+    from meshsmooth.surface import extract_surface
+
+    case, path = brats_case
+    vol, s, sm = brats_results(case, path)
+    ours0, ours = s.label_mesh(3), sm.label_mesh(3)
+    mc = extract_surface(vol, [3])
+    mc_v = smooth_taubin(mc.vertices, mc.faces, iterations=15)
+    truth = BRATS_VOXELS[case][3] * vol.voxel_volume
+    assert abs(signed_volume(mc_v, mc.faces) - truth) / truth > 0.3  # the problem is real
+    assert abs(signed_volume(ours.vertices, ours.faces) - truth) / truth < 1e-6
+    assert compute_aspect_ratio(ours.vertices, ours.faces).mean() < compute_aspect_ratio(mc_v, mc.faces).mean()
+    h0 = area_weighted_h_sigma(ours0.vertices, ours0.faces)
+    h1 = area_weighted_h_sigma(ours.vertices, ours.faces)
+    assert h1 < h0
+    assert h1 < area_weighted_h_sigma(mc_v, mc.faces)
+    # Every vertex within 3 mm of the voxel boundary, 99% within half a voxel.
+    d = compute_staircase_distance(sm)
+    assert d.max() < 3.0 and np.percentile(d, 99) < 0.5
