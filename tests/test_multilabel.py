@@ -112,19 +112,19 @@ def compute_aspect_ratio(v, f):
 
 
 def count_crossings(v, f):
-    """Brute force: pairs of vertex-disjoint triangles where an edge of one pierces the other."""
-    lo, hi = v[f].min(axis=1), v[f].max(axis=1)
-    n = len(f)
-    count = 0
-    for i in range(n - 1):
-        j = np.arange(i + 1, n)
-        j = j[np.all((lo[j] <= hi[i]) & (hi[j] >= lo[i]), axis=1)]
-        j = j[~np.isin(f[j], f[i]).any(axis=1)]
-        if len(j) == 0:
-            continue
-        hit = _edges_pierce(v[f[i]][None], v[f[j]]) | _edges_pierce(v[f[j]], v[f[i]][None])
-        count += int(hit.sum())
-    return count
+    """Brute force over candidate pairs: vertex-disjoint triangles where an edge of one
+    pierces the other. Candidates: every pair of faces whose centroids are closer than
+    the largest face diameter (a superset of the pairs that can touch)."""
+    from scipy.spatial import cKDTree
+
+    p = v[f]
+    cen = p.mean(axis=1)
+    diam = 2.0 * np.linalg.norm(p - cen[:, None], axis=2).max()
+    pairs = np.array(sorted(cKDTree(cen).query_pairs(diam)), dtype=np.int64).reshape(-1, 2)
+    share = (f[pairs[:, 0], :, None] == f[pairs[:, 1], None, :]).any(axis=(1, 2))
+    pairs = pairs[~share]
+    a, b = p[pairs[:, 0]], p[pairs[:, 1]]
+    return int((_edges_pierce(a, b) | _edges_pierce(b, a)).sum())
 
 
 def _edges_pierce(tri_a, tri_b):
@@ -664,6 +664,9 @@ def test_brats_volume_topology_and_dice(brats_case, brats_results):
     case, path = brats_case
     vol, s, sm = brats_results(case, path)
     assert s.voxel_counts == BRATS_VOXELS[case]
+    from meshsmooth.volume import crop_to_labels
+
+    box = crop_to_labels(vol, margin=2)  # every voxel outside it is background
     items = {**{str(v): [v] for v in BRATS_VOXELS[case]}, **REGIONS_2015}
     for name, vals in items.items():
         m = sm.region_mesh(vals)
@@ -671,8 +674,8 @@ def test_brats_volume_topology_and_dice(brats_case, brats_results):
         truth = sum(BRATS_VOXELS[case][v] for v in vals) * vol.voxel_volume
         err = abs(signed_volume(m.vertices, m.faces) - truth) / truth
         assert err < 0.005, (name, err)
-        mask = voxelize_mesh(m.vertices, m.faces, vol.shape, vol.affine)
-        dice = compute_dice(mask, np.isin(vol.labels, vals))
+        mask = voxelize_mesh(m.vertices, m.faces, box.shape, box.affine)
+        dice = compute_dice(mask, np.isin(box.labels, vals))
         assert dice > 0.93, (name, dice)
     # Interfaces are shared: every face of label 3 that borders label 2 is a face of both.
     both = np.all(np.sort(s.face_labels, axis=1) == [2, 3], axis=1)
