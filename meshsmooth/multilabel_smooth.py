@@ -219,7 +219,7 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         targets = signed_volumes(surface.staircase_vertices, surface.faces,
                                  comp["face_component"], comp["n_components"])
         x, vinfo = correct_volumes(x, surface.faces, comp["face_component"], targets,
-                                   steps=newton_steps)
+                                   steps=newton_steps, staircase=surface.staircase_vertices)
         info["volume_correction"] = {**vinfo, "components": comp["n_components"]}
     return surface.with_vertices(x, smoothing=info)
 

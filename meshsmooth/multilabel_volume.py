@@ -206,7 +206,7 @@ def volume_jacobian(vertices: np.ndarray, faces: np.ndarray, face_component: np.
 
 def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.ndarray,
                     targets: np.ndarray, *, steps: int = 3, movable: np.ndarray | None = None,
-                    rtol: float = 1e-10) -> tuple:
+                    rtol: float = 1e-10, staircase: np.ndarray | None = None) -> tuple:
     """Move vertices so every component encloses its target volume.
 
     Parameters
@@ -223,6 +223,10 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
         residual is below ``rtol`` times its target.
     movable : (n,) bool, optional
         Vertices allowed to move; default all.
+    staircase : (n, 3) float, optional
+        Positions at which every component has its target volume (the voxel
+        boundary); components that smoothing collapsed are first blended back
+        toward them (see ``_rescue_collapsed``).
 
     Returns
     -------
@@ -246,7 +250,8 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
     x0 = x.copy()
     taken = 0
     vols = signed_volumes(x, faces, face_component, nc)
-    x, n_rescued = _rescue_collapsed(x, faces, face_component, targets, vols, movable)
+    x, n_rescued = _rescue_collapsed(x, faces, face_component, targets, vols, movable,
+                                     staircase=staircase)
     res = signed_volumes(x, faces, face_component, nc) - targets
     system = None
     for _ in range(int(steps)):
@@ -283,17 +288,21 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
     return x, info
 
 
-def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0.5, high=2.0):
-    """Rescale badly shrunk or swollen components about their own centroid.
+def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0.5, high=2.0,
+                      staircase=None):
+    """Pull badly shrunk (or swollen) components back toward their voxel boundary.
 
-    Taubin smoothing collapses a single voxel (8 vertices) to almost a point,
-    where the volume's gradient vanishes and Newton steps overshoot. Such a
-    component (volume ratio outside [low, high]) is first scaled about its own
-    centroid to its target volume (never about the world origin); a component whose
-    volume changed sign is put back on its staircase-free fallback, its centroid.
-    Only vertices all of whose components are such are moved (by the smallest
-    of them); vertices shared with a well-behaved component are left to the
-    Newton steps that follow, so large neighbours are not dented.
+    Taubin smoothing collapses specks (a single voxel, a two-voxel bar) to almost
+    a point or a line, where the volume's gradient vanishes and Newton steps
+    overshoot. For such a component (volume ratio outside [low, high]) its own
+    vertices are blended back toward the staircase, ``x = s + a (x - s)``, with
+    the largest ``a`` in {1, 0.75, 0.5, 0.25, 0} that brings its volume within
+    20% of the target (``a = 0`` is the exact voxel boundary). Only vertices all
+    of whose components are such are moved (a vertex shared by several goes
+    with the smallest); vertices shared with a well-behaved component are left
+    to the Newton steps that follow, so large neighbours are not dented.
+    Without ``staircase`` positions the component is scaled about its own
+    centroid instead (never about the world origin).
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = vols / targets
@@ -313,25 +322,36 @@ def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0
         vert_s.append(faces[ok].ravel())
     comp_s = np.concatenate(comp_s)
     vert_s = np.concatenate(vert_s)
-    # Vertices shared with a component that is fine stay where smoothing put them.
     own = ~shared_good[vert_s]
     comp_s, vert_s = comp_s[own], vert_s[own]
     pair = np.unique(comp_s * len(x) + vert_s)
     comp_s, vert_s = pair // len(x), pair % len(x)
-    nc = len(targets)
-    cnt = np.bincount(comp_s, minlength=nc).astype(float)
-    cen = np.stack([np.bincount(comp_s, weights=x[vert_s, k], minlength=nc) for k in range(3)], 1)
-    cen /= np.maximum(cnt, 1)[:, None]
-    with np.errstate(invalid="ignore"):
-        s = np.cbrt(np.where(ratio > 0, 1.0 / ratio, np.nan))
-    s = np.where(np.isfinite(s), s, 1.0)
     order = np.lexsort((np.abs(targets)[comp_s], vert_s))
     vs, cs = vert_s[order], comp_s[order]
-    firstv = np.r_[True, vs[1:] != vs[:-1]]
+    firstv = np.r_[True, vs[1:] != vs[:-1]][: len(vs)]
     vs, cs = vs[firstv], cs[firstv]
     if movable is not None:
         keep = np.asarray(movable, bool)[vs]
         vs, cs = vs[keep], cs[keep]
     out = x.copy()
-    out[vs] = cen[cs] + s[cs][:, None] * (x[vs] - cen[cs])
+    nc = len(targets)
+    if staircase is None:
+        cnt = np.bincount(cs, minlength=nc).astype(float)
+        cen = np.stack([np.bincount(cs, weights=x[vs, k], minlength=nc) for k in range(3)], 1)
+        cen /= np.maximum(cnt, 1)[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sc = np.cbrt(np.where(ratio > 0, 1.0 / ratio, np.nan))
+        sc = np.where(np.isfinite(sc), sc, 1.0)
+        out[vs] = cen[cs] + sc[cs][:, None] * (x[vs] - cen[cs])
+        return out, int(bad.sum())
+    alpha = np.zeros(nc)
+    chosen = ~bad
+    for a in (1.0, 0.75, 0.5, 0.25):
+        trial = x.copy()
+        trial[vs] = staircase[vs] + a * (x[vs] - staircase[vs])
+        r = signed_volumes(trial, faces, face_component, nc) / targets
+        take = ~chosen & (r >= 0.8) & (r <= 1.25)
+        alpha[take] = a
+        chosen |= take
+    out[vs] = staircase[vs] + alpha[cs][:, None] * (x[vs] - staircase[vs])
     return out, int(bad.sum())

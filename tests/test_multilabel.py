@@ -704,6 +704,6 @@ def test_brats_fragmented_label_beats_marching_cubes_taubin(brats_case, brats_re
     h1 = area_weighted_h_sigma(ours.vertices, ours.faces)
     assert h1 < h0
     assert h1 < area_weighted_h_sigma(mc_v, mc.faces)
-    # Every vertex within 3 mm of the voxel boundary, 99% within half a voxel.
+    # Every vertex within one voxel (1 mm) of the voxel boundary, 99% within half a voxel.
     d = compute_staircase_distance(sm)
-    assert d.max() < 3.0 and np.percentile(d, 99) < 0.5
+    assert d.max() < 1.0 and np.percentile(d, 99) < 0.5
