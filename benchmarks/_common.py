@@ -58,7 +58,14 @@ class Timing:
 
     label: str
     first_s: float  # the first (warm-up) call: JIT compile / cache load / imports included
-    times_s: list = field(default_factory=list)  # the timed calls, in order
+    times_s: list = field(default_factory=list)  # wall-clock of the timed calls, in order
+    cpu_s: list = field(default_factory=list)  # process CPU time (all threads) of the same calls
+
+    @property
+    def cpu_median_s(self) -> float:
+        """Median process CPU time: less disturbed than wall time by other processes on a
+        shared machine, but it adds up the threads of multi-threaded (numba) code."""
+        return statistics.median(self.cpu_s)
 
     @property
     def median_s(self) -> float:
@@ -76,9 +83,9 @@ class Timing:
 
 
 def _timed(fn):
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     out = fn()
-    return time.perf_counter() - t, out
+    return time.perf_counter() - t, time.process_time() - c, out
 
 
 def time_call(fn, *, runs: int = 5, warmup: int = 1, label: str = "") -> Timing:
@@ -94,14 +101,16 @@ def time_call(fn, *, runs: int = 5, warmup: int = 1, label: str = "") -> Timing:
     """
     if runs < 1 or warmup < 1:
         raise ValueError(f"runs and warmup must be >= 1, got runs={runs}, warmup={warmup}")
-    first, _ = _timed(fn)
+    first = _timed(fn)[0]
     for _ in range(warmup - 1):
         fn()
-    times = []
+    out = Timing(label, first)
     for _ in range(runs):
         gc.collect()
-        times.append(_timed(fn)[0])
-    return Timing(label, first, times)
+        wall, cpu, _ = _timed(fn)
+        out.times_s.append(wall)
+        out.cpu_s.append(cpu)
+    return out
 
 
 def time_interleaved(fns: dict, *, runs: int = 5, warmup: int = 1) -> dict:
@@ -121,15 +130,16 @@ def time_interleaved(fns: dict, *, runs: int = 5, warmup: int = 1) -> dict:
         raise ValueError(f"runs and warmup must be >= 1, got runs={runs}, warmup={warmup}")
     out = {}
     for name, fn in fns.items():
-        first, _ = _timed(fn)
-        out[name] = Timing(name, first)
+        out[name] = Timing(name, _timed(fn)[0])
     for _ in range(warmup - 1):
         for fn in fns.values():
             fn()
     for _ in range(runs):
         for name, fn in fns.items():
             gc.collect()
-            out[name].times_s.append(_timed(fn)[0])
+            wall, cpu, _ = _timed(fn)
+            out[name].times_s.append(wall)
+            out[name].cpu_s.append(cpu)
     return out
 
 

@@ -54,8 +54,12 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import os
 import pstats
+import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -251,6 +255,55 @@ def profile_run_pipeline(path) -> list:
     return rows
 
 
+# --------------------------------------------------------------------------- JIT
+
+
+_JIT_PROBE = r"""
+import sys, time
+if sys.argv[1] == "cache":
+    import numba
+    _njit = numba.njit
+    numba.njit = lambda *a, **k: _njit(*a, **{**k, "cache": True})
+import numpy as np
+t = time.perf_counter()
+from meshsmooth.smoothing import smooth
+from meshsmooth.surface import mask_surface_ijk
+g = np.mgrid[:40, :40, :40] - 19.5
+v, f = mask_surface_ijk((g ** 2).sum(0) <= 15 ** 2)
+t_import = time.perf_counter() - t
+times = []
+for _ in range(2):
+    t = time.perf_counter()
+    smooth(v, f, method="taubin", iterations=15)
+    times.append(time.perf_counter() - t)
+print(t_import, times[0], times[1])
+"""
+
+
+def jit_cost_rows() -> list:
+    """First ``smooth`` call of a fresh process: as shipped, and with numba's on-disk cache.
+
+    The cached variant patches ``numba.njit`` to pass ``cache=True`` (what the
+    proposed one-line change to ``meshsmooth/_kernels.py`` does) and points
+    ``NUMBA_CACHE_DIR`` at a fresh temporary folder: the first process compiles
+    and writes the cache, the next ones load it.
+    """
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="meshsmooth-numba-") as cache_dir:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
+        for label, mode in (("as shipped (cache=False)", "plain"), ("cache=True, first process", "cache"),
+                            ("cache=True, later process", "cache")):
+            out = subprocess.run([sys.executable, "-c", _JIT_PROBE, mode], cwd=ROOT, env=env,
+                                 capture_output=True, text=True, timeout=600)
+            if out.returncode != 0:
+                rows.append({"variant": f"{label} (FAILED: {out.stderr.strip().splitlines()[-1:]})"})
+                continue
+            t_import, first, second = (float(x) for x in out.stdout.split()[-3:])
+            rows.append({"variant": label, "first_s": first, "second_s": second,
+                         "compile_s": first - second})
+    return rows
+
+
 # --------------------------------------------------------------------------- main
 
 
@@ -302,35 +355,44 @@ def main(argv=None) -> int:
         }
         if args.no_multilabel:
             del fns["ours, multilabel"]
-        # One call each first, so a broken pipeline is reported and left out instead of stopping all.
-        results, failed = {}, {}
+        # One call each first, so a broken pipeline is reported and left out instead of stopping
+        # all; in the first case this is also the process's first call (numba JIT compile for ours).
+        results, failed, once = {}, {}, {}
         for name, fn in list(fns.items()):
+            t0 = time.perf_counter()
             try:
                 results[name] = fn()
             except Exception as exc:  # report, keep benchmarking the others
                 failed[name] = f"{type(exc).__name__}: {exc}"
                 del fns[name]
+            once[name] = time.perf_counter() - t0
         timings = time_interleaved(fns, runs=runs, warmup=1)
-        ref = timings["Slicer-like VTK"].median_s
+        ref = timings["Slicer-like VTK"]
         rows = []
         for name, t in timings.items():
             peak, how = measure_peak_rss(fns[name])
             rows.append({"pipeline": name, "median_s": t.median_s, "min_s": t.min_s,
-                         "first_s": t.first_s, "ratio": f"{t.median_s / ref:.2f}x",
+                         "first_s": once[name] if case == cases[0] else None,
+                         "ratio": f"{t.median_s / ref.median_s:.2f}x",
+                         "cpu_s": t.cpu_median_s, "cpu_ratio": f"{t.cpu_median_s / ref.cpu_median_s:.2f}x",
                          "spread": f"{100 * t.spread:.0f}%", "peak_mib": peak})
         for name, why in failed.items():
             rows.append({"pipeline": f"{name} (FAILED: {why[:80]})"})
         print_table(rows, [("pipeline", "pipeline"), ("median_s", "median (s)", ".3f"),
-                           ("min_s", "min (s)", ".3f"), ("first_s", "first call (s)", ".2f"),
-                           ("ratio", "vs Slicer-like"), ("spread", "spread"),
+                           ("min_s", "min (s)", ".3f"), ("ratio", "vs Slicer-like"),
+                           ("cpu_s", "CPU median (s)", ".3f"), ("cpu_ratio", "CPU vs Slicer-like"),
+                           ("first_s", "first call (s)", ".2f"), ("spread", "spread"),
                            ("peak_mib", "peak RSS (MiB)", ".0f")],
-                    title=f"{case}: time from the .nii.gz to smoothed surfaces (first call = warm-up, "
-                          "in this process after the first one-off call)")
+                    title=f"{case}: time from the .nii.gz to smoothed surfaces")
+        print("median/min: wall clock of the timed runs; CPU: process CPU time, all threads (numba's "
+              "kernels use several, VTK's wheel one); first call: the process's first call (numba JIT "
+              "compile included), first case only; spread: (max - min) / median, the machine's noise.\n",
+              flush=True)
         core = timings.get("ours, core 4 labels")
         if core is not None:
-            r = core.median_s / ref
-            print(f"Target ours <= 0.5x Slicer-like on the same work (4 labels, no metrics): "
-                  f"{r:.2f}x -> {'met' if r <= 0.5 else 'NOT met'}.\n", flush=True)
+            r, rc = core.median_s / ref.median_s, core.cpu_median_s / ref.cpu_median_s
+            print(f"Target ours <= 0.5x Slicer-like on the same work (4 labels, no metrics): wall "
+                  f"{r:.2f}x, CPU {rc:.2f}x -> {'met' if r <= 0.5 else 'NOT met'} (wall).\n", flush=True)
         print_table(_fidelity_rows(path, {k: results.get(k) for k in
                                           ("ours, run_pipeline", "ours, multilabel",
                                            "Slicer-like VTK", "VTK SurfaceNets")}),
@@ -338,6 +400,10 @@ def main(argv=None) -> int:
                      "VTK SurfaceNets"],
                     title=f"{case}: volume error of the smoothed surfaces against the voxel count")
 
+    print_table(jit_cost_rows(), ["variant", ("first_s", "first smooth() (s)", ".2f"),
+                                  ("second_s", "second (s)", ".3f"),
+                                  ("compile_s", "first - second (s)", ".2f")],
+                title="numba JIT: the first smooth() of a fresh process (a 40^3 ball, Taubin 15)")
     prof_rows = profile_run_pipeline(BRATS_DIR / cases[0] / "OTMultiClass.nii.gz")
     print_table(prof_rows, ["stage", "calls", ("cum_s", "cumulative (s)", ".3f"), "share"],
                 title=f"Where the time of load_labels + run_pipeline goes ({cases[0]}, warm, cProfile; "
