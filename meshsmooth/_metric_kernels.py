@@ -59,34 +59,40 @@ def _pair_crosses(v, f, fa, fb, bmin, bmax, lo, cell_x, cell_y, cell_z):
 
 
 @numba.njit(parallel=True, **_JIT)
-def self_intersection_count(v, f, bmin, bmax, lo, face_of, ecell, starts, ends):
-    """Crossing pairs found in each bucket."""
-    nb = starts.shape[0]
-    counts = np.zeros(nb, np.int64)
-    for b in numba.prange(nb):
-        s, e = starts[b], ends[b]
-        cx, cy, cz = ecell[s, 0], ecell[s, 1], ecell[s, 2]
-        c = 0
+def self_intersection_count(v, f, bmin, bmax, lo, indptr, items, dims):
+    """Crossing pairs found in each cell of a dense grid (``build_triangle_grid``);
+    a pair is counted only in the cell of the lower corner of its boxes' overlap."""
+    ncell = indptr.shape[0] - 1
+    ny, nz = dims[1], dims[2]
+    counts = np.zeros(ncell, np.int64)
+    for c in numba.prange(ncell):
+        s, e = indptr[c], indptr[c + 1]
+        if e - s < 2:
+            continue
+        cx, cy, cz = c // (ny * nz), (c // nz) % ny, c % nz
+        k = 0
         for i in range(s, e):
             for j in range(i + 1, e):
-                if _pair_crosses(v, f, face_of[i], face_of[j], bmin, bmax, lo, cx, cy, cz):
-                    c += 1
-        counts[b] = c
+                if _pair_crosses(v, f, items[i], items[j], bmin, bmax, lo, cx, cy, cz):
+                    k += 1
+        counts[c] = k
     return counts
 
 
 @numba.njit(**_JIT)
-def self_intersection_fill(v, f, bmin, bmax, lo, face_of, ecell, starts, ends, offsets, pairs):
-    """Write the crossing pairs of the given buckets at ``offsets``."""
-    for b in range(starts.shape[0]):
-        s, e = starts[b], ends[b]
-        cx, cy, cz = ecell[s, 0], ecell[s, 1], ecell[s, 2]
+def self_intersection_fill(v, f, bmin, bmax, lo, indptr, items, dims, cells, offsets, pairs):
+    """Write the crossing pairs of the given ``cells`` at ``offsets``."""
+    ny, nz = dims[1], dims[2]
+    for b in range(cells.shape[0]):
+        c = cells[b]
+        s, e = indptr[c], indptr[c + 1]
+        cx, cy, cz = c // (ny * nz), (c // nz) % ny, c % nz
         k = offsets[b]
         for i in range(s, e):
             for j in range(i + 1, e):
-                if _pair_crosses(v, f, face_of[i], face_of[j], bmin, bmax, lo, cx, cy, cz):
-                    pairs[k, 0] = face_of[i]
-                    pairs[k, 1] = face_of[j]
+                if _pair_crosses(v, f, items[i], items[j], bmin, bmax, lo, cx, cy, cz):
+                    pairs[k, 0] = items[i]
+                    pairs[k, 1] = items[j]
                     k += 1
 
 
@@ -312,7 +318,8 @@ def vertex_curvature_sums(v, indptr, cface, ck, cnext, cprev, lengths, dbl, norm
 @numba.njit(**_JIT)
 def build_triangle_grid(tris, origin, h, dims):
     """Dense uniform grid of cell size ``h``: every triangle is listed in each
-    cell its bounding box overlaps. Returns ``indptr`` (cells + 1,) and ``items``."""
+    cell its bounding box overlaps. Returns ``indptr`` (cells + 1,), ``items``
+    and each triangle's lowest cell ``lo`` (m, 3)."""
     m = tris.shape[0]
     nx, ny, nz = dims[0], dims[1], dims[2]
     ncell = nx * ny * nz
@@ -342,7 +349,7 @@ def build_triangle_grid(tris, origin, h, dims):
                     c = (x * ny + y) * nz + z
                     items[fill[c]] = t
                     fill[c] += 1
-    return counts, items
+    return counts, items, lo
 
 
 @numba.njit(**_JIT)

@@ -175,9 +175,11 @@ def _nearest_grid(p, tris):
     """Compiled exact search in a uniform grid of triangles (see ``grid_nearest``)."""
     from ._metric_kernels import build_triangle_grid, grid_nearest
 
-    lo = tris.min(axis=(0, 1))
-    hi = tris.max(axis=(0, 1))
-    ext = np.ptp(tris, axis=1).max(axis=1)
+    bmin = np.minimum(np.minimum(tris[:, 0], tris[:, 1]), tris[:, 2])
+    bmax = np.maximum(np.maximum(tris[:, 0], tris[:, 1]), tris[:, 2])
+    lo = bmin.min(axis=0)
+    hi = bmax.max(axis=0)
+    ext = (bmax - bmin).max(axis=1)
     # 1.5 x the median triangle size: measured fastest among 0.75-2 x on BraTS surfaces.
     h = 1.5 * float(np.median(ext))
     size = np.maximum(hi - lo, 1e-9)
@@ -190,8 +192,8 @@ def _nearest_grid(p, tris):
     # voxel planes), so fewer triangles straddle cell walls.
     origin = lo - 0.37 * h
     dims = np.floor((hi - origin) / h).astype(np.int64) + 1
-    indptr, items = build_triangle_grid(tris, origin, h, dims)
-    boxes = np.ascontiguousarray(np.concatenate([tris.min(axis=1), tris.max(axis=1)], axis=1))
+    indptr, items, _ = build_triangle_grid(tris, origin, h, dims)
+    boxes = np.ascontiguousarray(np.concatenate([bmin, bmax], axis=1))
     return grid_nearest(p, tris, boxes, indptr, items, origin, h, dims)
 
 

@@ -377,9 +377,7 @@ def _grid_buckets(v, f, cell):
     bucket entries sorted by cell: the face of each entry, the integer cell of
     each entry (k, 3) and the start/end of each bucket.
     """
-    tri = v[f]
-    bmin = tri.min(axis=1)
-    bmax = tri.max(axis=1)
+    bmin, bmax = _face_boxes(v, f)
     origin = bmin.min(axis=0)
     lo = np.floor((bmin - origin) / cell).astype(np.int64)
     hi = np.floor((bmax - origin) / cell).astype(np.int64)
@@ -469,18 +467,39 @@ def _self_intersections_numpy(v, f, bmin, bmax, lo, face_of, ecell, starts, ends
     return np.concatenate(out)
 
 
-def _self_intersections_numba(v, f, bmin, bmax, lo, face_of, ecell, starts, ends):
-    from ._metric_kernels import self_intersection_count, self_intersection_fill
+def _face_boxes(v, f):
+    """Bounding box corners (m, 3) of every face (elementwise, faster than an
+    axis reduction over (m, 3, 3))."""
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    return np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
 
-    counts = self_intersection_count(v, f, bmin, bmax, lo, face_of, ecell, starts, ends)
-    nz = np.flatnonzero(counts)
-    if nz.size == 0:
+
+def _self_intersections_numba(v, f, cell):
+    from ._metric_kernels import build_triangle_grid, self_intersection_count, self_intersection_fill
+
+    tris = np.ascontiguousarray(v[f])
+    bmin, bmax = _face_boxes(v, f)
+    lo_all, hi_all = bmin.min(axis=0), bmax.max(axis=0)
+    size = np.maximum(hi_all - lo_all, 1e-9)
+    h = max(cell, float(np.prod(size) / _MAX_GRID_CELLS) ** (1.0 / 3.0))
+    dims = np.floor(size / h).astype(np.int64) + 1
+    while np.prod(dims) > _MAX_GRID_CELLS:  # flat meshes: keep the grid within budget
+        h *= 1.26
+        dims = np.floor(size / h).astype(np.int64) + 1
+    indptr, items, lo = build_triangle_grid(tris, lo_all, h, dims)
+    vc, fc = np.ascontiguousarray(v), np.ascontiguousarray(f)
+    counts = self_intersection_count(vc, fc, bmin, bmax, lo, indptr, items, dims)
+    cells = np.flatnonzero(counts)
+    if cells.size == 0:
         return np.zeros((0, 2), np.int64)
-    offsets = np.concatenate([[0], np.cumsum(counts[nz])]).astype(np.int64)
+    offsets = np.concatenate([[0], np.cumsum(counts[cells])]).astype(np.int64)
     pairs = np.empty((int(offsets[-1]), 2), np.int64)
-    self_intersection_fill(v, f, bmin, bmax, lo, face_of, ecell, starts[nz], ends[nz],
-                           offsets, pairs)
+    self_intersection_fill(vc, fc, bmin, bmax, lo, indptr, items, dims, cells, offsets, pairs)
     return pairs
+
+
+#: Upper bound on the cells of a dense search grid (8 bytes each).
+_MAX_GRID_CELLS = 8_000_000
 
 
 def find_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
@@ -510,15 +529,15 @@ def find_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
     v, f = _as_arrays(vertices, faces)
     if len(f) < 2:
         return np.zeros((0, 2), np.int64)
-    ext = (v[f].max(axis=1) - v[f].min(axis=1)).max(axis=1)
+    bmin, bmax = _face_boxes(v, f)
+    ext = (bmax - bmin).max(axis=1)
     cell = 2.0 * float(np.median(ext))
     if not cell > 0:
         cell = float(ext.max()) or 1.0
-    parts = _grid_buckets(v, f, cell)
     if use_numba:
-        pairs = _self_intersections_numba(v, f, *parts)
+        pairs = _self_intersections_numba(v, f, cell)
     else:
-        pairs = _self_intersections_numpy(v, f, *parts)
+        pairs = _self_intersections_numpy(v, f, *_grid_buckets(v, f, cell))
     pairs = np.sort(pairs, axis=1)
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
 

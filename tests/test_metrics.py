@@ -187,3 +187,23 @@ def test_invalid_inputs_and_inputs_untouched():
     measure(m, reference=sphere_mesh(), self_intersections=True)
     np.testing.assert_array_equal(m.vertices, v0)
     np.testing.assert_array_equal(m.faces, f0)
+
+
+def test_without_numba_results_match(monkeypatch):
+    """With numba absent, every metric falls back to NumPy and agrees to 1e-5 relative."""
+    import meshsmooth.quality as quality
+
+    ref = sphere_mesh(sub=3, sigma=0.1, seed=4)
+    m = sphere_mesh(sub=3, sigma=0.03, seed=5)
+    with_numba = measure(m, reference=ref, self_intersections=True)
+    monkeypatch.setattr(quality, "_numba_available", lambda: False)
+    with pytest.raises(ParameterError, match="numba is not installed"):
+        quality.compute_face_geometry(m.vertices, m.faces, backend="numba")
+    without = measure(m, reference=ref, self_intersections=True)
+    assert without.keys() == with_numba.keys()
+    for k, a in with_numba.items():
+        b = without[k]
+        if isinstance(a, float):
+            assert b == pytest.approx(a, rel=1e-5, abs=1e-12), k
+        else:
+            assert a == b, k
