@@ -32,7 +32,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .errors import EmptyLabelError, MeshError, ParameterError
+from .errors import EmptyLabelError, LabelMapError, MeshError, ParameterError
 from .mesh import Mesh
 from .volume import LabelVolume, crop_to_labels
 
@@ -561,6 +561,10 @@ def extract_multilabel_surface(volume: LabelVolume, labels=None, *,
     if not isinstance(volume, LabelVolume):
         raise ParameterError(f"volume must be a meshsmooth LabelVolume, got {type(volume).__name__}")
     present = volume.present_labels
+    if present and present[0] < 0:
+        raise LabelMapError(
+            f"labels must be >= 0 (0 = background) for multi-label meshing, got {present[0]}"
+        )
     if labels is None:
         sel = present
         if not sel:

@@ -63,10 +63,13 @@ def label_components(faces: np.ndarray, face_labels: np.ndarray, n_vertices: int
         return {"face_component": out, "component_label": np.zeros(0, np.int64), "n_components": 0}
     li = np.searchsorted(labs, fl)
     fside, side = np.nonzero(fl != 0)
-    node = li[fside, side][:, None] * n_vertices + faces[fside]  # (k, 3)
+    key = li[fside, side][:, None] * n_vertices + faces[fside]  # (k, 3) (label, vertex)
+    # Only the (label, vertex) pairs in use become graph nodes.
+    _, node = np.unique(key, return_inverse=True)
+    node = node.reshape(key.shape)
     a = np.concatenate([node[:, 0], node[:, 1]])
     b = np.concatenate([node[:, 1], node[:, 2]])
-    nn = len(labs) * n_vertices
+    nn = int(node.max()) + 1
     g = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(nn, nn))
     _, comp = connected_components(g, directed=False)
     raw = comp[node[:, 0]]

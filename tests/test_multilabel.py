@@ -9,7 +9,7 @@ import pytest
 
 from conftest import BRATS_VOXELS
 from meshsmooth.curvature import compute_curvature
-from meshsmooth.errors import EmptyLabelError, ParameterError
+from meshsmooth.errors import EmptyLabelError, LabelMapError, ParameterError
 from meshsmooth.mesh import Mesh, topology_report
 from meshsmooth.multilabel import (
     MultiLabelSurface,
@@ -602,6 +602,8 @@ def test_invalid_inputs_raise_with_the_wrong_value():
         extract_multilabel_surface(LabelVolume(np.zeros((3, 3, 3), np.int16), np.eye(4)))
     with pytest.raises(EmptyLabelError, match="smaller than min_component_voxels"):
         extract_multilabel_surface(vol, min_component_voxels=10**6)
+    with pytest.raises(LabelMapError, match="labels must be >= 0.*got -3"):
+        extract_multilabel_surface(LabelVolume(np.where(lab == 2, -3, lab), np.eye(4)))
     with pytest.raises(ParameterError, match="LabelVolume"):
         extract_multilabel_surface(lab)
     with pytest.raises(ParameterError, match=r"lam must be in \(0, 1\), got 1.5"):
