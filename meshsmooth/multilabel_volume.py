@@ -257,22 +257,28 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
                                      staircase=staircase)
     res = signed_volumes(x, faces, face_component, nc) - targets
     system = None
+    lu = None
+    chord_below = 1e-4
     for _ in range(int(steps)):
         err = np.max(np.abs(res) / scale)
         if err < rtol:
             break
         if system is None:
             system = _VolumeSystem(faces, face_component, len(x), nc, movable)
-        grads = system.gradients(x)
-        jjt = system.normal_matrix(grads)
-        diag = jjt.diagonal()
-        if np.any(diag <= 0):
-            bad = int(np.flatnonzero(diag <= 0)[0])
-            raise MeshError(f"component {bad} has no movable vertex; its volume cannot be corrected")
-        # Nested shells (a cavity's wall and the label filling it) give opposite,
-        # identical rows; a tiny ridge keeps the consistent system solvable.
-        jjt = jjt + identity(nc, format="csc") * (1e-12 * float(diag.mean()))
-        dx = system.transpose_apply(grads, splu(jjt).solve(res))
+        if lu is None or err > chord_below:
+            grads = system.gradients(x)
+            jjt = system.normal_matrix(grads)
+            diag = jjt.diagonal()
+            if np.any(diag <= 0):
+                bad = int(np.flatnonzero(diag <= 0)[0])
+                raise MeshError(f"component {bad} has no movable vertex; its volume cannot be corrected")
+            # Nested shells (a cavity's wall and the label filling it) give opposite,
+            # identical rows; a tiny ridge keeps the consistent system solvable.
+            jjt = jjt + identity(nc, format="csc") * (1e-12 * float(diag.mean()))
+            lu = splu(jjt)
+        # Close to the solution the last Jacobian is kept (chord steps): the
+        # residual is then already small and the saved factorisation is exact enough.
+        dx = system.transpose_apply(grads, lu.solve(res))
         # Backtrack if the cubic terms make the full step overshoot.
         for _half in range(8):
             trial = x - dx
