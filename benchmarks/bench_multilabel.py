@@ -60,12 +60,14 @@ def quality(v, f):
 
 
 def median_time(fn, repeats=3):
-    ts, out = [], None
+    """Median wall-clock and CPU seconds of ``repeats`` runs, and the last result."""
+    ts, cs, out = [], [], None
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         ts.append(time.perf_counter() - t)
-    return float(np.median(ts)), out
+        cs.append(time.process_time() - c)
+    return (float(np.median(ts)), float(np.median(cs))), out
 
 
 def run_ours(vol):
@@ -142,8 +144,10 @@ def bench_case(case):
     t_c, sn = median_time(lambda: run_surface_nets(crop))
     print(f"\n## {case}  (schema {schema.key}; {orig.n_faces} faces in our conforming surface; "
           f"split edges {orig.meta['split_edges']}, split corners {orig.meta['split_corners']})")
-    print(f"time (median of 3, all labels+regions): ours {t_a:.2f} s, MC+Taubin {t_b:.2f} s "
-          f"(x{t_b / t_a:.2f}), SurfaceNets {t_c:.2f} s (x{t_c / t_a:.2f})")
+    print(f"wall time, median of 3 (ours: one surface for all labels; MC+Taubin: one per "
+          f"label/region; SurfaceNets: unsmoothed + smoothed): ours {t_a[0]:.2f} s, "
+          f"MC+Taubin {t_b[0]:.2f} s (x{t_b[0] / t_a[0]:.2f}), SurfaceNets {t_c[0]:.2f} s "
+          f"(x{t_c[0] / t_a[0]:.2f}); CPU: {t_a[1]:.2f} / {t_b[1]:.2f} / {t_c[1]:.2f} s")
     vc = ours.meta["smoothing"]["volume_correction"]
     print(f"ours: {vc['components']} label components volume-constrained, Newton steps {vc['steps']}, "
           f"max relative residual {vc['max_rel_residual']:.1e}")
