@@ -8,7 +8,7 @@ Run from the project root::
 Each ``benchmarks/bench_*.py`` runs in its own Python process (so one script's
 JIT compilation, caches and memory do not colour the next one's figures), with
 ``--quick`` passed on when given (a script that does not accept it is rerun
-without it). Output streams to the terminal as it comes and is collected,
+with the smaller settings of ``QUICK_FALLBACK``, or its defaults). Output streams to the terminal as it comes and is collected,
 with each script's exit status and duration, into ``RESULTS.md`` (written
 atomically at the end; ``--output`` to write elsewhere). A failing script is
 reported and the others still run; the exit status is 1 if any failed.
@@ -28,6 +28,12 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 # Scripts that must run in this order come first; any other bench_*.py follows alphabetically.
 PREFERRED_ORDER = ("bench_smoothing.py", "bench_metrics.py", "bench_multilabel.py", "bench_pipeline.py")
+# With --quick, scripts that reject ``--quick`` get these smaller settings instead (their own
+# options; a script missing here, or rejecting these too, runs with its defaults).
+QUICK_FALLBACK = {
+    "bench_batch.py": ["--cases", "2", "--runs", "1"],
+    "bench_browser.py": ["--repeats", "2", "--cases", "sample"],
+}
 
 
 def find_scripts(folder: Path = HERE) -> list:
@@ -67,9 +73,15 @@ def run_script(script: Path, *, quick: bool, timeout_s: float | None = None) -> 
     print(f"\n===== {' '.join(['python3'] + cmd[1:])} =====\n", flush=True)
     rc, out, secs = _stream(cmd, timeout_s)
     if quick and rc == 2 and "unrecognized arguments: --quick" in out:
-        print(f"[run_all: {script.name} takes no --quick; running it in full]\n", flush=True)
-        cmd = cmd[:-1]
+        fallback = QUICK_FALLBACK.get(script.name, [])
+        cmd = cmd[:-1] + fallback
+        print(f"[run_all: {script.name} takes no --quick; running it with "
+              f"{' '.join(fallback) if fallback else 'its defaults'}]\n", flush=True)
         rc, out, secs = _stream(cmd, timeout_s)
+        if rc == 2 and fallback and "unrecognized arguments" in out:
+            cmd = cmd[: len(cmd) - len(fallback)]
+            print(f"[run_all: {script.name} rejects those too; running it with its defaults]\n", flush=True)
+            rc, out, secs = _stream(cmd, timeout_s)
     return {"name": script.name, "command": " ".join(["python3"] + cmd[1:]), "rc": rc,
             "seconds": secs, "output": out}
 
