@@ -42,6 +42,7 @@ __all__ = [
     "drop_small_components",
     "compute_component_volumes",
     "multilabel_pipeline",
+    "smooth_multilabel",
 ]
 
 
@@ -640,3 +641,10 @@ def multilabel_pipeline(volume: LabelVolume, selection=None, **options):
     from .multilabel_pipeline import multilabel_pipeline as run
 
     return run(volume, selection, **options)
+
+
+def smooth_multilabel(surface: MultiLabelSurface, **options) -> MultiLabelSurface:
+    """Junction-aware smoothing with volume constraints; see :func:`meshsmooth.multilabel_smooth.smooth_multilabel`."""
+    from .multilabel_smooth import smooth_multilabel as run
+
+    return run(surface, **options)

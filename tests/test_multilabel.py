@@ -622,6 +622,15 @@ def test_invalid_inputs_raise_with_the_wrong_value():
         multilabel_pipeline(vol, params={"pass_band": 0.1})
 
 
+def test_wrappers_in_multilabel_module_are_the_real_functions():
+    import meshsmooth.multilabel as ml
+
+    lab = adjacent_boxes()
+    s = ml.extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    assert np.array_equal(ml.smooth_multilabel(s, iterations=3).vertices,
+                          smooth_multilabel(s, iterations=3).vertices)
+
+
 def test_pipeline_returns_label_and_region_mesh_pairs():
     lab = three_sectors()
     vol = LabelVolume(lab, AFFINES["brats"])
@@ -678,7 +687,7 @@ def test_brats_volume_topology_and_dice(brats_case, brats_results):
         assert err < 0.005, (name, err)
         mask = voxelize_mesh(m.vertices, m.faces, box.shape, box.affine)
         dice = compute_dice(mask, np.isin(box.labels, vals))
-        assert dice > 0.93, (name, dice)
+        assert dice > 0.95, (name, dice)
     # Interfaces are shared: every face of label 3 that borders label 2 is a face of both.
     both = np.all(np.sort(s.face_labels, axis=1) == [2, 3], axis=1)
     assert both.any()
