@@ -17,6 +17,8 @@ References (VTK through pyvista, single-threaded in the PyPI wheel):
   :func:`meshsmooth.curvature.compute_curvature` (H and K together).
 - quality: ``cell_quality(['radius_ratio', 'min_angle'])`` (vtkCellQuality)
   against :func:`meshsmooth.quality.compute_triangle_quality` (both in one pass).
+- self-intersections (of the smoothed mesh): our time only; VTK has no
+  single-mesh equivalent at this size.
 - deviation: ``compute_implicit_distance`` (vtkImplicitPolyDataDistance, exact
   unsigned distance = |signed|, one direction, vertices of the smoothed mesh to
   the original surface) against
@@ -176,8 +178,21 @@ def _bench_mesh(name, v, f, runs):
         ("deviation both ways", ours_sym, vtk_sym, "2 x vtkImplicitPolyDataDistance"),
     ]
     for label, ours, ref, ref_name in pairs:
+        print(f"  ... {name}: {label}", file=sys.stderr, flush=True)
         t_ours, t_ref = _median_times(ours, ref, runs)
         rows.append((name, len(v), label, t_ours, ref_name, t_ref, t_ours / t_ref))
+    # Self-intersections: no VTK filter does this at this size (vtkIntersectionPolyDataFilter
+    # intersects two meshes), so only our time, median of the same number of runs.
+    from meshsmooth.quality import count_self_intersections
+
+    count_self_intersections(vs, f)
+    times = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        si = count_self_intersections(vs, f)
+        times.append(time.perf_counter() - t)
+    rows.append((name, len(v), f"self-intersections ({si['pairs']})", statistics.median(times),
+                 "(no VTK equivalent)", float("nan"), float("nan")))
     # Agreement (not timed).
     d_ours = compute_point_to_surface_distances(vs, v, f)
     d_vtk = np.abs(vtk_dist().point_data["implicit_distance"])
@@ -191,7 +206,7 @@ def _bench_mesh(name, v, f, runs):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="BraTS surface only")
-    ap.add_argument("--runs", type=int, default=5, help="timed runs per figure (>= 3)")
+    ap.add_argument("--runs", type=int, default=3, help="timed runs per figure (>= 3)")
     args = ap.parse_args(argv)
     if args.runs < 3:
         ap.error(f"--runs must be >= 3, got {args.runs}")
@@ -207,7 +222,10 @@ def main(argv=None) -> int:
           f"median of {args.runs} runs after a warm-up")
     meshes = [_brats_surface()]
     if not args.quick:
+        t = time.perf_counter()
         meshes.append(_synthetic_surface())
+        print(f"  ... synthetic mesh built in {time.perf_counter() - t:.1f} s "
+              f"({len(meshes[-1][1])} vertices)", file=sys.stderr, flush=True)
     head = f"{'mesh':<28}{'verts':>9}  {'metric':<28}{'ours s':>8}  {'reference':<36}{'ref s':>8}{'ratio':>7}"
     print(head)
     print("-" * len(head))

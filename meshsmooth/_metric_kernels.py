@@ -144,30 +144,6 @@ def point_triangle_dist2(px, py, pz, tri):
     return d
 
 
-@numba.njit(parallel=True, **_JIT)
-def nearest_among_candidates(points, tris, cand):
-    """For each point, the squared distance to and index of the nearest candidate
-    triangle; ``cand`` (n, k) indexes ``tris`` (t, 3, 3), -1 = no candidate."""
-    n, k = cand.shape
-    best = np.full(n, np.inf)
-    arg = np.full(n, -1, np.int64)
-    for i in numba.prange(n):
-        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        bd = np.inf
-        ba = -1
-        for j in range(k):
-            t = cand[i, j]
-            if t < 0:
-                continue
-            d = point_triangle_dist2(px, py, pz, tris[t])
-            if d < bd:
-                bd = d
-                ba = t
-        best[i] = bd
-        arg[i] = ba
-    return best, arg
-
-
 @numba.njit(**_JIT)
 def face_geometry(v, f, rtol):
     """Per-face edge lengths, double areas, unit normals, corner dots, cotangents

@@ -4,14 +4,26 @@ Distances are in millimetres (world frame of the inputs). A distance from a
 point to a mesh is the distance to the *nearest point on its triangles* (face
 interior, edge or vertex), not to its nearest vertex.
 
-Search: a k-d tree (``scipy.spatial.cKDTree``) over the triangle centroids gives
-``k`` candidate triangles per point; the exact point-triangle distance over them
-gives an upper bound ``u``. Any other triangle has its centroid at least ``d_k``
-away (the k-th centroid distance), so its distance is at least
-``d_k - r_max`` (``r_max``: the largest centroid-to-corner distance of any
-triangle). Points with ``d_k - r_max < u`` are searched again with a larger
-``k``, then, for the last few, over every triangle whose centroid lies within
-``u + r_max``. The result is exact (to floating-point rounding), not a sample.
+Search (both exact to floating-point rounding, not sampled):
+
+- compiled (numba): the triangles are listed in a uniform grid (cell = 1.5 x
+  the median triangle bounding-box size) in every cell their bounding box
+  overlaps. For each point, rings of cells around its cell are searched until
+  a triangle is found at squared distance ``u``; then every cell overlapped by
+  the ball of radius ``sqrt(u)`` is searched too (a nearer triangle has its
+  nearest point in that ball, so it is listed in one of those cells).
+  Triangles whose bounding box is farther than the best distance so far are
+  skipped before the exact test.
+- NumPy fallback: a k-d tree (``scipy.spatial.cKDTree``) over the triangle
+  centroids gives ``k`` candidates per point and an upper bound ``u``; any
+  other triangle is at least ``d_k - r_max`` away (``d_k``: the k-th centroid
+  distance, ``r_max``: the largest centroid-to-corner distance), so points
+  with ``d_k - r_max < u`` are searched again with a larger ``k`` and, for the
+  last few, over every triangle whose centroid lies within ``u + r_max``.
+
+The point-triangle distance projects the point on the triangle's plane; inside
+the triangle it is the plane distance, outside the smallest distance to its
+three edges (clamped segments). Degenerate triangles are their edges.
 
 Conventions (symmetric measures)
 --------------------------------
@@ -132,11 +144,11 @@ def compute_point_to_surface_distances(points: np.ndarray, vertices: np.ndarray,
     faces : (m, 3) int
         Surface triangles (at least one).
     k : int, default: 8
-        Candidate triangles per point in the first pass (1 to 64); only speed
-        depends on it.
+        NumPy fallback only: candidate triangles per point in the first k-d tree
+        pass (1 to 64); only speed depends on it.
     backend : {"auto", "numba", "numpy"}, default: "auto"
-        Point-triangle kernel: compiled where numba imports, else NumPy (same
-        results to rounding).
+        ``"auto"``: the compiled grid search where numba imports, else the NumPy
+        k-d tree search (same results to rounding).
     return_faces : bool, default: False
         Also return the index of the nearest face of each point.
 
