@@ -193,12 +193,14 @@ def app_outcome(case: BadNifti) -> list[str]:
     """``st.error`` texts of the app's Load page with the case's bytes injected as an upload."""
     from streamlit.testing.v1 import AppTest
 
+    import app_state as S
+
     data = case.make()
     at = AppTest.from_file(str(ROOT / "pages" / "load.py"), default_timeout=60)
-    at.session_state["source"] = "upload"
-    at.session_state["upload_name"] = case.filename
-    at.session_state["upload_bytes"] = data
-    at.session_state["upload_digest"] = hashlib.sha256(data).hexdigest() + f":{case.cap}"
+    at.session_state[S.SOURCE] = S.UPLOAD
+    at.session_state[S.UPLOAD_NAME] = case.filename
+    at.session_state[S.UPLOAD_BYTES] = data
+    at.session_state[S.UPLOAD_DIGEST] = hashlib.sha256(data).hexdigest() + f":{case.cap}"
     with _loader_cap(case.cap):
         at.run()
     if at.exception:

@@ -478,6 +478,8 @@ def test_app_load_keeps_uploads_in_memory_and_out_of_logs(tmp_path, monkeypatch)
 
     from streamlit.testing.v1 import AppTest
 
+    import app_state as S
+
     lab = np.zeros((10, 10, 10), np.uint8)
     lab[2:7, 2:7, 2:7] = 1
     data = nifti_bytes(lab)
@@ -496,10 +498,10 @@ def test_app_load_keeps_uploads_in_memory_and_out_of_logs(tmp_path, monkeypatch)
     root.setLevel(logging.DEBUG)
     try:
         at = AppTest.from_file(str(ROOT / "pages" / "load.py"), default_timeout=60)
-        at.session_state["source"] = "upload"
-        at.session_state["upload_name"] = secret
-        at.session_state["upload_bytes"] = data
-        at.session_state["upload_digest"] = hashlib.sha256(data).hexdigest()
+        at.session_state[S.SOURCE] = S.UPLOAD
+        at.session_state[S.UPLOAD_NAME] = secret
+        at.session_state[S.UPLOAD_BYTES] = data
+        at.session_state[S.UPLOAD_DIGEST] = hashlib.sha256(data).hexdigest()
         at.run()
     finally:
         root.removeHandler(handler)
@@ -519,11 +521,13 @@ def test_app_error_shows_the_sanitised_upload_name():
 
     from streamlit.testing.v1 import AppTest
 
+    import app_state as S
+
     at = AppTest.from_file(str(ROOT / "pages" / "load.py"), default_timeout=60)
-    at.session_state["source"] = "upload"
-    at.session_state["upload_name"] = "../../[click](http://x.example)/scan.nii.gz"
-    at.session_state["upload_bytes"] = b"not nifti"
-    at.session_state["upload_digest"] = hashlib.sha256(b"not nifti").hexdigest()
+    at.session_state[S.SOURCE] = S.UPLOAD
+    at.session_state[S.UPLOAD_NAME] = "../../[click](http://x.example)/scan.nii.gz"
+    at.session_state[S.UPLOAD_BYTES] = b"not nifti"
+    at.session_state[S.UPLOAD_DIGEST] = hashlib.sha256(b"not nifti").hexdigest()
     at.run()
     assert at.error and "](" not in at.error[0].value and "../" not in at.error[0].value
 

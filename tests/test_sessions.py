@@ -54,15 +54,24 @@ def free_port() -> int:
 
 
 @contextmanager
-def app_server(max_seconds: int = 900):
+def app_server(max_seconds: int = 900, *, home: Path | None = None):
     """``(url, pid)`` of a Streamlit server of ``app.py`` bound to 127.0.0.1, stopped on exit.
 
     It runs under ``timeout``, so it stops after ``max_seconds`` even if this process dies.
+    With ``home``, HOME, TMPDIR and XDG_CACHE_HOME point into that folder (to check
+    what the server writes).
     """
+    import os
+
+    env = dict(os.environ)
+    if home is not None:
+        for d in ("home", "tmp"):
+            (home / d).mkdir(parents=True, exist_ok=True)
+        env.update(HOME=str(home / "home"), TMPDIR=str(home / "tmp"), XDG_CACHE_HOME=str(home / "home" / ".cache"))
     port = free_port()
     cmd = ["timeout", "-s", "TERM", str(max_seconds), sys.executable, "-m", "streamlit", "run", "app.py",
            "--server.port", str(port), "--server.address", "127.0.0.1", "--server.headless", "true"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     url = f"http://127.0.0.1:{port}"
     try:
         deadline = time.time() + 90
@@ -192,9 +201,14 @@ def require_browser():
 
 
 @pytest.fixture(scope="module")
-def server():
+def server_home(tmp_path_factory):
+    return tmp_path_factory.mktemp("server_home")
+
+
+@pytest.fixture(scope="module")
+def server(server_home):
     require_browser()
-    with app_server(max_seconds=600) as (url, pid):
+    with app_server(max_seconds=600, home=server_home) as (url, pid):
         yield url, pid
 
 
@@ -267,3 +281,9 @@ def test_thirty_sequential_uploads_do_not_grow_memory_without_bound(server, brow
         ctx.close()
     settled = max(series[:10])
     assert max(series[10:]) < settled + RSS_GROWTH_MIB, [round(x) for x in series]
+
+
+def test_server_wrote_nothing_to_home_or_tmp(server, server_home):
+    """After every session above (uploads of real cases), nothing of them is on disk."""
+    files = sorted(p.relative_to(server_home).as_posix() for p in server_home.rglob("*") if p.is_file())
+    assert files == [], files
