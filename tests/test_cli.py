@@ -142,3 +142,25 @@ def test_help_answers_without_the_scientific_stack():
     assert proc.returncode == 0
     assert "streamlit" not in proc.stdout.splitlines()[-1]
     assert "usage: meshsmooth" in proc.stdout
+
+
+@pytest.mark.xfail(strict=True, reason="meshsmooth/volume.py coarsen(): np.broadcast_to of a 2-value factor "
+                                       "raises a bare ValueError (traceback) instead of ParameterError")
+def test_coarsen_with_two_factors_fails_cleanly(tmp_path):
+    src, _ = two_label_file(tmp_path)
+    out = tmp_path / "out"
+    proc = run_cli("run", src, "--out", out, "--quiet", "--coarsen", "2", "2")
+    assert_clean_failure(proc, out, "coarsen")
+
+
+@pytest.mark.xfail(strict=True, reason="meshsmooth/cli.py _cmd_run / pipeline.write_outputs: an --out that is "
+                                       "an existing file raises FileExistsError (traceback, exit 1) after the "
+                                       "whole run; it should be checked before the pipeline and reported in one line")
+def test_out_that_is_a_file_fails_cleanly_before_any_work(tmp_path):
+    src, _ = two_label_file(tmp_path)
+    out = tmp_path / "out.txt"
+    out.write_text("not a folder")
+    proc = run_cli("run", src, "--out", out, "--quiet", "--iterations", "1")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-500:]
+    assert "--out" in proc.stderr or "not a folder" in proc.stderr or "exists" in proc.stderr
+    assert out.read_text() == "not a folder"
