@@ -218,8 +218,10 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         comp = label_components(surface.faces, surface.face_labels, surface.n_vertices)
         targets = signed_volumes(surface.staircase_vertices, surface.faces,
                                  comp["face_component"], comp["n_components"])
+        movable = _away_from_contacts(surface, comp["face_component"], comp["n_components"])
         x, vinfo = correct_volumes(x, surface.faces, comp["face_component"], targets,
-                                   steps=newton_steps, staircase=surface.staircase_vertices)
+                                   steps=newton_steps, staircase=surface.staircase_vertices,
+                                   movable=movable)
         info["volume_correction"] = {**vinfo, "components": comp["n_components"]}
     return surface.with_vertices(x, smoothing=info)
 
@@ -267,3 +269,31 @@ def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, it
         dt[curve] = np.einsum("ij,ij->i", d[curve], t)[:, None] * t
         x += step * dt
     return x
+
+
+def _away_from_contacts(surface, face_component, n_components):
+    """Vertices the volume correction may move: all but the split copies.
+
+    Where a label touches itself (or another part of the surface) only along an
+    edge or at a corner, the extraction made several vertices at one position;
+    inflating both sides there along their normals pushes them into each other,
+    so those vertices keep their smoothed position. A component left with no
+    movable vertex (a speck touching others only through such contacts) gets
+    its vertices back.
+    """
+    stair = surface.staircase_vertices
+    _, inv, cnt = np.unique(stair, axis=0, return_inverse=True, return_counts=True)
+    movable = cnt[inv.ravel()] == 1
+    faces = surface.faces
+    has = np.zeros(n_components, bool)
+    for side in (0, 1):
+        c = face_component[:, side]
+        ok = c >= 0
+        np.logical_or.at(has, c[ok], movable[faces[ok]].any(axis=1))
+    lost = np.flatnonzero(~has)
+    if len(lost):
+        for side in (0, 1):
+            c = face_component[:, side]
+            sel = np.isin(c, lost)
+            movable[faces[sel].ravel()] = True
+    return movable
