@@ -180,6 +180,7 @@ class MultiLabelSurface:
             "labels": region,
             "voxel_count": count,
             "voxel_volume_mm3": float(self.voxel_volume),
+            "voxel_truth_mm3": count * float(self.voxel_volume),
             "multilabel_vertex_index": vindex,
             "multilabel_face_index": idx,
             "region_split_edges": n_split,

@@ -643,6 +643,7 @@ def test_pipeline_returns_label_and_region_mesh_pairs():
         assert topology_report(smoothed.faces)["watertight"]
         truth = float(np.isin(lab, orig.meta["labels"]).sum()) * vol.voxel_volume
         assert orig.meta["voxel_count"] * orig.meta["voxel_volume_mm3"] == pytest.approx(truth)
+        assert orig.meta["voxel_truth_mm3"] == pytest.approx(truth)
         assert signed_volume(smoothed.vertices, smoothed.faces) == pytest.approx(truth, rel=1e-8)
         assert smoothed.meta["smoothing"]["iterations"] == 10
     assert any("voxel volume" in n for n in notes)
