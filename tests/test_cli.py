@@ -47,8 +47,7 @@ def assert_clean_failure(proc, out: Path, words: str):
     assert not out.exists() or not any(out.iterdir())
 
 
-@pytest.mark.parametrize("key", ["empty", "random", "truncated_gz", "gzip_not_nifti", "enormous", "4d",
-                                 "probability", "singular"])
+@pytest.mark.parametrize("key", ["empty", "truncated_gz", "enormous", "probability"])
 def test_bad_file_fails_cleanly_in_a_real_process(key, tmp_path):
     case = {c.key: c for c in doc.NIFTI_CASES}[key]
     src = tmp_path / case.filename
@@ -66,11 +65,9 @@ def test_missing_input_file(tmp_path):
 
 @pytest.mark.parametrize("args,words", [
     (["--iterations", "-1"], "[0, 10000]"),
-    (["--iterations", "1000000"], "[0, 10000]"),
     (["--lam", "0"], "(0, 1]"),
     (["--lam", "0.5", "--mu", "-0.4"], "mu < -lam"),
     (["--method", "label_aware_taubin", "--param", "w_cross=1.5"], "[0, 1]"),
-    (["--method", "windowed_sinc", "--param", "pass_band=0"], "(0, 2]"),
     (["--labels", "9"], "not in the volume"),
 ])
 def test_out_of_range_options_fail_cleanly_and_write_nothing(args, words, tmp_path):

@@ -640,3 +640,36 @@ def test_sigkill_mid_write_leaves_no_trusted_half_output_and_a_rerun_completes(t
         assert m.meta["repair"]["topology"]["watertight"]
     # A reader that trusts only files named in metrics.json never sees the stale .part file.
     assert not set(rec["files"].values()) & set(parts)
+
+
+def _small_two_labels():
+    lab = np.zeros((6, 7, 8), np.int16)
+    lab[1:3, 1:3, 1:3] = 1
+    lab[3:5, 3:5, 3:6] = 2
+    return lab
+
+
+def test_nifti2_big_endian_and_scaled_files_load_their_true_labels():
+    import nibabel as nib
+
+    lab = _small_two_labels()
+    n2 = nib.Nifti2Image(lab, np.diag([2.0, 2.0, 2.0, 1.0]))
+    vol = load_labels(n2.to_bytes())
+    assert vol.label_counts == {1: 8, 2: 12} and np.allclose(np.diag(vol.affine)[:3], 2.0)
+    hdr = nib.Nifti1Header(endianness=">")
+    hdr.set_data_dtype(">i2")
+    be = nib.Nifti1Image(lab, np.eye(4), header=hdr).to_bytes()
+    assert be[:4] == (348).to_bytes(4, "big")
+    assert np.array_equal(load_labels(be).labels, lab)
+    scaled = nib.Nifti1Image(lab, np.eye(4))
+    scaled.header.set_slope_inter(2.0, 0.0)
+    assert load_labels(scaled.to_bytes()).label_counts == {2: 8, 4: 12}
+
+
+def test_labels_beyond_int32_are_refused():
+    import nibabel as nib
+
+    lab = _small_two_labels().astype(np.int64) * (2**40)
+    img = nib.Nifti1Image(lab, np.eye(4), dtype=np.int64)
+    with pytest.raises(E.LabelMapError, match="below 2\\^31"):
+        load_labels(img.to_bytes())
