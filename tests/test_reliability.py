@@ -673,3 +673,20 @@ def test_labels_beyond_int32_are_refused():
     img = nib.Nifti1Image(lab, np.eye(4), dtype=np.int64)
     with pytest.raises(E.LabelMapError, match="below 2\\^31"):
         load_labels(img.to_bytes())
+
+
+def test_write_atomic_leaves_the_process_umask_alone(tmp_path, monkeypatch):
+    """``os.umask`` is process-wide: setting and restoring it from one thread gives files that
+    other threads create meanwhile (the app server's, a thread-pool batch) mode 0666."""
+    from meshsmooth.export import write_atomic
+
+    real = os.umask
+    current = real(0o022)
+    real(current)
+    calls = []
+    monkeypatch.setattr(os, "umask", lambda m: calls.append(m) or real(m))
+    path = write_atomic(tmp_path / "case_edema.stl", b"solid x\nendsolid x\n")
+    assert calls == []
+    assert path.read_bytes() == b"solid x\nendsolid x\n"
+    assert path.stat().st_mode & 0o777 == 0o666 & ~current
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["case_edema.stl"]
