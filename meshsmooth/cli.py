@@ -139,6 +139,17 @@ def load_input(path, *, threshold=None):
     return load_labels(path, threshold=threshold)
 
 
+def check_output_folder(out) -> None:
+    """Refuse, before any work, an output path that exists and is not a folder."""
+    from pathlib import Path
+
+    from .errors import ParameterError
+
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise ParameterError(f"--out {out} exists and is not a folder; expected a folder (it is created if absent)")
+
+
 def _progress_printer(quiet: bool):
     if quiet:
         return None
@@ -161,6 +172,7 @@ def _progress_printer(quiet: bool):
 def _cmd_run(args) -> int:
     from .pipeline import run_pipeline, write_outputs
 
+    check_output_folder(args.out)
     volume = load_input(args.input, threshold=args.threshold)
     result = run_pipeline(volume, progress=_progress_printer(args.quiet), **pipeline_kwargs(args))
     files = write_outputs(result, args.out, fmt=args.format, frame=args.frame)

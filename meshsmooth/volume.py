@@ -224,9 +224,14 @@ def coarsen(volume: LabelVolume, factor) -> LabelVolume:
     factor : int or (3,) int
         Block size per axis, >= 1.
     """
-    f = np.broadcast_to(np.asarray(factor), (3,)).astype(np.int64)
-    if np.any(f < 1) or not np.all(np.asarray(factor) == np.round(np.asarray(factor))):
-        raise ParameterError(f"coarsening factor must be an integer >= 1 per axis, got {factor}")
+    raw = np.asarray(factor)
+    if raw.ndim > 1 or raw.size not in (1, 3) or raw.dtype.kind not in "iuf" \
+            or np.any(raw < 1) or not np.all(raw == np.round(raw)):
+        raise ParameterError(
+            f"coarsening factor must be an integer >= 1, one for all axes or one per axis (3 values), "
+            f"got {factor!r}"
+        )
+    f = np.broadcast_to(raw, (3,)).astype(np.int64)
     if np.all(f == 1):
         return volume
     lab = volume.labels

@@ -141,8 +141,6 @@ def test_help_answers_without_the_scientific_stack():
     assert "usage: meshsmooth" in proc.stdout
 
 
-@pytest.mark.xfail(strict=True, reason="meshsmooth/volume.py coarsen(): np.broadcast_to of a 2-value factor "
-                                       "raises a bare ValueError (traceback) instead of ParameterError")
 def test_coarsen_with_two_factors_fails_cleanly(tmp_path):
     src, _ = two_label_file(tmp_path)
     out = tmp_path / "out"
@@ -150,9 +148,6 @@ def test_coarsen_with_two_factors_fails_cleanly(tmp_path):
     assert_clean_failure(proc, out, "coarsen")
 
 
-@pytest.mark.xfail(strict=True, reason="meshsmooth/cli.py _cmd_run / pipeline.write_outputs: an --out that is "
-                                       "an existing file raises FileExistsError (traceback, exit 1) after the "
-                                       "whole run; it should be checked before the pipeline and reported in one line")
 def test_out_that_is_a_file_fails_cleanly_before_any_work(tmp_path):
     src, _ = two_label_file(tmp_path)
     out = tmp_path / "out.txt"
