@@ -690,3 +690,28 @@ def test_write_atomic_leaves_the_process_umask_alone(tmp_path, monkeypatch):
     assert path.read_bytes() == b"solid x\nendsolid x\n"
     assert path.stat().st_mode & 0o777 == 0o666 & ~current
     assert sorted(p.name for p in tmp_path.iterdir()) == ["case_edema.stl"]
+
+
+def test_app_says_when_it_falls_back_to_generic_labels():
+    if not doc.app_available():
+        pytest.skip("the app is not in this tree")
+    import hashlib
+
+    from streamlit.testing.v1 import AppTest
+
+    import app_state as S
+
+    lab = np.zeros((12, 12, 12), np.uint8)
+    lab[2:5, 2:5, 2:5] = 1
+    lab[6:9, 6:9, 6:9] = 5
+    lab[2:5, 7:10, 7:10] = 7
+    data = nifti_bytes(lab)
+    at = AppTest.from_file(str(ROOT / "pages" / "load.py"), default_timeout=60)
+    at.session_state[S.SOURCE] = S.UPLOAD
+    at.session_state[S.UPLOAD_NAME] = "odd_labels.nii.gz"
+    at.session_state[S.UPLOAD_BYTES] = data
+    at.session_state[S.UPLOAD_DIGEST] = hashlib.sha256(data).hexdigest()
+    at.run()
+    assert not at.exception and not at.error
+    captions = " ".join(c.value for c in at.caption)
+    assert doc.schema_fallback_note() in captions
