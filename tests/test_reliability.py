@@ -492,10 +492,12 @@ def test_app_load_keeps_uploads_in_memory_and_out_of_logs(tmp_path, monkeypatch)
     records = []
     handler = logging.Handler(level=logging.DEBUG)
     handler.emit = lambda r: records.append(r.getMessage())
-    root = logging.getLogger()
-    old = root.level
-    root.addHandler(handler)
-    root.setLevel(logging.DEBUG)
+    # Streamlit's loggers do not propagate to the root logger: listen on both.
+    loggers = [logging.getLogger(), logging.getLogger("streamlit"), logging.getLogger("meshsmooth")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.addHandler(handler)
+        lg.setLevel(logging.DEBUG)
     try:
         at = AppTest.from_file(str(ROOT / "pages" / "load.py"), default_timeout=60)
         at.session_state[S.SOURCE] = S.UPLOAD
@@ -504,9 +506,11 @@ def test_app_load_keeps_uploads_in_memory_and_out_of_logs(tmp_path, monkeypatch)
         at.session_state[S.UPLOAD_DIGEST] = hashlib.sha256(data).hexdigest()
         at.run()
     finally:
-        root.removeHandler(handler)
-        root.setLevel(old)
+        for lg, lv in zip(loggers, levels):
+            lg.removeHandler(handler)
+            lg.setLevel(lv)
     assert not at.exception and not at.error
+    assert records, "no log records were seen at DEBUG: the check would be vacuous"
     assert "Jane_Roe_MRN_12345" in at.subheader[0].value
     assert not any("Jane Roe" in r or "12345" in r for r in records)
     assert _files_under(tmp_path) == set()
