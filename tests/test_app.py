@@ -175,6 +175,9 @@ def test_smooth_page_widgets_and_defaults():
     fig = json.loads(args["figure"])
     assert [t["type"] for t in fig["data"]] == ["mesh3d"]
     tr = fig["data"][0]
+    # Faces travel separately, by key, until the browser says it holds them.
+    faces = json.loads(args["faces"])
+    assert list(faces) == [tr["meta"]["faces_ref"]] and "i" not in tr
     xyz = np.stack([np.frombuffer(__import__("base64").b64decode(tr[c]["bdata"]), "<f4") for c in "xyz"], 1)
     from meshsmooth.nifti import load_labels
     from meshsmooth.sample import SAMPLE_PATH

@@ -60,6 +60,33 @@ def served_dir() -> Path:
     return target
 
 
+def _split_faces(spec: dict, known: set) -> tuple:
+    """Replace each Mesh3d trace's faces by a key; return ``(spec, faces to send)``.
+
+    Smoothing moves vertices and keeps faces, so a parameter change needs only
+    new positions: the browser keeps the faces it has by key (in its parent
+    window, so they survive page switches) and reports the keys it holds as
+    this element's value; faces are sent again only when it lacks them.
+    """
+    send = {}
+    for trace in spec.get("data", []):
+        if trace.get("type") != "mesh3d" or not all(isinstance(trace.get(c), dict) for c in "ijk"):
+            continue
+        # Plotly >= 6 has already encoded the int32 arrays: {"dtype": "i4", "bdata": base64}.
+        ijk = {c: trace.pop(c) for c in "ijk"}
+        if any(a.get("dtype") != "i4" for a in ijk.values()):
+            trace.update(ijk)
+            continue
+        digest = hashlib.sha1()
+        for c in "ijk":
+            digest.update(ijk[c]["bdata"].encode())
+        fkey = digest.hexdigest()[:20]
+        trace["meta"] = {"faces_ref": fkey}
+        if fkey not in known:
+            send[fkey] = ijk
+    return spec, send
+
+
 def plotly_view(figure, *, key: str, revision: str, height: int = 560, link_cameras: bool = True):
     """Show ``figure`` in the in-place chart.
 
@@ -78,9 +105,14 @@ def plotly_view(figure, *, key: str, revision: str, height: int = 560, link_came
     link_cameras : bool
         Copy camera changes in one scene to the other scenes.
     """
+    import streamlit as st
     import streamlit.components.v1 as components
+    from plotly.io.json import to_json_plotly
 
+    state = st.session_state.get(key) or {}
+    known = set(state.get("faces", [])) if isinstance(state, dict) else set()
+    spec, faces = _split_faces(figure.to_plotly_json(), known)
     # Declared on each call: registration is per runtime (AppTest makes a new one).
     component = components.declare_component("plotly_view", path=str(served_dir()))
-    return component(figure=figure.to_json(), revision=str(revision), height=int(height),
-                     link_cameras=bool(link_cameras), key=key, default=None)
+    return component(figure=to_json_plotly(spec), faces=to_json_plotly(faces), revision=str(revision),
+                     height=int(height), link_cameras=bool(link_cameras), key=key, default=None)

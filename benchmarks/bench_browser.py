@@ -1,0 +1,187 @@
+"""Slider change to updated 3D chart, in a real (headless) Chromium, for the in-place chart and st.plotly_chart.
+
+Usage::
+
+    python3 benchmarks/bench_browser.py [--repeats 5] [--cases sample,brats_2013_pat0001_1]
+
+For each case (the built-in sample; real BraTS cases from ../shared/data/brats2015
+when present) and each chart (the in-place component, then plain
+``st.plotly_chart`` as the reference, in the same run), the ``lam`` slider of the
+Smooth page is moved one step with the keyboard ``repeats`` times (each time to
+a new value, so smoothing is never served from the cache). The time is taken in
+the page, from the key press to the animation frame after the chart shows the
+new figure (the in-place chart's ``data-revision``; the reference chart's
+``layout.meta``). The camera is turned with the mouse first; the table says
+whether each chart kept it. Medians (and min-max) are printed as a table, with
+the ratio reference / in-place.
+
+Chromium renders WebGL in software here (SwiftShader): absolute times are those of
+a machine without a GPU; the ratio is what carries over.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import statistics
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BRATS_DIR = ROOT.parent / "shared" / "data" / "brats2015"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                 "--enable-unsafe-swiftshader"]
+
+# In-page probes: the drawn revision of each chart (null while none is drawn).
+_INPLACE = """() => { const f = document.querySelector("iframe[title*='plotly_view']");
+  const d = f && f.contentDocument; return d && d.body ? (d.body.dataset.revision || null) : null; }"""
+_PLAIN = """() => { const el = document.querySelector("[data-testid='stPlotlyChart'] .js-plotly-plot");
+  return el && el._fullLayout ? (el._fullLayout.meta || null) : null; }"""
+_WAIT = """async ([probe, prev, t0]) => {
+  const read = eval(probe);
+  return await new Promise((resolve) => {
+    const tick = () => {
+      const r = read();
+      if (r && r !== prev) { requestAnimationFrame(() => resolve([r, performance.now() - t0])); }
+      else if (performance.now() - t0 > 120000) { resolve([null, NaN]); }
+      else { requestAnimationFrame(tick); }
+    };
+    tick();
+  });
+}"""
+_CAMERA = {
+    "in-place": """() => document.querySelector("iframe[title*='plotly_view']").contentDocument
+        .getElementById('chart')._fullLayout.scene._scene.getCamera().eye""",
+    "st.plotly_chart": """() => document.querySelector("[data-testid='stPlotlyChart'] .js-plotly-plot")
+        ._fullLayout.scene._scene.getCamera().eye""",
+}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start_app():
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "streamlit", "run", "app.py", "--server.port", str(port),
+                             "--server.address", "127.0.0.1", "--server.headless", "true"],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
+    for _ in range(200):
+        try:
+            with urllib.request.urlopen(url + "/_stcore/health", timeout=2):
+                return proc, url
+        except OSError:
+            time.sleep(0.3)
+    proc.kill()
+    raise RuntimeError("streamlit did not start")
+
+
+def _chart_box(page, renderer):
+    sel = "iframe[title*='plotly_view']" if renderer == "in-place" else "[data-testid='stPlotlyChart']"
+    return page.locator(sel).first.bounding_box()
+
+
+def _drag(page, box):
+    x, y = box["x"] + box["width"] * 0.6, box["y"] + box["height"] * 0.5
+    page.mouse.move(x, y)
+    page.mouse.down()
+    for k in range(1, 11):
+        page.mouse.move(x + 16 * k, y + 4 * k)
+        time.sleep(0.02)
+    page.mouse.up()
+    time.sleep(0.5)
+
+
+def _wait_drawn(page, probe, prev, t0=None):
+    if t0 is None:
+        t0 = page.evaluate("() => performance.now()")
+    return page.evaluate(_WAIT, [probe, prev, t0])
+
+
+def measure_case(browser, url, case, renderer, repeats):
+    ctx = browser.new_context(viewport={"width": 1400, "height": 1000})
+    page = ctx.new_page()
+    try:
+        page.goto(url + "/", timeout=60_000)
+        page.wait_for_selector("text=Labels and composite regions", timeout=90_000)
+        if case != "sample":
+            page.set_input_files("input[type=file]", str(BRATS_DIR / case / "OTMultiClass.nii.gz"))
+            page.wait_for_selector("text=· upload", timeout=60_000)
+        if renderer != "in-place":
+            page.get_by_role("link", name="View").click()
+            page.locator("[data-testid='stSelectbox']").filter(has_text="Chart").click()
+            page.get_by_role("option", name=renderer).click()
+            time.sleep(1.0)
+        page.get_by_role("link", name="Smooth").click()
+        probe = _INPLACE if renderer == "in-place" else _PLAIN
+        rev, _ = _wait_drawn(page, probe, None)
+        info = page.locator("[data-testid='stCaptionContainer']").filter(has_text="triangles shown").all_inner_texts()
+        time.sleep(1.0)
+        _drag(page, _chart_box(page, renderer))
+        eye = page.evaluate(_CAMERA[renderer])
+        times, kept = [], []
+        slider = page.get_by_role("slider", name="lam")
+        for _ in range(repeats):
+            slider.focus()
+            t0 = page.evaluate("() => performance.now()")
+            slider.press("ArrowLeft")
+            rev_new, dt = _wait_drawn(page, probe, rev, t0)
+            if rev_new is None:
+                raise RuntimeError(f"{case} / {renderer}: the chart did not update")
+            rev = rev_new
+            times.append(dt / 1000.0)
+            time.sleep(0.5)
+            now = page.evaluate(_CAMERA[renderer])
+            kept.append(all(abs(now[k] - eye[k]) < 1e-6 for k in "xyz"))
+        return times, all(kept), info
+    finally:
+        ctx.close()
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--cases", default="sample,brats_2013_pat0001_1")
+    args = ap.parse_args(argv)
+    from playwright.sync_api import sync_playwright
+
+    cases = [c for c in args.cases.split(",") if c == "sample" or (BRATS_DIR / c).exists()]
+    proc, url = _start_app()
+    rows = []
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            # Warm-up: compiles the smoothing kernels and fills the loading caches.
+            measure_case(browser, url, "sample", "in-place", 1)
+            for case in cases:
+                res = {}
+                for renderer in ("in-place", "st.plotly_chart"):
+                    times, kept, info = measure_case(browser, url, case, renderer, args.repeats)
+                    res[renderer] = (times, kept)
+                    print(f"# {case} {renderer}: {['%.2f' % t for t in times]} s; camera kept: {kept}; "
+                          f"{' '.join(info)}", flush=True)
+                rows.append((case, res))
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait()
+    print()
+    print(f"{'case':24} {'chart':16} {'median s':>9} {'min-max s':>13} {'camera kept':>12} {'ratio':>7}")
+    for case, res in rows:
+        ref = statistics.median(res["st.plotly_chart"][0])
+        for renderer, (times, kept) in res.items():
+            med = statistics.median(times)
+            print(f"{case:24} {renderer:16} {med:9.2f} {min(times):6.2f}-{max(times):5.2f} "
+                  f"{str(kept):>12} {ref / med:7.2f}")
+
+
+if __name__ == "__main__":
+    main()
