@@ -249,17 +249,12 @@ def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, it
     ends[half[~first, 0], 1] = half[~first, 1]
     curve = np.flatnonzero((kinds == CURVE) & (ends[:, 1] >= 0))
     iface = kinds == INTERFACE
-    from scipy.sparse import csr_matrix
+    from .multilabel_kernels import vertex_normals
 
-    from .multilabel_volume import cross_rows
-
-    m = len(f)
-    incidence = csr_matrix((np.ones(3 * m), (f.ravel(), np.repeat(np.arange(m), 3))), shape=(n, m))
     x = x.copy()
     for _ in range(int(iterations)):
         d = lap @ x
-        fn = cross_rows(x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]])
-        vn = incidence @ fn
+        vn = vertex_normals(x, f)
         vn /= np.maximum(np.linalg.norm(vn, axis=1), 1e-300)[:, None]
         dt = np.zeros_like(x)
         di = d[iface]
@@ -281,8 +276,19 @@ def _away_from_contacts(surface, face_component, n_components):
     movable vertex (a speck touching others only through such contacts) gets
     its vertices back.
     """
-    stair = surface.staircase_vertices
-    _, inv, cnt = np.unique(stair, axis=0, return_inverse=True, return_counts=True)
+    aff = surface.meta.get("affine")
+    if aff is None:
+        _, inv, cnt = np.unique(surface.staircase_vertices, axis=0, return_inverse=True,
+                                return_counts=True)
+    else:
+        # Staircase vertices sit on a quarter-voxel lattice (corners, mid-edges, face
+        # centres): an integer key per position is exact and faster than row-unique.
+        a_inv = np.linalg.inv(aff)
+        q = np.round(4.0 * (surface.staircase_vertices @ a_inv[:3, :3].T + a_inv[:3, 3])).astype(np.int64)
+        q -= q.min(axis=0)
+        base = int(q.max()) + 1
+        _, inv, cnt = np.unique((q[:, 0] * base + q[:, 1]) * base + q[:, 2], return_inverse=True,
+                                return_counts=True)
     movable = cnt[inv.ravel()] == 1
     faces = surface.faces
     has = np.zeros(n_components, bool)

@@ -103,15 +103,10 @@ def signed_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.n
     -------
     (c,) float
     """
+    from .multilabel_kernels import component_volumes
+
     v = _centre(np.asarray(vertices, np.float64))
-    p0, p1, p2 = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
-    det = np.einsum("ij,ij->i", p0, cross_rows(p1, p2)) / 6.0
-    vol = np.zeros(n_components)
-    for side, sign in ((0, 1.0), (1, -1.0)):
-        c = face_component[:, side]
-        ok = c >= 0
-        vol += sign * np.bincount(c[ok], weights=det[ok], minlength=n_components)
-    return vol
+    return component_volumes(v, faces, face_component, n_components)
 
 
 class _VolumeSystem:
@@ -134,12 +129,9 @@ class _VolumeSystem:
         ent_c = np.repeat(comp, 3)
         ent_v = faces[self.ent_face, self.ent_corner]
         keys, self.slot_of_ent = np.unique(ent_c * self.n + ent_v, return_inverse=True)
-        from scipy.sparse import csr_matrix
-
-        # Sums signed per-corner gradients (rows 3 f + corner) into slots.
-        self.scatter = csr_matrix(
-            (self.ent_sign, (self.slot_of_ent.ravel(), 3 * self.ent_face + self.ent_corner)),
-            shape=(len(keys), 3 * len(faces)))
+        ent_side = np.repeat(side, 3)
+        self.slot_fsc = np.full((len(faces), 2, 3), -1, np.int64)
+        self.slot_fsc[self.ent_face, ent_side, self.ent_corner] = self.slot_of_ent.ravel()
         self.slot_c = keys // self.n
         self.slot_v = keys % self.n
         self.slot_free = (np.ones(len(keys), bool) if movable is None
@@ -161,11 +153,9 @@ class _VolumeSystem:
 
     def gradients(self, x):
         """(slots, 3) gradient of each slot's component volume at its vertex, mm^2."""
-        v = _centre(x)
-        p0, p1, p2 = v[self.faces[:, 0]], v[self.faces[:, 1]], v[self.faces[:, 2]]
-        g = np.stack([cross_rows(p1, p2), cross_rows(p2, p0), cross_rows(p0, p1)],
-                     axis=1) / 6.0  # (m, 3 corners, 3)
-        out = self.scatter @ g.reshape(-1, 3)
+        from .multilabel_kernels import slot_gradients
+
+        out = slot_gradients(_centre(x), self.faces, self.slot_fsc, len(self.slot_c))
         out[~self.slot_free] = 0.0
         return out
 

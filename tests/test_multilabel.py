@@ -418,6 +418,29 @@ def test_volume_jacobian_matches_finite_differences():
         assert np.allclose(j[:, 3 * v + k], fd, atol=1e-6)
 
 
+@pytest.mark.parametrize("kernel", ["component_volumes", "vertex_normals", "slot_gradients"])
+def test_compiled_kernels_match_numpy(kernel):
+    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel_volume import _VolumeSystem
+
+    if not mk.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    lab = random_labels(5)
+    s = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, AFFINES["oblique"])),
+                          preserve_volume=False)
+    comp = label_components(s.faces, s.face_labels, s.n_vertices)
+    v = s.vertices - s.vertices.mean(axis=0)
+    if kernel == "component_volumes":
+        args = (v, s.faces, comp["face_component"], comp["n_components"])
+    elif kernel == "vertex_normals":
+        args = (v, s.faces)
+    else:
+        system = _VolumeSystem(s.faces, comp["face_component"], s.n_vertices, comp["n_components"])
+        args = (v, s.faces, system.slot_fsc, len(system.slot_c))
+    fn = getattr(mk, kernel)
+    assert np.allclose(fn(*args, backend="numba"), fn(*args, backend="numpy"), rtol=1e-12, atol=1e-12)
+
+
 def test_correct_volumes_moves_along_normals_not_about_the_origin():
     # A unit-voxel cube far from the origin, shrunk about its own centre.
     lab = np.zeros((3, 3, 3), np.int16)
