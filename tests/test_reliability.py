@@ -719,3 +719,28 @@ def test_app_says_when_it_falls_back_to_generic_labels():
     assert not at.exception and not at.error
     captions = " ".join(c.value for c in at.caption)
     assert doc.schema_fallback_note() in captions
+
+
+def test_upload_cache_evicts_beyond_max_entries():
+    """Behavioural: after more distinct uploads than ``max_entries``, the loader cache holds only that many."""
+    if not doc.app_available():
+        pytest.skip("the app is not in this tree")
+    import hashlib
+
+    import app_services
+
+    f = app_services._load_upload
+    f.clear()
+    n_max = f._info.max_entries
+    for i in range(n_max + 3):
+        lab = np.zeros((6, 6, 8), np.uint8)
+        lab[1:3, 1:3, 1:2 + i] = 1
+        data = nifti_bytes(lab)
+        vol = f(hashlib.sha256(data).hexdigest(), f"u{i}.nii.gz", data)
+        assert vol.label_counts == {1: 4 * (1 + i)}
+    cache = f._info.get_function_cache(f._function_key)
+    entries = getattr(cache, "_mem_cache", None)
+    if entries is None:
+        pytest.skip("this Streamlit version keeps its cache entries elsewhere")
+    assert len(entries) == n_max
+    f.clear()
