@@ -211,6 +211,29 @@ def multilabel_available() -> bool:
     return True
 
 
+def multilabel_methods() -> tuple:
+    """Smoothers the conforming multi-label surface supports (junction-aware Taubin)."""
+    try:
+        from meshsmooth.multilabel_pipeline import _TAUBIN_METHODS
+    except ImportError:
+        return ()
+    return tuple(_TAUBIN_METHODS)
+
+
+def ensure_multilabel_default(state, volume) -> None:
+    """Conforming surfaces are the default for a map with several labels (when available)."""
+    import app_state as S
+
+    if S.MULTILABEL not in state:
+        state[S.MULTILABEL] = multilabel_available() and len(volume.present_labels) > 1
+
+
+def use_multilabel(requested: bool, method: str, selection: tuple, options: dict) -> bool:
+    """Whether the conforming multi-label surface is used: asked for, available, supported, > 1 label."""
+    labels = {v for name in selection for v in options.get(name, [])}
+    return bool(requested) and multilabel_available() and method in multilabel_methods() and len(labels) > 1
+
+
 def smoothed_pairs(volume, schema_key: str, selection: tuple, method: str, iterations: int, params: dict,
                    *, multilabel: bool) -> tuple:
     """``({name: (original Mesh, smoothed Mesh)}, notes)`` for the current settings, cached.
@@ -463,9 +486,10 @@ def current_pairs(state) -> tuple:
         if value is not None:
             params[spec.name] = value
     iterations = int(state[S.ITERATIONS])
-    multilabel = bool(state[S.MULTILABEL])
+    ensure_multilabel_default(state, volume)
+    multilabel = use_multilabel(state[S.MULTILABEL], method, selection, options)
     pairs, notes = smoothed_pairs(volume, schema_key, selection, method, iterations, params, multilabel=multilabel)
-    settings = (method, iterations, tuple(sorted(params.items())))
+    settings = (method, iterations, tuple(sorted(params.items())), multilabel)
     return volume, schema_key, selection, pairs, notes, settings
 
 

@@ -31,7 +31,7 @@ SLICE_AXIS = "w_slice_axis"            # voxel axis normal to the preview slice
 SELECTION = "w_selection"              # list of label / region names
 METHOD = "w_method"                    # key of SMOOTHING_METHODS
 ITERATIONS = "w_iterations"            # int
-MULTILABEL = "w_multilabel"            # conforming multi-label surfaces
+MULTILABEL = "w_multilabel"            # conforming multi-label surfaces (default: on for multi-label maps)
 PARAM_PREFIX = "w_param:"              # w_param:<method>:<name> -> float
 
 # --- View page ---------------------------------------------------------------
@@ -69,7 +69,6 @@ DEFAULTS = {
     SLICE_AXIS: 2,
     METHOD: "taubin",
     ITERATIONS: 15,
-    MULTILABEL: False,
     COLOR_MODE: "label",
     SHOW_BEFORE: True,
     MAX_DISPLAY_FACES: 20_000,

@@ -25,7 +25,7 @@ fmt = st.session_state[S.EXPORT_FORMAT]
 frame = st.session_state[S.EXPORT_FRAME]
 mime = {"stl": "model/stl", "obj": "model/obj", "ply": "application/octet-stream"}[fmt]
 
-method, iterations, params = settings
+method, iterations, params, multilabel = settings
 st.caption(f"Full-resolution smoothed meshes of {volume.name} ({method}, {iterations} iterations), "
            f"world mm, {frame}.")
 try:
@@ -40,11 +40,11 @@ try:
         "case": volume.name,
         "schema": schema_key,
         "settings": {"method": method, "iterations": iterations, "params": dict(params),
-                     "multilabel": bool(st.session_state[S.MULTILABEL])},
+                     "multilabel": multilabel},
         "meshes": {},
     }
     if st.toggle("Include metrics.json in the zip (measures every mesh)", key=S.EXPORT_METRICS, persist_state=S.PERSIST):
-        multilabel = bool(st.session_state[S.MULTILABEL])
+        multilabel = settings[3]
         for name, (orig, smoothed) in pairs.items():
             key = svc.mesh_key(volume, schema_key, name, multilabel, selection)
             record["meshes"][name] = svc.metrics(key, settings, orig, smoothed)

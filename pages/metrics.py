@@ -13,7 +13,7 @@ st.title("Metrics")
 
 try:
     volume, schema_key, selection, pairs, notes, settings = svc.current_pairs(st.session_state)
-    multilabel = bool(st.session_state[S.MULTILABEL])
+    multilabel = settings[3]
     with st.status("Measuring meshes...", expanded=False) as status:
         all_metrics = {}
         for i, (name, (orig, smoothed)) in enumerate(pairs.items()):
@@ -25,7 +25,7 @@ except MeshsmoothError as exc:
     st.error(str(exc))
     st.stop()
 
-method, iterations, params = settings
+method, iterations, params, multilabel = settings
 st.caption(f"{volume.name} · {method}, {iterations} iterations"
            + (", " + ", ".join(f"{k}={v}" for k, v in params) if params else "")
            + ". Volumes in mm³, areas in mm², distances in mm; errors against the voxel count.")

@@ -34,6 +34,8 @@ with controls:
                    format_func=lambda n: f"{n} ({', '.join(str(v) for v in options[n])})",
                    help="Each is meshed and smoothed on its own; regions are unions of labels.")
     ml_ok = svc.multilabel_available()
+    # Conforming surfaces are the default for multi-label input.
+    svc.ensure_multilabel_default(st.session_state, volume)
     st.checkbox("Conforming multi-label surfaces", key=S.MULTILABEL, persist_state=S.PERSIST, disabled=not ml_ok,
                 help="One surface for all selected labels: shared interfaces move together, no gaps "
                      "or overlaps between labels." if ml_ok else "meshsmooth.multilabel is not available.")
@@ -64,6 +66,11 @@ with controls:
             params[spec.name] = st.session_state[key]
 
 selection = tuple(st.session_state[S.SELECTION])
+multilabel = svc.use_multilabel(st.session_state[S.MULTILABEL], method, selection, options)
+if st.session_state[S.MULTILABEL] and not multilabel:
+    with controls:
+        st.caption(f"Separate surfaces: conforming multi-label surfaces need two or more labels and "
+                   f"one of {list(svc.multilabel_methods())}.")
 if not selection:
     with preview:
         st.info("Choose at least one label or region.")
@@ -73,20 +80,20 @@ try:
     with st.spinner("Meshing and smoothing..."):
         pairs, notes = svc.smoothed_pairs(volume, schema_key, selection, method,
                                           int(st.session_state[S.ITERATIONS]), params,
-                                          multilabel=bool(st.session_state[S.MULTILABEL]))
+                                          multilabel=multilabel)
 except MeshsmoothError as exc:
     with preview:
         st.error(str(exc))
     st.stop()
 
-settings = (method, int(st.session_state[S.ITERATIONS]), tuple(sorted(params.items())))
+settings = (method, int(st.session_state[S.ITERATIONS]), tuple(sorted(params.items())), multilabel)
 with preview:
     summary = svc.quick_summary(pairs)
     st.dataframe(summary, hide_index=True, width="stretch")
     for note in notes:
         st.caption(note)
     fig, revision, dnotes = svc.view_figure(
-        volume, schema_key, pairs, selection=selection, multilabel=bool(st.session_state[S.MULTILABEL]),
+        volume, schema_key, pairs, selection=selection, multilabel=multilabel,
         max_faces=int(st.session_state[S.MAX_DISPLAY_FACES]), settings=settings, height=520)
     svc.show_figure(fig, revision, key="smooth_view", renderer=st.session_state[S.RENDERER], height=520)
     if dnotes:

@@ -15,6 +15,7 @@ try:
 except MeshsmoothError as exc:
     st.error(str(exc))
     st.stop()
+multilabel = settings[3]
 
 mode_names = {"label": "label", "mean_curvature": "mean curvature", "aspect_ratio": "aspect ratio",
               "displacement": "displacement from the unsmoothed surface"}
@@ -49,7 +50,7 @@ with st.expander("Lighting and display"):
 mode = st.session_state[S.COLOR_MODE]
 try:
     fig, revision, dnotes = svc.view_figure(
-        volume, schema_key, pairs, selection=selection, multilabel=bool(st.session_state[S.MULTILABEL]),
+        volume, schema_key, pairs, selection=selection, multilabel=multilabel,
         color_mode=mode, show_before=bool(st.session_state[S.SHOW_BEFORE]), lighting=lighting,
         light_position=light_position, max_faces=int(st.session_state[S.MAX_DISPLAY_FACES]),
         settings=settings, height=600)
@@ -57,7 +58,7 @@ except MeshsmoothError as exc:
     st.error(str(exc))
     st.stop()
 svc.show_figure(fig, revision, key="view_view", renderer=st.session_state[S.RENDERER], height=600)
-method, iterations, params = settings
+method, iterations, params, _ = settings
 st.caption(f"{volume.name} · {method}, {iterations} iterations"
            + (", " + ", ".join(f"{k}={v}" for k, v in params) if params else "")
            + " · world mm, RAS (+x right, +y anterior, +z superior)")

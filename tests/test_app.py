@@ -197,6 +197,22 @@ def test_smooth_default_selection_is_every_label():
     assert set(_after_volumes(at)) == {"necrotic", "edema", "enhancing"}
 
 
+def test_multilabel_is_the_default_for_several_labels():
+    at = _run(_new_app(), "pages/smooth.py")
+    box = at.checkbox(key=S.MULTILABEL)
+    assert box.value is True
+    assert any("held at their voxel volume" in c.value for c in at.caption)
+    t = _table(at)
+    truth = _sample_counts()
+    # Conforming surfaces hold every label at its voxel volume after smoothing.
+    for name, value in zip(t["mesh"], t["after (mm³)"]):
+        label = {"necrotic": 1, "edema": 2, "enhancing": 3}[name]
+        assert value == pytest.approx(truth[label], rel=1e-4), name
+    box.uncheck()
+    _run(at)
+    assert not any("held at their voxel volume" in c.value for c in at.caption)
+
+
 def test_parameter_change_changes_reported_volume():
     at = _smooth_app()
     v0 = _after_volumes(at)["necrotic"]
