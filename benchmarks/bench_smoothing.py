@@ -8,7 +8,7 @@ Meshes (marching cubes done here with scikit-image, faces made outward):
 
 - ``brats-wt``: whole tumour (labels != 0) of BraTS 2013 pat0001 (~40K vertices)
 - ``brain``: the rounded brain mask of pat0001 (~100K vertices)
-- ``1m``: the pat0001 whole tumour zoomed x5 (linear interpolation, level 0.5), ~1M vertices
+- ``1m``: the pat0001 whole tumour zoomed x5.72 (linear interpolation, level 0.5), ~1M vertices
 - ``10m``: ten disjoint translated copies of the 1M mesh (same local structure,
   10x the size) -- skipped with ``--quick``
 
@@ -90,8 +90,9 @@ def build_meshes(sizes):
     if "1m" in sizes or "10m" in sizes:
         from scipy import ndimage
 
-        z = ndimage.zoom(_crop(wt).astype(np.float32), 5, order=1) >= 0.5
-        v, f = _surface(z, np.diag([0.2, 0.2, 0.2, 1.0]))
+        # Zoom 5.72 (0.175 mm voxels): ~1.0M vertices; surface vertices grow as zoom^2.
+        z = ndimage.zoom(_crop(wt).astype(np.float32), 5.72, order=1) >= 0.5
+        v, f = _surface(z, np.diag([1 / 5.72, 1 / 5.72, 1 / 5.72, 1.0]))
         if "1m" in sizes:
             out["1m"] = (v, f)
         if "10m" in sizes:
@@ -225,27 +226,34 @@ def bench_mesh(name, v, f, runs, with_scipy_fallback):
     return row
 
 
-def print_table(rows):
-    hdr = (f"{'mesh':9} {'verts':>10} {'vtk s':>8} {'paper b+i s':>12} {'ours build':>10} "
-           f"{'ours iter':>9} {'ours tot':>8} {'tot/vtk':>7} {'iter/vtk':>8} {'tot/paper':>9} "
-           f"{'peak MB':>8} {'scipy tot/vtk':>13} {'|d|/diag':>9}")
-    print(hdr)
-    print("-" * len(hdr))
-    for r in rows:
-        tot = r["ours_build"] + r["ours_iter"]
-        paper = r["paper_build"] + r["paper_iter"]
-        sc = ""
-        if "ours-scipy_build" in r:
-            sc = f"{(r['ours-scipy_build'] + r['ours-scipy_iter']) / r['vtk']:.3f}"
-        print(f"{r['mesh']:9} {r['n']:>10,} {r['vtk']:8.3f} {paper:12.3f} {r['ours_build']:10.3f} "
-              f"{r['ours_iter']:9.3f} {tot:8.3f} {tot / r['vtk']:7.3f} "
-              f"{r['ours_iter'] / r['vtk']:8.3f} {tot / paper:9.3f} {r['ours_peak_mb']:8.0f} "
-              f"{sc:>13} {r['max_diff_rel']:9.1e}")
+HEADER = (f"{'mesh':9} {'verts':>10} {'vtk s':>8} {'paper b+i s':>12} {'ours build':>10} "
+          f"{'ours iter':>9} {'ours tot':>8} {'tot/vtk':>7} {'iter/vtk':>8} {'tot/paper':>9} "
+          f"{'peak MB':>8} {'scipy tot/vtk':>13} {'|d|/diag':>9}")
+
+
+def format_row(r) -> str:
+    tot = r["ours_build"] + r["ours_iter"]
+    paper = r["paper_build"] + r["paper_iter"]
+    sc = ""
+    if "ours-scipy_build" in r:
+        sc = f"{(r['ours-scipy_build'] + r['ours-scipy_iter']) / r['vtk']:.3f}"
+    return (f"{r['mesh']:9} {r['n']:>10,} {r['vtk']:8.3f} {paper:12.3f} {r['ours_build']:10.3f} "
+            f"{r['ours_iter']:9.3f} {tot:8.3f} {tot / r['vtk']:7.3f} "
+            f"{r['ours_iter'] / r['vtk']:8.3f} {tot / paper:9.3f} {r['ours_peak_mb']:8.0f} "
+            f"{sc:>13} {r['max_diff_rel']:9.1e}")
+
+
+def print_summary(rows):
     big = {r["mesh"]: r for r in rows}
     if "1m" in big and "10m" in big:
         t1 = big["1m"]["ours_build"] + big["1m"]["ours_iter"]
         t10 = big["10m"]["ours_build"] + big["10m"]["ours_iter"]
         print(f"\n10M total / (10 x 1M total) = {t10 / (10 * t1):.3f}")
+    for r in rows:
+        print(f"{r['mesh']}: paper build / paper (build + iter) = "
+              f"{r['paper_build'] / (r['paper_build'] + r['paper_iter']):.2f}; "
+              f"ours build / paper build = {r['ours_build'] / r['paper_build']:.3f}; "
+              f"load average after = {r['load']:.1f}")
     print("\nTimes: medians of runs after one warm-up; 'paper b+i' = scipy build + iterations;"
           "\npeak MB: peak RSS increase of one ours build+smooth call; |d|/diag: max difference"
           "\nours vs paper-style Taubin, relative to the bounding-box diagonal.")
@@ -266,23 +274,31 @@ def main(argv=None):
     import numba
     import vtk
 
-    print(f"numba {numba.__version__} threads={numba.get_num_threads()}, vtk {vtk.vtkVersion.GetVTKVersion()}, "
-          f"cores={os.cpu_count()}, runs={a.runs}")
+    from meshsmooth import _kernels
+
+    print(f"numba {numba.__version__} threads={numba.get_num_threads()}, vtk "
+          f"{vtk.vtkVersion.GetVTKVersion()}, cores={os.cpu_count()}, runs={a.runs}, "
+          f"load average {os.getloadavg()[0]:.1f}, meshsmooth kernel threads now "
+          f"{_kernels.thread_count()} (MESHSMOOTH_THREADS={os.environ.get('MESHSMOOTH_THREADS')})")
     t = time.perf_counter()
     meshes = build_meshes(sizes)
     print(f"meshes built in {time.perf_counter() - t:.1f} s: "
           + ", ".join(f"{k} {len(v[0]):,} verts" for k, v in meshes.items()))
     rows = []
+    print()
+    print(HEADER)
+    print("-" * len(HEADER), flush=True)
     for name in ("brats-wt", "brain", "1m", "10m"):
         if name not in meshes:
             continue
         v, f = meshes.pop(name)
-        rows.append(bench_mesh(name, v, f, a.runs, with_scipy_fallback=len(v) <= 1_200_000))
-        print(f"  done {name}", flush=True)
+        row = bench_mesh(name, v, f, a.runs, with_scipy_fallback=len(v) <= 1_200_000)
+        row["load"] = os.getloadavg()[0]
+        rows.append(row)
+        print(format_row(row), flush=True)
         del v, f
         gc.collect()
-    print()
-    print_table(rows)
+    print_summary(rows)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Tests of meshsmooth.smoothing against truth: analytic spheres, dense reference
 implementations written here, PyVista/VTK's windowed sinc, voxel geometry."""
 
+import os
 import subprocess
 import sys
 
@@ -217,13 +218,17 @@ def test_env_var_forces_fallback_and_numba_is_imported_lazily():
         "assert not K.numba_enabled()\n"
         "assert 'numba' not in sys.modules, 'numba imported despite MESHSMOOTH_NO_NUMBA=1'\n"
     )
-    env = {"MESHSMOOTH_NO_NUMBA": "1", "PATH": "/usr/bin:/bin"}
-    import os
-
     env = {**os.environ, "MESHSMOOTH_NO_NUMBA": "1"}
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0, r.stderr
+
+
+def test_thread_count_honours_env(monkeypatch):
+    monkeypatch.setenv("MESHSMOOTH_THREADS", "1")
+    assert _kernels.thread_count() == 1
+    monkeypatch.setenv("MESHSMOOTH_THREADS", "64")
+    assert _kernels.thread_count() == (os.cpu_count() or 1)
 
 
 # ----------------------------------------------------------------------------- windowed sinc vs VTK
