@@ -16,7 +16,6 @@ import subprocess
 import sys
 import textwrap
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -564,6 +563,10 @@ def test_streamlit_config_serves_locally_with_xsrf_and_a_bounded_upload():
     path = ROOT / ".streamlit" / "config.toml"
     if not path.exists():
         pytest.skip(".streamlit/config.toml is not in this tree")
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        tomllib = pytest.importorskip("tomli", reason="reading TOML on Python 3.10 needs tomli")
     from meshsmooth.nifti import DEFAULT_MAX_BYTES
 
     cfg = tomllib.loads(path.read_text())
