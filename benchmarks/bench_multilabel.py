@@ -14,7 +14,8 @@ Columns: volume error against voxel truth (%), Dice of the re-voxelised surface
 with the voxel mask, mean triangle aspect ratio R/(2r) before -> after smoothing,
 area-weighted standard deviation of the mean curvature (1/mm) before -> after,
 whether the label's surface is watertight, and the largest distance of a
-vertex from the voxel-boundary (staircase) surface for (a). Times are medians of
+vertex from the voxel-boundary (staircase) surface for (a); then the number of
+self-intersecting face pairs per label for (a) and (b). Times are medians of
 three runs, given as ratios to (a).
 
 Run: ``python3 benchmarks/bench_multilabel.py``
@@ -38,7 +39,7 @@ from meshsmooth.multilabel import extract_multilabel_surface  # noqa: E402
 from meshsmooth.multilabel_measure import compute_staircase_distance  # noqa: E402
 from meshsmooth.multilabel_smooth import smooth_multilabel  # noqa: E402
 from meshsmooth.nifti import load_labels  # noqa: E402
-from meshsmooth.quality import compute_aspect_ratio, compute_signed_volume  # noqa: E402
+from meshsmooth.quality import compute_aspect_ratio, compute_signed_volume, count_self_intersections  # noqa: E402
 from meshsmooth.revoxelize import compute_dice, voxelize_mesh  # noqa: E402
 from meshsmooth.smoothing import smooth_taubin  # noqa: E402
 from meshsmooth.surface import extract_surface  # noqa: E402
@@ -171,6 +172,17 @@ def bench_case(case):
             print(f"{name:16s} {method:10s} {r['err']:10.3f} {r['dice']:7.4f} "
                   f"{r['ar'][0]:8.3f}->{r['ar'][1]:6.3f}   {r['h'][0]:10.3f}->{r['h'][1]:7.3f}  "
                   f"{str(r['wt']):>10s} {d}")
+    pairs = {"ours": [], "MC+Taubin": []}
+    for v in present:
+        m = ours.region_mesh([v])
+        pairs["ours"].append(count_self_intersections(m.vertices, m.faces)["pairs"])
+        v0, f0, v1 = mc[schema.label_name(v)]
+        pairs["MC+Taubin"].append(count_self_intersections(v1, f0)["pairs"])
+    whole = count_self_intersections(ours.vertices, ours.faces)["pairs"]
+    stair = count_self_intersections(orig.vertices, orig.faces)["pairs"]
+    print(f"self-intersecting face pairs per label {present}: ours {pairs['ours']}, "
+          f"MC+Taubin {pairs['MC+Taubin']}; our whole conforming surface {stair} before, "
+          f"{whole} after smoothing")
     d_all = compute_staircase_distance(ours)
     p50, p99 = np.percentile(d_all, [50, 99])
     print(f"ours: vertex distance from the voxel-boundary surface: median {p50:.2f} mm, "
