@@ -23,9 +23,12 @@ Determinism
     ``timing=False``); the timing columns are the only ones that differ.
 
 Engines
-    ``workers=N`` (default ``min(2, cores)``) uses a ``spawn`` process pool, one
-    thread per worker (BLAS / OpenMP / numba threads capped to 1 so N workers use
-    N cores); ``workers=0`` runs in the calling process. ``scheduler=ADDRESS`` sends
+    ``workers=N`` (default ``min(2, cores)``) uses a ``spawn`` process pool (fork
+    is unsafe once numba's OpenMP or Dask threads exist); ``workers=0`` runs in the
+    calling process. Every case runs with one numba thread (BLAS / OpenMP threads
+    also capped to 1 in pool processes): the batch parallelises over cases, so N
+    workers use N cores. Each new worker process pays numba's JIT compile once
+    (about 10-30 s here); a long-lived Dask cluster pays it once per worker. ``scheduler=ADDRESS`` sends
     the cases to a running ``dask.distributed`` scheduler through
     ``dask.distributed.Client(ADDRESS)``; its workers must see ``input_dir`` and
     ``out_dir`` at the same paths (a shared file system).
@@ -33,6 +36,7 @@ Engines
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -448,6 +452,27 @@ def _error_record(case: BatchCase, settings_hash: str, input_sha: str | None, ex
     }
 
 
+@contextlib.contextmanager
+def _one_numba_thread():
+    """Run the block with numba's thread count at 1 (thread-local), then restore it.
+
+    The batch parallelises over cases, one case per core, on every engine (a pool
+    process, a Dask worker thread or process, this process): kernels that also
+    spread over all cores would oversubscribe them.
+    """
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency; scipy fallback then
+        yield
+        return
+    prev = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(prev)
+
+
 def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha256: str | None = None) -> dict:
     """Run the pipeline on one case and write its folder; never raises for a bad case.
 
@@ -489,7 +514,8 @@ def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha
 
         volume = load_labels(case.path, name=case.name, threshold=settings.threshold)
         t1 = time.perf_counter()
-        result = run_pipeline(volume, **settings.pipeline_kwargs())
+        with _one_numba_thread():
+            result = run_pipeline(volume, **settings.pipeline_kwargs())
         t2 = time.perf_counter()
         # The same outputs as `meshsmooth run` (meshes, then the pipeline's metrics.json),
         # each atomic; the batch record below replaces that metrics.json last, and only a
