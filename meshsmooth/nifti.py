@@ -89,8 +89,11 @@ def _gunzip_capped(data: bytes, max_bytes: int, display: str) -> bytes:
         d = _zlib.decompressobj(16 + _zlib.MAX_WBITS)
         try:
             piece = d.decompress(view[pos:], max_bytes - total + 1)
-        except _ZLIB_ERRORS as exc:
-            raise InputFileError(f"{display} is not a valid gzip stream ({exc}); expected .nii.gz") from None
+        except _ZLIB_ERRORS:
+            # The library's own wording differs between zlib and ISA-L; ours does not.
+            raise InputFileError(
+                f"{display} is not a valid gzip stream (its compressed data is corrupt); expected .nii.gz"
+            ) from None
         total += len(piece)
         if total > max_bytes:
             raise ResourceLimitError(
