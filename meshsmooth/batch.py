@@ -807,6 +807,8 @@ def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, work
     inp = Path(input_dir).resolve()
     if out == inp:
         raise ParameterError(f"--out {out} must differ from the input folder {inp}")
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"--out {out} is a file; expected a folder (new or from an earlier batch)")
     out.mkdir(parents=True, exist_ok=True)
     settings_hash = settings.digest()
 

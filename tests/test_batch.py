@@ -179,6 +179,9 @@ def test_run_batch_refuses_output_into_input(tmp_path):
     write_nifti(tmp_path / "c_seg.nii.gz", synthetic_labels(6, shape=(12, 12, 12)), np.eye(4))
     with pytest.raises(ParameterError, match="must differ from the input folder"):
         run_batch(tmp_path, tmp_path, workers=0, progress=False)
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(ParameterError, match="is a file; expected a folder"):
+        run_batch(tmp_path, tmp_path / "afile", workers=0, progress=False)
 
 
 def test_write_atomic_leaves_no_temp_files(tmp_path):
