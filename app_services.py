@@ -423,7 +423,8 @@ def view_figure(volume, schema_key: str, pairs: dict, *, selection: tuple, multi
                                   sorted((light_position or {}).items()), int(max_faces),
                                   settings)).encode()).hexdigest()[:16]
     panels = [before_traces, after_traces] if show_before else [after_traces]
-    titles = ["Before (marching cubes)", "After smoothing"] if show_before else None
+    before_title = "Before (voxel-boundary surface)" if multilabel else "Before (marching cubes)"
+    titles = [before_title, "After smoothing"] if show_before else None
     # uirevision: constant for one case and selection, so the camera survives parameter changes.
     uirev = hashlib.sha1(repr((volume_digest(volume), tuple(selection), show_before)).encode()).hexdigest()[:12]
     fig = viz.build_mesh_figure(panels, titles=titles, height=height, uirevision=uirev, meta=revision)

@@ -5,7 +5,8 @@ Usage::
     python3 benchmarks/bench_browser.py [--repeats 5] [--cases sample,brats_2013_pat0001_1]
 
 For each case (the built-in sample; real BraTS cases from ../shared/data/brats2015
-when present) and each chart (the in-place component, then plain
+when present), with conforming multi-label surfaces (the app's default) and with
+separate surfaces per label, and each chart (the in-place component, then plain
 ``st.plotly_chart`` as the reference, in the same run), the ``lam`` slider of the
 Smooth page is moved one step with the keyboard ``repeats`` times (each time to
 a new value, so smoothing is never served from the cache). The time is taken in
@@ -106,7 +107,21 @@ def _wait_drawn(page, probe, prev, t0=None):
     return page.evaluate(_WAIT, [probe, prev, t0])
 
 
-def measure_case(browser, url, case, renderer, repeats):
+def _settle(page, probe, quiet_s: float = 2.0, timeout_s: float = 180.0):
+    """Wait until the chart has drawn something and not changed for ``quiet_s``; return its revision."""
+    deadline = time.time() + timeout_s
+    last, since = None, time.time()
+    while time.time() < deadline:
+        rev = page.evaluate(probe)
+        if rev != last:
+            last, since = rev, time.time()
+        elif rev is not None and time.time() - since >= quiet_s:
+            return rev
+        time.sleep(0.1)
+    raise RuntimeError("the chart did not settle")
+
+
+def measure_case(browser, url, case, renderer, repeats, conforming=True):
     ctx = browser.new_context(viewport={"width": 1400, "height": 1000})
     page = ctx.new_page()
     try:
@@ -121,8 +136,13 @@ def measure_case(browser, url, case, renderer, repeats):
             page.get_by_role("option", name=renderer).click()
             time.sleep(1.0)
         page.get_by_role("link", name="Smooth").click()
+        box = page.get_by_role("checkbox", name="Conforming multi-label surfaces")
+        box.wait_for(timeout=60_000)
+        if box.is_checked() != conforming:
+            page.locator("[data-testid='stCheckbox']").filter(has_text="Conforming").click()
+            time.sleep(1.0)
         probe = _INPLACE if renderer == "in-place" else _PLAIN
-        rev, _ = _wait_drawn(page, probe, None)
+        rev = _settle(page, probe)
         info = page.locator("[data-testid='stCaptionContainer']").filter(has_text="triangles shown").all_inner_texts()
         time.sleep(1.0)
         _drag(page, _chart_box(page, renderer))
@@ -136,9 +156,11 @@ def measure_case(browser, url, case, renderer, repeats):
             rev_new, dt = _wait_drawn(page, probe, rev, t0)
             if rev_new is None:
                 raise RuntimeError(f"{case} / {renderer}: the chart did not update")
-            rev = rev_new
             times.append(dt / 1000.0)
-            time.sleep(0.5)
+            # A later redraw would mean the timed one was not the final figure.
+            rev = _settle(page, probe)
+            if rev != rev_new:
+                raise RuntimeError(f"{case} / {renderer}: the chart changed again after the timed update")
             now = page.evaluate(_CAMERA[renderer])
             kept.append(all(abs(now[k] - eye[k]) < 1e-6 for k in "xyz"))
         return times, all(kept), info
@@ -162,24 +184,26 @@ def main(argv=None):
             # Warm-up: compiles the smoothing kernels and fills the loading caches.
             measure_case(browser, url, "sample", "in-place", 1)
             for case in cases:
-                res = {}
-                for renderer in ("in-place", "st.plotly_chart"):
-                    times, kept, info = measure_case(browser, url, case, renderer, args.repeats)
-                    res[renderer] = (times, kept)
-                    print(f"# {case} {renderer}: {['%.2f' % t for t in times]} s; camera kept: {kept}; "
-                          f"{' '.join(info)}", flush=True)
-                rows.append((case, res))
+                for conforming in (True, False):
+                    res = {}
+                    label = f"{case} ({'conforming' if conforming else 'separate'})"
+                    for renderer in ("in-place", "st.plotly_chart"):
+                        times, kept, info = measure_case(browser, url, case, renderer, args.repeats, conforming)
+                        res[renderer] = (times, kept)
+                        print(f"# {label} {renderer}: {['%.2f' % t for t in times]} s; camera kept: {kept}; "
+                              f"{' '.join(info)}", flush=True)
+                    rows.append((label, res))
             browser.close()
     finally:
         proc.terminate()
         proc.wait()
     print()
-    print(f"{'case':24} {'chart':16} {'median s':>9} {'min-max s':>13} {'camera kept':>12} {'ratio':>7}")
+    print(f"{'case (surfaces)':38} {'chart':16} {'median s':>9} {'min-max s':>13} {'camera kept':>12} {'ratio':>7}")
     for case, res in rows:
         ref = statistics.median(res["st.plotly_chart"][0])
         for renderer, (times, kept) in res.items():
             med = statistics.median(times)
-            print(f"{case:24} {renderer:16} {med:9.2f} {min(times):6.2f}-{max(times):5.2f} "
+            print(f"{case:38} {renderer:16} {med:9.2f} {min(times):6.2f}-{max(times):5.2f} "
                   f"{str(kept):>12} {ref / med:7.2f}")
 
 

@@ -50,14 +50,15 @@ __all__ = [
 #: that the side turned away from it still reads, a moderate specular highlight
 #: that shows how smooth the surface is.
 DEFAULT_LIGHTING = {
-    "ambient": 0.5,
-    "diffuse": 0.7,
+    "ambient": 0.55,
+    "diffuse": 0.65,
     "specular": 0.3,
     "roughness": 0.5,
     "fresnel": 0.1,
 }
-#: Light position in Plotly's Mesh3d units (each coordinate in [-1e5, 1e5]):
-#: above and in front of the default camera.
+#: Light position in Plotly's Mesh3d units (each coordinate in [-1e5, 1e5]). plotly.js
+#: defines it loosely (plotly.js issue #2477: roughly x left-right, y bottom-top of the
+#: screen); the coefficients above matter more.
 DEFAULT_LIGHT_POSITION = {"x": 2.0e4, "y": 2.0e4, "z": 3.0e4}
 
 LIGHTING_RANGES = {
@@ -394,8 +395,8 @@ def build_mesh_figure(
                     bgcolor="rgba(255,255,255,0.7)"),
         annotations=[],
     )
-    default_camera = camera or dict(eye=dict(x=1.3, y=1.3, z=0.75), up=dict(x=0, y=0, z=1),
-                                    center=dict(x=0, y=0, z=-0.05))
+    default_camera = camera or dict(eye=dict(x=1.45, y=1.45, z=0.8), up=dict(x=0, y=0, z=1),
+                                    center=dict(x=0, y=0, z=0))
     for idx, traces in enumerate(panels):
         sid = "scene" if idx == 0 else f"scene{idx + 1}"
         x0 = idx * (width + gap)

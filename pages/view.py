@@ -42,10 +42,13 @@ with st.expander("Lighting and display"):
     for col, (axis, value) in zip(pcols, viz.DEFAULT_LIGHT_POSITION.items()):
         key = S.light_pos_key(axis)
         S.ensure_default(key, float(value))
-        col.slider(f"light {axis}", -1e5, 1e5, key=key, persist_state=S.PERSIST, step=1000.0)
+        col.slider(f"light {axis}", -1e5, 1e5, key=key, persist_state=S.PERSIST, step=1000.0,
+                   help="Plotly's light position; plotly.js defines it loosely (its issue #2477), "
+                        "so its effect is small.")
         light_position[axis] = float(st.session_state[key])
-    pcols[3].number_input("Most triangles drawn per mesh", 2_000, 500_000, key=S.MAX_DISPLAY_FACES, persist_state=S.PERSIST,
-                          step=10_000, help="Larger meshes are decimated for display only.")
+    pcols[3].number_input("Most triangles drawn per mesh", 2_000, 500_000, key=S.MAX_DISPLAY_FACES,
+                          persist_state=S.PERSIST, step=10_000,
+                          help="Larger meshes are decimated for display only.")
 
 mode = st.session_state[S.COLOR_MODE]
 try:
