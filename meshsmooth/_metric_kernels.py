@@ -198,10 +198,96 @@ def face_geometry(v, f, rtol):
 
 
 @numba.njit(**_JIT)
-def vertex_corner_csr(f, n):
-    """Corners incident to each vertex, by counting sort: ``indptr`` (n + 1,) and,
-    per corner in vertex order, its face, its index k in the face, and the next
-    and previous vertex of the face."""
+def curvature_sums(v, f, rtol):
+    """One pass over the faces, scattering onto the vertices: Meyer mixed area,
+    corner-angle sum, area-weighted normal sum (twice the area) and cotangent
+    Laplacian sum. Faces with double area <= rtol x longest edge^2 carry no
+    cotangent weight and no normal (as in :class:`meshsmooth.quality.FaceGeometry`)."""
+    n = v.shape[0]
+    area = np.zeros(n)
+    angle_sum = np.zeros(n)
+    nsum = np.zeros((n, 3))
+    lap = np.zeros((n, 3))
+    idx = np.empty(3, np.int64)
+    sq = np.empty(3)
+    dots = np.empty(3)
+    cot = np.empty(3)
+    for t in range(f.shape[0]):
+        idx[0], idx[1], idx[2] = f[t, 0], f[t, 1], f[t, 2]
+        i0, i1, i2 = idx[0], idx[1], idx[2]
+        e0x, e0y, e0z = v[i2, 0] - v[i1, 0], v[i2, 1] - v[i1, 1], v[i2, 2] - v[i1, 2]
+        e1x, e1y, e1z = v[i0, 0] - v[i2, 0], v[i0, 1] - v[i2, 1], v[i0, 2] - v[i2, 2]
+        e2x, e2y, e2z = v[i1, 0] - v[i0, 0], v[i1, 1] - v[i0, 1], v[i1, 2] - v[i0, 2]
+        cx = -(e2y * e1z - e2z * e1y)
+        cy = -(e2z * e1x - e2x * e1z)
+        cz = -(e2x * e1y - e2y * e1x)
+        d = np.sqrt(cx * cx + cy * cy + cz * cz)
+        sq[0] = e0x * e0x + e0y * e0y + e0z * e0z
+        sq[1] = e1x * e1x + e1y * e1y + e1z * e1z
+        sq[2] = e2x * e2x + e2y * e2y + e2z * e2z
+        dots[0] = 0.5 * (sq[1] + sq[2] - sq[0])
+        dots[1] = 0.5 * (sq[2] + sq[0] - sq[1])
+        dots[2] = 0.5 * (sq[0] + sq[1] - sq[2])
+        ok = d > rtol * max(sq[0], sq[1], sq[2])
+        obtuse = dots[0] < 0 or dots[1] < 0 or dots[2] < 0
+        for k in range(3):
+            angle_sum[idx[k]] += np.arctan2(d, dots[k])
+            cot[k] = dots[k] / d if ok else 0.0
+        if ok:
+            for k in range(3):
+                nsum[idx[k], 0] += cx
+                nsum[idx[k], 1] += cy
+                nsum[idx[k], 2] += cz
+        for k in range(3):
+            k1 = k + 1 if k < 2 else 0
+            k2 = k1 + 1 if k1 < 2 else 0
+            i, j1, j2 = idx[k], idx[k1], idx[k2]
+            if obtuse:
+                area[i] += 0.25 * d if dots[k] < 0 else 0.125 * d
+            else:
+                area[i] += (sq[k2] * cot[k2] + sq[k1] * cot[k1]) * 0.125
+            # The edge opposite corner k (j1-j2) carries cot(k).
+            w = cot[k]
+            if w != 0.0:
+                for a in range(3):
+                    dd = w * (v[j1, a] - v[j2, a])
+                    lap[j1, a] += dd
+                    lap[j2, a] -= dd
+    return area, angle_sum, nsum, lap
+
+
+@numba.njit(**_JIT)
+def curvature_finish(area, angle_sum, nsum, lap, boundary):
+    """Per-vertex H, K, angle defect and unit normals from the sums (NaN H and K
+    where the area is not positive or the fan is open)."""
+    n = area.shape[0]
+    mean = np.empty(n)
+    gauss = np.empty(n)
+    defect = np.empty(n)
+    normals = np.zeros((n, 3))
+    for i in range(n):
+        defect[i] = 2.0 * np.pi - angle_sum[i]
+        nn = np.sqrt(nsum[i, 0] ** 2 + nsum[i, 1] ** 2 + nsum[i, 2] ** 2)
+        if nn > 0:
+            normals[i, 0] = nsum[i, 0] / nn
+            normals[i, 1] = nsum[i, 1] / nn
+            normals[i, 2] = nsum[i, 2] / nn
+        if area[i] > 0 and not boundary[i]:
+            mean[i] = (lap[i, 0] * normals[i, 0] + lap[i, 1] * normals[i, 1]
+                       + lap[i, 2] * normals[i, 2]) / (4.0 * area[i])
+            gauss[i] = defect[i] / area[i]
+        else:
+            mean[i] = np.nan
+            gauss[i] = np.nan
+    return mean, gauss, defect, normals
+
+
+@numba.njit(**_JIT)
+def open_fan_vertices(f, n):
+    """Vertices whose fan is not closed and consistently oriented: some directed
+    edge out of (or into) the vertex is held by a number of faces other than one,
+    or its reverse is. Exact: per vertex, the next and previous vertices of its
+    corners must be the same set, each once."""
     m = f.shape[0]
     indptr = np.zeros(n + 1, np.int64)
     for t in range(m):
@@ -210,85 +296,35 @@ def vertex_corner_csr(f, n):
     for i in range(n):
         indptr[i + 1] += indptr[i]
     fill = indptr[:-1].copy()
-    cface = np.empty(3 * m, np.int64)
-    ck = np.empty(3 * m, np.int8)
-    cnext = np.empty(3 * m, np.int64)
-    cprev = np.empty(3 * m, np.int64)
+    nxt = np.empty(3 * m, f.dtype)
+    prv = np.empty(3 * m, f.dtype)
     for t in range(m):
-        for k in range(3):
-            i = f[t, k]
-            c = fill[i]
-            cface[c] = t
-            ck[c] = k
-            cnext[c] = f[t, (k + 1) % 3]
-            cprev[c] = f[t, (k + 2) % 3]
-            fill[i] += 1
-    return indptr, cface, ck, cnext, cprev
-
-
-@numba.njit(**_JIT)
-def vertex_curvature_sums(v, indptr, cface, ck, cnext, cprev, lengths, dbl, normals, dots,
-                          cot, angles):
-    """Per vertex: mixed area, corner-angle sum, area-weighted normal sum,
-    cotangent Laplacian sum and the open-fan (boundary) flag."""
-    n = v.shape[0]
-    area = np.zeros(n)
-    angle_sum = np.zeros(n)
-    nsum = np.zeros((n, 3))
-    lap = np.zeros((n, 3))
-    boundary = np.zeros(n, np.bool_)
+        a, b, c = f[t, 0], f[t, 1], f[t, 2]
+        nxt[fill[a]] = b
+        prv[fill[a]] = c
+        fill[a] += 1
+        nxt[fill[b]] = c
+        prv[fill[b]] = a
+        fill[b] += 1
+        nxt[fill[c]] = a
+        prv[fill[c]] = b
+        fill[c] += 1
+    flags = np.zeros(n, np.bool_)
     for i in range(n):
         s, e = indptr[i], indptr[i + 1]
-        a = 0.0
-        ang = 0.0
-        nx = ny = nz = 0.0
-        lx = ly = lz = 0.0
         for c in range(s, e):
-            t = cface[c]
-            k = ck[c]
-            k1 = k + 1 if k < 2 else 0
-            k2 = k1 + 1 if k1 < 2 else 0
-            j1, j2 = cnext[c], cprev[c]
-            ang += angles[t, k]
-            d = dbl[t]
-            nx += normals[t, 0] * d
-            ny += normals[t, 1] * d
-            nz += normals[t, 2] * d
-            w1, w2 = cot[t, k2], cot[t, k1]
-            lx += w1 * (v[i, 0] - v[j1, 0]) + w2 * (v[i, 0] - v[j2, 0])
-            ly += w1 * (v[i, 1] - v[j1, 1]) + w2 * (v[i, 1] - v[j2, 1])
-            lz += w1 * (v[i, 2] - v[j1, 2]) + w2 * (v[i, 2] - v[j2, 2])
-            # Meyer's mixed area share of this corner.
-            if dots[t, 0] < 0 or dots[t, 1] < 0 or dots[t, 2] < 0:
-                a += 0.25 * d if dots[t, k] < 0 else 0.125 * d
-            else:
-                l1, l2 = lengths[t, k1], lengths[t, k2]
-                a += (l2 * l2 * cot[t, k2] + l1 * l1 * cot[t, k1]) * 0.125
-        area[i] = a
-        angle_sum[i] = ang
-        nsum[i, 0] = nx
-        nsum[i, 1] = ny
-        nsum[i, 2] = nz
-        lap[i, 0] = lx
-        lap[i, 1] = ly
-        lap[i, 2] = lz
-        # A closed, consistently oriented fan: each corner's next vertex is the
-        # next vertex of no other corner and the previous vertex of exactly one.
-        bad = False
-        for c in range(s, e):
-            jn = cnext[c]
+            jn = nxt[c]
             as_next = 0
             as_prev = 0
             for c2 in range(s, e):
-                if cnext[c2] == jn:
+                if nxt[c2] == jn:
                     as_next += 1
-                if cprev[c2] == jn:
+                if prv[c2] == jn:
                     as_prev += 1
             if as_next != 1 or as_prev != 1:
-                bad = True
+                flags[i] = True
                 break
-        boundary[i] = bad
-    return area, angle_sum, nsum, lap, boundary
+    return flags
 
 
 @numba.njit(**_JIT)

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .quality import FaceGeometry, _as_arrays, _use_numba, compute_face_geometry
+from .quality import DEGENERATE_RTOL, FaceGeometry, _as_arrays, _use_numba, compute_face_geometry
 
 __all__ = [
     "Curvature",
@@ -211,9 +211,10 @@ def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
         From :func:`meshsmooth.quality.compute_face_geometry` on the same arrays,
         to share the per-face work with the quality measures.
     backend : {"auto", "numba", "numpy"}, default: "auto"
-        ``"auto"``: compiled kernels where numba imports (per-vertex gather over a
-        vertex-to-corner table, in parallel), else ``np.bincount`` scatters. Both
-        give the same values to rounding.
+        ``"auto"``: where numba imports and no ``geometry`` is given, one compiled
+        pass over the faces (recomputing the per-face terms on the fly is faster
+        than reading them back at 1M vertices); else ``np.bincount`` sums over
+        ``geometry``. Both give the same values to rounding.
 
     Returns
     -------
@@ -222,22 +223,19 @@ def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
         and the boundary flags. See the module docstring for the definitions.
     """
     use_numba = _use_numba(backend)
-    v, f, g = _geometry(vertices, faces, geometry, backend)
-    n = len(v)
-    if use_numba:
-        from ._metric_kernels import vertex_corner_csr, vertex_curvature_sums
+    if use_numba and geometry is None:
+        from ._metric_kernels import curvature_finish, curvature_sums, open_fan_vertices
 
-        fc = np.ascontiguousarray(f)
-        csr = vertex_corner_csr(fc, n)
-        area, angle_sum, nsum, lap, boundary = vertex_curvature_sums(
-            np.ascontiguousarray(v), *csr, *(np.ascontiguousarray(a) for a in (
-                g.edge_lengths, g.double_areas, g.normals, g.corner_dots, g.cotangents, g.angles)))
-        defect = 2.0 * np.pi - angle_sum
-        norm = np.sqrt(np.einsum("ij,ij->i", nsum, nsum))
-        normals = np.zeros_like(nsum)
-        has = norm > 0
-        normals[has] = nsum[has] / norm[has, None]
+        v, f = _as_arrays(vertices, faces)
+        vc, fc = np.ascontiguousarray(v), np.ascontiguousarray(f)
+        area, angle_sum, nsum, lap = curvature_sums(vc, fc, DEGENERATE_RTOL)
+        boundary = open_fan_vertices(fc, len(v))
+        mean, gauss, defect, normals = curvature_finish(area, angle_sum, nsum, lap, boundary)
+        return Curvature(mean=mean, gaussian=gauss, mixed_area=area, angle_defect=defect,
+                         normals=normals, boundary=boundary)
     else:
+        v, f, g = _geometry(vertices, faces, geometry, backend)
+        n = len(v)
         area = compute_mixed_areas(v, f, geometry=g)
         defect = compute_angle_defects(v, f, geometry=g)
         normals = compute_vertex_normals(v, f, geometry=g)

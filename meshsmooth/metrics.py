@@ -57,15 +57,14 @@ import math
 
 import numpy as np
 
-from .curvature import compute_curvature, compute_total_gaussian_curvature
+from .curvature import compute_curvature
 from .deviation import compute_deviation
 from .errors import MeshError, ParameterError
 from .mesh import topology_report
 from .quality import (
-    compute_aspect_ratio,
-    compute_face_geometry,
-    compute_min_angle,
+    compute_area,
     compute_signed_volume,
+    compute_triangle_quality,
     count_self_intersections,
     summarize_values,
 )
@@ -118,26 +117,27 @@ def _voxel_truth(mesh, voxel_volume_mm3, voxel_count):
 
 def _surface_measures(v, f):
     """Quality and curvature of one mesh, plus the per-vertex H (for correlation)."""
-    g = compute_face_geometry(v, f)
-    ar = compute_aspect_ratio(v, f, geometry=g)
-    ang = compute_min_angle(v, f, geometry=g)
-    curv = compute_curvature(v, f, geometry=g)
+    ar, ang = compute_triangle_quality(v, f)
+    curv = compute_curvature(v, f)
     ar_s = summarize_values(ar)
     ang_s = summarize_values(ang)
     h_s = summarize_values(curv.mean)
     k_s = summarize_values(curv.gaussian)
     volume = compute_signed_volume(v, f)
+    used = np.zeros(len(v), bool)
+    used[f.ravel()] = True
     out = {
         "n_vertices": len(v),
         "n_faces": len(f),
         "volume_mm3": volume,
         "volume_ml": volume / 1000.0,
-        "area_mm2": float(g.areas.sum()),
+        "area_mm2": compute_area(v, f),
         "aspect_ratio_mean": ar_s["mean"],
         "aspect_ratio_median": ar_s["median"],
         "aspect_ratio_p95": ar_s["p95"],
         "aspect_ratio_max": ar_s["max"],
-        "n_degenerate_faces": int(np.count_nonzero(g.degenerate)),
+        # The aspect ratio is inf exactly on degenerate faces (finite otherwise).
+        "n_degenerate_faces": ar_s["n_nonfinite"],
         "min_angle_mean": ang_s["mean"],
         "min_angle_min": ang_s["min"],
         "min_angle_p5": ang_s["p5"],
@@ -147,7 +147,7 @@ def _surface_measures(v, f):
         "gaussian_curvature_std": k_s["std"],
         "n_curvature_vertices": int(np.count_nonzero(curv.valid)),
         "n_boundary_vertices": int(np.count_nonzero(curv.boundary)),
-        "total_gaussian_curvature": compute_total_gaussian_curvature(v, f, geometry=g),
+        "total_gaussian_curvature": float(curv.angle_defect[used].sum()),
     }
     topo = topology_report(f, len(v))
     out.update({k: topo[k] for k in _TOPOLOGY_KEYS})
