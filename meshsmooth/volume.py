@@ -93,9 +93,14 @@ class LabelVolume:
     @cached_property
     def label_counts(self) -> dict:
         """Voxel count of every non-zero label present, ``{label: count}`` (computed once)."""
-        lab = self.labels
+        # Counted on the foreground's bounding box (same counts, a fraction of the voxels);
+        # ravel(order="K") keeps a loaded (Fortran-ordered) array from being copied.
+        bounds = _mask_bounds(self.labels != 0)
+        if bounds is None:
+            return {}
+        lab = self.labels[tuple(slice(lo, hi) for lo, hi in bounds)]
         if lab.dtype.itemsize <= 2 and lab.dtype.kind == "u":
-            counts = np.bincount(lab.ravel())
+            counts = np.bincount(lab.ravel(order="K"))
             values = np.flatnonzero(counts)
             counts = counts[values]
         else:
