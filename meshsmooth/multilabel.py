@@ -72,6 +72,10 @@ class MultiLabelSurface:
         ``labels``, ``dropped_components`` (list of dicts), ``split_edges``,
         ``split_corners``, ``crop_offset``, ``affine`` (of the cropped grid) and, after
         smoothing, its parameters and volume-correction residuals.
+    staircase_faces : (m, 3) int, optional
+        Triangles of the voxel-boundary surface on ``staircase_vertices`` (row ``i``
+        separates ``face_labels[i]``, wound the same way as ``faces[i]``). Default
+        ``faces``; smoothing with edge flips changes ``faces`` and keeps these.
     """
 
     vertices: np.ndarray
@@ -82,6 +86,7 @@ class MultiLabelSurface:
     staircase_vertices: np.ndarray
     name: str = "multilabel"
     meta: dict = field(default_factory=dict)
+    staircase_faces: np.ndarray | None = None
 
     def __post_init__(self):
         v = np.asarray(self.vertices, dtype=np.float64)
@@ -93,6 +98,10 @@ class MultiLabelSurface:
         if s.shape != v.shape:
             raise MeshError(f"staircase_vertices must have shape {v.shape}, got {s.shape}")
         Mesh(v, f)  # validates shapes, finiteness and index range
+        sf = f if self.staircase_faces is None else np.asarray(self.staircase_faces, dtype=np.int64)
+        if sf.shape != f.shape:
+            raise MeshError(f"staircase_faces must have shape {f.shape}, got {sf.shape}")
+        object.__setattr__(self, "staircase_faces", sf)
         object.__setattr__(self, "vertices", v)
         object.__setattr__(self, "faces", f)
         object.__setattr__(self, "face_labels", fl)
@@ -117,8 +126,15 @@ class MultiLabelSurface:
         return replace(self, vertices=np.asarray(vertices, dtype=np.float64),
                        meta={**self.meta, **meta})
 
-    def region_faces(self, labels) -> tuple:
+    def region_faces(self, labels, *, staircase: bool = False) -> tuple:
         """Faces bounding the union of ``labels``, oriented outward from it.
+
+        Parameters
+        ----------
+        labels : int or sequence of int
+        staircase : bool, default: False
+            Take the rows of :attr:`staircase_faces` (the voxel-boundary
+            triangulation) instead of :attr:`faces`.
 
         Returns
         -------
@@ -131,7 +147,7 @@ class MultiLabelSurface:
         inside = np.isin(self.face_labels, region)
         keep = inside[:, 0] ^ inside[:, 1]
         idx = np.flatnonzero(keep)
-        f = self.faces[idx].copy()
+        f = (self.staircase_faces if staircase else self.faces)[idx].copy()
         flip = ~inside[idx, 0]
         f[flip] = f[flip][:, ::-1]
         return f, idx
@@ -158,7 +174,7 @@ class MultiLabelSurface:
             None of ``labels`` has faces on this surface.
         """
         region = _as_label_list(labels, name="labels")
-        f, idx = self.region_faces(region)
+        f, idx = self.region_faces(region, staircase=staircase)
         if len(f) == 0:
             raise EmptyLabelError(
                 f"labels {region} have no faces on this surface; labels present: {self.labels}"
@@ -632,7 +648,8 @@ def compute_component_volumes(surface: MultiLabelSurface, *, staircase: bool = F
 
     comp = label_components(surface.faces, surface.face_labels, surface.n_vertices)
     pos = surface.staircase_vertices if staircase else surface.vertices
-    vol = signed_volumes(pos, surface.faces, comp["face_component"], comp["n_components"])
+    faces = surface.staircase_faces if staircase else surface.faces
+    vol = signed_volumes(pos, faces, comp["face_component"], comp["n_components"])
     return {"component_label": comp["component_label"], "volume": vol,
             "face_component": comp["face_component"]}
 

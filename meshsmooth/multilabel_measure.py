@@ -42,9 +42,9 @@ def compute_staircase_distance(surface: MultiLabelSurface, labels=None, *, k: in
     from scipy.spatial import cKDTree
 
     if labels is None:
-        f = surface.faces
+        f = surface.staircase_faces
     else:
-        f, _ = surface.region_faces(labels)
+        f, _ = surface.region_faces(labels, staircase=True)
     aff = surface.meta["affine"]
     inv = np.linalg.inv(aff)
     sv = surface.staircase_vertices @ inv[:3, :3].T + inv[:3, 3]

@@ -18,7 +18,7 @@ __all__ = ["multilabel_pipeline", "multilabel_surfaces"]
 
 def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 15, lam: float = 0.5,
                         mu: float = -0.53, w_cross: float = 0.3, min_component_voxels: int = 0,
-                        relax_iterations: int = 10) -> tuple:
+                        relax_iterations: int = 4, flip_edges: bool = True, passes: int = 3) -> tuple:
     """Extract and smooth the conforming surface of ``labels``.
 
     Returns
@@ -26,16 +26,18 @@ def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 1
     original : MultiLabelSurface
         The voxel-boundary surface.
     smoothed : MultiLabelSurface
-        Same faces, smoothed vertices (every component at its voxel volume).
+        Smoothed vertices (every component at its voxel volume); with
+        ``flip_edges`` its faces are Delaunay-flipped within interfaces.
     """
     original = extract_multilabel_surface(volume, labels, min_component_voxels=min_component_voxels)
     smoothed = smooth_multilabel(original, iterations=iterations, lam=lam, mu=mu, w_cross=w_cross,
-                                 relax_iterations=relax_iterations)
+                                 relax_iterations=relax_iterations, flip_edges=flip_edges,
+                                 passes=passes)
     return original, smoothed
 
 
 _TAUBIN_METHODS = ("taubin", "label_aware_taubin")
-_PARAMS = ("lam", "mu", "w_cross", "relax_iterations")
+_PARAMS = ("lam", "mu", "w_cross", "relax_iterations", "flip_edges", "passes")
 
 
 def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "taubin",
@@ -56,8 +58,10 @@ def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "t
         The multi-label smoother is junction-aware Taubin; both names select it.
     iterations : int, default: 15
     params : dict, optional
-        ``lam`` (0.5), ``mu`` (-0.53), ``w_cross`` (0.3), ``relax_iterations`` (10);
-        see :func:`meshsmooth.multilabel_smooth.smooth_multilabel`.
+        ``lam`` (0.5), ``mu`` (-0.53), ``w_cross`` (0.3), ``relax_iterations`` (4),
+        ``flip_edges`` (True), ``passes`` (3); see
+        :func:`meshsmooth.multilabel_smooth.smooth_multilabel`. ``iterations`` Taubin
+        iterations are run in total, spread over the passes.
     min_component_voxels : int, default: 0
         See :func:`meshsmooth.multilabel.extract_multilabel_surface`.
     schema : meshsmooth.labels.Schema, optional
@@ -97,7 +101,8 @@ def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "t
     original, smoothed = multilabel_surfaces(
         volume, values, iterations=iterations, min_component_voxels=min_component_voxels,
         lam=params.get("lam", 0.5), mu=params.get("mu", -0.53),
-        w_cross=params.get("w_cross", 0.3), relax_iterations=params.get("relax_iterations", 10))
+        w_cross=params.get("w_cross", 0.3), relax_iterations=params.get("relax_iterations", 4),
+        flip_edges=params.get("flip_edges", True), passes=params.get("passes", 3))
     meshed = original.labels
     pairs = {}
     for name, vals in selection.items():

@@ -35,6 +35,10 @@ __all__ = ["INTERFACE", "CURVE", "CORNER", "classify_vertices", "build_multilabe
 
 INTERFACE, CURVE, CORNER = 0, 1, 2
 
+# Flip rounds per pass: on BraTS the first round makes >99% of the flips (7673 then
+# 11, then none); what a round leaves is picked up after the next pass.
+_FLIP_ROUNDS = 2
+
 
 def _pair_ids(face_labels):
     lo = face_labels.min(axis=1)
@@ -157,16 +161,25 @@ def _check_params(iterations, lam, mu, w_cross, newton_steps):
 
 def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: float = 0.5,
                       mu: float = -0.53, w_cross: float = 0.3, preserve_volume: bool = True,
-                      newton_steps: int = 6, relax_iterations: int = 10,
-                      operator=None) -> MultiLabelSurface:
+                      newton_steps: int = 6, relax_iterations: int = 4, flip_edges: bool = True,
+                      passes: int = 3, operator=None) -> MultiLabelSurface:
     """Smooth a conforming multi-label surface, keeping every component's voxel volume.
+
+    Steps: ``iterations`` Taubin iterations on the cuberille's own triangles,
+    ``relax_iterations`` tangential relaxation steps, then (when ``flip_edges``)
+    ``passes`` times: Delaunay flips of the edges inside every interface
+    (:func:`meshsmooth.multilabel_flips.flip_interface_edges`) and
+    ``relax_iterations`` relaxation steps on the new triangles; last, the volume
+    correction. Flips and relaxation move the surface within itself, so the shape
+    (and the Dice with the voxels) is that of the Taubin steps. The flips replace the voxel grid's right isosceles triangles by
+    near-equilateral ones once the staircase has been rounded.
 
     Parameters
     ----------
     surface : MultiLabelSurface
         Not modified.
     iterations : int, default: 15
-        Taubin iterations (one shrink + one inflate step each), >= 0.
+        Taubin iterations in total (one shrink + one inflate step each), >= 0.
     lam : float, default: 0.5
         Shrink factor, in (0, 1).
     mu : float, default: -0.53
@@ -178,52 +191,84 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         Restore the voxel volume of every connected component of every label
         (Newton steps on the exact volume constraints).
     newton_steps : int, default: 6
-    relax_iterations : int, default: 10
-        Tangential relaxation steps after smoothing: the umbrella displacement
+    relax_iterations : int, default: 4
+        Tangential relaxation steps after Taubin and after each flip pass: the umbrella displacement
         projected on each interface vertex's tangent plane (on the curve tangent at
-        junction-curve vertices), which evens out triangles at former voxel steps
-        without moving the surface across itself; 0 turns it off.
+        junction-curve vertices), which evens out triangles without moving the
+        surface across itself; 0 turns it off.
+    flip_edges : bool, default: True
+        Delaunay edge flips inside interfaces after smoothing.
+        The result then has new ``faces`` (same rows, labels and components);
+        ``staircase_faces`` keeps the voxel-boundary triangulation.
+    passes : int, default: 3
+        Rounds of flips + relaxation, >= 1.
     operator : scipy.sparse matrix, optional
         A Laplacian from :func:`build_multilabel_operator` for the same faces and
-        ``w_cross``, to reuse across calls.
+        ``w_cross``, to reuse across calls. Only used with ``flip_edges=False``
+        (flips change the faces, so the operator is rebuilt after them); it also
+        turns the relaxation off.
 
     Returns
     -------
     MultiLabelSurface
         New vertex positions (world mm); ``meta['smoothing']`` holds the parameters,
-        vertex-class counts and the volume-correction residual.
+        vertex-class counts, the number of flips and the volume-correction residual.
     """
+    from dataclasses import replace
+
+    from .multilabel_flips import flip_interface_edges, orient_by_label
+
     _check_params(iterations, lam, mu, w_cross, newton_steps)
+    if int(passes) != passes or passes < 1:
+        raise ParameterError(f"passes must be an integer >= 1, got {passes!r}")
+    if int(relax_iterations) != relax_iterations or relax_iterations < 0:
+        raise ParameterError(f"relax_iterations must be an integer >= 0, got {relax_iterations!r}")
+    if flip_edges:
+        faces, face_labels = orient_by_label(surface.faces, surface.face_labels)
+        stair_faces, _ = orient_by_label(surface.staircase_faces, surface.face_labels)
+        operator = None
+    else:
+        faces, face_labels, stair_faces = surface.faces, surface.face_labels, surface.staircase_faces
+    n = surface.n_vertices
+    x = surface.vertices.copy()
+    n_flips = 0
     if operator is None:
-        lap, cls = build_multilabel_operator(surface.faces, surface.face_labels,
-                                             surface.n_vertices, w_cross=w_cross)
+        lap, cls = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross)
         kinds = cls["kind"]
     else:
-        lap = operator
-        kinds = None
-    x = surface.vertices.copy()
+        lap, kinds = operator, None
     for _ in range(int(iterations)):
         x += lam * (lap @ x)
         x += mu * (lap @ x)
-    if relax_iterations and kinds is not None:
-        x = _relax_tangentially(x, lap, surface.faces, surface.face_labels, kinds,
-                                cls["edges"][cls["junction_edge"]], iterations=relax_iterations)
+    n_pass = int(passes) if flip_edges else 0
+    for i in range(n_pass + 1):
+        if relax_iterations and kinds is not None:
+            x = _relax_tangentially(x, lap, faces, face_labels, kinds,
+                                    cls["edges"][cls["junction_edge"]], iterations=relax_iterations)
+        if i == n_pass:
+            break
+        faces, done = flip_interface_edges(x, faces, face_labels, rounds=_FLIP_ROUNDS)
+        n_flips += done
+        # Flips keep every vertex's class; the operator follows the new edges.
+        lap, cls = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross)
     info = {"iterations": int(iterations), "lam": float(lam), "mu": float(mu),
-            "w_cross": float(w_cross)}
+            "w_cross": float(w_cross), "relax_iterations": int(relax_iterations),
+            "flip_edges": bool(flip_edges), "passes": int(n_pass), "edge_flips": int(n_flips)}
     if kinds is not None:
         info["vertex_classes"] = {"interface": int(np.sum(kinds == INTERFACE)),
                                   "curve": int(np.sum(kinds == CURVE)),
                                   "corner": int(np.sum(kinds == CORNER))}
+    out = replace(surface, faces=faces, face_labels=face_labels, staircase_faces=stair_faces)
     if preserve_volume:
-        comp = label_components(surface.faces, surface.face_labels, surface.n_vertices)
-        targets = signed_volumes(surface.staircase_vertices, surface.faces,
+        comp = label_components(faces, face_labels, n)
+        targets = signed_volumes(surface.staircase_vertices, stair_faces,
                                  comp["face_component"], comp["n_components"])
-        movable = _away_from_contacts(surface, comp["face_component"], comp["n_components"])
-        x, vinfo = correct_volumes(x, surface.faces, comp["face_component"], targets,
+        movable = _away_from_contacts(out, comp["face_component"], comp["n_components"])
+        x, vinfo = correct_volumes(x, faces, comp["face_component"], targets,
                                    steps=newton_steps, staircase=surface.staircase_vertices,
                                    movable=movable)
         info["volume_correction"] = {**vinfo, "components": comp["n_components"]}
-    return surface.with_vertices(x, smoothing=info)
+    return out.with_vertices(x, smoothing=info)
 
 
 def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, iterations=5,
