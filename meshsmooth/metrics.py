@@ -36,12 +36,19 @@ With ``reference`` (normally the unsmoothed mesh) also:
 ``volume_change_pct``
     ``100 (V - V_ref) / |V_ref|``.
 ``aspect_ratio_improvement_pct``
-    ``100 (AR_ref - AR) / (AR_ref - 1)`` on the mean aspect ratios: the share of
-    the reference's excess over the ideal 1 that was removed. Positive = closer
-    to 1 (100 = all equilateral), negative = worse; ``None`` if ``AR_ref == 1``.
+    ``100 (AR_ref - AR) / AR_ref`` on the mean aspect ratios, the reference
+    paper's convention (its 1.583 -> 1.376 is +13.1 %). Positive = closer to 1.
+``aspect_ratio_excess_reduction_pct``
+    ``100 (AR_ref - AR) / (AR_ref - 1)``: the share of the reference's excess over
+    the ideal 1 that was removed (100 = all equilateral); ``None`` if ``AR_ref == 1``.
 ``curvature_sigma_reduction_pct``
-    ``100 (sigma_ref - sigma) / sigma_ref`` of the mean curvature H; positive =
-    smoother.
+    ``100 (sigma_ref - sigma) / sigma_ref`` of the *area-weighted* standard
+    deviation of H (``mean_curvature_std_area``: each vertex weighted by its mixed
+    Voronoi area, i.e. the spread of H over the surface). Positive = smoother.
+    Area weighting keeps a few collapsed specks (a single-voxel octahedron shrunk
+    by smoothing has H ~ 100 /mm on a vanishing area) from dominating the figure.
+``curvature_sigma_reduction_vertex_pct``
+    The same with the plain per-vertex standard deviation ``mean_curvature_std``.
 ``mean_curvature_correlation``
     Pearson correlation of H per vertex between the mesh and the reference over
     the vertices valid in both; needs the same vertex count, else ``None`` with
@@ -143,6 +150,7 @@ def _surface_measures(v, f):
         "min_angle_p5": ang_s["p5"],
         "mean_curvature_mean": h_s["mean"],
         "mean_curvature_std": h_s["std"],
+        "mean_curvature_std_area": _area_weighted_std(curv.mean, curv.mixed_area),
         "gaussian_curvature_mean": k_s["mean"],
         "gaussian_curvature_std": k_s["std"],
         "n_curvature_vertices": int(np.count_nonzero(curv.valid)),
@@ -152,6 +160,17 @@ def _surface_measures(v, f):
     topo = topology_report(f, len(v))
     out.update({k: topo[k] for k in _TOPOLOGY_KEYS})
     return out, curv.mean
+
+
+def _area_weighted_std(values: np.ndarray, weights: np.ndarray):
+    """Standard deviation of ``values`` weighted by ``weights`` over finite entries; None if empty."""
+    ok = np.isfinite(values) & np.isfinite(weights) & (weights > 0)
+    if not ok.any():
+        return None
+    w = weights[ok]
+    x = values[ok]
+    mean = float(np.sum(w * x) / np.sum(w))
+    return float(np.sqrt(np.sum(w * (x - mean) ** 2) / np.sum(w)))
 
 
 def measure(mesh, *, reference=None, voxel_volume_mm3: float | None = None,
@@ -240,12 +259,14 @@ def measure_reference(current: dict, reference: dict, *, h: np.ndarray | None = 
     out["volume_change_pct"] = (100.0 * (vc - vr) / abs(vr)
                                 if vr not in (None, 0) and vc is not None else None)
     ar_r, ar_c = reference.get("aspect_ratio_mean"), current.get("aspect_ratio_mean")
-    out["aspect_ratio_improvement_pct"] = (100.0 * (ar_r - ar_c) / (ar_r - 1.0)
-                                           if ar_r is not None and ar_c is not None and ar_r > 1.0
-                                           else None)
-    s_r, s_c = reference.get("mean_curvature_std"), current.get("mean_curvature_std")
-    out["curvature_sigma_reduction_pct"] = (100.0 * (s_r - s_c) / s_r
-                                            if s_r not in (None, 0) and s_c is not None else None)
+    both = ar_r is not None and ar_c is not None
+    out["aspect_ratio_improvement_pct"] = 100.0 * (ar_r - ar_c) / ar_r if both and ar_r > 0 else None
+    out["aspect_ratio_excess_reduction_pct"] = (100.0 * (ar_r - ar_c) / (ar_r - 1.0)
+                                                if both and ar_r > 1.0 else None)
+    for key, std_key in (("curvature_sigma_reduction_pct", "mean_curvature_std_area"),
+                         ("curvature_sigma_reduction_vertex_pct", "mean_curvature_std")):
+        s_r, s_c = reference.get(std_key), current.get(std_key)
+        out[key] = 100.0 * (s_r - s_c) / s_r if s_r not in (None, 0) and s_c is not None else None
     out["mean_curvature_correlation"] = None
     out["mean_curvature_correlation_note"] = None
     if h is None or reference_h is None:

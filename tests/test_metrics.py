@@ -88,11 +88,20 @@ def test_reference_keys():
     r = measure(ref)
     assert d["volume_change_pct"] == pytest.approx(100 * (d["volume_mm3"] - r["volume_mm3"]) / r["volume_mm3"])
     assert d["aspect_ratio_improvement_pct"] == pytest.approx(
+        100 * (r["aspect_ratio_mean"] - d["aspect_ratio_mean"]) / r["aspect_ratio_mean"])
+    assert d["aspect_ratio_excess_reduction_pct"] == pytest.approx(
         100 * (r["aspect_ratio_mean"] - d["aspect_ratio_mean"]) / (r["aspect_ratio_mean"] - 1))
     assert d["aspect_ratio_improvement_pct"] > 0  # closer to 1
-    assert d["curvature_sigma_reduction_pct"] == pytest.approx(
+    assert d["curvature_sigma_reduction_vertex_pct"] == pytest.approx(
         100 * (r["mean_curvature_std"] - d["mean_curvature_std"]) / r["mean_curvature_std"])
+    assert d["curvature_sigma_reduction_pct"] == pytest.approx(
+        100 * (r["mean_curvature_std_area"] - d["mean_curvature_std_area"]) / r["mean_curvature_std_area"])
     assert d["curvature_sigma_reduction_pct"] > 50
+    # Area-weighted sigma by hand: sum a (H - Hbar)^2 / sum a with the mixed areas.
+    c = cv.compute_curvature(smooth.vertices, smooth.faces)
+    hbar = np.sum(c.mixed_area * c.mean) / c.mixed_area.sum()
+    assert d["mean_curvature_std_area"] == pytest.approx(
+        np.sqrt(np.sum(c.mixed_area * (c.mean - hbar) ** 2) / c.mixed_area.sum()))
     h1 = cv.compute_mean_curvature(smooth.vertices, smooth.faces)
     h0 = cv.compute_mean_curvature(ref.vertices, ref.faces)
     assert d["mean_curvature_correlation"] == pytest.approx(np.corrcoef(h1, h0)[0, 1])
