@@ -16,7 +16,8 @@ Conventions
   ``rss``   peak resident set size of the whole process during the call, in MiB
             above the RSS at its start. Linux: the kernel's high-water mark
             (``VmHWM``), reset before the call by writing ``5`` to
-            ``/proc/self/clear_refs``; elsewhere (or if the reset is refused)
+            ``/proc/self/clear_refs`` after ``malloc_trim(0)`` (so memory freed
+            by earlier calls but kept by the allocator does not hide the peak); elsewhere (or if the reset is refused)
             psutil's RSS sampled every 2 ms in a thread (may miss short spikes).
             Counts everything: numpy, VTK's C++ heap, numba, Python objects.
   ``traced`` peak of :mod:`tracemalloc` during the call, in MiB: memory
@@ -163,6 +164,17 @@ def _reset_hwm() -> bool:
         return False
 
 
+def _trim_heap() -> None:
+    """Give freed heap memory back to the OS (glibc), so that a call's peak is not hidden by
+    pages an earlier call freed but the allocator kept resident."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def measure_peak_rss(fn) -> tuple:
     """Peak RSS of the process during ``fn()``, MiB above the RSS at the start, and the method.
 
@@ -173,6 +185,7 @@ def measure_peak_rss(fn) -> tuple:
         or ``"psutil-sampled"`` (2 ms sampling; may miss short spikes).
     """
     gc.collect()
+    _trim_heap()
     if _reset_hwm():
         start = _read_status_kib("VmRSS")
         fn()

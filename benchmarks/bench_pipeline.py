@@ -260,10 +260,9 @@ def profile_run_pipeline(path) -> list:
 
 _JIT_PROBE = r"""
 import sys, time
-if sys.argv[1] == "cache":
-    import numba
-    _njit = numba.njit
-    numba.njit = lambda *a, **k: _njit(*a, **{**k, "cache": True})
+import numba
+_njit = numba.njit
+numba.njit = lambda *a, **k: _njit(*a, **{**k, "cache": sys.argv[1] == "cache"})
 import numpy as np
 t = time.perf_counter()
 from meshsmooth.smoothing import smooth
@@ -281,18 +280,19 @@ print(t_import, times[0], times[1])
 
 
 def jit_cost_rows() -> list:
-    """First ``smooth`` call of a fresh process: as shipped, and with numba's on-disk cache.
+    """First ``smooth`` call of a fresh process, without and with numba's on-disk cache.
 
-    The cached variant patches ``numba.njit`` to pass ``cache=True`` (what the
-    proposed one-line change to ``meshsmooth/_kernels.py`` does) and points
-    ``NUMBA_CACHE_DIR`` at a fresh temporary folder: the first process compiles
-    and writes the cache, the next ones load it.
+    Each probe patches ``numba.njit`` to force ``cache=False`` or ``cache=True``
+    (``meshsmooth/_kernels.py`` ships ``cache=True``) and points
+    ``NUMBA_CACHE_DIR`` at a fresh temporary folder: the first cached process
+    compiles and writes the cache, the next one loads it.
     """
     rows = []
     with tempfile.TemporaryDirectory(prefix="meshsmooth-numba-") as cache_dir:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
-        for label, mode in (("as shipped (cache=False)", "plain"), ("cache=True, first process", "cache"),
-                            ("cache=True, later process", "cache")):
+        for label, mode in (("cache=False (compile every process)", "nocache"),
+                            ("cache=True, first process (compile, write cache)", "cache"),
+                            ("cache=True, later process (load cache)", "cache")):
             out = subprocess.run([sys.executable, "-c", _JIT_PROBE, mode], cwd=ROOT, env=env,
                                  capture_output=True, text=True, timeout=600)
             if out.returncode != 0:
