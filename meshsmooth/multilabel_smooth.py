@@ -264,11 +264,64 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         targets = signed_volumes(surface.staircase_vertices, stair_faces,
                                  comp["face_component"], comp["n_components"])
         movable = _away_from_contacts(out, comp["face_component"], comp["n_components"])
-        x, vinfo = correct_volumes(x, faces, comp["face_component"], targets,
-                                   steps=newton_steps, staircase=surface.staircase_vertices,
-                                   movable=movable)
+        x, vinfo = _correct_without_crossings(x, faces, comp, targets, movable,
+                                              staircase=surface.staircase_vertices,
+                                              steps=newton_steps)
         info["volume_correction"] = {**vinfo, "components": comp["n_components"]}
     return out.with_vertices(x, smoothing=info)
+
+
+def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, steps, tries=3):
+    """Volume correction that avoids introducing self-intersections.
+
+    The correction inflates each component along its normals; where two sheets
+    of the surface are close it can push one through the other. The vertices of
+    faces that cross after the correction (and did not before) are frozen at their
+    smoothed position and the correction is redone from the smoothed positions, up
+    to ``tries`` times. Freezing makes the rest of a component carry its volume, so
+    the attempt kept is the one with the fewest new crossings among those whose
+    largest vertex move stays within 1.5 times that of the first attempt.
+    """
+    from .quality import find_self_intersections
+
+    fc, nc = comp["face_component"], comp["n_components"]
+    before = {tuple(p) for p in find_self_intersections(x, faces).tolist()}
+    free = movable.copy()
+    best = None
+    for attempt in range(int(tries) + 1):
+        y, vinfo = correct_volumes(x, faces, fc, targets, steps=steps, staircase=staircase,
+                                   movable=free)
+        pairs = [p for p in find_self_intersections(y, faces).tolist() if tuple(p) not in before]
+        frozen = int(np.count_nonzero(movable & ~free))
+        if best is None:
+            limit = 1.5 * vinfo["max_move_mm"]
+        if best is None or (len(pairs) < best[2] and vinfo["max_move_mm"] <= limit):
+            best = (y, {**vinfo, "new_crossings": len(pairs), "frozen_vertices": frozen,
+                        "attempt": attempt}, len(pairs))
+        if not pairs or len(pairs) > best[2]:  # done, or freezing made it worse
+            break
+        verts = np.unique(faces[np.asarray(pairs).ravel()])
+        trial = free.copy()
+        trial[verts] = False
+        _unfreeze_stuck_components(faces, fc, nc, trial, free)
+        if np.array_equal(trial, free):
+            break
+        free = trial
+    return best[0], best[1]
+
+
+def _unfreeze_stuck_components(faces, face_component, n_components, trial, free):
+    """Give back to ``trial`` the free vertices of components it left with none (in place)."""
+    has = np.zeros(n_components, bool)
+    for side in (0, 1):
+        c = face_component[:, side]
+        ok = c >= 0
+        np.logical_or.at(has, c[ok], trial[faces[ok]].any(axis=1))
+    stuck = np.flatnonzero(~has)
+    for side in (0, 1):
+        sel = np.isin(face_component[:, side], stuck)
+        v = faces[sel].ravel()
+        trial[v] = free[v]
 
 
 def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, iterations=5,
