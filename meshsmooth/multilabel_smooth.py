@@ -36,8 +36,8 @@ __all__ = ["INTERFACE", "CURVE", "CORNER", "classify_vertices", "build_multilabe
 INTERFACE, CURVE, CORNER = 0, 1, 2
 
 # Flip rounds per pass: on BraTS the first round makes >99% of the flips (7673 then
-# 11, then none); what a round leaves is picked up after the next pass.
-_FLIP_ROUNDS = 2
+# 11, then none); what a round leaves is picked up by the next pass.
+_FLIP_ROUNDS = 1
 
 
 def _pair_ids(face_labels):
@@ -285,13 +285,12 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
     from .quality import find_self_intersections
 
     fc, nc = comp["face_component"], comp["n_components"]
-    before = {tuple(p) for p in find_self_intersections(x, faces).tolist()}
     free = movable.copy()
     best = None
     for attempt in range(int(tries) + 1):
         y, vinfo = correct_volumes(x, faces, fc, targets, steps=steps, staircase=staircase,
                                    movable=free)
-        pairs = [p for p in find_self_intersections(y, faces).tolist() if tuple(p) not in before]
+        pairs = _new_crossings(x, y, faces, find_self_intersections)
         frozen = int(np.count_nonzero(movable & ~free))
         if best is None:
             limit = 1.5 * vinfo["max_move_mm"]
@@ -308,6 +307,18 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
             break
         free = trial
     return best[0], best[1]
+
+
+def _new_crossings(x, y, faces, find):
+    """Face pairs crossing at positions ``y`` that did not cross at ``x``."""
+    after = find(y, faces)
+    if len(after) == 0:
+        return []
+    # Re-test only the faces involved, at the old positions (indices kept, so
+    # the shared-vertex exclusion is the same).
+    fid = np.unique(after)
+    old = {tuple(fid[p]) for p in find(x, faces[fid]).tolist()}
+    return [p for p in after.tolist() if tuple(p) not in old]
 
 
 def _unfreeze_stuck_components(faces, face_component, n_components, trial, free):
