@@ -4,7 +4,9 @@ For each real BraTS 2015 case (``../shared/data/brats2015``), per label and comp
 region, measured in the same run:
 
 (a) ours: one conforming cuberille surface, junction-aware Taubin (15 iterations,
-    lam 0.5, mu -0.53, w_cross 0.3) and per-component volume constraints;
+    lam 0.5, mu -0.53, w_cross 0.3), tangential relaxation and three rounds of
+    Delaunay flips inside interfaces (defaults of ``smooth_multilabel``), and
+    per-component volume constraints;
 (b) skimage marching cubes per label/region (``meshsmooth.surface.extract_surface``)
     + plain Taubin, 15 iterations (``meshsmooth.smoothing.smooth_taubin``);
 (c) ``pyvista.ImageData.contour_labels`` (VTK SurfaceNets3D) with its own

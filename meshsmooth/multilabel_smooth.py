@@ -17,9 +17,17 @@ Vertices are classified by the label pairs (interfaces) of their faces:
 
 One iteration is one shrink step (``lam > 0``) and one inflate step (``mu < -lam``),
 with one sparse CSR operator built once. Every vertex is moved once for all the
-labels that share it, so no gap or overlap can open between labels. Afterwards
-each component of each label is brought back to its voxel volume by
-:func:`meshsmooth.multilabel_volume.correct_volumes`.
+labels that share it, so no gap or overlap can open between labels.
+
+After the Taubin iterations the triangles are improved without changing the
+shape: tangential relaxation, then (by default three times) Delaunay edge flips
+inside each interface (:mod:`meshsmooth.multilabel_flips`) and relaxation again.
+The cuberille's right isosceles triangles (mean ``R / (2 r)`` 1.207) become
+near-equilateral (1.10-1.18 on compact BraTS labels). Last, each component of
+each label is brought back to its voxel volume by
+:func:`meshsmooth.multilabel_volume.correct_volumes`; where that pushes one sheet
+of the surface through another, the correction is redone with the crossing
+faces' vertices held (see ``_correct_without_crossings``).
 """
 
 from __future__ import annotations
