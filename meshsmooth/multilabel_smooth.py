@@ -231,6 +231,8 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         raise ParameterError(f"passes must be an integer >= 1, got {passes!r}")
     if int(relax_iterations) != relax_iterations or relax_iterations < 0:
         raise ParameterError(f"relax_iterations must be an integer >= 0, got {relax_iterations!r}")
+    if not isinstance(flip_edges, (bool, np.bool_)):
+        raise ParameterError(f"flip_edges must be true or false, got {flip_edges!r}")
     if flip_edges:
         faces, face_labels = orient_by_label(surface.faces, surface.face_labels)
         stair_faces, _ = orient_by_label(surface.staircase_faces, surface.face_labels)

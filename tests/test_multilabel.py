@@ -736,6 +736,8 @@ def test_invalid_inputs_raise_with_the_wrong_value():
         smooth_multilabel(s, passes=0)
     with pytest.raises(ParameterError, match="relax_iterations must be an integer >= 0, got -2"):
         smooth_multilabel(s, relax_iterations=-2)
+    with pytest.raises(ParameterError, match="flip_edges must be true or false, got 'no'"):
+        smooth_multilabel(s, flip_edges="no")
     with pytest.raises(EmptyLabelError, match=r"labels \[5\] have no faces"):
         s.label_mesh(5)
     with pytest.raises(ParameterError, match="multi-label smoothing supports methods"):
