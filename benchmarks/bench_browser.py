@@ -8,12 +8,14 @@ For each case (the built-in sample; real BraTS cases from ../shared/data/brats20
 when present), with conforming multi-label surfaces (the app's default) and with
 separate surfaces per label, and each chart (the in-place component, then plain
 ``st.plotly_chart`` as the reference, in the same run), the ``lam`` slider of the
-Smooth page is moved one step with the keyboard ``repeats`` times (each time to
-a new value, so smoothing is never served from the cache). The time is taken in
+Smooth page (``mu`` for the reference chart) is moved one step with the keyboard
+``repeats`` times, each time to a value not used before in the run, so smoothing is
+never served from the cache (it is shared by all sessions). The time is taken in
 the page, from the key press to the animation frame after the chart shows the
 new figure (the in-place chart's ``data-revision``; the reference chart's
-``layout.meta``). The camera is turned with the mouse first; the table says
-whether each chart kept it. Medians (and min-max) are printed as a table, with
+``layout.meta``), taking the last redraw once the chart has been still for 2 s.
+The camera is turned with the mouse first; the table says whether each chart
+kept it. Medians (and min-max) are printed as a table, with
 the ratio reference / in-place.
 
 Chromium renders WebGL in software here (SwiftShader): absolute times are those of
@@ -55,6 +57,13 @@ _WAIT = """async ([probe, prev, t0]) => {
     tick();
   });
 }"""
+# Records every change of the drawn revision with its time (page clock).
+_WATCH = """(probe) => { if (window.__watch) return; const read = eval(probe); window.__changes = [];
+  let last = read();
+  const tick = () => { const r = read(); if (r !== last) { last = r;
+      requestAnimationFrame(() => window.__changes.push([performance.now(), r])); }
+    requestAnimationFrame(tick); };
+  window.__watch = true; tick(); }"""
 _CAMERA = {
     "in-place": """() => document.querySelector("iframe[title*='plotly_view']").contentDocument
         .getElementById('chart')._fullLayout.scene._scene.getCamera().eye""",
@@ -121,7 +130,7 @@ def _settle(page, probe, quiet_s: float = 2.0, timeout_s: float = 180.0):
     raise RuntimeError("the chart did not settle")
 
 
-def measure_case(browser, url, case, renderer, repeats, conforming=True):
+def measure_case(browser, url, case, renderer, repeats, conforming=True, slider_name=None, key="ArrowLeft"):
     ctx = browser.new_context(viewport={"width": 1400, "height": 1000})
     page = ctx.new_page()
     try:
@@ -148,22 +157,26 @@ def measure_case(browser, url, case, renderer, repeats, conforming=True):
         _drag(page, _chart_box(page, renderer))
         eye = page.evaluate(_CAMERA[renderer])
         times, kept = [], []
-        slider = page.get_by_role("slider", name="lam")
+        # Each chart moves its own slider, so neither is served smoothing the other cached.
+        slider = page.get_by_role("slider", name=slider_name or ("lam" if renderer == "in-place" else "mu"))
+        page.evaluate(_WATCH, probe)
+        redraws = []
         for _ in range(repeats):
             slider.focus()
+            page.evaluate("() => { window.__changes = []; }")
             t0 = page.evaluate("() => performance.now()")
-            slider.press("ArrowLeft")
-            rev_new, dt = _wait_drawn(page, probe, rev, t0)
+            slider.press(key)
+            rev_new, _ = _wait_drawn(page, probe, rev, t0)
             if rev_new is None:
                 raise RuntimeError(f"{case} / {renderer}: the chart did not update")
-            times.append(dt / 1000.0)
-            # A later redraw would mean the timed one was not the final figure.
             rev = _settle(page, probe)
-            if rev != rev_new:
-                raise RuntimeError(f"{case} / {renderer}: the chart changed again after the timed update")
+            # The time of the last redraw: the chart then shows the final figure.
+            changes = page.evaluate("() => window.__changes")
+            times.append((changes[-1][0] - t0) / 1000.0)
+            redraws.append(len(changes))
             now = page.evaluate(_CAMERA[renderer])
             kept.append(all(abs(now[k] - eye[k]) < 1e-6 for k in "xyz"))
-        return times, all(kept), info
+        return times, all(kept), info + [f"redraws per change: {redraws}"]
     finally:
         ctx.close()
 
@@ -182,7 +195,7 @@ def main(argv=None):
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             # Warm-up: compiles the smoothing kernels and fills the loading caches.
-            measure_case(browser, url, "sample", "in-place", 1)
+            measure_case(browser, url, "sample", "in-place", 1, slider_name="Iterations", key="ArrowRight")
             for case in cases:
                 for conforming in (True, False):
                     res = {}
