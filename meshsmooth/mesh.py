@@ -147,20 +147,30 @@ def topology_report(faces: np.ndarray, n_vertices: int | None = None) -> dict:
         ``boundary_edges``, ``nonmanifold_edges`` and ``euler_characteristic`` (int).
     """
     faces = np.asarray(faces, dtype=np.int64)
-    edges, counts = edge_face_counts(faces)
+    nv = int(n_vertices) if n_vertices is not None else (int(faces.max()) + 1 if faces.size else 0)
+    if len(faces) == 0:
+        return {"watertight": False, "closed": False, "edge_manifold": True, "oriented": True,
+                "boundary_edges": 0, "nonmanifold_edges": 0, "unused_vertices": nv,
+                "euler_characteristic": 0}
+    nv = max(nv, int(faces.max()) + 1)
+    if nv * nv >= 2**62:
+        return _topology_report_rows(faces, nv)
+    # Sorted packed int64 edge keys: several times faster than np.unique on rows.
+    a = faces.ravel()
+    b = faces[:, [1, 2, 0]].ravel()
+    directed = np.sort(a * nv + b)
+    oriented = bool(np.all(directed[1:] != directed[:-1]))
+    undirected = np.sort(np.minimum(a, b) * nv + np.maximum(a, b))
+    starts = np.flatnonzero(np.r_[True, undirected[1:] != undirected[:-1]])
+    counts = np.diff(np.r_[starts, len(undirected)])
+    return _topology_dict(counts, oriented, int(np.count_nonzero(np.bincount(a, minlength=nv))),
+                          nv, len(starts), len(faces))
+
+
+def _topology_dict(counts, oriented, used, nv, n_edges, n_faces) -> dict:
     boundary = int(np.count_nonzero(counts == 1))
     nonmanifold = int(np.count_nonzero(counts > 2))
-    # Orientation: each directed half-edge must be unique on an oriented manifold.
-    if len(faces):
-        directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-        n_dir = len(unique_rows(directed))
-        oriented = n_dir == len(directed)
-    else:
-        oriented = True
-    nv = int(n_vertices) if n_vertices is not None else (int(faces.max()) + 1 if faces.size else 0)
-    used = len(np.unique(faces)) if faces.size else 0
-    chi = used - len(edges) + len(faces)
-    closed = boundary == 0 and nonmanifold == 0 and len(faces) > 0
+    closed = boundary == 0 and nonmanifold == 0 and n_faces > 0
     return {
         "watertight": bool(closed and oriented),
         "closed": bool(closed),
@@ -169,5 +179,13 @@ def topology_report(faces: np.ndarray, n_vertices: int | None = None) -> dict:
         "boundary_edges": boundary,
         "nonmanifold_edges": nonmanifold,
         "unused_vertices": int(nv - used),
-        "euler_characteristic": int(chi),
+        "euler_characteristic": int(used - n_edges + n_faces),
     }
+
+
+def _topology_report_rows(faces: np.ndarray, nv: int) -> dict:
+    """The same report via row-wise unique (for vertex counts too large for packed keys)."""
+    edges, counts = edge_face_counts(faces)
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    oriented = len(unique_rows(directed)) == len(directed)
+    return _topology_dict(counts, oriented, len(np.unique(faces)), nv, len(edges), len(faces))

@@ -76,7 +76,7 @@ from .quality import (
     summarize_values,
 )
 
-__all__ = ["measure", "measure_reference", "compare_metrics"]
+__all__ = ["measure", "measure_pair", "measure_reference", "compare_metrics"]
 
 _TOPOLOGY_KEYS = ("watertight", "closed", "edge_manifold", "oriented", "boundary_edges",
                   "nonmanifold_edges", "euler_characteristic")
@@ -206,6 +206,31 @@ def measure(mesh, *, reference=None, voxel_volume_mm3: float | None = None,
     ParameterError
         If the voxel truth is not a positive volume.
     """
+    out, h = _measure_one(mesh, voxel_volume_mm3, voxel_count, self_intersections)
+    if reference is not None:
+        v, f = _arrays(mesh)
+        out.update(_reference_measures(v, f, h, out, reference))
+    return {k: _clean(x) for k, x in out.items()}
+
+
+def measure_pair(original, smoothed, *, voxel_volume_mm3: float | None = None,
+                 voxel_count: int | None = None, self_intersections: bool = False):
+    """``(measure(original), measure(smoothed, reference=original))``, each metric computed once.
+
+    The same dicts as the two calls, but the original's geometry and curvature
+    are measured once, not twice (the pipeline's before/after pair).
+    """
+    before, h0 = _measure_one(original, voxel_volume_mm3, voxel_count, self_intersections)
+    after, h1 = _measure_one(smoothed, voxel_volume_mm3, voxel_count, self_intersections)
+    v1, f1 = _arrays(smoothed)
+    v0, f0 = _arrays(original, "reference")
+    after.update(measure_reference(after, before, h=h1, reference_h=h0,
+                                   deviation=compute_deviation(v1, f1, v0, f0).summary()))
+    return ({k: _clean(x) for k, x in before.items()}, {k: _clean(x) for k, x in after.items()})
+
+
+def _measure_one(mesh, voxel_volume_mm3, voxel_count, self_intersections):
+    """The reference-free metrics of one mesh (uncleaned) and its per-vertex H."""
     v, f = _arrays(mesh)
     out, h = _surface_measures(v, f)
     truth = _voxel_truth(mesh, voxel_volume_mm3, voxel_count)
@@ -219,9 +244,7 @@ def measure(mesh, *, reference=None, voxel_volume_mm3: float | None = None,
     else:
         out["self_intersecting_pairs"] = None
         out["self_intersecting_faces"] = None
-    if reference is not None:
-        out.update(_reference_measures(v, f, h, out, reference))
-    return {k: _clean(x) for k, x in out.items()}
+    return out, h
 
 
 def _reference_measures(v, f, h, cur, reference):

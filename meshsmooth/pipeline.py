@@ -121,7 +121,7 @@ def run_pipeline(
     PipelineResult
     """
     from .labels import detect_schema, label_table, resolve_selection
-    from .metrics import measure
+    from .metrics import measure_pair
     from .smoothing import smooth
 
     params = dict(params or {})
@@ -176,8 +176,7 @@ def run_pipeline(
     t = time.perf_counter()
     for i, (name, (orig, smoothed)) in enumerate(pairs.items()):
         report(0.6 + 0.4 * i / max(n, 1), f"measuring {name}")
-        before = measure(orig)
-        after = measure(smoothed, reference=orig)
+        before, after = measure_pair(orig, smoothed)
         items[name] = PipelineItem(name, list(sel.get(name, orig.meta.get("labels", []))), orig, smoothed,
                                    {"before": before, "after": after})
     timings["metrics"] = time.perf_counter() - t

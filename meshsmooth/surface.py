@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import EmptyLabelError
-from .mesh import Mesh, unique_rows
+from .mesh import Mesh, topology_report, unique_rows
 from .volume import LabelVolume, crop_to_labels, select_labels
 
 __all__ = ["extract_surface", "extract_surfaces", "mask_surface_ijk", "split_nonmanifold", "remove_cancelling_faces"]
@@ -134,43 +134,6 @@ def split_nonmanifold(vertices: np.ndarray, faces: np.ndarray):
     return np.asarray(vertices)[source], new_faces, source
 
 
-def _report_topology(faces: np.ndarray, n_vertices: int) -> dict:
-    """:func:`meshsmooth.mesh.topology_report`, the same dict, from sorted packed edge keys.
-
-    ``topology_report`` counts edges with ``np.unique(..., return_inverse=True)``
-    (a stable argsort, three times); plain sorts of int64 keys give the same
-    counts several times faster on these surfaces.
-    """
-    from .mesh import topology_report
-
-    faces = np.asarray(faces, dtype=np.int64)
-    nv = int(n_vertices)
-    if len(faces) == 0 or int(faces.max()) >= nv or nv * nv >= 2**62:
-        return topology_report(faces, n_vertices)
-    a = faces.ravel()
-    b = faces[:, [1, 2, 0]].ravel()
-    directed = np.sort(a * nv + b)
-    oriented = bool(np.all(directed[1:] != directed[:-1]))
-    undirected = np.sort(np.minimum(a, b) * nv + np.maximum(a, b))
-    starts = np.flatnonzero(np.r_[True, undirected[1:] != undirected[:-1]])
-    counts = np.diff(np.r_[starts, len(undirected)])
-    n_edges = len(starts)
-    boundary = int(np.count_nonzero(counts == 1))
-    nonmanifold = int(np.count_nonzero(counts > 2))
-    used = int(np.count_nonzero(np.bincount(a, minlength=nv)))
-    closed = boundary == 0 and nonmanifold == 0
-    return {
-        "watertight": bool(closed and oriented),
-        "closed": bool(closed),
-        "edge_manifold": nonmanifold == 0,
-        "oriented": oriented,
-        "boundary_edges": boundary,
-        "nonmanifold_edges": nonmanifold,
-        "unused_vertices": int(nv - used),
-        "euler_characteristic": int(used - n_edges + len(faces)),
-    }
-
-
 def mask_surface_ijk(mask: np.ndarray):
     """Closed, outward marching-cubes surface of a boolean mask, in voxel indices.
 
@@ -232,7 +195,7 @@ def extract_surface(volume: LabelVolume, labels=None, *, name: str | None = None
     vertices = cropped.voxel_to_world(verts_ijk)
     if np.linalg.det(volume.affine[:3, :3]) < 0:
         faces = faces[:, ::-1].copy()
-    topo = _report_topology(faces, len(vertices))
+    topo = topology_report(faces, len(vertices))
     return Mesh(
         vertices,
         faces,

@@ -17,7 +17,8 @@ from meshsmooth import nifti
 from meshsmooth.errors import LabelMapError
 from meshsmooth.labels import label_table
 from meshsmooth.mesh import topology_report
-from meshsmooth.surface import _report_topology, mask_surface_ijk, remove_cancelling_faces, split_nonmanifold
+from meshsmooth.mesh import _topology_report_rows
+from meshsmooth.surface import mask_surface_ijk, remove_cancelling_faces, split_nonmanifold
 from meshsmooth.volume import LabelVolume, crop_to_labels, select_labels
 from tests.helpers_nifti import nifti_bytes
 
@@ -146,14 +147,14 @@ def test_split_nonmanifold_equals_union_find_reference():
     assert n_nonmanifold > 0
 
 
-def test_report_topology_equals_topology_report():
+def test_packed_topology_report_equals_the_row_wise_one():
     v, f = mask_surface_ijk(np.pad(_two_cubes_sharing_an_edge(), 1))
     cases = [(f, len(v)), (f[:-3], len(v)), (f, len(v) + 5), (np.concatenate([f, f[:4]]), len(v))]
     for _ in range(40):
         faces = RNG.integers(0, 15, (int(RNG.integers(1, 40)), 3))
         cases.append((faces, 18))
     for faces, nv in cases:
-        assert _report_topology(faces, nv) == topology_report(faces, nv)
+        assert topology_report(faces, nv) == _topology_report_rows(np.asarray(faces, np.int64), nv)
 
 
 def test_label_table_components_equal_full_volume_count():

@@ -11,7 +11,7 @@ from meshsmooth import curvature as cv
 from meshsmooth import quality as q
 from meshsmooth.errors import MeshError, ParameterError
 from meshsmooth.mesh import Mesh
-from meshsmooth.metrics import compare_metrics, measure
+from meshsmooth.metrics import compare_metrics, measure, measure_pair
 
 
 def sphere_mesh(sub=3, radius=5.0, sigma=0.0, seed=0, **meta):
@@ -216,3 +216,11 @@ def test_without_numba_results_match(monkeypatch):
             assert b == pytest.approx(a, rel=1e-5, abs=1e-12), k
         else:
             assert a == b, k
+
+
+def test_measure_pair_equals_the_two_calls():
+    ref = sphere_mesh(sigma=0.15, seed=3)
+    smooth = sphere_mesh()
+    before, after = measure_pair(ref, smooth)
+    assert before == measure(ref)
+    assert after == measure(smooth, reference=ref)
