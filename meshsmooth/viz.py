@@ -395,8 +395,8 @@ def build_mesh_figure(
                     bgcolor="rgba(255,255,255,0.7)"),
         annotations=[],
     )
-    default_camera = camera or dict(eye=dict(x=1.45, y=1.45, z=0.8), up=dict(x=0, y=0, z=1),
-                                    center=dict(x=0, y=0, z=0))
+    default_camera = camera or dict(eye=dict(x=1.6, y=1.6, z=0.9), up=dict(x=0, y=0, z=1),
+                                    center=dict(x=0, y=0, z=-0.12))
     for idx, traces in enumerate(panels):
         sid = "scene" if idx == 0 else f"scene{idx + 1}"
         x0 = idx * (width + gap)
