@@ -55,6 +55,8 @@ def _load_upload(digest: str, name: str, _data: bytes):
     from meshsmooth.naming import case_name_from_filename
     from meshsmooth.nifti import load_labels
 
+    # load_labels caps the decompressed size (DEFAULT_MAX_BYTES), so a gzip bomb is refused
+    # while decompressing, before it costs the server more than that.
     return load_labels(_data, name=case_name_from_filename(name))
 
 

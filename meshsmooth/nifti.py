@@ -30,8 +30,9 @@ from .volume import LabelVolume, validate_affine
 __all__ = ["load_labels", "DEFAULT_MAX_BYTES", "LABEL_TOLERANCE"]
 
 #: Memory budget of one image: the decompressed file and the data array it
-#: declares must each stay under this many bytes (1 GiB, ~18 BraTS volumes).
-DEFAULT_MAX_BYTES = 1 << 30
+#: declares must each stay under this many bytes (512 MiB: a 512^3 uint16 map,
+#: or 14 BraTS volumes stored as float32). It bounds what a gzip bomb can cost.
+DEFAULT_MAX_BYTES = 512 << 20
 #: Labels further than this from an integer are refused (probability maps...).
 LABEL_TOLERANCE = 1e-3
 
@@ -227,7 +228,7 @@ def load_labels(
         The file, or its content (an upload). Gzip is recognised by its magic bytes.
     name : str, optional
         Case name; default the file name without ``.nii``/``.nii.gz``. Always sanitised.
-    max_bytes : int, default: :data:`DEFAULT_MAX_BYTES` (1 GiB)
+    max_bytes : int, default: :data:`DEFAULT_MAX_BYTES` (512 MiB)
         Memory budget: the decompressed file and the declared data array must each fit.
     threshold : float, optional
         For probability maps / soft masks: voxels ``>= threshold`` become label 1,

@@ -36,7 +36,10 @@ with right:
 volume, error = svc.load_current(st.session_state)
 if error:
     st.session_state[S.UPLOAD_ERROR] = error
-    which = st.session_state.get(S.UPLOAD_NAME) or "the file"
+    from meshsmooth.naming import sanitize_name
+
+    # The raw upload name could hold paths or markdown: show only its sanitised form.
+    which = sanitize_name(st.session_state.get(S.UPLOAD_NAME) or "", default="the file")
     st.error(f"Could not load {which}: {error}")
     st.stop()
 

@@ -515,8 +515,6 @@ def test_app_load_keeps_uploads_in_memory_and_out_of_logs(tmp_path, monkeypatch)
     assert _files_under(tmp_path) == set()
 
 
-@pytest.mark.xfail(strict=True, reason="pages/load.py shows the raw upload name in st.error (markdown); "
-                                       "it should show the sanitised name")
 def test_app_error_shows_the_sanitised_upload_name():
     if not doc.app_available():
         pytest.skip("the app is not in this tree")
