@@ -14,7 +14,7 @@ import numpy as np
 
 from .errors import MeshError
 
-__all__ = ["Mesh", "validate_mesh_arrays", "edge_face_counts", "topology_report", "unique_rows"]
+__all__ = ["Mesh", "as_vertices", "validate_mesh_arrays", "edge_face_counts", "topology_report", "unique_rows"]
 
 
 @dataclass(frozen=True)
@@ -65,18 +65,25 @@ class Mesh:
         return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
 
+def as_vertices(vertices) -> np.ndarray:
+    """``vertices`` as a float64 ``(n, 3)`` array of finite mm, or :class:`MeshError`."""
+    v = np.asarray(vertices, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise MeshError(f"vertices must have shape (n, 3), got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        bad = int(np.count_nonzero(~np.isfinite(v).all(axis=1)))
+        raise MeshError(f"{bad} vertices have NaN or infinite coordinates; expected finite mm")
+    return v
+
+
 def validate_mesh_arrays(vertices: np.ndarray, faces: np.ndarray) -> None:
     """Raise :class:`MeshError` unless the arrays form a usable triangle mesh.
 
     Checks shapes, finiteness of vertices and that face indices are in range.
     """
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise MeshError(f"vertices must have shape (n, 3), got {vertices.shape}")
+    as_vertices(vertices)
     if faces.ndim != 2 or faces.shape[1] != 3:
         raise MeshError(f"faces must have shape (m, 3) (triangles), got {faces.shape}")
-    if not np.all(np.isfinite(vertices)):
-        bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
-        raise MeshError(f"{bad} vertices have NaN or infinite coordinates; expected finite mm")
     if faces.size:
         lo, hi = int(faces.min()), int(faces.max())
         if lo < 0 or hi >= len(vertices):

@@ -159,13 +159,9 @@ def _validate_faces(faces, n_vertices: int) -> np.ndarray:
 
 
 def _validate_vertices(vertices) -> np.ndarray:
-    v = np.asarray(vertices, dtype=np.float64)
-    if v.ndim != 2 or v.shape[1] != 3:
-        raise MeshError(f"vertices must have shape (n, 3), got {v.shape}")
-    if not np.all(np.isfinite(v)):
-        bad = int(np.count_nonzero(~np.isfinite(v).all(axis=1)))
-        raise MeshError(f"{bad} vertices have NaN or infinite coordinates; expected finite mm")
-    return v
+    from .mesh import as_vertices
+
+    return as_vertices(vertices)
 
 
 def unique_edges(faces: np.ndarray, n_vertices: int | None = None) -> np.ndarray:

@@ -233,13 +233,9 @@ def validate_params(method: str, params: dict | None = None, *, iterations=None)
 # ============================================================================ helpers
 
 def _as_vertices(vertices) -> np.ndarray:
-    v = np.asarray(vertices, dtype=np.float64)
-    if v.ndim != 2 or v.shape[1] != 3:
-        raise MeshError(f"vertices must have shape (n, 3), got {v.shape}")
-    if not np.all(np.isfinite(v)):
-        bad = int(np.count_nonzero(~np.isfinite(v).all(axis=1)))
-        raise MeshError(f"{bad} vertices have NaN or infinite coordinates; expected finite mm")
-    return v
+    from .mesh import as_vertices
+
+    return as_vertices(vertices)
 
 
 def _resolve_operator(vertices, faces, operator, *, weights="uniform", boundary="curve",
