@@ -20,7 +20,12 @@ vertex from the voxel-boundary (staircase) surface for (a); then the number of
 self-intersecting face pairs per label for (a) and (b). Times are medians of
 three runs, given as ratios to (a).
 
-Run: ``python3 benchmarks/bench_multilabel.py``
+``--placement surface_nets`` starts (a) from the surface-nets vertex placement
+(``smooth_multilabel(placement="surface_nets")``) instead of the voxel corners;
+``--compare-placement`` runs (a) with both placements in the same run and prints
+them side by side with (b); ``--repeats N`` sets the timing runs (default 3).
+
+Run: ``python3 benchmarks/bench_multilabel.py [--placement surface_nets] [--compare-placement]``
 """
 
 from __future__ import annotations
@@ -62,10 +67,13 @@ def quality(v, f):
     return float(np.mean(ar[np.isfinite(ar)])), sigma
 
 
-def median_time(fn, repeats=3):
+REPEATS = 3
+
+
+def median_time(fn, repeats=None):
     """Median wall-clock and CPU seconds of ``repeats`` runs, and the last result."""
     ts, cs, out = [], [], None
-    for _ in range(repeats):
+    for _ in range(repeats or REPEATS):
         t, c = time.perf_counter(), time.process_time()
         out = fn()
         ts.append(time.perf_counter() - t)
@@ -73,9 +81,9 @@ def median_time(fn, repeats=3):
     return (float(np.median(ts)), float(np.median(cs))), out
 
 
-def run_ours(vol):
+def run_ours(vol, placement="corners"):
     s = extract_multilabel_surface(vol)
-    return s, smooth_multilabel(s)
+    return s, smooth_multilabel(s, placement=placement)
 
 
 def run_mc_taubin(vol, regions):
@@ -126,7 +134,7 @@ def measure_row(v0, f0, v1, f1, truth_mask, vv, crop):
     return {"err": 100 * (vol - truth) / truth, "dice": dice, "ar": (a0, a1), "h": (h0, h1), "wt": wt}
 
 
-def bench_case(case):
+def bench_case(case, placement="corners"):
     path = DATA / case / "OTMultiClass.nii.gz"
     if not path.exists():
         print(f"{case}: data not found at {path}, skipped")
@@ -142,10 +150,10 @@ def bench_case(case):
     crop = crop_to_labels(vol, margin=1)
     vv = vol.voxel_volume
 
-    t_a, (orig, ours) = median_time(lambda: run_ours(vol))
+    t_a, (orig, ours) = median_time(lambda: run_ours(vol, placement))
     t_b, mc = median_time(lambda: run_mc_taubin(vol, regions))
     t_c, sn = median_time(lambda: run_surface_nets(crop))
-    print(f"\n## {case}  (schema {schema.key}; {orig.n_faces} faces in our conforming surface; "
+    print(f"\n## {case}  placement {placement}  (schema {schema.key}; {orig.n_faces} faces in our conforming surface; "
           f"split edges {orig.meta['split_edges']}, split corners {orig.meta['split_corners']})")
     print(f"wall time, median of 3 (ours: one surface for all labels; MC+Taubin: one per "
           f"label/region; SurfaceNets: unsmoothed + smoothed): ours {t_a[0]:.2f} s, "
@@ -191,9 +199,75 @@ def bench_case(case):
           f"99th percentile {p99:.2f} mm, max {d_all.max():.2f} mm (voxel {vol.spacing.min():.2f} mm)")
 
 
-def main():
+def compare_placement(case):
+    """Corners vs surface-nets placement for (a), and (b), on one case, same run."""
+    path = DATA / case / "OTMultiClass.nii.gz"
+    if not path.exists():
+        print(f"{case}: data not found at {path}, skipped")
+        return
+    vol = load_labels(path)
+    schema = detect_schema(vol).schema
+    present = vol.present_labels
+    regions = {schema.label_name(v): [v] for v in present}
+    for name, vals in schema.regions.items():
+        have = [v for v in vals if v in present]
+        if have:
+            regions[name] = have
+    crop = crop_to_labels(vol, margin=1)
+    vv = vol.voxel_volume
+    runs = {}
+    for pl in ("corners", "surface_nets"):
+        t, (orig, sm) = median_time(lambda: run_ours(vol, pl))
+        runs[pl] = (t, orig, sm)
+    t_b, mc = median_time(lambda: run_mc_taubin(vol, regions))
+    print(f"\n## {case}: placement corners vs surface_nets (median of {REPEATS} runs)")
+    print("wall s: " + ", ".join(f"{pl} {runs[pl][0][0]:.2f}" for pl in runs)
+          + f", MC+Taubin {t_b[0]:.2f}")
+    for pl, (_, _, sm) in runs.items():
+        vc = sm.meta["smoothing"]["volume_correction"]
+        whole = count_self_intersections(sm.vertices, sm.faces)["pairs"]
+        d_all = compute_staircase_distance(sm)
+        print(f"{pl}: max rel volume residual {vc['max_rel_residual']:.1e}; crossing pairs on "
+              f"the whole surface {whole}; staircase distance max {d_all.max():.2f} mm, "
+              f"99th pct {np.percentile(d_all, 99):.2f} mm")
+    hdr = (f"{'region':16s} {'method':12s} {'vol err %':>10s} {'Dice':>7s} {'AR after':>8s}"
+           f" {'H sigma':>8s} {'/MC':>6s} {'wt':>5s} {'max dist':>8s} {'cross':>5s}")
+    print(hdr)
+    print("-" * len(hdr))
+    for name, vals in regions.items():
+        truth_mask = np.isin(crop.labels, vals)
+        v0, f0, v1 = mc[name]
+        ref = measure_row(v0, f0, v1, f0, truth_mask, vv, crop)
+        ref_x = count_self_intersections(v1, f0)["pairs"]
+        rows = []
+        for pl, (_, orig, sm) in runs.items():
+            m0, m1 = orig.region_mesh(vals), sm.region_mesh(vals)
+            r = measure_row(m0.vertices, m0.faces, m1.vertices, m1.faces, truth_mask, vv, crop)
+            r["dist"] = float(compute_staircase_distance(sm, vals).max())
+            r["x"] = count_self_intersections(m1.vertices, m1.faces)["pairs"]
+            rows.append((pl, r))
+        rows.append(("MC+Taubin", {**ref, "dist": float("nan"), "x": ref_x}))
+        for method, r in rows:
+            print(f"{name:16s} {method:12s} {r['err']:10.3f} {r['dice']:7.4f} {r['ar'][1]:8.3f} "
+                  f"{r['h'][1]:8.3f} {r['h'][1] / ref['h'][1]:6.2f} {str(r['wt']):>5s} "
+                  f"{r['dist']:8.2f} {r['x']:5d}")
+
+
+def main(argv=None):
+    import argparse
+
+    global REPEATS
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--placement", choices=("corners", "surface_nets"), default="corners")
+    ap.add_argument("--compare-placement", action="store_true")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+    REPEATS = max(1, args.repeats)
     for case in CASES:
-        bench_case(case)
+        if args.compare_placement:
+            compare_placement(case)
+        else:
+            bench_case(case, args.placement)
 
 
 if __name__ == "__main__":

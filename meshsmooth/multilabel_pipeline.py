@@ -18,7 +18,8 @@ __all__ = ["multilabel_pipeline", "multilabel_surfaces"]
 
 def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 15, lam: float = 0.5,
                         mu: float = -0.53, w_cross: float = 0.3, min_component_voxels: int = 0,
-                        relax_iterations: int = 4, flip_edges: bool = True, passes: int = 3) -> tuple:
+                        relax_iterations: int = 4, flip_edges: bool = True, passes: int = 3,
+                        placement: str = "corners") -> tuple:
     """Extract and smooth the conforming surface of ``labels``.
 
     Returns
@@ -32,12 +33,12 @@ def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 1
     original = extract_multilabel_surface(volume, labels, min_component_voxels=min_component_voxels)
     smoothed = smooth_multilabel(original, iterations=iterations, lam=lam, mu=mu, w_cross=w_cross,
                                  relax_iterations=relax_iterations, flip_edges=flip_edges,
-                                 passes=passes)
+                                 passes=passes, placement=placement)
     return original, smoothed
 
 
 _TAUBIN_METHODS = ("taubin", "label_aware_taubin")
-_PARAMS = ("lam", "mu", "w_cross", "relax_iterations", "flip_edges", "passes")
+_PARAMS = ("lam", "mu", "w_cross", "relax_iterations", "flip_edges", "passes", "placement")
 
 
 def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "taubin",
@@ -59,7 +60,8 @@ def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "t
     iterations : int, default: 15
     params : dict, optional
         ``lam`` (0.5), ``mu`` (-0.53), ``w_cross`` (0.3), ``relax_iterations`` (4),
-        ``flip_edges`` (True), ``passes`` (3); see
+        ``flip_edges`` (True), ``passes`` (3), ``placement`` ("corners" or
+        "surface_nets"); see
         :func:`meshsmooth.multilabel_smooth.smooth_multilabel`. ``iterations`` Taubin
         iterations are run in total, spread over the passes.
     min_component_voxels : int, default: 0
@@ -102,7 +104,8 @@ def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "t
         volume, values, iterations=iterations, min_component_voxels=min_component_voxels,
         lam=params.get("lam", 0.5), mu=params.get("mu", -0.53),
         w_cross=params.get("w_cross", 0.3), relax_iterations=params.get("relax_iterations", 4),
-        flip_edges=params.get("flip_edges", True), passes=params.get("passes", 3))
+        flip_edges=params.get("flip_edges", True), passes=params.get("passes", 3),
+        placement=params.get("placement", "corners"))
     meshed = original.labels
     pairs = {}
     for name, vals in selection.items():

@@ -15,6 +15,14 @@ Vertices are classified by the label pairs (interfaces) of their faces:
   the same label pair, so no neighbour is "cross-label" there;
 * **corner** vertices (curve ends, branch points, four or more labels) stay fixed.
 
+Optionally (``placement="surface_nets"``), before the Taubin iterations, every
+vertex is moved off the voxel staircase by constrained smoothing
+(:func:`place_vertices`): umbrella steps with the same vertex classes (curve
+vertices along their curve only, corners fixed), each vertex clamped to the
+1-voxel cube centred on its starting lattice position, as VTK's SurfaceNets3D
+places its vertices. The topology, and so conformity and watertightness, is that
+of the cuberille.
+
 One iteration is one shrink step (``lam > 0``) and one inflate step (``mu < -lam``),
 with one sparse CSR operator built once. Every vertex is moved once for all the
 labels that share it, so no gap or overlap can open between labels.
@@ -38,10 +46,19 @@ from .errors import ParameterError
 from .multilabel import MultiLabelSurface
 from .multilabel_volume import correct_volumes, label_components, signed_volumes
 
-__all__ = ["INTERFACE", "CURVE", "CORNER", "classify_vertices", "build_multilabel_operator",
-           "smooth_multilabel"]
+__all__ = ["INTERFACE", "CURVE", "CORNER", "PLACEMENTS", "classify_vertices",
+           "build_multilabel_operator", "place_vertices", "smooth_multilabel"]
 
 INTERFACE, CURVE, CORNER = 0, 1, 2
+
+PLACEMENTS = ("corners", "surface_nets")
+
+# Constrained-smoothing placement as VTK SurfaceNets3D does it (its defaults: 16
+# iterations, relaxation factor 0.5), each vertex held in the voxel-sized cube
+# centred on its starting lattice position.
+_PLACEMENT_ITERATIONS = 16
+_PLACEMENT_STEP = 0.5
+_PLACEMENT_HALF_WIDTH = 0.5  # voxels
 
 # Flip rounds per pass: on BraTS the first round makes >99% of the flips (7673 then
 # 11, then none); what a round leaves is picked up by the next pass.
@@ -154,6 +171,67 @@ def build_multilabel_operator(faces: np.ndarray, face_labels: np.ndarray, n_vert
     return lap.tocsr(), cls
 
 
+def place_vertices(surface: MultiLabelSurface, *, iterations: int = _PLACEMENT_ITERATIONS,
+                   step: float = _PLACEMENT_STEP, half_width: float = _PLACEMENT_HALF_WIDTH,
+                   classes: dict | None = None) -> np.ndarray:
+    """Surface-nets vertex placement: constrained smoothing of the voxel staircase.
+
+    Each of ``iterations`` steps moves every vertex ``step`` of the way to the
+    average of its neighbours (interface vertices over all neighbours, junction-curve
+    vertices over their two curve neighbours only, corners not at all), then clamps
+    it, in voxel coordinates, to the axis-aligned cube of half-width ``half_width``
+    voxels centred on its position in ``surface.staircase_vertices``.
+
+    Parameters
+    ----------
+    surface : MultiLabelSurface
+        Not modified; needs ``meta['affine']`` (the cropped grid's voxel-to-world).
+    iterations : int, default: 16
+        >= 0.
+    step : float, default: 0.5
+        Relaxation factor, in (0, 1].
+    half_width : float, default: 0.5
+        Clamp half-width in voxels, >= 0 (0.5: the cube centred on the starting
+        corner, which touches the centres of the voxels around it).
+    classes : dict, optional
+        From :func:`classify_vertices` for ``surface.faces``.
+
+    Returns
+    -------
+    (n, 3) float
+        New vertex positions, world mm (RAS).
+
+    Raises
+    ------
+    ParameterError
+        A parameter out of range, or a surface without an affine.
+    """
+    if int(iterations) != iterations or iterations < 0:
+        raise ParameterError(f"placement iterations must be an integer >= 0, got {iterations!r}")
+    if not 0.0 < step <= 1.0:
+        raise ParameterError(f"placement step must be in (0, 1], got {step!r}")
+    if not half_width >= 0.0:
+        raise ParameterError(f"placement half_width must be >= 0 voxels, got {half_width!r}")
+    aff = surface.meta.get("affine")
+    if aff is None:
+        raise ParameterError("surface-nets placement needs the grid affine in surface.meta['affine']; "
+                             "got a surface without one")
+    aff = np.asarray(aff, np.float64)
+    lap, _ = build_multilabel_operator(surface.faces, surface.face_labels, surface.n_vertices,
+                                       w_cross=0.0, classes=classes)
+    a_inv = np.linalg.inv(aff)
+    start = surface.staircase_vertices @ a_inv[:3, :3].T + a_inv[:3, 3]
+    lo, hi = start - half_width, start + half_width
+    # Smoothing in voxel coordinates: the umbrella average commutes with the affine.
+    y0 = surface.vertices @ a_inv[:3, :3].T + a_inv[:3, 3]
+    y = y0.copy()
+    for _ in range(int(iterations)):
+        y += step * (lap @ y)
+        np.clip(y, lo, hi, out=y)
+    # Back as a displacement, so vertices that did not move keep their exact position.
+    return surface.vertices + (y - y0) @ aff[:3, :3].T
+
+
 def _check_params(iterations, lam, mu, w_cross, newton_steps):
     if int(iterations) != iterations or iterations < 0:
         raise ParameterError(f"iterations must be an integer >= 0, got {iterations!r}")
@@ -170,7 +248,8 @@ def _check_params(iterations, lam, mu, w_cross, newton_steps):
 def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: float = 0.5,
                       mu: float = -0.53, w_cross: float = 0.3, preserve_volume: bool = True,
                       newton_steps: int = 6, relax_iterations: int = 4, flip_edges: bool = True,
-                      passes: int = 3, operator=None) -> MultiLabelSurface:
+                      passes: int = 3, placement: str = "corners",
+                      operator=None) -> MultiLabelSurface:
     """Smooth a conforming multi-label surface, keeping every component's voxel volume.
 
     Steps: ``iterations`` Taubin iterations on the cuberille's own triangles,
@@ -210,6 +289,9 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         ``staircase_faces`` keeps the voxel-boundary triangulation.
     passes : int, default: 3
         Rounds of flips + relaxation, >= 1.
+    placement : {"corners", "surface_nets"}, default: "corners"
+        Where vertices start: at their voxel-boundary (cuberille) positions, or
+        moved off the staircase by :func:`place_vertices` (clamped to 1 voxel).
     operator : scipy.sparse matrix, optional
         A Laplacian from :func:`build_multilabel_operator` for the same faces and
         ``w_cross``, to reuse across calls. Only used with ``flip_edges=False``
@@ -233,6 +315,8 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         raise ParameterError(f"relax_iterations must be an integer >= 0, got {relax_iterations!r}")
     if not isinstance(flip_edges, (bool, np.bool_)):
         raise ParameterError(f"flip_edges must be true or false, got {flip_edges!r}")
+    if placement not in PLACEMENTS:
+        raise ParameterError(f"placement must be one of {list(PLACEMENTS)}, got {placement!r}")
     if flip_edges:
         faces, face_labels = orient_by_label(surface.faces, surface.face_labels)
         stair_faces, _ = orient_by_label(surface.staircase_faces, surface.face_labels)
@@ -240,7 +324,7 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     else:
         faces, face_labels, stair_faces = surface.faces, surface.face_labels, surface.staircase_faces
     n = surface.n_vertices
-    x = surface.vertices.copy()
+    x = place_vertices(surface) if placement == "surface_nets" else surface.vertices.copy()
     n_flips = 0
     if operator is None:
         lap, cls = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross)
@@ -263,7 +347,8 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         lap, cls = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross)
     info = {"iterations": int(iterations), "lam": float(lam), "mu": float(mu),
             "w_cross": float(w_cross), "relax_iterations": int(relax_iterations),
-            "flip_edges": bool(flip_edges), "passes": int(n_pass), "edge_flips": int(n_flips)}
+            "flip_edges": bool(flip_edges), "passes": int(n_pass), "edge_flips": int(n_flips),
+            "placement": placement}
     if kinds is not None:
         info["vertex_classes"] = {"interface": int(np.sum(kinds == INTERFACE)),
                                   "curve": int(np.sum(kinds == CURVE)),

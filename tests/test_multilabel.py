@@ -932,3 +932,140 @@ def test_brats_self_intersections(brats_case, brats_results):
     assert whole <= limit
     per_label = sum(count_self_intersections(*_vf(sm.label_mesh(v)))["pairs"] for v in BRATS_VOXELS[case])
     assert per_label <= limit
+
+
+# ---------------------------------------------------------------------------
+# Surface-nets vertex placement (placement="surface_nets")
+# ---------------------------------------------------------------------------
+
+def _to_ijk(surface, x):
+    a_inv = np.linalg.inv(surface.meta["affine"])
+    return x @ a_inv[:3, :3].T + a_inv[:3, 3]
+
+
+@pytest.mark.parametrize("case", ["nested_balls", "three_sectors", "random0", "random2"])
+@pytest.mark.parametrize("aff", ["identity", "oblique", "mirrored"])
+def test_placement_stays_in_the_voxel_cube_of_its_corner(case, aff):
+    from meshsmooth.multilabel_smooth import place_vertices
+
+    lab = SYNTHETIC[case]()
+    s = extract_multilabel_surface(LabelVolume(lab, AFFINES[aff]))
+    before = s.vertices.copy()
+    x = place_vertices(s)
+    assert np.array_equal(s.vertices, before)  # input untouched
+    d = np.abs(_to_ijk(s, x) - _to_ijk(s, s.staircase_vertices))
+    assert d.max() <= 0.5 + 1e-9
+    assert d.max() > 0.1  # it does move
+    kind = classify_vertices(s.faces, s.face_labels, s.n_vertices)["kind"]
+    assert np.array_equal(x[kind == CORNER], s.vertices[kind == CORNER])
+    # A tighter clamp is respected too; no iterations leave the staircase.
+    d2 = np.abs(_to_ijk(s, place_vertices(s, half_width=0.2)) - _to_ijk(s, s.staircase_vertices))
+    assert d2.max() <= 0.2 + 1e-9
+    assert np.allclose(place_vertices(s, iterations=0), s.vertices)
+
+
+def test_placement_moves_axis_curve_vertices_along_the_curve_only():
+    from meshsmooth.multilabel_smooth import place_vertices
+
+    lab = three_sectors()
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    kind = classify_vertices(s.faces, s.face_labels, s.n_vertices)["kind"]
+    c = (lab.shape[0] - 1) / 2
+    on_axis = np.all(np.isclose(s.staircase_vertices[:, :2], [c, c]), axis=1) & (kind == CURVE)
+    assert on_axis.sum() >= 4
+    x = place_vertices(s)
+    assert np.allclose(x[on_axis, :2], s.staircase_vertices[on_axis, :2])
+
+
+def test_placement_brings_a_voxel_ball_closer_to_its_sphere():
+    """Truth: the analytic sphere the ball was voxelised from. The staircase's corners lie
+    up to ~0.87 voxel off it; the placed vertices must be closer on average and at worst.
+    Measured: RMS 0.44 -> 0.25 voxel, max 0.81 -> 0.50, curvature sigma 0.59 -> 0.17 1/mm."""
+    from meshsmooth.multilabel_smooth import place_vertices
+
+    n, radius = 24, 8.3
+    g = _grid(n)
+    lab = (np.sqrt((g**2).sum(0)) <= radius).astype(np.int16)
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    centre = np.full(3, (n - 1) / 2)  # world = voxel ijk of the input (identity affine)
+    err0 = np.abs(np.linalg.norm(s.vertices - centre, axis=1) - radius)
+    err1 = np.abs(np.linalg.norm(place_vertices(s) - centre, axis=1) - radius)
+    assert np.sqrt(np.mean(err1**2)) < 0.7 * np.sqrt(np.mean(err0**2))
+    assert err1.max() < err0.max()
+    # And the curvature spread of the placed surface falls below the staircase's.
+    x = place_vertices(s)
+    assert area_weighted_h_sigma(x, s.faces) < 0.5 * area_weighted_h_sigma(s.vertices, s.faces)
+
+
+@pytest.mark.parametrize("case", sorted(SYNTHETIC))
+@pytest.mark.parametrize("aff", ["anisotropic", "oblique"])
+def test_surface_nets_placement_keeps_watertight_exact_volumes(case, aff):
+    lab = SYNTHETIC[case]()
+    vol = LabelVolume(lab, AFFINES[aff])
+    s = extract_multilabel_surface(vol)
+    sm = smooth_multilabel(s, placement="surface_nets")
+    assert sm.meta["smoothing"]["placement"] == "surface_nets"
+    check_label_surfaces(sm, lab, vol.voxel_volume, rel=1e-7)
+    # Conforming: the same labels on the same rows as the unsmoothed surface.
+    assert np.array_equal(np.sort(sm.face_labels, axis=1), np.sort(s.face_labels, axis=1))
+
+
+def test_surface_nets_placement_dice_on_nested_balls():
+    lab = nested_balls()
+    vol = LabelVolume(lab, AFFINES["oblique"])
+    sm = smooth_multilabel(extract_multilabel_surface(vol), placement="surface_nets")
+    for value in (1, 2):
+        m = sm.label_mesh(value)
+        dice = compute_dice(voxelize_mesh(m.vertices, m.faces, vol.shape, vol.affine), lab == value)
+        assert dice > 0.95, (value, dice)
+
+
+def test_placement_option_is_validated_and_reaches_the_pipeline():
+    from meshsmooth.multilabel_smooth import place_vertices
+
+    lab = adjacent_boxes()
+    vol = LabelVolume(lab, np.eye(4))
+    s = extract_multilabel_surface(vol)
+    with pytest.raises(ParameterError, match=r"placement must be one of \['corners', 'surface_nets'\], got 'dual'"):
+        smooth_multilabel(s, placement="dual")
+    with pytest.raises(ParameterError, match="placement step must be in \\(0, 1\\], got 0"):
+        place_vertices(s, step=0)
+    with pytest.raises(ParameterError, match="half_width must be >= 0 voxels, got -1"):
+        place_vertices(s, half_width=-1)
+    with pytest.raises(ParameterError, match="placement iterations must be an integer >= 0, got -1"):
+        place_vertices(s, iterations=-1)
+    from dataclasses import replace
+
+    with pytest.raises(ParameterError, match="needs the grid affine"):
+        place_vertices(replace(s, meta={}))
+    assert smooth_multilabel(s).meta["smoothing"]["placement"] == "corners"
+    pairs, _ = multilabel_pipeline(vol, params={"placement": "surface_nets"})
+    default, _ = multilabel_pipeline(vol)
+    for name, (orig, smoothed) in pairs.items():
+        assert smoothed.meta["smoothing"]["placement"] == "surface_nets"
+        assert not np.allclose(smoothed.vertices, default[name][1].vertices)
+        truth = float(np.isin(lab, orig.meta["labels"]).sum())
+        assert signed_volume(smoothed.vertices, smoothed.faces) == pytest.approx(truth, rel=1e-8)
+
+
+def test_brats_surface_nets_placement(brats_case):
+    """Opt-in placement on the real cases: watertight, exact volumes; Dice of the whole
+    tumour >= 0.97 (measured 0.984 / 0.977); thin labels lose Dice (non-enhancing 0.87 / 0.81),
+    which is why it is not the default (see benchmarks/bench_multilabel.py --compare-placement)."""
+    from meshsmooth.nifti import load_labels
+    from meshsmooth.volume import crop_to_labels
+
+    case, path = brats_case
+    vol = load_labels(path)
+    sm = smooth_multilabel(extract_multilabel_surface(vol), placement="surface_nets")
+    box = crop_to_labels(vol, margin=2)
+    items = {**{str(v): [v] for v in BRATS_VOXELS[case]}, **REGIONS_2015}
+    for name, vals in items.items():
+        m = sm.region_mesh(vals)
+        assert topology_report(m.faces)["watertight"], name
+        truth = sum(BRATS_VOXELS[case][v] for v in vals) * vol.voxel_volume
+        assert signed_volume(m.vertices, m.faces) == pytest.approx(truth, rel=1e-5), name
+    m = sm.region_mesh(REGIONS_2015["whole_tumor"])
+    dice = compute_dice(voxelize_mesh(m.vertices, m.faces, box.shape, box.affine),
+                        np.isin(box.labels, REGIONS_2015["whole_tumor"]))
+    assert dice >= 0.97, dice
