@@ -21,7 +21,13 @@ vertex is moved off the voxel staircase by constrained smoothing
 vertices along their curve only, corners fixed), each vertex clamped to the
 1-voxel cube centred on its starting lattice position, as VTK's SurfaceNets3D
 places its vertices. The topology, and so conformity and watertightness, is that
-of the cuberille.
+of the cuberille. It is opt-in: on the real BraTS cases
+(``benchmarks/bench_multilabel.py --compare-placement``) it lowers the curvature
+spread only on edema and the whole tumour (whole tumour 1.34 -> 1.32 and
+1.18 -> 1.03 times plain Taubin's) and not on the enhancing rim or the tumour core,
+while Dice falls (non-enhancing 0.99 -> 0.81-0.87, enhancing 0.95-0.96), triangles
+get worse (mean R/(2r) up to 1.2-1.9) and the volume correction, which must
+re-inflate what the clamped placement thinned, makes 202-604 crossing face pairs.
 
 One iteration is one shrink step (``lam > 0``) and one inflate step (``mu < -lam``),
 with one sparse CSR operator built once. Every vertex is moved once for all the
