@@ -178,6 +178,14 @@ _LAM = ParamSpec("lam", 0.5, 0.0, 1.0, "shrink step factor (0 < lam <= 1)", low_
 _MU = ParamSpec("mu", -0.53, -1.5, 0.0, "inflate step factor (-1.5 <= mu < -lam)", high_open=True)
 
 
+def _taubin_pair(lam, mu, method: str) -> tuple:
+    """``(lam, mu)`` validated against their ranges and the Taubin condition ``mu < -lam``."""
+    lam = _LAM.validate(lam, method=method)
+    mu = _MU.validate(mu, method=method)
+    _check_taubin_pair(lam, mu, method)
+    return lam, mu
+
+
 def _check_taubin_pair(lam: float, mu: float, method: str) -> None:
     if not mu < -lam:
         raise ParameterError(
@@ -367,9 +375,7 @@ def smooth_taubin(vertices, faces, *, iterations=15, lam=0.5, mu=-0.53, operator
     (n, 3) float64
     """
     name = "taubin"
-    lam = _LAM.validate(lam, method=name)
-    mu = _MU.validate(mu, method=name)
-    _check_taubin_pair(lam, mu, name)
+    lam, mu = _taubin_pair(lam, mu, name)
     v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
                              boundary=boundary)
     scale = (~pm).astype(np.float64)
@@ -461,9 +467,7 @@ def smooth_label_aware_taubin(vertices, faces, *, vertex_labels, iterations=15, 
     """
     name = "label_aware_taubin"
     spec = SMOOTHING_METHODS[name]
-    lam = _LAM.validate(lam, method=name)
-    mu = _MU.validate(mu, method=name)
-    _check_taubin_pair(lam, mu, name)
+    lam, mu = _taubin_pair(lam, mu, name)
     w_cross = spec.param("w_cross").validate(w_cross, method=name)
     mode = spec.param("mode").validate(mode, method=name)
     v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
@@ -657,9 +661,7 @@ def smooth_curvature_adaptive(vertices, faces, *, iterations=15, lam=0.5, mu=-0.
     """
     name = "curvature_adaptive"
     spec = SMOOTHING_METHODS[name]
-    lam = _LAM.validate(lam, method=name)
-    mu = _MU.validate(mu, method=name)
-    _check_taubin_pair(lam, mu, name)
+    lam, mu = _taubin_pair(lam, mu, name)
     feature_percentile = spec.param("feature_percentile").validate(feature_percentile, method=name)
     strength = spec.param("strength").validate(strength, method=name)
     v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
