@@ -38,7 +38,6 @@ import gc
 import os
 import statistics
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -46,6 +45,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import measure_peak_rss  # noqa: E402  (peak RSS of one call, MiB)
 
 BRATS = ROOT.parent / "shared" / "data" / "brats2015" / "brats_2013_pat0001_1"
 LAM, MU, ITERS = 0.5, -0.53, 15
@@ -150,32 +151,6 @@ def median_time(fn, runs):
     return statistics.median(ts)
 
 
-def peak_rss_delta(fn) -> float:
-    """Peak RSS increase (bytes) during ``fn()``, sampled every 2 ms."""
-    import psutil
-
-    proc = psutil.Process()
-    gc.collect()
-    base = proc.memory_info().rss
-    peak = [base]
-    stop = threading.Event()
-
-    def sample():
-        while not stop.is_set():
-            peak[0] = max(peak[0], proc.memory_info().rss)
-            time.sleep(0.002)
-
-    th = threading.Thread(target=sample, daemon=True)
-    th.start()
-    try:
-        fn()
-    finally:
-        stop.set()
-        th.join()
-    peak[0] = max(peak[0], proc.memory_info().rss)
-    return peak[0] - base
-
-
 def bench_mesh(name, v, f, runs, with_scipy_fallback):
     from meshsmooth import _kernels
     from meshsmooth.operators import build_operator
@@ -220,8 +195,8 @@ def bench_mesh(name, v, f, runs, with_scipy_fallback):
         del op
         gc.collect()
         if label == "ours":
-            row["ours_peak_mb"] = peak_rss_delta(
-                lambda: smooth_taubin(v, f, iterations=ITERS, operator=build_operator(v, f))) / 2**20
+            row["ours_peak_mb"], _ = measure_peak_rss(
+                lambda: smooth_taubin(v, f, iterations=ITERS, operator=build_operator(v, f)))
     os.environ.pop("MESHSMOOTH_NO_NUMBA", None)
     return row
 
