@@ -5,6 +5,9 @@ They are never copied into the project; tests that need them skip, saying why,
 where that folder is absent.
 """
 
+import socket
+import time
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -48,3 +51,26 @@ def output_dir():
     d = ROOT / "test-output"
     d.mkdir(exist_ok=True)
     return d
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that is free right now (for a test server)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_streamlit(proc, url: str, *, timeout_s: float, log=None) -> None:
+    """Poll ``url``'s health endpoint until it answers 200; raise if ``proc`` dies or time runs out."""
+    deadline = time.time() + timeout_s
+    while True:
+        try:
+            with urllib.request.urlopen(url + "/_stcore/health", timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            pass
+        if proc.poll() is not None or time.time() > deadline:
+            detail = f"; log:\n{Path(log).read_text()}" if log is not None else ""
+            raise RuntimeError(f"streamlit did not start{detail}")
+        time.sleep(0.3)

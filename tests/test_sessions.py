@@ -18,17 +18,16 @@ read, so sessions are told apart by the case name the page prints.
 
 from __future__ import annotations
 
-import gzip
-import socket
 import subprocess
 import sys
 import threading
 import time
-import urllib.request
 from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+
+from conftest import free_port, wait_for_streamlit
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
@@ -45,12 +44,6 @@ RSS_BOUND_MIB = 3000
 RSS_GROWTH_MIB = 300
 
 pytestmark = [pytest.mark.browser]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextmanager
@@ -74,17 +67,7 @@ def app_server(max_seconds: int = 900, *, home: Path | None = None):
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.time() + 90
-        while True:
-            try:
-                with urllib.request.urlopen(url + "/_stcore/health", timeout=2) as r:
-                    if r.status == 200:
-                        break
-            except OSError:
-                pass
-            if proc.poll() is not None or time.time() > deadline:
-                raise RuntimeError("streamlit did not start")
-            time.sleep(0.3)
+        wait_for_streamlit(proc, url, timeout_s=90)
         yield url, server_pid(proc.pid)
     finally:
         proc.terminate()
