@@ -48,37 +48,52 @@ def _compile():
     import numba
     from numba import njit, prange
 
-    jit_serial = njit(parallel=False, cache=True, fastmath=False, nogil=True)
-
-    @jit_serial
-    def count_and_fill(faces, n):
-        # Directed half-edges, both ways, bucketed by their first vertex (counting sort).
-        m = faces.shape[0]
-        counts = np.zeros(n + 1, np.int64)
-        for f in range(m):
-            for k in range(3):
-                a = faces[f, k]
-                b = faces[f, (k + 1) % 3]
-                if a != b:
-                    counts[a + 1] += 1
-                    counts[b + 1] += 1
-        for i in range(n):
-            counts[i + 1] += counts[i]
-        fill = counts[:-1].copy()
-        raw = np.empty(counts[n], np.int32)
-        for f in range(m):
-            for k in range(3):
-                a = faces[f, k]
-                b = faces[f, (k + 1) % 3]
-                if a != b:
-                    raw[fill[a]] = b
-                    fill[a] += 1
-                    raw[fill[b]] = a
-                    fill[b] += 1
-        return counts, raw
 
     def make(parallel):
-        jit = njit(parallel=parallel, cache=True, fastmath=False, nogil=True)
+        def jit(fn):
+            # numba's on-disk cache keys on the function's qualified name and source
+            # line, not on ``parallel``: without distinct names the parallel build would
+            # load the serial one's cached code (or the reverse) and never use threads.
+            fn.__qualname__ += "_parallel" if parallel else "_serial"
+            return njit(parallel=parallel, cache=True, fastmath=False, nogil=True)(fn)
+
+        @jit
+        def count_and_fill(faces, n, chunks):
+            # Directed half-edges, both ways, bucketed by their first vertex: a counting
+            # sort in which each of ``chunks`` slices of the face list counts, then fills,
+            # its own sub-range of every row (so slices run in parallel without atomics).
+            m = faces.shape[0]
+            step = (m + chunks - 1) // chunks
+            cnt = np.zeros((chunks, n), np.int64)
+            for t in prange(chunks):
+                for f in range(t * step, min(m, (t + 1) * step)):
+                    for k in range(3):
+                        a = faces[f, k]
+                        b = faces[f, (k + 1) % 3]
+                        if a != b:
+                            cnt[t, a] += 1
+                            cnt[t, b] += 1
+            counts = np.zeros(n + 1, np.int64)
+            for i in range(n):
+                start = counts[i]
+                for t in range(chunks):
+                    c = cnt[t, i]
+                    cnt[t, i] = start
+                    start += c
+                counts[i + 1] = start
+            raw = np.empty(counts[n], np.int32)
+            for t in prange(chunks):
+                for f in range(t * step, min(m, (t + 1) * step)):
+                    for k in range(3):
+                        a = faces[f, k]
+                        b = faces[f, (k + 1) % 3]
+                        if a != b:
+                            raw[cnt[t, a]] = b
+                            cnt[t, a] += 1
+                            raw[cnt[t, b]] = a
+                            cnt[t, b] += 1
+            return counts, raw
+
         @jit
         def dedupe_rows(counts, raw, n):
             # Sort each row (rows are short: insertion sort), collapse duplicates in place,
@@ -159,15 +174,6 @@ def _compile():
                 out[i, 1] = x[i, 1] + a * (ay - x[i, 1])
                 out[i, 2] = x[i, 2] + a * (az - x[i, 2])
 
-        @jit_serial
-        def run_steps(x0, indptr, indices, weights, scale, factors, weighted):
-            a = x0.copy()
-            b = np.empty_like(x0)
-            for k in range(factors.shape[0]):
-                laplacian_step(a, b, indptr, indices, weights, scale, factors[k], weighted)
-                a, b = b, a
-            return a
-
         @jit
         def average(x, out, indptr, indices, weights, weighted):
             # out_i = sum_j w_ij x_j (row-normalised); rows without neighbours keep x_i.
@@ -192,17 +198,17 @@ def _compile():
                     out[i, k] = acc
 
 
-        return dedupe_rows, compact, run_steps, average
+        return count_and_fill, dedupe_rows, compact, laplacian_step, average
 
     class K:
         pass
 
     k = K()
-    k.count_and_fill = count_and_fill
     k.serial = K()
     k.parallel = K()
     for flag, ns in ((False, k.serial), (True, k.parallel)):
-        ns.dedupe_rows, ns.compact, ns.run_steps, ns.average = make(flag)
+        (ns.count_and_fill, ns.dedupe_rows, ns.compact, ns.laplacian_step,
+         ns.average) = make(flag)
     k.version = numba.__version__
     k.numba = numba
     return k
@@ -227,15 +233,40 @@ def numba_enabled() -> bool:
     return _kernels() is not None
 
 
+def _busy_elsewhere() -> int | None:
+    """Runnable threads outside this process right now, or None where that is unknown.
+
+    From Linux's ``/proc/loadavg`` (its fourth field counts the runnable threads
+    of the whole system at this instant) minus this process's own runnable
+    threads (``/proc/self/task/*/stat``), so numba workers still spinning after
+    the previous call are not mistaken for a competing job.
+    """
+    try:
+        with open("/proc/loadavg") as fh:
+            running = int(fh.read().split()[3].split("/")[0])
+        own = 0
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                with open(f"/proc/self/task/{tid}/stat") as fh:
+                    if fh.read().rsplit(")", 1)[1].split()[0] == "R":
+                        own += 1
+            except (OSError, IndexError):
+                continue
+    except (OSError, ValueError, IndexError):
+        return None
+    return max(0, running - max(own, 1))
+
+
 def thread_count() -> int:
     """Threads the numba kernels use for the next call (1 means the serial kernels).
 
-    ``MESHSMOOTH_THREADS`` (an integer >= 1) decides if set. Otherwise every
-    core numba sees, except on an oversubscribed machine (1-minute load average
-    at or above the core count), where the serial kernels run: a parallel
-    step waits at its barrier for a descheduled thread, and on this project's
-    shared 2-core machine at load 7 that made 30 steps 1.5x slower than serial
-    (1.01 s vs 0.68 s on 764K vertices).
+    ``MESHSMOOTH_THREADS`` (an integer >= 1) decides if set. Otherwise the cores
+    that no other process is using at this instant (:func:`_busy_elsewhere`;
+    where that is unknown, the 1-minute load average stands in for it), and
+    the serial kernels when that leaves one core or none. A parallel step
+    waits at its barrier for a descheduled thread: measured on this project's
+    2-core machine, 30 steps on 1M vertices took 0.20 s on 2 threads and
+    0.46 s serial when idle, but 0.65 s vs 0.47 s beside one busy process.
     """
     env = os.environ.get("MESHSMOOTH_THREADS", "").strip()
     cores = os.cpu_count() or 1
@@ -244,11 +275,16 @@ def thread_count() -> int:
             return max(1, min(int(env), cores))
         except ValueError:
             pass
-    try:
-        load = os.getloadavg()[0]
-    except (AttributeError, OSError):
-        load = 0.0
-    return 1 if (cores <= 1 or load >= cores) else cores
+    if cores <= 1:
+        return 1
+    busy = _busy_elsewhere()
+    if busy is None:
+        try:
+            busy = int(os.getloadavg()[0])
+        except (AttributeError, OSError):
+            busy = 0
+    free = cores - busy
+    return free if free >= 2 else 1
 
 
 def _variant(k):
@@ -291,8 +327,9 @@ def _adjacency_numpy(faces: np.ndarray, n: int):
 
 
 def _adjacency_numba(k, faces: np.ndarray, n: int):
-    counts, raw = k.count_and_fill(faces, n)
     kv = _variant(k)
+    chunks = k.numba.get_num_threads() if kv is k.parallel else 1
+    counts, raw = kv.count_and_fill(faces, n, chunks)
     uniq, mult = kv.dedupe_rows(counts, raw, n)
     indptr = np.cumsum(uniq)
     indices, outmult = kv.compact(counts, raw, mult, indptr, n)
@@ -354,9 +391,18 @@ def _steps_numpy(x0, indptr, indices, weights, scale, factors):
 
 
 def _steps_numba(k, x0, indptr, indices, weights, scale, factors):
+    # One kernel call per step from Python: a parallel kernel called from another
+    # jitted function would run serially (numba parallelises only the outermost
+    # parallel function), and 30 calls cost ~0.3 ms of dispatch in all.
     weighted = weights is not None
     w = weights if weighted else np.zeros(1, np.float64)
-    return _variant(k).run_steps(x0, indptr, indices, w, scale, factors, weighted)
+    step = _variant(k).laplacian_step
+    a = x0.copy()
+    b = np.empty_like(a)
+    for f in factors:
+        step(a, b, indptr, indices, w, scale, float(f), weighted)
+        a, b = b, a
+    return a
 
 
 def run_laplacian_steps(vertices, indptr, indices, weights, scale, factors):

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -91,8 +92,12 @@ class MeshOperator:
         Vertices on an edge used by three or more faces.
     fixed : (n,) bool
         Vertices the boundary policy keeps in place (empty rows that had neighbours).
+    faces : (m, 3) int64
+        The faces it was built from (the caller's array where that was already
+        contiguous int64: not a copy, so it must not be modified afterwards).
     digest : str
-        :func:`digest_faces` of the faces it was built from.
+        :func:`digest_faces` of ``faces``, computed on first
+        use (hashing a 2M-face array costs as much as building the adjacency).
     scheme : str
         ``"uniform"`` or ``"cotangent"``.
     boundary_policy : str
@@ -108,11 +113,15 @@ class MeshOperator:
     boundary: np.ndarray
     nonmanifold: np.ndarray
     fixed: np.ndarray
-    digest: str
+    faces: np.ndarray = field(repr=False)
     scheme: str = "uniform"
     boundary_policy: str = "curve"
     full_indptr: np.ndarray = field(default=None, repr=False)
     full_indices: np.ndarray = field(default=None, repr=False)
+
+    @cached_property
+    def digest(self) -> str:
+        return digest_faces(self.faces, self.n_vertices)
 
     @property
     def nnz(self) -> int:
@@ -361,7 +370,7 @@ def build_operator(vertices: np.ndarray, faces: np.ndarray, *, weights: str = "u
         boundary=boundary_mask,
         nonmanifold=nonmanifold,
         fixed=fixed,
-        digest=digest_faces(f, n),
+        faces=f,
         scheme=weights,
         boundary_policy=boundary,
         full_indptr=indptr,

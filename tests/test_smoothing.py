@@ -224,6 +224,36 @@ def test_env_var_forces_fallback_and_numba_is_imported_lazily():
     assert r.returncode == 0, r.stderr
 
 
+def test_serial_and_parallel_kernels_are_cached_apart():
+    # numba's disk cache keys on qualified name and source line, not on ``parallel``;
+    # with shared names the parallel build loaded the serial code and never threaded.
+    k = _kernels._kernels()
+    if k is None:
+        pytest.skip("numba is not importable here")
+    for name in ("count_and_fill", "dedupe_rows", "compact", "laplacian_step", "average"):
+        ser = getattr(k.serial, name)
+        par = getattr(k.parallel, name)
+        assert not ser.targetoptions.get("parallel") and par.targetoptions.get("parallel")
+        assert ser.py_func.__qualname__ != par.py_func.__qualname__, name
+
+
+def test_thread_count_backs_off_beside_a_busy_process(monkeypatch):
+    monkeypatch.delenv("MESHSMOOTH_THREADS", raising=False)
+    cores = os.cpu_count() or 1
+    monkeypatch.setattr(_kernels, "_busy_elsewhere", lambda: 0)
+    assert _kernels.thread_count() == (cores if cores >= 2 else 1)
+    monkeypatch.setattr(_kernels, "_busy_elsewhere", lambda: cores - 1)
+    assert _kernels.thread_count() == 1
+
+
+def test_busy_elsewhere_reads_this_machine():
+    busy = _kernels._busy_elsewhere()
+    if not os.path.exists("/proc/loadavg"):
+        assert busy is None
+    else:
+        assert isinstance(busy, int) and busy >= 0
+
+
 def test_thread_count_honours_env(monkeypatch):
     monkeypatch.setenv("MESHSMOOTH_THREADS", "1")
     assert _kernels.thread_count() == 1
