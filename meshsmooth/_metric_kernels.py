@@ -483,3 +483,123 @@ def triangle_quality(v, f, rtol):
             dot = 0.5 * (s0 + s1 - s2)
         amin[t] = np.arctan2(d, dot) * to_deg
     return ar, amin
+
+
+@numba.njit(**_JIT)
+def _corners_by_vertex(f, n):
+    """Corners of every vertex as CSR: ``indptr`` (n + 1,), and per slot the corner
+    id ``3 t + k`` (ascending within a vertex), its next and its previous vertex."""
+    m = f.shape[0]
+    indptr = np.zeros(n + 1, np.int64)
+    for t in range(m):
+        for k in range(3):
+            indptr[f[t, k] + 1] += 1
+    for i in range(n):
+        indptr[i + 1] += indptr[i]
+    fill = indptr[:-1].copy()
+    cid = np.empty(3 * m, np.int64)
+    nxt = np.empty(3 * m, np.int64)
+    prv = np.empty(3 * m, np.int64)
+    for t in range(m):
+        for k in range(3):
+            a = f[t, k]
+            p = fill[a]
+            cid[p] = 3 * t + k
+            nxt[p] = f[t, (k + 1) % 3]
+            prv[p] = f[t, (k + 2) % 3]
+            fill[a] = p + 1
+    return indptr, cid, nxt, prv
+
+
+@numba.njit(**_JIT)
+def split_fans(f, n):
+    """Fan split of :func:`meshsmooth.surface.split_nonmanifold` for faces without a
+    repeated vertex: one output vertex per fan of corners, numbered by the fan's
+    smallest corner id (as scipy's ``connected_components`` numbers them).
+
+    Around vertex ``i`` the corner whose next vertex is ``j`` joins the corner whose
+    previous vertex is ``j`` when edge ``i-j`` has exactly one half-edge each way
+    (the same join, seen from one end, as the edge-pair graph of the scipy path).
+    Returns the new faces (m, 3) and the source vertex of each output vertex."""
+    m = f.shape[0]
+    indptr, cid, nxt, prv = _corners_by_vertex(f, n)
+    rep = np.empty(3 * m, np.int64)
+    width = 0
+    for i in range(n):
+        width = max(width, indptr[i + 1] - indptr[i])
+    parent = np.empty(max(width, 1), np.int64)
+    for i in range(n):
+        s, e = indptr[i], indptr[i + 1]
+        k = e - s
+        for a in range(k):
+            parent[a] = a
+        for a in range(k):
+            j = nxt[s + a]
+            as_next = 0
+            as_prev = 0
+            match = -1
+            for b in range(k):
+                if nxt[s + b] == j:
+                    as_next += 1
+                if prv[s + b] == j:
+                    as_prev += 1
+                    match = b
+            if as_next == 1 and as_prev == 1:
+                ra = a
+                while parent[ra] != ra:
+                    ra = parent[ra]
+                rb = match
+                while parent[rb] != rb:
+                    rb = parent[rb]
+                if ra < rb:
+                    parent[rb] = ra
+                elif rb < ra:
+                    parent[ra] = rb
+        # Roots are the smallest slot of their fan, and slots ascend with corner ids.
+        for a in range(k):
+            r = a
+            while parent[r] != r:
+                r = parent[r]
+            rep[cid[s + a]] = cid[s + r]
+    label = np.empty(3 * m, np.int64)
+    count = 0
+    for c in range(3 * m):
+        if rep[c] == c:
+            label[c] = count
+            count += 1
+        else:
+            label[c] = label[rep[c]]
+    source = np.empty(count, np.int64)
+    for c in range(3 * m):
+        source[label[c]] = f[c // 3, c % 3]
+    return label.reshape(m, 3), source
+
+
+@numba.njit(**_JIT)
+def area_volume_terms(v, f, center):
+    """Per face: the norm of ``(p1 - p0) x (p2 - p0)`` (twice the area) and
+    ``q0 . (q1 x q2)`` with ``q = p - center`` (six times the signed volume term),
+    in the operation order of the NumPy expressions in :mod:`meshsmooth.quality`."""
+    m = f.shape[0]
+    dbl = np.empty(m)
+    vol6 = np.empty(m)
+    cx0, cy0, cz0 = center[0], center[1], center[2]
+    for t in range(m):
+        i0, i1, i2 = f[t, 0], f[t, 1], f[t, 2]
+        ax, ay, az = v[i0, 0], v[i0, 1], v[i0, 2]
+        bx, by, bz = v[i1, 0], v[i1, 1], v[i1, 2]
+        qx, qy, qz = v[i2, 0], v[i2, 1], v[i2, 2]
+        ux, uy, uz = bx - ax, by - ay, bz - az
+        wx, wy, wz = qx - ax, qy - ay, qz - az
+        nx = uy * wz - uz * wy
+        ny = uz * wx - ux * wz
+        nz = ux * wy - uy * wx
+        dbl[t] = np.sqrt(nx * nx + ny * ny + nz * nz)
+        ax, ay, az = ax - cx0, ay - cy0, az - cz0
+        bx, by, bz = bx - cx0, by - cy0, bz - cz0
+        qx, qy, qz = qx - cx0, qy - cy0, qz - cz0
+        kx = by * qz - bz * qy
+        ky = bz * qx - bx * qz
+        kz = bx * qy - by * qx
+        vol6[t] = ax * kx + ay * ky + az * kz
+    return dbl, vol6

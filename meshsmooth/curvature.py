@@ -197,6 +197,7 @@ def find_boundary_vertices(faces: np.ndarray, n_vertices: int) -> np.ndarray:
 
 def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
                       geometry: FaceGeometry | None = None,
+                      boundary: np.ndarray | None = None,
                       backend: str = "auto") -> Curvature:
     """Mean and Gaussian curvature at every vertex (Meyer et al. 2003).
 
@@ -210,6 +211,9 @@ def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
     geometry : FaceGeometry, optional
         From :func:`meshsmooth.quality.compute_face_geometry` on the same arrays,
         to share the per-face work with the quality measures.
+    boundary : (n,) bool, optional
+        :func:`find_boundary_vertices` of the same faces (it depends on the faces
+        only), to share it between meshes with the same connectivity.
     backend : {"auto", "numba", "numpy"}, default: "auto"
         ``"auto"``: where numba imports and no ``geometry`` is given, one compiled
         pass over the faces (recomputing the per-face terms on the fly is faster
@@ -223,13 +227,19 @@ def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
         and the boundary flags. See the module docstring for the definitions.
     """
     use_numba = _use_numba(backend)
+    if boundary is not None:
+        boundary = np.asarray(boundary, dtype=bool)
+        if boundary.shape != (len(vertices),):
+            raise ValueError(f"boundary must have shape ({len(vertices)},) (one flag per vertex), "
+                             f"got {boundary.shape}")
     if use_numba and geometry is None:
         from ._metric_kernels import curvature_finish, curvature_sums, open_fan_vertices
 
         v, f = _as_arrays(vertices, faces)
         vc, fc = np.ascontiguousarray(v), np.ascontiguousarray(f)
         area, angle_sum, nsum, lap = curvature_sums(vc, fc, DEGENERATE_RTOL)
-        boundary = open_fan_vertices(fc, len(v))
+        if boundary is None:
+            boundary = open_fan_vertices(fc, len(v))
         mean, gauss, defect, normals = curvature_finish(area, angle_sum, nsum, lap, boundary)
         return Curvature(mean=mean, gaussian=gauss, mixed_area=area, angle_defect=defect,
                          normals=normals, boundary=boundary)
@@ -248,7 +258,8 @@ def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
             diff = (v[flat_a, d] - v[flat_b, d]) * g.cotangents
             lap[:, d] = (np.bincount(flat_a.ravel(), weights=diff.ravel(), minlength=n)
                          - np.bincount(flat_b.ravel(), weights=diff.ravel(), minlength=n))
-        boundary = find_boundary_vertices(f, n)
+        if boundary is None:
+            boundary = find_boundary_vertices(f, n)
     ok = (area > 0) & ~boundary
     mean = np.full(n, np.nan)
     gauss = np.full(n, np.nan)

@@ -104,7 +104,12 @@ def _point_triangle_dist2(p, t):
     gamma = np.einsum("ij,ij->i", np.cross(e1, w), n) / safe
     beta = np.einsum("ij,ij->i", np.cross(w, e2), n) / safe
     inside = (nn > 0) & (beta >= 0) & (gamma >= 0) & (beta + gamma <= 1)
-    h = np.einsum("ij,ij->i", w, n)
+    # The plane distance from each corner is the same number up to rounding; the
+    # smallest is exact where the point is a corner (0, as the grid search finds
+    # through the face whose first corner it is; the k-d tree may not list that face).
+    h = np.minimum(np.minimum(np.abs(np.einsum("ij,ij->i", w, n)),
+                              np.abs(np.einsum("ij,ij->i", p - b, n))),
+                   np.abs(np.einsum("ij,ij->i", p - c, n)))
     plane = h * h / safe
     edge = np.minimum(np.minimum(_seg_dist2(p, a, b), _seg_dist2(p, b, c)), _seg_dist2(p, c, a))
     return np.where(inside, plane, edge)

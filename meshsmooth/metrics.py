@@ -69,6 +69,8 @@ from .deviation import compute_deviation
 from .errors import MeshError, ParameterError
 from .mesh import topology_report
 from .quality import (
+    _area_and_volume,
+    _use_numba,
     compute_area,
     compute_signed_volume,
     compute_triangle_quality,
@@ -122,23 +124,40 @@ def _voxel_truth(mesh, voxel_volume_mm3, voxel_count):
     return count * vol
 
 
-def _surface_measures(v, f):
-    """Quality and curvature of one mesh, plus the per-vertex H (for correlation)."""
+def _connectivity(f, n):
+    """What the metrics need from the faces alone: topology, open-fan flags, used vertices."""
+    topo = topology_report(f, n)
+    # A watertight mesh has every directed edge once and its reverse once: no open fan
+    # (else compute_curvature finds the open fans itself).
+    boundary = np.zeros(n, bool) if topo["watertight"] else None
+    used = np.zeros(n, bool)
+    used[f.ravel()] = True
+    return topo, boundary, used
+
+
+def _surface_measures(v, f, connectivity=None):
+    """Quality and curvature of one mesh, plus the per-vertex H (for correlation).
+
+    ``connectivity``: :func:`_connectivity` of the same faces, to share it between
+    meshes that differ only in their vertex positions.
+    """
+    topo, boundary, used = connectivity if connectivity is not None else _connectivity(f, len(v))
     ar, ang = compute_triangle_quality(v, f)
-    curv = compute_curvature(v, f)
+    curv = compute_curvature(v, f, boundary=boundary)
     ar_s = summarize_values(ar)
     ang_s = summarize_values(ang)
     h_s = summarize_values(curv.mean)
     k_s = summarize_values(curv.gaussian)
-    volume = compute_signed_volume(v, f)
-    used = np.zeros(len(v), bool)
-    used[f.ravel()] = True
+    if _use_numba("auto"):
+        area, volume = _area_and_volume(v, f)
+    else:
+        area, volume = compute_area(v, f), compute_signed_volume(v, f)
     out = {
         "n_vertices": len(v),
         "n_faces": len(f),
         "volume_mm3": volume,
         "volume_ml": volume / 1000.0,
-        "area_mm2": compute_area(v, f),
+        "area_mm2": area,
         "aspect_ratio_mean": ar_s["mean"],
         "aspect_ratio_median": ar_s["median"],
         "aspect_ratio_p95": ar_s["p95"],
@@ -157,7 +176,6 @@ def _surface_measures(v, f):
         "n_boundary_vertices": int(np.count_nonzero(curv.boundary)),
         "total_gaussian_curvature": float(curv.angle_defect[used].sum()),
     }
-    topo = topology_report(f, len(v))
     out.update({k: topo[k] for k in _TOPOLOGY_KEYS})
     return out, curv.mean
 
@@ -220,19 +238,22 @@ def measure_pair(original, smoothed, *, voxel_volume_mm3: float | None = None,
     The same dicts as the two calls, but the original's geometry and curvature
     are measured once, not twice (the pipeline's before/after pair).
     """
-    before, h0 = _measure_one(original, voxel_volume_mm3, voxel_count, self_intersections)
-    after, h1 = _measure_one(smoothed, voxel_volume_mm3, voxel_count, self_intersections)
     v1, f1 = _arrays(smoothed)
     v0, f0 = _arrays(original, "reference")
+    conn = _connectivity(f0, len(v0))
+    before, h0 = _measure_one(original, voxel_volume_mm3, voxel_count, self_intersections, conn)
+    same = len(v1) == len(v0) and (f1 is f0 or np.array_equal(f1, f0))
+    after, h1 = _measure_one(smoothed, voxel_volume_mm3, voxel_count, self_intersections,
+                             conn if same else None)
     after.update(measure_reference(after, before, h=h1, reference_h=h0,
                                    deviation=compute_deviation(v1, f1, v0, f0).summary()))
     return ({k: _clean(x) for k, x in before.items()}, {k: _clean(x) for k, x in after.items()})
 
 
-def _measure_one(mesh, voxel_volume_mm3, voxel_count, self_intersections):
+def _measure_one(mesh, voxel_volume_mm3, voxel_count, self_intersections, connectivity=None):
     """The reference-free metrics of one mesh (uncleaned) and its per-vertex H."""
     v, f = _arrays(mesh)
-    out, h = _surface_measures(v, f)
+    out, h = _surface_measures(v, f, connectivity)
     truth = _voxel_truth(mesh, voxel_volume_mm3, voxel_count)
     out["voxel_truth_mm3"] = truth
     out["volume_error_pct"] = (100.0 * (out["volume_mm3"] - truth) / truth

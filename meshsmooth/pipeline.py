@@ -153,7 +153,7 @@ def run_pipeline(
         notes.extend(ml_notes)
         timings["surface_and_smoothing"] = time.perf_counter() - t
     else:
-        from .surface import extract_surfaces
+        from .surface import copy_mesh, extract_surfaces
 
         report(0.05, "extracting surfaces")
         t = time.perf_counter()
@@ -161,8 +161,14 @@ def run_pipeline(
         timings["surface"] = time.perf_counter() - t
         t = time.perf_counter()
         pairs = {}
+        smoothed_by_labels = {}
         for i, (name, mesh) in enumerate(originals.items()):
             report(0.1 + 0.5 * i / max(n, 1), f"smoothing {name} ({method}, {iterations} iterations)")
+            key = frozenset(sel[name])
+            if key in smoothed_by_labels:
+                # The same labels give the same surface (extract_surfaces copied it): copy its result.
+                pairs[name] = (mesh, copy_mesh(smoothed_by_labels[key], name=name))
+                continue
             extra = {}
             if method == "label_aware_taubin" and "vertex_labels" not in params:
                 from .smoothing import vertex_labels_from_volume
@@ -171,12 +177,20 @@ def run_pipeline(
                 extra["vertex_labels"] = vertex_labels_from_volume(mesh.vertices, volume, labels=sel[name])
             v = smooth(mesh.vertices, mesh.faces, method=method, iterations=iterations, **params, **extra)
             pairs[name] = (mesh, mesh.with_vertices(v, smoothing={"method": method, "iterations": iterations, **params}))
+            smoothed_by_labels[key] = pairs[name][1]
         timings["smoothing"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    measured = []
     for i, (name, (orig, smoothed)) in enumerate(pairs.items()):
         report(0.6 + 0.4 * i / max(n, 1), f"measuring {name}")
-        before, after = measure_pair(orig, smoothed)
+        # Identical meshes (a region of one label) have identical metrics: measure once.
+        same = next((m for m in measured if _same_pair(m[0], m[1], orig, smoothed)), None)
+        if same is None:
+            before, after = measure_pair(orig, smoothed)
+            measured.append((orig, smoothed, before, after))
+        else:
+            before, after = dict(same[2]), dict(same[3])
         items[name] = PipelineItem(name, list(sel.get(name, orig.meta.get("labels", []))), orig, smoothed,
                                    {"before": before, "after": after})
     timings["metrics"] = time.perf_counter() - t
@@ -195,6 +209,20 @@ def run_pipeline(
         timings=timings,
         notes=notes,
     )
+
+
+def _same_pair(orig_a, smoothed_a, orig_b, smoothed_b) -> bool:
+    """Whether two (original, smoothed) pairs hold equal arrays and voxel truth."""
+    import numpy as np
+
+    for a, b in ((orig_a, orig_b), (smoothed_a, smoothed_b)):
+        if a.vertices.shape != b.vertices.shape or a.faces.shape != b.faces.shape:
+            return False
+        for key in ("voxel_count", "voxel_volume_mm3", "voxel_truth_mm3"):
+            if a.meta.get(key) != b.meta.get(key):
+                return False
+    return all(np.array_equal(a.faces, b.faces) and np.array_equal(a.vertices, b.vertices)
+               for a, b in ((orig_a, orig_b), (smoothed_a, smoothed_b)))
 
 
 def write_outputs(result: PipelineResult, out_dir, *, fmt: str = "stl", frame: str = "RAS") -> list:

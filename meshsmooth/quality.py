@@ -197,23 +197,41 @@ def compute_face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return out
 
 
-def compute_area(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Total surface area, mm^2."""
+def compute_area(vertices: np.ndarray, faces: np.ndarray, *, backend: str = "auto") -> float:
+    """Total surface area, mm^2.
+
+    ``backend`` as in :func:`compute_face_geometry` (the same value to rounding).
+    """
+    if _use_numba(backend):
+        return _area_and_volume(*_as_arrays(vertices, faces))[0]
     return float(compute_face_areas(vertices, faces).sum())
 
 
-def compute_signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+def _area_and_volume(v, f):
+    """Total area (mm^2) and signed volume (mm^3) in one compiled pass over the faces."""
+    if len(f) == 0:
+        return 0.0, 0.0
+    from ._metric_kernels import area_volume_terms
+
+    dbl, vol6 = area_volume_terms(np.ascontiguousarray(v), np.ascontiguousarray(f), v.mean(axis=0))
+    return float(0.5 * dbl.sum()), float(vol6.sum() / 6.0)
+
+
+def compute_signed_volume(vertices: np.ndarray, faces: np.ndarray, *, backend: str = "auto") -> float:
     """Enclosed volume by the divergence theorem, mm^3.
 
     ``V = sum_f v0 . (v1 x v2) / 6``. Exact for a closed mesh, independent of the
     origin; positive when faces are wound counter-clockwise seen from outside,
     negative when they face inward. On an open mesh the value depends on the origin
     and is not a volume. Vertices are centred on their mean first, which keeps
-    the sum accurate for meshes far from the origin.
+    the sum accurate for meshes far from the origin. ``backend`` as in
+    :func:`compute_face_geometry` (the compiled pass sums the same per-face terms).
     """
     v, f = _as_arrays(vertices, faces)
     if len(f) == 0:
         return 0.0
+    if _use_numba(backend):
+        return _area_and_volume(v, f)[1]
     v = v - v.mean(axis=0)
     p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     return float(np.einsum("ij,ij->i", p0, np.cross(p1, p2)).sum() / 6.0)
@@ -566,10 +584,18 @@ def _numba_available() -> bool:
 
 
 def _use_numba(backend: str) -> bool:
-    """Resolve a ``backend`` option ("auto", "numba", "numpy") to a yes/no."""
+    """Resolve a ``backend`` option ("auto", "numba", "numpy") to a yes/no.
+
+    ``"auto"`` follows ``MESHSMOOTH_NO_NUMBA`` as the smoothing kernels do (set:
+    NumPy); an explicit ``"numba"`` is honoured where numba imports.
+    """
     if backend not in ("auto", "numba", "numpy"):
         raise ParameterError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
     if backend == "numba" and not _numba_available():
         raise ParameterError("backend='numba' was asked for but numba is not installed; "
                              "use 'auto' or 'numpy'")
-    return backend == "numba" or (backend == "auto" and _numba_available())
+    if backend == "auto":
+        from ._kernels import _env_disables_numba
+
+        return not _env_disables_numba() and _numba_available()
+    return backend == "numba"

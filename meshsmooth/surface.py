@@ -21,7 +21,7 @@ from .errors import EmptyLabelError
 from .mesh import Mesh, topology_report, unique_rows
 from .volume import LabelVolume, crop_to_labels, select_labels
 
-__all__ = ["extract_surface", "extract_surfaces", "mask_surface_ijk", "split_nonmanifold", "remove_cancelling_faces"]
+__all__ = ["extract_surface", "extract_surfaces", "copy_mesh", "mask_surface_ijk", "split_nonmanifold", "remove_cancelling_faces"]
 
 
 def _pack_rows(rows: np.ndarray):
@@ -80,13 +80,23 @@ def remove_cancelling_faces(faces: np.ndarray) -> np.ndarray:
     return faces[keep]
 
 
-def split_nonmanifold(vertices: np.ndarray, faces: np.ndarray):
+def split_nonmanifold(vertices: np.ndarray, faces: np.ndarray, *, backend: str = "auto"):
     """Split vertices so that faces meet only across consistently oriented manifold edges.
 
     Face corners around a vertex are grouped into fans joined across edges that
     have exactly two faces with opposite directions; each fan gets its own copy
     of the vertex. Sheets that touched along an edge (four faces on it) or at a
     point then become separate, each closed. Unused vertices are dropped.
+    Output vertices are numbered by the first face corner that uses them.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+    backend : {"auto", "numba", "numpy"}, default: "auto"
+        ``"auto"``: a compiled pass over each vertex's corners where numba imports
+        and no face repeats a vertex, else a connected-components pass over the
+        corner graph (scipy). Both give the same arrays.
 
     Returns
     -------
@@ -95,13 +105,29 @@ def split_nonmanifold(vertices: np.ndarray, faces: np.ndarray):
     source : (n',) int
         Index of the input vertex each output vertex copies.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    from .quality import _use_numba
 
+    use_numba = _use_numba(backend)
     faces = np.asarray(faces, dtype=np.int64)
     m = len(faces)
     if m == 0:
         return np.zeros((0, 3)), faces, np.zeros(0, np.int64)
+    if use_numba and faces.min() >= 0 and not np.any((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2])
+                                | (faces[:, 0] == faces[:, 2])):
+        from ._metric_kernels import split_fans
+
+        fc = np.ascontiguousarray(faces)
+        new_faces, source = split_fans(fc, int(fc.max()) + 1)
+        return np.asarray(vertices)[source], new_faces, source
+    return _split_nonmanifold_scipy(vertices, faces)
+
+
+def _split_nonmanifold_scipy(vertices, faces):
+    """The corner-graph connected components behind :func:`split_nonmanifold`."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    m = len(faces)
     corner_vertex = faces.ravel()
     c0 = np.arange(3 * m)
     # Corner at the end of half-edge c0 -> c1: the next corner of the same face.
@@ -220,8 +246,24 @@ def extract_surfaces(volume: LabelVolume, selection=None, *, schema=None) -> dic
     # Crop once to the selection: each label's own crop then works on a small array.
     cropped = crop_to_labels(volume, values, margin=1)
     out = {}
+    done = {}
     for name, vals in sel.items():
-        mesh = extract_surface(cropped, vals, name=name, schema=schema)
-        mesh.meta["case"] = volume.name
+        key = frozenset(int(v) for v in vals)
+        if key in done:
+            # A region made of one label (BraTS "enhancing_tumor" = "enhancing") is the
+            # same surface: copy it rather than mesh the same mask twice.
+            mesh = copy_mesh(done[key], name=name)
+        else:
+            mesh = extract_surface(cropped, vals, name=name, schema=schema)
+            mesh.meta["case"] = volume.name
+            done[key] = mesh
         out[name] = mesh
     return out
+
+
+def copy_mesh(mesh: Mesh, *, name: str | None = None) -> Mesh:
+    """An independent copy of ``mesh`` (arrays and metadata), optionally renamed."""
+    import copy
+
+    return Mesh(mesh.vertices.copy(), mesh.faces.copy(), name=mesh.name if name is None else name,
+                meta=copy.deepcopy(mesh.meta))

@@ -211,3 +211,19 @@ def test_invalid_inputs():
     g = compute_face_geometry(s.vertices, s.faces[:10])
     with pytest.raises(ValueError, match="geometry"):
         cv.compute_curvature(s.vertices, s.faces, geometry=g)
+
+
+def test_given_boundary_flags_equal_computed_ones():
+    m = trimesh.creation.icosphere(2)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    open_f = f[:-5]
+    for faces in (f, open_f):
+        flags = cv.find_boundary_vertices(faces, len(v))
+        for backend in ("auto", "numpy"):
+            ref = cv.compute_curvature(v, faces, backend=backend)
+            got = cv.compute_curvature(v, faces, boundary=flags, backend=backend)
+            np.testing.assert_array_equal(got.boundary, ref.boundary)
+            np.testing.assert_array_equal(got.mean, ref.mean)
+            np.testing.assert_array_equal(got.gaussian, ref.gaussian)
+    with pytest.raises(ValueError, match="one flag per vertex"):
+        cv.compute_curvature(v, f, boundary=np.zeros(3, bool))

@@ -12,17 +12,21 @@ import zlib
 import numpy as np
 import pytest
 from scipy import ndimage
+from skimage.measure import marching_cubes
 
 from meshsmooth import nifti
 from meshsmooth.errors import LabelMapError
 from meshsmooth.labels import label_table
 from meshsmooth.mesh import topology_report
 from meshsmooth.mesh import _topology_report_rows
+from meshsmooth.nifti import load_labels
+from meshsmooth.quality import _numba_available
 from meshsmooth.surface import mask_surface_ijk, remove_cancelling_faces, split_nonmanifold
 from meshsmooth.volume import LabelVolume, crop_to_labels, select_labels
 from tests.helpers_nifti import nifti_bytes
 
 RNG = np.random.default_rng(20231213)
+BACKENDS = ("numba", "numpy") if _numba_available() else ("numpy",)
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.int16, np.int32, np.int64])
@@ -123,16 +127,15 @@ def _two_cubes_sharing_an_edge():
 
 
 def test_split_nonmanifold_equals_union_find_reference():
-    from skimage.measure import marching_cubes
-
     mask = _two_cubes_sharing_an_edge()
     v, f, _, _ = marching_cubes(mask.astype(np.float32), 0.5, gradient_direction="ascent")
     f = remove_cancelling_faces(f)
-    got = split_nonmanifold(v.astype(np.float64), f)
     ref = _reference_split(v.astype(np.float64), f)
-    for a, b in zip(got, ref):
-        assert np.array_equal(a, b)
-    assert topology_report(got[1], len(got[0]))["watertight"]
+    for backend in BACKENDS:
+        got = split_nonmanifold(v.astype(np.float64), f, backend=backend)
+        for a, b in zip(got, ref):
+            assert np.array_equal(a, b), backend
+        assert topology_report(got[1], len(got[0]))["watertight"]
     # Face soups: edges with 1, 3, 4... faces, same-direction pairs, pinched vertices.
     n_nonmanifold = 0
     for _ in range(30):
@@ -142,9 +145,30 @@ def test_split_nonmanifold_equals_union_find_reference():
             continue
         verts = RNG.random((12, 3))
         n_nonmanifold += topology_report(faces)["nonmanifold_edges"]
-        for a, b in zip(split_nonmanifold(verts, faces), _reference_split(verts, faces)):
-            assert np.array_equal(a, b)
+        ref = _reference_split(verts, faces)
+        for backend in BACKENDS:
+            for a, b in zip(split_nonmanifold(verts, faces, backend=backend), ref):
+                assert np.array_equal(a, b), backend
     assert n_nonmanifold > 0
+    # A face with a repeated vertex takes the scipy path on every backend.
+    faces = np.array([[0, 1, 2], [0, 2, 1], [1, 1, 3]])
+    verts = RNG.random((4, 3))
+    for backend in BACKENDS:
+        for a, b in zip(split_nonmanifold(verts, faces, backend=backend),
+                        split_nonmanifold(verts, faces, backend="numpy")):
+            assert np.array_equal(a, b)
+
+
+def test_split_nonmanifold_backends_agree_on_real_labels(brats_case):
+    _, path = brats_case
+    vol = load_labels(path)
+    for values in ([1], [2], [3], [4], [1, 2, 3, 4]):
+        mask = select_labels(crop_to_labels(vol, values, margin=1).labels, values)
+        v, f, _, _ = marching_cubes(mask.astype(np.float32), 0.5, gradient_direction="ascent")
+        f = remove_cancelling_faces(f)
+        out = [split_nonmanifold(v.astype(np.float64), f, backend=b) for b in BACKENDS]
+        for a, b in zip(*out):
+            assert np.array_equal(a, b), values
 
 
 def test_packed_topology_report_equals_the_row_wise_one():

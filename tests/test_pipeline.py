@@ -100,3 +100,21 @@ def test_compare_table_has_every_method():
     assert by["laplacian"]["volume_change_pct"] < by["taubin"]["volume_change_pct"]
     table = format_table(rows)
     assert "windowed_sinc" in table and table.count("\n") == len(rows) + 1
+
+
+def test_regions_of_one_label_are_independent_copies_with_equal_metrics(brats_case):
+    # BraTS "enhancing_tumor" is label 4 alone, as "enhancing" is: meshed, smoothed and
+    # measured once, copied. The copy must equal a separate run of that region alone.
+    case, path = brats_case
+    vol = load_labels(path)
+    res = run_pipeline(vol)
+    a, b = res.items["enhancing"], res.items["enhancing_tumor"]
+    alone = run_pipeline(vol, selection=["enhancing_tumor"]).items["enhancing_tumor"]
+    for x in (a, b):
+        assert np.array_equal(x.smoothed.vertices, alone.smoothed.vertices)
+        assert np.array_equal(x.original.faces, alone.original.faces)
+        assert x.metrics == alone.metrics
+    assert b.smoothed.name == "enhancing_tumor" and b.original.name == "enhancing_tumor"
+    assert a.smoothed.vertices is not b.smoothed.vertices and a.metrics["after"] is not b.metrics["after"]
+    b.smoothed.vertices[0] += 1.0  # no shared arrays between the items
+    assert not np.array_equal(a.smoothed.vertices, b.smoothed.vertices)

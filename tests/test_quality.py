@@ -223,3 +223,17 @@ def test_invalid_inputs():
         q.find_self_intersections(v, f, backend="gpu")
     with pytest.raises(ParameterError, match="backend"):
         q.compute_face_geometry(v, f, backend="")
+
+
+def test_area_and_volume_backends_agree_and_env_selects_numpy(monkeypatch):
+    m = trimesh.creation.icosphere(3)
+    v = np.asarray(m.vertices) * 7.0 + [100.0, -50.0, 20.0]
+    f = np.asarray(m.faces)
+    backends = ("numba", "numpy") if q._numba_available() else ("numpy",)
+    for backend in backends:
+        assert q.compute_area(v, f, backend=backend) == pytest.approx(m.area * 49.0, rel=1e-12)
+        assert q.compute_signed_volume(v, f, backend=backend) == pytest.approx(m.volume * 343.0, rel=1e-12)
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "1")
+    assert not q._use_numba("auto")
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "0")
+    assert q._use_numba("auto") == q._numba_available()
