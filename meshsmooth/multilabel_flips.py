@@ -144,9 +144,12 @@ def flip_interface_edges(vertices: np.ndarray, faces: np.ndarray, face_labels: n
     x = np.asarray(vertices, np.float64)
     f = np.array(faces, dtype=np.int64, copy=True)
     fl = np.asarray(face_labels, np.int64)
+    from .multilabel_kernels import flip_round
+
     total = 0
     for _ in range(int(rounds)):
-        f, k = _flip_once(x, f, fl, len(x), float(min_cos))
+        done = flip_round(x, f, fl, float(min_cos))
+        f, k = done if done is not None else _flip_once(x, f, fl, len(x), float(min_cos))
         total += k
         if k == 0:
             break

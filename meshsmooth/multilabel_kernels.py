@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "HAVE_NUMBA"]
+__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "HAVE_NUMBA"]
 
 try:
     import numba
@@ -53,6 +53,34 @@ def _slot_gradients_numpy(v, faces, slot_fsc, n_slots):
     return out
 
 
+def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross):
+    n = len(indptr) - 1
+    rows = np.repeat(np.arange(n), np.diff(indptr))
+    cols = indices.astype(np.int64)
+    key = np.minimum(rows, cols) * n + np.maximum(rows, cols)
+    if len(junction_keys):
+        pos = np.minimum(np.searchsorted(junction_keys, key), len(junction_keys) - 1)
+        junc = junction_keys[pos] == key
+    else:
+        junc = np.zeros(len(key), bool)
+    ka = kind[rows]
+    wgt = np.where(ka == 0, 1.0, np.where(ka == 1, np.where(junc, 1.0, w_cross), 0.0))
+    deg = np.bincount(rows, weights=wgt, minlength=n)
+    movable = deg > 0
+    inv = np.zeros(n)
+    inv[movable] = 1.0 / deg[movable]
+    diag = np.flatnonzero(movable)
+    all_rows = np.concatenate([rows, diag])
+    all_cols = np.concatenate([cols, diag])
+    all_vals = np.concatenate([wgt * inv[rows], -np.ones(len(diag))])
+    keep = all_vals != 0.0
+    all_rows, all_cols, all_vals = all_rows[keep], all_cols[keep], all_vals[keep]
+    order = np.lexsort((all_cols, all_rows))
+    ptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(all_rows, minlength=n), out=ptr[1:])
+    return ptr, all_cols[order], all_vals[order]
+
+
 if HAVE_NUMBA:
     @numba.njit(cache=True)
     def _slot_gradients_numba(v, faces, slot_fsc, n_slots):  # pragma: no cover
@@ -75,6 +103,234 @@ if HAVE_NUMBA:
                     out[s1, 1] -= gy
                     out[s1, 2] -= gz
         return out
+
+    @numba.njit(cache=True)
+    def _umbrella_rows_numba(indptr, indices, kind, junction_keys, w_cross):  # pragma: no cover
+        n = indptr.shape[0] - 1
+        nj = junction_keys.shape[0]
+        ptr = np.zeros(n + 1, np.int64)
+        nnz_max = indices.shape[0] + n
+        cols = np.empty(nnz_max, np.int64)
+        vals = np.empty(nnz_max)
+        w = np.empty(64)
+        q = 0
+        for i in range(n):
+            k = kind[i]
+            s0, s1 = indptr[i], indptr[i + 1]
+            if k == 2 or s1 == s0:
+                ptr[i + 1] = q
+                continue
+            if s1 - s0 > w.shape[0]:
+                w = np.empty(2 * (s1 - s0))
+            deg = 0.0
+            for t in range(s0, s1):
+                j = indices[t]
+                wt = 1.0
+                if k == 1:
+                    key = min(i, j) * n + max(i, j)
+                    lo, hi = 0, nj
+                    while lo < hi:
+                        mid = (lo + hi) // 2
+                        if junction_keys[mid] < key:
+                            lo = mid + 1
+                        else:
+                            hi = mid
+                    if not (lo < nj and junction_keys[lo] == key):
+                        wt = w_cross
+                w[t - s0] = wt
+                deg += wt
+            if deg <= 0.0:
+                ptr[i + 1] = q
+                continue
+            inv = 1.0 / deg
+            placed = False
+            for t in range(s0, s1):
+                j = indices[t]
+                if not placed and j > i:
+                    cols[q] = i
+                    vals[q] = -1.0
+                    q += 1
+                    placed = True
+                v = w[t - s0] * inv
+                if v != 0.0:
+                    cols[q] = j
+                    vals[q] = v
+                    q += 1
+            if not placed:
+                cols[q] = i
+                vals[q] = -1.0
+                q += 1
+            ptr[i + 1] = q
+        return ptr, cols[:q].copy(), vals[:q].copy()
+
+    @numba.njit(inline="always")
+    def _angle_at(p, q, r):  # pragma: no cover
+        ux, uy, uz = q[0] - p[0], q[1] - p[1], q[2] - p[2]
+        vx, vy, vz = r[0] - p[0], r[1] - p[1], r[2] - p[2]
+        cx = uy * vz - uz * vy
+        cy = uz * vx - ux * vz
+        cz = ux * vy - uy * vx
+        return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), ux * vx + uy * vy + uz * vz)
+
+    @numba.njit(inline="always")
+    def _faces_way(p, q, r, nx, ny, nz, len_old, min_cos):  # pragma: no cover
+        ux, uy, uz = q[0] - p[0], q[1] - p[1], q[2] - p[2]
+        vx, vy, vz = r[0] - p[0], r[1] - p[1], r[2] - p[2]
+        cx = uy * vz - uz * vy
+        cy = uz * vx - ux * vz
+        cz = ux * vy - uy * vx
+        return cx * nx + cy * ny + cz * nz > min_cos * np.sqrt(cx * cx + cy * cy + cz * cz) * len_old
+
+    @numba.njit(cache=True)
+    def _flip_round_numba(x, faces, face_labels, n, min_cos):  # pragma: no cover
+        m = faces.shape[0]
+        # Vertex -> corner incidence (faces in increasing order).
+        cnt = np.zeros(n + 1, np.int64)
+        for f in range(m):
+            for k in range(3):
+                cnt[faces[f, k] + 1] += 1
+        for i in range(n):
+            cnt[i + 1] += cnt[i]
+        fill = cnt[:-1].copy()
+        inc_f = np.empty(3 * m, np.int64)
+        inc_k = np.empty(3 * m, np.int64)
+        for f in range(m):
+            for k in range(3):
+                v = faces[f, k]
+                inc_f[fill[v]] = f
+                inc_k[fill[v]] = k
+                fill[v] += 1
+        # Edges in increasing (min, max) vertex order, as a sort of the packed keys
+        # gives them; an edge with exactly two half-edges is a candidate, its first
+        # half-edge the one of lower index 3 f + k.
+        cand_h1 = np.empty(3 * m, np.int64)
+        cand_h2 = np.empty(3 * m, np.int64)
+        nc = 0
+        loc_b = np.empty(64, np.int64)
+        loc_h = np.empty(64, np.int64)
+        for a in range(n):
+            s0, s1 = cnt[a], cnt[a + 1]
+            if 2 * (s1 - s0) > loc_b.shape[0]:
+                loc_b = np.empty(4 * (s1 - s0), np.int64)
+                loc_h = np.empty(4 * (s1 - s0), np.int64)
+            L = 0
+            for t in range(s0, s1):
+                f, j = inc_f[t], inc_k[t]
+                bo = faces[f, (j + 1) % 3]
+                if bo > a:
+                    loc_b[L] = bo
+                    loc_h[L] = 3 * f + j
+                    L += 1
+                bi = faces[f, (j + 2) % 3]
+                if bi > a:
+                    loc_b[L] = bi
+                    loc_h[L] = 3 * f + (j + 2) % 3
+                    L += 1
+            for u in range(1, L):  # insertion sort by (b, half-edge)
+                vb, vh = loc_b[u], loc_h[u]
+                w = u - 1
+                while w >= 0 and (loc_b[w] > vb or (loc_b[w] == vb and loc_h[w] > vh)):
+                    loc_b[w + 1] = loc_b[w]
+                    loc_h[w + 1] = loc_h[w]
+                    w -= 1
+                loc_b[w + 1] = vb
+                loc_h[w + 1] = vh
+            u = 0
+            while u < L:
+                w = u
+                while w < L and loc_b[w] == loc_b[u]:
+                    w += 1
+                if w - u == 2:
+                    cand_h1[nc] = loc_h[u]
+                    cand_h2[nc] = loc_h[u + 1]
+                    nc += 1
+                u = w
+        cf1 = np.empty(nc, np.int64)
+        cf2 = np.empty(nc, np.int64)
+        cpa = np.empty(nc, np.int64)
+        cpb = np.empty(nc, np.int64)
+        cpc = np.empty(nc, np.int64)
+        cpd = np.empty(nc, np.int64)
+        cnew = np.empty(nc, np.int64)
+        cang = np.empty(nc)
+        q = 0
+        for i in range(nc):
+            h1, h2 = cand_h1[i], cand_h2[i]
+            f1, k1 = h1 // 3, h1 % 3
+            f2, k2 = h2 // 3, h2 % 3
+            if face_labels[f1, 0] != face_labels[f2, 0] or face_labels[f1, 1] != face_labels[f2, 1]:
+                continue
+            a1, b1 = faces[f1, k1], faces[f1, (k1 + 1) % 3]
+            a2, b2 = faces[f2, k2], faces[f2, (k2 + 1) % 3]
+            if a1 != b2 or b1 != a2:
+                continue
+            pc = faces[f1, (k1 + 2) % 3]
+            pd = faces[f2, (k2 + 2) % 3]
+            if pc == pd:
+                continue
+            nk = min(pc, pd) * n + max(pc, pd)
+            exists = False
+            for t in range(cnt[pc], cnt[pc + 1]):
+                g = inc_f[t]
+                if faces[g, 0] == pd or faces[g, 1] == pd or faces[g, 2] == pd:
+                    exists = True
+                    break
+            if exists:
+                continue
+            xa, xb, xc, xd = x[a1], x[b1], x[pc], x[pd]
+            ang = _angle_at(xc, xa, xb) + _angle_at(xd, xa, xb)
+            if not ang > np.pi + 1e-9:
+                continue
+            # The old pair's (area-weighted) normal; each new triangle must face its way.
+            ux, uy, uz = xb[0] - xa[0], xb[1] - xa[1], xb[2] - xa[2]
+            vx, vy, vz = xc[0] - xa[0], xc[1] - xa[1], xc[2] - xa[2]
+            sx, sy, sz = xa[0] - xb[0], xa[1] - xb[1], xa[2] - xb[2]
+            wx, wy, wz = xd[0] - xb[0], xd[1] - xb[1], xd[2] - xb[2]
+            nx = (uy * vz - uz * vy) + (sy * wz - sz * wy)
+            ny = (uz * vx - ux * vz) + (sz * wx - sx * wz)
+            nz = (ux * vy - uy * vx) + (sx * wy - sy * wx)
+            len_old = np.sqrt(nx * nx + ny * ny + nz * nz)
+            if not _faces_way(xa, xd, xc, nx, ny, nz, len_old, min_cos):
+                continue
+            if not _faces_way(xd, xb, xc, nx, ny, nz, len_old, min_cos):
+                continue
+            cf1[q], cf2[q], cpa[q], cpb[q], cpc[q], cpd[q] = f1, f2, a1, b1, pc, pd
+            cnew[q] = nk
+            cang[q] = ang
+            q += 1
+        out = faces.copy()
+        if q == 0:
+            return out, 0
+        # Independent set: a flip is done where it is the strongest candidate on both
+        # its faces (ties broken by position, so the result is deterministic).
+        score = np.empty(q)
+        for i in range(q):
+            score[i] = cang[i] + 1e-12 * i / q
+        best = np.full(m, -np.inf)
+        for i in range(q):
+            if score[i] > best[cf1[i]]:
+                best[cf1[i]] = score[i]
+            if score[i] > best[cf2[i]]:
+                best[cf2[i]] = score[i]
+        sel = np.empty(q, np.int64)
+        ns = 0
+        for i in range(q):
+            if best[cf1[i]] == score[i] and best[cf2[i]] == score[i]:
+                sel[ns] = i
+                ns += 1
+        sel = sel[:ns]
+        # Two flips of one round must not create the same edge: the first one wins.
+        nks = cnew[sel]
+        o = np.argsort(nks, kind="mergesort")
+        done = 0
+        for r in range(ns):
+            if r > 0 and nks[o[r]] == nks[o[r - 1]]:
+                continue
+            i = sel[o[r]]
+            out[cf1[i], 0], out[cf1[i], 1], out[cf1[i], 2] = cpa[i], cpd[i], cpc[i]
+            out[cf2[i], 0], out[cf2[i], 1], out[cf2[i], 2] = cpd[i], cpb[i], cpc[i]
+            done += 1
+        return out, done
 
     @numba.njit(cache=True)
     def _component_volumes_numba(v, faces, face_component, n_components):  # pragma: no cover
@@ -141,3 +397,34 @@ def slot_gradients(v, faces, slot_fsc, n_slots, *, backend="auto"):
                                      np.ascontiguousarray(faces, np.int64),
                                      np.ascontiguousarray(slot_fsc, np.int64), int(n_slots))
     return _slot_gradients_numpy(v, faces, slot_fsc, int(n_slots))
+
+
+def umbrella_rows(indptr, indices, kind, junction_keys, w_cross, *, backend="auto"):
+    """CSR rows of the class-restricted umbrella operator ``D^-1 W - I``.
+
+    ``indptr``, ``indices``: the unique, sorted vertex adjacency; ``kind`` (n,) the
+    vertex classes (0 interface: weight 1 for every neighbour; 1 curve: 1 along a
+    junction edge, ``w_cross`` otherwise; 2 corner: an empty row);
+    ``junction_keys`` sorted ``min(a, b) * n + max(a, b)`` of the junction edges.
+    Returns ``(indptr, indices, data)`` with sorted columns and the diagonal -1 of
+    every row that has a positive degree; zero weights are left out.
+    """
+    indptr = np.ascontiguousarray(indptr, np.int64)
+    indices = np.ascontiguousarray(indices, np.int64)
+    kind = np.ascontiguousarray(kind, np.int8)
+    junction_keys = np.ascontiguousarray(junction_keys, np.int64)
+    if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
+        return _umbrella_rows_numba(indptr, indices, kind, junction_keys, float(w_cross))
+    return _umbrella_rows_numpy(indptr, indices, kind, junction_keys, float(w_cross))
+
+
+def flip_round(x, faces, face_labels, min_cos):
+    """One round of independent Delaunay flips inside interfaces (compiled).
+
+    The same rule and selection as ``multilabel_flips._flip_once`` (its NumPy
+    version); returns ``(new faces, number of flips)``, or None without numba.
+    """
+    if not HAVE_NUMBA:
+        return None
+    return _flip_round_numba(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(faces, np.int64),
+                             np.ascontiguousarray(face_labels, np.int64), int(len(x)), float(min_cos))

@@ -143,38 +143,44 @@ def build_multilabel_operator(faces: np.ndarray, face_labels: np.ndarray, n_vert
                               w_cross: float = 0.3, classes: dict | None = None):
     """Sparse umbrella operator ``L = D^-1 W - I`` restricted by vertex class.
 
-    Rows of corner vertices are zero (they stay fixed).
+    Rows of corner vertices are zero (they stay fixed). The neighbours come from
+    ``faces``; the vertex classes and junction edges from ``classes``.
+
+    Parameters
+    ----------
+    faces : (m, 3) int
+    face_labels : (m, 2) int
+    n_vertices : int
+    w_cross : float, default: 0.3
+        Weight of a curve vertex's off-curve neighbours.
+    classes : dict, optional
+        From :func:`classify_vertices`, for ``faces`` or for faces that differ
+        from them only by flips inside interfaces (those keep every vertex's
+        class and every junction edge, so one classification serves all passes).
 
     Returns
     -------
     L : scipy.sparse.csr_matrix, shape (n, n)
     classes : dict
-        From :func:`classify_vertices`.
+        From :func:`classify_vertices`, with ``junction_keys`` (sorted
+        ``a * n + b``, ``a < b``, of the junction edges) added; pass it back in
+        for the next faces.
     """
-    from scipy.sparse import coo_matrix, identity
+    from scipy.sparse import csr_matrix
+
+    from ._kernels import build_adjacency
+    from .multilabel_kernels import umbrella_rows
 
     cls = classes if classes is not None else classify_vertices(faces, face_labels, n_vertices)
-    kind = cls["kind"]
-    edges = cls["edges"]
-    junc = cls["junction_edge"]
-    rows, cols, vals = [], [], []
-    for a, b in ((edges[:, 0], edges[:, 1]), (edges[:, 1], edges[:, 0])):
-        ka = kind[a]
-        wgt = np.where(ka == INTERFACE, 1.0,
-                       np.where(ka == CURVE, np.where(junc, 1.0, float(w_cross)), 0.0))
-        keep = wgt > 0
-        rows.append(a[keep])
-        cols.append(b[keep])
-        vals.append(wgt[keep])
     n = int(n_vertices)
-    w = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                   shape=(n, n)).tocsr()
-    deg = np.asarray(w.sum(axis=1)).ravel()
-    movable = deg > 0
-    inv = np.zeros(n)
-    inv[movable] = 1.0 / deg[movable]
-    lap = (w.multiply(inv[:, None])).tocsr() - identity(n, format="csr").multiply(movable[:, None])
-    return lap.tocsr(), cls
+    kind = cls["kind"]
+    if "junction_keys" not in cls:
+        je = cls["edges"][cls["junction_edge"]]
+        cls = {**cls, "junction_keys": np.sort(je[:, 0].astype(np.int64) * n + je[:, 1])}
+    indptr, indices, _ = build_adjacency(faces, n)
+    ptr, cols, vals = umbrella_rows(indptr, indices, kind, cls["junction_keys"], w_cross)
+    lap = csr_matrix((vals, cols.astype(np.int32), ptr), shape=(n, n))
+    return lap, cls
 
 
 def place_vertices(surface: MultiLabelSurface, *, iterations: int = _PLACEMENT_ITERATIONS,
@@ -349,8 +355,8 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
             break
         faces, done = flip_interface_edges(x, faces, face_labels, rounds=_FLIP_ROUNDS)
         n_flips += done
-        # Flips keep every vertex's class; the operator follows the new edges.
-        lap, cls = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross)
+        # Flips keep every vertex's class and junction edge; the operator follows the new edges.
+        lap, cls = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross, classes=cls)
     info = {"iterations": int(iterations), "lam": float(lam), "mu": float(mu),
             "w_cross": float(w_cross), "relax_iterations": int(relax_iterations),
             "flip_edges": bool(flip_edges), "passes": int(n_pass), "edge_flips": int(n_flips),
