@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "HAVE_NUMBA"]
+__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "HAVE_NUMBA"]
 
 try:
     import numba
@@ -333,6 +333,14 @@ if HAVE_NUMBA:
         return out, done
 
     @numba.njit(cache=True)
+    def _pair_dots_numba(grads, pair_a, pair_b, pair_out, n_out):  # pragma: no cover
+        out = np.zeros(n_out)
+        for t in range(pair_a.shape[0]):
+            a, b = pair_a[t], pair_b[t]
+            out[pair_out[t]] += grads[a, 0] * grads[b, 0] + grads[a, 1] * grads[b, 1] + grads[a, 2] * grads[b, 2]
+        return out
+
+    @numba.njit(cache=True)
     def _component_volumes_numba(v, faces, face_component, n_components):  # pragma: no cover
         vol = np.zeros(n_components)
         for f in range(faces.shape[0]):
@@ -428,3 +436,13 @@ def flip_round(x, faces, face_labels, min_cos):
         return None
     return _flip_round_numba(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(faces, np.int64),
                              np.ascontiguousarray(face_labels, np.int64), int(len(x)), float(min_cos))
+
+
+def pair_dots(grads, pair_a, pair_b, pair_out, n_out, *, backend="auto"):
+    """``out[pair_out[t]] += grads[pair_a[t]] . grads[pair_b[t]]`` summed, (n_out,)."""
+    if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
+        return _pair_dots_numba(np.ascontiguousarray(grads, np.float64), np.ascontiguousarray(pair_a, np.int64),
+                                np.ascontiguousarray(pair_b, np.int64), np.ascontiguousarray(pair_out, np.int64),
+                                int(n_out))
+    vals = np.einsum("ij,ij->i", grads[pair_a], grads[pair_b])
+    return np.bincount(pair_out, weights=vals, minlength=int(n_out))

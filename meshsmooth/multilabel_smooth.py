@@ -378,42 +378,63 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     return out.with_vertices(x, smoothing=info)
 
 
-def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, steps, tries=3):
-    """Volume correction that avoids introducing self-intersections.
+# Blend factors toward the voxel boundary of the neighbourhood of crossing faces,
+# one per retry of the volume correction (see _correct_without_crossings).
+_REVERT_BLENDS = (0.5, 0.0, 0.0)
 
-    The correction inflates each component along its normals; where two sheets
-    of the surface are close it can push one through the other. The vertices of
-    faces that cross after the correction (and did not before) are frozen at their
-    smoothed position and the correction is redone from the smoothed positions, up
-    to ``tries`` times. Freezing makes the rest of a component carry its volume, so
-    the attempt kept is the one with the fewest new crossings among those whose
-    largest vertex move stays within 1.5 times that of the first attempt.
+
+def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, steps):
+    """Volume correction that introduces no self-intersections.
+
+    The correction inflates each component along its normals. Where a collapsed
+    speck (a one-voxel inclusion or hole) sits next to another sheet of the
+    surface (it touches it at a pinched corner or edge on the voxel grid), the
+    re-inflation can push one through the other; freezing the crossing faces does
+    not help, since the few other vertices of the speck must then move further.
+    The voxel-boundary (staircase) surface has no crossings and every component's
+    exact volume, so instead the neighbourhood of the crossing faces (their
+    vertices and one ring around them, growing with each retry) is blended back
+    toward it, ``s + a (y - s)`` with ``a`` from ``_REVERT_BLENDS``, and the Newton
+    steps are rerun from there. The attempt kept is the first without new crossings,
+    else the one with the fewest.
     """
+    from .multilabel_volume import _VolumeSystem, _correct
     from .quality import find_self_intersections
 
     fc, nc = comp["face_component"], comp["n_components"]
-    free = movable.copy()
-    best = None
-    for attempt in range(int(tries) + 1):
-        y, vinfo = correct_volumes(x, faces, fc, targets, steps=steps, staircase=staircase,
-                                   movable=free)
+    system = _VolumeSystem(faces, fc, len(x), nc, movable) if nc else None
+    y, vinfo = _correct(x, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
+                        staircase=staircase, system=system)
+    pairs = _new_crossings(x, y, faces, find_self_intersections)
+    first = y
+    best = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": 0, "attempt": 0})
+    region = np.zeros(len(x), bool)
+    for attempt, a in enumerate(_REVERT_BLENDS, start=1):
+        if not pairs:
+            break
+        hit = np.zeros(len(x), bool)
+        hit[faces[np.asarray(pairs).ravel()].ravel()] = True
+        region |= _grow(faces, hit | region, rings=1)
+        # From the first corrected positions: elsewhere they already hold the volumes.
+        start = first.copy()
+        start[region] = staircase[region] + a * (first[region] - staircase[region])
+        y, vinfo = _correct(start, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
+                            staircase=staircase, system=system)
         pairs = _new_crossings(x, y, faces, find_self_intersections)
-        frozen = int(np.count_nonzero(movable & ~free))
-        if best is None:
-            limit = 1.5 * vinfo["max_move_mm"]
-        if best is None or (len(pairs) < best[2] and vinfo["max_move_mm"] <= limit):
-            best = (y, {**vinfo, "new_crossings": len(pairs), "frozen_vertices": frozen,
-                        "attempt": attempt}, len(pairs))
-        if not pairs or len(pairs) > best[2]:  # done, or freezing made it worse
-            break
-        verts = np.unique(faces[np.asarray(pairs).ravel()])
-        trial = free.copy()
-        trial[verts] = False
-        _unfreeze_stuck_components(faces, fc, nc, trial, free)
-        if np.array_equal(trial, free):
-            break
-        free = trial
+        if len(pairs) < best[1]["new_crossings"]:
+            best = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": int(region.sum()),
+                        "attempt": attempt})
+    # The move of the whole correction (rescue, Newton steps and blend), from the smoothed positions.
+    best[1]["max_move_mm"] = float(np.linalg.norm(best[0] - x, axis=1).max()) if len(x) else 0.0
     return best[0], best[1]
+
+
+def _grow(faces, mask, *, rings):
+    """``mask`` grown by ``rings`` rings of face neighbours."""
+    out = mask.copy()
+    for _ in range(int(rings)):
+        out[faces[out[faces].any(axis=1)].ravel()] = True
+    return out
 
 
 def _new_crossings(x, y, faces, find):
@@ -426,20 +447,6 @@ def _new_crossings(x, y, faces, find):
     fid = np.unique(after)
     old = {tuple(fid[p]) for p in find(x, faces[fid]).tolist()}
     return [p for p in after.tolist() if tuple(p) not in old]
-
-
-def _unfreeze_stuck_components(faces, face_component, n_components, trial, free):
-    """Give back to ``trial`` the free vertices of components it left with none (in place)."""
-    has = np.zeros(n_components, bool)
-    for side in (0, 1):
-        c = face_component[:, side]
-        ok = c >= 0
-        np.logical_or.at(has, c[ok], trial[faces[ok]].any(axis=1))
-    stuck = np.flatnonzero(~has)
-    for side in (0, 1):
-        sel = np.isin(face_component[:, side], stuck)
-        v = faces[sel].ravel()
-        trial[v] = free[v]
 
 
 def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, iterations=5,

@@ -151,11 +151,14 @@ class _VolumeSystem:
         self.pat_r = pkeys // self.nc
         self.pat_c = pkeys % self.nc
 
-    def gradients(self, x):
-        """(slots, 3) gradient of each slot's component volume at its vertex, mm^2."""
+    def gradients(self, x, *, centred=False):
+        """(slots, 3) gradient of each slot's component volume at its vertex, mm^2.
+
+        ``centred``: ``x`` is already in a local frame near the origin (see ``_centre``).
+        """
         from .multilabel_kernels import slot_gradients
 
-        out = slot_gradients(_centre(x), self.faces, self.slot_fsc, len(self.slot_c))
+        out = slot_gradients(x if centred else _centre(x), self.faces, self.slot_fsc, len(self.slot_c))
         out[~self.slot_free] = 0.0
         return out
 
@@ -163,8 +166,9 @@ class _VolumeSystem:
         """``J J^T`` as a sparse (c, c) CSC matrix, mm^4."""
         from scipy.sparse import coo_matrix
 
-        vals = np.einsum("ij,ij->i", grads[self.pair_a], grads[self.pair_b])
-        data = np.bincount(self.pair_out, weights=vals, minlength=len(self.pat_r))
+        from .multilabel_kernels import pair_dots
+
+        data = pair_dots(grads, self.pair_a, self.pair_b, self.pair_out, len(self.pat_r))
         return coo_matrix((data, (self.pat_r, self.pat_c)), shape=(self.nc, self.nc)).tocsc()
 
     def transpose_apply(self, grads, lam):
@@ -229,24 +233,41 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
         ``steps`` taken, ``max_rel_residual`` after the last step, ``max_move_mm``
         (largest displacement of a vertex by the correction).
     """
-    from scipy.sparse import identity
-    from scipy.sparse.linalg import splu
-
     x = np.array(vertices, dtype=np.float64, copy=True)
     faces = np.asarray(faces, np.int64)
     face_component = np.asarray(face_component, np.int64)
     targets = np.asarray(targets, np.float64)
+    return _correct(x, faces, face_component, targets, steps=steps, movable=movable, rtol=rtol,
+                    staircase=staircase)
+
+
+def _local_volumes(xl, faces, face_component, n_components):
+    """:func:`signed_volumes` of positions already in a local frame (see ``_centre``)."""
+    from .multilabel_kernels import component_volumes
+
+    return component_volumes(xl, faces, face_component, n_components)
+
+
+def _correct(x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None):
+    """:func:`correct_volumes` on validated arrays; ``system`` a ``_VolumeSystem`` to reuse."""
+    from scipy.sparse import identity
+    from scipy.sparse.linalg import splu
+
     nc = len(targets)
     if nc == 0:
-        return x, {"steps": 0, "max_rel_residual": 0.0, "max_move_mm": 0.0}
+        return x.copy(), {"steps": 0, "max_rel_residual": 0.0, "max_move_mm": 0.0}
     scale = np.maximum(np.abs(targets), 1e-12)
-    x0 = x.copy()
+    # One local frame for the whole correction (volumes are translation invariant
+    # for closed components); the result is x plus the displacement, so vertices
+    # that are not moved keep their exact input position.
+    origin = 0.5 * (x.min(axis=0) + x.max(axis=0))
+    x0 = x - origin
     taken = 0
-    vols = signed_volumes(x, faces, face_component, nc)
-    x, n_rescued = _rescue_collapsed(x, faces, face_component, targets, vols, movable,
-                                     staircase=staircase)
-    res = signed_volumes(x, faces, face_component, nc) - targets
-    system = None
+    vols = _local_volumes(x0, faces, face_component, nc)
+    xl, n_rescued = _rescue_collapsed(x0, faces, face_component, targets, vols, movable,
+                                      staircase=None if staircase is None else staircase - origin,
+                                      volumes=_local_volumes)
+    res = _local_volumes(xl, faces, face_component, nc) - targets
     lu = None
     chord_below = 1e-4
     for _ in range(int(steps)):
@@ -256,7 +277,7 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
         if system is None:
             system = _VolumeSystem(faces, face_component, len(x), nc, movable)
         if lu is None or err > chord_below:
-            grads = system.gradients(x)
+            grads = system.gradients(xl, centred=True)
             jjt = system.normal_matrix(grads)
             diag = jjt.diagonal()
             if np.any(diag <= 0):
@@ -271,24 +292,25 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
         dx = system.transpose_apply(grads, lu.solve(res))
         # Backtrack if the cubic terms make the full step overshoot.
         for _half in range(8):
-            trial = x - dx
-            tres = signed_volumes(trial, faces, face_component, nc) - targets
+            trial = xl - dx
+            tres = _local_volumes(trial, faces, face_component, nc) - targets
             if np.max(np.abs(tres) / scale) < err:
                 break
             dx *= 0.5
-        x, res = trial, tres
+        xl, res = trial, tres
         taken += 1
+    d = xl - x0
     info = {
         "steps": taken,
         "rescaled_components": n_rescued,
         "max_rel_residual": float(np.max(np.abs(res) / scale)),
-        "max_move_mm": float(np.linalg.norm(x - x0, axis=1).max()),
+        "max_move_mm": float(np.linalg.norm(d, axis=1).max()),
     }
-    return x, info
+    return x + d, info
 
 
 def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0.5, high=2.0,
-                      staircase=None):
+                      staircase=None, volumes=None):
     """Pull badly shrunk (or swollen) components back toward their voxel boundary.
 
     Taubin smoothing collapses specks (a single voxel, a two-voxel bar) to almost
@@ -301,8 +323,10 @@ def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0
     with the smallest); vertices shared with a well-behaved component are left
     to the Newton steps that follow, so large neighbours are not dented.
     Without ``staircase`` positions the component is scaled about its own
-    centroid instead (never about the world origin).
+    centroid instead (never about the world origin). ``volumes`` computes the
+    component volumes (default :func:`signed_volumes`).
     """
+    volumes = signed_volumes if volumes is None else volumes
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = vols / targets
     bad = ~((ratio >= low) & (ratio <= high))
@@ -348,7 +372,7 @@ def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0
     for a in (1.0, 0.75, 0.5, 0.25):
         trial = x.copy()
         trial[vs] = staircase[vs] + a * (x[vs] - staircase[vs])
-        r = signed_volumes(trial, faces, face_component, nc) / targets
+        r = volumes(trial, faces, face_component, nc) / targets
         take = ~chosen & (r >= 0.8) & (r <= 1.25)
         alpha[take] = a
         chosen |= take

@@ -916,9 +916,11 @@ def test_brats_curvature_spread_falls_but_stays_above_plain_taubin_on_compact_la
 
 
 def test_brats_self_intersections(brats_case, brats_results):
-    """Smoothing, relaxation and flips introduce no crossing; the volume correction
-    does a few on pat0001 (19 face pairs, all in edema and enhancing); the retry with
-    the crossing faces' vertices frozen removes them on pat0002 (9 -> 0)."""
+    """No crossing introduced, on the whole conforming surface and on every label's
+    closed surface: the staircase has none, smoothing, relaxation and flips add none,
+    and where the volume correction pushes a re-inflated speck through a nearby sheet
+    (19 face pairs on pat0001, 9 on pat0002 before the fix) the neighbourhood is
+    blended back toward the voxel boundary and corrected again."""
     from meshsmooth.quality import count_self_intersections
 
     case, path = brats_case
@@ -927,11 +929,15 @@ def test_brats_self_intersections(brats_case, brats_results):
     loose = smooth_multilabel(s, preserve_volume=False)
     assert count_self_intersections(loose.vertices, loose.faces)["pairs"] == 0
     whole = count_self_intersections(sm.vertices, sm.faces)["pairs"]
-    assert whole == sm.meta["smoothing"]["volume_correction"]["new_crossings"]
-    limit = {"brats_2013_pat0001_1": 20, "brats_2013_pat0002_1": 0}[case]
-    assert whole <= limit
-    per_label = sum(count_self_intersections(*_vf(sm.label_mesh(v)))["pairs"] for v in BRATS_VOXELS[case])
-    assert per_label <= limit
+    assert whole == sm.meta["smoothing"]["volume_correction"]["new_crossings"] == 0
+    for v in BRATS_VOXELS[case]:
+        before = count_self_intersections(*_vf(s.label_mesh(v, staircase=True)))["pairs"]
+        after = count_self_intersections(*_vf(sm.label_mesh(v)))["pairs"]
+        assert after <= before, (v, before, after)
+    for name, vals in REGIONS_2015.items():
+        before = count_self_intersections(*_vf(s.region_mesh(vals, staircase=True)))["pairs"]
+        after = count_self_intersections(*_vf(sm.region_mesh(vals)))["pairs"]
+        assert after <= before, (name, before, after)
 
 
 # ---------------------------------------------------------------------------
