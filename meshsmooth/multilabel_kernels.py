@@ -19,16 +19,17 @@ except ImportError:  # pragma: no cover - numba is a declared dependency
     HAVE_NUMBA = False
 
 
-def _component_volumes_numpy(v, faces, face_component, n_components):
-    p0, p1, p2 = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
-    det = (p0[:, 0] * (p1[:, 1] * p2[:, 2] - p1[:, 2] * p2[:, 1])
-           + p0[:, 1] * (p1[:, 2] * p2[:, 0] - p1[:, 0] * p2[:, 2])
-           + p0[:, 2] * (p1[:, 0] * p2[:, 1] - p1[:, 1] * p2[:, 0])) / 6.0
+def _component_volumes_numpy(v, faces, face_component, n_components, origins):
     vol = np.zeros(n_components)
     for side, sign in ((0, 1.0), (1, -1.0)):
         c = face_component[:, side]
         ok = c >= 0
-        vol += sign * np.bincount(c[ok], weights=det[ok], minlength=n_components)
+        o = origins[c[ok]]
+        p0, p1, p2 = (v[faces[ok, k]] - o for k in range(3))
+        det = (p0[:, 0] * (p1[:, 1] * p2[:, 2] - p1[:, 2] * p2[:, 1])
+               + p0[:, 1] * (p1[:, 2] * p2[:, 0] - p1[:, 0] * p2[:, 2])
+               + p0[:, 2] * (p1[:, 0] * p2[:, 1] - p1[:, 1] * p2[:, 0])) / 6.0
+        vol += sign * np.bincount(c[ok], weights=det, minlength=n_components)
     return vol
 
 
@@ -341,19 +342,23 @@ if HAVE_NUMBA:
         return out
 
     @numba.njit(cache=True)
-    def _component_volumes_numba(v, faces, face_component, n_components):  # pragma: no cover
+    def _component_volumes_numba(v, faces, face_component, n_components, origins):  # pragma: no cover
         vol = np.zeros(n_components)
         for f in range(faces.shape[0]):
             i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
-            det = (v[i, 0] * (v[j, 1] * v[k, 2] - v[j, 2] * v[k, 1])
-                   + v[i, 1] * (v[j, 2] * v[k, 0] - v[j, 0] * v[k, 2])
-                   + v[i, 2] * (v[j, 0] * v[k, 1] - v[j, 1] * v[k, 0])) / 6.0
-            c0 = face_component[f, 0]
-            c1 = face_component[f, 1]
-            if c0 >= 0:
-                vol[c0] += det
-            if c1 >= 0:
-                vol[c1] -= det
+            for side in range(2):
+                c = face_component[f, side]
+                if c < 0:
+                    continue
+                ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
+                ax, ay, az = v[i, 0] - ox, v[i, 1] - oy, v[i, 2] - oz
+                bx, by, bz = v[j, 0] - ox, v[j, 1] - oy, v[j, 2] - oz
+                cx, cy, cz = v[k, 0] - ox, v[k, 1] - oy, v[k, 2] - oz
+                det = (ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)) / 6.0
+                if side == 0:
+                    vol[c] += det
+                else:
+                    vol[c] -= det
         return vol
 
     @numba.njit(cache=True)
@@ -373,17 +378,21 @@ if HAVE_NUMBA:
         return out
 
 
-def component_volumes(v, faces, face_component, n_components, *, backend="auto"):
+def component_volumes(v, faces, face_component, n_components, *, origins=None, backend="auto"):
     """Signed volume per component (faces count + for side 0, - for side 1), mm^3.
 
-    ``v`` should already be centred near the origin (see ``multilabel_volume``).
+    Each component's faces are taken relative to its own point ``origins[c]``
+    ((c, 3), default the origin): exact in any frame for a closed component,
+    and a point on the component keeps the round-off at its own size.
     """
+    nc = int(n_components)
+    o = np.zeros((nc, 3)) if origins is None else np.ascontiguousarray(origins, np.float64)
     if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
         return _component_volumes_numba(np.ascontiguousarray(v, np.float64),
                                         np.ascontiguousarray(faces, np.int64),
-                                        np.ascontiguousarray(face_component, np.int64),
-                                        int(n_components))
-    return _component_volumes_numpy(v, faces, face_component, int(n_components))
+                                        np.ascontiguousarray(face_component, np.int64), nc, o)
+    return _component_volumes_numpy(np.asarray(v, np.float64), np.asarray(faces, np.int64),
+                                    np.asarray(face_component, np.int64), nc, o)
 
 
 def vertex_normals(v, faces, *, backend="auto"):

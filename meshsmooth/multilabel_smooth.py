@@ -394,10 +394,14 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
     The voxel-boundary (staircase) surface has no crossings and every component's
     exact volume, so instead the neighbourhood of the crossing faces (their
     vertices and one ring around them, growing with each retry) is blended back
-    toward it, ``s + a (y - s)`` with ``a`` from ``_REVERT_BLENDS``, and the Newton
-    steps are rerun from there. The attempt kept is the first without new crossings,
-    else the one with the fewest.
+    toward it, ``s + a (y - s)`` with ``a`` from ``_REVERT_BLENDS``, and the
+    volumes of the components it touches are corrected again by moving only
+    vertices within two rings of it; the rest of the surface keeps its corrected
+    positions, so only the faces near the retried area are tested for crossings
+    again. The attempt kept is the first without new crossings, else the one with
+    the fewest.
     """
+    from .errors import MeshError
     from .multilabel_volume import _VolumeSystem, _correct
     from .quality import find_self_intersections
 
@@ -415,18 +419,38 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
         hit = np.zeros(len(x), bool)
         hit[faces[np.asarray(pairs).ravel()].ravel()] = True
         region |= _grow(faces, hit | region, rings=1)
+        local = _grow(faces, region, rings=2)
         # From the first corrected positions: elsewhere they already hold the volumes.
         start = first.copy()
         start[region] = staircase[region] + a * (first[region] - staircase[region])
-        y, vinfo = _correct(start, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
-                            staircase=staircase, system=system)
-        pairs = _new_crossings(x, y, faces, find_self_intersections)
+        near = local[faces].any(axis=1)
+        held = np.unique(fc[near])
+        held = held[held >= 0]
+        remap = np.full(nc + 1, -1, np.int64)  # index -1 (background) stays -1
+        remap[held] = np.arange(len(held))
+        try:
+            y, vinfo = _correct(start, faces, remap[fc], targets[held], steps=steps,
+                                movable=movable & local, rtol=1e-10, staircase=staircase)
+            pairs = _new_crossings(x, y, faces, find_self_intersections, changed=near)
+        except MeshError:  # a held component with no movable vertex near: retry everywhere
+            y, vinfo = _correct(start, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
+                                staircase=staircase, system=system)
+            pairs = _new_crossings(x, y, faces, find_self_intersections)
         if len(pairs) < best[1]["new_crossings"]:
             best = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": int(region.sum()),
                         "attempt": attempt})
-    # The move of the whole correction (rescue, Newton steps and blend), from the smoothed positions.
-    best[1]["max_move_mm"] = float(np.linalg.norm(best[0] - x, axis=1).max()) if len(x) else 0.0
-    return best[0], best[1]
+    info = best[1]
+    # Over all components (the retries report only those they held), from the smoothed positions.
+    info["max_rel_residual"] = float(np.max(np.abs(_volumes(best[0], faces, fc, nc) - targets)
+                                            / np.maximum(np.abs(targets), 1e-12))) if nc else 0.0
+    info["max_move_mm"] = float(np.linalg.norm(best[0] - x, axis=1).max()) if len(x) else 0.0
+    return best[0], info
+
+
+def _volumes(x, faces, fc, nc):
+    from .multilabel_volume import signed_volumes
+
+    return signed_volumes(x, faces, fc, nc)
 
 
 def _grow(faces, mask, *, rings):
@@ -437,16 +461,49 @@ def _grow(faces, mask, *, rings):
     return out
 
 
-def _new_crossings(x, y, faces, find):
-    """Face pairs crossing at positions ``y`` that did not cross at ``x``."""
-    after = find(y, faces)
+def _new_crossings(x, y, faces, find, *, changed=None):
+    """Face pairs crossing at positions ``y`` that did not cross at ``x``.
+
+    ``changed`` (m,) bool, optional: the only faces that moved since positions
+    already tested; then only pairs with one of them are looked for, among the
+    faces whose bounding boxes can reach theirs.
+    """
+    if changed is None:
+        sub = np.arange(len(faces))
+    else:
+        sub = np.flatnonzero(_faces_near(y, faces, changed))
+    after = sub[find(y, faces[sub])] if len(sub) > 1 else np.zeros((0, 2), np.int64)
+    if changed is not None and len(after):
+        after = after[changed[after].any(axis=1)]
     if len(after) == 0:
         return []
     # Re-test only the faces involved, at the old positions (indices kept, so
     # the shared-vertex exclusion is the same).
     fid = np.unique(after)
     old = {tuple(fid[p]) for p in find(x, faces[fid]).tolist()}
-    return [p for p in after.tolist() if tuple(p) not in old]
+    return [tuple(p) for p in np.sort(after, axis=1).tolist() if tuple(p) not in old]
+
+
+def _faces_near(y, faces, sel):
+    """Faces whose bounding box can overlap that of a face in ``sel`` (a superset), (m,) bool.
+
+    Two overlapping boxes have centres within the largest box extent ``c`` on every
+    axis, so their centres fall in the same or adjacent cells of a grid of size ``c``.
+    """
+    tri = y[faces]
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    cell = float((hi - lo).max())
+    if not cell > 0:
+        return np.ones(len(faces), bool)
+    k = np.floor(0.5 * (lo + hi) / cell).astype(np.int64)
+    k -= k.min(axis=0) - 1
+    dims = k.max(axis=0) + 2
+    key = (k[:, 0] * dims[1] + k[:, 1]) * dims[2] + k[:, 2]
+    off = np.stack(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1], indexing="ij"), -1).reshape(-1, 3)
+    ks = k[sel]
+    ks = (ks[:, None, :] + off[None, :, :]).reshape(-1, 3)
+    want = np.unique((ks[:, 0] * dims[1] + ks[:, 1]) * dims[2] + ks[:, 2])
+    return np.isin(key, want)
 
 
 def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, iterations=5,

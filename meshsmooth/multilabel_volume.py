@@ -105,8 +105,21 @@ def signed_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.n
     """
     from .multilabel_kernels import component_volumes
 
-    v = _centre(np.asarray(vertices, np.float64))
-    return component_volumes(v, faces, face_component, n_components)
+    v = np.asarray(vertices, np.float64)
+    faces = np.asarray(faces, np.int64)
+    face_component = np.asarray(face_component, np.int64)
+    origins = v[_component_points(faces, face_component, n_components)]
+    return component_volumes(v, faces, face_component, n_components, origins=origins)
+
+
+def _component_points(faces, face_component, n_components):
+    """One vertex of each component, (c,) int: its faces are summed relative to it."""
+    idx = np.zeros(int(n_components), np.int64)
+    for side in (1, 0):
+        c = face_component[:, side]
+        ok = c >= 0
+        idx[c[ok]] = faces[ok, 0]
+    return idx
 
 
 class _VolumeSystem:
@@ -241,11 +254,14 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
                     staircase=staircase)
 
 
-def _local_volumes(xl, faces, face_component, n_components):
-    """:func:`signed_volumes` of positions already in a local frame (see ``_centre``)."""
+def _volumes_about(points):
+    """Component volumes relative to fixed per-component ``points`` (c, 3)."""
     from .multilabel_kernels import component_volumes
 
-    return component_volumes(xl, faces, face_component, n_components)
+    def volumes(x, faces, face_component, n_components):
+        return component_volumes(x, faces, face_component, n_components, origins=points)
+
+    return volumes
 
 
 def _correct(x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None):
@@ -262,6 +278,7 @@ def _correct(x, faces, face_component, targets, *, steps, movable, rtol, stairca
     # that are not moved keep their exact input position.
     origin = 0.5 * (x.min(axis=0) + x.max(axis=0))
     x0 = x - origin
+    _local_volumes = _volumes_about(x0[_component_points(faces, face_component, nc)])
     taken = 0
     vols = _local_volumes(x0, faces, face_component, nc)
     xl, n_rescued = _rescue_collapsed(x0, faces, face_component, targets, vols, movable,
@@ -269,7 +286,7 @@ def _correct(x, faces, face_component, targets, *, steps, movable, rtol, stairca
                                       volumes=_local_volumes)
     res = _local_volumes(xl, faces, face_component, nc) - targets
     lu = None
-    chord_below = 1e-4
+    chord_below = 1e-7
     for _ in range(int(steps)):
         err = np.max(np.abs(res) / scale)
         if err < rtol:
@@ -291,12 +308,16 @@ def _correct(x, faces, face_component, targets, *, steps, movable, rtol, stairca
         # residual is then already small and the saved factorisation is exact enough.
         dx = system.transpose_apply(grads, lu.solve(res))
         # Backtrack if the cubic terms make the full step overshoot.
+        improved = False
         for _half in range(8):
             trial = xl - dx
             tres = _local_volumes(trial, faces, face_component, nc) - targets
             if np.max(np.abs(tres) / scale) < err:
+                improved = True
                 break
             dx *= 0.5
+        if not improved:  # at the round-off floor of the coupled volumes
+            break
         xl, res = trial, tres
         taken += 1
     d = xl - x0

@@ -418,7 +418,8 @@ def test_volume_jacobian_matches_finite_differences():
         assert np.allclose(j[:, 3 * v + k], fd, atol=1e-6)
 
 
-@pytest.mark.parametrize("kernel", ["component_volumes", "vertex_normals", "slot_gradients"])
+@pytest.mark.parametrize("kernel", ["component_volumes", "component_volumes_about", "vertex_normals",
+                                    "slot_gradients", "umbrella_rows", "pair_dots"])
 def test_compiled_kernels_match_numpy(kernel):
     from meshsmooth import multilabel_kernels as mk
     from meshsmooth.multilabel_volume import _VolumeSystem
@@ -430,15 +431,111 @@ def test_compiled_kernels_match_numpy(kernel):
                           preserve_volume=False)
     comp = label_components(s.faces, s.face_labels, s.n_vertices)
     v = s.vertices - s.vertices.mean(axis=0)
-    if kernel == "component_volumes":
+    kw = {}
+    if kernel.startswith("component_volumes"):
         args = (v, s.faces, comp["face_component"], comp["n_components"])
+        if kernel == "component_volumes_about":
+            kernel = "component_volumes"
+            kw = {"origins": np.random.default_rng(1).normal(size=(comp["n_components"], 3))}
     elif kernel == "vertex_normals":
         args = (v, s.faces)
+    elif kernel == "umbrella_rows":
+        from meshsmooth._kernels import build_adjacency
+
+        cls = classify_vertices(s.faces, s.face_labels, s.n_vertices)
+        assert np.any(cls["kind"] == CURVE) and np.any(cls["kind"] == CORNER)
+        je = cls["edges"][cls["junction_edge"]]
+        indptr, indices, _ = build_adjacency(s.faces, s.n_vertices)
+        args = (indptr, indices, cls["kind"], np.sort(je[:, 0] * s.n_vertices + je[:, 1]), 0.3)
     else:
         system = _VolumeSystem(s.faces, comp["face_component"], s.n_vertices, comp["n_components"])
-        args = (v, s.faces, system.slot_fsc, len(system.slot_c))
+        if kernel == "pair_dots":
+            g = system.gradients(v)
+            args = (g, system.pair_a, system.pair_b, system.pair_out, len(system.pat_r))
+        else:
+            args = (v, s.faces, system.slot_fsc, len(system.slot_c))
     fn = getattr(mk, kernel)
-    assert np.allclose(fn(*args, backend="numba"), fn(*args, backend="numpy"), rtol=1e-12, atol=1e-12)
+    a, b = fn(*args, backend="numba", **kw), fn(*args, backend="numpy", **kw)
+    for u, w in zip(a if isinstance(a, tuple) else (a,), b if isinstance(b, tuple) else (b,)):
+        assert u.shape == w.shape
+        assert np.allclose(u, w, rtol=1e-12, atol=1e-12)
+
+
+def test_component_volumes_do_not_depend_on_the_reference_points():
+    from meshsmooth import multilabel_kernels as mk
+
+    lab = random_labels(4)
+    s = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, AFFINES["oblique"])),
+                          preserve_volume=False)
+    comp = label_components(s.faces, s.face_labels, s.n_vertices)
+    args = (s.vertices, s.faces, comp["face_component"], comp["n_components"])
+    far = np.random.default_rng(2).normal(scale=50.0, size=(comp["n_components"], 3))
+    for backend in ("numpy", "auto"):
+        assert np.allclose(mk.component_volumes(*args, backend=backend),
+                           mk.component_volumes(*args, origins=far, backend=backend), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("case", ["three_sectors", "random0", "random2"])
+def test_compiled_flip_round_matches_numpy(case):
+    """Same flips, same faces, on the staircase and on smoothed and jittered positions."""
+    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel_flips import _flip_once, orient_by_label
+
+    if not mk.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    s = extract_multilabel_surface(LabelVolume(SYNTHETIC[case](), AFFINES["oblique"]))
+    f, fl = orient_by_label(s.faces, s.face_labels)
+    sm = smooth_multilabel(s, flip_edges=False, preserve_volume=False)
+    rng = np.random.default_rng(3)
+    flipped = 0
+    for x in (s.vertices, sm.vertices, sm.vertices + rng.normal(scale=0.1, size=sm.vertices.shape)):
+        ff = f
+        for _ in range(3):
+            ref, k_ref = _flip_once(x, ff, fl, len(x), 0.2)
+            got, k_got = mk.flip_round(x, ff, fl, 0.2)
+            assert k_got == k_ref and np.array_equal(got, ref)
+            flipped += k_ref
+            ff = ref
+    assert flipped > 0
+
+
+def test_operator_after_flips_matches_a_fresh_classification():
+    """Flips keep vertex classes and junction edges: reusing the first classification
+    gives the operator of the flipped faces."""
+    from meshsmooth.multilabel_flips import flip_interface_edges, orient_by_label
+
+    s = extract_multilabel_surface(LabelVolume(three_sectors(), AFFINES["oblique"]))
+    f, fl = orient_by_label(s.faces, s.face_labels)
+    x = smooth_multilabel(s, flip_edges=False, preserve_volume=False).vertices
+    _, cls = build_multilabel_operator(f, fl, s.n_vertices, w_cross=0.3)
+    f2, n_flips = flip_interface_edges(x, f, fl)
+    assert n_flips > 0
+    fresh = classify_vertices(f2, fl, s.n_vertices)
+    assert np.array_equal(fresh["kind"], cls["kind"])
+    reused, _ = build_multilabel_operator(f2, fl, s.n_vertices, w_cross=0.3, classes=cls)
+    rebuilt, _ = build_multilabel_operator(f2, fl, s.n_vertices, w_cross=0.3)
+    assert abs(reused - rebuilt).max() == 0.0
+
+
+def test_local_crossing_check_finds_what_the_global_one_finds():
+    """Moving a few faces through the surface: the check restricted to the moved faces and
+    their neighbourhood reports the same new pairs as the test of every face."""
+    from meshsmooth.multilabel_smooth import _new_crossings
+    from meshsmooth.quality import find_self_intersections
+
+    s = extract_multilabel_surface(LabelVolume(nested_balls(), np.eye(4)))
+    x = smooth_multilabel(s, preserve_volume=False).vertices
+    y = x.copy()
+    centre = x.mean(axis=0)
+    # Push a patch of the outer sphere through the inner one.
+    r = np.linalg.norm(x - centre, axis=1)
+    patch = (r > 6) & (x[:, 0] - centre[0] > 6.5)
+    y[patch] = centre + (x[patch] - centre) * 0.45
+    moved = patch[s.faces].any(axis=1)
+    full = _new_crossings(x, y, s.faces, find_self_intersections)
+    local = _new_crossings(x, y, s.faces, find_self_intersections, changed=moved)
+    assert len(full) > 0
+    assert sorted(full) == sorted(local)
 
 
 def test_correct_volumes_moves_along_normals_not_about_the_origin():
