@@ -114,34 +114,56 @@ def _seg_dist2(px, py, pz, ax, ay, az, bx, by, bz):
 
 @numba.njit(**_JIT)
 def point_triangle_dist2(px, py, pz, tri):
-    """Squared distance from a point to a triangle (3, 3)."""
+    """Squared distance from a point to a triangle (3, 3), by the Voronoi regions
+    of its corners and edges (Ericson, Real-Time Collision Detection, 5.1.5):
+    two dot products decide most points, and a point on a corner gets exactly 0.
+    Inside the face it is the plane distance ``h^2 / |n|^2``; a degenerate
+    (zero-area) triangle reaching that branch is treated as its three edges."""
     ax, ay, az = tri[0, 0], tri[0, 1], tri[0, 2]
     bx, by, bz = tri[1, 0], tri[1, 1], tri[1, 2]
     cx, cy, cz = tri[2, 0], tri[2, 1], tri[2, 2]
-    e1x, e1y, e1z = bx - ax, by - ay, bz - az
-    e2x, e2y, e2z = cx - ax, cy - ay, cz - az
-    nx = e1y * e2z - e1z * e2y
-    ny = e1z * e2x - e1x * e2z
-    nz = e1x * e2y - e1y * e2x
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:  # corner a
+        return apx * apx + apy * apy + apz * apz
+    bpx, bpy, bpz = px - bx, py - by, pz - bz
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    if d3 >= 0.0 and d4 <= d3:  # corner b
+        return bpx * bpx + bpy * bpy + bpz * bpz
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:  # edge ab
+        t = d1 / (d1 - d3)
+        qx, qy, qz = apx - t * abx, apy - t * aby, apz - t * abz
+        return qx * qx + qy * qy + qz * qz
+    cpx, cpy, cpz = px - cx, py - cy, pz - cz
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    if d6 >= 0.0 and d5 <= d6:  # corner c
+        return cpx * cpx + cpy * cpy + cpz * cpz
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:  # edge ac
+        t = d2 / (d2 - d6)
+        qx, qy, qz = apx - t * acx, apy - t * acy, apz - t * acz
+        return qx * qx + qy * qy + qz * qz
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:  # edge bc
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        qx, qy, qz = bpx - t * (cx - bx), bpy - t * (cy - by), bpz - t * (cz - bz)
+        return qx * qx + qy * qy + qz * qz
+    nx = aby * acz - abz * acy
+    ny = abz * acx - abx * acz
+    nz = abx * acy - aby * acx
     nn = nx * nx + ny * ny + nz * nz
-    if nn > 0:
-        wx, wy, wz = px - ax, py - ay, pz - az
-        # Barycentric coordinates of the projection, by sub-triangle areas.
-        c1x = e1y * wz - e1z * wy
-        c1y = e1z * wx - e1x * wz
-        c1z = e1x * wy - e1y * wx
-        gamma = (c1x * nx + c1y * ny + c1z * nz) / nn
-        c2x = wy * e2z - wz * e2y
-        c2y = wz * e2x - wx * e2z
-        c2z = wx * e2y - wy * e2x
-        beta = (c2x * nx + c2y * ny + c2z * nz) / nn
-        if beta >= 0.0 and gamma >= 0.0 and beta + gamma <= 1.0:
-            h = wx * nx + wy * ny + wz * nz
-            return h * h / nn
+    if nn > 0.0:  # face interior
+        h = apx * nx + apy * ny + apz * nz
+        return h * h / nn
     d = _seg_dist2(px, py, pz, ax, ay, az, bx, by, bz)
     d = min(d, _seg_dist2(px, py, pz, bx, by, bz, cx, cy, cz))
-    d = min(d, _seg_dist2(px, py, pz, cx, cy, cz, ax, ay, az))
-    return d
+    return min(d, _seg_dist2(px, py, pz, cx, cy, cz, ax, ay, az))
 
 
 @numba.njit(**_JIT)
@@ -381,26 +403,29 @@ def _visit_cell(px, py, pz, tris, boxes, indptr, items, c, best, arg):
     return best, arg
 
 
-@numba.njit(**_JIT)
-def grid_nearest(points, tris, boxes, indptr, items, origin, h, dims):
+def _grid_nearest(points, tris, boxes, indptr, items, origin, h, dims):
     """Exact nearest triangle of each point by an expanding search of the grid.
 
     Rings of cells around the point's cell are searched until a triangle is
     found; then every cell that the ball of the best distance overlaps is
     searched. A triangle nearer than ``best`` has its nearest point inside that
-    ball, and so is listed in one of those cells."""
+    ball, and so is listed in one of those cells. (Seeding the search of a
+    smoothed surface's vertices with their own faces of the original was
+    measured: no faster on BraTS surfaces, the ball is the same.)
+
+    Jitted twice (:data:`grid_nearest_serial`, :data:`grid_nearest_parallel`,
+    ``prange`` over the points); every point is independent."""
     n = points.shape[0]
     nx, ny, nz = dims[0], dims[1], dims[2]
     out_d = np.empty(n)
     out_t = np.empty(n, np.int64)
-    for i in range(n):
+    for i in numba.prange(n):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         cx = int(np.floor((px - origin[0]) / h))
         cy = int(np.floor((py - origin[1]) / h))
         cz = int(np.floor((pz - origin[2]) / h))
         # Rings wholly outside the grid hold nothing: start at the first that reaches it.
-        r0 = 0
-        r0 = max(r0, -cx, cx - (nx - 1), -cy, cy - (ny - 1), -cz, cz - (nz - 1))
+        r0 = max(0, -cx, cx - (nx - 1), -cy, cy - (ny - 1), -cz, cz - (nz - 1))
         best = np.inf
         arg = -1
         r = r0
@@ -443,6 +468,54 @@ def grid_nearest(points, tris, boxes, indptr, items, origin, h, dims):
         out_d[i] = best
         out_t[i] = arg
     return out_d, out_t
+
+
+def _jit_twice(fn):
+    """Serial and parallel builds of ``fn`` under distinct qualified names: numba's
+    on-disk cache keys on the name and source line, not on ``parallel``, and would
+    otherwise hand one build's code to the other."""
+    import types
+
+    out = []
+    for suffix, parallel in (("_serial", False), ("_parallel", True)):
+        g = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix,
+                               fn.__defaults__, fn.__closure__)
+        g.__qualname__ = fn.__qualname__ + suffix
+        g.__doc__ = fn.__doc__
+        out.append(numba.njit(parallel=parallel, **_JIT)(g))
+    return out
+
+
+grid_nearest_serial, grid_nearest_parallel = _jit_twice(_grid_nearest)
+
+
+@numba.njit(**_JIT)
+def triangle_soup(v, f):
+    """Corner coordinates (m, 3, 3), bounding boxes ``[min xyz, max xyz]`` (m, 6)
+    and the largest box side (m,) of every face, and the bounds (3,), (3,) of
+    all the boxes."""
+    m = f.shape[0]
+    tris = np.empty((m, 3, 3))
+    boxes = np.empty((m, 6))
+    ext = np.empty(m)
+    lo_all = np.full(3, np.inf)
+    hi_all = np.full(3, -np.inf)
+    for t in range(m):
+        e = 0.0
+        for d in range(3):
+            a, b, c = v[f[t, 0], d], v[f[t, 1], d], v[f[t, 2], d]
+            tris[t, 0, d] = a
+            tris[t, 1, d] = b
+            tris[t, 2, d] = c
+            lo = min(a, b, c)
+            hi = max(a, b, c)
+            boxes[t, d] = lo
+            boxes[t, 3 + d] = hi
+            e = max(e, hi - lo)
+            lo_all[d] = min(lo_all[d], lo)
+            hi_all[d] = max(hi_all[d], hi)
+        ext[t] = e
+    return tris, boxes, ext, lo_all, hi_all
 
 
 @numba.njit(**_JIT)

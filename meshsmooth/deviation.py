@@ -175,11 +175,10 @@ def compute_point_to_surface_distances(points: np.ndarray, vertices: np.ndarray,
     v, f = _as_arrays(vertices, faces)
     if len(f) == 0:
         raise MeshError("the surface has no faces; a distance to it is undefined")
-    tris = np.ascontiguousarray(v[f])
     if use_numba:
-        best, arg = _nearest_grid(np.ascontiguousarray(p), tris)
+        best, arg = _nearest_grid(np.ascontiguousarray(p), v, f)
     else:
-        best, arg = _nearest_kdtree(p, tris, int(k))
+        best, arg = _nearest_kdtree(p, np.ascontiguousarray(v[f]), int(k))
     dist = np.sqrt(best)
     return (dist, arg) if return_faces else dist
 
@@ -188,15 +187,30 @@ def compute_point_to_surface_distances(points: np.ndarray, vertices: np.ndarray,
 _MAX_GRID_CELLS = 8_000_000
 
 
-def _nearest_grid(p, tris):
-    """Compiled exact search in a uniform grid of triangles (see ``grid_nearest``)."""
-    from ._metric_kernels import build_triangle_grid, grid_nearest
+def _grid_kernel():
+    """The serial or the parallel build of the grid search, as the smoothing kernels choose
+    (:func:`meshsmooth._kernels.thread_count`: serial when another process holds a core)."""
+    import numba
 
-    bmin = np.minimum(np.minimum(tris[:, 0], tris[:, 1]), tris[:, 2])
-    bmax = np.maximum(np.maximum(tris[:, 0], tris[:, 1]), tris[:, 2])
-    lo = bmin.min(axis=0)
-    hi = bmax.max(axis=0)
-    ext = (bmax - bmin).max(axis=1)
+    from ._kernels import thread_count
+    from ._metric_kernels import grid_nearest_parallel, grid_nearest_serial
+
+    t = min(thread_count(), numba.config.NUMBA_NUM_THREADS)
+    if t <= 1:
+        return grid_nearest_serial
+    numba.set_num_threads(t)
+    return grid_nearest_parallel
+
+
+def _nearest_grid(p, v, f, *, kernel=None):
+    """Compiled exact search in a uniform grid of the triangles of ``(v, f)``.
+
+    ``kernel``: a build of ``_grid_nearest`` (default :func:`_grid_kernel`'s choice).
+    Returns the squared distance and the nearest face of every point.
+    """
+    from ._metric_kernels import build_triangle_grid, triangle_soup
+
+    tris, boxes, ext, lo, hi = triangle_soup(np.ascontiguousarray(v), np.ascontiguousarray(f))
     # 1.5 x the median triangle size: measured fastest among 0.75-2 x on BraTS surfaces.
     h = 1.5 * float(np.median(ext))
     size = np.maximum(hi - lo, 1e-9)
@@ -210,8 +224,8 @@ def _nearest_grid(p, tris):
     origin = lo - 0.37 * h
     dims = np.floor((hi - origin) / h).astype(np.int64) + 1
     indptr, items, _ = build_triangle_grid(tris, origin, h, dims)
-    boxes = np.ascontiguousarray(np.concatenate([bmin, bmax], axis=1))
-    return grid_nearest(p, tris, boxes, indptr, items, origin, h, dims)
+    kernel = kernel or _grid_kernel()
+    return kernel(p, tris, boxes, indptr, items, origin, h, dims)
 
 
 def _nearest_kdtree(p, tris, k):

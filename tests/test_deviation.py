@@ -152,3 +152,30 @@ def test_invalid_inputs():
         dv.compute_deviation(s.vertices, s.faces, s.vertices, np.zeros((0, 3), int))
     with pytest.raises(MeshError, match=r"\(k, 3\)"):
         dv.compute_point_triangle_distances(np.zeros((2, 3)), np.zeros((3, 3, 3)))
+
+
+def test_serial_and_parallel_grid_searches_agree_and_are_cached_apart(small_case):
+    if not dv._use_numba("auto"):
+        pytest.skip("numba is disabled (MESHSMOOTH_NO_NUMBA) or not importable")
+    from meshsmooth import _metric_kernels as mk
+
+    # numba's disk cache keys on the qualified name and line, not on ``parallel``.
+    assert mk.grid_nearest_serial.py_func.__qualname__ != mk.grid_nearest_parallel.py_func.__qualname__
+    assert not mk.grid_nearest_serial.targetoptions.get("parallel")
+    assert mk.grid_nearest_parallel.targetoptions.get("parallel")
+    pts, v, f, expect = small_case
+    out = [dv._nearest_grid(np.ascontiguousarray(pts), v, np.asarray(f, np.int64), kernel=k)
+           for k in (mk.grid_nearest_serial, mk.grid_nearest_parallel)]
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+    np.testing.assert_allclose(np.sqrt(out[0][0]), expect, rtol=1e-12, atol=1e-12)
+
+
+def test_point_on_a_corner_is_at_distance_zero():
+    rng = np.random.default_rng(3)
+    tris = rng.normal(0, 10, (200, 3, 3)) + 100.0
+    for backend in BACKENDS:
+        for k in range(3):
+            d = dv.compute_point_to_surface_distances(tris[:, k], tris.reshape(-1, 3),
+                                                      np.arange(600).reshape(200, 3), backend=backend)
+            assert np.all(d == 0.0), (backend, k)
