@@ -676,3 +676,49 @@ def area_volume_terms(v, f, center):
         kz = bx * qy - by * qx
         vol6[t] = ax * kx + ay * ky + az * kz
     return dbl, vol6
+
+
+@numba.njit(**_JIT)
+def topology_counts(f, n):
+    """Edge statistics of faces without a repeated vertex, from each vertex's corners:
+    edges with one face, edges with more than two, whether every directed edge is
+    used once at most, vertices used, and the number of undirected edges.
+
+    At vertex ``i`` each first corner with next vertex ``j`` stands for edge ``i-j``:
+    ``forward`` corners hold ``i -> j``, ``backward`` corners (previous vertex ``j``)
+    hold ``j -> i``. The edge is counted there if ``i < j`` or no face holds
+    ``j -> i`` (else it is counted at ``j``), with ``forward + backward`` faces."""
+    indptr, cid, nxt, prv = _corners_by_vertex(f, n)
+    boundary = 0
+    nonmanifold = 0
+    oriented = True
+    used = 0
+    n_edges = 0
+    for i in range(n):
+        s, e = indptr[i], indptr[i + 1]
+        if e > s:
+            used += 1
+        for a in range(s, e):
+            j = nxt[a]
+            forward = 0
+            backward = 0
+            first = True
+            for b in range(s, e):
+                if nxt[b] == j:
+                    forward += 1
+                    if b < a:
+                        first = False
+                if prv[b] == j:
+                    backward += 1
+            if not first:
+                continue
+            if forward > 1 or backward > 1:
+                oriented = False
+            if i < j or backward == 0:
+                n_edges += 1
+                count = forward + backward
+                if count == 1:
+                    boundary += 1
+                elif count > 2:
+                    nonmanifold += 1
+    return boundary, nonmanifold, oriented, used, n_edges

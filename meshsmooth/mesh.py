@@ -139,13 +139,17 @@ def edge_face_counts(faces: np.ndarray):
     return edges, counts
 
 
-def topology_report(faces: np.ndarray, n_vertices: int | None = None) -> dict:
+def topology_report(faces: np.ndarray, n_vertices: int | None = None, *, backend: str = "auto") -> dict:
     """Watertightness and manifoldness of a triangle mesh.
 
     A mesh is *edge-manifold* when every edge has at most two faces, *closed*
     when every edge has exactly two, *consistently oriented* when each interior
     edge is traversed once in each direction, and *watertight* when it is closed
     and consistently oriented.
+
+    ``backend`` ({"auto", "numba", "numpy"}): ``"auto"`` counts the edges around
+    each vertex in a compiled pass where numba is in use and no face repeats a
+    vertex, else sorts packed edge keys. Both give the same report.
 
     Returns
     -------
@@ -160,6 +164,11 @@ def topology_report(faces: np.ndarray, n_vertices: int | None = None) -> dict:
                 "boundary_edges": 0, "nonmanifold_edges": 0, "unused_vertices": nv,
                 "euler_characteristic": 0}
     nv = max(nv, int(faces.max()) + 1)
+    if faces.min() >= 0 and _numba_topology_ok(faces, backend):
+        from ._metric_kernels import topology_counts
+
+        boundary, nonmanifold, oriented, used, n_edges = topology_counts(np.ascontiguousarray(faces), nv)
+        return _topology_dict_counts(boundary, nonmanifold, oriented, used, nv, n_edges, len(faces))
     if nv * nv >= 2**62:
         return _topology_report_rows(faces, nv)
     # Sorted packed int64 edge keys: several times faster than np.unique on rows.
@@ -174,9 +183,22 @@ def topology_report(faces: np.ndarray, n_vertices: int | None = None) -> dict:
                           nv, len(starts), len(faces))
 
 
+def _numba_topology_ok(faces, backend) -> bool:
+    """Whether the compiled count applies: numba in use and no face repeats a vertex
+    (such faces count their edges differently, as the sorted keys do)."""
+    from .quality import _use_numba
+
+    return _use_numba(backend) and not np.any((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2])
+                                             | (faces[:, 0] == faces[:, 2]))
+
+
 def _topology_dict(counts, oriented, used, nv, n_edges, n_faces) -> dict:
-    boundary = int(np.count_nonzero(counts == 1))
-    nonmanifold = int(np.count_nonzero(counts > 2))
+    return _topology_dict_counts(int(np.count_nonzero(counts == 1)), int(np.count_nonzero(counts > 2)),
+                                 oriented, used, nv, n_edges, n_faces)
+
+
+def _topology_dict_counts(boundary, nonmanifold, oriented, used, nv, n_edges, n_faces) -> dict:
+    boundary, nonmanifold, used, n_edges = int(boundary), int(nonmanifold), int(used), int(n_edges)
     closed = boundary == 0 and nonmanifold == 0 and n_faces > 0
     return {
         "watertight": bool(closed and oriented),

@@ -176,7 +176,11 @@ def mask_surface_ijk(mask: np.ndarray):
     from skimage.measure import marching_cubes
 
     vol = mask.astype(np.float32)
-    verts, faces, _, _ = marching_cubes(vol, level=0.5, gradient_direction="ascent", allow_degenerate=False)
+    # On a 0/1 volume at level 0.5 every vertex is the midpoint of its own cube edge,
+    # so no two vertices coincide and skimage's degenerate-face pass (merging equal
+    # vertices, 30% of the call) has nothing to do; faces with a repeated vertex
+    # index would be dropped by remove_cancelling_faces anyway.
+    verts, faces, _, _ = marching_cubes(vol, level=0.5, gradient_direction="ascent", allow_degenerate=True)
     faces = remove_cancelling_faces(faces)
     verts, faces, _ = split_nonmanifold(verts.astype(np.float64), faces)
     return verts, faces

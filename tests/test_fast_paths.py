@@ -177,8 +177,15 @@ def test_packed_topology_report_equals_the_row_wise_one():
     for _ in range(40):
         faces = RNG.integers(0, 15, (int(RNG.integers(1, 40)), 3))
         cases.append((faces, 18))
+    for _ in range(60):  # soups without repeated vertices: the compiled path
+        faces = RNG.integers(0, 12, (int(RNG.integers(1, 50)), 3))
+        faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+        if len(faces):
+            cases.append((np.concatenate([faces, faces[:3, ::-1], faces[:2]]), 14))
     for faces, nv in cases:
-        assert topology_report(faces, nv) == _topology_report_rows(np.asarray(faces, np.int64), nv)
+        ref = _topology_report_rows(np.asarray(faces, np.int64), nv)
+        for backend in BACKENDS:
+            assert topology_report(faces, nv, backend=backend) == ref, backend
 
 
 def test_label_table_components_equal_full_volume_count():
