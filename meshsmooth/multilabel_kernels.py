@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "HAVE_NUMBA"]
+__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "HAVE_NUMBA"]
 
 try:
     import numba
@@ -342,6 +342,60 @@ if HAVE_NUMBA:
         return out
 
     @numba.njit(cache=True)
+    def _relax_steps_numba(x, indptr, indices, data, faces, kinds, ends, iterations, step):  # pragma: no cover
+        n = x.shape[0]
+        x = x.copy()
+        d = np.empty((n, 3))
+        for _ in range(iterations):
+            for i in range(n):
+                a0 = 0.0
+                a1 = 0.0
+                a2 = 0.0
+                for t in range(indptr[i], indptr[i + 1]):
+                    j = indices[t]
+                    w = data[t]
+                    a0 += w * x[j, 0]
+                    a1 += w * x[j, 1]
+                    a2 += w * x[j, 2]
+                d[i, 0] = a0
+                d[i, 1] = a1
+                d[i, 2] = a2
+            vn = _vertex_normals_numba(x, faces)
+            # All displacements from the positions of this step, then the move.
+            for i in range(n):
+                k = kinds[i]
+                if k == 0:
+                    nx, ny, nz = vn[i, 0], vn[i, 1], vn[i, 2]
+                    ln = max(np.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
+                    nx /= ln
+                    ny /= ln
+                    nz /= ln
+                    dot = d[i, 0] * nx + d[i, 1] * ny + d[i, 2] * nz
+                    d[i, 0] = d[i, 0] - dot * nx
+                    d[i, 1] = d[i, 1] - dot * ny
+                    d[i, 2] = d[i, 2] - dot * nz
+                elif k == 1 and ends[i, 1] >= 0:
+                    p, q = ends[i, 0], ends[i, 1]
+                    tx, ty, tz = x[q, 0] - x[p, 0], x[q, 1] - x[p, 1], x[q, 2] - x[p, 2]
+                    ln = max(np.sqrt(tx * tx + ty * ty + tz * tz), 1e-300)
+                    tx /= ln
+                    ty /= ln
+                    tz /= ln
+                    dot = d[i, 0] * tx + d[i, 1] * ty + d[i, 2] * tz
+                    d[i, 0] = dot * tx
+                    d[i, 1] = dot * ty
+                    d[i, 2] = dot * tz
+                else:
+                    d[i, 0] = 0.0
+                    d[i, 1] = 0.0
+                    d[i, 2] = 0.0
+            for i in range(n):
+                x[i, 0] += step * d[i, 0]
+                x[i, 1] += step * d[i, 1]
+                x[i, 2] += step * d[i, 2]
+        return x
+
+    @numba.njit(cache=True)
     def _component_volumes_numba(v, faces, face_component, n_components, origins):  # pragma: no cover
         vol = np.zeros(n_components)
         for f in range(faces.shape[0]):
@@ -455,3 +509,21 @@ def pair_dots(grads, pair_a, pair_b, pair_out, n_out, *, backend="auto"):
                                 int(n_out))
     vals = np.einsum("ij,ij->i", grads[pair_a], grads[pair_b])
     return np.bincount(pair_out, weights=vals, minlength=int(n_out))
+
+
+def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
+    """Tangential relaxation steps (compiled), or None without numba.
+
+    The same steps as ``multilabel_smooth._relax_tangentially``'s NumPy loop: per
+    step, the umbrella displacement ``L x`` (CSR ``indptr, indices, data``), projected
+    on the tangent plane of the area-weighted normal of ``faces`` at interface
+    vertices (``kinds`` 0) and on the chord of the curve neighbours ``ends`` at
+    curve vertices (1 with two ends); every vertex moves ``step`` of it from the
+    positions of the step before.
+    """
+    if not HAVE_NUMBA:
+        return None
+    return _relax_steps_numba(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(indptr, np.int64),
+                              np.ascontiguousarray(indices, np.int64), np.ascontiguousarray(data, np.float64),
+                              np.ascontiguousarray(faces, np.int64), np.ascontiguousarray(kinds, np.int8),
+                              np.ascontiguousarray(ends, np.int64), int(iterations), float(step))

@@ -347,10 +347,13 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         x += lam * (lap @ x)
         x += mu * (lap @ x)
     n_pass = int(passes) if flip_edges else 0
+    ends = None
     for i in range(n_pass + 1):
         if relax_iterations and kinds is not None:
-            x = _relax_tangentially(x, lap, faces, face_labels, kinds,
-                                    cls["edges"][cls["junction_edge"]], iterations=relax_iterations)
+            if ends is None:  # junction edges do not change with flips
+                ends = _curve_ends(kinds, cls["edges"][cls["junction_edge"]], n)
+            x = _relax_tangentially(x, lap, faces, face_labels, kinds, None,
+                                    iterations=relax_iterations, ends=ends)
         if i == n_pass:
             break
         faces, done = flip_interface_edges(x, faces, face_labels, rounds=_FLIP_ROUNDS)
@@ -506,18 +509,8 @@ def _faces_near(y, faces, sel):
     return np.isin(key, want)
 
 
-def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, iterations=5,
-                        step=0.5):
-    """Move vertices within their surface (or along their curve) to even out triangles.
-
-    Normals of interface vertices come from faces oriented out of their smaller
-    label, so both windings of one interface agree. Curve vertices move along the
-    chord of their two curve neighbours; corners stay.
-    """
-    f = faces.copy()
-    flip = face_labels[:, 0] > face_labels[:, 1]
-    f[flip] = f[flip][:, ::-1]
-    n = len(x)
+def _curve_ends(kinds, junction_edges, n):
+    """The two junction-edge neighbours of each curve vertex, (n, 2) int (-1: none)."""
     ends = np.full((n, 2), -1, np.int64)
     je = junction_edges
     half = np.concatenate([je, je[:, ::-1]])
@@ -527,10 +520,33 @@ def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, it
     first = np.r_[True, half[1:, 0] != half[:-1, 0]][: len(half)]
     ends[half[first, 0], 0] = half[first, 1]
     ends[half[~first, 0], 1] = half[~first, 1]
+    return ends
+
+
+def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, iterations=5,
+                        step=0.5, ends=None, backend="auto"):
+    """Move vertices within their surface (or along their curve) to even out triangles.
+
+    Normals of interface vertices come from faces oriented out of their smaller
+    label, so both windings of one interface agree. Curve vertices move along the
+    chord of their two curve neighbours (``ends``, from :func:`_curve_ends`);
+    corners stay.
+    """
+    from .multilabel_kernels import relax_steps, vertex_normals
+
+    f = faces.copy()
+    flip = face_labels[:, 0] > face_labels[:, 1]
+    f[flip] = f[flip][:, ::-1]
+    n = len(x)
+    if ends is None:
+        ends = _curve_ends(kinds, junction_edges, n)
+    if backend != "numpy":
+        lap = lap.tocsr()
+        out = relax_steps(x, lap.indptr, lap.indices, lap.data, f, kinds, ends, int(iterations), float(step))
+        if out is not None:
+            return out
     curve = np.flatnonzero((kinds == CURVE) & (ends[:, 1] >= 0))
     iface = kinds == INTERFACE
-    from .multilabel_kernels import vertex_normals
-
     x = x.copy()
     for _ in range(int(iterations)):
         d = lap @ x

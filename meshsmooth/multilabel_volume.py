@@ -136,19 +136,21 @@ class _VolumeSystem:
         self.n = int(n_vertices)
         self.nc = int(n_components)
         self.faces = faces
-        self.ent_face = np.repeat(fidx, 3)
-        self.ent_corner = np.tile(np.arange(3), len(fidx))
-        self.ent_sign = np.repeat(np.where(side == 0, 1.0, -1.0), 3)
+        ent_face = np.repeat(fidx, 3)
+        ent_corner = np.tile(np.arange(3), len(fidx))
         ent_c = np.repeat(comp, 3)
-        ent_v = faces[self.ent_face, self.ent_corner]
-        keys, self.slot_of_ent = np.unique(ent_c * self.n + ent_v, return_inverse=True)
+        ent_v = faces[ent_face, ent_corner]
         ent_side = np.repeat(side, 3)
+        if movable is not None:
+            # Slots only for vertices that move: the others have no column in J.
+            free = np.asarray(movable, bool)[ent_v]
+            ent_face, ent_corner, ent_c, ent_v, ent_side = (a[free] for a in
+                                                           (ent_face, ent_corner, ent_c, ent_v, ent_side))
+        keys, slot_of_ent = np.unique(ent_c * self.n + ent_v, return_inverse=True)
         self.slot_fsc = np.full((len(faces), 2, 3), -1, np.int64)
-        self.slot_fsc[self.ent_face, ent_side, self.ent_corner] = self.slot_of_ent.ravel()
+        self.slot_fsc[ent_face, ent_side, ent_corner] = slot_of_ent.ravel()
         self.slot_c = keys // self.n
         self.slot_v = keys % self.n
-        self.slot_free = (np.ones(len(keys), bool) if movable is None
-                          else np.asarray(movable, bool)[self.slot_v])
         # All ordered pairs of slots sharing a vertex.
         order = np.argsort(self.slot_v, kind="stable")
         sizes = np.bincount(self.slot_v, minlength=self.n)
@@ -171,9 +173,7 @@ class _VolumeSystem:
         """
         from .multilabel_kernels import slot_gradients
 
-        out = slot_gradients(x if centred else _centre(x), self.faces, self.slot_fsc, len(self.slot_c))
-        out[~self.slot_free] = 0.0
-        return out
+        return slot_gradients(x if centred else _centre(x), self.faces, self.slot_fsc, len(self.slot_c))
 
     def normal_matrix(self, grads):
         """``J J^T`` as a sparse (c, c) CSC matrix, mm^4."""
@@ -294,7 +294,11 @@ def _correct(x, faces, face_component, targets, *, steps, movable, rtol, stairca
         if system is None:
             system = _VolumeSystem(faces, face_component, len(x), nc, movable)
         if lu is None or err > chord_below:
-            grads = system.gradients(xl, centred=True)
+            # Rows scaled by 1 / |target|: the same step where the constraints are
+            # consistent, and where they are not to round-off (components whose shared
+            # vertices cannot change their total, as in a local retry), the leftover
+            # goes to the large components, whose relative tolerance it barely touches.
+            grads = system.gradients(xl, centred=True) / scale[system.slot_c][:, None]
             jjt = system.normal_matrix(grads)
             diag = jjt.diagonal()
             if np.any(diag <= 0):
@@ -306,7 +310,7 @@ def _correct(x, faces, face_component, targets, *, steps, movable, rtol, stairca
             lu = splu(jjt)
         # Close to the solution the last Jacobian is kept (chord steps): the
         # residual is then already small and the saved factorisation is exact enough.
-        dx = system.transpose_apply(grads, lu.solve(res))
+        dx = system.transpose_apply(grads, lu.solve(res / scale))
         # Backtrack if the cubic terms make the full step overshoot.
         improved = False
         for _half in range(8):

@@ -499,6 +499,26 @@ def test_compiled_flip_round_matches_numpy(case):
     assert flipped > 0
 
 
+def test_compiled_relaxation_matches_numpy():
+    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel_flips import orient_by_label
+    from meshsmooth.multilabel_smooth import _relax_tangentially
+
+    if not mk.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    s = extract_multilabel_surface(LabelVolume(three_sectors(), AFFINES["oblique"]))
+    f, fl = orient_by_label(s.faces, s.face_labels)
+    x = smooth_multilabel(s, flip_edges=False, preserve_volume=False).vertices
+    lap, cls = build_multilabel_operator(f, fl, s.n_vertices)
+    je = cls["edges"][cls["junction_edge"]]
+    ref = _relax_tangentially(x, lap, f, fl, cls["kind"], je, iterations=4, backend="numpy")
+    got = _relax_tangentially(x, lap, f, fl, cls["kind"], je, iterations=4)
+    assert np.abs(ref - x).max() > 1e-3  # it does move vertices
+    assert np.allclose(got, ref, rtol=0, atol=1e-12)
+    corner = cls["kind"] == CORNER
+    assert np.array_equal(got[corner], x[corner])
+
+
 def test_operator_after_flips_matches_a_fresh_classification():
     """Flips keep vertex classes and junction edges: reusing the first classification
     gives the operator of the flipped faces."""
