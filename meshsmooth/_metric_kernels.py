@@ -220,16 +220,23 @@ def face_geometry(v, f, rtol):
 
 
 @numba.njit(**_JIT)
-def curvature_sums(v, f, rtol):
+def curvature_sums(v, f, rtol, with_quality):
     """One pass over the faces, scattering onto the vertices: Meyer mixed area,
     corner-angle sum, area-weighted normal sum (twice the area) and cotangent
     Laplacian sum. Faces with double area <= rtol x longest edge^2 carry no
-    cotangent weight and no normal (as in :class:`meshsmooth.quality.FaceGeometry`)."""
+    cotangent weight and no normal (as in :class:`meshsmooth.quality.FaceGeometry`).
+
+    With ``with_quality`` also each face's aspect ratio and minimum angle, by the
+    expressions of :func:`triangle_quality` (the same values; else two empty arrays)."""
     n = v.shape[0]
     area = np.zeros(n)
     angle_sum = np.zeros(n)
     nsum = np.zeros((n, 3))
     lap = np.zeros((n, 3))
+    mq = f.shape[0] if with_quality else 0
+    ar = np.empty(mq)
+    amin = np.empty(mq)
+    to_deg = 180.0 / np.pi
     idx = np.empty(3, np.int64)
     sq = np.empty(3)
     dots = np.empty(3)
@@ -243,7 +250,8 @@ def curvature_sums(v, f, rtol):
         cx = -(e2y * e1z - e2z * e1y)
         cy = -(e2z * e1x - e2x * e1z)
         cz = -(e2x * e1y - e2y * e1x)
-        d = np.sqrt(cx * cx + cy * cy + cz * cz)
+        dsq = cx * cx + cy * cy + cz * cz
+        d = np.sqrt(dsq)
         sq[0] = e0x * e0x + e0y * e0y + e0z * e0z
         sq[1] = e1x * e1x + e1y * e1y + e1z * e1z
         sq[2] = e2x * e2x + e2y * e2y + e2z * e2z
@@ -251,6 +259,21 @@ def curvature_sums(v, f, rtol):
         dots[1] = 0.5 * (sq[2] + sq[0] - sq[1])
         dots[2] = 0.5 * (sq[0] + sq[1] - sq[2])
         ok = d > rtol * max(sq[0], sq[1], sq[2])
+        if with_quality:
+            if ok:
+                l0, l1, l2 = np.sqrt(sq[0]), np.sqrt(sq[1]), np.sqrt(sq[2])
+                r = l0 * l1 * l2 * 0.5 * (l0 + l1 + l2) / (2.0 * dsq)
+                ar[t] = r if r > 1.0 else 1.0
+                # The smallest angle is opposite the shortest edge.
+                if sq[0] <= sq[1] and sq[0] <= sq[2]:
+                    amin[t] = np.arctan2(d, dots[0]) * to_deg
+                elif sq[1] <= sq[2]:
+                    amin[t] = np.arctan2(d, dots[1]) * to_deg
+                else:
+                    amin[t] = np.arctan2(d, dots[2]) * to_deg
+            else:
+                ar[t] = np.inf
+                amin[t] = 0.0
         obtuse = dots[0] < 0 or dots[1] < 0 or dots[2] < 0
         for k in range(3):
             angle_sum[idx[k]] += np.arctan2(d, dots[k])
@@ -275,7 +298,7 @@ def curvature_sums(v, f, rtol):
                     dd = w * (v[j1, a] - v[j2, a])
                     lap[j1, a] += dd
                     lap[j2, a] -= dd
-    return area, angle_sum, nsum, lap
+    return area, angle_sum, nsum, lap, ar, amin
 
 
 @numba.njit(**_JIT)
@@ -360,12 +383,15 @@ def build_triangle_grid(tris, origin, h, dims):
     lo = np.empty((m, 3), np.int64)
     hi = np.empty((m, 3), np.int64)
     counts = np.zeros(ncell + 1, np.int64)
+    # Cells by one multiplication, as _grid_nearest finds them (the same function
+    # of the coordinate on both sides is what keeps the search exact).
+    inv = 1.0 / h
     for t in range(m):
         for d in range(3):
             a = min(tris[t, 0, d], tris[t, 1, d], tris[t, 2, d])
             b = max(tris[t, 0, d], tris[t, 1, d], tris[t, 2, d])
-            la = int(np.floor((a - origin[d]) / h))
-            lb = int(np.floor((b - origin[d]) / h))
+            la = int(np.floor((a - origin[d]) * inv))
+            lb = int(np.floor((b - origin[d]) * inv))
             lo[t, d] = min(max(la, 0), dims[d] - 1)
             hi[t, d] = min(max(lb, 0), dims[d] - 1)
         for x in range(lo[t, 0], hi[t, 0] + 1):
@@ -419,11 +445,12 @@ def _grid_nearest(points, tris, boxes, indptr, items, origin, h, dims):
     nx, ny, nz = dims[0], dims[1], dims[2]
     out_d = np.empty(n)
     out_t = np.empty(n, np.int64)
+    inv = 1.0 / h  # as in build_triangle_grid
     for i in numba.prange(n):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        cx = int(np.floor((px - origin[0]) / h))
-        cy = int(np.floor((py - origin[1]) / h))
-        cz = int(np.floor((pz - origin[2]) / h))
+        cx = int(np.floor((px - origin[0]) * inv))
+        cy = int(np.floor((py - origin[1]) * inv))
+        cz = int(np.floor((pz - origin[2]) * inv))
         # Rings wholly outside the grid hold nothing: start at the first that reaches it.
         r0 = max(0, -cx, cx - (nx - 1), -cy, cy - (ny - 1), -cz, cz - (nz - 1))
         best = np.inf
@@ -452,12 +479,12 @@ def _grid_nearest(points, tris, boxes, indptr, items, origin, h, dims):
                     break
         # Cells the ball of radius sqrt(best) overlaps, outside the cube already searched.
         rad = np.sqrt(best)
-        bx0 = max(int(np.floor((px - rad - origin[0]) / h)), 0)
-        bx1 = min(int(np.floor((px + rad - origin[0]) / h)), nx - 1)
-        by0 = max(int(np.floor((py - rad - origin[1]) / h)), 0)
-        by1 = min(int(np.floor((py + rad - origin[1]) / h)), ny - 1)
-        bz0 = max(int(np.floor((pz - rad - origin[2]) / h)), 0)
-        bz1 = min(int(np.floor((pz + rad - origin[2]) / h)), nz - 1)
+        bx0 = max(int(np.floor((px - rad - origin[0]) * inv)), 0)
+        bx1 = min(int(np.floor((px + rad - origin[0]) * inv)), nx - 1)
+        by0 = max(int(np.floor((py - rad - origin[1]) * inv)), 0)
+        by1 = min(int(np.floor((py + rad - origin[1]) * inv)), ny - 1)
+        bz0 = max(int(np.floor((pz - rad - origin[2]) * inv)), 0)
+        bz1 = min(int(np.floor((pz + rad - origin[2]) * inv)), nz - 1)
         for x in range(bx0, bx1 + 1):
             for y in range(by0, by1 + 1):
                 for z in range(bz0, bz1 + 1):

@@ -47,6 +47,7 @@ from .quality import DEGENERATE_RTOL, FaceGeometry, _as_arrays, _use_numba, comp
 __all__ = [
     "Curvature",
     "compute_curvature",
+    "compute_curvature_and_quality",
     "compute_mean_curvature",
     "compute_gaussian_curvature",
     "compute_mixed_areas",
@@ -227,22 +228,9 @@ def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
         and the boundary flags. See the module docstring for the definitions.
     """
     use_numba = _use_numba(backend)
-    if boundary is not None:
-        boundary = np.asarray(boundary, dtype=bool)
-        if boundary.shape != (len(vertices),):
-            raise ValueError(f"boundary must have shape ({len(vertices)},) (one flag per vertex), "
-                             f"got {boundary.shape}")
+    boundary = _checked_boundary(boundary, len(vertices))
     if use_numba and geometry is None:
-        from ._metric_kernels import curvature_finish, curvature_sums, open_fan_vertices
-
-        v, f = _as_arrays(vertices, faces)
-        vc, fc = np.ascontiguousarray(v), np.ascontiguousarray(f)
-        area, angle_sum, nsum, lap = curvature_sums(vc, fc, DEGENERATE_RTOL)
-        if boundary is None:
-            boundary = open_fan_vertices(fc, len(v))
-        mean, gauss, defect, normals = curvature_finish(area, angle_sum, nsum, lap, boundary)
-        return Curvature(mean=mean, gaussian=gauss, mixed_area=area, angle_defect=defect,
-                         normals=normals, boundary=boundary)
+        return _curvature_numba(vertices, faces, boundary, False)[0]
     else:
         v, f, g = _geometry(vertices, faces, geometry, backend)
         n = len(v)
@@ -267,6 +255,55 @@ def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
     gauss[ok] = defect[ok] / area[ok]
     return Curvature(mean=mean, gaussian=gauss, mixed_area=area, angle_defect=defect,
                      normals=normals, boundary=boundary)
+
+
+def _checked_boundary(boundary, n):
+    if boundary is None:
+        return None
+    boundary = np.asarray(boundary, dtype=bool)
+    if boundary.shape != (n,):
+        raise ValueError(f"boundary must have shape ({n},) (one flag per vertex), got {boundary.shape}")
+    return boundary
+
+
+def _curvature_numba(vertices, faces, boundary, with_quality):
+    """The compiled :func:`compute_curvature`; with ``with_quality`` also the
+    aspect ratio and minimum angle of every face from the same pass (the values of
+    :func:`meshsmooth.quality.compute_triangle_quality`), else None for them."""
+    from ._metric_kernels import curvature_finish, curvature_sums, open_fan_vertices
+
+    v, f = _as_arrays(vertices, faces)
+    vc, fc = np.ascontiguousarray(v), np.ascontiguousarray(f)
+    area, angle_sum, nsum, lap, ar, amin = curvature_sums(vc, fc, DEGENERATE_RTOL, with_quality)
+    if boundary is None:
+        boundary = open_fan_vertices(fc, len(v))
+    mean, gauss, defect, normals = curvature_finish(area, angle_sum, nsum, lap, boundary)
+    curv = Curvature(mean=mean, gaussian=gauss, mixed_area=area, angle_defect=defect,
+                     normals=normals, boundary=boundary)
+    return (curv, ar, amin) if with_quality else (curv, None, None)
+
+
+def compute_curvature_and_quality(vertices: np.ndarray, faces: np.ndarray, *,
+                          boundary: np.ndarray | None = None, backend: str = "auto"):
+    """:func:`compute_curvature` and :func:`meshsmooth.quality.compute_triangle_quality` together.
+
+    The compiled path computes both in one pass over the faces (the per-face
+    terms they share are computed once); the NumPy path calls the two functions.
+    Same values either way.
+
+    Returns
+    -------
+    curvature : Curvature
+    aspect_ratio : (m,) float
+    min_angle : (m,) float
+        Degrees.
+    """
+    from .quality import compute_triangle_quality
+
+    if _use_numba(backend):
+        return _curvature_numba(vertices, faces, _checked_boundary(boundary, len(vertices)), True)
+    ar, amin = compute_triangle_quality(vertices, faces, backend=backend)
+    return compute_curvature(vertices, faces, boundary=boundary, backend=backend), ar, amin
 
 
 def compute_mean_curvature(vertices: np.ndarray, faces: np.ndarray, *,

@@ -64,7 +64,7 @@ import math
 
 import numpy as np
 
-from .curvature import compute_curvature
+from .curvature import compute_curvature_and_quality
 from .deviation import compute_deviation
 from .errors import MeshError, ParameterError
 from .mesh import topology_report
@@ -73,7 +73,6 @@ from .quality import (
     _use_numba,
     compute_area,
     compute_signed_volume,
-    compute_triangle_quality,
     count_self_intersections,
     summarize_values,
 )
@@ -142,8 +141,7 @@ def _surface_measures(v, f, connectivity=None):
     meshes that differ only in their vertex positions.
     """
     topo, boundary, used = connectivity if connectivity is not None else _connectivity(f, len(v))
-    ar, ang = compute_triangle_quality(v, f)
-    curv = compute_curvature(v, f, boundary=boundary)
+    curv, ar, ang = compute_curvature_and_quality(v, f, boundary=boundary)
     ar_s = summarize_values(ar)
     ang_s = summarize_values(ang)
     h_s = summarize_values(curv.mean)

@@ -227,3 +227,22 @@ def test_given_boundary_flags_equal_computed_ones():
             np.testing.assert_array_equal(got.gaussian, ref.gaussian)
     with pytest.raises(ValueError, match="one flag per vertex"):
         cv.compute_curvature(v, f, boundary=np.zeros(3, bool))
+
+
+def test_curvature_and_quality_in_one_pass_equal_the_separate_calls():
+    from meshsmooth.quality import compute_triangle_quality
+
+    rng = np.random.default_rng(7)
+    m = trimesh.creation.icosphere(3)
+    v = np.asarray(m.vertices) * 5.0 + rng.normal(0, 0.05, m.vertices.shape)
+    f = np.asarray(m.faces)
+    v[f[0, 1]] = v[f[0, 0]]  # one degenerate face
+    for backend in ("auto", "numpy"):
+        curv, ar, ang = cv.compute_curvature_and_quality(v, f, backend=backend)
+        ref = cv.compute_curvature(v, f, backend=backend)
+        ref_ar, ref_ang = compute_triangle_quality(v, f, backend=backend)
+        np.testing.assert_array_equal(ar, ref_ar)
+        np.testing.assert_array_equal(ang, ref_ang)
+        assert np.isinf(ar[0]) and ang[0] == 0.0
+        for name in ("mean", "gaussian", "mixed_area", "angle_defect", "normals", "boundary"):
+            np.testing.assert_array_equal(getattr(curv, name), getattr(ref, name), err_msg=name)
