@@ -5,7 +5,9 @@ call the library and cache its results:
 
 - loading is keyed by the file's SHA-256 digest (``st.cache_resource``: the
   volume is immutable, so no copy is made);
-- surface extraction by digest, schema and label selection;
+- surface extraction by digest, schema and label selection (for conforming
+  multi-label surfaces also ``min_component_voxels``): a slider change never
+  re-extracts;
 - smoothing operators by mesh, smoothed positions by method and parameters;
 - display decimation by mesh (once per mesh: smoothed versions reuse it);
 - metrics by mesh and parameters.
@@ -29,6 +31,8 @@ from meshsmooth.errors import MeshsmoothError
 ROOT = Path(__file__).resolve().parent
 SAMPLE_DIR = ROOT / "sample_data"
 TTL_S = 3600
+#: Conforming surfaces keep every component, as the CLI does by default.
+MIN_COMPONENT_VOXELS = 0
 
 MeshKey = tuple  # (digest, schema key, name, multilabel flag, selection)
 
@@ -193,21 +197,37 @@ def _smoothed_vertices(mesh_key: tuple, method: str, iterations: int, params: tu
     return v
 
 
-@st.cache_resource(max_entries=12, ttl=TTL_S, show_spinner=False)
-def _multilabel(digest: str, schema_key: str, selection: tuple, method: str, iterations: int, params: tuple,
-                _volume) -> dict:
+@st.cache_resource(max_entries=4, ttl=TTL_S, show_spinner=False)
+def multilabel_regions(digest: str, schema_key: str, selection: tuple, min_component_voxels: int, _volume):
+    """Stage 1 of the conforming surfaces, once per file, selection and ``min_component_voxels``.
+
+    :func:`meshsmooth.multilabel_pipeline.extract_multilabel_regions`: the
+    surface and the unsmoothed mesh of every name; no smoothing parameter is in
+    the key, so a slider change reuses it.
+    """
     from meshsmooth.labels import SCHEMAS, resolve_selection
-    from meshsmooth.multilabel import multilabel_pipeline
+    from meshsmooth.multilabel_pipeline import extract_multilabel_regions
 
     sel = resolve_selection(_volume, _selection_items(selection), schema=SCHEMAS[schema_key])
-    pairs, notes = multilabel_pipeline(_volume, sel, method=method, iterations=int(iterations), params=dict(params))
+    return extract_multilabel_regions(_volume, sel, min_component_voxels=int(min_component_voxels))
+
+
+@st.cache_resource(max_entries=12, ttl=TTL_S, show_spinner=False)
+def _multilabel(digest: str, schema_key: str, selection: tuple, min_component_voxels: int, method: str,
+                iterations: int, params: tuple, _volume) -> dict:
+    # Stage 2, keyed by the parameters (stage 1 comes from its own cache).
+    from meshsmooth.multilabel_pipeline import smooth_multilabel_regions
+
+    regions = multilabel_regions(digest, schema_key, selection, min_component_voxels, _volume)
+    pairs, notes = smooth_multilabel_regions(regions, method=method, iterations=int(iterations),
+                                             params=dict(params))
     return {"pairs": pairs, "notes": list(notes)}
 
 
 def multilabel_available() -> bool:
-    """Whether :mod:`meshsmooth.multilabel` (conforming surfaces) is installed in this tree."""
+    """Whether :mod:`meshsmooth.multilabel_pipeline` (conforming surfaces) is installed in this tree."""
     try:
-        from meshsmooth.multilabel import multilabel_pipeline  # noqa: F401
+        from meshsmooth.multilabel_pipeline import smooth_multilabel_regions  # noqa: F401
     except ImportError:
         return False
     return True
@@ -247,7 +267,8 @@ def smoothed_pairs(volume, schema_key: str, selection: tuple, method: str, itera
     digest = volume_digest(volume)
     ptuple = tuple(sorted(params.items()))
     if multilabel:
-        res = _multilabel(digest, schema_key, tuple(selection), method, int(iterations), ptuple, volume)
+        res = _multilabel(digest, schema_key, tuple(selection), MIN_COMPONENT_VOXELS, method, int(iterations),
+                          ptuple, volume)
         return res["pairs"], res["notes"]
     meshes = surfaces(digest, schema_key, tuple(selection), volume)
     out = {}

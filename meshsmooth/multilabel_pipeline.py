@@ -1,11 +1,21 @@
-"""Multi-label meshing in one call: extract, smooth, volume-correct, split by label/region.
+"""Multi-label meshing: extract, smooth, volume-correct, split by label/region.
 
-This is the entry point for the CLI's ``--multilabel`` and the pipeline: it
-returns, per label and composite region, the unsmoothed voxel-boundary mesh and
-the smoothed one, both cut from the same conforming surface.
+:func:`multilabel_pipeline` is the entry point for the CLI's ``--multilabel``
+and the pipeline: it returns, per label and composite region, the unsmoothed
+voxel-boundary mesh and the smoothed one, both cut from the same conforming
+surface. It is two stages, also public, so that an interactive caller (the app)
+extracts once and smooths many times:
+
+1. :func:`extract_multilabel_regions` (depends on the volume, the selection and
+   ``min_component_voxels`` only): the conforming surface and the unsmoothed
+   mesh of every label and region;
+2. :func:`smooth_multilabel_regions` (depends on the smoothing parameters):
+   smooths that surface and cuts the smoothed mesh of every label and region.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 from .errors import ParameterError
 from .mesh import Mesh
@@ -13,7 +23,8 @@ from .multilabel import MultiLabelSurface, extract_multilabel_surface
 from .multilabel_smooth import smooth_multilabel
 from .volume import LabelVolume
 
-__all__ = ["multilabel_pipeline", "multilabel_surfaces"]
+__all__ = ["MultiLabelRegions", "extract_multilabel_regions", "multilabel_pipeline", "multilabel_surfaces",
+           "smooth_multilabel_regions"]
 
 
 def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 15, lam: float = 0.5,
@@ -41,10 +52,156 @@ _TAUBIN_METHODS = ("taubin", "label_aware_taubin")
 _PARAMS = ("lam", "mu", "w_cross", "relax_iterations", "flip_edges", "passes", "placement")
 
 
+@dataclass(frozen=True)
+class MultiLabelRegions:
+    """The conforming surface of a selection and its unsmoothed label / region meshes.
+
+    What :func:`extract_multilabel_regions` returns and
+    :func:`smooth_multilabel_regions` smooths. Treat it as read-only: it is
+    meant to be cached and shared.
+
+    Parameters
+    ----------
+    surface : MultiLabelSurface
+        The voxel-boundary conforming surface of the union of the selected labels
+        (world mm, RAS).
+    selection : dict
+        ``{name: [label values]}``, every name asked for, in order.
+    originals : dict
+        ``{name: Mesh}``: the unsmoothed, closed, outward mesh of each name that has
+        voxels left on ``surface`` (``meta['multilabel']`` is True).
+    min_component_voxels : int
+        What the surface was extracted with.
+    notes : tuple of str
+        What a user should know about the extraction (dropped components, names
+        left without voxels).
+    """
+
+    surface: MultiLabelSurface
+    selection: dict
+    originals: dict
+    min_component_voxels: int = 0
+    notes: tuple = field(default=())
+
+
+def _check_method(method: str, params: dict | None) -> dict:
+    if method not in _TAUBIN_METHODS:
+        raise ParameterError(
+            f"multi-label smoothing supports methods {list(_TAUBIN_METHODS)}, got {method!r}"
+        )
+    params = dict(params or {})
+    unknown = sorted(set(params) - set(_PARAMS))
+    if unknown:
+        raise ParameterError(
+            f"unknown multi-label smoothing parameters {unknown}; expected any of {list(_PARAMS)}"
+        )
+    return params
+
+
+def extract_multilabel_regions(volume: LabelVolume, selection=None, *, min_component_voxels: int = 0,
+                               schema=None) -> MultiLabelRegions:
+    """Stage 1: the conforming surface of ``selection`` and each name's unsmoothed mesh.
+
+    Independent of every smoothing parameter: compute it once per volume and
+    selection, then call :func:`smooth_multilabel_regions` for each parameter set.
+
+    Parameters
+    ----------
+    volume : LabelVolume
+    selection : dict, sequence or None, optional
+        As in :func:`multilabel_pipeline`.
+    min_component_voxels : int, default: 0
+        See :func:`meshsmooth.multilabel.extract_multilabel_surface`.
+    schema : meshsmooth.labels.Schema, optional
+        Default :func:`meshsmooth.labels.detect_schema`.
+
+    Returns
+    -------
+    MultiLabelRegions
+        Its ``notes`` say which components were dropped and which names have no
+        voxels left.
+    """
+    from .labels import detect_schema, resolve_selection
+
+    if not isinstance(selection, dict):
+        schema = schema or detect_schema(volume).schema
+        selection = resolve_selection(volume, selection, schema=schema)
+    selection = {name: [int(v) for v in vals] for name, vals in selection.items()}
+    values = sorted({v for vals in selection.values() for v in vals})
+    surface = extract_multilabel_surface(volume, values, min_component_voxels=min_component_voxels)
+    meshed = surface.labels
+    originals = {}
+    for name, vals in selection.items():
+        vals = [v for v in vals if v in meshed]
+        if vals:
+            a = surface.region_mesh(vals, name=name)
+            originals[name] = Mesh(a.vertices, a.faces, name=name, meta={**a.meta, "multilabel": True})
+    notes = []
+    dropped = surface.meta.get("dropped_components", [])
+    if dropped:
+        vox = sum(d["voxels"] for d in dropped)
+        notes.append(f"multi-label: dropped {len(dropped)} components under {min_component_voxels} "
+                     f"voxels ({vox} voxels relabelled to their surrounding label)")
+    gone = [name for name in selection if name not in originals]
+    if gone:
+        notes.append(f"multi-label: {gone} have no voxels left after dropping small components")
+    return MultiLabelRegions(surface=surface, selection=selection, originals=originals,
+                             min_component_voxels=int(min_component_voxels), notes=tuple(notes))
+
+
+def smooth_multilabel_regions(regions: MultiLabelRegions, *, method: str = "taubin", iterations: int = 15,
+                              params: dict | None = None) -> tuple:
+    """Stage 2: smooth the conforming surface of ``regions`` and cut each name from it.
+
+    Parameters
+    ----------
+    regions : MultiLabelRegions
+        From :func:`extract_multilabel_regions`; not modified.
+    method, iterations, params
+        As in :func:`multilabel_pipeline`.
+
+    Returns
+    -------
+    pairs : dict
+        ``{name: (original Mesh, smoothed Mesh)}``; the original meshes are the
+        (shared) objects of ``regions.originals``.
+    notes : list of str
+        ``regions.notes`` and the volume-correction residual.
+
+    Raises
+    ------
+    ParameterError
+        Unknown method or parameter, or a parameter out of range.
+    """
+    params = _check_method(method, params)
+    original = regions.surface
+    smoothed = smooth_multilabel(
+        original, iterations=iterations, lam=params.get("lam", 0.5), mu=params.get("mu", -0.53),
+        w_cross=params.get("w_cross", 0.3), relax_iterations=params.get("relax_iterations", 4),
+        flip_edges=params.get("flip_edges", True), passes=params.get("passes", 3),
+        placement=params.get("placement", "corners"))
+    extra = {"smoothing": smoothed.meta.get("smoothing", {}),
+             "dropped_components": original.meta.get("dropped_components", []),
+             "multilabel": True}
+    meshed = original.labels
+    pairs = {}
+    for name, orig in regions.originals.items():
+        b = smoothed.region_mesh([v for v in regions.selection[name] if v in meshed], name=name)
+        pairs[name] = (orig, Mesh(b.vertices, b.faces, name=name, meta={**b.meta, **extra}))
+    notes = list(regions.notes)
+    vc = smoothed.meta.get("smoothing", {}).get("volume_correction")
+    if vc:
+        notes.append(f"multi-label: {vc['components']} components held at their voxel volume "
+                     f"(largest relative residual {vc['max_rel_residual']:.1e})")
+    return pairs, notes
+
+
 def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "taubin",
                         iterations: int = 15, params: dict | None = None,
                         min_component_voxels: int = 0, schema=None) -> tuple:
     """Per label and region, the voxel-boundary mesh and the smoothed mesh.
+
+    :func:`extract_multilabel_regions` then :func:`smooth_multilabel_regions`.
 
     Parameters
     ----------
@@ -84,55 +241,8 @@ def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "t
     ParameterError
         Unknown method or parameter.
     """
-    from .labels import detect_schema, resolve_selection
-
-    if method not in _TAUBIN_METHODS:
-        raise ParameterError(
-            f"multi-label smoothing supports methods {list(_TAUBIN_METHODS)}, got {method!r}"
-        )
-    params = dict(params or {})
-    unknown = sorted(set(params) - set(_PARAMS))
-    if unknown:
-        raise ParameterError(
-            f"unknown multi-label smoothing parameters {unknown}; expected any of {list(_PARAMS)}"
-        )
-    schema = schema or detect_schema(volume).schema
-    if not isinstance(selection, dict):
-        selection = resolve_selection(volume, selection, schema=schema)
-    values = sorted({int(v) for vals in selection.values() for v in vals})
-    original, smoothed = multilabel_surfaces(
-        volume, values, iterations=iterations, min_component_voxels=min_component_voxels,
-        lam=params.get("lam", 0.5), mu=params.get("mu", -0.53),
-        w_cross=params.get("w_cross", 0.3), relax_iterations=params.get("relax_iterations", 4),
-        flip_edges=params.get("flip_edges", True), passes=params.get("passes", 3),
-        placement=params.get("placement", "corners"))
-    meshed = original.labels
-    pairs = {}
-    for name, vals in selection.items():
-        vals = [int(v) for v in vals if int(v) in meshed]
-        if vals:
-            pairs[name] = _pair(original, smoothed, vals, name)
-    notes = []
-    dropped = original.meta.get("dropped_components", [])
-    if dropped:
-        vox = sum(d["voxels"] for d in dropped)
-        notes.append(f"multi-label: dropped {len(dropped)} components under {min_component_voxels} "
-                     f"voxels ({vox} voxels relabelled to their surrounding label)")
-    gone = [name for name in selection if name not in pairs]
-    if gone:
-        notes.append(f"multi-label: {gone} have no voxels left after dropping small components")
-    vc = smoothed.meta.get("smoothing", {}).get("volume_correction")
-    if vc:
-        notes.append(f"multi-label: {vc['components']} components held at their voxel volume "
-                     f"(largest relative residual {vc['max_rel_residual']:.1e})")
-    return pairs, notes
-
-
-def _pair(original: MultiLabelSurface, smoothed: MultiLabelSurface, vals, name) -> tuple:
-    a = original.region_mesh(vals, name=name)
-    b = smoothed.region_mesh(vals, name=name)
-    extra = {"smoothing": smoothed.meta.get("smoothing", {}),
-             "dropped_components": original.meta.get("dropped_components", []),
-             "multilabel": True}
-    return (Mesh(a.vertices, a.faces, name=name, meta={**a.meta, "multilabel": True}),
-            Mesh(b.vertices, b.faces, name=name, meta={**b.meta, **extra}))
+    # Checked before extracting, so a wrong name costs nothing.
+    params = _check_method(method, params)
+    regions = extract_multilabel_regions(volume, selection, min_component_voxels=min_component_voxels,
+                                         schema=schema)
+    return smooth_multilabel_regions(regions, method=method, iterations=iterations, params=params)

@@ -30,7 +30,8 @@ if st.session_state[S.METHOD] not in specs:
 
 controls, preview = st.columns([1, 2.4], gap="medium")
 with controls:
-    st.multiselect("Labels and regions", list(options), key=S.SELECTION, persist_state=S.PERSIST,
+    # wrap=True: inside columns Streamlit keeps the chips on one scrolling row, cutting names off.
+    st.multiselect("Labels and regions", list(options), key=S.SELECTION, persist_state=S.PERSIST, wrap=True,
                    format_func=lambda n: f"{n} ({', '.join(str(v) for v in options[n])})",
                    help="Each is meshed and smoothed on its own; regions are unions of labels.")
     ml_ok = svc.multilabel_available()
