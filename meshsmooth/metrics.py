@@ -144,8 +144,9 @@ def _surface_measures(v, f, connectivity=None):
     curv, ar, ang = compute_curvature_and_quality(v, f, boundary=boundary)
     ar_s = summarize_values(ar)
     ang_s = summarize_values(ang)
-    h_s = summarize_values(curv.mean)
-    k_s = summarize_values(curv.gaussian)
+    # Only the mean and spread of H and K are reported: no percentiles (a partition each).
+    h_s = _mean_std(curv.mean)
+    k_s = _mean_std(curv.gaussian)
     if _use_numba("auto"):
         area, volume = _area_and_volume(v, f)
     else:
@@ -176,6 +177,16 @@ def _surface_measures(v, f, connectivity=None):
     }
     out.update({k: topo[k] for k in _TOPOLOGY_KEYS})
     return out, curv.mean
+
+
+def _mean_std(values: np.ndarray) -> dict:
+    """``mean`` and ``std`` of the finite entries (None when there is none), as in
+    :func:`meshsmooth.quality.summarize_values`."""
+    a = np.asarray(values, dtype=np.float64).ravel()
+    fin = a[np.isfinite(a)]
+    if fin.size == 0:
+        return {"mean": None, "std": None}
+    return {"mean": float(fin.mean()), "std": float(fin.std())}
 
 
 def _area_weighted_std(values: np.ndarray, weights: np.ndarray):
