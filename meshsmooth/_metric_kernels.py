@@ -241,6 +241,7 @@ def curvature_sums(v, f, rtol, with_quality):
     sq = np.empty(3)
     dots = np.empty(3)
     cot = np.empty(3)
+    ang = np.empty(3)
     for t in range(f.shape[0]):
         idx[0], idx[1], idx[2] = f[t, 0], f[t, 1], f[t, 2]
         i0, i1, i2 = idx[0], idx[1], idx[2]
@@ -259,6 +260,8 @@ def curvature_sums(v, f, rtol, with_quality):
         dots[1] = 0.5 * (sq[2] + sq[0] - sq[1])
         dots[2] = 0.5 * (sq[0] + sq[1] - sq[2])
         ok = d > rtol * max(sq[0], sq[1], sq[2])
+        for k in range(3):
+            ang[k] = np.arctan2(d, dots[k])
         if with_quality:
             if ok:
                 l0, l1, l2 = np.sqrt(sq[0]), np.sqrt(sq[1]), np.sqrt(sq[2])
@@ -266,17 +269,17 @@ def curvature_sums(v, f, rtol, with_quality):
                 ar[t] = r if r > 1.0 else 1.0
                 # The smallest angle is opposite the shortest edge.
                 if sq[0] <= sq[1] and sq[0] <= sq[2]:
-                    amin[t] = np.arctan2(d, dots[0]) * to_deg
+                    amin[t] = ang[0] * to_deg
                 elif sq[1] <= sq[2]:
-                    amin[t] = np.arctan2(d, dots[1]) * to_deg
+                    amin[t] = ang[1] * to_deg
                 else:
-                    amin[t] = np.arctan2(d, dots[2]) * to_deg
+                    amin[t] = ang[2] * to_deg
             else:
                 ar[t] = np.inf
                 amin[t] = 0.0
         obtuse = dots[0] < 0 or dots[1] < 0 or dots[2] < 0
         for k in range(3):
-            angle_sum[idx[k]] += np.arctan2(d, dots[k])
+            angle_sum[idx[k]] += ang[k]
             cot[k] = dots[k] / d if ok else 0.0
         if ok:
             for k in range(3):
@@ -749,3 +752,4 @@ def topology_counts(f, n):
                 elif count > 2:
                     nonmanifold += 1
     return boundary, nonmanifold, oriented, used, n_edges
+
