@@ -244,6 +244,74 @@ def place_vertices(surface: MultiLabelSurface, *, iterations: int = _PLACEMENT_I
     return surface.vertices + (y - y0) @ aff[:3, :3].T
 
 
+# What smooth_multilabel derives from a surface's topology alone (oriented faces,
+# vertex classes, components, volume targets, movable vertices), kept for the last
+# few surfaces: the app smooths one extracted surface again for every slider change.
+_TOPOLOGY_CACHE: dict = {}
+_TOPOLOGY_CACHE_SIZE = 4
+
+
+def _fingerprint(surface) -> bytes:
+    """Digest of everything the topology data depends on (catches in-place edits)."""
+    import hashlib
+
+    h = hashlib.sha1()
+    aff = surface.meta.get("affine")
+    for a in (surface.faces, surface.face_labels, surface.staircase_faces, surface.staircase_vertices,
+              np.zeros(0) if aff is None else np.asarray(aff, np.float64)):
+        a = np.ascontiguousarray(a)
+        h.update(str((a.dtype.str, a.shape)).encode())
+        h.update(memoryview(a).cast("B"))
+    return h.digest()
+
+
+def _topology(surface: MultiLabelSurface, *, oriented: bool) -> dict:
+    """Parameter-independent data of ``surface`` for smoothing, cached per surface.
+
+    ``oriented``: faces wound out of their smaller label (:func:`orient_by_label`,
+    needed by the flips). The volume targets, components and movable vertices do
+    not change with flips inside interfaces (each face keeps its labels, its
+    components and a component its vertex set), so they are computed once here.
+    Treat the returned arrays as read-only.
+    """
+    import weakref
+
+    from .multilabel_flips import orient_by_label
+
+    key = (id(surface), oriented)
+    fp = _fingerprint(surface)
+    hit = _TOPOLOGY_CACHE.get(key)
+    if hit is not None and hit[0]() is surface and hit[1] == fp:
+        return hit[2]
+    if oriented:
+        faces, face_labels = orient_by_label(surface.faces, surface.face_labels)
+        stair_faces, _ = orient_by_label(surface.staircase_faces, surface.face_labels)
+    else:
+        faces, face_labels, stair_faces = surface.faces, surface.face_labels, surface.staircase_faces
+    n = surface.n_vertices
+    cls = classify_vertices(faces, face_labels, n)
+    je = cls["edges"][cls["junction_edge"]]
+    cls["junction_keys"] = np.sort(je[:, 0] * n + je[:, 1])
+    comp = label_components(faces, face_labels, n)
+    data = {
+        "faces": faces, "face_labels": face_labels, "staircase_faces": stair_faces, "classes": cls,
+        "curve_ends": _curve_ends(cls["kind"], je, n), "components": comp,
+        "targets": signed_volumes(surface.staircase_vertices, stair_faces, comp["face_component"],
+                                  comp["n_components"]),
+        "movable": _away_from_contacts(surface, comp["face_component"], comp["n_components"]),
+    }
+
+    def _drop(ref, key=key):
+        entry = _TOPOLOGY_CACHE.get(key)
+        if entry is not None and entry[0] is ref:
+            del _TOPOLOGY_CACHE[key]
+
+    while len(_TOPOLOGY_CACHE) >= _TOPOLOGY_CACHE_SIZE:
+        del _TOPOLOGY_CACHE[next(iter(_TOPOLOGY_CACHE))]
+    _TOPOLOGY_CACHE[key] = (weakref.ref(surface, _drop), fp, data)
+    return data
+
+
 def _check_params(iterations, lam, mu, w_cross, newton_steps):
     if int(iterations) != iterations or iterations < 0:
         raise ParameterError(f"iterations must be an integer >= 0, got {iterations!r}")
@@ -318,7 +386,7 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     """
     from dataclasses import replace
 
-    from .multilabel_flips import flip_interface_edges, orient_by_label
+    from .multilabel_flips import flip_interface_edges
 
     _check_params(iterations, lam, mu, w_cross, newton_steps)
     if int(passes) != passes or passes < 1:
@@ -329,17 +397,16 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         raise ParameterError(f"flip_edges must be true or false, got {flip_edges!r}")
     if placement not in PLACEMENTS:
         raise ParameterError(f"placement must be one of {list(PLACEMENTS)}, got {placement!r}")
+    topo = _topology(surface, oriented=bool(flip_edges))
+    faces, face_labels, stair_faces = topo["faces"], topo["face_labels"], topo["staircase_faces"]
     if flip_edges:
-        faces, face_labels = orient_by_label(surface.faces, surface.face_labels)
-        stair_faces, _ = orient_by_label(surface.staircase_faces, surface.face_labels)
         operator = None
-    else:
-        faces, face_labels, stair_faces = surface.faces, surface.face_labels, surface.staircase_faces
     n = surface.n_vertices
-    x = place_vertices(surface) if placement == "surface_nets" else surface.vertices.copy()
+    x = (place_vertices(surface, classes=topo["classes"]) if placement == "surface_nets"
+         else surface.vertices.copy())
     n_flips = 0
     if operator is None:
-        lap, cls = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross)
+        lap, cls = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross, classes=topo["classes"])
         kinds = cls["kind"]
     else:
         lap, kinds = operator, None
@@ -347,13 +414,10 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         x += lam * (lap @ x)
         x += mu * (lap @ x)
     n_pass = int(passes) if flip_edges else 0
-    ends = None
     for i in range(n_pass + 1):
         if relax_iterations and kinds is not None:
-            if ends is None:  # junction edges do not change with flips
-                ends = _curve_ends(kinds, cls["edges"][cls["junction_edge"]], n)
             x = _relax_tangentially(x, lap, faces, face_labels, kinds, None,
-                                    iterations=relax_iterations, ends=ends)
+                                    iterations=relax_iterations, ends=topo["curve_ends"])
         if i == n_pass:
             break
         faces, done = flip_interface_edges(x, faces, face_labels, rounds=_FLIP_ROUNDS)
@@ -368,12 +432,11 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         info["vertex_classes"] = {"interface": int(np.sum(kinds == INTERFACE)),
                                   "curve": int(np.sum(kinds == CURVE)),
                                   "corner": int(np.sum(kinds == CORNER))}
-    out = replace(surface, faces=faces, face_labels=face_labels, staircase_faces=stair_faces)
+    # Copies: the cached topology arrays must not be shared with the caller.
+    out = replace(surface, faces=faces if flip_edges else faces.copy(), face_labels=face_labels.copy(),
+                  staircase_faces=stair_faces.copy())
     if preserve_volume:
-        comp = label_components(faces, face_labels, n)
-        targets = signed_volumes(surface.staircase_vertices, stair_faces,
-                                 comp["face_component"], comp["n_components"])
-        movable = _away_from_contacts(out, comp["face_component"], comp["n_components"])
+        comp, targets, movable = topo["components"], topo["targets"], topo["movable"]
         x, vinfo = _correct_without_crossings(x, faces, comp, targets, movable,
                                               staircase=surface.staircase_vertices,
                                               steps=newton_steps)
