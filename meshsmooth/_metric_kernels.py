@@ -753,3 +753,59 @@ def topology_counts(f, n):
                     nonmanifold += 1
     return boundary, nonmanifold, oriented, used, n_edges
 
+
+
+@numba.njit(**_JIT)
+def cancelling_keep(f, n):
+    """Which faces :func:`meshsmooth.surface.remove_cancelling_faces` keeps, for faces
+    without a repeated vertex: faces on the same three vertices are grouped (found
+    among the faces whose smallest vertex is the same); a face alone is kept; of a
+    group, the first face of the majority winding, none when the windings balance."""
+    m = f.shape[0]
+    lo = np.empty(m, np.int64)
+    mid = np.empty(m, np.int64)
+    top = np.empty(m, np.int64)
+    even = np.empty(m, np.bool_)
+    for t in range(m):
+        a, b, c = f[t, 0], f[t, 1], f[t, 2]
+        # Winding relative to the sorted order: a rotation of (x < y < z) is "even".
+        even[t] = (int(a < b) + int(b < c) + int(c < a)) == 2
+        x, y, z = min(a, b, c), max(a, b, c), a + b + c
+        lo[t], top[t], mid[t] = x, y, z - x - y
+    indptr = np.zeros(n + 1, np.int64)
+    for t in range(m):
+        indptr[lo[t] + 1] += 1
+    for i in range(n):
+        indptr[i + 1] += indptr[i]
+    fill = indptr[:-1].copy()
+    bucket = np.empty(m, np.int64)
+    for t in range(m):
+        bucket[fill[lo[t]]] = t
+        fill[lo[t]] += 1
+    keep = np.zeros(m, np.bool_)
+    done = np.zeros(m, np.bool_)
+    for i in range(n):
+        s, e = indptr[i], indptr[i + 1]
+        for p in range(s, e):
+            t = bucket[p]
+            if done[t]:
+                continue
+            net = 1 if even[t] else -1
+            size = 1
+            for q in range(p + 1, e):
+                u = bucket[q]
+                if mid[u] == mid[t] and top[u] == top[t]:
+                    net += 1 if even[u] else -1
+                    size += 1
+            if size == 1:
+                keep[t] = True
+                continue
+            picked = False
+            for q in range(p, e):
+                u = bucket[q]
+                if mid[u] == mid[t] and top[u] == top[t]:
+                    done[u] = True
+                    if not picked and net != 0 and even[u] == (net > 0):
+                        keep[u] = True
+                        picked = True
+    return keep

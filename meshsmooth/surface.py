@@ -35,19 +35,31 @@ def _pack_rows(rows: np.ndarray):
     return key
 
 
-def remove_cancelling_faces(faces: np.ndarray) -> np.ndarray:
+def remove_cancelling_faces(faces: np.ndarray, *, backend: str = "auto") -> np.ndarray:
     """Drop pairs of faces on the same three vertices with opposite windings.
 
     Exact duplicates with the same winding keep one copy; degenerate faces
     (a repeated vertex) are dropped. Faces keep their order.
+
+    ``backend`` ({"auto", "numba", "numpy"}): ``"auto"`` groups faces in a compiled
+    pass over the faces of each smallest vertex where numba is in use, else by
+    sorting packed vertex triples. Both keep the same faces.
     """
+    from .quality import _use_numba
+
     faces = np.asarray(faces, dtype=np.int64)
     if len(faces) == 0:
         return faces
     ok = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
-    faces = faces[ok]
+    faces = faces[ok] if not ok.all() else faces
     if len(faces) == 0:
         return faces
+    if _use_numba(backend) and faces.min() >= 0:
+        from ._metric_kernels import cancelling_keep
+
+        fc = np.ascontiguousarray(faces)
+        keep = cancelling_keep(fc, int(fc.max()) + 1)
+        return faces if keep.all() else faces[keep]
     key = np.sort(faces, axis=1)
     packed = _pack_rows(key)
     # Repeated triangles are rare: find them with one (unstable, fast) sort of packed

@@ -171,6 +171,14 @@ def _mask_bounds(mask: np.ndarray):
     return out
 
 
+def _selects_all_foreground(volume: LabelVolume, labels) -> bool:
+    """Whether ``labels`` (two or more values, no 0) cover every label present: then
+    their mask is ``labels != 0``, one comparison instead of one per value."""
+    vals = {int(v) for v in np.atleast_1d(np.asarray(labels if not isinstance(labels, (set, frozenset))
+                                                      else sorted(labels)))}
+    return len(vals) >= 2 and 0 not in vals and vals.issuperset(volume.present_labels)
+
+
 def crop_to_labels(volume: LabelVolume, labels=None, *, margin: int = 1) -> LabelVolume:
     """Crop to the bounding box of ``labels`` plus ``margin`` voxels, affine kept right.
 
@@ -194,7 +202,10 @@ def crop_to_labels(volume: LabelVolume, labels=None, *, margin: int = 1) -> Labe
     if margin < 0:
         raise ParameterError(f"margin must be >= 0 voxels, got {margin}")
     lab = volume.labels
-    mask = lab != 0 if labels is None else select_labels(lab, labels)
+    if labels is None or _selects_all_foreground(volume, labels):
+        mask = lab != 0
+    else:
+        mask = select_labels(lab, labels)
     bounds = _mask_bounds(mask)
     if bounds is None:
         raise EmptyLabelError(

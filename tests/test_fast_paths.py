@@ -84,7 +84,9 @@ def test_remove_cancelling_faces_equals_reference():
         dup = np.where((RNG.random(len(dup)) < 0.5)[:, None], dup[:, ::-1], dup[:, [1, 2, 0]])
         f = np.concatenate([f, dup])
         RNG.shuffle(f)
-        assert np.array_equal(remove_cancelling_faces(f), _reference_remove_cancelling(f))
+        ref = _reference_remove_cancelling(f)
+        for backend in BACKENDS:
+            assert np.array_equal(remove_cancelling_faces(f, backend=backend), ref), backend
 
 
 def _reference_split(vertices, faces):
