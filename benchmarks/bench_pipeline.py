@@ -18,7 +18,10 @@ ours, run_pipeline
     :func:`meshsmooth.pipeline.run_pipeline` with its defaults: label table,
     marching-cubes surfaces of the 4 labels and the 3 BraTS regions (7 meshes;
     watertight, outward, world mm), 15 Taubin iterations each, and every metric
-    before and after (quality, curvature, topology, volume, deviation).
+    before and after (quality, curvature, topology, volume, deviation both ways,
+    exact point-to-triangle). A region made of one label (BraTS
+    "enhancing_tumor" = "enhancing") is meshed, smoothed and measured once and
+    copied: 6 distinct meshes are computed for the 7 items.
 ours, multilabel
     The same with ``multilabel=True``: one conforming multi-label surface
     (shared interfaces), junction-aware smoothing with per-label volume
@@ -28,7 +31,8 @@ ours, core 4 labels
     -> 15 Taubin iterations each (:func:`meshsmooth.smoothing.smooth`). No metrics,
     no regions: the same work as the Slicer-like pipeline.
 ours, core 7
-    The same on all 7 labels and regions, still without metrics.
+    The same on all 7 labels and regions, still without metrics (the
+    one-label region's surface is copied, but smoothed again).
 Slicer-like VTK
     nibabel load (``dataobj``, rounded to integers) -> crop to the foreground
     with a 1-voxel pad (Slicer works on the segments' effective extent and pads)
@@ -213,18 +217,21 @@ def surface_nets(path):
 _PROFILED = [
     ("meshsmooth/nifti.py", "load_labels", "load_labels (gzip, header, labels)"),
     ("meshsmooth/labels.py", "label_table", "label_table (counts, components)"),
-    ("meshsmooth/surface.py", "extract_surfaces", "extract_surfaces (7 meshes)"),
+    ("meshsmooth/surface.py", "extract_surfaces", "extract_surfaces (7 items, 6 distinct label sets)"),
     ("skimage/measure/_marching_cubes_lewiner.py", "marching_cubes", "  skimage marching cubes"),
+    ("meshsmooth/surface.py", "remove_cancelling_faces", "  remove_cancelling_faces"),
     ("meshsmooth/surface.py", "split_nonmanifold", "  split_nonmanifold"),
-    ("meshsmooth/smoothing.py", "smooth", "smooth (Taubin 15, 7 meshes)"),
+    ("meshsmooth/mesh.py", "topology_report", "  topology_report (here and in the metrics)"),
+    ("meshsmooth/smoothing.py", "smooth", "smooth (Taubin 15, per distinct mesh)"),
     ("meshsmooth/operators.py", "build_operator", "  build_operator (adjacency/weights)"),
     ("meshsmooth/_kernels.py", "run_laplacian_steps", "  iterations (numba kernel)"),
-    ("meshsmooth/metrics.py", "measure", "measure (14 calls: before + after)"),
-    ("meshsmooth/metrics.py", "_surface_measures", "  per-mesh quality+curvature+topology"),
-    ("meshsmooth/metrics.py", "_reference_measures", "  reference part of 'after'"),
-    ("meshsmooth/mesh.py", "topology_report", "  topology_report"),
-    ("meshsmooth/curvature.py", "compute_curvature", "  compute_curvature"),
-    ("meshsmooth/deviation.py", "compute_deviation", "  compute_deviation"),
+    ("meshsmooth/metrics.py", "measure_pair", "measure_pair (before + after, per distinct mesh)"),
+    ("meshsmooth/metrics.py", "_surface_measures", "  per-mesh quality+curvature+topology+volume"),
+    ("meshsmooth/curvature.py", "compute_curvature_and_quality", "    curvature + triangle quality (one pass)"),
+    ("meshsmooth/quality.py", "summarize_values", "    summaries (percentiles)"),
+    ("meshsmooth/deviation.py", "compute_deviation", "  compute_deviation (both ways)"),
+    ("meshsmooth/_metric_kernels.py", "build_triangle_grid", "    triangle grids"),
+    ("meshsmooth/_metric_kernels.py", "_grid_nearest", "    nearest-triangle search (numba)"),
 ]
 
 

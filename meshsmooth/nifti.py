@@ -409,17 +409,24 @@ def _to_integer_labels(arr: np.ndarray, display: str, threshold: float | None) -
 def _exact_small_labels(arr: np.ndarray):
     """``arr`` as uint8 when every value is an exact integer in [0, 255], else None.
 
-    The common case (float32 label maps written by BraTS tools): one min/max
-    pass proves the values finite and in range (NaN propagates through both),
-    one cast and one comparison prove them integral. Anything else returns None
-    and takes the general path, which rounds (0.99999997 -> 1) and explains refusals.
+    The common case (float32 label maps written by BraTS tools): a value equal
+    to its uint8 cast is an integer in [0, 255] (NaN, infinities and values out
+    of range never are), so one cast and one comparison decide, slab by slab
+    (no volume-sized temporaries). Anything else returns None and takes the
+    general path, which rounds (0.99999997 -> 1) and explains refusals.
     """
     if arr.size == 0:
         return None
-    lo, hi = arr.min(), arr.max()
-    if not (np.isfinite(lo) and np.isfinite(hi) and lo >= 0 and hi <= 255):
-        return None
-    out = arr.astype(np.uint8)
-    if not np.array_equal(out, arr):
-        return None
+    out = np.empty(arr.shape, np.uint8, order="F" if arr.flags.f_contiguous else "C")
+    # Slabs along the slowest axis of the memory layout (contiguous in both arrays).
+    axis = arr.ndim - 1 if arr.flags.f_contiguous else 0
+    step = max(1, (1 << 20) // max(1, arr.size // max(arr.shape[axis], 1)))
+    with np.errstate(invalid="ignore", over="ignore"):
+        for start in range(0, arr.shape[axis], step):
+            sl = (slice(None),) * axis + (slice(start, start + step),)
+            src = arr[sl]
+            dst = out[sl]
+            dst[...] = src
+            if not np.array_equal(dst, src):
+                return None
     return out

@@ -215,6 +215,18 @@ def test_float_labels_fast_path_equals_rounding(dtype):
     out = nifti.load_labels(nifti_bytes(big, dtype=dtype)).labels
     assert out.dtype == np.uint16 and np.array_equal(out, np.rint(big).astype(np.uint16))
     assert nifti._exact_small_labels(np.array([0.0, 1.0, np.nan], dtype)) is None
+    for bad in ([1.0, np.inf], [1.0, -np.inf], [1.0, 256.0], [-1.0, 2.0], [2.5, 1.0], [1e10]):
+        assert nifti._exact_small_labels(np.array(bad, dtype)) is None, bad
+    got = nifti._exact_small_labels(np.array([-0.0, 255.0], dtype))
+    assert got.dtype == np.uint8 and got.tolist() == [0, 255]
+    # Any memory layout; slabs smaller than the array.
+    big_f = np.asfortranarray(RNG.integers(0, 5, (70, 80, 300)).astype(dtype))
+    for arr in (big_f, np.ascontiguousarray(big_f), big_f[:, ::3], big_f[::2, :, 1:]):
+        out = nifti._exact_small_labels(arr)
+        assert out.dtype == np.uint8 and np.array_equal(out, arr)
+    wrong = big_f.copy()
+    wrong[-1, -1, -1] = 0.5
+    assert nifti._exact_small_labels(wrong) is None
     with pytest.raises(LabelMapError, match="NaN"):
         bad = lab.astype(dtype)
         bad[1, 1, 1] = np.nan
