@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "HAVE_NUMBA"]
+__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "faces_near", "HAVE_NUMBA"]
 
 try:
     import numba
@@ -396,6 +396,63 @@ if HAVE_NUMBA:
         return x
 
     @numba.njit(cache=True)
+    def _faces_near_numba(y, faces, sel):  # pragma: no cover
+        m = faces.shape[0]
+        cen = np.empty((m, 3))
+        cell = 0.0
+        for f in range(m):
+            for d in range(3):
+                a, b, c = y[faces[f, 0], d], y[faces[f, 1], d], y[faces[f, 2], d]
+                lo = min(a, min(b, c))
+                hi = max(a, max(b, c))
+                cen[f, d] = 0.5 * (lo + hi)
+                cell = max(cell, hi - lo)
+        out = np.zeros(m, np.bool_)
+        if not cell > 0.0:
+            out[:] = True
+            return out
+        k = np.empty((m, 3), np.int64)
+        kmin = np.full(3, np.iinfo(np.int64).max)
+        kmax = np.full(3, np.iinfo(np.int64).min)
+        for f in range(m):
+            for d in range(3):
+                v = np.int64(np.floor(cen[f, d] / cell))
+                k[f, d] = v
+                kmin[d] = min(kmin[d], v)
+                kmax[d] = max(kmax[d], v)
+        dims = kmax - kmin + 3
+        ns = 0
+        for f in range(m):
+            if sel[f]:
+                ns += 1
+        want = np.empty(27 * ns, np.int64)
+        q = 0
+        for f in range(m):
+            if not sel[f]:
+                continue
+            for da in range(-1, 2):
+                for db in range(-1, 2):
+                    for dc in range(-1, 2):
+                        a = k[f, 0] - kmin[0] + 1 + da
+                        b = k[f, 1] - kmin[1] + 1 + db
+                        c = k[f, 2] - kmin[2] + 1 + dc
+                        want[q] = (a * dims[1] + b) * dims[2] + c
+                        q += 1
+        want = np.unique(want)
+        nw = want.shape[0]
+        for f in range(m):
+            key = ((k[f, 0] - kmin[0] + 1) * dims[1] + (k[f, 1] - kmin[1] + 1)) * dims[2] + (k[f, 2] - kmin[2] + 1)
+            lo, hi = 0, nw
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if want[mid] < key:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            out[f] = lo < nw and want[lo] == key
+        return out
+
+    @numba.njit(cache=True)
     def _component_volumes_numba(v, faces, face_component, n_components, origins):  # pragma: no cover
         vol = np.zeros(n_components)
         for f in range(faces.shape[0]):
@@ -527,3 +584,11 @@ def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
                               np.ascontiguousarray(indices, np.int64), np.ascontiguousarray(data, np.float64),
                               np.ascontiguousarray(faces, np.int64), np.ascontiguousarray(kinds, np.int8),
                               np.ascontiguousarray(ends, np.int64), int(iterations), float(step))
+
+
+def faces_near(y, faces, sel):
+    """Compiled ``multilabel_smooth._faces_near`` (same cells, same result), or None without numba."""
+    if not HAVE_NUMBA:
+        return None
+    return _faces_near_numba(np.ascontiguousarray(y, np.float64), np.ascontiguousarray(faces, np.int64),
+                             np.ascontiguousarray(sel, np.bool_))

@@ -437,9 +437,16 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
                   staircase_faces=stair_faces.copy())
     if preserve_volume:
         comp, targets, movable = topo["components"], topo["targets"], topo["movable"]
+        if "volume_system" not in topo and comp["n_components"]:
+            from .multilabel_volume import _VolumeSystem
+
+            topo["volume_system"] = _VolumeSystem(topo["faces"], comp["face_component"], n,
+                                                  comp["n_components"], movable)
+        system = topo.get("volume_system")
         x, vinfo = _correct_without_crossings(x, faces, comp, targets, movable,
                                               staircase=surface.staircase_vertices,
-                                              steps=newton_steps)
+                                              steps=newton_steps,
+                                              system=None if system is None else system.with_faces(faces))
         info["volume_correction"] = {**vinfo, "components": comp["n_components"]}
     return out.with_vertices(x, smoothing=info)
 
@@ -449,7 +456,7 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
 _REVERT_BLENDS = (0.5, 0.0, 0.0)
 
 
-def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, steps):
+def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, steps, system=None):
     """Volume correction that introduces no self-intersections.
 
     The correction inflates each component along its normals. Where a collapsed
@@ -472,7 +479,8 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
     from .quality import find_self_intersections
 
     fc, nc = comp["face_component"], comp["n_components"]
-    system = _VolumeSystem(faces, fc, len(x), nc, movable) if nc else None
+    if system is None and nc:
+        system = _VolumeSystem(faces, fc, len(x), nc, movable)
     y, vinfo = _correct(x, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
                         staircase=staircase, system=system)
     pairs = _new_crossings(x, y, faces, find_self_intersections)
@@ -550,12 +558,18 @@ def _new_crossings(x, y, faces, find, *, changed=None):
     return [tuple(p) for p in np.sort(after, axis=1).tolist() if tuple(p) not in old]
 
 
-def _faces_near(y, faces, sel):
+def _faces_near(y, faces, sel, *, backend="auto"):
     """Faces whose bounding box can overlap that of a face in ``sel`` (a superset), (m,) bool.
 
     Two overlapping boxes have centres within the largest box extent ``c`` on every
     axis, so their centres fall in the same or adjacent cells of a grid of size ``c``.
     """
+    if backend != "numpy":
+        from .multilabel_kernels import faces_near
+
+        out = faces_near(y, faces, sel)
+        if out is not None:
+            return out
     tri = y[faces]
     lo, hi = tri.min(axis=1), tri.max(axis=1)
     cell = float((hi - lo).max())

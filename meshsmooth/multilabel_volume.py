@@ -131,22 +131,17 @@ class _VolumeSystem:
     """
 
     def __init__(self, faces, face_component, n_vertices, n_components, movable=None):
-        fidx, side = np.nonzero(face_component >= 0)
-        comp = face_component[fidx, side]
         self.n = int(n_vertices)
         self.nc = int(n_components)
         self.faces = faces
-        ent_face = np.repeat(fidx, 3)
-        ent_corner = np.tile(np.arange(3), len(fidx))
-        ent_c = np.repeat(comp, 3)
-        ent_v = faces[ent_face, ent_corner]
-        ent_side = np.repeat(side, 3)
-        if movable is not None:
-            # Slots only for vertices that move: the others have no column in J.
-            free = np.asarray(movable, bool)[ent_v]
-            ent_face, ent_corner, ent_c, ent_v, ent_side = (a[free] for a in
-                                                           (ent_face, ent_corner, ent_c, ent_v, ent_side))
+        self.face_component = face_component
+        self.movable = None if movable is None else np.asarray(movable, bool)
+        # Only faces with a vertex that moves contribute slots.
+        rows = (np.arange(len(faces)) if movable is None
+                else np.flatnonzero(self.movable[faces].any(axis=1)))
+        ent_face, ent_side, ent_corner, ent_c, ent_v = self._entries(faces, rows)
         keys, slot_of_ent = np.unique(ent_c * self.n + ent_v, return_inverse=True)
+        self.keys = keys
         self.slot_fsc = np.full((len(faces), 2, 3), -1, np.int64)
         self.slot_fsc[ent_face, ent_side, ent_corner] = slot_of_ent.ravel()
         self.slot_c = keys // self.n
@@ -165,6 +160,42 @@ class _VolumeSystem:
         self.pair_a, self.pair_b = a, b
         self.pat_r = pkeys // self.nc
         self.pat_c = pkeys % self.nc
+
+    def _entries(self, faces, rows):
+        """(face, side, corner, component, vertex) of every slot entry of faces ``rows``."""
+        fc = self.face_component[rows]
+        fi, side = np.nonzero(fc >= 0)
+        ent_face = np.repeat(rows[fi], 3)
+        ent_side = np.repeat(side, 3)
+        ent_corner = np.tile(np.arange(3), len(fi))
+        ent_c = np.repeat(fc[fi, side], 3)
+        ent_v = faces[ent_face, ent_corner]
+        if self.movable is not None:
+            # Slots only for vertices that move: the others have no column in J.
+            free = self.movable[ent_v]
+            return tuple(a[free] for a in (ent_face, ent_side, ent_corner, ent_c, ent_v))
+        return ent_face, ent_side, ent_corner, ent_c, ent_v
+
+    def with_faces(self, faces):
+        """The same system for ``faces`` that differ from this one's by edge flips inside
+        interfaces (same face components, same vertex set per component): the slots and
+        their pairs are kept, only the rows of the changed faces are looked up again."""
+        import copy
+
+        faces = np.asarray(faces, np.int64)
+        out = copy.copy(self)
+        out.faces = faces
+        out.slot_fsc = self.slot_fsc.copy()
+        rows = np.flatnonzero((faces != self.faces).any(axis=1))
+        out.slot_fsc[rows] = -1
+        ent_face, ent_side, ent_corner, ent_c, ent_v = self._entries(faces, rows)
+        key = ent_c * self.n + ent_v
+        pos = np.searchsorted(self.keys, key)
+        if np.any(pos >= len(self.keys)) or np.any(self.keys[np.minimum(pos, len(self.keys) - 1)] != key):
+            raise MeshError("faces changed more than by flips inside interfaces: a (component, vertex) "
+                            "pair is new")
+        out.slot_fsc[ent_face, ent_side, ent_corner] = pos
+        return out
 
     def gradients(self, x, *, centred=False):
         """(slots, 3) gradient of each slot's component volume at its vertex, mm^2.

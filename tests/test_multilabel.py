@@ -519,6 +519,53 @@ def test_compiled_relaxation_matches_numpy():
     assert np.array_equal(got[corner], x[corner])
 
 
+def test_compiled_faces_near_matches_numpy_and_covers_every_overlap():
+    from scipy.spatial import cKDTree
+
+    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel_smooth import _faces_near
+
+    if not mk.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    s = smooth_multilabel(extract_multilabel_surface(LabelVolume(nested_balls(), AFFINES["oblique"])))
+    x, f = s.vertices, s.faces
+    sel = np.random.default_rng(4).random(len(f)) < 0.02
+    ref = _faces_near(x, f, sel, backend="numpy")
+    got = _faces_near(x, f, sel)
+    assert np.array_equal(ref, got) and 0 < got.sum() < len(f)
+    # Every face whose box overlaps a selected face's box is in it (brute force by box test).
+    lo, hi = x[f].min(axis=1), x[f].max(axis=1)
+    cen = 0.5 * (lo + hi)
+    tree = cKDTree(cen)
+    for i in np.flatnonzero(sel):
+        cand = tree.query_ball_point(cen[i], r=2.0 * float((hi - lo).max()))
+        cand = np.asarray(cand)
+        overlap = np.all((lo[cand] <= hi[i]) & (hi[cand] >= lo[i]), axis=1)
+        assert got[cand[overlap]].all()
+
+
+def test_topology_cache_follows_in_place_edits():
+    """A second smoothing of the same surface object gives the same result; after an
+    in-place edit of its arrays it gives what a fresh surface with those arrays gives."""
+    from dataclasses import replace
+
+    s = extract_multilabel_surface(LabelVolume(three_sectors(), AFFINES["oblique"]))
+    a = smooth_multilabel(s)
+    b = smooth_multilabel(s)
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+    # Scaling the voxel-boundary reference scales every volume target by 1.331.
+    s.staircase_vertices[:] *= 1.1
+    s.vertices[:] *= 1.1
+    edited = smooth_multilabel(s)
+    assert compute_component_volumes(edited)["volume"] == pytest.approx(
+        1.331 * compute_component_volumes(a)["volume"], rel=1e-8)
+    fresh = smooth_multilabel(replace(s, vertices=s.vertices.copy(),
+                                      staircase_vertices=s.staircase_vertices.copy(),
+                                      faces=s.faces.copy()))
+    assert np.array_equal(edited.vertices, fresh.vertices)
+    assert not np.array_equal(edited.vertices, a.vertices)
+
+
 def test_operator_after_flips_matches_a_fresh_classification():
     """Flips keep vertex classes and junction edges: reusing the first classification
     gives the operator of the flipped faces."""
