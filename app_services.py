@@ -480,7 +480,8 @@ def quick_summary(pairs: dict) -> dict:
         cols["voxels (mm³)"].append(round(float(truth), 1) if truth else None)
         cols["before (mm³)"].append(round(before, 1))
         cols["after (mm³)"].append(round(after, 1))
-        cols["after vs voxels"].append(f"{100.0 * (after - truth) / truth:+.2f} %" if truth else None)
+        cols["after vs voxels"].append(_format_value(100.0 * (after - truth) / truth, "{:+.2f}") + " %"
+                                       if truth else None)
     return cols
 
 
@@ -535,6 +536,61 @@ def metrics_table(all_metrics: dict) -> dict:
             if k not in columns:
                 columns.append(k)
     return {c: [r.get(c) for r in rows] for c in columns}
+
+
+#: Rows of the Metrics page's key table: (flattened metric key, label with unit, number format).
+KEY_METRICS = (
+    ("n_vertices", "vertices", "{:,.0f}"),
+    ("n_faces", "triangles", "{:,.0f}"),
+    ("volume_mm3", "volume (mm³)", "{:,.1f}"),
+    ("voxel_truth_mm3", "voxel volume (mm³)", "{:,.1f}"),
+    ("volume_error_pct", "volume vs voxels (%)", "{:+.3f}"),
+    ("area_mm2", "area (mm²)", "{:,.1f}"),
+    ("aspect_ratio_mean", "aspect ratio, mean", "{:.3f}"),
+    ("aspect_ratio_p95", "aspect ratio, p95", "{:.3f}"),
+    ("min_angle_min", "min angle (°)", "{:.1f}"),
+    ("min_angle_p5", "min angle, p5 (°)", "{:.1f}"),
+    ("mean_curvature_std_area", "mean curvature σ (1/mm)", "{:.3f}"),
+    ("hausdorff_mm", "Hausdorff (mm)", "{:.3f}"),
+    ("hd95_mm", "HD95 (mm)", "{:.3f}"),
+    ("mean_deviation_mm", "mean deviation (mm)", "{:.3f}"),
+    ("watertight", "watertight", None),
+)
+#: Separates the before and after values in a cell of the key table.
+ARROW = " → "
+
+
+def _format_value(value, fmt) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, (bool, np.bool_)):
+        return "yes" if value else "no"
+    if fmt is None:
+        return str(value)
+    text = fmt.format(value)
+    # -1e-10 rounded must not read as a negative error ("-0.000").
+    if text.startswith("-") and float(text.replace(",", "")) == 0.0:
+        text = ("+" if "+" in fmt else "") + text[1:]
+    return text
+
+
+def key_metrics_table(all_metrics: dict) -> dict:
+    """Columns of the key metrics table: one row per metric of :data:`KEY_METRICS`, one column per mesh.
+
+    Each cell reads ``before → after`` (formatted text, units in the row label),
+    so several meshes fit the page without scrolling sideways; metrics measured
+    against the unsmoothed surface (Hausdorff, HD95, mean deviation) have only
+    the after value.
+    """
+    cols = {"metric": [label for _, label, _ in KEY_METRICS]}
+    for name, m in all_metrics.items():
+        before, after = _flatten(m.get("before", {})), _flatten(m.get("after", {}))
+        cells = []
+        for key, _, fmt in KEY_METRICS:
+            b, a = before.get(key), after.get(key)
+            cells.append(_format_value(a, fmt) if b is None else _format_value(b, fmt) + ARROW + _format_value(a, fmt))
+        cols[name] = cells
+    return cols
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:

@@ -27,6 +27,10 @@ def _criterion_cells(case: dict) -> dict:
             for c in R.CRITERIA}
 
 
+def _g(value) -> str:
+    return "–" if value is None else f"{value:.4g}"
+
+
 st.title("Batch report")
 st.caption("Results of `meshsmooth batch INPUT_DIR --out OUT_DIR`: enter OUT_DIR (the folder that holds "
            f"`{RESULTS_FILE}`). Criteria per label: "
@@ -61,7 +65,7 @@ st.dataframe(
     [{"case": c["case"], "status": c["status"], "labels": c["labels"], **_criterion_cells(c),
       "verdict": "pass" if c["pass"] else "FAIL", "failed (label: criterion)": ", ".join(c["failed_labels"]),
       "error": c["error"]} for c in cases],
-    hide_index=True, use_container_width=True,
+    hide_index=True, width="stretch",
 )
 
 key = R.summarize_key_metrics(rows)
@@ -69,11 +73,12 @@ if key:
     st.subheader("Key metrics (mean ± std)")
     st.dataframe(
         [{"metric": k["metric"] + (f" ({k['unit']})" if k["unit"] else ""), "label": k["label"], "n": k["n"],
-          "mean ± std": f"{k['mean']:.4g} ± {k['std']:.3g}", "min": k["min"], "max": k["max"]} for k in key],
-        hide_index=True, use_container_width=True,
+          "mean ± std": f"{k['mean']:.4g} ± {k['std']:.3g}", "min": _g(k["min"]),
+          "max": _g(k["max"])} for k in key],
+        hide_index=True, width="stretch",
     )
 with st.expander("Every metric, all labels (mean ± std)"):
-    st.dataframe(R.summarize_metrics(rows), hide_index=True, use_container_width=True)
+    st.dataframe(R.summarize_metrics(rows), hide_index=True, width="stretch")
 
 figures = R.build_figures(rows)
 if figures:
@@ -84,7 +89,9 @@ if figures:
     for col, group in ((left, dists), (right, bars)):
         with col:
             for name, fig in group:
-                st.plotly_chart(fig, use_container_width=True, key=f"batch_fig_{name}")
+                # Plotly's SI prefixes read 4e-11 % as "40p": write exponents instead.
+                fig.update_yaxes(exponentformat="e")
+                st.plotly_chart(fig, width="stretch", key=f"batch_fig_{name}")
 
 report_path = out / REPORT_FILE
 if report_path.is_file():

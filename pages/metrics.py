@@ -28,8 +28,13 @@ except MeshsmoothError as exc:
 method, iterations, params, multilabel = settings
 st.caption(f"{volume.name} · {method}, {iterations} iterations"
            + (", " + ", ".join(f"{k}={v}" for k, v in params) if params else "")
-           + ". Volumes in mm³, areas in mm², distances in mm; errors against the voxel count.")
-st.dataframe(svc.metrics_table(all_metrics), hide_index=True, width="stretch")
+           + ". Each cell: before → after smoothing. Volume errors are against the voxel count; "
+           "distances (Hausdorff, HD95, mean deviation) from the smoothed to the unsmoothed surface.")
+# Metrics as rows, meshes as columns: fits the page without sideways scrolling.
+key_table = svc.key_metrics_table(all_metrics)
+st.dataframe(key_table, hide_index=True, width="stretch", height=38 + 35 * len(key_table["metric"]))
+with st.expander("Every metric (one row per mesh and stage)"):
+    st.dataframe(svc.metrics_table(all_metrics), hide_index=True, width="stretch")
 
 st.subheader("Distributions")
 if st.session_state.get(S.METRICS_MESH) not in pairs:
@@ -39,12 +44,15 @@ orig, smoothed = pairs[name]
 dist = svc.distributions(svc.mesh_key(volume, schema_key, name, multilabel, selection), settings, orig, smoothed)
 c1, c2 = st.columns(2)
 with c1:
-    st.plotly_chart(viz.build_histogram_figure(
+    ar_fig = viz.build_histogram_figure(
         {"before": dist["before"]["aspect_ratio"], "after": dist["after"]["aspect_ratio"]},
         title="Triangle aspect ratio (1 = equilateral)", x_title="aspect ratio",
         range_=(1.0, float(np.nanpercentile(np.concatenate([dist["before"]["aspect_ratio"],
-                                                            dist["after"]["aspect_ratio"]]), 99.5)))),
-        key="hist_ar")
+                                                            dist["after"]["aspect_ratio"]]), 99.5))))
+    # Log density: a voxel-boundary surface has one aspect ratio (a single spike) that would flatten
+    # the smoothed distribution on a linear axis.
+    ar_fig.update_yaxes(type="log", title_text="density (log)")
+    st.plotly_chart(ar_fig, key="hist_ar")
 with c2:
     st.plotly_chart(viz.build_histogram_figure(
         {"before": dist["before"]["mean_curvature"], "after": dist["after"]["mean_curvature"]},
@@ -58,4 +66,7 @@ if st.toggle("Compute convergence curves (default parameters)", key=S.CONVERGENC
         curves = svc.convergence(svc.mesh_key(volume, schema_key, name, multilabel, selection), methods,
                                  60, 5, orig)
     st.plotly_chart(viz.build_convergence_figure(curves), key="convergence")
-    st.caption("Laplacian smoothing shrinks the surface at every step; Taubin's inflating step keeps its volume.")
+    surface = "voxel-boundary (conforming) surface" if multilabel else "marching-cubes surface"
+    st.caption(f"{name}: each method on its own from the unsmoothed {surface}, default parameters. "
+               "Laplacian smoothing shrinks the surface at every step; Taubin's inflating step keeps "
+               "its volume.")

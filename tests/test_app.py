@@ -300,8 +300,27 @@ def test_view_lighting_slider_reaches_the_figure():
 
 # --------------------------------------------------------------------------- Metrics
 def _metric_rows(at: AppTest) -> dict:
-    t = _table(at)
+    """The full table (in the expander): one row per mesh and stage."""
+    t = _table(at, 1)
     return {(m, s): {k: t[k][i] for k in t} for i, (m, s) in enumerate(zip(t["mesh"], t["stage"]))}
+
+
+def _key_metrics(at: AppTest) -> dict:
+    """The key table: ``{mesh: {metric label: (before text or None, after text)}}``."""
+    import app_services as svc
+
+    t = _table(at, 0)
+    out = {}
+    for c in t:
+        if c == "metric":
+            continue
+        cells = [tuple(v.split(svc.ARROW)) if svc.ARROW in v else (None, v) for v in t[c]]
+        out[c] = dict(zip(t["metric"], cells))
+    return out
+
+
+def _number(text: str) -> float:
+    return float(text.replace(",", ""))
 
 
 def test_metrics_page_before_after_and_change_with_parameters():
@@ -318,6 +337,35 @@ def test_metrics_page_before_after_and_change_with_parameters():
     _run(at)
     after2 = _metric_rows(at)[("necrotic", "after")]
     assert after2["volume_mm3"] < after["volume_mm3"]
+
+
+def test_metrics_key_table_has_one_column_per_mesh():
+    import app_services as svc
+
+    at = _new_app(**{S.SELECTION: ["necrotic", "enhancing"]})
+    _run(at, "pages/metrics.py")
+    key = _key_metrics(at)
+    assert list(key) == ["necrotic", "enhancing"]
+    assert list(key["necrotic"]) == [label for _, label, _ in svc.KEY_METRICS]
+    counts = _sample_counts()
+    full = _metric_rows(at)
+    for name, label in (("necrotic", 1), ("enhancing", 3)):
+        k = key[name]
+        assert _number(k["voxel volume (mm³)"][0]) == pytest.approx(counts[label])
+        # The key table shows the numbers of the full one, rounded.
+        assert _number(k["volume (mm³)"][1]) == pytest.approx(full[(name, "after")]["volume_mm3"], abs=0.05)
+        assert _number(k["area (mm²)"][0]) == pytest.approx(full[(name, "before")]["area_mm2"], abs=0.05)
+        # Distances to the unsmoothed surface exist only after smoothing.
+        assert k["HD95 (mm)"][0] is None
+        assert _number(k["HD95 (mm)"][1]) == pytest.approx(full[(name, "after")]["hd95_mm"], abs=5e-4)
+        assert k["watertight"] == ("yes", "yes")
+        assert not k["volume vs voxels (%)"][1].startswith("-0.000")
+    # The aspect-ratio histogram has a log density axis (the voxel surface is one spike).
+    spec = json.loads(at.get("plotly_chart")[0].proto.spec)
+    assert spec["layout"]["yaxis"]["type"] == "log"
+    at.session_state[S.ITERATIONS] = 40
+    _run(at)
+    assert _key_metrics(at)["necrotic"]["area (mm²)"][1] != key["necrotic"]["area (mm²)"][1]
 
 
 def test_metrics_convergence_plot():

@@ -127,6 +127,9 @@ def test_upload_smooth_view_download(browser, app_url, output_dir, tmp_path):
 
         page.get_by_role("link", name="Smooth").click()
         rev1 = _wait_revision(page, None, timeout_s=150)
+        # A multi-label map gets conforming multi-label surfaces by default: that path is tested here.
+        assert page.get_by_role("checkbox", name="Conforming multi-label surfaces").is_checked()
+        page.get_by_text("held at their voxel volume").wait_for(timeout=30_000)
         time.sleep(0.5)
         frame = page.locator(VIEW_IFRAME)
         shot = frame.screenshot()
@@ -154,6 +157,14 @@ def test_upload_smooth_view_download(browser, app_url, output_dir, tmp_path):
         time.sleep(0.5)
         page.screenshot(path=str(output_dir / "browser_05_view.png"))
 
+        page.get_by_role("link", name="Metrics").click()
+        page.get_by_text("Every metric (one row per mesh and stage)").wait_for(timeout=120_000)
+        page.locator("[data-testid='stPlotlyChart'] .main-svg").nth(1).wait_for(timeout=60_000)
+        time.sleep(1.0)
+        assert page.locator("[data-testid='stException']").count() == 0
+        assert page.locator("[data-testid='stPlotlyChart']").count() == 2  # the two histograms
+        page.screenshot(path=str(output_dir / "browser_05b_metrics.png"), full_page=True)
+
         page.get_by_role("link", name="Export").click()
         page.get_by_text("Download all as zip").wait_for(timeout=60_000)
         row = page.locator("[data-testid=stHorizontalBlock]").filter(has_text="edema")
@@ -164,6 +175,7 @@ def test_upload_smooth_view_download(browser, app_url, output_dir, tmp_path):
         target = tmp_path / download.suggested_filename
         download.save_as(str(target))
         page.screenshot(path=str(output_dir / "browser_06_export.png"))
+        assert page.locator("[data-testid='stException']").count() == 0
     finally:
         ctx.close()
 
