@@ -40,8 +40,29 @@ The cuberille's right isosceles triangles (mean ``R / (2 r)`` 1.207) become
 near-equilateral (1.10-1.18 on compact BraTS labels). Last, each component of
 each label is brought back to its voxel volume by
 :func:`meshsmooth.multilabel_volume.correct_volumes`; where that pushes one sheet
-of the surface through another, the correction is redone with the crossing
-faces' vertices held (see ``_correct_without_crossings``).
+of the surface through another (a re-inflated one-voxel speck or hole next to a
+sheet it touches on the voxel grid: 19 face pairs on BraTS pat0001, 9 on pat0002),
+the neighbourhood of the crossing faces is blended back toward the crossing-free
+voxel boundary and corrected again locally (see ``_correct_without_crossings``),
+so no crossing is introduced.
+
+What depends only on the surface's topology (oriented faces, vertex classes,
+components, volume targets, movable vertices, the volume system) is computed once
+per surface and kept for the last few surfaces (``_topology``): a slider change
+in the app smooths the same extracted surface again. Flips keep every vertex's
+class, every junction edge and every face's components, so one classification
+serves all passes and only the operator follows the new edges.
+
+Curvature: on compact labels the area-weighted curvature spread stays above plain
+Taubin's on marching cubes. Measured on the two BraTS cases, the volume
+correction adds 0-13 % of it, at and next to junction curves; the rest is left by
+the smoothing itself (the cuberille starts rougher than marching cubes, and
+curve vertices move along their curves). Tried and not kept: the Newton direction
+smoothed within each component (no gain, crossings on pat0002), the correction
+filtered by umbrella steps over the whole surface (TC 0.461 -> 0.451 only with the
+volumes left unconverged), a larger ``w_cross`` (worse), and a projection onto
+the volume constraints every 1-5 Taubin iterations (TC 0.461 -> 0.450 and
+0.603 -> 0.580, but the 163-voxel necrosis of pat0002 loses Dice 0.967 -> 0.961).
 """
 
 from __future__ import annotations
