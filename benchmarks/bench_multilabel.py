@@ -18,7 +18,9 @@ area-weighted standard deviation of the mean curvature (1/mm) before -> after,
 whether the label's surface is watertight, and the largest distance of a
 vertex from the voxel-boundary (staircase) surface for (a); then the number of
 self-intersecting face pairs per label for (a) and (b). Times are medians of
-three runs, given as ratios to (a).
+three runs, given as ratios to (a); ``smooth_multilabel`` alone is also timed, on a
+new surface object and again on the same one (its topology data cached, as in the
+app's slider path).
 
 ``--placement surface_nets`` starts (a) from the surface-nets vertex placement
 (``smooth_multilabel(placement="surface_nets")``) instead of the voxel corners;
@@ -151,17 +153,27 @@ def bench_case(case, placement="corners"):
     vv = vol.voxel_volume
 
     t_a, (orig, ours) = median_time(lambda: run_ours(vol, placement))
+    # smooth_multilabel alone: on a new surface object (topology computed), and again on
+    # the same one (topology cached: what a slider change in the app costs).
+    from dataclasses import replace
+
+    t_first, _ = median_time(lambda: smooth_multilabel(replace(orig), placement=placement))
+    t_again, _ = median_time(lambda: smooth_multilabel(orig, placement=placement))
     t_b, mc = median_time(lambda: run_mc_taubin(vol, regions))
     t_c, sn = median_time(lambda: run_surface_nets(crop))
     print(f"\n## {case}  placement {placement}  (schema {schema.key}; {orig.n_faces} faces in our conforming surface; "
           f"split edges {orig.meta['split_edges']}, split corners {orig.meta['split_corners']})")
-    print(f"wall time, median of 3 (ours: one surface for all labels; MC+Taubin: one per "
+    print(f"wall time, median of {REPEATS} (ours: one surface for all labels; MC+Taubin: one per "
           f"label/region; SurfaceNets: unsmoothed + smoothed): ours {t_a[0]:.2f} s, "
           f"MC+Taubin {t_b[0]:.2f} s (x{t_b[0] / t_a[0]:.2f}), SurfaceNets {t_c[0]:.2f} s "
           f"(x{t_c[0] / t_a[0]:.2f}); CPU: {t_a[1]:.2f} / {t_b[1]:.2f} / {t_c[1]:.2f} s")
+    print(f"smooth_multilabel alone, median of {REPEATS}: new surface {t_first[0]:.2f} s "
+          f"(CPU {t_first[1]:.2f} s), same surface again {t_again[0]:.2f} s (CPU {t_again[1]:.2f} s)")
     vc = ours.meta["smoothing"]["volume_correction"]
     print(f"ours: {vc['components']} label components volume-constrained, Newton steps {vc['steps']}, "
-          f"max relative residual {vc['max_rel_residual']:.1e}")
+          f"max relative residual {vc['max_rel_residual']:.1e}; {vc.get('reverted_vertices', 0)} vertices "
+          f"blended back toward the voxel boundary where the correction made crossings, "
+          f"{vc['new_crossings']} new crossing pairs left")
     hdr = (f"{'region':16s} {'method':10s} {'vol err %':>10s} {'Dice':>7s} {'AR before->after':>18s}"
            f" {'H sigma before->after':>22s} {'watertight':>10s} {'max dist mm':>11s}")
     print(hdr)
