@@ -118,3 +118,34 @@ def test_regions_of_one_label_are_independent_copies_with_equal_metrics(brats_ca
     assert a.smoothed.vertices is not b.smoothed.vertices and a.metrics["after"] is not b.metrics["after"]
     b.smoothed.vertices[0] += 1.0  # no shared arrays between the items
     assert not np.array_equal(a.smoothed.vertices, b.smoothed.vertices)
+
+
+def test_real_case_metrics_equal_without_numba(monkeypatch):
+    # Every compiled path of the pipeline (fan split, duplicate faces, topology, curvature
+    # and quality in one pass, area/volume, grid distance search, smoothing) against the
+    # NumPy/scipy fallbacks on a real case: the same metrics to 1e-6 relative.
+    from meshsmooth import _kernels
+    from meshsmooth.quality import _numba_available
+
+    if not (_numba_available() and _kernels.numba_enabled()):
+        pytest.skip("numba is disabled (MESHSMOOTH_NO_NUMBA) or not importable")
+    from conftest import brats_path
+
+    vol = load_labels(brats_path("brats_2013_pat0002_1"))
+    fast = run_pipeline(vol)
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "1")
+    slow = run_pipeline(vol)
+    assert fast.items.keys() == slow.items.keys()
+    for name in fast.items:
+        a, b = fast.items[name], slow.items[name]
+        assert np.array_equal(a.original.faces, b.original.faces), name
+        assert np.array_equal(a.original.vertices, b.original.vertices), name
+        for when in ("before", "after"):
+            ma, mb = a.metrics[when], b.metrics[when]
+            assert ma.keys() == mb.keys()
+            for k, x in ma.items():
+                y = mb[k]
+                if isinstance(x, float) and isinstance(y, float):
+                    assert y == pytest.approx(x, rel=1e-6, abs=1e-9), (name, when, k)
+                else:
+                    assert x == y, (name, when, k)
