@@ -778,6 +778,49 @@ def test_no_self_intersections_introduced(case):
     assert count_crossings(sm.vertices, sm.faces) == 0
 
 
+def speckled_blobs(seed, shape=(14, 14, 14), n_labels=3):
+    """Smooth random blobs of three labels with 2 % of voxels set to a random label:
+    one-voxel specks and holes next to other sheets, as in the BraTS maps."""
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng(seed)
+    f = [gaussian_filter(rng.normal(size=shape), 1.2) for _ in range(n_labels)]
+    lab = (np.argmax(f, axis=0) + 1).astype(np.int16)
+    lab[np.max(f, axis=0) < 0.05] = 0
+    speck = rng.random(shape) < 0.02
+    lab[speck] = rng.integers(0, n_labels + 1, size=int(speck.sum()))
+    return lab
+
+
+@pytest.mark.parametrize("seed", [2])
+def test_volume_correction_that_pushes_a_speck_through_a_sheet_is_undone(seed):
+    """The plain correction makes crossings here (specks re-inflated next to a sheet);
+    the blend back toward the voxel boundary removes all of them, every volume stays
+    exact, and the crossing count (brute force, written here) is 0 for every label."""
+    from meshsmooth.multilabel_smooth import _new_crossings, _topology
+    from meshsmooth.multilabel_volume import _correct
+    from meshsmooth.quality import find_self_intersections
+
+    lab = speckled_blobs(seed)
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    loose = smooth_multilabel(s, preserve_volume=False)
+    topo = _topology(s, oriented=True)
+    comp = topo["components"]
+    plain, _ = _correct(loose.vertices, loose.faces, comp["face_component"], topo["targets"], steps=6,
+                        movable=topo["movable"], rtol=1e-10, staircase=s.staircase_vertices)
+    assert len(_new_crossings(loose.vertices, plain, loose.faces, find_self_intersections)) > 0
+    sm = smooth_multilabel(s)
+    vc = sm.meta["smoothing"]["volume_correction"]
+    assert vc["attempt"] >= 1 and vc["reverted_vertices"] > 0 and vc["new_crossings"] == 0
+    # Every crossing of a label's surface is one of the whole conforming surface.
+    assert count_crossings(sm.vertices, sm.faces) == 0
+    check_label_surfaces(sm, lab, 1.0)
+    comp_vol = compute_component_volumes(sm)["volume"]
+    truth = compute_component_volumes(s, staircase=True)["volume"]
+    assert np.max(np.abs(comp_vol - truth) / np.abs(truth)) < 1e-9
+    assert compute_staircase_distance(sm).max() < 1.0
+
+
 def test_smoothing_is_deterministic_and_leaves_inputs_alone():
     lab = random_labels(4)
     keep = lab.copy()
