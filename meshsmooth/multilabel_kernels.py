@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "faces_near", "HAVE_NUMBA"]
+__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "faces_near", "label_component_roots", "HAVE_NUMBA"]
 
 try:
     import numba
@@ -452,6 +452,103 @@ if HAVE_NUMBA:
             out[f] = lo < nw and want[lo] == key
         return out
 
+    @numba.njit(inline="always")
+    def _find(parent, a):  # pragma: no cover
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    @numba.njit(cache=True)
+    def _label_component_roots_numba(faces, face_labels, n):  # pragma: no cover
+        m = faces.shape[0]
+        # Vertex -> face incidence.
+        cnt = np.zeros(n + 1, np.int64)
+        for f in range(m):
+            for k in range(3):
+                cnt[faces[f, k] + 1] += 1
+        for i in range(n):
+            cnt[i + 1] += cnt[i]
+        fill = cnt[:-1].copy()
+        inc = np.empty(3 * m, np.int64)
+        for f in range(m):
+            for k in range(3):
+                v = faces[f, k]
+                inc[fill[v]] = f
+                fill[v] += 1
+        # Union-find over face sides (2 f + side): the sides of one label that share
+        # a vertex belong to one component of that label's surface.
+        parent = np.arange(2 * m)
+        lab_seen = np.empty(64, np.int64)
+        fs_seen = np.empty(64, np.int64)
+        for v in range(n):
+            L = 0
+            for t in range(cnt[v], cnt[v + 1]):
+                f = inc[t]
+                for side in range(2):
+                    lab = face_labels[f, side]
+                    if lab == 0:
+                        continue
+                    fs = 2 * f + side
+                    hit = -1
+                    for q in range(L):
+                        if lab_seen[q] == lab:
+                            hit = q
+                            break
+                    if hit < 0:
+                        if L == lab_seen.shape[0]:
+                            lab_seen = np.concatenate((lab_seen, np.empty(L, np.int64)))
+                            fs_seen = np.concatenate((fs_seen, np.empty(L, np.int64)))
+                        lab_seen[L] = lab
+                        fs_seen[L] = fs
+                        L += 1
+                    else:
+                        ra = _find(parent, fs)
+                        rb = _find(parent, fs_seen[hit])
+                        if ra != rb:
+                            if ra < rb:
+                                parent[rb] = ra
+                            else:
+                                parent[ra] = rb
+        roots = np.empty((m, 2), np.int64)
+        for f in range(m):
+            for side in range(2):
+                roots[f, side] = _find(parent, 2 * f + side) if face_labels[f, side] != 0 else -1
+        return roots
+
+    @numba.njit(cache=True)
+    def _renumber_components_numba(roots, li, labs):  # pragma: no cover
+        m = roots.shape[0]
+        nl = labs.shape[0]
+        cnt = np.zeros(nl + 1, np.int64)
+        for f in range(m):
+            for side in range(2):
+                if li[f, side] >= 0:
+                    cnt[li[f, side] + 1] += 1
+        for i in range(nl):
+            cnt[i + 1] += cnt[i]
+        order = np.empty(cnt[nl], np.int64)
+        for f in range(m):  # face sides by label, then by face (a stable counting sort)
+            for side in range(2):
+                q = li[f, side]
+                if q >= 0:
+                    order[cnt[q]] = 2 * f + side
+                    cnt[q] += 1
+        remap = np.full(2 * m, -1, np.int64)
+        comp_label = np.empty(order.shape[0], np.int64)
+        out = np.full((m, 2), -1, np.int64)
+        nc = 0
+        for t in range(order.shape[0]):
+            fs = order[t]
+            f, side = fs // 2, fs % 2
+            r = roots[f, side]
+            if remap[r] < 0:
+                remap[r] = nc
+                comp_label[nc] = labs[li[f, side]]
+                nc += 1
+            out[f, side] = remap[r]
+        return out, comp_label[:nc].copy()
+
     @numba.njit(cache=True)
     def _component_volumes_numba(v, faces, face_component, n_components, origins):  # pragma: no cover
         vol = np.zeros(n_components)
@@ -592,3 +689,18 @@ def faces_near(y, faces, sel):
         return None
     return _faces_near_numba(np.ascontiguousarray(y, np.float64), np.ascontiguousarray(faces, np.int64),
                              np.ascontiguousarray(sel, np.bool_))
+
+
+def label_component_roots(faces, face_labels, n_vertices, labs):
+    """Components of every label's surface (compiled), or None without numba.
+
+    Union-find over face sides: the sides of one label that share a vertex are in
+    one component. Returns ``(face_component (m, 2), component_label (c,))``,
+    components numbered by label (``labs``, sorted, non-zero), then by first face.
+    """
+    if not HAVE_NUMBA:
+        return None
+    fl = np.ascontiguousarray(face_labels, np.int64)
+    roots = _label_component_roots_numba(np.ascontiguousarray(faces, np.int64), fl, int(n_vertices))
+    li = np.where(fl != 0, np.searchsorted(labs, fl), -1)
+    return _renumber_components_numba(roots, li, np.ascontiguousarray(labs, np.int64))

@@ -52,15 +52,25 @@ def label_components(faces: np.ndarray, face_labels: np.ndarray, n_vertices: int
         ``component_label`` (c,) int and ``n_components`` int. Components are
         numbered by label, then by first face.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     faces = np.asarray(faces, np.int64)
     fl = np.asarray(face_labels, np.int64)
     labs = np.unique(fl[fl != 0])
     out = np.full(fl.shape, -1, np.int64)
     if len(labs) == 0:
         return {"face_component": out, "component_label": np.zeros(0, np.int64), "n_components": 0}
+    from .multilabel_kernels import label_component_roots
+
+    done = label_component_roots(faces, fl, n_vertices, labs)
+    if done is not None:
+        out, comp_label = done
+        return {"face_component": out, "component_label": comp_label, "n_components": int(len(comp_label))}
+    return _label_components_scipy(faces, fl, n_vertices, labs, out)
+
+
+def _label_components_scipy(faces, fl, n_vertices, labs, out):
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     li = np.searchsorted(labs, fl)
     fside, side = np.nonzero(fl != 0)
     key = li[fside, side][:, None] * n_vertices + faces[fside]  # (k, 3) (label, vertex)

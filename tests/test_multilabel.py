@@ -566,6 +566,23 @@ def test_topology_cache_follows_in_place_edits():
     assert not np.array_equal(edited.vertices, a.vertices)
 
 
+@pytest.mark.parametrize("case", sorted(SYNTHETIC))
+def test_compiled_label_components_match_scipy(case, monkeypatch):
+    from meshsmooth import multilabel_kernels as mk
+
+    if not mk.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    s = extract_multilabel_surface(LabelVolume(SYNTHETIC[case](), np.eye(4)))
+    for fl in (s.face_labels, s.face_labels[:, ::-1]):
+        got = label_components(s.faces, fl, s.n_vertices)
+        monkeypatch.setattr(mk, "HAVE_NUMBA", False)
+        ref = label_components(s.faces, fl, s.n_vertices)
+        monkeypatch.setattr(mk, "HAVE_NUMBA", True)
+        assert got["n_components"] == ref["n_components"] > 0
+        assert np.array_equal(got["face_component"], ref["face_component"])
+        assert np.array_equal(got["component_label"], ref["component_label"])
+
+
 def test_operator_after_flips_matches_a_fresh_classification():
     """Flips keep vertex classes and junction edges: reusing the first classification
     gives the operator of the flipped faces."""
