@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "faces_near", "label_component_roots", "HAVE_NUMBA"]
+__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "faces_near", "label_component_roots", "vertex_classes", "HAVE_NUMBA"]
 
 try:
     import numba
@@ -550,6 +550,95 @@ if HAVE_NUMBA:
         return out, comp_label[:nc].copy()
 
     @numba.njit(cache=True)
+    def _vertex_classes_numba(faces, face_labels, pid, n):  # pragma: no cover
+        m = faces.shape[0]
+        cnt = np.zeros(n + 1, np.int64)
+        for f in range(m):
+            for k in range(3):
+                cnt[faces[f, k] + 1] += 1
+        for i in range(n):
+            cnt[i + 1] += cnt[i]
+        fill = cnt[:-1].copy()
+        inc_f = np.empty(3 * m, np.int64)
+        inc_k = np.empty(3 * m, np.int64)
+        for f in range(m):
+            for k in range(3):
+                v = faces[f, k]
+                inc_f[fill[v]] = f
+                inc_k[fill[v]] = k
+                fill[v] += 1
+        kind = np.full(n, 2, np.int8)
+        n_labels = np.zeros(n, np.int64)
+        je_a = np.empty(3 * m, np.int64)
+        je_b = np.empty(3 * m, np.int64)
+        nj = 0
+        nb = np.empty(64, np.int64)
+        nb_pid = np.empty(64, np.int64)
+        nb_j = np.empty(64, np.bool_)
+        labs = np.empty(64, np.int64)
+        for v in range(n):
+            s0, s1 = cnt[v], cnt[v + 1]
+            if s1 == s0:
+                continue  # unused: a corner, never moves
+            if 2 * (s1 - s0) > nb.shape[0]:
+                nb = np.empty(4 * (s1 - s0), np.int64)
+                nb_pid = np.empty(4 * (s1 - s0), np.int64)
+                nb_j = np.empty(4 * (s1 - s0), np.bool_)
+                labs = np.empty(4 * (s1 - s0), np.int64)
+            multi = False
+            p0 = pid[inc_f[s0]]
+            L = 0
+            for t in range(s0, s1):
+                f, j = inc_f[t], inc_k[t]
+                if pid[f] != p0:
+                    multi = True
+                for w in (faces[f, (j + 1) % 3], faces[f, (j + 2) % 3]):
+                    hit = -1
+                    for q in range(L):
+                        if nb[q] == w:
+                            hit = q
+                            break
+                    if hit < 0:
+                        nb[L] = w
+                        nb_pid[L] = pid[f]
+                        nb_j[L] = False
+                        L += 1
+                    elif nb_pid[hit] != pid[f]:
+                        nb_j[hit] = True
+            valence = 0
+            for q in range(L):
+                if nb_j[q]:
+                    valence += 1
+                    if nb[q] > v:
+                        je_a[nj] = v
+                        je_b[nj] = nb[q]
+                        nj += 1
+            if not multi:
+                kind[v] = 0
+                n_labels[v] = 2
+                continue
+            nl = 0
+            for t in range(s0, s1):
+                f = inc_f[t]
+                for side in range(2):
+                    lab = face_labels[f, side]
+                    seen = False
+                    for q in range(nl):
+                        if labs[q] == lab:
+                            seen = True
+                            break
+                    if not seen:
+                        labs[nl] = lab
+                        nl += 1
+            n_labels[v] = nl
+            kind[v] = 2 if (nl >= 4 or valence != 2) else 1
+        a = je_a[:nj].copy()
+        b = je_b[:nj].copy()
+        # Junction edges sorted by (a, b): a already increases; sort b within each a.
+        o = np.argsort(a * n + b)
+        return kind, n_labels, a[o], b[o]
+
+    @numba.njit(cache=True)
     def _component_volumes_numba(v, faces, face_component, n_components, origins):  # pragma: no cover
         vol = np.zeros(n_components)
         for f in range(faces.shape[0]):
@@ -704,3 +793,17 @@ def label_component_roots(faces, face_labels, n_vertices, labs):
     roots = _label_component_roots_numba(np.ascontiguousarray(faces, np.int64), fl, int(n_vertices))
     li = np.where(fl != 0, np.searchsorted(labs, fl), -1)
     return _renumber_components_numba(roots, li, np.ascontiguousarray(labs, np.int64))
+
+
+def vertex_classes(faces, face_labels, pid, n_vertices):
+    """Compiled vertex classification, or None without numba.
+
+    ``pid`` (m,) the label-pair id of each face. Returns ``kind`` (n,) int8 (0
+    interface, 1 curve, 2 corner or unused), ``n_labels`` (n,) int (distinct labels
+    around each vertex where several label pairs meet, else 2; 0 if unused) and the
+    junction edges ``(a, b)`` (``a < b``, sorted), as ``classify_vertices`` defines them.
+    """
+    if not HAVE_NUMBA:
+        return None
+    return _vertex_classes_numba(np.ascontiguousarray(faces, np.int64), np.ascontiguousarray(face_labels, np.int64),
+                                 np.ascontiguousarray(pid, np.int64), int(n_vertices))

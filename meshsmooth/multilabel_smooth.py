@@ -310,9 +310,8 @@ def _topology(surface: MultiLabelSurface, *, oriented: bool) -> dict:
     else:
         faces, face_labels, stair_faces = surface.faces, surface.face_labels, surface.staircase_faces
     n = surface.n_vertices
-    cls = classify_vertices(faces, face_labels, n)
-    je = cls["edges"][cls["junction_edge"]]
-    cls["junction_keys"] = np.sort(je[:, 0] * n + je[:, 1])
+    cls = _classify_for_smoothing(faces, face_labels, n)
+    je = cls["junction_edges"]
     comp = label_components(faces, face_labels, n)
     data = {
         "faces": faces, "face_labels": face_labels, "staircase_faces": stair_faces, "classes": cls,
@@ -331,6 +330,24 @@ def _topology(surface: MultiLabelSurface, *, oriented: bool) -> dict:
         del _TOPOLOGY_CACHE[next(iter(_TOPOLOGY_CACHE))]
     _TOPOLOGY_CACHE[key] = (weakref.ref(surface, _drop), fp, data)
     return data
+
+
+def _classify_for_smoothing(faces, face_labels, n):
+    """What smoothing needs of :func:`classify_vertices`: ``kind``, ``n_labels``,
+    ``junction_edges`` (e, 2) (``a < b``, sorted) and their ``junction_keys``
+    (``a * n + b``); compiled where numba is available, same values."""
+    from .multilabel_kernels import vertex_classes
+
+    pid, _ = _pair_ids(np.asarray(face_labels, np.int64))
+    done = vertex_classes(faces, face_labels, pid, n) if len(faces) else None
+    if done is not None:
+        kind, n_labels, a, b = done
+        je = np.stack([a, b], axis=1)
+    else:
+        cls = classify_vertices(faces, face_labels, n)
+        kind, n_labels, je = cls["kind"], cls["n_labels"], cls["edges"][cls["junction_edge"]]
+    return {"kind": kind, "n_labels": n_labels, "junction_edges": je,
+            "junction_keys": je[:, 0].astype(np.int64) * n + je[:, 1]}
 
 
 def _check_params(iterations, lam, mu, w_cross, newton_steps):

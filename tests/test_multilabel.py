@@ -583,6 +583,21 @@ def test_compiled_label_components_match_scipy(case, monkeypatch):
         assert np.array_equal(got["component_label"], ref["component_label"])
 
 
+@pytest.mark.parametrize("case", sorted(SYNTHETIC))
+def test_compiled_vertex_classes_match_classify_vertices(case):
+    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel_smooth import _pair_ids
+
+    if not mk.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    s = extract_multilabel_surface(LabelVolume(SYNTHETIC[case](), np.eye(4)))
+    ref = classify_vertices(s.faces, s.face_labels, s.n_vertices)
+    kind, n_labels, a, b = mk.vertex_classes(s.faces, s.face_labels, _pair_ids(s.face_labels)[0], s.n_vertices)
+    assert np.array_equal(kind, ref["kind"]) and np.array_equal(n_labels, ref["n_labels"])
+    je = ref["edges"][ref["junction_edge"]]
+    assert np.array_equal(a, je[:, 0]) and np.array_equal(b, je[:, 1])
+
+
 def test_operator_after_flips_matches_a_fresh_classification():
     """Flips keep vertex classes and junction edges: reusing the first classification
     gives the operator of the flipped faces."""
