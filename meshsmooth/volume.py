@@ -91,11 +91,17 @@ class LabelVolume:
         return tuple(nib.aff2axcodes(self.affine))
 
     @cached_property
+    def foreground_bounds(self):
+        """Per axis ``(first, last + 1)`` voxel index of the non-zero labels, or None when
+        there are none (computed once; the labels are not expected to change in place)."""
+        return _mask_bounds(self.labels != 0)
+
+    @cached_property
     def label_counts(self) -> dict:
         """Voxel count of every non-zero label present, ``{label: count}`` (computed once)."""
         # Counted on the foreground's bounding box (same counts, a fraction of the voxels);
         # ravel(order="K") keeps a loaded (Fortran-ordered) array from being copied.
-        bounds = _mask_bounds(self.labels != 0)
+        bounds = self.foreground_bounds
         if bounds is None:
             return {}
         lab = self.labels[tuple(slice(lo, hi) for lo, hi in bounds)]
@@ -173,7 +179,7 @@ def _mask_bounds(mask: np.ndarray):
 
 def _selects_all_foreground(volume: LabelVolume, labels) -> bool:
     """Whether ``labels`` (two or more values, no 0) cover every label present: then
-    their mask is ``labels != 0``, one comparison instead of one per value."""
+    their box is the foreground's (computed once per volume), not one mask per value."""
     vals = {int(v) for v in np.atleast_1d(np.asarray(labels if not isinstance(labels, (set, frozenset))
                                                       else sorted(labels)))}
     return len(vals) >= 2 and 0 not in vals and vals.issuperset(volume.present_labels)
@@ -203,10 +209,9 @@ def crop_to_labels(volume: LabelVolume, labels=None, *, margin: int = 1) -> Labe
         raise ParameterError(f"margin must be >= 0 voxels, got {margin}")
     lab = volume.labels
     if labels is None or _selects_all_foreground(volume, labels):
-        mask = lab != 0
+        bounds = volume.foreground_bounds
     else:
-        mask = select_labels(lab, labels)
-    bounds = _mask_bounds(mask)
+        bounds = _mask_bounds(select_labels(lab, labels))
     if bounds is None:
         raise EmptyLabelError(
             f"no voxels carry the selected labels {list(labels) if labels is not None else 'any'}; "

@@ -60,3 +60,19 @@ def test_singular_and_nan_affines_are_refused():
     a[1, 1] = np.nan
     with pytest.raises(AffineError, match="NaN"):
         LabelVolume(np.ones((2, 2, 2), np.uint8), a)
+
+
+def test_foreground_bounds_are_the_nonzero_box_and_crops_use_them():
+    lab = np.zeros((9, 10, 11), np.uint8)
+    lab[2, 3:5, 4] = 1
+    lab[6, 7, 8:10] = 3
+    vol = LabelVolume(lab, np.eye(4))
+    nz = np.argwhere(lab)
+    assert vol.foreground_bounds == [(int(a), int(b) + 1) for a, b in zip(nz.min(0), nz.max(0))]
+    assert LabelVolume(np.zeros((2, 2, 2), np.uint8), np.eye(4)).foreground_bounds is None
+    # A selection covering every label present crops to the same box as no selection.
+    for sel in ([1, 3], [3, 1, 7]):
+        a, b = crop_to_labels(vol, sel, margin=1), crop_to_labels(vol, None, margin=1)
+        assert np.array_equal(a.labels, b.labels) and a.meta["crop_offset"] == b.meta["crop_offset"]
+    only = crop_to_labels(vol, [3], margin=0)
+    assert only.shape == (1, 1, 2) and only.meta["crop_offset"] == (6, 7, 8)
