@@ -25,6 +25,7 @@ a machine without a GPU; the ratio is what carries over.
 from __future__ import annotations
 
 import argparse
+import os
 import socket
 import statistics
 import subprocess
@@ -189,6 +190,9 @@ def main(argv=None):
     from playwright.sync_api import sync_playwright
 
     cases = [c for c in args.cases.split(",") if c == "sample" or (BRATS_DIR / c).exists()]
+    # Timings on a shared machine mean little without its load: printed at the start and the end.
+    print("# load average (1, 5, 15 min) at start: %.2f %.2f %.2f on %d cores"
+          % (*os.getloadavg(), os.cpu_count() or 0), flush=True)
     proc, url = _start_app()
     rows = []
     try:
@@ -210,6 +214,7 @@ def main(argv=None):
     finally:
         proc.terminate()
         proc.wait()
+    print("# load average (1, 5, 15 min) at the end: %.2f %.2f %.2f" % os.getloadavg())
     print()
     print(f"{'case (surfaces)':38} {'chart':16} {'median s':>9} {'min-max s':>13} {'camera kept':>12} {'ratio':>7}")
     for case, res in rows:

@@ -213,6 +213,32 @@ def test_multilabel_is_the_default_for_several_labels():
     assert not any("held at their voxel volume" in c.value for c in at.caption)
 
 
+def test_multilabel_parameter_change_reuses_the_extraction():
+    """A slider change smooths again but does not extract again: the unsmoothed meshes are the same objects."""
+    import app_services as svc
+    from meshsmooth.labels import detect_schema
+    from meshsmooth.multilabel_pipeline import multilabel_pipeline
+    from meshsmooth.nifti import load_labels
+    from meshsmooth.sample import SAMPLE_PATH
+
+    vol = load_labels(SAMPLE_PATH)
+    schema = detect_schema(vol).schema
+    sel = ("necrotic", "edema", "enhancing")
+    a, _ = svc.smoothed_pairs(vol, schema.key, sel, "taubin", 15, {"lam": 0.5, "mu": -0.53}, multilabel=True)
+    b, notes = svc.smoothed_pairs(vol, schema.key, sel, "taubin", 15, {"lam": 0.47, "mu": -0.53}, multilabel=True)
+    assert list(a) == list(b) == list(sel)
+    for name in sel:
+        assert b[name][0] is a[name][0]  # stage 1 served from its cache
+        assert not np.array_equal(b[name][1].vertices, a[name][1].vertices)  # stage 2 redone
+    # What the app shows is what the one-call pipeline gives.
+    ref, ref_notes = multilabel_pipeline(vol, list(sel), iterations=15, params={"lam": 0.47, "mu": -0.53},
+                                         schema=schema)
+    for name in sel:
+        assert np.array_equal(b[name][1].vertices, ref[name][1].vertices)
+        assert np.array_equal(b[name][1].faces, ref[name][1].faces)
+    assert notes == ref_notes
+
+
 def test_parameter_change_changes_reported_volume():
     at = _smooth_app()
     v0 = _after_volumes(at)["necrotic"]
