@@ -45,6 +45,9 @@ def exposed_faces(mask: np.ndarray) -> int:
 
 
 def signed_volume(v, f) -> float:
+    # Centred first: at ~100 mm from the origin the uncentred triple products of a
+    # 0.015 mm^3 octahedron cancel to ~1e-9 relative, above the tolerances below.
+    v = v - v.mean(axis=0)
     a, b, c = (v[f[:, k]] for k in range(3))
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
