@@ -489,9 +489,13 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     return out.with_vertices(x, smoothing=info)
 
 
-# Blend factors toward the voxel boundary of the neighbourhood of crossing faces,
-# one per retry of the volume correction (see _correct_without_crossings).
-_REVERT_BLENDS = (0.5, 0.0, 0.0)
+# Retries of the volume correction where it made crossings, each blending the
+# neighbourhood of the remaining crossing faces halfway back toward the voxel
+# boundary (see _correct_without_crossings).
+_REVERT_TRIES = 6
+_REVERT_BLEND = 0.5
+# A retry is kept only if every component is within this of its voxel volume.
+_ACCEPT_RESIDUAL = 1e-9
 
 
 def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, steps, system=None):
@@ -504,37 +508,45 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
     not help, since the few other vertices of the speck must then move further.
     The voxel-boundary (staircase) surface has no crossings and every component's
     exact volume, so instead the neighbourhood of the crossing faces (their
-    vertices and one ring around them, growing with each retry) is blended back
-    toward it, ``s + a (y - s)`` with ``a`` from ``_REVERT_BLENDS``, and the
+    vertices and one ring around them) is blended halfway back toward it,
+    ``s + (y - s) / 2``, from the best positions so far (up to ``_REVERT_TRIES``
+    times, on the crossings that remain), and the
     volumes of the components it touches are corrected again by moving only
     vertices within two rings of it; the rest of the surface keeps its corrected
     positions, so only the faces near the retried area are tested for crossings
-    again. The attempt kept is the first without new crossings, else the one with
-    the fewest.
+    again (everywhere, from there, where that local correction cannot hold every
+    volume within ``_ACCEPT_RESIDUAL``). The attempt kept is the first without new
+    crossings, else the one with the fewest among those that hold every volume.
     """
     from .errors import MeshError
     from .multilabel_volume import _VolumeSystem, _correct
     from .quality import find_self_intersections
 
     fc, nc = comp["face_component"], comp["n_components"]
+    scale = np.maximum(np.abs(targets), 1e-12)
+
+    def residual(y):
+        return float(np.max(np.abs(_volumes(y, faces, fc, nc) - targets) / scale)) if nc else 0.0
+
     if system is None and nc:
         system = _VolumeSystem(faces, fc, len(x), nc, movable)
     y, vinfo = _correct(x, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
                         staircase=staircase, system=system)
     pairs = _new_crossings(x, y, faces, find_self_intersections)
-    first = y
     best = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": 0, "attempt": 0})
-    region = np.zeros(len(x), bool)
-    for attempt, a in enumerate(_REVERT_BLENDS, start=1):
+    reverted = np.zeros(len(x), bool)
+    for attempt in range(1, _REVERT_TRIES + 1):
+        pairs = best[2] if len(best) > 2 else pairs
         if not pairs:
             break
         hit = np.zeros(len(x), bool)
         hit[faces[np.asarray(pairs).ravel()].ravel()] = True
-        region |= _grow(faces, hit | region, rings=1)
+        region = _grow(faces, hit, rings=1)
         local = _grow(faces, region, rings=2)
-        # From the first corrected positions: elsewhere they already hold the volumes.
-        start = first.copy()
-        start[region] = staircase[region] + a * (first[region] - staircase[region])
+        # From the best corrected positions so far: elsewhere they already hold the
+        # volumes; each retry halves the smoothing offset again where crossings remain.
+        start = best[0].copy()
+        start[region] = staircase[region] + _REVERT_BLEND * (start[region] - staircase[region])
         near = local[faces].any(axis=1)
         held = np.unique(fc[near])
         held = held[held >= 0]
@@ -543,18 +555,24 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
         try:
             y, vinfo = _correct(start, faces, remap[fc], targets[held], steps=steps,
                                 movable=movable & local, rtol=1e-10, staircase=staircase)
+            local_ok = residual(y) <= _ACCEPT_RESIDUAL
+        except MeshError:  # a held component with no movable vertex near
+            y, local_ok = start, False
+        if local_ok:
             pairs = _new_crossings(x, y, faces, find_self_intersections, changed=near)
-        except MeshError:  # a held component with no movable vertex near: retry everywhere
-            y, vinfo = _correct(start, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
+        else:  # the local correction cannot hold the volumes: correct everywhere from there
+            y, vinfo = _correct(y, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
                                 staircase=staircase, system=system)
             pairs = _new_crossings(x, y, faces, find_self_intersections)
-        if len(pairs) < best[1]["new_crossings"]:
-            best = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": int(region.sum()),
-                        "attempt": attempt})
-    info = best[1]
+        if len(pairs) < best[1]["new_crossings"] and residual(y) <= _ACCEPT_RESIDUAL:
+            reverted |= region
+            best = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": int(reverted.sum()),
+                        "attempt": attempt}, pairs)
+        else:
+            break  # blending did not help here: keep the best so far
+    info = dict(best[1])
     # Over all components (the retries report only those they held), from the smoothed positions.
-    info["max_rel_residual"] = float(np.max(np.abs(_volumes(best[0], faces, fc, nc) - targets)
-                                            / np.maximum(np.abs(targets), 1e-12))) if nc else 0.0
+    info["max_rel_residual"] = residual(best[0])
     info["max_move_mm"] = float(np.linalg.norm(best[0] - x, axis=1).max()) if len(x) else 0.0
     return best[0], info
 
