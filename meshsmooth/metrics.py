@@ -123,9 +123,10 @@ def _voxel_truth(mesh, voxel_volume_mm3, voxel_count):
     return count * vol
 
 
-def _connectivity(f, n):
-    """What the metrics need from the faces alone: topology, open-fan flags, used vertices."""
-    topo = topology_report(f, n)
+def _connectivity(f, n, topology=None):
+    """What the metrics need from the faces alone: topology (``topology`` if given),
+    open-fan flags, used vertices."""
+    topo = topology if topology is not None else topology_report(f, n)
     # A watertight mesh has every directed edge once and its reverse once: no open fan
     # (else compute_curvature finds the open fans itself).
     boundary = np.zeros(n, bool) if topo["watertight"] else None
@@ -241,15 +242,23 @@ def measure(mesh, *, reference=None, voxel_volume_mm3: float | None = None,
 
 
 def measure_pair(original, smoothed, *, voxel_volume_mm3: float | None = None,
-                 voxel_count: int | None = None, self_intersections: bool = False):
+                 voxel_count: int | None = None, self_intersections: bool = False,
+                 original_topology: dict | None = None):
     """``(measure(original), measure(smoothed, reference=original))``, each metric computed once.
 
     The same dicts as the two calls, but the original's geometry and curvature
-    are measured once, not twice (the pipeline's before/after pair).
+    are measured once, not twice (the pipeline's before/after pair), and what
+    depends on the faces only (topology, open fans) is shared by both meshes
+    when they have the same faces.
+
+    ``original_topology``: :func:`meshsmooth.mesh.topology_report` of
+    ``original.faces`` when the caller already has it (as
+    :func:`meshsmooth.surface.extract_surface` stores it in ``meta['topology']``);
+    it is used as given, not recomputed.
     """
     v1, f1 = _arrays(smoothed)
     v0, f0 = _arrays(original, "reference")
-    conn = _connectivity(f0, len(v0))
+    conn = _connectivity(f0, len(v0), original_topology)
     before, h0 = _measure_one(original, voxel_volume_mm3, voxel_count, self_intersections, conn)
     same = len(v1) == len(v0) and (f1 is f0 or np.array_equal(f1, f0))
     after, h1 = _measure_one(smoothed, voxel_volume_mm3, voxel_count, self_intersections,

@@ -187,7 +187,9 @@ def run_pipeline(
         # Identical meshes (a region of one label) have identical metrics: measure once.
         same = next((m for m in measured if _same_pair(m[0], m[1], orig, smoothed)), None)
         if same is None:
-            before, after = measure_pair(orig, smoothed)
+            # extract_surfaces computed the topology of these very faces a moment ago.
+            topo = orig.meta.get("topology") if not multilabel else None
+            before, after = measure_pair(orig, smoothed, original_topology=topo)
             measured.append((orig, smoothed, before, after))
         else:
             before, after = dict(same[2]), dict(same[3])

@@ -219,8 +219,19 @@ def test_without_numba_results_match(monkeypatch):
 
 
 def test_measure_pair_equals_the_two_calls():
+    from meshsmooth.mesh import topology_report
+
     ref = sphere_mesh(sigma=0.15, seed=3)
     smooth = sphere_mesh()
     before, after = measure_pair(ref, smooth)
     assert before == measure(ref)
     assert after == measure(smooth, reference=ref)
+    # A topology the caller already has is used as is: the same dicts.
+    topo = topology_report(ref.faces, ref.n_vertices)
+    assert measure_pair(ref, smooth, original_topology=topo) == (before, after)
+    # Open meshes (not watertight): the open fans are found, with or without it.
+    cut = type(ref)(ref.vertices, ref.faces[:-7])
+    cut_s = type(smooth)(smooth.vertices, smooth.faces[:-7])
+    pair = measure_pair(cut, cut_s)
+    assert pair == (measure(cut), measure(cut_s, reference=cut))
+    assert measure_pair(cut, cut_s, original_topology=topology_report(cut.faces, cut.n_vertices)) == pair
