@@ -161,7 +161,7 @@ CRITERIA = (
 #: Metrics plotted and listed first: (title, unit, candidate columns or a Criterion key).
 KEY_METRICS = (
     ("volume error, smoothed vs voxels", "%", ("after.volume_error_pct", "mesh.smoothed_volume_error_pct")),
-    ("volume error, marching cubes vs voxels", "%",
+    ("volume error, unsmoothed surface (marching cubes or multi-label) vs voxels", "%",
      ("before.volume_error_pct", "mesh.original_volume_error_pct")),
     ("aspect-ratio improvement", "%", "aspect_ratio"),
     ("curvature sigma reduction", "%", "curvature"),
