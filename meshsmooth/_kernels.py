@@ -24,6 +24,7 @@ All arrays are row-major: ``vertices (n, 3) float64``, ``indptr (n + 1,) int64``
 from __future__ import annotations
 
 import os
+import time
 import warnings
 
 import numpy as np
@@ -233,14 +234,8 @@ def numba_enabled() -> bool:
     return _kernels() is not None
 
 
-def _busy_elsewhere() -> int | None:
-    """Runnable threads outside this process right now, or None where that is unknown.
-
-    From Linux's ``/proc/loadavg`` (its fourth field counts the runnable threads
-    of the whole system at this instant) minus this process's own runnable
-    threads (``/proc/self/task/*/stat``), so numba workers still spinning after
-    the previous call are not mistaken for a competing job.
-    """
+def _runnable_elsewhere() -> int | None:
+    """One reading: runnable threads outside this process now, or None where unknown."""
     try:
         with open("/proc/loadavg") as fh:
             running = int(fh.read().split()[3].split("/")[0])
@@ -255,6 +250,39 @@ def _busy_elsewhere() -> int | None:
     except (OSError, ValueError, IndexError):
         return None
     return max(0, running - max(own, 1))
+
+
+_BUSY_CACHE = [float("-inf"), None]  # [monotonic time of the reading, value]
+_BUSY_TTL_S = 1.0
+_BUSY_SAMPLES = 4
+
+
+def _busy_elsewhere() -> int | None:
+    """Threads of other processes that are runnable right now, or None where that is unknown.
+
+    From Linux's ``/proc/loadavg`` (its fourth field counts the runnable threads
+    of the whole system at this instant) minus this process's own runnable
+    threads (``/proc/self/task/*/stat``), so numba workers still spinning after
+    the previous call are not mistaken for a competing job. The least of a few
+    readings 0.5 ms apart, so a kernel thread waking for a moment does not
+    count; kept for one second, so calls in a loop read it once.
+    """
+    now = time.monotonic()
+    if now - _BUSY_CACHE[0] < _BUSY_TTL_S:
+        return _BUSY_CACHE[1]
+    best = None
+    for k in range(_BUSY_SAMPLES):
+        if k:
+            time.sleep(0.0005)
+        r = _runnable_elsewhere()
+        if r is None:
+            best = None
+            break
+        best = r if best is None else min(best, r)
+        if best == 0:
+            break
+    _BUSY_CACHE[0], _BUSY_CACHE[1] = time.monotonic(), best
+    return best
 
 
 def thread_count() -> int:
