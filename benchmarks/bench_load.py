@@ -34,6 +34,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))  # test_sessions imports its helpers from conftest
 
 from tests.test_sessions import (CASE_FILES, RssSampler, app_server, case_bytes, chromium,  # noqa: E402
                                  open_metrics, open_session, page_text, rss_mib, start_upload,
