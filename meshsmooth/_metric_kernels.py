@@ -336,27 +336,7 @@ def open_fan_vertices(f, n):
     edge out of (or into) the vertex is held by a number of faces other than one,
     or its reverse is. Exact: per vertex, the next and previous vertices of its
     corners must be the same set, each once."""
-    m = f.shape[0]
-    indptr = np.zeros(n + 1, np.int64)
-    for t in range(m):
-        for k in range(3):
-            indptr[f[t, k] + 1] += 1
-    for i in range(n):
-        indptr[i + 1] += indptr[i]
-    fill = indptr[:-1].copy()
-    nxt = np.empty(3 * m, f.dtype)
-    prv = np.empty(3 * m, f.dtype)
-    for t in range(m):
-        a, b, c = f[t, 0], f[t, 1], f[t, 2]
-        nxt[fill[a]] = b
-        prv[fill[a]] = c
-        fill[a] += 1
-        nxt[fill[b]] = c
-        prv[fill[b]] = a
-        fill[b] += 1
-        nxt[fill[c]] = a
-        prv[fill[c]] = b
-        fill[c] += 1
+    indptr, _, nxt, prv = _corners_by_vertex(f, n)
     flags = np.zeros(n, np.bool_)
     for i in range(n):
         s, e = indptr[i], indptr[i + 1]

@@ -83,6 +83,16 @@ def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross):
 
 
 if HAVE_NUMBA:
+    from ._metric_kernels import _corners_by_vertex
+
+    @numba.njit(cache=True)
+    def _corner_incidence(faces, n):  # pragma: no cover
+        """Corners of every vertex as CSR: ``indptr``, and per slot the face and the
+        corner (0-2) within it, faces in increasing order within a vertex."""
+        indptr, cid, _, _ = _corners_by_vertex(faces, n)
+        inc_f = cid // 3
+        return indptr, inc_f, cid - 3 * inc_f
+
     @numba.njit(cache=True)
     def _slot_gradients_numba(v, faces, slot_fsc, n_slots):  # pragma: no cover
         out = np.zeros((n_slots, 3))
@@ -185,22 +195,7 @@ if HAVE_NUMBA:
     @numba.njit(cache=True)
     def _flip_round_numba(x, faces, face_labels, n, min_cos):  # pragma: no cover
         m = faces.shape[0]
-        # Vertex -> corner incidence (faces in increasing order).
-        cnt = np.zeros(n + 1, np.int64)
-        for f in range(m):
-            for k in range(3):
-                cnt[faces[f, k] + 1] += 1
-        for i in range(n):
-            cnt[i + 1] += cnt[i]
-        fill = cnt[:-1].copy()
-        inc_f = np.empty(3 * m, np.int64)
-        inc_k = np.empty(3 * m, np.int64)
-        for f in range(m):
-            for k in range(3):
-                v = faces[f, k]
-                inc_f[fill[v]] = f
-                inc_k[fill[v]] = k
-                fill[v] += 1
+        cnt, inc_f, inc_k = _corner_incidence(faces, n)
         # Edges in increasing (min, max) vertex order, as a sort of the packed keys
         # gives them; an edge with exactly two half-edges is a candidate, its first
         # half-edge the one of lower index 3 f + k.
@@ -462,20 +457,7 @@ if HAVE_NUMBA:
     @numba.njit(cache=True)
     def _label_component_roots_numba(faces, face_labels, n):  # pragma: no cover
         m = faces.shape[0]
-        # Vertex -> face incidence.
-        cnt = np.zeros(n + 1, np.int64)
-        for f in range(m):
-            for k in range(3):
-                cnt[faces[f, k] + 1] += 1
-        for i in range(n):
-            cnt[i + 1] += cnt[i]
-        fill = cnt[:-1].copy()
-        inc = np.empty(3 * m, np.int64)
-        for f in range(m):
-            for k in range(3):
-                v = faces[f, k]
-                inc[fill[v]] = f
-                fill[v] += 1
+        cnt, inc, _ = _corner_incidence(faces, n)  # vertex -> face incidence
         # Union-find over face sides (2 f + side): the sides of one label that share
         # a vertex belong to one component of that label's surface.
         parent = np.arange(2 * m)
@@ -552,21 +534,7 @@ if HAVE_NUMBA:
     @numba.njit(cache=True)
     def _vertex_classes_numba(faces, face_labels, pid, n):  # pragma: no cover
         m = faces.shape[0]
-        cnt = np.zeros(n + 1, np.int64)
-        for f in range(m):
-            for k in range(3):
-                cnt[faces[f, k] + 1] += 1
-        for i in range(n):
-            cnt[i + 1] += cnt[i]
-        fill = cnt[:-1].copy()
-        inc_f = np.empty(3 * m, np.int64)
-        inc_k = np.empty(3 * m, np.int64)
-        for f in range(m):
-            for k in range(3):
-                v = faces[f, k]
-                inc_f[fill[v]] = f
-                inc_k[fill[v]] = k
-                fill[v] += 1
+        cnt, inc_f, inc_k = _corner_incidence(faces, n)
         kind = np.full(n, 2, np.int8)
         n_labels = np.zeros(n, np.int64)
         je_a = np.empty(3 * m, np.int64)
