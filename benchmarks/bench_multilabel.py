@@ -136,11 +136,14 @@ def measure_row(v0, f0, v1, f1, truth_mask, vv, crop):
     return {"err": 100 * (vol - truth) / truth, "dice": dice, "ar": (a0, a1), "h": (h0, h1), "wt": wt}
 
 
-def bench_case(case, placement="corners"):
+def _load_case(case):
+    """``(volume, schema, {name: labels} of every label and region present, 1-voxel crop,
+    voxel mm^3)``,
+    or None (said) where the case's data is absent."""
     path = DATA / case / "OTMultiClass.nii.gz"
     if not path.exists():
         print(f"{case}: data not found at {path}, skipped")
-        return
+        return None
     vol = load_labels(path)
     schema = detect_schema(vol).schema
     present = vol.present_labels
@@ -149,8 +152,14 @@ def bench_case(case, placement="corners"):
         have = [v for v in vals if v in present]
         if have:
             regions[name] = have
-    crop = crop_to_labels(vol, margin=1)
-    vv = vol.voxel_volume
+    return vol, schema, regions, crop_to_labels(vol, margin=1), vol.voxel_volume
+
+
+def bench_case(case, placement="corners"):
+    loaded = _load_case(case)
+    if loaded is None:
+        return
+    vol, schema, regions, crop, vv = loaded
 
     t_a, (orig, ours) = median_time(lambda: run_ours(vol, placement))
     # smooth_multilabel alone: on a new surface object (topology computed), and again on
@@ -194,6 +203,7 @@ def bench_case(case, placement="corners"):
             print(f"{name:16s} {method:10s} {r['err']:10.3f} {r['dice']:7.4f} "
                   f"{r['ar'][0]:8.3f}->{r['ar'][1]:6.3f}   {r['h'][0]:10.3f}->{r['h'][1]:7.3f}  "
                   f"{str(r['wt']):>10s} {d}")
+    present = vol.present_labels
     pairs = {"ours": [], "MC+Taubin": []}
     for v in present:
         m = ours.region_mesh([v])
@@ -213,20 +223,10 @@ def bench_case(case, placement="corners"):
 
 def compare_placement(case):
     """Corners vs surface-nets placement for (a), and (b), on one case, same run."""
-    path = DATA / case / "OTMultiClass.nii.gz"
-    if not path.exists():
-        print(f"{case}: data not found at {path}, skipped")
+    loaded = _load_case(case)
+    if loaded is None:
         return
-    vol = load_labels(path)
-    schema = detect_schema(vol).schema
-    present = vol.present_labels
-    regions = {schema.label_name(v): [v] for v in present}
-    for name, vals in schema.regions.items():
-        have = [v for v in vals if v in present]
-        if have:
-            regions[name] = have
-    crop = crop_to_labels(vol, margin=1)
-    vv = vol.voxel_volume
+    vol, schema, regions, crop, vv = loaded
     runs = {}
     for pl in ("corners", "surface_nets"):
         t, (orig, sm) = median_time(lambda: run_ours(vol, pl))
