@@ -21,23 +21,14 @@ from meshsmooth.multilabel_pipeline import (
 )
 from meshsmooth.quality import compute_signed_volume
 from meshsmooth.volume import LabelVolume
+from test_multilabel import three_sectors
 
 AFFINE = np.diag([-1.0, -1.0, 1.0, 1.0])
 
 
-def _grid(n):
-    return np.mgrid[:n, :n, :n].astype(float) - (n - 1) / 2
-
-
 def _sectors_with_island():
     """A ball in three labels meeting along its axis, and a 2-voxel island of label 3 inside label 2."""
-    g = _grid(18)
-    r = np.sqrt((g**2).sum(0))
-    lab = np.zeros(r.shape, np.int16)
-    inside = r <= 7
-    lab[inside & (g[0] <= 0)] = 2
-    lab[inside & (g[0] > 0) & (g[1] > 0)] = 1
-    lab[inside & (g[0] > 0) & (g[1] <= 0)] = 3
+    lab = three_sectors()
     lab[4, 8, 8:10] = 3
     return lab
 
