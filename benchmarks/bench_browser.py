@@ -26,15 +26,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
 import statistics
 import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+from conftest import free_port, stop_process, wait_for_streamlit  # noqa: E402  (test-server helpers)
 BRATS_DIR = ROOT.parent / "shared" / "data" / "brats2015"
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -73,26 +73,18 @@ _CAMERA = {
 }
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _start_app():
-    port = _free_port()
+    port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "streamlit", "run", "app.py", "--server.port", str(port),
                              "--server.address", "127.0.0.1", "--server.headless", "true"],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
-    for _ in range(200):
-        try:
-            with urllib.request.urlopen(url + "/_stcore/health", timeout=2):
-                return proc, url
-        except OSError:
-            time.sleep(0.3)
-    proc.kill()
-    raise RuntimeError("streamlit did not start")
+    try:
+        wait_for_streamlit(proc, url, timeout_s=60)
+    except RuntimeError:
+        stop_process(proc)
+        raise
+    return proc, url
 
 
 def _chart_box(page, renderer):
@@ -212,8 +204,7 @@ def main(argv=None):
                     rows.append((label, res))
             browser.close()
     finally:
-        proc.terminate()
-        proc.wait()
+        stop_process(proc)
     print("# load average (1, 5, 15 min) at the end: %.2f %.2f %.2f" % os.getloadavg())
     print()
     print(f"{'case (surfaces)':38} {'chart':16} {'median s':>9} {'min-max s':>13} {'camera kept':>12} {'ratio':>7}")

@@ -6,6 +6,7 @@ where that folder is absent.
 """
 
 import socket
+import subprocess
 import time
 import urllib.request
 from pathlib import Path
@@ -74,3 +75,13 @@ def wait_for_streamlit(proc, url: str, *, timeout_s: float, log=None) -> None:
             detail = f"; log:\n{Path(log).read_text()}" if log is not None else ""
             raise RuntimeError(f"streamlit did not start{detail}")
         time.sleep(0.3)
+
+
+def stop_process(proc, *, timeout_s: float = 10.0) -> None:
+    """Terminate ``proc`` (a test server), killing it if it has not exited after ``timeout_s``."""
+    proc.terminate()
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

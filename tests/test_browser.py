@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import BRATS_VOXELS, ROOT, brats_path, free_port, wait_for_streamlit
+from conftest import BRATS_VOXELS, ROOT, brats_path, free_port, stop_process, wait_for_streamlit
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -48,11 +48,7 @@ def app_url(tmp_path_factory):
         wait_for_streamlit(proc, url, timeout_s=60, log=log)
         yield url
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc, timeout_s=10)
 
 
 @pytest.fixture(scope="module")

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import free_port, wait_for_streamlit
+from conftest import free_port, stop_process, wait_for_streamlit
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
@@ -70,12 +70,7 @@ def app_server(max_seconds: int = 900, *, home: Path | None = None):
         wait_for_streamlit(proc, url, timeout_s=90)
         yield url, server_pid(proc.pid)
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc, timeout_s=15)
 
 
 def server_pid(timeout_pid: int) -> int:
