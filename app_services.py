@@ -480,7 +480,7 @@ def quick_summary(pairs: dict) -> dict:
         cols["voxels (mm³)"].append(round(float(truth), 1) if truth else None)
         cols["before (mm³)"].append(round(before, 1))
         cols["after (mm³)"].append(round(after, 1))
-        cols["after vs voxels"].append(_format_value(100.0 * (after - truth) / truth, "{:+.2f}") + " %"
+        cols["after vs voxels"].append(format_value(100.0 * (after - truth) / truth, "{:+.2f}") + " %"
                                        if truth else None)
     return cols
 
@@ -560,7 +560,9 @@ KEY_METRICS = (
 ARROW = " → "
 
 
-def _format_value(value, fmt) -> str:
+def format_value(value, fmt) -> str:
+    """A metric value as table text: ``fmt`` (a ``str.format`` pattern; None: ``str``),
+    "–" for a missing value, yes/no for a flag, never a negative zero."""
     if value is None:
         return "–"
     if isinstance(value, (bool, np.bool_)):
@@ -588,7 +590,7 @@ def key_metrics_table(all_metrics: dict) -> dict:
         cells = []
         for key, _, fmt in KEY_METRICS:
             b, a = before.get(key), after.get(key)
-            cells.append(_format_value(a, fmt) if b is None else _format_value(b, fmt) + ARROW + _format_value(a, fmt))
+            cells.append(format_value(a, fmt) if b is None else format_value(b, fmt) + ARROW + format_value(a, fmt))
         cols[name] = cells
     return cols
 

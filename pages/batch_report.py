@@ -8,6 +8,8 @@ from pathlib import Path
 
 import streamlit as st
 
+import app_services as svc
+
 from meshsmooth.batch import REPORT_FILE, RESULTS_FILE, read_results
 from meshsmooth.errors import MeshsmoothError
 from meshsmooth import report as R
@@ -25,10 +27,6 @@ def _load_rows(csv_path: str, mtime_ns: int) -> list:
 def _criterion_cells(case: dict) -> dict:
     return {c.key: ("pass" if case[f"pass.{c.key}"] else ("n/a" if case[f"pass.{c.key}"] is None else "FAIL"))
             for c in R.CRITERIA}
-
-
-def _g(value) -> str:
-    return "–" if value is None else f"{value:.4g}"
 
 
 st.title("Batch report")
@@ -73,8 +71,8 @@ if key:
     st.subheader("Key metrics (mean ± std)")
     st.dataframe(
         [{"metric": k["metric"] + (f" ({k['unit']})" if k["unit"] else ""), "label": k["label"], "n": k["n"],
-          "mean ± std": f"{k['mean']:.4g} ± {k['std']:.3g}", "min": _g(k["min"]),
-          "max": _g(k["max"])} for k in key],
+          "mean ± std": f"{k['mean']:.4g} ± {k['std']:.3g}", "min": svc.format_value(k["min"], "{:.4g}"),
+          "max": svc.format_value(k["max"], "{:.4g}")} for k in key],
         hide_index=True, width="stretch",
     )
 with st.expander("Every metric, all labels (mean ± std)"):
