@@ -181,20 +181,18 @@ def run_pipeline(
         timings["smoothing"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    measured = []
+    measured = {}
     for i, (name, (orig, smoothed)) in enumerate(pairs.items()):
         report(0.6 + 0.4 * i / max(n, 1), f"measuring {name}")
-        # Identical meshes (a region of one label) have identical metrics: measure once.
-        same = next((m for m in measured if _same_pair(m[0], m[1], orig, smoothed)), None)
-        if same is None:
+        labels = list(sel.get(name, orig.meta.get("labels", [])))
+        key = frozenset(labels)
+        if key not in measured:
             # extract_surfaces computed the topology of these very faces a moment ago.
             topo = orig.meta.get("topology") if not multilabel else None
-            before, after = measure_pair(orig, smoothed, original_topology=topo)
-            measured.append((orig, smoothed, before, after))
-        else:
-            before, after = dict(same[2]), dict(same[3])
-        items[name] = PipelineItem(name, list(sel.get(name, orig.meta.get("labels", []))), orig, smoothed,
-                                   {"before": before, "after": after})
+            measured[key] = measure_pair(orig, smoothed, original_topology=topo)
+        # The same labels give the same meshes (a region of one label): measured once.
+        before, after = (dict(m) for m in measured[key])
+        items[name] = PipelineItem(name, labels, orig, smoothed, {"before": before, "after": after})
     timings["metrics"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     report(1.0, "done")
@@ -211,20 +209,6 @@ def run_pipeline(
         timings=timings,
         notes=notes,
     )
-
-
-def _same_pair(orig_a, smoothed_a, orig_b, smoothed_b) -> bool:
-    """Whether two (original, smoothed) pairs hold equal arrays and voxel truth."""
-    import numpy as np
-
-    for a, b in ((orig_a, orig_b), (smoothed_a, smoothed_b)):
-        if a.vertices.shape != b.vertices.shape or a.faces.shape != b.faces.shape:
-            return False
-        for key in ("voxel_count", "voxel_volume_mm3", "voxel_truth_mm3"):
-            if a.meta.get(key) != b.meta.get(key):
-                return False
-    return all(np.array_equal(a.faces, b.faces) and np.array_equal(a.vertices, b.vertices)
-               for a, b in ((orig_a, orig_b), (smoothed_a, smoothed_b)))
 
 
 def write_outputs(result: PipelineResult, out_dir, *, fmt: str = "stl", frame: str = "RAS") -> list:
