@@ -32,6 +32,7 @@ import numpy as np
 __all__ = [
     "numba_enabled",
     "thread_count",
+    "choose_build",
     "build_adjacency",
     "run_laplacian_steps",
     "average_neighbours",
@@ -47,159 +48,145 @@ def _env_disables_numba() -> bool:
 def _compile():
     """Define the jitted kernels (compilation itself happens on first call)."""
     import numba
-    from numba import njit, prange
+    from numba import prange
 
+    def count_and_fill(faces, n, chunks):
+        # Directed half-edges, both ways, bucketed by their first vertex: a counting
+        # sort in which each of ``chunks`` slices of the face list counts, then fills,
+        # its own sub-range of every row (so slices run in parallel without atomics).
+        m = faces.shape[0]
+        step = (m + chunks - 1) // chunks
+        cnt = np.zeros((chunks, n), np.int64)
+        for t in prange(chunks):
+            for f in range(t * step, min(m, (t + 1) * step)):
+                for k in range(3):
+                    a = faces[f, k]
+                    b = faces[f, (k + 1) % 3]
+                    if a != b:
+                        cnt[t, a] += 1
+                        cnt[t, b] += 1
+        counts = np.zeros(n + 1, np.int64)
+        for i in range(n):
+            start = counts[i]
+            for t in range(chunks):
+                c = cnt[t, i]
+                cnt[t, i] = start
+                start += c
+            counts[i + 1] = start
+        raw = np.empty(counts[n], np.int32)
+        for t in prange(chunks):
+            for f in range(t * step, min(m, (t + 1) * step)):
+                for k in range(3):
+                    a = faces[f, k]
+                    b = faces[f, (k + 1) % 3]
+                    if a != b:
+                        raw[cnt[t, a]] = b
+                        cnt[t, a] += 1
+                        raw[cnt[t, b]] = a
+                        cnt[t, b] += 1
+        return counts, raw
 
-    def make(parallel):
-        def jit(fn):
-            # numba's on-disk cache keys on the function's qualified name and source
-            # line, not on ``parallel``: without distinct names the parallel build would
-            # load the serial one's cached code (or the reverse) and never use threads.
-            fn.__qualname__ += "_parallel" if parallel else "_serial"
-            return njit(parallel=parallel, cache=True, fastmath=False, nogil=True)(fn)
+    def dedupe_rows(counts, raw, n):
+        # Sort each row (rows are short: insertion sort), collapse duplicates in place,
+        # and keep how many faces used each edge (saturating at 255).
+        uniq = np.zeros(n + 1, np.int64)
+        mult = np.zeros(raw.shape[0], np.uint8)
+        for i in prange(n):
+            s = counts[i]
+            e = counts[i + 1]
+            for p in range(s + 1, e):
+                v = raw[p]
+                q = p - 1
+                while q >= s and raw[q] > v:
+                    raw[q + 1] = raw[q]
+                    q -= 1
+                raw[q + 1] = v
+            w = s
+            p = s
+            while p < e:
+                v = raw[p]
+                c = 0
+                while p < e and raw[p] == v:
+                    c += 1
+                    p += 1
+                raw[w] = v
+                mult[w] = c if c < 255 else 255
+                w += 1
+            uniq[i + 1] = w - s
+        return uniq, mult
 
-        @jit
-        def count_and_fill(faces, n, chunks):
-            # Directed half-edges, both ways, bucketed by their first vertex: a counting
-            # sort in which each of ``chunks`` slices of the face list counts, then fills,
-            # its own sub-range of every row (so slices run in parallel without atomics).
-            m = faces.shape[0]
-            step = (m + chunks - 1) // chunks
-            cnt = np.zeros((chunks, n), np.int64)
-            for t in prange(chunks):
-                for f in range(t * step, min(m, (t + 1) * step)):
-                    for k in range(3):
-                        a = faces[f, k]
-                        b = faces[f, (k + 1) % 3]
-                        if a != b:
-                            cnt[t, a] += 1
-                            cnt[t, b] += 1
-            counts = np.zeros(n + 1, np.int64)
-            for i in range(n):
-                start = counts[i]
-                for t in range(chunks):
-                    c = cnt[t, i]
-                    cnt[t, i] = start
-                    start += c
-                counts[i + 1] = start
-            raw = np.empty(counts[n], np.int32)
-            for t in prange(chunks):
-                for f in range(t * step, min(m, (t + 1) * step)):
-                    for k in range(3):
-                        a = faces[f, k]
-                        b = faces[f, (k + 1) % 3]
-                        if a != b:
-                            raw[cnt[t, a]] = b
-                            cnt[t, a] += 1
-                            raw[cnt[t, b]] = a
-                            cnt[t, b] += 1
-            return counts, raw
+    def compact(counts, raw, mult, indptr, n):
+        nnz = indptr[n]
+        indices = np.empty(nnz, np.int32)
+        outmult = np.empty(nnz, np.uint8)
+        for i in prange(n):
+            s = counts[i]
+            d = indptr[i]
+            for p in range(indptr[i + 1] - indptr[i]):
+                indices[d + p] = raw[s + p]
+                outmult[d + p] = mult[s + p]
+        return indices, outmult
 
-        @jit
-        def dedupe_rows(counts, raw, n):
-            # Sort each row (rows are short: insertion sort), collapse duplicates in place,
-            # and keep how many faces used each edge (saturating at 255).
-            uniq = np.zeros(n + 1, np.int64)
-            mult = np.zeros(raw.shape[0], np.uint8)
-            for i in prange(n):
-                s = counts[i]
-                e = counts[i + 1]
-                for p in range(s + 1, e):
-                    v = raw[p]
-                    q = p - 1
-                    while q >= s and raw[q] > v:
-                        raw[q + 1] = raw[q]
-                        q -= 1
-                    raw[q + 1] = v
-                w = s
-                p = s
-                while p < e:
-                    v = raw[p]
-                    c = 0
-                    while p < e and raw[p] == v:
-                        c += 1
-                        p += 1
-                    raw[w] = v
-                    mult[w] = c if c < 255 else 255
-                    w += 1
-                uniq[i + 1] = w - s
-            return uniq, mult
+    def laplacian_step(x, out, indptr, indices, weights, scale, factor, weighted):
+        # out_i = x_i + factor * scale_i * (sum_j w_ij x_j - x_i), weights row-normalised.
+        n = x.shape[0]
+        for i in prange(n):
+            s = indptr[i]
+            e = indptr[i + 1]
+            a = scale[i] * factor
+            if e == s or a == 0.0:
+                out[i, 0] = x[i, 0]
+                out[i, 1] = x[i, 1]
+                out[i, 2] = x[i, 2]
+                continue
+            ax = 0.0
+            ay = 0.0
+            az = 0.0
+            if weighted:
+                for p in range(s, e):
+                    j = indices[p]
+                    w = weights[p]
+                    ax += w * x[j, 0]
+                    ay += w * x[j, 1]
+                    az += w * x[j, 2]
+            else:
+                for p in range(s, e):
+                    j = indices[p]
+                    ax += x[j, 0]
+                    ay += x[j, 1]
+                    az += x[j, 2]
+                inv = 1.0 / (e - s)
+                ax *= inv
+                ay *= inv
+                az *= inv
+            out[i, 0] = x[i, 0] + a * (ax - x[i, 0])
+            out[i, 1] = x[i, 1] + a * (ay - x[i, 1])
+            out[i, 2] = x[i, 2] + a * (az - x[i, 2])
 
-        @jit
-        def compact(counts, raw, mult, indptr, n):
-            nnz = indptr[n]
-            indices = np.empty(nnz, np.int32)
-            outmult = np.empty(nnz, np.uint8)
-            for i in prange(n):
-                s = counts[i]
-                d = indptr[i]
-                for p in range(indptr[i + 1] - indptr[i]):
-                    indices[d + p] = raw[s + p]
-                    outmult[d + p] = mult[s + p]
-            return indices, outmult
-
-        @jit
-        def laplacian_step(x, out, indptr, indices, weights, scale, factor, weighted):
-            # out_i = x_i + factor * scale_i * (sum_j w_ij x_j - x_i), weights row-normalised.
-            n = x.shape[0]
-            for i in prange(n):
-                s = indptr[i]
-                e = indptr[i + 1]
-                a = scale[i] * factor
-                if e == s or a == 0.0:
-                    out[i, 0] = x[i, 0]
-                    out[i, 1] = x[i, 1]
-                    out[i, 2] = x[i, 2]
-                    continue
-                ax = 0.0
-                ay = 0.0
-                az = 0.0
+    def average(x, out, indptr, indices, weights, weighted):
+        # out_i = sum_j w_ij x_j (row-normalised); rows without neighbours keep x_i.
+        n = x.shape[0]
+        c = x.shape[1]
+        for i in prange(n):
+            s = indptr[i]
+            e = indptr[i + 1]
+            if e == s:
+                for k in range(c):
+                    out[i, k] = x[i, k]
+                continue
+            for k in range(c):
+                acc = 0.0
                 if weighted:
                     for p in range(s, e):
-                        j = indices[p]
-                        w = weights[p]
-                        ax += w * x[j, 0]
-                        ay += w * x[j, 1]
-                        az += w * x[j, 2]
+                        acc += weights[p] * x[indices[p], k]
                 else:
                     for p in range(s, e):
-                        j = indices[p]
-                        ax += x[j, 0]
-                        ay += x[j, 1]
-                        az += x[j, 2]
-                    inv = 1.0 / (e - s)
-                    ax *= inv
-                    ay *= inv
-                    az *= inv
-                out[i, 0] = x[i, 0] + a * (ax - x[i, 0])
-                out[i, 1] = x[i, 1] + a * (ay - x[i, 1])
-                out[i, 2] = x[i, 2] + a * (az - x[i, 2])
+                        acc += x[indices[p], k]
+                    acc /= e - s
+                out[i, k] = acc
 
-        @jit
-        def average(x, out, indptr, indices, weights, weighted):
-            # out_i = sum_j w_ij x_j (row-normalised); rows without neighbours keep x_i.
-            n = x.shape[0]
-            c = x.shape[1]
-            for i in prange(n):
-                s = indptr[i]
-                e = indptr[i + 1]
-                if e == s:
-                    for k in range(c):
-                        out[i, k] = x[i, k]
-                    continue
-                for k in range(c):
-                    acc = 0.0
-                    if weighted:
-                        for p in range(s, e):
-                            acc += weights[p] * x[indices[p], k]
-                    else:
-                        for p in range(s, e):
-                            acc += x[indices[p], k]
-                        acc /= e - s
-                    out[i, k] = acc
-
-
-        return count_and_fill, dedupe_rows, compact, laplacian_step, average
+    # Serial and parallel builds under distinct names (numba's cache key ignores ``parallel``).
+    from ._metric_kernels import jit_serial_and_parallel
 
     class K:
         pass
@@ -207,9 +194,10 @@ def _compile():
     k = K()
     k.serial = K()
     k.parallel = K()
-    for flag, ns in ((False, k.serial), (True, k.parallel)):
-        (ns.count_and_fill, ns.dedupe_rows, ns.compact, ns.laplacian_step,
-         ns.average) = make(flag)
+    for fn in (count_and_fill, dedupe_rows, compact, laplacian_step, average):
+        serial, parallel = jit_serial_and_parallel(fn)
+        setattr(k.serial, fn.__name__, serial)
+        setattr(k.parallel, fn.__name__, parallel)
     k.version = numba.__version__
     k.numba = numba
     return k
@@ -315,14 +303,21 @@ def thread_count() -> int:
     return free if free >= 2 else 1
 
 
-def _variant(k):
-    """The serial or parallel kernel namespace for this call, with numba's thread count set."""
+def choose_build(serial, parallel):
+    """``serial`` or ``parallel`` (two builds of one kernel, or two namespaces of them) for
+    the next call, as :func:`thread_count` decides; numba's thread count is set to match."""
     t = thread_count()
     if t <= 1:
-        return k.serial
-    t = min(t, k.numba.config.NUMBA_NUM_THREADS)
-    k.numba.set_num_threads(t)
-    return k.parallel
+        return serial
+    import numba
+
+    numba.set_num_threads(min(t, numba.config.NUMBA_NUM_THREADS))
+    return parallel
+
+
+def _variant(k):
+    """The serial or parallel kernel namespace for this call."""
+    return choose_build(k.serial, k.parallel)
 
 
 def _call_or_fallback(name, numba_fn, numpy_fn, *args):

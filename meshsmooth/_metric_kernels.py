@@ -480,7 +480,7 @@ def _grid_nearest(points, tris, boxes, indptr, items, origin, h, dims):
     return out_d, out_t
 
 
-def _jit_twice(fn):
+def jit_serial_and_parallel(fn):
     """Serial and parallel builds of ``fn`` under distinct qualified names: numba's
     on-disk cache keys on the name and source line, not on ``parallel``, and would
     otherwise hand one build's code to the other."""
@@ -496,7 +496,7 @@ def _jit_twice(fn):
     return out
 
 
-grid_nearest_serial, grid_nearest_parallel = _jit_twice(_grid_nearest)
+grid_nearest_serial, grid_nearest_parallel = jit_serial_and_parallel(_grid_nearest)
 
 
 @numba.njit(**_JIT)

@@ -190,16 +190,10 @@ _MAX_GRID_CELLS = 8_000_000
 def _grid_kernel():
     """The serial or the parallel build of the grid search, as the smoothing kernels choose
     (:func:`meshsmooth._kernels.thread_count`: serial when another process holds a core)."""
-    import numba
-
-    from ._kernels import thread_count
+    from ._kernels import choose_build
     from ._metric_kernels import grid_nearest_parallel, grid_nearest_serial
 
-    t = min(thread_count(), numba.config.NUMBA_NUM_THREADS)
-    if t <= 1:
-        return grid_nearest_serial
-    numba.set_num_threads(t)
-    return grid_nearest_parallel
+    return choose_build(grid_nearest_serial, grid_nearest_parallel)
 
 
 def _nearest_grid(p, v, f, *, kernel=None):
