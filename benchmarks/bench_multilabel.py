@@ -22,12 +22,20 @@ three runs, given as ratios to (a); ``smooth_multilabel`` alone is also timed, o
 new surface object and again on the same one (its topology data cached, as in the
 app's slider path).
 
+``--curvature-breakdown`` prints, for the compact regions, where our curvature
+spread comes from: (b), plain Taubin (15 iterations) on the region's own
+voxel-boundary mesh (no junction rules, no volume correction), (a) without and
+with its volume correction; each as the sigma of the mean curvature and of the
+mean curvature averaged over 1 and 3 rings of neighbours (area-weighted), so a
+spread at the scale of single vertices shows apart from the shape's.
+
 ``--placement surface_nets`` starts (a) from the surface-nets vertex placement
 (``smooth_multilabel(placement="surface_nets")``) instead of the voxel corners;
 ``--compare-placement`` runs (a) with both placements in the same run and prints
 them side by side with (b); ``--repeats N`` sets the timing runs (default 3).
 
-Run: ``python3 benchmarks/bench_multilabel.py [--placement surface_nets] [--compare-placement]``
+Run: ``python3 benchmarks/bench_multilabel.py [--placement surface_nets] [--compare-placement]
+[--curvature-breakdown]``
 """
 
 from __future__ import annotations
@@ -67,6 +75,29 @@ def quality(v, f):
     mean = np.average(h[ok], weights=w[ok])
     sigma = float(np.sqrt(np.average((h[ok] - mean) ** 2, weights=w[ok])))
     return float(np.mean(ar[np.isfinite(ar)])), sigma
+
+
+def curvature_scales(v, f, rings=(0, 1, 3)):
+    """Area-weighted sigma of the mean curvature (1/mm) after averaging it over
+    ``r`` rings of neighbours (area-weighted, vertex included), for each ``r``."""
+    from scipy.sparse import coo_matrix, identity
+
+    cur = compute_curvature(v, f)
+    ok = np.isfinite(cur.mean) & (cur.mixed_area > 0)
+    w = np.where(ok, cur.mixed_area, 0.0)
+    h = np.where(ok, cur.mean, 0.0)
+    n = len(v)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    adj = ((adj + adj.T + identity(n)) > 0).astype(np.float64)
+    out, done = [], 0
+    for r in sorted(rings):
+        for _ in range(r - done):
+            h = (adj @ (w * h)) / np.maximum(adj @ w, 1e-300)
+        done = r
+        mean = np.average(h[ok], weights=w[ok])
+        out.append(float(np.sqrt(np.average((h[ok] - mean) ** 2, weights=w[ok]))))
+    return out
 
 
 REPEATS = 3
@@ -265,6 +296,40 @@ def compare_placement(case):
                   f"{r['dist']:8.2f} {r['x']:5d}")
 
 
+COMPACT = ("tumor_core", "enhancing", "whole_tumor", "edema")
+
+
+def curvature_breakdown(case):
+    """Curvature spread of the compact regions at 0, 1 and 3 rings, four surfaces."""
+    loaded = _load_case(case)
+    if loaded is None:
+        return
+    vol, schema, regions, crop, vv = loaded
+    s = extract_multilabel_surface(vol)
+    ours = smooth_multilabel(s)
+    novol = smooth_multilabel(s, preserve_volume=False)
+    print(f"\n## {case}: curvature sigma (1/mm) of the mean curvature averaged over 0 / 1 / 3 rings")
+    hdr = f"{'region':12s} {'surface':34s} {'0 rings':>8s} {'1 ring':>8s} {'3 rings':>8s} {'Dice':>7s}"
+    print(hdr)
+    print("-" * len(hdr))
+    for name in COMPACT:
+        if name not in regions:
+            continue
+        vals = regions[name]
+        mask = np.isin(crop.labels, vals)
+        m = extract_surface(vol, list(vals))
+        st = s.region_mesh(vals, staircase=True)
+        rows = {"MC + Taubin 15": (smooth_taubin(m.vertices, m.faces, iterations=15), m.faces),
+                "voxel boundary + Taubin 15": (smooth_taubin(st.vertices, st.faces, iterations=15), st.faces)}
+        for tag, r in (("ours, no volume correction", novol), ("ours", ours)):
+            rm = r.region_mesh(vals)
+            rows[tag] = (rm.vertices, rm.faces)
+        for tag, (v, f) in rows.items():
+            sig = curvature_scales(v, f)
+            dice = compute_dice(voxelize_mesh(v, f, crop.shape, crop.affine), mask)
+            print(f"{name:12s} {tag:34s} {sig[0]:8.3f} {sig[1]:8.3f} {sig[2]:8.3f} {dice:7.4f}")
+
+
 def main(argv=None):
     import argparse
 
@@ -273,10 +338,13 @@ def main(argv=None):
     ap.add_argument("--placement", choices=("corners", "surface_nets"), default="corners")
     ap.add_argument("--compare-placement", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--curvature-breakdown", action="store_true")
     args = ap.parse_args(argv)
     REPEATS = max(1, args.repeats)
     for case in CASES:
-        if args.compare_placement:
+        if args.curvature_breakdown:
+            curvature_breakdown(case)
+        elif args.compare_placement:
             compare_placement(case)
         else:
             bench_case(case, args.placement)

@@ -54,15 +54,70 @@ class, every junction edge and every face's components, so one classification
 serves all passes and only the operator follows the new edges.
 
 Curvature: on compact labels the area-weighted curvature spread stays above plain
-Taubin's on marching cubes. Measured on the two BraTS cases, the volume
-correction adds 0-13 % of it, at and next to junction curves; the rest is left by
-the smoothing itself (the cuberille starts rougher than marching cubes, and
-curve vertices move along their curves). Tried and not kept: the Newton direction
-smoothed within each component (no gain, crossings on pat0002), the correction
-filtered by umbrella steps over the whole surface (TC 0.461 -> 0.451 only with the
-volumes left unconverged), a larger ``w_cross`` (worse), and a projection onto
-the volume constraints every 1-5 Taubin iterations (TC 0.461 -> 0.450 and
-0.603 -> 0.580, but the 163-voxel necrosis of pat0002 loses Dice 0.967 -> 0.961).
+Taubin's on marching cubes (tumour core 0.461 vs 0.247 on BraTS pat0001, 0.603 vs
+0.353 on pat0002). ``benchmarks/bench_multilabel.py --curvature-breakdown`` splits
+it (tumour core, pat0001 / pat0002): plain Taubin, 15 iterations, on the region's
+own voxel-boundary mesh (no junction rules, no volume correction) already gives
+0.349 / 0.500; our junction rules and relaxation bring it to 0.408 / 0.545, the
+volume correction to 0.461 / 0.603. The excess lies at the scale of a few
+vertices: with the mean curvature averaged over 1 ring of neighbours ours is
+0.202 / 0.274 against 0.167 / 0.222, over 3 rings 0.126 / 0.169 against
+0.119 / 0.154. It is shape, not the estimator: flips alone (no vertex moved) change
+it by 3 % (0.426 -> 0.414 after the Taubin steps), and marching cubes + Taubin
+re-triangulated by our flips and relaxation gives 0.237 (from 0.247). It is the
+staircase that 15 iterations leave of the cuberille, which starts rougher than
+marching cubes; it is also why our Dice is higher (tumour core 0.9996 / 0.9953
+against 0.9979 / 0.9818). Curve vertices sit in a groove (mean curvature
+0.31 below the mean on pat0002's tumour core) between ridges one ring away.
+
+Measured and not kept (tumour core sigma pat0001 / pat0002, default 0.461 / 0.603;
+"Dice" is the largest per-label drop): every change that removes more of the
+staircase costs more than 0.003 Dice on a thin label (the enhancing rim,
+pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
+
+* Earlier sessions: the Newton direction smoothed within each component (no gain,
+  crossings on pat0002); the correction filtered by umbrella steps (0.451 with the
+  volumes unconverged); a projection onto the volume constraints every 1-5 Taubin
+  iterations (0.450 / 0.580, necrosis Dice 0.967 -> 0.961).
+* ``w_cross`` 0 / 0.05 / 0.1 / 0.15 / 0.2 / 0.5: 0.461 / 0.606 (9 and 7 crossing
+  pairs), 0.450 / 0.594 (1 pair), 0.451 / 0.592 (non-enhancing Dice -0.004),
+  0.453 / 0.595, 0.455 / 0.598, 0.470 / 0.610: at most 2 %.
+* Weighted minimum-norm correction, ``dx = -W J^T (J W J^T)^-1 r`` with W 0.05 /
+  0.3 / 0.7 on curves and 1 / 2 rings from them: 0.464 / 0.616, max distance
+  1.47 mm, non-enhancing Dice -0.007 / -0.018 (the curves stay while the sheets
+  inflate: a groove instead of a step). W = 1 / vertex area (along unit normals):
+  0.480 / 0.664.
+* The correction direction smoothed across the whole surface inside the Newton
+  system (``dx = -Q J^T (J Q J^T)^-1 r``, ``Q = P^2k``, P a symmetric umbrella
+  average, exact to first order): k = 2 0.458 / 0.597 (non-enhancing Dice -0.020),
+  k = 4 0.471 / 0.610.
+* Correction, 5 (15) interface-only Taubin iterations with curves and corners held,
+  correction again: 0.435 / 0.554 (0.427 / 0.549), necrosis Dice 0.967 -> 0.932
+  (0.894).
+* One (two) plain umbrella steps of 0.5 on interfaces before the correction:
+  0.447 / 0.591 (0.442 / 0.591), necrosis Dice 0.918 (0.886).
+* 15 (40) more Taubin iterations after the flips, on the Delaunay triangles:
+  0.435 / 0.576 (0.449 / 0.582), 12 crossing pairs, max distance 1.9 mm, enhancing
+  Dice -0.014. The 15 iterations split 10 before / 5 after the flips: 0.452 / 0.595,
+  necrosis Dice 0.946.
+* One unclamped umbrella step (0.5 / 0.25) before Taubin, an MC-like start:
+  0.448 / 0.596 (necrosis Dice 0.941), 0.454 / 0.600 (non-enhancing -0.007).
+* 15 extra Taubin iterations of the curve vertices only (1D along the curve,
+  ``w_cross`` 0.3 or 0): 0.463 / 0.607, 0.458 / 0.599.
+* At a curve vertex, the off-curve weight of one of its three sheets set to 0 (the
+  sheet that is not continued by the other two): found from the geometry (1-ring
+  edge directions or sheet normals, on the cuberille or after 15 probe
+  iterations) 0.462-0.465 / 0.603-0.608; that agrees with the label rule below at
+  only 41-55 % of the curve vertices. Taken from the BraTS regions (the sheet
+  whose two labels are both inside or both outside the first of tumour core, whole
+  tumour, enhancing that holds one or two of the curve's three labels), it is the
+  one change that removes the junction share (without volume correction 0.408 ->
+  0.350, plain Taubin's 0.349), 0.413 / 0.560 with it, but non-enhancing Dice
+  -0.0037 (pat0001); half weight on that sheet: 0.437 / 0.584 within the Dice
+  bound, enhancing and whole tumour unchanged; whole tumour first: 0.453 / 0.560.
+  It needs the label hierarchy, which this function is not given, and the regions
+  disagree at curves (whole tumour against tumour core where edema, background and
+  enhancing meet).
 """
 
 from __future__ import annotations

@@ -1314,3 +1314,37 @@ def test_brats_surface_nets_placement(brats_case):
     dice = compute_dice(voxelize_mesh(m.vertices, m.faces, box.shape, box.affine),
                         np.isin(box.labels, REGIONS_2015["whole_tumor"]))
     assert dice >= 0.97, dice
+
+
+def test_bench_curvature_scales_against_a_loop_over_rings():
+    """bench_multilabel.curvature_scales (its --curvature-breakdown): at 0 rings the
+    bench's own sigma; at r rings the area-weighted neighbourhood average applied r
+    times, checked against a plain loop; on a sphere with vertex-scale noise the
+    averaged spread falls toward the sphere's (zero)."""
+    import sys
+    from pathlib import Path
+
+    import trimesh
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_multilabel as bench
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    v0, f = np.asarray(sphere.vertices), np.asarray(sphere.faces, np.int64)
+    rng = np.random.default_rng(5)
+    v = v0 * (1.0 + 0.01 * rng.standard_normal(len(v0)))[:, None]
+    sig = bench.curvature_scales(v, f, rings=(0, 1, 3))
+    assert sig[0] == pytest.approx(bench.quality(v, f)[1], rel=1e-12)
+    cur = compute_curvature(v, f)
+    h, w = cur.mean.copy(), cur.mixed_area
+    nbrs = [set() for _ in range(len(v))]
+    for a, b, c in f:
+        nbrs[a] |= {a, b, c}
+        nbrs[b] |= {a, b, c}
+        nbrs[c] |= {a, b, c}
+    for _ in range(3):
+        h = np.array([sum(w[j] * h[j] for j in nb) / sum(w[j] for j in nb) for nb in nbrs])
+    ref = np.sqrt(np.average((h - np.average(h, weights=w)) ** 2, weights=w))
+    assert sig[2] == pytest.approx(ref, rel=1e-9)
+    assert sig[0] > 2 * sig[1] > 2 * sig[2] > 0
+    assert bench.curvature_scales(v0, f, rings=(0,))[0] < 0.1 * sig[0]
