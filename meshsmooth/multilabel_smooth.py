@@ -69,6 +69,11 @@ staircase that 15 iterations leave of the cuberille, which starts rougher than
 marching cubes; it is also why our Dice is higher (tumour core 0.9996 / 0.9953
 against 0.9979 / 0.9818). Curve vertices sit in a groove (mean curvature
 0.31 below the mean on pat0002's tumour core) between ridges one ring away.
+Of the volume correction's share (+0.053 / +0.058), components under 8 voxels
+give 0.030 / 0.010 (re-inflated specks: smoothing took ~90 % of their volume,
+their exact volume comes back as small round bumps that marching cubes, which
+loses it, does not show), components of 512 voxels or more 0.007 / 0.027 (the
+step where two components' multipliers differ across a junction curve).
 
 Measured and not kept (tumour core sigma pat0001 / pat0002, default 0.461 / 0.603;
 "Dice" is the largest per-label drop): every change that removes more of the
