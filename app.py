@@ -15,6 +15,13 @@ ROOT = Path(__file__).resolve().parent
 
 st.set_page_config(page_title="meshsmooth", page_icon=":material/deployed_code:", layout="wide")
 S.init_state()
+# While a rerun computes, Streamlit fades the elements it has not redrawn yet (a 1 s
+# opacity animation after 0.5 s). Without a GPU every frame of that fade recomposites
+# the WebGL chart: measured in headless Chromium on a slider change of a BraTS case,
+# the browser then took about a core of this 2-core machine from the server that is
+# smoothing. The same dimming, applied in one step after the same 0.5 s, costs one frame.
+st.html("<style>div[data-testid='stElementContainer'][data-stale='true'] "
+        "{ transition: opacity 0s linear 0.5s !important; }</style>")
 
 pages = [
     st.Page("pages/load.py", title="Load", icon=":material/upload_file:", default=True),

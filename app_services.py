@@ -256,6 +256,19 @@ def use_multilabel(requested: bool, method: str, selection: tuple, options: dict
     return bool(requested) and multilabel_available() and method in multilabel_methods() and len(labels) > 1
 
 
+def prepare_surfaces(volume, schema_key: str, selection: tuple, *, multilabel: bool) -> None:
+    """Extract (or find cached) the unsmoothed surfaces :func:`smoothed_pairs` will smooth.
+
+    The slow first step of a new file or selection, separate so a page can show
+    progress for it alone; a parameter change finds it cached.
+    """
+    digest = volume_digest(volume)
+    if multilabel:
+        multilabel_regions(digest, schema_key, tuple(selection), MIN_COMPONENT_VOXELS, volume)
+    else:
+        surfaces(digest, schema_key, tuple(selection), volume)
+
+
 def smoothed_pairs(volume, schema_key: str, selection: tuple, method: str, iterations: int, params: dict,
                    *, multilabel: bool) -> tuple:
     """``({name: (original Mesh, smoothed Mesh)}, notes)`` for the current settings, cached.

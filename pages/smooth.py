@@ -78,10 +78,13 @@ if not selection:
     st.stop()
 
 try:
-    with st.spinner("Meshing and smoothing..."):
-        pairs, notes = svc.smoothed_pairs(volume, schema_key, selection, method,
-                                          int(st.session_state[S.ITERATIONS]), params,
-                                          multilabel=multilabel)
+    # The spinner covers the surface extraction (once per file and selection); a parameter
+    # change only smooths again, under the dimmed preview: an animated spinner there would
+    # cost a browser without a GPU as much CPU as the smoothing it waits for.
+    with st.spinner("Meshing..."):
+        svc.prepare_surfaces(volume, schema_key, selection, multilabel=multilabel)
+    pairs, notes = svc.smoothed_pairs(volume, schema_key, selection, method,
+                                      int(st.session_state[S.ITERATIONS]), params, multilabel=multilabel)
 except MeshsmoothError as exc:
     with preview:
         st.error(str(exc))

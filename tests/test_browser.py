@@ -141,6 +141,14 @@ def test_upload_smooth_view_download(browser, app_url, output_dir, tmp_path):
         lam = page.get_by_role("slider", name="lam")
         lam.focus()
         lam.press("ArrowLeft")
+        # While the server smooths, Streamlit marks what it has not redrawn as stale; the app
+        # dims it in one step (app.py) instead of Streamlit's animated fade. This fails if
+        # Streamlit renames the attributes the rule selects on.
+        stale = page.wait_for_function(
+            """() => { const el = document.querySelector("[data-testid='stElementContainer'][data-stale='true']");
+                       if (!el) return null; const cs = getComputedStyle(el);
+                       return [cs.transitionDuration, cs.transitionDelay]; }""", polling="raf", timeout=20_000)
+        assert stale.json_value() == ["0s", "0.5s"], stale.json_value()
         rev2 = _wait_revision(page, rev1, timeout_s=60)
         assert rev2 != rev1
         eye2 = _camera_eye(page)
