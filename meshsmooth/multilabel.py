@@ -144,7 +144,7 @@ class MultiLabelSurface:
             Their rows in :attr:`faces`.
         """
         region = _as_label_list(labels, name="labels")
-        inside = np.isin(self.face_labels, region)
+        inside = _in_region(self.face_labels, region)
         keep = inside[:, 0] ^ inside[:, 1]
         idx = np.flatnonzero(keep)
         f = (self.staircase_faces if staircase else self.faces)[idx].copy()
@@ -179,9 +179,8 @@ class MultiLabelSurface:
             raise EmptyLabelError(
                 f"labels {region} have no faces on this surface; labels present: {self.labels}"
             )
-        used, inv = np.unique(f, return_inverse=True)
+        used, faces = _compact(f, self.n_vertices)
         pos = self.staircase_vertices[used] if staircase else self.vertices[used]
-        faces = inv.reshape(-1, 3)
         vindex = used
         n_split = 0
         if len(region) > 1:
@@ -206,6 +205,25 @@ class MultiLabelSurface:
     def label_mesh(self, label: int, *, name: str | None = None, staircase: bool = False) -> Mesh:
         """Closed, outward surface of one label (see :meth:`region_mesh`)."""
         return self.region_mesh([label], name=name, staircase=staircase)
+
+
+def _in_region(face_labels: np.ndarray, region: list) -> np.ndarray:
+    """``np.isin(face_labels, region)``, by a lookup table over the label values where none is negative."""
+    if face_labels.size == 0 or face_labels.min() < 0 or min(region) < 0:
+        return np.isin(face_labels, region)
+    lut = np.zeros(max(int(face_labels.max()), max(region)) + 1, bool)
+    lut[region] = True
+    return lut[face_labels]
+
+
+def _compact(faces: np.ndarray, n_vertices: int) -> tuple:
+    """The vertices ``faces`` use, ascending, and ``faces`` re-indexed into them:
+    ``np.unique(faces, return_inverse=True)`` by marking instead of sorting."""
+    mark = np.zeros(n_vertices, bool)
+    mark[faces.ravel()] = True
+    used = np.flatnonzero(mark)
+    new_index = np.cumsum(mark) - 1
+    return used, new_index[faces]
 
 
 def _split_region_edges(faces, pos, stair):
