@@ -14,6 +14,7 @@ import json
 import os
 import sys
 import zipfile
+from pathlib import Path
 
 import nibabel as nib
 import numpy as np
@@ -189,6 +190,25 @@ def test_smooth_page_widgets_and_defaults():
     assert len(xyz) <= len(full)
     found = {tuple(r) for r in full}
     assert all(tuple(r) in found for r in xyz)
+
+
+def test_chart_serves_the_gl3d_bundle_only_at_the_installed_plotly_js_version(tmp_path, monkeypatch):
+    """The in-place chart loads plotly.js's gl3d partial bundle when it is the version the
+    installed plotly ships its figures for, and that full bundle otherwise."""
+    import plotly
+
+    from app_components import plotly_view as pv
+
+    full = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
+    assert pv._bundle_version(full) is not None
+    assert pv._bundle_version(pv._GL3D_BUNDLE) == pv._bundle_version(full)
+    assert pv._plotly_js() == pv._GL3D_BUNDLE
+    served = pv.served_dir() / "plotly.min.js"
+    assert served.read_bytes()[:400] == pv._GL3D_BUNDLE.read_bytes()[:400]
+    other = tmp_path / "plotly-gl3d.min.js"
+    other.write_text("/**\n* plotly.js (gl3d - minified) v0.0.1\n*/\n")
+    monkeypatch.setattr(pv, "_GL3D_BUNDLE", other)
+    assert pv._plotly_js() == full
 
 
 def test_smooth_default_selection_is_every_label():

@@ -6,12 +6,18 @@ into its iframe and calls ``Plotly.react`` with each new figure; the figure's
 ``layout.uirevision`` stays the same while the user explores, so Plotly keeps
 the camera, and the cameras of side-by-side scenes are linked.
 
-plotly.js comes from the installed ``plotly`` package
-(``plotly/package_data/plotly.min.js``): nothing is fetched from the network.
-Streamlit serves a component's files only from inside its folder (symlinks
-are resolved and refused), so the page and plotly.js are copied once into a
-per-version folder under the system temporary directory. No user data is
-written there.
+plotly.js: the chart needs only Plotly's 3D traces, so it loads plotly.js's own
+gl3d partial bundle (``frontend/plotly-gl3d.min.js``, npm package
+``plotly.js-gl3d-dist-min``, MIT, see ``plotly-gl3d.LICENSE``), 1.8 MB
+against the full bundle's 4.8 MB: headless Chromium without a GPU evaluates it
+in about 0.55 s instead of 1.2 s, on every page that mounts the chart. It is used
+only when it is the same plotly.js version as the one the installed ``plotly``
+package ships (``plotly/package_data/plotly.min.js``), which plotly.py writes
+its figures for; otherwise that full bundle is used. Nothing is fetched from the
+network. Streamlit serves a component's files only from inside its folder
+(symlinks are resolved and refused), so the page and plotly.js are copied once
+into a per-version folder under the system temporary directory. No user data
+is written there.
 """
 
 from __future__ import annotations
@@ -28,13 +34,29 @@ _FRONTEND = Path(__file__).resolve().parent / "frontend"
 _served: Path | None = None
 
 
+_GL3D_BUNDLE = _FRONTEND / "plotly-gl3d.min.js"
+
+
+def _bundle_version(path: Path) -> str | None:
+    """The ``vX.Y.Z`` in a plotly.js bundle's licence header, or None."""
+    import re
+
+    with open(path, "rb") as fh:
+        head = fh.read(400).decode("latin-1")
+    match = re.search(r"plotly\.js (?:\([^)]*\) )?v(\d+\.\d+\.\d+)", head)
+    return match.group(1) if match else None
+
+
 def _plotly_js() -> Path:
+    """The plotly.js file to serve: the gl3d bundle if it matches the installed plotly's version."""
     import plotly
 
-    path = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
-    if not path.exists():
-        raise FileNotFoundError(f"plotly.js not found at {path}; reinstall the plotly package")
-    return path
+    full = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
+    if not full.exists():
+        raise FileNotFoundError(f"plotly.js not found at {full}; reinstall the plotly package")
+    if _GL3D_BUNDLE.exists() and _bundle_version(_GL3D_BUNDLE) == _bundle_version(full):
+        return _GL3D_BUNDLE
+    return full
 
 
 def served_dir() -> Path:
@@ -45,11 +67,12 @@ def served_dir() -> Path:
     import plotly
 
     index = (_FRONTEND / "index.html").read_bytes()
-    tag = hashlib.sha256(index + plotly.__version__.encode()).hexdigest()[:12]
+    js = _plotly_js()
+    tag = hashlib.sha256(index + plotly.__version__.encode() + js.name.encode()).hexdigest()[:12]
     target = Path(tempfile.gettempdir()) / f"meshsmooth-plotly-view-{tag}"
     if not (target / "index.html").exists():
         staging = Path(tempfile.mkdtemp(prefix="meshsmooth-plotly-view-"))
-        shutil.copyfile(_plotly_js(), staging / "plotly.min.js")
+        shutil.copyfile(js, staging / "plotly.min.js")
         (staging / "index.html").write_bytes(index)
         try:
             os.replace(staging, target)
