@@ -21,6 +21,7 @@ them as base64 binary, half the size of lists and 10-100x faster to serialise.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,6 +144,9 @@ class DisplayMesh:
         return int(self.vertex_index.shape[0])
 
 
+_SIMPLIFY_LOCK = threading.Lock()
+
+
 def decimate_for_display(vertices: np.ndarray, faces: np.ndarray, *, max_faces: int = 60_000) -> DisplayMesh:
     """Decimate a mesh for display only, keeping a map to the full mesh's vertices.
 
@@ -186,10 +190,14 @@ def decimate_for_display(vertices: np.ndarray, faces: np.ndarray, *, max_faces: 
 
     import fast_simplification
 
-    _, dec_faces, collapses = fast_simplification.simplify(
-        v, f, target_count=int(max_faces), return_collapses=True
-    )
-    _, _, mapping = fast_simplification.replay_simplification(v, f, collapses)
+    # The C++ simplifier under fast_simplification keeps its mesh in global arrays:
+    # two calls at once (two app sessions, each a thread of one server) corrupt the
+    # heap and abort the process. One call at a time.
+    with _SIMPLIFY_LOCK:
+        _, dec_faces, collapses = fast_simplification.simplify(
+            v, f, target_count=int(max_faces), return_collapses=True
+        )
+        _, _, mapping = fast_simplification.replay_simplification(v, f, collapses)
     mapping = np.asarray(mapping, dtype=np.int64)
     # A vertex that was never collapsed into another survives as a display vertex.
     alive = np.ones(len(v), dtype=bool)

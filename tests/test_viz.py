@@ -155,3 +155,35 @@ def test_histogram_and_convergence_figures():
     fig = viz.build_convergence_figure({"taubin": {"iterations": [0, 5], "volume_change_pct": [0, -0.1],
                                                    "aspect_ratio": [1.5, 1.3]}})
     assert len(fig.data) == 2
+
+
+_CONCURRENT_DECIMATION = """
+import threading, numpy as np, trimesh
+from meshsmooth import viz
+meshes = [trimesh.creation.icosphere(subdivisions=s, radius=5.0 + s) for s in (5, 6, 5, 6)]
+args = [(np.asarray(m.vertices), np.asarray(m.faces)) for m in meshes]
+serial = [viz.decimate_for_display(v, f, max_faces=3000) for v, f in args]
+for _ in range(3):
+    out = [None] * len(args)
+    def run(i):
+        out[i] = viz.decimate_for_display(*args[i], max_faces=3000)
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(len(args))]
+    [t.start() for t in threads]
+    [t.join() for t in threads]
+    for a, b in zip(serial, out):
+        assert np.array_equal(a.faces, b.faces) and np.array_equal(a.vertex_index, b.vertex_index)
+print("ok")
+"""
+
+
+def test_decimation_from_several_threads_at_once():
+    """The app's sessions are threads of one server: decimations may run at the same time.
+    fast_simplification's C++ core keeps global state and aborted the process (heap
+    corruption) on the first concurrent call before the lock; run in a child process so
+    that a crash fails this test instead of ending the run."""
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", _CONCURRENT_DECIMATION], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", (res.returncode, res.stderr[-2000:])
