@@ -273,6 +273,46 @@ def _busy_elsewhere() -> int | None:
     return best
 
 
+def _threadsafe_layer() -> bool:
+    """Whether numba's parallel kernels may run from several Python threads at once.
+
+    The app's sessions are threads of one server, so two parallel kernels can
+    launch together. numba's ``workqueue`` threading layer (its last resort when
+    neither TBB nor OpenMP loads) aborts the process on such a launch; ``omp`` and
+    ``tbb`` do not. Unless ``NUMBA_THREADING_LAYER`` says otherwise, numba is told
+    to pick only one of those two (``"threadsafe"``), and the parallel kernels are
+    used only where one of them loads. Decided once, before the first parallel
+    launch (numba fixes its layer then).
+    """
+    if _THREADSAFE[0] is None:
+        _THREADSAFE[0] = _probe_threadsafe_layer()
+    return _THREADSAFE[0]
+
+
+_THREADSAFE = [None]
+
+
+def _probe_threadsafe_layer() -> bool:
+    import importlib
+
+    try:
+        import numba
+    except ImportError:
+        return False
+    chosen = os.environ.get("NUMBA_THREADING_LAYER", "").strip().lower()
+    if chosen == "workqueue":
+        return False
+    if chosen in ("", "default"):
+        numba.config.THREADING_LAYER = "threadsafe"
+    for pool in ("omppool", "tbbpool"):
+        try:
+            importlib.import_module("numba.np.ufunc." + pool)
+        except Exception:  # ImportError, or a TBB library of the wrong version
+            continue
+        return True
+    return False
+
+
 def thread_count() -> int:
     """Threads the numba kernels use for the next call (1 means the serial kernels).
 
@@ -283,7 +323,10 @@ def thread_count() -> int:
     waits at its barrier for a descheduled thread: measured on this project's
     2-core machine, 30 steps on 1M vertices took 0.20 s on 2 threads and
     0.46 s serial when idle, but 0.65 s vs 0.47 s beside one busy process.
+    Always 1 where numba has no thread-safe threading layer (:func:`_threadsafe_layer`).
     """
+    if not _threadsafe_layer():
+        return 1
     env = os.environ.get("MESHSMOOTH_THREADS", "").strip()
     cores = os.cpu_count() or 1
     if env:

@@ -261,6 +261,51 @@ def test_thread_count_honours_env(monkeypatch):
     assert _kernels.thread_count() == (os.cpu_count() or 1)
 
 
+_CONCURRENT_SMOOTHING = """
+import os, threading, numpy as np, trimesh
+from meshsmooth.smoothing import smooth_taubin
+from meshsmooth import _kernels
+m = trimesh.creation.icosphere(subdivisions=6, radius=10.0)
+v = np.asarray(m.vertices) + np.random.default_rng(0).normal(0, 0.05, (len(m.vertices), 3))
+f = np.asarray(m.faces)
+ref = smooth_taubin(v, f, iterations=10)
+out, errors = [None] * 4, []
+def run(i):
+    try:
+        for _ in range(3):
+            out[i] = smooth_taubin(v, f, iterations=10)
+    except Exception as exc:
+        errors.append(repr(exc))
+threads = [threading.Thread(target=run, args=(i,)) for i in range(4)]
+[t.start() for t in threads]
+[t.join() for t in threads]
+assert not errors, errors
+assert all(np.allclose(o, ref, rtol=0, atol=1e-12) for o in out)
+print(_kernels.thread_count())
+"""
+
+
+@pytest.mark.skipif(not _kernels.numba_enabled(), reason="numba is not installed or is disabled")
+@pytest.mark.parametrize("layer, parallel", [(None, True), ("workqueue", False)])
+def test_parallel_kernels_from_several_threads_at_once(layer, parallel):
+    """App sessions are threads of one server. numba's workqueue layer aborts the process
+    when two parallel kernels launch at once: the kernels then stay serial. Run in a
+    child process (MESHSMOOTH_THREADS=2 asks for the parallel kernels) so an abort fails
+    the test instead of ending the run."""
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    env["MESHSMOOTH_THREADS"] = "2"
+    if layer:
+        env["NUMBA_THREADING_LAYER"] = layer
+    res = subprocess.run([sys.executable, "-c", _CONCURRENT_SMOOTHING], capture_output=True, text=True,
+                         env=env, timeout=600)
+    assert res.returncode == 0, (res.returncode, res.stderr[-2000:])
+    threads = int(res.stdout.split()[-1])
+    if parallel and (os.cpu_count() or 1) >= 2:
+        assert threads == 2  # omp or tbb loaded here: the parallel kernels ran concurrently
+    if not parallel:
+        assert threads == 1
+
+
 # ----------------------------------------------------------------------------- windowed sinc vs VTK
 
 @pytest.mark.parametrize("window", ["hamming", "nuttall"])
