@@ -58,39 +58,113 @@ def _pair_crosses(v, f, fa, fb, bmin, bmax, lo, cell_x, cell_y, cell_z):
     return False
 
 
-@numba.njit(parallel=True, **_JIT)
-def self_intersection_count(v, f, bmin, bmax, lo, indptr, items, dims):
+@numba.njit(inline="always", **_JIT)
+def _cell_pair_crosses(v, box, mask, fv, i, j):
+    """Whether entries ``i`` and ``j`` of one cell (``i`` first in x) cross and are
+    counted in this cell: x-ranges already known to overlap."""
+    if (mask[i] | mask[j]) != 7:  # the lower corner of the boxes' overlap lies in another cell
+        return False
+    if box[i, 1] > box[j, 4] or box[j, 1] > box[i, 4] or box[i, 2] > box[j, 5] or box[j, 2] > box[i, 5]:
+        return False
+    for a in range(3):
+        for b in range(3):
+            if fv[i, a] == fv[j, b]:
+                return False
+    for a in range(3):
+        if _segment_crosses(v, fv[i, a], fv[i, (a + 1) % 3], fv[j, 0], fv[j, 1], fv[j, 2]):
+            return True
+    for a in range(3):
+        if _segment_crosses(v, fv[j, a], fv[j, (a + 1) % 3], fv[i, 0], fv[i, 1], fv[i, 2]):
+            return True
+    return False
+
+
+def _self_intersection_count(v, f, bmin, bmax, lo, indptr, items, dims):
     """Crossing pairs found in each cell of a dense grid (``build_triangle_grid``);
-    a pair is counted only in the cell of the lower corner of its boxes' overlap."""
+    a pair is counted only in the cell of the lower corner of its boxes' overlap.
+
+    Sorts each cell's ``items`` in place by the faces' lowest x (``bmin[:, 0]``)
+    and returns, besides ``counts`` (cells,), per entry (same index as ``items``)
+    the face's box ``box`` (entries, 6) (``bmin`` then ``bmax``), ``mask``
+    (entries,) int8 (bit ``d`` set where the face's lowest cell on axis ``d`` is
+    this cell's: a pair's overlap starts in this cell where the two masks cover
+    all three bits) and its vertices ``fv`` (entries, 3): each face is then tested,
+    from contiguous memory, only against the faces after it whose x-range reaches
+    its own (a sweep). :func:`self_intersection_fill` reads what this leaves."""
     ncell = indptr.shape[0] - 1
     ny, nz = dims[1], dims[2]
+    ne = items.shape[0]
+    box = np.empty((ne, 6))
+    mask = np.zeros(ne, np.int8)
+    fv = np.empty((ne, 3), f.dtype)
     counts = np.zeros(ncell, np.int64)
     for c in numba.prange(ncell):
         s, e = indptr[c], indptr[c + 1]
         if e - s < 2:
             continue
+        for p in range(s + 1, e):  # insertion sort: cells hold tens of faces
+            t = items[p]
+            key = bmin[t, 0]
+            q = p - 1
+            while q >= s and bmin[items[q], 0] > key:
+                items[q + 1] = items[q]
+                q -= 1
+            items[q + 1] = t
         cx, cy, cz = c // (ny * nz), (c // nz) % ny, c % nz
+        for p in range(s, e):
+            t = items[p]
+            for d in range(3):
+                box[p, d] = bmin[t, d]
+                box[p, 3 + d] = bmax[t, d]
+                fv[p, d] = f[t, d]
+            mask[p] = (1 if lo[t, 0] == cx else 0) | (2 if lo[t, 1] == cy else 0) | (4 if lo[t, 2] == cz else 0)
+        # The tests of _cell_pair_crosses written out: measured 2-3x faster here
+        # than the call, which numba does not inline into this loop as well.
         k = 0
         for i in range(s, e):
+            top = box[i, 3]
             for j in range(i + 1, e):
-                if _pair_crosses(v, f, items[i], items[j], bmin, bmax, lo, cx, cy, cz):
+                if box[j, 0] > top:
+                    break
+                if (mask[i] | mask[j]) != 7:
+                    continue
+                if box[i, 1] > box[j, 4] or box[j, 1] > box[i, 4] or box[i, 2] > box[j, 5] \
+                        or box[j, 2] > box[i, 5]:
+                    continue
+                shared = False
+                for a in range(3):
+                    for b in range(3):
+                        if fv[i, a] == fv[j, b]:
+                            shared = True
+                if shared:
+                    continue
+                hit = False
+                for a in range(3):
+                    if not hit and _segment_crosses(v, fv[i, a], fv[i, (a + 1) % 3], fv[j, 0], fv[j, 1], fv[j, 2]):
+                        hit = True
+                for a in range(3):
+                    if not hit and _segment_crosses(v, fv[j, a], fv[j, (a + 1) % 3], fv[i, 0], fv[i, 1], fv[i, 2]):
+                        hit = True
+                if hit:
                     k += 1
         counts[c] = k
-    return counts
+    return counts, box, mask, fv
 
 
 @numba.njit(**_JIT)
-def self_intersection_fill(v, f, bmin, bmax, lo, indptr, items, dims, cells, offsets, pairs):
-    """Write the crossing pairs of the given ``cells`` at ``offsets``."""
-    ny, nz = dims[1], dims[2]
+def self_intersection_fill(v, indptr, items, box, mask, fv, cells, offsets, pairs):
+    """Write the crossing pairs of the given ``cells`` at ``offsets`` (``items``,
+    ``box``, ``mask``, ``fv`` as :func:`self_intersection_count` left them)."""
     for b in range(cells.shape[0]):
         c = cells[b]
         s, e = indptr[c], indptr[c + 1]
-        cx, cy, cz = c // (ny * nz), (c // nz) % ny, c % nz
         k = offsets[b]
         for i in range(s, e):
+            top = box[i, 3]
             for j in range(i + 1, e):
-                if _pair_crosses(v, f, items[i], items[j], bmin, bmax, lo, cx, cy, cz):
+                if box[j, 0] > top:
+                    break
+                if _cell_pair_crosses(v, box, mask, fv, i, j):
                     pairs[k, 0] = items[i]
                     pairs[k, 1] = items[j]
                     k += 1
@@ -497,6 +571,8 @@ def jit_serial_and_parallel(fn):
 
 
 grid_nearest_serial, grid_nearest_parallel = jit_serial_and_parallel(_grid_nearest)
+self_intersection_count_serial, self_intersection_count_parallel = \
+    jit_serial_and_parallel(_self_intersection_count)
 
 
 @numba.njit(**_JIT)

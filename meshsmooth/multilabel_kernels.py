@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "faces_near", "label_component_roots", "vertex_classes", "HAVE_NUMBA"]
+__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "taubin_steps", "component_points", "faces_near", "label_component_roots", "vertex_classes", "HAVE_NUMBA"]
 
 try:
     import numba
@@ -84,6 +84,7 @@ def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross):
 
 if HAVE_NUMBA:
     from ._metric_kernels import _corners_by_vertex
+    from ._metric_kernels import jit_serial_and_parallel as _jit_pair
 
     @numba.njit(cache=True)
     def _corner_incidence(faces, n):  # pragma: no cover
@@ -336,13 +337,69 @@ if HAVE_NUMBA:
             out[pair_out[t]] += grads[a, 0] * grads[b, 0] + grads[a, 1] * grads[b, 1] + grads[a, 2] * grads[b, 2]
         return out
 
-    @numba.njit(cache=True)
-    def _relax_steps_numba(x, indptr, indices, data, faces, kinds, ends, iterations, step):  # pragma: no cover
+    def _relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):  # pragma: no cover
+        # Each step reads the positions of the step before (x) and writes the next (y):
+        # one pass over the rows per step, the same numbers as moving after all rows.
         n = x.shape[0]
         x = x.copy()
-        d = np.empty((n, 3))
+        y = np.empty_like(x)
         for _ in range(iterations):
-            for i in range(n):
+            # Serial: a scatter over faces (its sums in face order, as the NumPy twin).
+            vn = _vertex_normals_numba(x, faces)
+            for i in numba.prange(n):
+                d0 = 0.0
+                d1 = 0.0
+                d2 = 0.0
+                for t in range(indptr[i], indptr[i + 1]):
+                    j = indices[t]
+                    w = data[t]
+                    d0 += w * x[j, 0]
+                    d1 += w * x[j, 1]
+                    d2 += w * x[j, 2]
+                k = kinds[i]
+                if k == 0:
+                    nx, ny, nz = vn[i, 0], vn[i, 1], vn[i, 2]
+                    ln = max(np.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
+                    nx /= ln
+                    ny /= ln
+                    nz /= ln
+                    dot = d0 * nx + d1 * ny + d2 * nz
+                    d0 = d0 - dot * nx
+                    d1 = d1 - dot * ny
+                    d2 = d2 - dot * nz
+                elif k == 1 and ends[i, 1] >= 0:
+                    p, q = ends[i, 0], ends[i, 1]
+                    tx, ty, tz = x[q, 0] - x[p, 0], x[q, 1] - x[p, 1], x[q, 2] - x[p, 2]
+                    ln = max(np.sqrt(tx * tx + ty * ty + tz * tz), 1e-300)
+                    tx /= ln
+                    ty /= ln
+                    tz /= ln
+                    dot = d0 * tx + d1 * ty + d2 * tz
+                    d0 = dot * tx
+                    d1 = dot * ty
+                    d2 = dot * tz
+                else:
+                    d0 = 0.0
+                    d1 = 0.0
+                    d2 = 0.0
+                y[i, 0] = x[i, 0] + step * d0
+                y[i, 1] = x[i, 1] + step * d1
+                y[i, 2] = x[i, 2] + step * d2
+            x, y = y, x
+        return x
+
+    _relax_steps_serial, _relax_steps_parallel = _jit_pair(_relax_steps)
+
+    def _taubin_steps(x, indptr, indices, data, lam, mu, iterations):  # pragma: no cover
+        # Row sums in column order from 0.0, then x + f * d: what scipy's CSR
+        # product and ``x += f * (L @ x)`` compute, row by row; each half-step
+        # reads x and writes y, one pass over the rows.
+        n = x.shape[0]
+        x = x.copy()
+        y = np.empty_like(x)
+        for it in range(2 * iterations):
+            f = lam if it % 2 == 0 else mu
+            for i in numba.prange(n):
                 a0 = 0.0
                 a1 = 0.0
                 a2 = 0.0
@@ -352,43 +409,24 @@ if HAVE_NUMBA:
                     a0 += w * x[j, 0]
                     a1 += w * x[j, 1]
                     a2 += w * x[j, 2]
-                d[i, 0] = a0
-                d[i, 1] = a1
-                d[i, 2] = a2
-            vn = _vertex_normals_numba(x, faces)
-            # All displacements from the positions of this step, then the move.
-            for i in range(n):
-                k = kinds[i]
-                if k == 0:
-                    nx, ny, nz = vn[i, 0], vn[i, 1], vn[i, 2]
-                    ln = max(np.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
-                    nx /= ln
-                    ny /= ln
-                    nz /= ln
-                    dot = d[i, 0] * nx + d[i, 1] * ny + d[i, 2] * nz
-                    d[i, 0] = d[i, 0] - dot * nx
-                    d[i, 1] = d[i, 1] - dot * ny
-                    d[i, 2] = d[i, 2] - dot * nz
-                elif k == 1 and ends[i, 1] >= 0:
-                    p, q = ends[i, 0], ends[i, 1]
-                    tx, ty, tz = x[q, 0] - x[p, 0], x[q, 1] - x[p, 1], x[q, 2] - x[p, 2]
-                    ln = max(np.sqrt(tx * tx + ty * ty + tz * tz), 1e-300)
-                    tx /= ln
-                    ty /= ln
-                    tz /= ln
-                    dot = d[i, 0] * tx + d[i, 1] * ty + d[i, 2] * tz
-                    d[i, 0] = dot * tx
-                    d[i, 1] = dot * ty
-                    d[i, 2] = dot * tz
-                else:
-                    d[i, 0] = 0.0
-                    d[i, 1] = 0.0
-                    d[i, 2] = 0.0
-            for i in range(n):
-                x[i, 0] += step * d[i, 0]
-                x[i, 1] += step * d[i, 1]
-                x[i, 2] += step * d[i, 2]
+                y[i, 0] = x[i, 0] + f * a0
+                y[i, 1] = x[i, 1] + f * a1
+                y[i, 2] = x[i, 2] + f * a2
+            x, y = y, x
         return x
+
+    _taubin_steps_serial, _taubin_steps_parallel = _jit_pair(_taubin_steps)
+
+    @numba.njit(cache=True)
+    def _component_points_numba(faces, face_component, n_components):  # pragma: no cover
+        # As the NumPy assignment: side 1, then side 0, the last face written wins.
+        idx = np.zeros(n_components, np.int64)
+        for side in (1, 0):
+            for f in range(faces.shape[0]):
+                c = face_component[f, side]
+                if c >= 0:
+                    idx[c] = faces[f, 0]
+        return idx
 
     @numba.njit(cache=True)
     def _faces_near_numba(y, faces, sel):  # pragma: no cover
@@ -734,10 +772,39 @@ def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
     """
     if not HAVE_NUMBA:
         return None
-    return _relax_steps_numba(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(indptr, np.int64),
+    from ._kernels import choose_build
+
+    fn = choose_build(_relax_steps_serial, _relax_steps_parallel)
+    return fn(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(indptr, np.int64),
                               np.ascontiguousarray(indices, np.int64), np.ascontiguousarray(data, np.float64),
                               np.ascontiguousarray(faces, np.int64), np.ascontiguousarray(kinds, np.int8),
                               np.ascontiguousarray(ends, np.int64), int(iterations), float(step))
+
+
+def taubin_steps(x, indptr, indices, data, lam, mu, iterations):
+    """``iterations`` Taubin iterations ``x += lam * (L x); x += mu * (L x)`` (compiled),
+    or None without numba.
+
+    ``L`` is the CSR operator ``indptr, indices, data``; the same numbers as the
+    scipy products (row sums in column order). Serial or parallel over rows, as
+    :func:`meshsmooth._kernels.choose_build` decides.
+    """
+    if not HAVE_NUMBA:
+        return None
+    from ._kernels import choose_build
+
+    fn = choose_build(_taubin_steps_serial, _taubin_steps_parallel)
+    return fn(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(indptr, np.int64),
+              np.ascontiguousarray(indices, np.int64), np.ascontiguousarray(data, np.float64),
+              float(lam), float(mu), int(iterations))
+
+
+def component_points(faces, face_component, n_components):
+    """Compiled ``multilabel_volume._component_points`` (the same vertices), or None without numba."""
+    if not HAVE_NUMBA:
+        return None
+    return _component_points_numba(np.ascontiguousarray(faces, np.int64),
+                                   np.ascontiguousarray(face_component, np.int64), int(n_components))
 
 
 def faces_near(y, faces, sel):

@@ -504,13 +504,16 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
          else surface.vertices.copy())
     n_flips = 0
     if operator is None:
-        lap, cls = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross, classes=topo["classes"])
+        # The operator of the surface's own faces depends only on them and w_cross.
+        ops = topo.setdefault("operators", {})
+        if float(w_cross) not in ops:
+            ops[float(w_cross)] = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross,
+                                                            classes=topo["classes"])
+        lap, cls = ops[float(w_cross)]
         kinds = cls["kind"]
     else:
         lap, kinds = operator, None
-    for _ in range(int(iterations)):
-        x += lam * (lap @ x)
-        x += mu * (lap @ x)
+    x = _taubin_steps(x, lap, lam, mu, int(iterations))
     n_pass = int(passes) if flip_edges else 0
     for i in range(n_pass + 1):
         if relax_iterations and kinds is not None:
@@ -520,8 +523,10 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
             break
         faces, done = flip_interface_edges(x, faces, face_labels, rounds=_FLIP_ROUNDS)
         n_flips += done
-        # Flips keep every vertex's class and junction edge; the operator follows the new edges.
-        lap, cls = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross, classes=cls)
+        # Flips keep every vertex's class and junction edge; the operator follows the new edges
+        # (none flipped: the faces, and so the operator, are those of the pass before).
+        if done:
+            lap, cls = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross, classes=cls)
     info = {"iterations": int(iterations), "lam": float(lam), "mu": float(mu),
             "w_cross": float(w_cross), "relax_iterations": int(relax_iterations),
             "flip_edges": bool(flip_edges), "passes": int(n_pass), "edge_flips": int(n_flips),
@@ -556,6 +561,23 @@ _REVERT_TRIES = 6
 _REVERT_BLEND = 0.5
 # A retry is kept only if every component is within this of its voxel volume.
 _ACCEPT_RESIDUAL = 1e-9
+
+
+def _taubin_steps(x, lap, lam, mu, iterations, *, backend="auto"):
+    """``iterations`` times ``x += lam * (L x)`` then ``x += mu * (L x)``; a new array
+    (compiled where numba is available, the same numbers as the scipy products)."""
+    if iterations and backend != "numpy":
+        from .multilabel_kernels import taubin_steps
+
+        csr = lap.tocsr()
+        out = taubin_steps(x, csr.indptr, csr.indices, csr.data, lam, mu, iterations)
+        if out is not None:
+            return out
+    x = x.copy()
+    for _ in range(int(iterations)):
+        x += lam * (lap @ x)
+        x += mu * (lap @ x)
+    return x
 
 
 def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, steps, system=None):
@@ -607,7 +629,7 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
         # volumes; each retry halves the smoothing offset again where crossings remain.
         start = best[0].copy()
         start[region] = staircase[region] + _REVERT_BLEND * (start[region] - staircase[region])
-        near = local[faces].any(axis=1)
+        near = _any_corner(local, faces)
         held = np.unique(fc[near])
         held = held[held >= 0]
         remap = np.full(nc + 1, -1, np.int64)  # index -1 (background) stays -1
@@ -643,11 +665,17 @@ def _volumes(x, faces, fc, nc):
     return signed_volumes(x, faces, fc, nc)
 
 
+def _any_corner(mask, faces):
+    """Faces with a vertex in ``mask``, (m,) bool (three gathers: faster than
+    ``mask[faces].any(axis=1)``, the same result)."""
+    return mask[faces[:, 0]] | mask[faces[:, 1]] | mask[faces[:, 2]]
+
+
 def _grow(faces, mask, *, rings):
     """``mask`` grown by ``rings`` rings of face neighbours."""
     out = mask.copy()
     for _ in range(int(rings)):
-        out[faces[out[faces].any(axis=1)].ravel()] = True
+        out[faces[_any_corner(out, faces)].ravel()] = True
     return out
 
 

@@ -122,8 +122,17 @@ def signed_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.n
     return component_volumes(v, faces, face_component, n_components, origins=origins)
 
 
-def _component_points(faces, face_component, n_components):
-    """One vertex of each component, (c,) int: its faces are summed relative to it."""
+def _component_points(faces, face_component, n_components, *, backend="auto"):
+    """One vertex of each component, (c,) int: its faces are summed relative to it.
+
+    The first vertex of the last face with the component on side 0, else on side 1
+    (``backend`` "numpy" skips the compiled loop, which gives the same vertices)."""
+    if backend != "numpy":
+        from .multilabel_kernels import component_points
+
+        done = component_points(faces, face_component, n_components)
+        if done is not None:
+            return done
     idx = np.zeros(int(n_components), np.int64)
     for side in (1, 0):
         c = face_component[:, side]
@@ -196,7 +205,8 @@ class _VolumeSystem:
         out = copy.copy(self)
         out.faces = faces
         out.slot_fsc = self.slot_fsc.copy()
-        rows = np.flatnonzero((faces != self.faces).any(axis=1))
+        ne = faces != self.faces
+        rows = np.flatnonzero(ne[:, 0] | ne[:, 1] | ne[:, 2])
         out.slot_fsc[rows] = -1
         ent_face, ent_side, ent_corner, ent_c, ent_v = self._entries(faces, rows)
         key = ent_c * self.n + ent_v

@@ -492,11 +492,12 @@ def _face_boxes(v, f):
     return np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
 
 
-def _self_intersections_numba(v, f, cell):
-    from ._metric_kernels import build_triangle_grid, self_intersection_count, self_intersection_fill
+def _self_intersections_numba(v, f, cell, bmin, bmax):
+    """Crossing pairs by the compiled grid kernels; ``bmin``, ``bmax`` from :func:`_face_boxes`."""
+    from ._kernels import choose_build
+    from ._metric_kernels import (build_triangle_grid, self_intersection_count_parallel,
+                                  self_intersection_count_serial, self_intersection_fill)
 
-    tris = np.ascontiguousarray(v[f])
-    bmin, bmax = _face_boxes(v, f)
     lo_all, hi_all = bmin.min(axis=0), bmax.max(axis=0)
     size = np.maximum(hi_all - lo_all, 1e-9)
     h = max(cell, float(np.prod(size) / _MAX_GRID_CELLS) ** (1.0 / 3.0))
@@ -504,15 +505,16 @@ def _self_intersections_numba(v, f, cell):
     while np.prod(dims) > _MAX_GRID_CELLS:  # flat meshes: keep the grid within budget
         h *= 1.26
         dims = np.floor(size / h).astype(np.int64) + 1
-    indptr, items, lo = build_triangle_grid(tris, lo_all, h, dims)
+    indptr, items, lo = build_triangle_grid(np.ascontiguousarray(v[f]), lo_all, h, dims)
     vc, fc = np.ascontiguousarray(v), np.ascontiguousarray(f)
-    counts = self_intersection_count(vc, fc, bmin, bmax, lo, indptr, items, dims)
+    count = choose_build(self_intersection_count_serial, self_intersection_count_parallel)
+    counts, box, mask, fv = count(vc, fc, bmin, bmax, lo, indptr, items, dims)
     cells = np.flatnonzero(counts)
     if cells.size == 0:
         return np.zeros((0, 2), np.int64)
     offsets = np.concatenate([[0], np.cumsum(counts[cells])]).astype(np.int64)
     pairs = np.empty((int(offsets[-1]), 2), np.int64)
-    self_intersection_fill(vc, fc, bmin, bmax, lo, indptr, items, dims, cells, offsets, pairs)
+    self_intersection_fill(vc, indptr, items, box, mask, fv, cells, offsets, pairs)
     return pairs
 
 
@@ -553,7 +555,7 @@ def find_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
     if not cell > 0:
         cell = float(ext.max()) or 1.0
     if use_numba:
-        pairs = _self_intersections_numba(v, f, cell)
+        pairs = _self_intersections_numba(v, f, cell, bmin, bmax)
     else:
         pairs = _self_intersections_numpy(v, f, *_grid_buckets(v, f, cell))
     pairs = np.sort(pairs, axis=1)
