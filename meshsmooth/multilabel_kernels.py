@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "taubin_steps", "component_points", "faces_near", "label_component_roots", "vertex_classes", "HAVE_NUMBA"]
+__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "taubin_steps", "component_points", "adjacency_after_flips", "faces_near", "label_component_roots", "vertex_classes", "HAVE_NUMBA"]
 
 try:
     import numba
@@ -84,7 +84,6 @@ def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross):
 
 if HAVE_NUMBA:
     from ._metric_kernels import _corners_by_vertex
-    from ._metric_kernels import jit_serial_and_parallel as _jit_pair
 
     @numba.njit(cache=True)
     def _corner_incidence(faces, n):  # pragma: no cover
@@ -265,6 +264,16 @@ if HAVE_NUMBA:
             pd = faces[f2, (k2 + 2) % 3]
             if pc == pd:
                 continue
+            # Both angles opposite the edge at most 90 degrees: their sum cannot pass
+            # pi + 1e-9 (atan2 is within an ulp of each, each at most pi / 2), so the
+            # edge is no candidate; two dot products instead of two atan2.
+            xa, xb, xc, xd = x[a1], x[b1], x[pc], x[pd]
+            dot_c = (xa[0] - xc[0]) * (xb[0] - xc[0]) + (xa[1] - xc[1]) * (xb[1] - xc[1]) \
+                + (xa[2] - xc[2]) * (xb[2] - xc[2])
+            dot_d = (xa[0] - xd[0]) * (xb[0] - xd[0]) + (xa[1] - xd[1]) * (xb[1] - xd[1]) \
+                + (xa[2] - xd[2]) * (xb[2] - xd[2])
+            if dot_c >= 0.0 and dot_d >= 0.0:
+                continue
             nk = min(pc, pd) * n + max(pc, pd)
             exists = False
             for t in range(cnt[pc], cnt[pc + 1]):
@@ -274,7 +283,6 @@ if HAVE_NUMBA:
                     break
             if exists:
                 continue
-            xa, xb, xc, xd = x[a1], x[b1], x[pc], x[pd]
             ang = _angle_at(xc, xa, xb) + _angle_at(xd, xa, xb)
             if not ang > np.pi + 1e-9:
                 continue
@@ -337,7 +345,10 @@ if HAVE_NUMBA:
             out[pair_out[t]] += grads[a, 0] * grads[b, 0] + grads[a, 1] * grads[b, 1] + grads[a, 2] * grads[b, 2]
         return out
 
-    def _relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):  # pragma: no cover
+    @numba.njit(cache=True)
+    def _relax_steps_numba(x, indptr, indices, data, faces, kinds, ends, iterations, step):  # pragma: no cover
+        # Serial: two threads gained 6 % wall for 1.7x the CPU on BraTS pat0001 (55K vertices,
+        # a pass is ~0.5 ms, so the barriers and OpenMP's spinning workers cost as much).
         # Each step reads the positions of the step before (x) and writes the next (y):
         # one pass over the rows per step, the same numbers as moving after all rows.
         n = x.shape[0]
@@ -346,7 +357,7 @@ if HAVE_NUMBA:
         for _ in range(iterations):
             # Serial: a scatter over faces (its sums in face order, as the NumPy twin).
             vn = _vertex_normals_numba(x, faces)
-            for i in numba.prange(n):
+            for i in range(n):
                 d0 = 0.0
                 d1 = 0.0
                 d2 = 0.0
@@ -388,9 +399,11 @@ if HAVE_NUMBA:
             x, y = y, x
         return x
 
-    _relax_steps_serial, _relax_steps_parallel = _jit_pair(_relax_steps)
 
-    def _taubin_steps(x, indptr, indices, data, lam, mu, iterations):  # pragma: no cover
+    @numba.njit(cache=True)
+    def _taubin_steps_numba(x, indptr, indices, data, lam, mu, iterations):  # pragma: no cover
+        # Serial: two threads gained 0.007 s wall for 0.014 s more CPU on BraTS pat0001's
+        # 15 iterations (0.03 s; ~0.5 ms a pass, memory-bound).
         # Row sums in column order from 0.0, then x + f * d: what scipy's CSR
         # product and ``x += f * (L @ x)`` compute, row by row; each half-step
         # reads x and writes y, one pass over the rows.
@@ -399,7 +412,7 @@ if HAVE_NUMBA:
         y = np.empty_like(x)
         for it in range(2 * iterations):
             f = lam if it % 2 == 0 else mu
-            for i in numba.prange(n):
+            for i in range(n):
                 a0 = 0.0
                 a1 = 0.0
                 a2 = 0.0
@@ -415,7 +428,74 @@ if HAVE_NUMBA:
             x, y = y, x
         return x
 
-    _taubin_steps_serial, _taubin_steps_parallel = _jit_pair(_taubin_steps)
+
+    @numba.njit(cache=True)
+    def _adjacency_after_flips_numba(indptr, indices, old_faces, faces, rows):  # pragma: no cover
+        n = indptr.shape[0] - 1
+        m = faces.shape[0]
+        touched = np.zeros(n, np.bool_)
+        for r in rows:
+            for k in range(3):
+                touched[old_faces[r, k]] = True
+                touched[faces[r, k]] = True
+        # Touched rows from scratch: both directed half-edges of every face at them.
+        cnt = np.zeros(n + 1, np.int64)
+        for f in range(m):
+            for k in range(3):
+                a, b = faces[f, k], faces[f, (k + 1) % 3]
+                if a != b:
+                    if touched[a]:
+                        cnt[a + 1] += 1
+                    if touched[b]:
+                        cnt[b + 1] += 1
+        for i in range(n):
+            cnt[i + 1] += cnt[i]
+        raw = np.empty(cnt[n], np.int32)
+        fill = cnt[:-1].copy()
+        for f in range(m):
+            for k in range(3):
+                a, b = faces[f, k], faces[f, (k + 1) % 3]
+                if a != b:
+                    if touched[a]:
+                        raw[fill[a]] = b
+                        fill[a] += 1
+                    if touched[b]:
+                        raw[fill[b]] = a
+                        fill[b] += 1
+        size = np.empty(n, np.int64)
+        for i in range(n):
+            if not touched[i]:
+                size[i] = indptr[i + 1] - indptr[i]
+                continue
+            s, e = cnt[i], cnt[i + 1]
+            for p in range(s + 1, e):  # sort, then drop repeats: sorted, unique rows
+                v = raw[p]
+                q = p - 1
+                while q >= s and raw[q] > v:
+                    raw[q + 1] = raw[q]
+                    q -= 1
+                raw[q + 1] = v
+            w = s
+            for p in range(s, e):
+                if p == s or raw[p] != raw[w - 1]:
+                    raw[w] = raw[p]
+                    w += 1
+            size[i] = w - s
+        out_ptr = np.zeros(n + 1, np.int64)
+        for i in range(n):
+            out_ptr[i + 1] = out_ptr[i] + size[i]
+        out = np.empty(out_ptr[n], np.int32)
+        for i in range(n):
+            d = out_ptr[i]
+            if touched[i]:
+                s = cnt[i]
+                for p in range(size[i]):
+                    out[d + p] = raw[s + p]
+            else:
+                s = indptr[i]
+                for p in range(size[i]):
+                    out[d + p] = indices[s + p]
+        return out_ptr, out
 
     @numba.njit(cache=True)
     def _component_points_numba(faces, face_component, n_components):  # pragma: no cover
@@ -772,10 +852,7 @@ def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
     """
     if not HAVE_NUMBA:
         return None
-    from ._kernels import choose_build
-
-    fn = choose_build(_relax_steps_serial, _relax_steps_parallel)
-    return fn(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(indptr, np.int64),
+    return _relax_steps_numba(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(indptr, np.int64),
                               np.ascontiguousarray(indices, np.int64), np.ascontiguousarray(data, np.float64),
                               np.ascontiguousarray(faces, np.int64), np.ascontiguousarray(kinds, np.int8),
                               np.ascontiguousarray(ends, np.int64), int(iterations), float(step))
@@ -786,17 +863,32 @@ def taubin_steps(x, indptr, indices, data, lam, mu, iterations):
     or None without numba.
 
     ``L`` is the CSR operator ``indptr, indices, data``; the same numbers as the
-    scipy products (row sums in column order). Serial or parallel over rows, as
-    :func:`meshsmooth._kernels.choose_build` decides.
+    scipy products (row sums in column order).
     """
     if not HAVE_NUMBA:
         return None
-    from ._kernels import choose_build
+    return _taubin_steps_numba(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(indptr, np.int64),
+                               np.ascontiguousarray(indices, np.int64), np.ascontiguousarray(data, np.float64),
+                               float(lam), float(mu), int(iterations))
 
-    fn = choose_build(_taubin_steps_serial, _taubin_steps_parallel)
-    return fn(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(indptr, np.int64),
-              np.ascontiguousarray(indices, np.int64), np.ascontiguousarray(data, np.float64),
-              float(lam), float(mu), int(iterations))
+
+def adjacency_after_flips(indptr, indices, old_faces, faces):
+    """The vertex adjacency of ``faces`` from that of ``old_faces`` (compiled), or None
+    without numba.
+
+    ``indptr``, ``indices``: :func:`meshsmooth._kernels.build_adjacency` of
+    ``old_faces`` (sorted, unique rows); ``faces`` the same number of rows. Rows of
+    vertices of changed faces are rebuilt from every face at them, the others
+    copied: the same arrays as ``build_adjacency(faces)`` (its first two).
+    """
+    if not HAVE_NUMBA:
+        return None
+    old_faces = np.ascontiguousarray(old_faces, np.int64)
+    faces = np.ascontiguousarray(faces, np.int64)
+    ne = old_faces != faces
+    rows = np.flatnonzero(ne[:, 0] | ne[:, 1] | ne[:, 2])
+    return _adjacency_after_flips_numba(np.ascontiguousarray(indptr, np.int64),
+                                        np.ascontiguousarray(indices, np.int32), old_faces, faces, rows)
 
 
 def component_points(faces, face_component, n_components):

@@ -264,6 +264,23 @@ def build_multilabel_operator(faces: np.ndarray, face_labels: np.ndarray, n_vert
     return lap, cls
 
 
+def _operator_after_flips(adjacency, old_faces, faces, n, *, w_cross, classes):
+    """:func:`build_multilabel_operator` for ``faces``, which differ from ``old_faces``
+    by flips inside interfaces; ``adjacency`` ``(indptr, indices)`` of ``old_faces``
+    (None: build it). Returns ``(L, adjacency of faces)``: the rows of the flipped
+    faces' vertices are rebuilt (compiled), else the whole adjacency."""
+    from scipy.sparse import csr_matrix
+
+    from ._kernels import build_adjacency
+    from .multilabel_kernels import adjacency_after_flips, umbrella_rows
+
+    adj = None if adjacency is None else adjacency_after_flips(*adjacency, old_faces, faces)
+    if adj is None:
+        adj = build_adjacency(faces, n)[:2]
+    ptr, cols, vals = umbrella_rows(*adj, classes["kind"], classes["junction_keys"], w_cross)
+    return csr_matrix((vals, cols.astype(np.int32), ptr), shape=(n, n)), adj
+
+
 def place_vertices(surface: MultiLabelSurface, *, iterations: int = _PLACEMENT_ITERATIONS,
                    step: float = _PLACEMENT_STEP, half_width: float = _PLACEMENT_HALF_WIDTH,
                    classes: dict | None = None) -> np.ndarray:
@@ -332,18 +349,23 @@ _TOPOLOGY_CACHE: dict = {}
 _TOPOLOGY_CACHE_SIZE = 4
 
 
-def _fingerprint(surface) -> bytes:
-    """Digest of everything the topology data depends on (catches in-place edits)."""
-    import hashlib
+def _fingerprint(surface) -> int:
+    """Checksum of everything the topology data depends on (catches in-place edits).
 
-    h = hashlib.sha1()
+    CRC-32 over the arrays' bytes, dtypes and shapes: it only guards a cache entry
+    already keyed by the surface object, and is 2.5x faster than SHA-1 here (3 ms
+    vs 8.5 ms on BraTS pat0001's 9.5 MB), a slider change's share of its time.
+    """
+    import zlib
+
+    crc = 0
     aff = surface.meta.get("affine")
     for a in (surface.faces, surface.face_labels, surface.staircase_faces, surface.staircase_vertices,
               np.zeros(0) if aff is None else np.asarray(aff, np.float64)):
         a = np.ascontiguousarray(a)
-        h.update(str((a.dtype.str, a.shape)).encode())
-        h.update(memoryview(a).cast("B"))
-    return h.digest()
+        crc = zlib.crc32(str((a.dtype.str, a.shape)).encode(), crc)
+        crc = zlib.crc32(memoryview(a).cast("B"), crc)
+    return crc
 
 
 def _topology(surface: MultiLabelSurface, *, oriented: bool) -> dict:
@@ -511,6 +533,11 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
                                                             classes=topo["classes"])
         lap, cls = ops[float(w_cross)]
         kinds = cls["kind"]
+        if "adjacency" not in topo:
+            from ._kernels import build_adjacency
+
+            topo["adjacency"] = build_adjacency(faces, n)[:2]
+        adjacency = topo["adjacency"]
     else:
         lap, kinds = operator, None
     x = _taubin_steps(x, lap, lam, mu, int(iterations))
@@ -521,12 +548,14 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
                                     iterations=relax_iterations, ends=topo["curve_ends"])
         if i == n_pass:
             break
+        old_faces = faces
         faces, done = flip_interface_edges(x, faces, face_labels, rounds=_FLIP_ROUNDS)
         n_flips += done
-        # Flips keep every vertex's class and junction edge; the operator follows the new edges
-        # (none flipped: the faces, and so the operator, are those of the pass before).
+        # Flips keep every vertex's class and junction edge; the operator follows the new edges,
+        # updated where they changed (none flipped: the operator of the pass before).
         if done:
-            lap, cls = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross, classes=cls)
+            lap, adjacency = _operator_after_flips(adjacency, old_faces, faces, n, w_cross=w_cross,
+                                                   classes=cls)
     info = {"iterations": int(iterations), "lam": float(lam), "mu": float(mu),
             "w_cross": float(w_cross), "relax_iterations": int(relax_iterations),
             "flip_edges": bool(flip_edges), "passes": int(n_pass), "edge_flips": int(n_flips),

@@ -335,7 +335,8 @@ def _correct(x, faces, face_component, targets, *, steps, movable, rtol, stairca
     xl, n_rescued = _rescue_collapsed(x0, faces, face_component, targets, vols, movable,
                                       staircase=None if staircase is None else staircase - origin,
                                       volumes=_local_volumes)
-    res = _local_volumes(xl, faces, face_component, nc) - targets
+    # Nothing rescued: the volumes at xl are those just computed (xl is x0).
+    res = (vols if xl is x0 else _local_volumes(xl, faces, face_component, nc)) - targets
     lu = None
     chord_below = 1e-7
     for _ in range(int(steps)):

@@ -243,3 +243,25 @@ def test_capped_inflate_equals_zlib_on_every_member():
 
     with pytest.raises(ResourceLimitError, match="decompresses to more than"):
         nifti._gunzip_capped(one, len(raw) - 1, "x")
+
+
+def test_self_intersections_backends_agree_on_smoothed_brats(brats_case):
+    """The compiled crossing search (an x-sweep per grid cell) finds exactly the pairs
+    of the NumPy search on a real smoothed multi-label surface, clean and jittered
+    (thousands of crossings)."""
+    from meshsmooth.multilabel import extract_multilabel_surface
+    from meshsmooth.multilabel_smooth import smooth_multilabel
+    from meshsmooth.quality import find_self_intersections
+
+    if not _numba_available():
+        pytest.skip("numba is not installed")
+    _, path = brats_case
+    sm = smooth_multilabel(extract_multilabel_surface(load_labels(path)))
+    rng = np.random.default_rng(5)
+    counts = []
+    for v in (sm.vertices, sm.vertices + rng.normal(scale=0.25, size=sm.vertices.shape)):
+        a = find_self_intersections(v, sm.faces, backend="numba")
+        b = find_self_intersections(v, sm.faces, backend="numpy")
+        assert np.array_equal(a, b)
+        counts.append(len(a))
+    assert counts[0] == 0 and counts[1] > 1000

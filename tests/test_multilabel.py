@@ -499,6 +499,119 @@ def test_compiled_flip_round_matches_numpy(case):
     assert flipped > 0
 
 
+def _same_surface_cases():
+    """(name, surface) of synthetic surfaces for the fast paths of the same-surface call."""
+    for case in ("three_sectors", "random0", "random2"):
+        yield case, extract_multilabel_surface(LabelVolume(SYNTHETIC[case](), AFFINES["oblique"]))
+
+
+def _check_taubin_steps(s):
+    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel_flips import orient_by_label
+    from meshsmooth.multilabel_smooth import _taubin_steps
+
+    f, fl = orient_by_label(s.faces, s.face_labels)
+    for w in (0.0, 0.3):
+        lap, _ = build_multilabel_operator(f, fl, s.n_vertices, w_cross=w)
+        ref = _taubin_steps(s.vertices, lap, 0.5, -0.53, 15, backend="numpy")
+        got = _taubin_steps(s.vertices, lap, 0.5, -0.53, 15)
+        assert np.abs(ref - s.vertices).max() > 0.05  # it does smooth
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+        assert mk.taubin_steps(s.vertices, lap.indptr, lap.indices, lap.data, 0.5, -0.53, 0) is not None
+
+
+def _check_adjacency_after_flips(s):
+    """Three flip passes on smoothed positions: the updated adjacency is the rebuilt one."""
+    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth._kernels import build_adjacency
+    from meshsmooth.multilabel_flips import flip_interface_edges, orient_by_label
+    from meshsmooth.multilabel_smooth import _operator_after_flips, _topology
+
+    f, fl = orient_by_label(s.faces, s.face_labels)
+    x = smooth_multilabel(s, flip_edges=False, preserve_volume=False).vertices
+    cls = _topology(s, oriented=True)["classes"]
+    adj = build_adjacency(f, s.n_vertices)[:2]
+    flipped = 0
+    for _ in range(3):
+        g, k = flip_interface_edges(x, f, fl, rounds=1)
+        flipped += k
+        got = mk.adjacency_after_flips(*adj, f, g)
+        ref = build_adjacency(g, s.n_vertices)[:2]
+        assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+        lap, adj = _operator_after_flips(adj, f, g, s.n_vertices, w_cross=0.3, classes=cls)
+        full, _ = build_multilabel_operator(g, fl, s.n_vertices, w_cross=0.3, classes=cls)
+        assert (lap != full).nnz == 0 and np.array_equal(lap.indices, full.indices)
+        f = g
+    assert flipped > 0
+
+
+def _check_component_points(s):
+    from meshsmooth.multilabel_volume import _component_points
+
+    comp = label_components(s.faces, s.face_labels, s.n_vertices)
+    for fc in (comp["face_component"], comp["face_component"][:, ::-1]):
+        got = _component_points(s.faces, fc, comp["n_components"])
+        ref = _component_points(s.faces, fc, comp["n_components"], backend="numpy")
+        assert comp["n_components"] > 0 and np.array_equal(got, ref)
+
+
+@pytest.mark.parametrize("check", [_check_taubin_steps, _check_adjacency_after_flips, _check_component_points])
+def test_same_surface_fast_paths_match_numpy_on_synthetic(check):
+    from meshsmooth import multilabel_kernels as mk
+
+    if not mk.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    for _, s in _same_surface_cases():
+        check(s)
+
+
+@pytest.mark.parametrize("check", [_check_taubin_steps, _check_adjacency_after_flips, _check_component_points])
+def test_same_surface_fast_paths_match_numpy_on_brats(check, brats_case, brats_results):
+    from meshsmooth import multilabel_kernels as mk
+
+    if not mk.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    case, path = brats_case
+    _, s, _ = brats_results(case, path)
+    check(s)
+
+
+def test_compiled_flip_round_matches_numpy_on_brats(brats_case, brats_results):
+    """The compiled round's shortcut (no atan2 where both opposite angles are at most
+    90 degrees) keeps every flip of the NumPy rule on real smoothed positions."""
+    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel_flips import _flip_once, orient_by_label
+
+    if not mk.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    case, path = brats_case
+    _, s, _ = brats_results(case, path)
+    f, fl = orient_by_label(s.faces, s.face_labels)
+    x = smooth_multilabel(s, flip_edges=False, preserve_volume=False).vertices
+    flipped = 0
+    for _ in range(2):
+        ref, k_ref = _flip_once(x, f, fl, len(x), 0.2)
+        got, k_got = mk.flip_round(x, f, fl, 0.2)
+        assert k_got == k_ref and np.array_equal(got, ref)
+        flipped += k_ref
+        f = ref
+    assert flipped > 1000
+
+
+def test_smoothing_unchanged_by_cached_operator_and_topology(brats_case, brats_results):
+    """A second call on the same surface (cached topology, operator, adjacency) gives
+    exactly the first call's result, and that of a fresh copy of the surface."""
+    from dataclasses import replace
+
+    case, path = brats_case
+    _, s, sm = brats_results(case, path)
+    again = smooth_multilabel(s)
+    fresh = smooth_multilabel(replace(s, faces=s.faces.copy()))
+    for out in (again, fresh):
+        assert np.array_equal(out.vertices, sm.vertices) and np.array_equal(out.faces, sm.faces)
+        assert out.meta["smoothing"] == sm.meta["smoothing"]
+
+
 def test_compiled_relaxation_matches_numpy():
     from meshsmooth import multilabel_kernels as mk
     from meshsmooth.multilabel_flips import orient_by_label
