@@ -79,6 +79,56 @@ def _cell_pair_crosses(v, box, mask, fv, i, j):
     return False
 
 
+@numba.njit(**_JIT)
+def face_boxes(v, f):
+    """Bounding box corners ``bmin``, ``bmax`` (m, 3) of every face, mm (the values
+    of ``quality._face_boxes``)."""
+    m = f.shape[0]
+    bmin = np.empty((m, 3))
+    bmax = np.empty((m, 3))
+    for t in range(m):
+        for d in range(3):
+            a, b, c = v[f[t, 0], d], v[f[t, 1], d], v[f[t, 2], d]
+            bmin[t, d] = min(min(a, b), c)
+            bmax[t, d] = max(max(a, b), c)
+    return bmin, bmax
+
+
+@numba.njit(**_JIT)
+def box_grid(bmin, bmax, origin, h, dims):
+    """:func:`build_triangle_grid` from the faces' boxes (the same cells, entries and
+    ``lo``) without gathering the triangles' corners first."""
+    m = bmin.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    ncell = nx * ny * nz
+    lo = np.empty((m, 3), np.int64)
+    hi = np.empty((m, 3), np.int64)
+    counts = np.zeros(ncell + 1, np.int64)
+    inv = 1.0 / h
+    for t in range(m):
+        for d in range(3):
+            la = int(np.floor((bmin[t, d] - origin[d]) * inv))
+            lb = int(np.floor((bmax[t, d] - origin[d]) * inv))
+            lo[t, d] = min(max(la, 0), dims[d] - 1)
+            hi[t, d] = min(max(lb, 0), dims[d] - 1)
+        for x in range(lo[t, 0], hi[t, 0] + 1):
+            for y in range(lo[t, 1], hi[t, 1] + 1):
+                for z in range(lo[t, 2], hi[t, 2] + 1):
+                    counts[(x * ny + y) * nz + z + 1] += 1
+    for c in range(ncell):
+        counts[c + 1] += counts[c]
+    fill = counts[:-1].copy()
+    items = np.empty(counts[ncell], np.int64)
+    for t in range(m):
+        for x in range(lo[t, 0], hi[t, 0] + 1):
+            for y in range(lo[t, 1], hi[t, 1] + 1):
+                for z in range(lo[t, 2], hi[t, 2] + 1):
+                    c = (x * ny + y) * nz + z
+                    items[fill[c]] = t
+                    fill[c] += 1
+    return counts, items, lo
+
+
 def _self_intersection_count(v, f, bmin, bmax, lo, indptr, items, dims):
     """Crossing pairs found in each cell of a dense grid (``build_triangle_grid``);
     a pair is counted only in the cell of the lower corner of its boxes' overlap.

@@ -84,6 +84,7 @@ def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross):
 
 if HAVE_NUMBA:
     from ._metric_kernels import _corners_by_vertex
+    from ._metric_kernels import jit_serial_and_parallel as _jit_pair
 
     @numba.njit(cache=True)
     def _corner_incidence(faces, n):  # pragma: no cover
@@ -192,65 +193,77 @@ if HAVE_NUMBA:
         cz = ux * vy - uy * vx
         return cx * nx + cy * ny + cz * nz > min_cos * np.sqrt(cx * cx + cy * cy + cz * cz) * len_old
 
-    @numba.njit(cache=True)
-    def _flip_round_numba(x, faces, face_labels, n, min_cos):  # pragma: no cover
+    def _flip_round(x, faces, face_labels, n, min_cos):  # pragma: no cover
+        # Candidates and their tests in parallel (chunks of vertices, then of
+        # candidates), each written to its own slots and gathered in order: the
+        # same candidates, in the same order, as one serial loop.
         m = faces.shape[0]
         cnt, inc_f, inc_k = _corner_incidence(faces, n)
         # Edges in increasing (min, max) vertex order, as a sort of the packed keys
         # gives them; an edge with exactly two half-edges is a candidate, its first
-        # half-edge the one of lower index 3 f + k.
+        # half-edge the one of lower index 3 f + k. A vertex has at most as many
+        # candidates as corners, so chunk t writes from cnt[its first vertex] on.
+        n_chunks = 64
+        step = (n + n_chunks - 1) // n_chunks
         cand_h1 = np.empty(3 * m, np.int64)
         cand_h2 = np.empty(3 * m, np.int64)
+        found = np.zeros(n_chunks, np.int64)
+        for ch in numba.prange(n_chunks):
+            v0 = min(n, ch * step)
+            v1 = min(n, (ch + 1) * step)
+            wpos = cnt[v0]
+            loc_b = np.empty(64, np.int64)
+            loc_h = np.empty(64, np.int64)
+            for a in range(v0, v1):
+                s0, s1 = cnt[a], cnt[a + 1]
+                if 2 * (s1 - s0) > loc_b.shape[0]:
+                    loc_b = np.empty(4 * (s1 - s0), np.int64)
+                    loc_h = np.empty(4 * (s1 - s0), np.int64)
+                L = 0
+                for t in range(s0, s1):
+                    f, j = inc_f[t], inc_k[t]
+                    bo = faces[f, (j + 1) % 3]
+                    if bo > a:
+                        loc_b[L] = bo
+                        loc_h[L] = 3 * f + j
+                        L += 1
+                    bi = faces[f, (j + 2) % 3]
+                    if bi > a:
+                        loc_b[L] = bi
+                        loc_h[L] = 3 * f + (j + 2) % 3
+                        L += 1
+                for u in range(1, L):  # insertion sort by (b, half-edge)
+                    vb, vh = loc_b[u], loc_h[u]
+                    w = u - 1
+                    while w >= 0 and (loc_b[w] > vb or (loc_b[w] == vb and loc_h[w] > vh)):
+                        loc_b[w + 1] = loc_b[w]
+                        loc_h[w + 1] = loc_h[w]
+                        w -= 1
+                    loc_b[w + 1] = vb
+                    loc_h[w + 1] = vh
+                u = 0
+                while u < L:
+                    w = u
+                    while w < L and loc_b[w] == loc_b[u]:
+                        w += 1
+                    if w - u == 2:
+                        cand_h1[wpos] = loc_h[u]
+                        cand_h2[wpos] = loc_h[u + 1]
+                        wpos += 1
+                    u = w
+            found[ch] = wpos - cnt[v0]
         nc = 0
-        loc_b = np.empty(64, np.int64)
-        loc_h = np.empty(64, np.int64)
-        for a in range(n):
-            s0, s1 = cnt[a], cnt[a + 1]
-            if 2 * (s1 - s0) > loc_b.shape[0]:
-                loc_b = np.empty(4 * (s1 - s0), np.int64)
-                loc_h = np.empty(4 * (s1 - s0), np.int64)
-            L = 0
-            for t in range(s0, s1):
-                f, j = inc_f[t], inc_k[t]
-                bo = faces[f, (j + 1) % 3]
-                if bo > a:
-                    loc_b[L] = bo
-                    loc_h[L] = 3 * f + j
-                    L += 1
-                bi = faces[f, (j + 2) % 3]
-                if bi > a:
-                    loc_b[L] = bi
-                    loc_h[L] = 3 * f + (j + 2) % 3
-                    L += 1
-            for u in range(1, L):  # insertion sort by (b, half-edge)
-                vb, vh = loc_b[u], loc_h[u]
-                w = u - 1
-                while w >= 0 and (loc_b[w] > vb or (loc_b[w] == vb and loc_h[w] > vh)):
-                    loc_b[w + 1] = loc_b[w]
-                    loc_h[w + 1] = loc_h[w]
-                    w -= 1
-                loc_b[w + 1] = vb
-                loc_h[w + 1] = vh
-            u = 0
-            while u < L:
-                w = u
-                while w < L and loc_b[w] == loc_b[u]:
-                    w += 1
-                if w - u == 2:
-                    cand_h1[nc] = loc_h[u]
-                    cand_h2[nc] = loc_h[u + 1]
-                    nc += 1
-                u = w
-        cf1 = np.empty(nc, np.int64)
-        cf2 = np.empty(nc, np.int64)
-        cpa = np.empty(nc, np.int64)
-        cpb = np.empty(nc, np.int64)
-        cpc = np.empty(nc, np.int64)
-        cpd = np.empty(nc, np.int64)
-        cnew = np.empty(nc, np.int64)
-        cang = np.empty(nc)
-        q = 0
-        for i in range(nc):
+        for ch in range(n_chunks):
+            start = cnt[min(n, ch * step)]
+            for i in range(found[ch]):
+                cand_h1[nc] = cand_h1[start + i]
+                cand_h2[nc] = cand_h2[start + i]
+                nc += 1
+        keep = np.zeros(nc, np.bool_)
+        cpc_all = np.empty(nc, np.int64)
+        cpd_all = np.empty(nc, np.int64)
+        cang_all = np.empty(nc)
+        for i in numba.prange(nc):
             h1, h2 = cand_h1[i], cand_h2[i]
             f1, k1 = h1 // 3, h1 % 3
             f2, k2 = h2 // 3, h2 % 3
@@ -274,7 +287,6 @@ if HAVE_NUMBA:
                 + (xa[2] - xd[2]) * (xb[2] - xd[2])
             if dot_c >= 0.0 and dot_d >= 0.0:
                 continue
-            nk = min(pc, pd) * n + max(pc, pd)
             exists = False
             for t in range(cnt[pc], cnt[pc + 1]):
                 g = inc_f[t]
@@ -299,9 +311,34 @@ if HAVE_NUMBA:
                 continue
             if not _faces_way(xd, xb, xc, nx, ny, nz, len_old, min_cos):
                 continue
-            cf1[q], cf2[q], cpa[q], cpb[q], cpc[q], cpd[q] = f1, f2, a1, b1, pc, pd
-            cnew[q] = nk
-            cang[q] = ang
+            keep[i] = True
+            cpc_all[i] = pc
+            cpd_all[i] = pd
+            cang_all[i] = ang
+        q = 0
+        for r in range(nc):
+            if keep[r]:
+                q += 1
+        cf1 = np.empty(q, np.int64)
+        cf2 = np.empty(q, np.int64)
+        cpa = np.empty(q, np.int64)
+        cpb = np.empty(q, np.int64)
+        cpc = np.empty(q, np.int64)
+        cpd = np.empty(q, np.int64)
+        cnew = np.empty(q, np.int64)
+        cang = np.empty(q)
+        q = 0
+        for r in range(nc):
+            if not keep[r]:
+                continue
+            g1, g2 = cand_h1[r], cand_h2[r]
+            e1, j1 = g1 // 3, g1 % 3
+            qc, qd = cpc_all[r], cpd_all[r]
+            cf1[q], cf2[q] = e1, g2 // 3
+            cpa[q], cpb[q] = faces[e1, j1], faces[e1, (j1 + 1) % 3]
+            cpc[q], cpd[q] = qc, qd
+            cnew[q] = min(qc, qd) * n + max(qc, qd)
+            cang[q] = cang_all[r]
             q += 1
         out = faces.copy()
         if q == 0:
@@ -336,6 +373,8 @@ if HAVE_NUMBA:
             out[cf2[i], 0], out[cf2[i], 1], out[cf2[i], 2] = cpd[i], cpb[i], cpc[i]
             done += 1
         return out, done
+
+    _flip_round_serial, _flip_round_parallel = _jit_pair(_flip_round)
 
     @numba.njit(cache=True)
     def _pair_dots_numba(grads, pair_a, pair_b, pair_out, n_out):  # pragma: no cover
@@ -826,8 +865,11 @@ def flip_round(x, faces, face_labels, min_cos):
     """
     if not HAVE_NUMBA:
         return None
-    return _flip_round_numba(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(faces, np.int64),
-                             np.ascontiguousarray(face_labels, np.int64), int(len(x)), float(min_cos))
+    from ._kernels import choose_build
+
+    fn = choose_build(_flip_round_serial, _flip_round_parallel)
+    return fn(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(faces, np.int64),
+              np.ascontiguousarray(face_labels, np.int64), int(len(x)), float(min_cos))
 
 
 def pair_dots(grads, pair_a, pair_b, pair_out, n_out, *, backend="auto"):

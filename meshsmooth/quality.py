@@ -495,8 +495,8 @@ def _face_boxes(v, f):
 def _self_intersections_numba(v, f, cell, bmin, bmax):
     """Crossing pairs by the compiled grid kernels; ``bmin``, ``bmax`` from :func:`_face_boxes`."""
     from ._kernels import choose_build
-    from ._metric_kernels import (build_triangle_grid, self_intersection_count_parallel,
-                                  self_intersection_count_serial, self_intersection_fill)
+    from ._metric_kernels import (box_grid, self_intersection_count_parallel, self_intersection_count_serial,
+                                  self_intersection_fill)
 
     lo_all, hi_all = bmin.min(axis=0), bmax.max(axis=0)
     size = np.maximum(hi_all - lo_all, 1e-9)
@@ -505,7 +505,7 @@ def _self_intersections_numba(v, f, cell, bmin, bmax):
     while np.prod(dims) > _MAX_GRID_CELLS:  # flat meshes: keep the grid within budget
         h *= 1.26
         dims = np.floor(size / h).astype(np.int64) + 1
-    indptr, items, lo = build_triangle_grid(np.ascontiguousarray(v[f]), lo_all, h, dims)
+    indptr, items, lo = box_grid(bmin, bmax, lo_all, h, dims)
     vc, fc = np.ascontiguousarray(v), np.ascontiguousarray(f)
     count = choose_build(self_intersection_count_serial, self_intersection_count_parallel)
     counts, box, mask, fv = count(vc, fc, bmin, bmax, lo, indptr, items, dims)
@@ -549,8 +549,14 @@ def find_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
     v, f = _as_arrays(vertices, faces)
     if len(f) < 2:
         return np.zeros((0, 2), np.int64)
-    bmin, bmax = _face_boxes(v, f)
-    ext = (bmax - bmin).max(axis=1)
+    if use_numba:
+        from ._metric_kernels import face_boxes
+
+        bmin, bmax = face_boxes(np.ascontiguousarray(v), np.ascontiguousarray(f))
+    else:
+        bmin, bmax = _face_boxes(v, f)
+    ext = bmax - bmin
+    ext = np.maximum(np.maximum(ext[:, 0], ext[:, 1]), ext[:, 2])
     cell = 2.0 * float(np.median(ext))
     if not cell > 0:
         cell = float(ext.max()) or 1.0

@@ -264,4 +264,45 @@ def test_self_intersections_backends_agree_on_smoothed_brats(brats_case):
         b = find_self_intersections(v, sm.faces, backend="numpy")
         assert np.array_equal(a, b)
         counts.append(len(a))
+        _check_boxes_and_grid(v, sm.faces)
     assert counts[0] == 0 and counts[1] > 1000
+
+
+def _check_boxes_and_grid(v, f):
+    """The crossing search's compiled boxes, box grid and both builds of its cell
+    kernel against ``_face_boxes``, ``build_triangle_grid`` and each other."""
+    from meshsmooth import _metric_kernels as mk
+    from meshsmooth.quality import _face_boxes
+
+    v, f = np.ascontiguousarray(v, np.float64), np.ascontiguousarray(f, np.int64)
+    bmin, bmax = mk.face_boxes(v, f)
+    rmin, rmax = _face_boxes(v, f)
+    assert np.array_equal(bmin, rmin) and np.array_equal(bmax, rmax)
+    origin = bmin.min(axis=0)
+    h = 2.0 * float(np.median((bmax - bmin).max(axis=1)))
+    dims = np.floor((bmax.max(axis=0) - origin) / h).astype(np.int64) + 1
+    got = mk.box_grid(bmin, bmax, origin, h, dims)
+    ref = mk.build_triangle_grid(np.ascontiguousarray(v[f]), origin, h, dims)
+    assert all(np.array_equal(a, b) for a, b in zip(got, ref))
+    indptr, items, lo = got
+    it_s, it_p = items.copy(), items.copy()
+    serial = mk.self_intersection_count_serial(v, f, bmin, bmax, lo, indptr, it_s, dims)
+    parallel = mk.self_intersection_count_parallel(v, f, bmin, bmax, lo, indptr, it_p, dims)
+    assert np.array_equal(serial[0], parallel[0]) and np.array_equal(it_s, it_p)
+    # Per-entry data is written for cells of two or more faces (the only ones searched).
+    sizes = np.diff(indptr)
+    used = np.repeat(sizes >= 2, sizes)
+    assert all(np.array_equal(a[used], b[used]) for a, b in zip(serial[1:], parallel[1:]))
+    assert np.array_equal(serial[3][used], f[it_s[used]])
+
+
+def test_crossing_search_kernels_on_synthetic_meshes():
+    """Boxes, grid and both kernel builds on a jittered sphere and a folded sheet."""
+    import trimesh
+
+    if not _numba_available():
+        pytest.skip("numba is not installed")
+    s = trimesh.creation.icosphere(subdivisions=4)
+    rng = np.random.default_rng(9)
+    for v in (s.vertices, s.vertices + rng.normal(scale=0.05, size=s.vertices.shape)):
+        _check_boxes_and_grid(v, s.faces)
