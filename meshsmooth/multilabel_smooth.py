@@ -51,7 +51,19 @@ components, volume targets, movable vertices, the volume system) is computed onc
 per surface and kept for the last few surfaces (``_topology``): a slider change
 in the app smooths the same extracted surface again. Flips keep every vertex's
 class, every junction edge and every face's components, so one classification
-serves all passes and only the operator follows the new edges.
+serves all passes and only the operator follows the new edges: the operator of
+the surface's own faces and its adjacency are cached too, and after a flip pass
+only the adjacency rows of the flipped faces' vertices are rebuilt.
+
+Time of such a repeated call (old and new code timed in one run, median of 7
+wall, on this project's shared 2-core machine), BraTS pat0001 / pat0002 with the
+app's four regions: 0.53 / 0.25 s before the changes listed
+here, 0.36 / 0.16 s after, results bit-identical. The crossing search (one full
+test per call) sweeps each grid cell in x over boxes, masks and vertices gathered
+per cell (2.3x faster); the flip round's candidate tests skip atan2 where both
+opposite angles are at most 90 degrees (their sum cannot pass pi); Taubin and
+relaxation steps are one compiled pass per step, serial, since two threads cost
+1.7x the CPU for a few percent of wall time on ~0.5 ms passes.
 
 Curvature: on compact labels the area-weighted curvature spread stays above plain
 Taubin's on marching cubes (tumour core 0.461 vs 0.247 on BraTS pat0001, 0.603 vs
@@ -529,6 +541,8 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         # The operator of the surface's own faces depends only on them and w_cross.
         ops = topo.setdefault("operators", {})
         if float(w_cross) not in ops:
+            while len(ops) >= 2:  # a w_cross slider: keep the last two (5 MB each on BraTS)
+                del ops[next(iter(ops))]
             ops[float(w_cross)] = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross,
                                                             classes=topo["classes"])
         lap, cls = ops[float(w_cross)]
