@@ -137,13 +137,21 @@ def measure_case(browser, url, case, renderer, repeats, conforming=True, slider_
             page.locator("[data-testid='stSelectbox']").filter(has_text="Chart").click()
             page.get_by_role("option", name=renderer).click()
             time.sleep(1.0)
+        probe = _INPLACE if renderer == "in-place" else _PLAIN
+        t_click = time.perf_counter()
         page.get_by_role("link", name="Smooth").click()
         box = page.get_by_role("checkbox", name="Conforming multi-label surfaces")
         box.wait_for(timeout=60_000)
-        if box.is_checked() != conforming:
+        first = None
+        if box.is_checked() == conforming:
+            # The first chart of a new file: extraction, smoothing, display decimation, the
+            # chart's iframe with plotly.js and the first WebGL frame.
+            while page.evaluate(probe) is None and time.perf_counter() - t_click < 180:
+                time.sleep(0.02)
+            first = time.perf_counter() - t_click
+        else:
             page.locator("[data-testid='stCheckbox']").filter(has_text="Conforming").click()
             time.sleep(1.0)
-        probe = _INPLACE if renderer == "in-place" else _PLAIN
         rev = _settle(page, probe)
         info = page.locator("[data-testid='stCaptionContainer']").filter(has_text="triangles shown").all_inner_texts()
         time.sleep(1.0)
@@ -169,7 +177,9 @@ def measure_case(browser, url, case, renderer, repeats, conforming=True, slider_
             redraws.append(len(changes))
             now = page.evaluate(_CAMERA[renderer])
             kept.append(all(abs(now[k] - eye[k]) < 1e-6 for k in "xyz"))
-        return times, all(kept), info + [f"redraws per change: {redraws}"]
+        extra = [f"redraws per change: {redraws}"] + ([f"first chart after opening Smooth: {first:.2f} s"]
+                                                        if first is not None else [])
+        return times, all(kept), info + extra
     finally:
         ctx.close()
 
