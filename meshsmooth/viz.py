@@ -147,8 +147,17 @@ class DisplayMesh:
 _SIMPLIFY_LOCK = threading.Lock()
 
 
-def decimate_for_display(vertices: np.ndarray, faces: np.ndarray, *, max_faces: int = 60_000) -> DisplayMesh:
+def decimate_for_display(vertices: np.ndarray, faces: np.ndarray, *, max_faces: int = 60_000,
+                         guide_iterations: int = 5) -> DisplayMesh:
     """Decimate a mesh for display only, keeping a map to the full mesh's vertices.
+
+    The edge collapses are chosen on a copy smoothed by ``guide_iterations``
+    Taubin iterations, not on the voxel staircase itself: quadric decimation of a
+    staircase keeps its flat facets as long triangles, which show as dark streaks
+    once smoothed positions are drawn on them. Measured on four BraTS labels
+    (smoothed positions drawn), the mean angle between display-face normals and
+    the full mesh's vertex normals fell from 28-32 to 23-25 degrees with 5
+    iterations. The display vertices are still full-mesh vertices.
 
     Parameters
     ----------
@@ -158,6 +167,9 @@ def decimate_for_display(vertices: np.ndarray, faces: np.ndarray, *, max_faces: 
         Full-mesh triangles.
     max_faces : int, default: 60000
         Most triangles to draw (>= 100). Meshes at or under it are drawn whole.
+    guide_iterations : int, default: 5
+        Taubin iterations of the copy the collapses are chosen on (>= 0; 0
+        decimates ``vertices`` as they are).
 
     Returns
     -------
@@ -176,6 +188,8 @@ def decimate_for_display(vertices: np.ndarray, faces: np.ndarray, *, max_faces: 
     """
     if int(max_faces) < 100:
         raise ParameterError(f"max_faces must be >= 100 triangles, got {max_faces}")
+    if int(guide_iterations) != guide_iterations or guide_iterations < 0:
+        raise ParameterError(f"guide_iterations must be an integer >= 0, got {guide_iterations!r}")
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
@@ -190,6 +204,10 @@ def decimate_for_display(vertices: np.ndarray, faces: np.ndarray, *, max_faces: 
 
     import fast_simplification
 
+    if guide_iterations:
+        from .smoothing import smooth_taubin
+
+        v = smooth_taubin(v, f, iterations=int(guide_iterations))
     # The C++ simplifier under fast_simplification keeps its mesh in global arrays:
     # two calls at once (two app sessions, each a thread of one server) corrupt the
     # heap and abort the process. One call at a time.

@@ -187,3 +187,42 @@ def test_decimation_from_several_threads_at_once():
     res = subprocess.run([sys.executable, "-c", _CONCURRENT_DECIMATION], capture_output=True, text=True,
                          timeout=300)
     assert res.returncode == 0 and res.stdout.strip() == "ok", (res.returncode, res.stderr[-2000:])
+
+
+def _display_normal_error(full_v, full_f, d):
+    """Area-weighted mean angle (degrees) between each display face's normal and the
+    full mesh's vertex normals at its three corners (all full-mesh vertices)."""
+    fn = np.cross(full_v[full_f[:, 1]] - full_v[full_f[:, 0]], full_v[full_f[:, 2]] - full_v[full_f[:, 0]])
+    vn = np.zeros_like(full_v)
+    for k in range(3):
+        np.add.at(vn, full_f[:, k], fn)
+    vn /= np.linalg.norm(vn, axis=1, keepdims=True)
+    p, f = viz.display_positions(d, full_v), d.faces
+    dn = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+    area = np.linalg.norm(dn, axis=1)
+    dn /= area[:, None]
+    cos = np.einsum("fj,fkj->fk", dn, vn[d.vertex_index[f]])
+    return float(np.average(np.degrees(np.arccos(np.clip(cos, -1, 1))).mean(axis=1), weights=area))
+
+
+def test_decimation_guided_by_the_smooth_shape_shows_smoothed_positions_better():
+    """A staircase (marching cubes of a voxel ellipsoid) drawn at its smoothed positions:
+    collapses chosen on a lightly smoothed copy give display faces whose normals follow the
+    smoothed surface more closely than collapses chosen on the staircase."""
+    from skimage.measure import marching_cubes
+
+    from meshsmooth.smoothing import smooth_taubin
+
+    r, n = 20, 46
+    z, y, x = np.mgrid[:n, :n, :n] - n / 2 + 0.5
+    ball = (x ** 2 + 1.3 * y ** 2 + 0.8 * z ** 2 <= r * r).astype(float)
+    v, f, _, _ = marching_cubes(ball, 0.5)
+    f = f[:, ::-1].astype(np.int64)
+    smoothed = smooth_taubin(v, f, iterations=15)
+    staircase = viz.decimate_for_display(v, f, max_faces=len(f) // 4, guide_iterations=0)
+    guided = viz.decimate_for_display(v, f, max_faces=len(f) // 4)
+    assert guided.decimated and guided.n_faces <= len(f) // 4
+    e0, e1 = _display_normal_error(smoothed, f, staircase), _display_normal_error(smoothed, f, guided)
+    assert e1 < 0.8 * e0, (e0, e1)  # measured 12.6 -> 8.3 degrees
+    with pytest.raises(ParameterError, match="guide_iterations"):
+        viz.decimate_for_display(v, f, max_faces=100, guide_iterations=-1)
