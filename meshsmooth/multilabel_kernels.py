@@ -19,6 +19,14 @@ except ImportError:  # pragma: no cover - numba is a declared dependency
     HAVE_NUMBA = False
 
 
+def _compiled() -> bool:
+    """Whether the compiled loops run: numba imports and ``MESHSMOOTH_NO_NUMBA`` is not
+    set (the switch every other kernel of the package follows)."""
+    from ._kernels import _env_disables_numba
+
+    return HAVE_NUMBA and not _env_disables_numba()
+
+
 def _component_volumes_numpy(v, faces, face_component, n_components, origins):
     vol = np.zeros(n_components)
     for side, sign in ((0, 1.0), (1, -1.0)):
@@ -809,7 +817,7 @@ def component_volumes(v, faces, face_component, n_components, *, origins=None, b
     """
     nc = int(n_components)
     o = np.zeros((nc, 3)) if origins is None else np.ascontiguousarray(origins, np.float64)
-    if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
+    if backend == "numba" or (backend == "auto" and _compiled()):
         return _component_volumes_numba(np.ascontiguousarray(v, np.float64),
                                         np.ascontiguousarray(faces, np.int64),
                                         np.ascontiguousarray(face_component, np.int64), nc, o)
@@ -819,7 +827,7 @@ def component_volumes(v, faces, face_component, n_components, *, origins=None, b
 
 def vertex_normals(v, faces, *, backend="auto"):
     """Unnormalised area-weighted vertex normals (sum of face cross products), (n, 3)."""
-    if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
+    if backend == "numba" or (backend == "auto" and _compiled()):
         return _vertex_normals_numba(np.ascontiguousarray(v, np.float64),
                                      np.ascontiguousarray(faces, np.int64))
     return _vertex_normals_numpy(v, faces)
@@ -831,7 +839,7 @@ def slot_gradients(v, faces, slot_fsc, n_slots, *, backend="auto"):
     ``slot_fsc[f, side, corner]`` is the slot of corner ``corner`` of face ``f`` for
     the component on ``side`` (-1 for none); side 0 counts +, side 1 counts -.
     """
-    if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
+    if backend == "numba" or (backend == "auto" and _compiled()):
         return _slot_gradients_numba(np.ascontiguousarray(v, np.float64),
                                      np.ascontiguousarray(faces, np.int64),
                                      np.ascontiguousarray(slot_fsc, np.int64), int(n_slots))
@@ -852,7 +860,7 @@ def umbrella_rows(indptr, indices, kind, junction_keys, w_cross, *, backend="aut
     indices = np.ascontiguousarray(indices, np.int64)
     kind = np.ascontiguousarray(kind, np.int8)
     junction_keys = np.ascontiguousarray(junction_keys, np.int64)
-    if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
+    if backend == "numba" or (backend == "auto" and _compiled()):
         return _umbrella_rows_numba(indptr, indices, kind, junction_keys, float(w_cross))
     return _umbrella_rows_numpy(indptr, indices, kind, junction_keys, float(w_cross))
 
@@ -863,7 +871,7 @@ def flip_round(x, faces, face_labels, min_cos):
     The same rule and selection as ``multilabel_flips._flip_once`` (its NumPy
     version); returns ``(new faces, number of flips)``, or None without numba.
     """
-    if not HAVE_NUMBA:
+    if not _compiled():
         return None
     from ._kernels import choose_build
 
@@ -874,7 +882,7 @@ def flip_round(x, faces, face_labels, min_cos):
 
 def pair_dots(grads, pair_a, pair_b, pair_out, n_out, *, backend="auto"):
     """``out[pair_out[t]] += grads[pair_a[t]] . grads[pair_b[t]]`` summed, (n_out,)."""
-    if backend == "numba" or (backend == "auto" and HAVE_NUMBA):
+    if backend == "numba" or (backend == "auto" and _compiled()):
         return _pair_dots_numba(np.ascontiguousarray(grads, np.float64), np.ascontiguousarray(pair_a, np.int64),
                                 np.ascontiguousarray(pair_b, np.int64), np.ascontiguousarray(pair_out, np.int64),
                                 int(n_out))
@@ -892,7 +900,7 @@ def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
     curve vertices (1 with two ends); every vertex moves ``step`` of it from the
     positions of the step before.
     """
-    if not HAVE_NUMBA:
+    if not _compiled():
         return None
     return _relax_steps_numba(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(indptr, np.int64),
                               np.ascontiguousarray(indices, np.int64), np.ascontiguousarray(data, np.float64),
@@ -907,7 +915,7 @@ def taubin_steps(x, indptr, indices, data, lam, mu, iterations):
     ``L`` is the CSR operator ``indptr, indices, data``; the same numbers as the
     scipy products (row sums in column order).
     """
-    if not HAVE_NUMBA:
+    if not _compiled():
         return None
     return _taubin_steps_numba(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(indptr, np.int64),
                                np.ascontiguousarray(indices, np.int64), np.ascontiguousarray(data, np.float64),
@@ -923,7 +931,7 @@ def adjacency_after_flips(indptr, indices, old_faces, faces):
     vertices of changed faces are rebuilt from every face at them, the others
     copied: the same arrays as ``build_adjacency(faces)`` (its first two).
     """
-    if not HAVE_NUMBA:
+    if not _compiled():
         return None
     old_faces = np.ascontiguousarray(old_faces, np.int64)
     faces = np.ascontiguousarray(faces, np.int64)
@@ -935,7 +943,7 @@ def adjacency_after_flips(indptr, indices, old_faces, faces):
 
 def component_points(faces, face_component, n_components):
     """Compiled ``multilabel_volume._component_points`` (the same vertices), or None without numba."""
-    if not HAVE_NUMBA:
+    if not _compiled():
         return None
     return _component_points_numba(np.ascontiguousarray(faces, np.int64),
                                    np.ascontiguousarray(face_component, np.int64), int(n_components))
@@ -943,7 +951,7 @@ def component_points(faces, face_component, n_components):
 
 def faces_near(y, faces, sel):
     """Compiled ``multilabel_smooth._faces_near`` (same cells, same result), or None without numba."""
-    if not HAVE_NUMBA:
+    if not _compiled():
         return None
     return _faces_near_numba(np.ascontiguousarray(y, np.float64), np.ascontiguousarray(faces, np.int64),
                              np.ascontiguousarray(sel, np.bool_))
@@ -956,7 +964,7 @@ def label_component_roots(faces, face_labels, n_vertices, labs):
     one component. Returns ``(face_component (m, 2), component_label (c,))``,
     components numbered by label (``labs``, sorted, non-zero), then by first face.
     """
-    if not HAVE_NUMBA:
+    if not _compiled():
         return None
     fl = np.ascontiguousarray(face_labels, np.int64)
     roots = _label_component_roots_numba(np.ascontiguousarray(faces, np.int64), fl, int(n_vertices))
@@ -972,7 +980,7 @@ def vertex_classes(faces, face_labels, pid, n_vertices):
     around each vertex where several label pairs meet, else 2; 0 if unused) and the
     junction edges ``(a, b)`` (``a < b``, sorted), as ``classify_vertices`` defines them.
     """
-    if not HAVE_NUMBA:
+    if not _compiled():
         return None
     return _vertex_classes_numba(np.ascontiguousarray(faces, np.int64), np.ascontiguousarray(face_labels, np.int64),
                                  np.ascontiguousarray(pid, np.int64), int(n_vertices))

@@ -424,8 +424,8 @@ def test_compiled_kernels_match_numpy(kernel):
     from meshsmooth import multilabel_kernels as mk
     from meshsmooth.multilabel_volume import _VolumeSystem
 
-    if not mk.HAVE_NUMBA:
-        pytest.skip("numba is not installed")
+    if not mk._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
     lab = random_labels(5)
     s = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, AFFINES["oblique"])),
                           preserve_volume=False)
@@ -481,8 +481,8 @@ def test_compiled_flip_round_matches_numpy(case):
     from meshsmooth import multilabel_kernels as mk
     from meshsmooth.multilabel_flips import _flip_once, orient_by_label
 
-    if not mk.HAVE_NUMBA:
-        pytest.skip("numba is not installed")
+    if not mk._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
     s = extract_multilabel_surface(LabelVolume(SYNTHETIC[case](), AFFINES["oblique"]))
     f, fl = orient_by_label(s.faces, s.face_labels)
     sm = smooth_multilabel(s, flip_edges=False, preserve_volume=False)
@@ -561,8 +561,8 @@ def _check_component_points(s):
 def test_same_surface_fast_paths_match_numpy_on_synthetic(check):
     from meshsmooth import multilabel_kernels as mk
 
-    if not mk.HAVE_NUMBA:
-        pytest.skip("numba is not installed")
+    if not mk._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
     for _, s in _same_surface_cases():
         check(s)
 
@@ -571,8 +571,8 @@ def test_same_surface_fast_paths_match_numpy_on_synthetic(check):
 def test_same_surface_fast_paths_match_numpy_on_brats(check, brats_case, brats_results):
     from meshsmooth import multilabel_kernels as mk
 
-    if not mk.HAVE_NUMBA:
-        pytest.skip("numba is not installed")
+    if not mk._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
     case, path = brats_case
     _, s, _ = brats_results(case, path)
     check(s)
@@ -584,8 +584,8 @@ def test_compiled_flip_round_matches_numpy_on_brats(brats_case, brats_results):
     from meshsmooth import multilabel_kernels as mk
     from meshsmooth.multilabel_flips import _flip_once, orient_by_label
 
-    if not mk.HAVE_NUMBA:
-        pytest.skip("numba is not installed")
+    if not mk._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
     case, path = brats_case
     _, s, _ = brats_results(case, path)
     f, fl = orient_by_label(s.faces, s.face_labels)
@@ -620,8 +620,8 @@ def test_compiled_relaxation_matches_numpy():
     from meshsmooth.multilabel_flips import orient_by_label
     from meshsmooth.multilabel_smooth import _relax_tangentially
 
-    if not mk.HAVE_NUMBA:
-        pytest.skip("numba is not installed")
+    if not mk._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
     s = extract_multilabel_surface(LabelVolume(three_sectors(), AFFINES["oblique"]))
     f, fl = orient_by_label(s.faces, s.face_labels)
     x = smooth_multilabel(s, flip_edges=False, preserve_volume=False).vertices
@@ -641,8 +641,8 @@ def test_compiled_faces_near_matches_numpy_and_covers_every_overlap():
     from meshsmooth import multilabel_kernels as mk
     from meshsmooth.multilabel_smooth import _faces_near
 
-    if not mk.HAVE_NUMBA:
-        pytest.skip("numba is not installed")
+    if not mk._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
     s = smooth_multilabel(extract_multilabel_surface(LabelVolume(nested_balls(), AFFINES["oblique"])))
     x, f = s.vertices, s.faces
     sel = np.random.default_rng(4).random(len(f)) < 0.02
@@ -686,8 +686,8 @@ def test_topology_cache_follows_in_place_edits():
 def test_compiled_label_components_match_scipy(case, monkeypatch):
     from meshsmooth import multilabel_kernels as mk
 
-    if not mk.HAVE_NUMBA:
-        pytest.skip("numba is not installed")
+    if not mk._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
     s = extract_multilabel_surface(LabelVolume(SYNTHETIC[case](), np.eye(4)))
     for fl in (s.face_labels, s.face_labels[:, ::-1]):
         got = label_components(s.faces, fl, s.n_vertices)
@@ -704,8 +704,8 @@ def test_compiled_vertex_classes_match_classify_vertices(case):
     from meshsmooth import multilabel_kernels as mk
     from meshsmooth.multilabel_smooth import _pair_ids
 
-    if not mk.HAVE_NUMBA:
-        pytest.skip("numba is not installed")
+    if not mk._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
     s = extract_multilabel_surface(LabelVolume(SYNTHETIC[case](), np.eye(4)))
     ref = classify_vertices(s.faces, s.face_labels, s.n_vertices)
     kind, n_labels, a, b = mk.vertex_classes(s.faces, s.face_labels, _pair_ids(s.face_labels)[0], s.n_vertices)
@@ -1464,3 +1464,19 @@ def test_bench_curvature_scales_against_a_loop_over_rings():
     assert sig[2] == pytest.approx(ref, rel=1e-9)
     assert sig[0] > 2 * sig[1] > 2 * sig[2] > 0
     assert bench.curvature_scales(v0, f, rings=(0,))[0] < 0.1 * sig[0]
+
+
+def test_no_numba_switch_reaches_the_multilabel_kernels(monkeypatch):
+    """MESHSMOOTH_NO_NUMBA turns the compiled multi-label loops off too, and their NumPy
+    paths give the compiled result."""
+    from meshsmooth import multilabel_kernels as mk
+
+    if not mk._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
+    s = extract_multilabel_surface(LabelVolume(SYNTHETIC["three_sectors"](), AFFINES["oblique"]))
+    compiled = smooth_multilabel(s)
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "1")
+    assert not mk._compiled() and mk.flip_round(s.vertices, s.faces, s.face_labels, 0.2) is None
+    fallback = smooth_multilabel(s)
+    assert np.array_equal(fallback.faces, compiled.faces)
+    assert np.abs(fallback.vertices - compiled.vertices).max() < 1e-9
