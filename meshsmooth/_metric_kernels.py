@@ -96,14 +96,17 @@ def face_boxes(v, f):
 
 @numba.njit(**_JIT)
 def box_grid(bmin, bmax, origin, h, dims):
-    """:func:`build_triangle_grid` from the faces' boxes (the same cells, entries and
-    ``lo``) without gathering the triangles' corners first."""
+    """Dense uniform grid of cell size ``h`` over boxes ``bmin``, ``bmax`` (m, 3): every
+    box is listed in each cell it overlaps. Returns ``indptr`` (cells + 1,), ``items``
+    and each box's lowest cell ``lo`` (m, 3)."""
     m = bmin.shape[0]
     nx, ny, nz = dims[0], dims[1], dims[2]
     ncell = nx * ny * nz
     lo = np.empty((m, 3), np.int64)
     hi = np.empty((m, 3), np.int64)
     counts = np.zeros(ncell + 1, np.int64)
+    # Cells by one multiplication, as _grid_nearest finds them (the same function
+    # of the coordinate on both sides is what keeps the search exact).
     inv = 1.0 / h
     for t in range(m):
         for d in range(3):
@@ -483,40 +486,16 @@ def open_fan_vertices(f, n):
 def build_triangle_grid(tris, origin, h, dims):
     """Dense uniform grid of cell size ``h``: every triangle is listed in each
     cell its bounding box overlaps. Returns ``indptr`` (cells + 1,), ``items``
-    and each triangle's lowest cell ``lo`` (m, 3)."""
+    and each triangle's lowest cell ``lo`` (m, 3); :func:`box_grid` of the
+    triangles' boxes."""
     m = tris.shape[0]
-    nx, ny, nz = dims[0], dims[1], dims[2]
-    ncell = nx * ny * nz
-    lo = np.empty((m, 3), np.int64)
-    hi = np.empty((m, 3), np.int64)
-    counts = np.zeros(ncell + 1, np.int64)
-    # Cells by one multiplication, as _grid_nearest finds them (the same function
-    # of the coordinate on both sides is what keeps the search exact).
-    inv = 1.0 / h
+    bmin = np.empty((m, 3))
+    bmax = np.empty((m, 3))
     for t in range(m):
         for d in range(3):
-            a = min(tris[t, 0, d], tris[t, 1, d], tris[t, 2, d])
-            b = max(tris[t, 0, d], tris[t, 1, d], tris[t, 2, d])
-            la = int(np.floor((a - origin[d]) * inv))
-            lb = int(np.floor((b - origin[d]) * inv))
-            lo[t, d] = min(max(la, 0), dims[d] - 1)
-            hi[t, d] = min(max(lb, 0), dims[d] - 1)
-        for x in range(lo[t, 0], hi[t, 0] + 1):
-            for y in range(lo[t, 1], hi[t, 1] + 1):
-                for z in range(lo[t, 2], hi[t, 2] + 1):
-                    counts[(x * ny + y) * nz + z + 1] += 1
-    for c in range(ncell):
-        counts[c + 1] += counts[c]
-    fill = counts[:-1].copy()
-    items = np.empty(counts[ncell], np.int64)
-    for t in range(m):
-        for x in range(lo[t, 0], hi[t, 0] + 1):
-            for y in range(lo[t, 1], hi[t, 1] + 1):
-                for z in range(lo[t, 2], hi[t, 2] + 1):
-                    c = (x * ny + y) * nz + z
-                    items[fill[c]] = t
-                    fill[c] += 1
-    return counts, items, lo
+            bmin[t, d] = min(tris[t, 0, d], tris[t, 1, d], tris[t, 2, d])
+            bmax[t, d] = max(tris[t, 0, d], tris[t, 1, d], tris[t, 2, d])
+    return box_grid(bmin, bmax, origin, h, dims)
 
 
 @numba.njit(**_JIT)
