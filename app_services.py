@@ -531,27 +531,6 @@ def current_pairs(state) -> tuple:
     return volume, schema_key, selection, pairs, notes, settings
 
 
-def warm_current_view(state) -> None:
-    """Mesh, smooth and decimate for display what the Smooth page will show for ``state``.
-
-    The Load page calls it last, once its summary is on screen: while the user
-    reads it, the surfaces are made and land in the same caches the Smooth page
-    reads, so that page opens without the meshing wait. Held in memory like
-    everything else; an error is left for the Smooth page to report.
-    """
-    import app_state as S
-    from meshsmooth.errors import MeshsmoothError
-
-    try:
-        volume, schema_key, selection, pairs, _notes, settings = current_pairs(state)
-        multilabel = settings[-1]
-        for name, (orig, _smoothed) in pairs.items():
-            display_mesh(mesh_key(volume, schema_key, name, multilabel, selection),
-                         int(state[S.MAX_DISPLAY_FACES]), orig)
-    except MeshsmoothError:
-        return
-
-
 def metrics_table(all_metrics: dict) -> dict:
     """Columns of the before / after table: one row per mesh and stage, scalar metrics only.
 

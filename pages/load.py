@@ -84,7 +84,3 @@ with icol:
     st.image(img, caption=f"Slice with most labelled voxels, normal to voxel axis {'ijk'[axis]} "
                           f"(horizontal: {'ijk'[other[0]]}, vertical: {'ijk'[other[1]]})",
              width="stretch", clamp=True)
-
-# Last, with the summary on screen: mesh and smooth what the Smooth page will show, so it opens
-# without that wait (the same caches; nothing is drawn here).
-svc.warm_current_view(st.session_state)

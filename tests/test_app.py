@@ -259,28 +259,6 @@ def test_multilabel_parameter_change_reuses_the_extraction():
     assert notes == ref_notes
 
 
-def test_load_page_meshes_what_the_smooth_page_shows(monkeypatch):
-    """The Load page, once its summary is drawn, smooths what the Smooth page will show
-    (app_services.warm_current_view); the Smooth page then finds it cached."""
-    import meshsmooth.multilabel_pipeline as mp
-
-    calls = []
-    real = mp.smooth_multilabel_regions
-
-    def counted(*args, **kwargs):
-        calls.append(kwargs.get("params"))
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(mp, "smooth_multilabel_regions", counted)
-    lam = S.param_key("taubin", "lam")
-    at = _run(_new_app(**{lam: 0.4321}))  # a value no other test smooths with: nothing cached
-    assert at.title[0].value == "Load a label map"
-    assert len(calls) == 1 and calls[0]["lam"] == pytest.approx(0.4321)
-    _run(at, "pages/smooth.py")
-    assert len(calls) == 1, "the Smooth page smoothed again instead of using the Load page's result"
-    assert at.get("component_instance"), "the Smooth page drew no chart"
-
-
 def test_parameter_change_changes_reported_volume():
     at = _smooth_app()
     v0 = _after_volumes(at)["necrotic"]
