@@ -23,6 +23,7 @@ All arrays are row-major: ``vertices (n, 3) float64``, ``indptr (n + 1,) int64``
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 import warnings
@@ -273,6 +274,7 @@ def _busy_elsewhere() -> int | None:
     return best
 
 
+@functools.lru_cache(maxsize=1)
 def _threadsafe_layer() -> bool:
     """Whether numba's parallel kernels may run from several Python threads at once.
 
@@ -284,15 +286,6 @@ def _threadsafe_layer() -> bool:
     used only where one of them loads. Decided once, before the first parallel
     launch (numba fixes its layer then).
     """
-    if _THREADSAFE[0] is None:
-        _THREADSAFE[0] = _probe_threadsafe_layer()
-    return _THREADSAFE[0]
-
-
-_THREADSAFE = [None]
-
-
-def _probe_threadsafe_layer() -> bool:
     import importlib
 
     try:

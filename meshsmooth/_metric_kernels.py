@@ -37,27 +37,6 @@ def _segment_crosses(v, p, q, a, b, c):
     return (o1 > 0 and o2 > 0 and o3 > 0) or (o1 < 0 and o2 < 0 and o3 < 0)
 
 
-@numba.njit(**_JIT)
-def _pair_crosses(v, f, fa, fb, bmin, bmax, lo, cell_x, cell_y, cell_z):
-    for d in range(3):
-        if bmin[fa, d] > bmax[fb, d] or bmin[fb, d] > bmax[fa, d]:
-            return False
-    if max(lo[fa, 0], lo[fb, 0]) != cell_x or max(lo[fa, 1], lo[fb, 1]) != cell_y \
-            or max(lo[fa, 2], lo[fb, 2]) != cell_z:
-        return False
-    for i in range(3):
-        for j in range(3):
-            if f[fa, i] == f[fb, j]:
-                return False
-    for i in range(3):
-        if _segment_crosses(v, f[fa, i], f[fa, (i + 1) % 3], f[fb, 0], f[fb, 1], f[fb, 2]):
-            return True
-    for i in range(3):
-        if _segment_crosses(v, f[fb, i], f[fb, (i + 1) % 3], f[fa, 0], f[fa, 1], f[fa, 2]):
-            return True
-    return False
-
-
 @numba.njit(inline="always", **_JIT)
 def _cell_pair_crosses(v, box, mask, fv, i, j):
     """Whether entries ``i`` and ``j`` of one cell (``i`` first in x) cross and are
