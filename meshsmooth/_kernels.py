@@ -128,63 +128,81 @@ def _compile():
                 outmult[d + p] = mult[s + p]
         return indices, outmult
 
+    U = numba.uint64
+
     def laplacian_step(x, out, indptr, indices, weights, scale, factor, weighted):
         # out_i = x_i + factor * scale_i * (sum_j w_ij x_j - x_i), weights row-normalised.
-        n = x.shape[0]
-        for i in prange(n):
+        # x and out are the flat (3n,) views of (n, 3) C arrays, indptr and indices the
+        # uint64 / uint32 views of the CSR arrays: with unsigned indices numba drops its
+        # negative-index wrap-around test from every load and the row offset 3 j is a
+        # constant multiple (1M vertices: 30 passes 25 % faster serial, same sums in the
+        # same order, bit-identical).
+        n = scale.shape[0]
+        for ii in prange(n):
+            i = U(ii)
             s = indptr[i]
-            e = indptr[i + 1]
+            e = indptr[i + U(1)]
+            b = U(3) * i
             a = scale[i] * factor
             if e == s or a == 0.0:
-                out[i, 0] = x[i, 0]
-                out[i, 1] = x[i, 1]
-                out[i, 2] = x[i, 2]
+                out[b] = x[b]
+                out[b + U(1)] = x[b + U(1)]
+                out[b + U(2)] = x[b + U(2)]
                 continue
             ax = 0.0
             ay = 0.0
             az = 0.0
+            p = s
             if weighted:
-                for p in range(s, e):
-                    j = indices[p]
+                while p < e:
+                    j = U(3) * U(indices[p])
                     w = weights[p]
-                    ax += w * x[j, 0]
-                    ay += w * x[j, 1]
-                    az += w * x[j, 2]
+                    ax += w * x[j]
+                    ay += w * x[j + U(1)]
+                    az += w * x[j + U(2)]
+                    p += U(1)
             else:
-                for p in range(s, e):
-                    j = indices[p]
-                    ax += x[j, 0]
-                    ay += x[j, 1]
-                    az += x[j, 2]
+                while p < e:
+                    j = U(3) * U(indices[p])
+                    ax += x[j]
+                    ay += x[j + U(1)]
+                    az += x[j + U(2)]
+                    p += U(1)
                 inv = 1.0 / (e - s)
                 ax *= inv
                 ay *= inv
                 az *= inv
-            out[i, 0] = x[i, 0] + a * (ax - x[i, 0])
-            out[i, 1] = x[i, 1] + a * (ay - x[i, 1])
-            out[i, 2] = x[i, 2] + a * (az - x[i, 2])
+            out[b] = x[b] + a * (ax - x[b])
+            out[b + U(1)] = x[b + U(1)] + a * (ay - x[b + U(1)])
+            out[b + U(2)] = x[b + U(2)] + a * (az - x[b + U(2)])
 
-    def average(x, out, indptr, indices, weights, weighted):
+    def average(x, out, indptr, indices, weights, weighted, c):
         # out_i = sum_j w_ij x_j (row-normalised); rows without neighbours keep x_i.
-        n = x.shape[0]
-        c = x.shape[1]
-        for i in prange(n):
+        # Flat (n c,) views and unsigned CSR views, as in laplacian_step.
+        n = indptr.shape[0] - 1
+        cu = U(c)
+        for ii in prange(n):
+            i = U(ii)
             s = indptr[i]
-            e = indptr[i + 1]
+            e = indptr[i + U(1)]
+            b = cu * i
             if e == s:
                 for k in range(c):
-                    out[i, k] = x[i, k]
+                    out[b + U(k)] = x[b + U(k)]
                 continue
             for k in range(c):
                 acc = 0.0
+                p = s
                 if weighted:
-                    for p in range(s, e):
-                        acc += weights[p] * x[indices[p], k]
+                    while p < e:
+                        acc += weights[p] * x[cu * U(indices[p]) + U(k)]
+                        p += U(1)
                 else:
-                    for p in range(s, e):
-                        acc += x[indices[p], k]
+                    while p < e:
+                        acc += x[cu * U(indices[p]) + U(k)]
+                        p += U(1)
                     acc /= e - s
-                out[i, k] = acc
+                out[b + U(k)] = acc
 
     # Serial and parallel builds under distinct names (numba's cache key ignores ``parallel``).
     from ._metric_kernels import jit_serial_and_parallel
@@ -449,6 +467,12 @@ def _steps_numpy(x0, indptr, indices, weights, scale, factors):
     return x
 
 
+def _unsigned_csr(indptr, indices):
+    """uint64 / uint32 views of a CSR structure (int64 / int32, never negative) for the kernels."""
+    return (np.ascontiguousarray(indptr, dtype=np.int64).view(np.uint64),
+            np.ascontiguousarray(indices, dtype=np.int32).view(np.uint32))
+
+
 def _steps_numba(k, x0, indptr, indices, weights, scale, factors):
     # One kernel call per step from Python: a parallel kernel called from another
     # jitted function would run serially (numba parallelises only the outermost
@@ -456,11 +480,13 @@ def _steps_numba(k, x0, indptr, indices, weights, scale, factors):
     weighted = weights is not None
     w = weights if weighted else np.zeros(1, np.float64)
     step = _variant(k).laplacian_step
+    ip, ix = _unsigned_csr(indptr, indices)
     a = x0.copy()
     b = np.empty_like(a)
+    fa, fb = a.reshape(-1), b.reshape(-1)
     for f in factors:
-        step(a, b, indptr, indices, w, scale, float(f), weighted)
-        a, b = b, a
+        step(fa, fb, ip, ix, w, scale, float(f), weighted)
+        a, b, fa, fb = b, a, fb, fa
     return a
 
 
@@ -507,7 +533,8 @@ def _average_numba(k, x, indptr, indices, weights):
     weighted = weights is not None
     w = weights if weighted else np.zeros(1, np.float64)
     out = np.empty_like(x)
-    _variant(k).average(x, out, indptr, indices, w, weighted)
+    ip, ix = _unsigned_csr(indptr, indices)
+    _variant(k).average(x.reshape(-1), out.reshape(-1), ip, ix, w, weighted, x.shape[1])
     return out
 
 
