@@ -398,22 +398,27 @@ if HAVE_NUMBA:
         # a pass is ~0.5 ms, so the barriers and OpenMP's spinning workers cost as much).
         # Each step reads the positions of the step before (x) and writes the next (y):
         # one pass over the rows per step, the same numbers as moving after all rows.
+        U = numba.uint64
         n = x.shape[0]
         x = x.copy()
         y = np.empty_like(x)
         for _ in range(iterations):
             # Serial: a scatter over faces (its sums in face order, as the NumPy twin).
             vn = _vertex_normals_numba(x, faces)
+            xf = x.reshape(-1)
             for i in range(n):
                 d0 = 0.0
                 d1 = 0.0
                 d2 = 0.0
-                for t in range(indptr[i], indptr[i + 1]):
-                    j = indices[t]
+                t = indptr[i]
+                e = indptr[i + 1]
+                while t < e:  # unsigned, as in _taubin_steps_numba
+                    j = U(3) * indices[t]
                     w = data[t]
-                    d0 += w * x[j, 0]
-                    d1 += w * x[j, 1]
-                    d2 += w * x[j, 2]
+                    d0 += w * xf[j]
+                    d1 += w * xf[j + U(1)]
+                    d2 += w * xf[j + U(2)]
+                    t += U(1)
                 k = kinds[i]
                 if k == 0:
                     nx, ny, nz = vn[i, 0], vn[i, 1], vn[i, 2]
@@ -454,25 +459,36 @@ if HAVE_NUMBA:
         # Row sums in column order from 0.0, then x + f * d: what scipy's CSR
         # product and ``x += f * (L @ x)`` compute, row by row; each half-step
         # reads x and writes y, one pass over the rows.
+        # indptr and indices are uint64 views and every index is unsigned, so numba
+        # tests no index for wrap-around (as meshsmooth._kernels.laplacian_step).
+        U = numba.uint64
         n = x.shape[0]
         x = x.copy()
         y = np.empty_like(x)
+        xf = x.reshape(-1)
+        yf = y.reshape(-1)
         for it in range(2 * iterations):
             f = lam if it % 2 == 0 else mu
-            for i in range(n):
+            for ii in range(n):
+                i = U(ii)
                 a0 = 0.0
                 a1 = 0.0
                 a2 = 0.0
-                for t in range(indptr[i], indptr[i + 1]):
-                    j = indices[t]
+                t = indptr[i]
+                e = indptr[i + U(1)]
+                while t < e:
+                    j = U(3) * indices[t]
                     w = data[t]
-                    a0 += w * x[j, 0]
-                    a1 += w * x[j, 1]
-                    a2 += w * x[j, 2]
-                y[i, 0] = x[i, 0] + f * a0
-                y[i, 1] = x[i, 1] + f * a1
-                y[i, 2] = x[i, 2] + f * a2
+                    a0 += w * xf[j]
+                    a1 += w * xf[j + U(1)]
+                    a2 += w * xf[j + U(2)]
+                    t += U(1)
+                b = U(3) * i
+                yf[b] = xf[b] + f * a0
+                yf[b + U(1)] = xf[b + U(1)] + f * a1
+                yf[b + U(2)] = xf[b + U(2)] + f * a2
             x, y = y, x
+            xf, yf = yf, xf
         return x
 
 
@@ -890,6 +906,12 @@ def pair_dots(grads, pair_a, pair_b, pair_out, n_out, *, backend="auto"):
     return np.bincount(pair_out, weights=vals, minlength=int(n_out))
 
 
+def _unsigned(indptr, indices):
+    """uint64 views of a CSR structure's int64 arrays (never negative) for the row kernels."""
+    return (np.ascontiguousarray(indptr, np.int64).view(np.uint64),
+            np.ascontiguousarray(indices, np.int64).view(np.uint64))
+
+
 def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
     """Tangential relaxation steps (compiled), or None without numba.
 
@@ -902,8 +924,8 @@ def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
     """
     if not _compiled():
         return None
-    return _relax_steps_numba(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(indptr, np.int64),
-                              np.ascontiguousarray(indices, np.int64), np.ascontiguousarray(data, np.float64),
+    return _relax_steps_numba(np.ascontiguousarray(x, np.float64), *_unsigned(indptr, indices),
+                              np.ascontiguousarray(data, np.float64),
                               np.ascontiguousarray(faces, np.int64), np.ascontiguousarray(kinds, np.int8),
                               np.ascontiguousarray(ends, np.int64), int(iterations), float(step))
 
@@ -917,8 +939,8 @@ def taubin_steps(x, indptr, indices, data, lam, mu, iterations):
     """
     if not _compiled():
         return None
-    return _taubin_steps_numba(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(indptr, np.int64),
-                               np.ascontiguousarray(indices, np.int64), np.ascontiguousarray(data, np.float64),
+    return _taubin_steps_numba(np.ascontiguousarray(x, np.float64), *_unsigned(indptr, indices),
+                               np.ascontiguousarray(data, np.float64),
                                float(lam), float(mu), int(iterations))
 
 
