@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import EmptyLabelError, ParameterError
-from .volume import LabelVolume
+from .volume import LabelVolume, require_label_volume
 
 __all__ = [
     "Schema",
@@ -108,6 +108,7 @@ def detect_schema(volume: LabelVolume, *, override: str | None = None) -> Schema
         Use this schema whatever the labels are. Labels the schema does not name
         are still meshed, under the name ``label_<k>``.
     """
+    volume = require_label_volume(volume)
     present = volume.present_labels
     if override is not None:
         if override not in SCHEMAS:
@@ -220,6 +221,7 @@ def label_table(volume: LabelVolume, *, schema: Schema | None = None, connectivi
         ``voxels``, ``volume_mm3``, ``volume_ml``, ``components`` (6-connected by
         default), ``color``.
     """
+    volume = require_label_volume(volume)
     if not volume.present_labels:
         raise EmptyLabelError("the volume has no foreground labels")
     schema = schema or detect_schema(volume).schema

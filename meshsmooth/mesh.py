@@ -67,7 +67,11 @@ class Mesh:
 
 def as_vertices(vertices) -> np.ndarray:
     """``vertices`` as a float64 ``(n, 3)`` array of finite mm, or :class:`MeshError`."""
-    v = np.asarray(vertices, dtype=np.float64)
+    try:
+        v = np.asarray(vertices, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise MeshError(f"vertices must be an (n, 3) array of coordinates in mm, got "
+                        f"{type(vertices).__name__} that is not numeric") from None
     if v.ndim != 2 or v.shape[1] != 3:
         raise MeshError(f"vertices must have shape (n, 3), got {v.shape}")
     if not np.all(np.isfinite(v)):

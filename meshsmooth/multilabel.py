@@ -34,7 +34,7 @@ import numpy as np
 
 from .errors import EmptyLabelError, LabelMapError, MeshError, ParameterError
 from .mesh import Mesh
-from .volume import LabelVolume, crop_to_labels
+from .volume import LabelVolume, crop_to_labels, require_label_volume
 
 __all__ = [
     "MultiLabelSurface",
@@ -594,8 +594,7 @@ def extract_multilabel_surface(volume: LabelVolume, labels=None, *,
     ParameterError
         ``labels`` or ``min_component_voxels`` is malformed.
     """
-    if not isinstance(volume, LabelVolume):
-        raise ParameterError(f"volume must be a meshsmooth LabelVolume, got {type(volume).__name__}")
+    volume = require_label_volume(volume)
     present = volume.present_labels
     if present and present[0] < 0:
         raise LabelMapError(
@@ -683,4 +682,7 @@ def smooth_multilabel(surface: MultiLabelSurface, **options) -> MultiLabelSurfac
     """Junction-aware smoothing with volume constraints; see :func:`meshsmooth.multilabel_smooth.smooth_multilabel`."""
     from .multilabel_smooth import smooth_multilabel as run
 
+    if not isinstance(surface, MultiLabelSurface):
+        raise ParameterError(f"surface must be a MultiLabelSurface (from extract_multilabel_surface), "
+                             f"got {type(surface).__name__}")
     return run(surface, **options)

@@ -21,7 +21,7 @@ from .errors import ParameterError
 from .mesh import Mesh
 from .multilabel import MultiLabelSurface, extract_multilabel_surface
 from .multilabel_smooth import smooth_multilabel
-from .volume import LabelVolume
+from .volume import LabelVolume, require_label_volume
 
 __all__ = ["MultiLabelRegions", "extract_multilabel_regions", "multilabel_pipeline", "multilabel_surfaces",
            "smooth_multilabel_regions"]
@@ -241,6 +241,7 @@ def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "t
     ParameterError
         Unknown method or parameter.
     """
+    volume = require_label_volume(volume)
     # Checked before extracting, so a wrong name costs nothing.
     params = _check_method(method, params)
     regions = extract_multilabel_regions(volume, selection, min_component_voxels=min_component_voxels,

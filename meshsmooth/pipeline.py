@@ -15,7 +15,7 @@ from pathlib import Path
 
 from .errors import ParameterError
 from .mesh import Mesh
-from .volume import LabelVolume, coarsen
+from .volume import LabelVolume, coarsen, require_label_volume
 
 __all__ = ["PipelineItem", "PipelineResult", "run_pipeline", "write_outputs", "settings_dict"]
 
@@ -120,6 +120,7 @@ def run_pipeline(
     -------
     PipelineResult
     """
+    volume = require_label_volume(volume)
     from .labels import detect_schema, label_table, resolve_selection
     from .metrics import measure_pair
     from .smoothing import smooth
@@ -222,6 +223,8 @@ def write_outputs(result: PipelineResult, out_dir, *, fmt: str = "stl", frame: s
     list of pathlib.Path
         The files written, ``metrics.json`` last.
     """
+    if not isinstance(result, PipelineResult):
+        raise ParameterError(f"result must be the PipelineResult of run_pipeline, got {type(result).__name__}")
     from .export import FORMATS, export, write_atomic
     from .naming import output_filename
 

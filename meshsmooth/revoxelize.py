@@ -107,8 +107,12 @@ def voxelize_mesh(vertices: np.ndarray, faces: np.ndarray, shape, affine) -> np.
 
 def compute_dice(a: np.ndarray, b: np.ndarray) -> float:
     """Dice overlap ``2 |A & B| / (|A| + |B|)`` of two boolean masks (1 for two empty masks)."""
-    a = np.asarray(a, bool)
-    b = np.asarray(b, bool)
+    a, b = np.asarray(a), np.asarray(b)
+    for name, m in (("a", a), ("b", b)):
+        if m.dtype.kind not in "biuf":
+            raise ParameterError(f"mask {name} must be a boolean or numeric array, got dtype {m.dtype}")
+    a = a.astype(bool, copy=False)
+    b = b.astype(bool, copy=False)
     if a.shape != b.shape:
         raise ParameterError(f"masks must have the same shape, got {a.shape} and {b.shape}")
     s = int(a.sum()) + int(b.sum())

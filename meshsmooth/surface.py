@@ -19,7 +19,7 @@ import numpy as np
 
 from .errors import EmptyLabelError
 from .mesh import Mesh, topology_report, unique_rows
-from .volume import LabelVolume, crop_to_labels, select_labels
+from .volume import LabelVolume, crop_to_labels, select_labels, require_label_volume
 
 __all__ = ["extract_surface", "extract_surfaces", "copy_mesh", "mask_surface_ijk", "split_nonmanifold", "remove_cancelling_faces"]
 
@@ -219,6 +219,7 @@ def extract_surface(volume: LabelVolume, labels=None, *, name: str | None = None
         vertices in world mm. ``meta`` holds ``labels``, ``voxel_count``,
         ``voxel_volume_mm3`` and ``voxel_truth_mm3`` (voxel count x voxel volume).
     """
+    volume = require_label_volume(volume)
     from .labels import resolve_selection
 
     if labels is None:
@@ -255,6 +256,7 @@ def extract_surface(volume: LabelVolume, labels=None, *, name: str | None = None
 
 def extract_surfaces(volume: LabelVolume, selection=None, *, schema=None) -> dict:
     """One surface per label/region of ``selection`` (see :func:`meshsmooth.labels.resolve_selection`)."""
+    volume = require_label_volume(volume)
     from .labels import resolve_selection
 
     sel = resolve_selection(volume, selection, schema=schema)

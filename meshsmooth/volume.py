@@ -129,6 +129,20 @@ class LabelVolume:
                        meta={**self.meta, **meta})
 
 
+def require_label_volume(volume, name: str = "volume") -> "LabelVolume":
+    """``volume`` itself if it is a :class:`LabelVolume`; else a ParameterError that says
+    how to make one (API functions that take a label map call this first)."""
+    if isinstance(volume, LabelVolume):
+        return volume
+    got = type(volume).__name__
+    hint = ""
+    if isinstance(volume, (str, bytes)) or hasattr(volume, "__fspath__"):
+        hint = " (a path or file contents: load it with meshsmooth.load_labels first)"
+    elif isinstance(volume, np.ndarray):
+        hint = " (an array: wrap it as meshsmooth.LabelVolume(labels, affine) with its voxel-to-world affine)"
+    raise ParameterError(f"{name} must be a meshsmooth LabelVolume, got {got}{hint}")
+
+
 def select_labels(labels: np.ndarray, values) -> np.ndarray:
     """Boolean mask of the voxels whose label is one of ``values``.
 
@@ -205,6 +219,7 @@ def crop_to_labels(volume: LabelVolume, labels=None, *, margin: int = 1) -> Labe
         The cropped volume; ``meta['crop_offset']`` holds the ijk index, in the
         input, of the new origin voxel.
     """
+    volume = require_label_volume(volume)
     if margin < 0:
         raise ParameterError(f"margin must be >= 0 voxels, got {margin}")
     lab = volume.labels
@@ -245,6 +260,7 @@ def coarsen(volume: LabelVolume, factor) -> LabelVolume:
     factor : int or (3,) int
         Block size per axis, >= 1.
     """
+    volume = require_label_volume(volume)
     raw = np.asarray(factor)
     if raw.ndim > 1 or raw.size not in (1, 3) or raw.dtype.kind not in "iuf" \
             or np.any(raw < 1) or not np.all(raw == np.round(raw)):

@@ -1,7 +1,11 @@
-"""The public API: documented names exist, the CLI's method list matches the registry."""
+"""The public API: documented names exist, the CLI's method list matches the registry,
+wrong kinds of argument are refused with a message naming what was expected."""
 
 import subprocess
 import sys
+
+import numpy as np
+import pytest
 
 import meshsmooth
 from meshsmooth.cli import METHOD_CHOICES
@@ -27,3 +31,41 @@ def test_help_lists_every_method_and_does_not_import_the_stack():
                               capture_output=True, text=True, check=True).stdout
     for m in METHOD_CHOICES:
         assert m in helptext
+
+
+# Wrong kinds of argument get a ParameterError/MeshError that names what was expected,
+# never an AttributeError from deep inside (a path where a LabelVolume belongs is the usual slip).
+_ARRAY = np.zeros((4, 4, 4), np.uint8)
+_WRONG_ARGUMENTS = [
+    ("run_pipeline", ("case.nii.gz",), "load it with meshsmooth.load_labels"),
+    ("run_pipeline", (_ARRAY,), "meshsmooth.LabelVolume(labels, affine)"),
+    ("extract_surfaces", (_ARRAY,), "must be a meshsmooth LabelVolume"),
+    ("extract_surface", (_ARRAY,), "must be a meshsmooth LabelVolume"),
+    ("extract_multilabel_surface", ("case.nii.gz",), "must be a meshsmooth LabelVolume"),
+    ("multilabel_pipeline", ("case.nii.gz",), "must be a meshsmooth LabelVolume"),
+    ("label_table", ("case.nii.gz",), "must be a meshsmooth LabelVolume"),
+    ("detect_schema", (_ARRAY,), "must be a meshsmooth LabelVolume"),
+    ("compare_methods", ("case.nii.gz",), "must be a meshsmooth LabelVolume"),
+    ("crop_to_labels", (_ARRAY,), "must be a meshsmooth LabelVolume"),
+    ("coarsen", (_ARRAY, 2), "must be a meshsmooth LabelVolume"),
+    ("write_outputs", ("case.nii.gz", "out"), "must be the PipelineResult of run_pipeline"),
+    ("compute_dice", ("a", "b"), "must be a boolean or numeric array"),
+    ("smooth", ("vertices", "faces"), "vertices must be an (n, 3) array"),
+]
+
+
+@pytest.mark.parametrize("name, args, expected", _WRONG_ARGUMENTS,
+                         ids=[f"{n}-{type(a[0]).__name__}" for n, a, _ in _WRONG_ARGUMENTS])
+def test_wrong_argument_types_say_what_was_expected(name, args, expected):
+    from meshsmooth.errors import MeshsmoothError
+
+    with pytest.raises(MeshsmoothError) as info:
+        getattr(meshsmooth, name)(*args)
+    assert expected in str(info.value)
+
+
+def test_smooth_multilabel_refuses_a_label_volume():
+    from meshsmooth.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="must be a MultiLabelSurface"):
+        meshsmooth.smooth_multilabel(meshsmooth.load_sample())
