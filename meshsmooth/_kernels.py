@@ -51,57 +51,75 @@ def _compile():
     import numba
     from numba import prange
 
+    U = numba.uint64
+
     def count_and_fill(faces, n, chunks):
         # Directed half-edges, both ways, bucketed by their first vertex: a counting
         # sort in which each of ``chunks`` slices of the face list counts, then fills,
         # its own sub-range of every row (so slices run in parallel without atomics).
-        m = faces.shape[0]
+        # ``faces`` is the flat uint64 view of the (m, 3) int64 faces; every index is
+        # unsigned (no wrap-around tests; see laplacian_step).
+        m = faces.shape[0] // 3
         step = (m + chunks - 1) // chunks
-        cnt = np.zeros((chunks, n), np.int64)
+        nu = U(n)
+        cnt = np.zeros(chunks * n, np.int64)  # row t * n + i: chunk t's count, then cursor, of row i
         for t in prange(chunks):
-            for f in range(t * step, min(m, (t + 1) * step)):
+            base = U(t) * nu
+            f = U(t * step)
+            fe = U(min(m, (t + 1) * step))
+            while f < fe:
+                r = U(3) * f
                 for k in range(3):
-                    a = faces[f, k]
-                    b = faces[f, (k + 1) % 3]
+                    a = faces[r + U(k)]
+                    b = faces[r + U((k + 1) % 3)]
                     if a != b:
-                        cnt[t, a] += 1
-                        cnt[t, b] += 1
+                        cnt[base + a] += 1
+                        cnt[base + b] += 1
+                f += U(1)
         counts = np.zeros(n + 1, np.int64)
+        start = 0
         for i in range(n):
-            start = counts[i]
             for t in range(chunks):
-                c = cnt[t, i]
-                cnt[t, i] = start
+                q = t * n + i
+                c = cnt[q]
+                cnt[q] = start
                 start += c
             counts[i + 1] = start
         raw = np.empty(counts[n], np.int32)
         for t in prange(chunks):
-            for f in range(t * step, min(m, (t + 1) * step)):
+            base = U(t) * nu
+            f = U(t * step)
+            fe = U(min(m, (t + 1) * step))
+            while f < fe:
+                r = U(3) * f
                 for k in range(3):
-                    a = faces[f, k]
-                    b = faces[f, (k + 1) % 3]
+                    a = faces[r + U(k)]
+                    b = faces[r + U((k + 1) % 3)]
                     if a != b:
-                        raw[cnt[t, a]] = b
-                        cnt[t, a] += 1
-                        raw[cnt[t, b]] = a
-                        cnt[t, b] += 1
+                        raw[U(cnt[base + a])] = b
+                        cnt[base + a] += 1
+                        raw[U(cnt[base + b])] = a
+                        cnt[base + b] += 1
+                f += U(1)
         return counts, raw
 
     def dedupe_rows(counts, raw, n):
         # Sort each row (rows are short: insertion sort), collapse duplicates in place,
-        # and keep how many faces used each edge (saturating at 255).
+        # and keep how many faces used each edge (saturating at 255). Unsigned positions.
         uniq = np.zeros(n + 1, np.int64)
         mult = np.zeros(raw.shape[0], np.uint8)
         for i in prange(n):
-            s = counts[i]
-            e = counts[i + 1]
-            for p in range(s + 1, e):
+            s = U(counts[i])
+            e = U(counts[i + 1])
+            p = s + U(1)
+            while p < e:
                 v = raw[p]
-                q = p - 1
-                while q >= s and raw[q] > v:
-                    raw[q + 1] = raw[q]
-                    q -= 1
-                raw[q + 1] = v
+                q = p
+                while q > s and raw[q - U(1)] > v:
+                    raw[q] = raw[q - U(1)]
+                    q -= U(1)
+                raw[q] = v
+                p += U(1)
             w = s
             p = s
             while p < e:
@@ -109,10 +127,10 @@ def _compile():
                 c = 0
                 while p < e and raw[p] == v:
                     c += 1
-                    p += 1
+                    p += U(1)
                 raw[w] = v
                 mult[w] = c if c < 255 else 255
-                w += 1
+                w += U(1)
             uniq[i + 1] = w - s
         return uniq, mult
 
@@ -127,8 +145,6 @@ def _compile():
                 indices[d + p] = raw[s + p]
                 outmult[d + p] = mult[s + p]
         return indices, outmult
-
-    U = numba.uint64
 
     def laplacian_step(x, out, indptr, indices, weights, scale, factor, weighted):
         # out_i = x_i + factor * scale_i * (sum_j w_ij x_j - x_i), weights row-normalised.
@@ -406,7 +422,7 @@ def _adjacency_numpy(faces: np.ndarray, n: int):
 def _adjacency_numba(k, faces: np.ndarray, n: int):
     kv = _variant(k)
     chunks = k.numba.get_num_threads() if kv is k.parallel else 1
-    counts, raw = kv.count_and_fill(faces, n, chunks)
+    counts, raw = kv.count_and_fill(faces.reshape(-1).view(np.uint64), n, chunks)
     uniq, mult = kv.dedupe_rows(counts, raw, n)
     indptr = np.cumsum(uniq)
     indices, outmult = kv.compact(counts, raw, mult, indptr, n)
