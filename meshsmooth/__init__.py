@@ -13,6 +13,8 @@ Heavy modules (scipy, scikit-image, numba) load on first use, so ``import meshsm
 and ``meshsmooth --help`` stay fast.
 """
 
+import sys
+import types
 from importlib import import_module
 
 from .errors import *  # noqa: F401,F403
@@ -69,6 +71,23 @@ __all__ = [
     "crop_to_labels",
     *_LAZY,
 ]
+
+
+class _Package(types.ModuleType):
+    """The package's module type: two public functions share their name with a
+    submodule (``export``, ``multilabel_pipeline``), and importing a submodule sets
+    it as an attribute of its package. Refusing that one assignment keeps
+    ``meshsmooth.export`` the function whatever was imported first; the submodules
+    stay importable (``from meshsmooth.export import FORMATS``, ``importlib``)."""
+
+    def __setattr__(self, name, value):
+        if name in _SHADOWED and isinstance(value, types.ModuleType):
+            return
+        super().__setattr__(name, value)
+
+
+_SHADOWED = frozenset({"export", "multilabel_pipeline"})  # tests/test_api.py checks the list
+sys.modules[__name__].__class__ = _Package
 
 
 def __getattr__(name):

@@ -69,3 +69,16 @@ def test_smooth_multilabel_refuses_a_label_volume():
 
     with pytest.raises(ParameterError, match="must be a MultiLabelSurface"):
         meshsmooth.smooth_multilabel(meshsmooth.load_sample())
+
+
+def test_functions_named_like_submodules_stay_functions_after_the_submodule_is_imported():
+    code = ("import meshsmooth.export, meshsmooth.multilabel_pipeline, meshsmooth; "
+            "from meshsmooth.export import FORMATS; "
+            "print(callable(meshsmooth.export), callable(meshsmooth.multilabel_pipeline), len(FORMATS) > 0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["True", "True", "True"]
+    # Every public name that is also a submodule's name is guarded.
+    from pathlib import Path
+
+    modules = {p.stem for p in Path(meshsmooth.__file__).parent.glob("*.py")}
+    assert {n for n in meshsmooth._LAZY if n in modules} == set(meshsmooth._SHADOWED)

@@ -110,7 +110,9 @@ def test_stage_two_rejects_bad_methods_and_parameters():
 
 
 def test_pipeline_checks_parameters_before_extracting(monkeypatch):
-    import meshsmooth.multilabel_pipeline as mp
+    import importlib
+
+    mp = importlib.import_module("meshsmooth.multilabel_pipeline")
 
     def boom(*a, **k):
         raise AssertionError("extracted before the parameters were checked")

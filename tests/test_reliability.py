@@ -582,7 +582,8 @@ def test_streamlit_config_serves_locally_with_xsrf_and_a_bounded_upload():
 # ============================================================================= atomic outputs
 KILLABLE = textwrap.dedent("""
     import os, sys, time
-    import meshsmooth.export as ex
+    import importlib
+    ex = importlib.import_module("meshsmooth.export")
     real_fsync = os.fsync
     count = [0]
     def slow_fsync(fd):
