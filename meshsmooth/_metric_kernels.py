@@ -479,8 +479,13 @@ def build_triangle_grid(tris, origin, h, dims):
 
 @numba.njit(**_JIT)
 def _visit_cell(px, py, pz, tris, boxes, indptr, items, c, best, arg):
-    for q in range(indptr[c], indptr[c + 1]):
-        t = items[q]
+    # Unsigned positions and triangle ids: numba tests no index for wrap-around.
+    U = numba.uint64
+    q = U(indptr[c])
+    e = U(indptr[c + 1])
+    while q < e:
+        t = U(items[q])
+        q += U(1)
         # Lower bound first: squared distance to the triangle's bounding box.
         dx = max(boxes[t, 0] - px, 0.0, px - boxes[t, 3])
         dy = max(boxes[t, 1] - py, 0.0, py - boxes[t, 4])
@@ -490,7 +495,7 @@ def _visit_cell(px, py, pz, tris, boxes, indptr, items, c, best, arg):
         d = point_triangle_dist2(px, py, pz, tris[t])
         if d < best:
             best = d
-            arg = t
+            arg = np.int64(t)
     return best, arg
 
 
