@@ -13,7 +13,9 @@ Meshes (marching cubes done here with scikit-image, faces made outward):
   10x the size) -- skipped with ``--quick``
 
 For each mesh and each contender, the median of ``--runs`` timed runs after one
-warm-up run (numba compiles during the warm-up, once per process):
+warm-up run (numba compiles during the warm-up, once per process); VTK, the paper
+style and ours (build and iterations) are timed in turns, one run of each in every
+round, so background load hits them alike (the scipy fallback afterwards, alone):
 
 - ``vtk``: ``pyvista.PolyData.smooth_taubin(n_iter=15)`` (vtkWindowedSincPolyDataFilter,
   single-threaded in the PyPI wheel), PolyData built beforehand, not timed.
@@ -46,7 +48,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import measure_peak_rss  # noqa: E402  (peak RSS of one call, MiB)
+from _common import measure_peak_rss, time_interleaved  # noqa: E402  (peak RSS in MiB)
 
 BRATS = ROOT.parent / "shared" / "data" / "brats2015" / "brats_2013_pat0001_1"
 LAM, MU, ITERS = 0.5, -0.53, 15
@@ -152,51 +154,47 @@ def median_time(fn, runs):
 
 
 def bench_mesh(name, v, f, runs, with_scipy_fallback):
+    """One table row. VTK, the paper-style scipy build and iterations, and our build and
+    iterations are timed in turns (VTK, paper build, paper iter, ours build, ours iter,
+    VTK, ...), so a change of background load between blocks of runs cannot bias the
+    ratios; medians of ``runs`` after one warm-up each."""
     from meshsmooth import _kernels
     from meshsmooth.operators import build_operator
     from meshsmooth.smoothing import smooth_taubin
 
     row = {"mesh": name, "n": len(v), "m": len(f)}
+    os.environ["MESHSMOOTH_NO_NUMBA"] = "0"
+    assert _kernels.numba_enabled(), "numba kernels unavailable: timing would be the fallback"
     pd = vtk_polydata(v, f)
-    row["vtk"] = median_time(lambda: vtk_smooth(pd), runs)
-    del pd
+    A, d = paper_build(v, f)
+    op = build_operator(v, f)
+    timings = time_interleaved({
+        "vtk": lambda: vtk_smooth(pd),
+        "paper_build": lambda: paper_build(v, f),
+        "paper_iter": lambda: paper_iterate(v, A, d),
+        "ours_build": lambda: build_operator(v, f),
+        "ours_iter": lambda: smooth_taubin(v, f, iterations=ITERS, operator=op),
+    }, runs=runs)
+    row.update({k: t.median_s for k, t in timings.items()})
+    # Agreement with the paper-style reference (same maths, float64).
+    ref = paper_iterate(v, A, d)
+    got = smooth_taubin(v, f, iterations=ITERS, operator=op)
+    diag = float(np.linalg.norm(v.max(0) - v.min(0)))
+    row["max_diff_rel"] = float(np.abs(got - ref).max() / diag)
+    del pd, A, d, op, ref, got
     gc.collect()
-
-    box = {}
-    row["paper_build"] = median_time(lambda: box.__setitem__("Ad", paper_build(v, f)), runs)
-    A, d = box.pop("Ad")
-    row["paper_iter"] = median_time(lambda: paper_iterate(v, A, d), runs)
-    del A, d
-    gc.collect()
-
-    def ours_modes():
-        modes = [("ours", "0")]
-        if with_scipy_fallback:
-            modes.append(("ours-scipy", "1"))
-        return modes
-
-    for label, env in ours_modes():
-        os.environ["MESHSMOOTH_NO_NUMBA"] = env
-        if label == "ours":
-            assert _kernels.numba_enabled(), "numba kernels unavailable: timing would be the fallback"
-        row[f"{label}_build"] = median_time(lambda: box.__setitem__("op", build_operator(v, f)),
-                                            runs)
+    row["ours_peak_mb"], _ = measure_peak_rss(
+        lambda: smooth_taubin(v, f, iterations=ITERS, operator=build_operator(v, f)))
+    if with_scipy_fallback:
+        os.environ["MESHSMOOTH_NO_NUMBA"] = "1"
+        box = {}
+        row["ours-scipy_build"] = median_time(lambda: box.__setitem__("op", build_operator(v, f)),
+                                              runs)
         op = box.pop("op")
-        row[f"{label}_iter"] = median_time(lambda: smooth_taubin(v, f, iterations=ITERS,
-                                                                 operator=op), runs)
-        if label == "ours":
-            # Agreement with the paper-style reference (same maths, float64).
-            A, d = paper_build(v, f)
-            ref = paper_iterate(v, A, d)
-            got = smooth_taubin(v, f, iterations=ITERS, operator=op)
-            diag = float(np.linalg.norm(v.max(0) - v.min(0)))
-            row["max_diff_rel"] = float(np.abs(got - ref).max() / diag)
-            del A, d, ref, got
+        row["ours-scipy_iter"] = median_time(lambda: smooth_taubin(v, f, iterations=ITERS,
+                                                                   operator=op), runs)
         del op
         gc.collect()
-        if label == "ours":
-            row["ours_peak_mb"], _ = measure_peak_rss(
-                lambda: smooth_taubin(v, f, iterations=ITERS, operator=build_operator(v, f)))
     os.environ.pop("MESHSMOOTH_NO_NUMBA", None)
     return row
 
@@ -229,7 +227,8 @@ def print_summary(rows):
               f"{r['paper_build'] / (r['paper_build'] + r['paper_iter']):.2f}; "
               f"ours build / paper build = {r['ours_build'] / r['paper_build']:.3f}; "
               f"load average after = {r['load']:.1f}")
-    print("\nTimes: medians of runs after one warm-up; 'paper b+i' = scipy build + iterations;"
+    print("\nTimes: medians of runs after one warm-up, VTK, paper and ours timed in turns;"
+          "\n'paper b+i' = scipy build + iterations;"
           "\npeak MB: peak RSS increase of one ours build+smooth call; |d|/diag: max difference"
           "\nours vs paper-style Taubin, relative to the bounding-box diagonal.")
 
