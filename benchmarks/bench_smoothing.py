@@ -13,9 +13,11 @@ Meshes (marching cubes done here with scikit-image, faces made outward):
   10x the size) -- skipped with ``--quick``
 
 For each mesh and each contender, the median of ``--runs`` timed runs after one
-warm-up run (numba compiles during the warm-up, once per process); VTK, the paper
-style and ours (build and iterations) are timed in turns, one run of each in every
-round, so background load hits them alike (the scipy fallback afterwards, alone):
+warm-up run (numba compiles during the warm-up, once per process); VTK and ours
+(build and iterations) are timed in turns, one run of each in every round, so
+background load hits them alike (the 10M mesh in blocks, ours first: see
+``bench_mesh``; the paper style before them and the scipy fallback after, each in
+its own turns):
 
 - ``vtk``: ``pyvista.PolyData.smooth_taubin(n_iter=15)`` (vtkWindowedSincPolyDataFilter,
   single-threaded in the PyPI wheel), PolyData built beforehand, not timed.
@@ -154,10 +156,16 @@ def median_time(fn, runs):
 
 
 def bench_mesh(name, v, f, runs, with_scipy_fallback):
-    """One table row. VTK, the paper-style scipy build and iterations, and our build and
-    iterations are timed in turns (VTK, paper build, paper iter, ours build, ours iter,
-    VTK, ...), so a change of background load between blocks of runs cannot bias the
-    ratios; medians of ``runs`` after one warm-up each."""
+    """One table row, medians of ``runs`` after one warm-up each.
+
+    Up to 2M vertices VTK and our build and iterations are timed in turns (VTK, ours
+    build, ours iter, VTK, ...), so a change of background load between blocks of runs
+    cannot bias the ratios. The 10M mesh is timed in blocks, ours first: there a VTK
+    run leaves the memory it freed fragmented, the next 2 x 240 MB of coordinates
+    numpy asks to be backed by huge pages get 4 KiB pages instead, and our gathers over
+    them miss the TLB (measured: 2.0 s for 15 iterations back to back, 2.1-3.0 s right
+    after a VTK run, 2.0 s again a few runs later). The paper-style scipy build and
+    iterations are timed before, in turns of their own."""
     from meshsmooth import _kernels
     from meshsmooth.operators import build_operator
     from meshsmooth.smoothing import smooth_taubin
@@ -165,16 +173,24 @@ def bench_mesh(name, v, f, runs, with_scipy_fallback):
     row = {"mesh": name, "n": len(v), "m": len(f)}
     os.environ["MESHSMOOTH_NO_NUMBA"] = "0"
     assert _kernels.numba_enabled(), "numba kernels unavailable: timing would be the fallback"
-    pd = vtk_polydata(v, f)
     A, d = paper_build(v, f)
-    op = build_operator(v, f)
     timings = time_interleaved({
-        "vtk": lambda: vtk_smooth(pd),
         "paper_build": lambda: paper_build(v, f),
         "paper_iter": lambda: paper_iterate(v, A, d),
+    }, runs=runs)
+    gc.collect()
+    op = build_operator(v, f)
+    ours = {
         "ours_build": lambda: build_operator(v, f),
         "ours_iter": lambda: smooth_taubin(v, f, iterations=ITERS, operator=op),
-    }, runs=runs)
+    }
+    if len(v) <= 2_000_000:
+        pd = vtk_polydata(v, f)
+        timings.update(time_interleaved({"vtk": lambda: vtk_smooth(pd), **ours}, runs=runs))
+    else:
+        timings.update(time_interleaved(ours, runs=runs))
+        pd = vtk_polydata(v, f)
+        timings.update(time_interleaved({"vtk": lambda: vtk_smooth(pd)}, runs=runs))
     row.update({k: t.median_s for k, t in timings.items()})
     # Agreement with the paper-style reference (same maths, float64).
     ref = paper_iterate(v, A, d)
@@ -227,7 +243,8 @@ def print_summary(rows):
               f"{r['paper_build'] / (r['paper_build'] + r['paper_iter']):.2f}; "
               f"ours build / paper build = {r['ours_build'] / r['paper_build']:.3f}; "
               f"load average after = {r['load']:.1f}")
-    print("\nTimes: medians of runs after one warm-up, VTK, paper and ours timed in turns;"
+    print("\nTimes: medians of runs after one warm-up; VTK and ours timed in turns"
+          " (10M: in blocks, ours first);"
           "\n'paper b+i' = scipy build + iterations;"
           "\npeak MB: peak RSS increase of one ours build+smooth call; |d|/diag: max difference"
           "\nours vs paper-style Taubin, relative to the bounding-box diagonal.")
