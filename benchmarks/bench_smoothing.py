@@ -160,11 +160,11 @@ def bench_mesh(name, v, f, runs, with_scipy_fallback):
 
     Up to 2M vertices VTK and our build and iterations are timed in turns (VTK, ours
     build, ours iter, VTK, ...), so a change of background load between blocks of runs
-    cannot bias the ratios. The 10M mesh is timed in blocks, ours first: there a VTK
-    run leaves the memory it freed fragmented, the next 2 x 240 MB of coordinates
-    numpy asks to be backed by huge pages get 4 KiB pages instead, and our gathers over
-    them miss the TLB (measured: 2.0 s for 15 iterations back to back, 2.1-3.0 s right
-    after a VTK run, 2.0 s again a few runs later). The paper-style scipy build and
+    cannot bias the ratios. The 10M mesh is timed in blocks, ours first, which favours
+    ours: after VTK runs on that mesh in the same process our 15 iterations slow down
+    (measured: 2.0-2.4 s back to back, 2.4-3.7 s after VTK runs; the coordinates got
+    their huge pages in both cases, the cause is not known), and timed in turns the
+    10M/1M linearity read 1.23-1.55 instead of 1.02. The paper-style scipy build and
     iterations are timed before, in turns of their own."""
     from meshsmooth import _kernels
     from meshsmooth.operators import build_operator
