@@ -87,6 +87,9 @@ def box_grid(bmin, bmax, origin, h, dims):
     # Cells by one multiplication, as _grid_nearest finds them (the same function
     # of the coordinate on both sides is what keeps the search exact).
     inv = 1.0 / h
+    # Cell ids are unsigned below: numba then tests no index for wrap-around.
+    U = numba.uint64
+    uy, uz = U(ny), U(nz)
     for t in range(m):
         for d in range(3):
             la = int(np.floor((bmin[t, d] - origin[d]) * inv))
@@ -95,8 +98,9 @@ def box_grid(bmin, bmax, origin, h, dims):
             hi[t, d] = min(max(lb, 0), dims[d] - 1)
         for x in range(lo[t, 0], hi[t, 0] + 1):
             for y in range(lo[t, 1], hi[t, 1] + 1):
+                row = (U(x) * uy + U(y)) * uz + U(1)
                 for z in range(lo[t, 2], hi[t, 2] + 1):
-                    counts[(x * ny + y) * nz + z + 1] += 1
+                    counts[row + U(z)] += 1
     for c in range(ncell):
         counts[c + 1] += counts[c]
     fill = counts[:-1].copy()
@@ -104,9 +108,10 @@ def box_grid(bmin, bmax, origin, h, dims):
     for t in range(m):
         for x in range(lo[t, 0], hi[t, 0] + 1):
             for y in range(lo[t, 1], hi[t, 1] + 1):
+                row = (U(x) * uy + U(y)) * uz
                 for z in range(lo[t, 2], hi[t, 2] + 1):
-                    c = (x * ny + y) * nz + z
-                    items[fill[c]] = t
+                    c = row + U(z)
+                    items[U(fill[c])] = t
                     fill[c] += 1
     return counts, items, lo
 
