@@ -135,6 +135,13 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   It needs the label hierarchy, which this function is not given, and the regions
   disagree at curves (whole tumour against tumour core where edema, background and
   enhancing meet).
+* VTK's windowed-sinc filter (Chebyshev recurrence, Hamming window, coordinates
+  normalised to the bounding box) on the same junction-aware operator in place of
+  the 15 Taubin iterations, corners held: 15 iterations, pass band 0.1: 0.446 / 0.584
+  (necrosis Dice 0.967 -> 0.938, non-enhancing -0.013, one crossing pair on
+  pat0001, max distance 1.62 mm); 20 iterations, pass band 0.05: 0.461 / 0.594 with
+  21-47 crossing pairs; 30, pass band 0.02: worse everywhere (1,220 crossing pairs).
+  A sharper low-pass does not remove the tumour core's excess either.
 """
 
 from __future__ import annotations
