@@ -149,3 +149,36 @@ def test_real_case_metrics_equal_without_numba(monkeypatch):
                     assert y == pytest.approx(x, rel=1e-6, abs=1e-9), (name, when, k)
                 else:
                     assert x == y, (name, when, k)
+
+
+def test_surfaces_measured_side_by_side_give_the_numbers_measured_one_after_another(monkeypatch):
+    """run_pipeline measures its surfaces in threads where two cores are free: the same
+    metrics as one after another, and progress is reported from the calling thread only."""
+    import threading
+
+    vol = load_sample()
+    caller = threading.get_ident()
+    seen = []
+    monkeypatch.setattr("meshsmooth._kernels.thread_count", lambda: 2)
+    side_by_side = run_pipeline(vol, progress=lambda f, m: seen.append(threading.get_ident()))
+    assert seen and set(seen) == {caller}
+    monkeypatch.setattr("meshsmooth._kernels.thread_count", lambda: 1)
+    one_by_one = run_pipeline(vol)
+    assert len(side_by_side.items) >= 2
+    for name, item in side_by_side.items.items():
+        assert item.metrics == one_by_one.items[name].metrics, name
+
+    # The threaded path really ran on other threads.
+    from meshsmooth import metrics
+
+    threads = set()
+    real = metrics.measure_pair
+
+    def recording(*a, **k):
+        threads.add(threading.get_ident())
+        return real(*a, **k)
+
+    monkeypatch.setattr(metrics, "measure_pair", recording)
+    monkeypatch.setattr("meshsmooth._kernels.thread_count", lambda: 2)
+    run_pipeline(vol)
+    assert threads and caller not in threads
