@@ -68,11 +68,13 @@ from pathlib import Path
 
 import numpy as np
 
+ROOT = Path(__file__).resolve().parents[1]
+# This checkout's meshsmooth, as the other scripts do (not whatever an editable install points at).
+sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import (add_common_arguments, describe_machine, measure_peak_rss,  # noqa: E402
                      print_table, time_interleaved)
 
-ROOT = Path(__file__).resolve().parents[1]
 BRATS_DIR = ROOT.parent / "shared" / "data" / "brats2015"
 CASES = ("brats_2013_pat0001_1", "brats_2013_pat0002_1")
 SLICER_FACTOR = 0.5  # 3D Slicer's default "smoothing factor" for closed surfaces
