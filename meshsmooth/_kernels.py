@@ -435,7 +435,8 @@ def build_adjacency(faces: np.ndarray, n_vertices: int):
     Parameters
     ----------
     faces : (m, 3) int64
-        Triangle vertex indices in ``[0, n_vertices)``.
+        Triangle vertex indices in ``[0, n_vertices)``; not checked here (the kernels
+        index without bounds checks): the callers validate them.
     n_vertices : int
 
     Returns
