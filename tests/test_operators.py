@@ -211,3 +211,40 @@ def test_build_operator_does_not_modify_inputs():
     build_operator(v, f, weights="cotangent")
     np.testing.assert_array_equal(v, v0)
     np.testing.assert_array_equal(f, f0)
+
+
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_compiled_kernels_equal_the_numpy_twins_on_random_degenerate_meshes(monkeypatch, threads):
+    """The kernels index through unsigned views with hand-written loops: on random face
+    lists (repeated and degenerate faces, isolated vertices, empty rows), random scales
+    (zeros included), uniform and weighted rows and 1-4 value columns, the compiled
+    adjacency, Laplacian steps and neighbour averages equal the NumPy/scipy twins."""
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "0")
+    monkeypatch.setenv("MESHSMOOTH_THREADS", threads)
+    if not _kernels.numba_enabled():
+        pytest.skip("numba is not importable here")
+    k = _kernels._kernels()
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        n = int(rng.integers(1, 40))
+        f = rng.integers(0, n, size=(int(rng.integers(1, 60)), 3)).astype(np.int64)
+        got, want = _kernels._adjacency_numba(k, f, n), _kernels._adjacency_numpy(f, n)
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)
+        indptr, indices, _ = got
+        weights = None
+        if rng.random() < 0.5 and len(indices):
+            rows = np.repeat(np.arange(n), np.diff(indptr))
+            w = rng.random(len(indices))
+            total = np.bincount(rows, weights=w, minlength=n)
+            weights = w / total[rows]
+        v = rng.normal(size=(n, 3))
+        scale = rng.choice([0.0, 0.5, 1.0], size=n)
+        factors = rng.normal(size=int(rng.integers(1, 6)))
+        np.testing.assert_allclose(_kernels._steps_numba(k, v, indptr, indices, weights, scale, factors),
+                                   _kernels._steps_numpy(v, indptr, indices, weights, scale, factors),
+                                   rtol=1e-12, atol=1e-12)
+        q = rng.normal(size=(n, int(rng.integers(1, 5))))
+        np.testing.assert_allclose(_kernels._average_numba(k, q, indptr, indices, weights),
+                                   _kernels._average_numpy(q, indptr, indices, weights),
+                                   rtol=1e-12, atol=1e-12)
