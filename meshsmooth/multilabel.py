@@ -226,6 +226,11 @@ def _compact(faces: np.ndarray, n_vertices: int) -> tuple:
     return used, new_index[faces]
 
 
+#: Offset of the two mid-edge vertices of a split region edge from the midpoint, as a
+#: fraction of the edge (~1e-3 mm on 1 mm voxels: far above float32's resolution in STL).
+_MID_EDGE_OFFSET = 1e-3
+
+
 def _split_region_edges(faces, pos, stair):
     """Make a region's surface edge-manifold where it has edges with four faces.
 
@@ -233,7 +238,9 @@ def _split_region_edges(faces, pos, stair):
     with the b->a face next to it around the edge, on the side of the lower-index
     quadrant (a fixed rule on the axis-aligned staircase directions), and each
     pair gets its own mid-edge vertex; the faces are split there (planar, so
-    areas and volumes are unchanged).
+    areas and volumes are unchanged). The two vertices lie on the edge at distinct
+    points (``_MID_EDGE_OFFSET`` either side of the midpoint) so the surface stays
+    edge-manifold when a file format drops the vertex indices.
 
     Returns
     -------
@@ -282,8 +289,13 @@ def _split_region_edges(faces, pos, stair):
     mid = n + 2 * np.arange(nb)[:, None] + group  # (nb, 4)
     new_pos = np.empty((2 * nb, 3))
     mp = 0.5 * (pos[lo[:, 0]] + pos[hi[:, 0]])
-    new_pos[0::2] = mp
-    new_pos[1::2] = mp
+    # The two mid-edge vertices sit on the edge a thousandth of its length either side
+    # of its midpoint, not both on it: still planar splits (areas and volumes as
+    # before), but at distinct positions, so a reader that welds vertices by position
+    # (every STL reader) keeps the two pairs apart and the surface edge-manifold.
+    half = _MID_EDGE_OFFSET * (pos[hi[:, 0]] - pos[lo[:, 0]])
+    new_pos[0::2] = mp + half
+    new_pos[1::2] = mp - half
     # A face may carry more than one split edge: split the faces one edge at a time.
     out = faces.tolist()
     pending = {}

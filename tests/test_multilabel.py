@@ -28,6 +28,7 @@ from meshsmooth.multilabel_smooth import (
     smooth_multilabel,
 )
 from meshsmooth.multilabel_volume import correct_volumes, label_components, volume_jacobian
+from meshsmooth.quality import compute_signed_volume
 from meshsmooth.revoxelize import compute_dice, compute_winding_grid, voxelize_mesh
 from meshsmooth.volume import LabelVolume
 
@@ -1480,3 +1481,41 @@ def test_no_numba_switch_reaches_the_multilabel_kernels(monkeypatch):
     fallback = smooth_multilabel(s)
     assert np.array_equal(fallback.faces, compiled.faces)
     assert np.abs(fallback.vertices - compiled.vertices).max() < 1e-9
+
+
+def _welded(mesh, tmp_path, name):
+    """The mesh as an STL reader sees it: written, read back, vertices welded by position."""
+    import trimesh
+
+    from meshsmooth.export import export
+
+    path = tmp_path / f"{name}.stl"
+    export(mesh, path)
+    return trimesh.load(path)
+
+
+def test_split_region_edges_stay_manifold_when_an_stl_reader_welds_vertices(tmp_path):
+    # Labels 1 and 2 touch diagonally across edges whose other two voxels are label 3
+    # and background: every label's own surface is manifold there, but the region
+    # {1, 2} has edges with four faces, split in two pairs each.
+    lab = np.zeros((5, 5, 4), np.uint8)
+    lab[1, 1, 1:3] = 1
+    lab[2, 2, 1:3] = 2
+    lab[1, 2, 1:3] = 3
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    for which, surf in (("staircase", s), ("smoothed", smooth_multilabel(s))):
+        m = surf.region_mesh([1, 2])
+        assert m.meta["region_split_edges"] > 0
+        assert topology_report(m.faces)["watertight"]
+        assert abs(compute_signed_volume(m.vertices, m.faces) - 4.0) < 1e-9  # 4 voxels of 1 mm^3
+        welded = _welded(m, tmp_path, which)
+        assert welded.is_watertight, which
+        assert len(welded.vertices) == len(np.unique(m.faces))  # no two vertices share a position
+
+
+def test_brats_label_and_region_meshes_stay_watertight_through_stl(brats_case, brats_results, tmp_path):
+    case, path = brats_case
+    _, _, sm = brats_results(case, path)
+    items = {**{str(v): [v] for v in BRATS_VOXELS[case]}, **REGIONS_2015}
+    for name, labels in items.items():
+        assert _welded(sm.region_mesh(labels), tmp_path, name).is_watertight, (case, name)
