@@ -392,6 +392,26 @@ if HAVE_NUMBA:
             out[pair_out[t]] += grads[a, 0] * grads[b, 0] + grads[a, 1] * grads[b, 1] + grads[a, 2] * grads[b, 2]
         return out
 
+    @numba.njit(inline="always")
+    def _row_sum3(xf, indptr, indices, data, i):  # pragma: no cover
+        # Row i of the CSR operator times the flat (3n,) coordinates, in column order
+        # from 0.0. indptr and indices are uint64 views and every index is unsigned,
+        # so numba tests no index for wrap-around (as meshsmooth._kernels.laplacian_step).
+        U = numba.uint64
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        t = indptr[i]
+        e = indptr[i + U(1)]
+        while t < e:
+            j = U(3) * indices[t]
+            w = data[t]
+            a0 += w * xf[j]
+            a1 += w * xf[j + U(1)]
+            a2 += w * xf[j + U(2)]
+            t += U(1)
+        return a0, a1, a2
+
     @numba.njit(cache=True)
     def _relax_steps_numba(x, indptr, indices, data, faces, kinds, ends, iterations, step):  # pragma: no cover
         # Serial: two threads gained 6 % wall for 1.7x the CPU on BraTS pat0001 (55K vertices,
@@ -407,18 +427,7 @@ if HAVE_NUMBA:
             vn = _vertex_normals_numba(x, faces)
             xf = x.reshape(-1)
             for i in range(n):
-                d0 = 0.0
-                d1 = 0.0
-                d2 = 0.0
-                t = indptr[i]
-                e = indptr[i + 1]
-                while t < e:  # unsigned, as in _taubin_steps_numba
-                    j = U(3) * indices[t]
-                    w = data[t]
-                    d0 += w * xf[j]
-                    d1 += w * xf[j + U(1)]
-                    d2 += w * xf[j + U(2)]
-                    t += U(1)
+                d0, d1, d2 = _row_sum3(xf, indptr, indices, data, U(i))
                 k = kinds[i]
                 if k == 0:
                     nx, ny, nz = vn[i, 0], vn[i, 1], vn[i, 2]
@@ -459,8 +468,6 @@ if HAVE_NUMBA:
         # Row sums in column order from 0.0, then x + f * d: what scipy's CSR
         # product and ``x += f * (L @ x)`` compute, row by row; each half-step
         # reads x and writes y, one pass over the rows.
-        # indptr and indices are uint64 views and every index is unsigned, so numba
-        # tests no index for wrap-around (as meshsmooth._kernels.laplacian_step).
         U = numba.uint64
         n = x.shape[0]
         x = x.copy()
@@ -471,18 +478,7 @@ if HAVE_NUMBA:
             f = lam if it % 2 == 0 else mu
             for ii in range(n):
                 i = U(ii)
-                a0 = 0.0
-                a1 = 0.0
-                a2 = 0.0
-                t = indptr[i]
-                e = indptr[i + U(1)]
-                while t < e:
-                    j = U(3) * indices[t]
-                    w = data[t]
-                    a0 += w * xf[j]
-                    a1 += w * xf[j + U(1)]
-                    a2 += w * xf[j + U(2)]
-                    t += U(1)
+                a0, a1, a2 = _row_sum3(xf, indptr, indices, data, i)
                 b = U(3) * i
                 yf[b] = xf[b] + f * a0
                 yf[b + U(1)] = xf[b + U(1)] + f * a1
