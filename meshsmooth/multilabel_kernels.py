@@ -395,7 +395,7 @@ if HAVE_NUMBA:
     @numba.njit(inline="always")
     def _row_sum3(xf, indptr, indices, data, i):  # pragma: no cover
         # Row i of the CSR operator times the flat (3n,) coordinates, in column order
-        # from 0.0. indptr and indices are uint64 views and every index is unsigned,
+        # from 0.0. indptr and indices are uint64 / uint32 views, every index unsigned,
         # so numba tests no index for wrap-around (as meshsmooth._kernels.laplacian_step).
         U = numba.uint64
         a0 = 0.0
@@ -902,12 +902,6 @@ def pair_dots(grads, pair_a, pair_b, pair_out, n_out, *, backend="auto"):
     return np.bincount(pair_out, weights=vals, minlength=int(n_out))
 
 
-def _unsigned(indptr, indices):
-    """uint64 views of a CSR structure's int64 arrays (never negative) for the row kernels."""
-    return (np.ascontiguousarray(indptr, np.int64).view(np.uint64),
-            np.ascontiguousarray(indices, np.int64).view(np.uint64))
-
-
 def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
     """Tangential relaxation steps (compiled), or None without numba.
 
@@ -920,7 +914,9 @@ def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
     """
     if not _compiled():
         return None
-    return _relax_steps_numba(np.ascontiguousarray(x, np.float64), *_unsigned(indptr, indices),
+    from ._kernels import _unsigned_csr
+
+    return _relax_steps_numba(np.ascontiguousarray(x, np.float64), *_unsigned_csr(indptr, indices),
                               np.ascontiguousarray(data, np.float64),
                               np.ascontiguousarray(faces, np.int64), np.ascontiguousarray(kinds, np.int8),
                               np.ascontiguousarray(ends, np.int64), int(iterations), float(step))
@@ -935,7 +931,9 @@ def taubin_steps(x, indptr, indices, data, lam, mu, iterations):
     """
     if not _compiled():
         return None
-    return _taubin_steps_numba(np.ascontiguousarray(x, np.float64), *_unsigned(indptr, indices),
+    from ._kernels import _unsigned_csr
+
+    return _taubin_steps_numba(np.ascontiguousarray(x, np.float64), *_unsigned_csr(indptr, indices),
                                np.ascontiguousarray(data, np.float64),
                                float(lam), float(mu), int(iterations))
 
