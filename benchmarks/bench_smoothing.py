@@ -40,7 +40,6 @@ from __future__ import annotations
 import argparse
 import gc
 import os
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -144,17 +143,6 @@ def vtk_smooth(pd):
     return pd.smooth_taubin(n_iter=ITERS)
 
 
-def median_time(fn, runs):
-    fn()  # warm-up (JIT compile, caches)
-    ts = []
-    for _ in range(runs):
-        gc.collect()
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
-
-
 def bench_mesh(name, v, f, runs, with_scipy_fallback):
     """One table row, medians of ``runs`` after one warm-up each.
 
@@ -203,12 +191,12 @@ def bench_mesh(name, v, f, runs, with_scipy_fallback):
         lambda: smooth_taubin(v, f, iterations=ITERS, operator=build_operator(v, f)))
     if with_scipy_fallback:
         os.environ["MESHSMOOTH_NO_NUMBA"] = "1"
-        box = {}
-        row["ours-scipy_build"] = median_time(lambda: box.__setitem__("op", build_operator(v, f)),
-                                              runs)
-        op = box.pop("op")
-        row["ours-scipy_iter"] = median_time(lambda: smooth_taubin(v, f, iterations=ITERS,
-                                                                   operator=op), runs)
+        op = build_operator(v, f)
+        timings = time_interleaved({
+            "ours-scipy_build": lambda: build_operator(v, f),
+            "ours-scipy_iter": lambda: smooth_taubin(v, f, iterations=ITERS, operator=op),
+        }, runs=runs)
+        row.update({k: t.median_s for k, t in timings.items()})
         del op
         gc.collect()
     os.environ.pop("MESHSMOOTH_NO_NUMBA", None)
