@@ -37,9 +37,11 @@ Slicer-like VTK
     nibabel load (``dataobj``, rounded to integers) -> crop to the foreground
     with a 1-voxel pad (Slicer works on the segments' effective extent and pads)
     -> per label ``vtkDiscreteFlyingEdges3D`` -> ``vtkWindowedSincPolyDataFilter``
-    with 3D Slicer's default smoothing factor 0.5 (pass band 10^(-4*0.5) = 0.01,
-    20 + 40*0.5 = 40 iterations, NormalizeCoordinates on, boundary and feature
-    edge smoothing off, non-manifold smoothing on) -> ijk-to-RAS transform
+    as 3D Slicer's closed-surface conversion sets it up
+    (``vtkBinaryLabelmapToClosedSurfaceConversionRule``): its default smoothing
+    factor 0.5 gives pass band 10^(-4*0.5) = 0.01, with a fixed 20 iterations,
+    NormalizeCoordinates on, boundary and feature edge smoothing off,
+    non-manifold smoothing on -> ijk-to-RAS transform
     (``vtkTransformFilter``) -> ``vtkPolyDataNormals`` (consistency on,
     splitting off). 4 labels, no metrics.
 VTK SurfaceNets
@@ -78,6 +80,7 @@ from _common import (add_common_arguments, describe_machine, measure_peak_rss,  
 BRATS_DIR = ROOT.parent / "shared" / "data" / "brats2015"
 CASES = ("brats_2013_pat0001_1", "brats_2013_pat0002_1")
 SLICER_FACTOR = 0.5  # 3D Slicer's default "smoothing factor" for closed surfaces
+SLICER_ITERATIONS = 20  # fixed in Slicer's conversion rule, whatever the smoothing factor
 
 
 def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
@@ -177,7 +180,7 @@ def slicer_like(path):
         fe.ComputeScalarsOff()
         ws = vtk.vtkWindowedSincPolyDataFilter()
         ws.SetInputConnection(fe.GetOutputPort())
-        ws.SetNumberOfIterations(int(20 + 40 * SLICER_FACTOR))
+        ws.SetNumberOfIterations(SLICER_ITERATIONS)
         ws.SetPassBand(10.0 ** (-4.0 * SLICER_FACTOR))
         ws.BoundarySmoothingOff()
         ws.FeatureEdgeSmoothingOff()
