@@ -433,27 +433,22 @@ def _quads(lab: np.ndarray):
     return (np.concatenate(axes), np.concatenate(lows), np.concatenate(la), np.concatenate(lb))
 
 
-def _cuberille(lab: np.ndarray):
-    """Conforming cuberille of a label grid whose border voxels are all background.
+def _cuberille_edges(axis, low, padded, shape_c):
+    """Corners of every quad and the edge-group key and split flag of each of its sides.
+
+    The NumPy twin of :func:`meshsmooth.multilabel_kernels.cuberille_edges` (the
+    same arrays). A quad normal to axis ``d`` at lower voxel ``low`` has corners
+    ``low + e_d + (u, w)`` offsets (:data:`_QUAD_UW`); side ``s`` is the edge from
+    corner ``s`` to corner ``s + 1``. Where the four voxels around that edge hold
+    two diagonal copies of one label (the others different), the edge is split:
+    its quads are grouped into two wedges and ``key = 2 edge_id + group`` tells
+    them apart; otherwise ``group = 0``.
 
     Returns
     -------
-    verts_ijk : (n, 3) float
-        Vertex positions in voxel coordinates (ijk) of ``lab``.
-    tris : (m, 3) int
-        Triangles, normal out of ``tri_labels[:, 0]`` in ijk space.
-    tri_labels : (m, 2) int
-    info : dict
-        ``split_edges``, ``split_corners`` counts.
+    corners : (q, 4, 3) int, cid : (q, 4) int, key : (q, 4) int, split : (q, 4) bool
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    shape_c = np.array(lab.shape) + 1
-    axis, low, la, lb = _quads(lab)
     nq = len(axis)
-    if nq == 0:
-        raise EmptyLabelError("the label map has no boundary between different labels")
     u = (axis + 1) % 3
     w = (axis + 2) % 3
     rows = np.arange(nq)
@@ -471,7 +466,6 @@ def _cuberille(lab: np.ndarray):
     elo = np.minimum(c0, c1)  # lower lattice corner of each edge
     eu = (eax + 1) % 3
     ew = (eax + 2) % 3
-    padded = np.pad(lab, 1)  # lattice corner c is surrounded by voxels c-1 and c; +1 for the pad
 
     def gather(offu, offw):
         p = elo + 1  # into padded
@@ -500,8 +494,21 @@ def _cuberille(lab: np.ndarray):
     group = np.where(split, np.where(around_odd, _GROUP_AROUND_ODD[fidx], _GROUP_AROUND_EVEN[fidx]), 0)
     nc = int(np.prod(shape_c))
     eid = eax * nc + np.ravel_multi_index(tuple(elo.reshape(-1, 3).T), shape_c).reshape(nq, 4)
-    key = (eid * 2 + group).ravel()
+    return corners, cid, eid * 2 + group, split
 
+
+def _corner_vertices(key, cid):
+    """Vertex of every quad corner (node ``4 q + s``), numbered by first node, and their count.
+
+    The NumPy (scipy) twin of :func:`meshsmooth.multilabel_kernels.corner_vertices`:
+    quad sides with the same edge-group key share their lower-id corner and their
+    higher-id corner; vertices are the connected components of those links.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    nq = cid.shape[0]
+    rows = np.arange(nq)
     # Link corner incidences (node = 4 q + s) of quads sharing an edge group.
     node0 = (4 * rows[:, None] + np.arange(4)[None, :]).ravel()
     node1 = (4 * rows[:, None] + (np.arange(4)[None, :] + 1) % 4).ravel()
@@ -522,7 +529,36 @@ def _cuberille(lab: np.ndarray):
     np.minimum.at(first_seen, comp, np.arange(n_nodes))
     renum = np.empty(n_comp, np.int64)
     renum[np.argsort(first_seen, kind="stable")] = np.arange(n_comp)
-    vnode = renum[comp].reshape(nq, 4)
+    return renum[comp], int(n_comp)
+
+
+def _cuberille(lab: np.ndarray):
+    """Conforming cuberille of a label grid whose border voxels are all background.
+
+    Returns
+    -------
+    verts_ijk : (n, 3) float
+        Vertex positions in voxel coordinates (ijk) of ``lab``.
+    tris : (m, 3) int
+        Triangles, normal out of ``tri_labels[:, 0]`` in ijk space.
+    tri_labels : (m, 2) int
+    info : dict
+        ``split_edges``, ``split_corners`` counts.
+    """
+    from .multilabel_kernels import corner_vertices, cuberille_edges
+
+    shape_c = np.array(lab.shape) + 1
+    axis, low, la, lb = _quads(lab)
+    nq = len(axis)
+    if nq == 0:
+        raise EmptyLabelError("the label map has no boundary between different labels")
+    padded = np.pad(lab, 1)  # lattice corner c is surrounded by voxels c-1 and c; +1 for the pad
+    compiled = cuberille_edges(axis, low, padded, shape_c, _QUAD_UW, _GROUP_AROUND_ODD, _GROUP_AROUND_EVEN)
+    corners, cid, skey, split = compiled if compiled is not None else _cuberille_edges(axis, low, padded, shape_c)
+    key = skey.ravel()
+    compiled = corner_vertices(key, cid)
+    vflat, n_comp = compiled if compiled is not None else _corner_vertices(key, cid)
+    vnode = vflat.reshape(nq, 4)
     corner_pos = np.empty((n_comp, 3))
     corner_pos[vnode.ravel()] = corners.reshape(-1, 3)
     n_split_corners = int(n_comp - np.count_nonzero(np.bincount(cid.ravel())))
@@ -538,13 +574,13 @@ def _cuberille(lab: np.ndarray):
     lab_split = np.zeros((0, 2), np.int64)
     n_split_edges = 0
     if quad_split.any():
-        skey = key.reshape(nq, 4)
         mkeys, minv = np.unique(skey[split], return_inverse=True)
         n_split_edges = len(np.unique(mkeys // 2))
         mid_ids = np.full((nq, 4), -1, np.int64)
         mid_ids[split] = nv + minv
         mid_pos = np.empty((len(mkeys), 3))
-        mid_pos[minv] = (0.5 * (c0 + c1))[split]
+        qi, si = np.nonzero(split)
+        mid_pos[minv] = 0.5 * (corners[qi, si] + corners[qi, (si + 1) % 4])
         verts.append(mid_pos - 0.5)
         nv += len(mkeys)
         qs = np.flatnonzero(quad_split)

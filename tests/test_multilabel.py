@@ -1519,3 +1519,60 @@ def test_brats_label_and_region_meshes_stay_watertight_through_stl(brats_case, b
     items = {**{str(v): [v] for v in BRATS_VOXELS[case]}, **REGIONS_2015}
     for name, labels in items.items():
         assert _welded(sm.region_mesh(labels), tmp_path, name).is_watertight, (case, name)
+
+
+def _cuberille_both_ways(lab):
+    """``_cuberille(lab)`` with the compiled corner/edge kernels and with their NumPy twins."""
+    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel import _cuberille
+
+    compiled = _cuberille(lab)
+    orig = mk._compiled
+    mk._compiled = lambda: False
+    try:
+        twin = _cuberille(lab)
+    finally:
+        mk._compiled = orig
+    return compiled, twin
+
+
+def _assert_same_cuberille(a, b):
+    for x, y in zip(a[:3], b[:3]):
+        assert x.dtype == y.dtype and np.array_equal(x, y)
+    assert a[3] == b[3]
+
+
+def test_compiled_cuberille_matches_numpy_on_random_grids():
+    """The compiled quad corners, edge keys, wedge splits and corner-vertex components
+    give the very arrays of the NumPy/scipy twins (vertex numbering included), on grids
+    dense with diagonal contacts, split edges and split corners."""
+    from meshsmooth import multilabel_kernels as mk
+
+    if not mk._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
+    rng = np.random.default_rng(7)
+    splits = 0
+    for i in range(40):
+        lab = np.zeros((10, 9, 8), np.int32)
+        inner = rng.integers(1, 2 + i % 4, (8, 7, 6)) * (rng.random((8, 7, 6)) < 0.3 + 0.015 * i)
+        lab[1:-1, 1:-1, 1:-1] = inner
+        if not lab.any():
+            continue
+        a, b = _cuberille_both_ways(lab)
+        _assert_same_cuberille(a, b)
+        splits += a[3]["split_edges"] + a[3]["split_corners"]
+    assert splits > 100  # the wedge and fan rules were exercised
+
+
+def test_compiled_cuberille_matches_numpy_on_brats(brats_case):
+    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.nifti import load_labels
+    from meshsmooth.volume import crop_to_labels
+
+    if not mk._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
+    _, path = brats_case
+    lab = crop_to_labels(load_labels(path), None, margin=1).labels.astype(np.int32)
+    a, b = _cuberille_both_ways(lab)
+    _assert_same_cuberille(a, b)
+    assert a[3]["split_edges"] > 0 and a[3]["split_corners"] > 0
