@@ -147,9 +147,12 @@ class MultiLabelSurface:
         inside = _in_region(self.face_labels, region)
         keep = inside[:, 0] ^ inside[:, 1]
         idx = np.flatnonzero(keep)
-        f = (self.staircase_faces if staircase else self.faces)[idx].copy()
+        f = (self.staircase_faces if staircase else self.faces)[idx]  # a new array
+        # Reverse the faces whose first label is outside: (a, b, c) -> (c, b, a).
         flip = ~inside[idx, 0]
-        f[flip] = f[flip][:, ::-1]
+        first = f[:, 0].copy()
+        np.copyto(f[:, 0], f[:, 2], where=flip)
+        np.copyto(f[:, 2], first, where=flip)
         return f, idx
 
     def region_mesh(self, labels, *, name: str | None = None, staircase: bool = False) -> Mesh:
@@ -251,13 +254,16 @@ def _split_region_edges(faces, pos, stair):
     n = len(pos)
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     key = np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])
-    ukey, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    bad = np.flatnonzero(cnt == 4)
+    # Edges of a closed region surface have two faces or four (four voxels meet at a
+    # lattice edge), never more: find the keys seen four times in one (vectorised)
+    # sort, then their occurrences.
+    sk = np.sort(key)
+    bad = np.unique(sk[3:][sk[3:] == sk[:-3]])
     if len(bad) == 0:
         return faces, pos, 0
     m = len(faces)
-    occ = np.flatnonzero(np.isin(inv, bad))  # half-edge occurrences on bad edges
-    occ = occ[np.argsort(inv[occ], kind="stable")].reshape(-1, 4)
+    occ = np.flatnonzero(np.isin(key, bad))  # half-edge occurrences on bad edges
+    occ = occ[np.argsort(key[occ], kind="stable")].reshape(-1, 4)
     face_of = occ % m
     local = occ // m  # the edge runs local -> local + 1 in that face
     a = faces[face_of, local]
