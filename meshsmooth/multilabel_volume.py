@@ -183,17 +183,13 @@ class _VolumeSystem:
     def _entries(self, faces, rows):
         """(face, side, corner, component, vertex) of every slot entry of faces ``rows``."""
         fc = self.face_component[rows]
-        fi, side = np.nonzero(fc >= 0)
-        ent_face = np.repeat(rows[fi], 3)
-        ent_side = np.repeat(side, 3)
-        ent_corner = np.tile(np.arange(3), len(fi))
-        ent_c = np.repeat(fc[fi, side], 3)
-        ent_v = faces[ent_face, ent_corner]
-        if self.movable is not None:
-            # Slots only for vertices that move: the others have no column in J.
-            free = self.movable[ent_v]
-            return tuple(a[free] for a in (ent_face, ent_side, ent_corner, ent_c, ent_v))
-        return ent_face, ent_side, ent_corner, ent_c, ent_v
+        fv = faces[rows]
+        # Every (face, side, corner) with a component on that side, in row-major order;
+        # with ``movable``, only corners whose vertex moves (the others have no column in J).
+        valid = (fc >= 0)[:, :, None]
+        valid = valid & (self.movable[fv][:, None, :] if self.movable is not None else np.ones((1, 1, 3), bool))
+        fi, ent_side, ent_corner = np.nonzero(valid)
+        return rows[fi], ent_side, ent_corner, fc[fi, ent_side], fv[fi, ent_corner]
 
     def with_faces(self, faces):
         """The same system for ``faces`` that differ from this one's by edge flips inside
