@@ -796,19 +796,9 @@ if HAVE_NUMBA:
     @numba.njit(inline="always")
     def _voxel_beside(padded, e0, e1, e2, eu, ew, offu, offw):  # pragma: no cover
         """Label of the voxel ``(e + 1) - offu e_u - offw e_w`` of the padded grid."""
-        p0, p1, p2 = e0 + 1, e1 + 1, e2 + 1
-        if eu == 0:
-            p0 -= offu
-        elif eu == 1:
-            p1 -= offu
-        else:
-            p2 -= offu
-        if ew == 0:
-            p0 -= offw
-        elif ew == 1:
-            p1 -= offw
-        else:
-            p2 -= offw
+        p0 = e0 + 1 - offu * (eu == 0) - offw * (ew == 0)
+        p1 = e1 + 1 - offu * (eu == 1) - offw * (ew == 1)
+        p2 = e2 + 1 - offu * (eu == 2) - offw * (ew == 2)
         return padded[p0, p1, p2]
 
     @numba.njit(cache=True)
