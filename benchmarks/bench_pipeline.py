@@ -241,14 +241,30 @@ _PROFILED = [
 
 
 def profile_run_pipeline(path) -> list:
-    """cProfile of one warm ``load_labels`` + ``run_pipeline``; cumulative seconds of the main stages."""
+    """cProfile of one warm ``load_labels`` + ``run_pipeline``; cumulative seconds of the main stages.
+
+    Run with ``MESHSMOOTH_THREADS=1``: cProfile sees only the calling thread, and
+    ``run_pipeline`` otherwise measures its surfaces in worker threads (the
+    measurement rows would be missing and the total would count the wait for
+    them). Serial, the shares are those of the CPU work; the wall time of the
+    timed runs above is lower.
+    """
     from meshsmooth.nifti import load_labels
     from meshsmooth.pipeline import run_pipeline
 
-    prof = cProfile.Profile()
-    prof.enable()
-    run_pipeline(load_labels(path))
-    prof.disable()
+    before = os.environ.get("MESHSMOOTH_THREADS")
+    os.environ["MESHSMOOTH_THREADS"] = "1"
+    try:
+        run_pipeline(load_labels(path))  # warm the serial kernels
+        prof = cProfile.Profile()
+        prof.enable()
+        run_pipeline(load_labels(path))
+        prof.disable()
+    finally:
+        if before is None:
+            os.environ.pop("MESHSMOOTH_THREADS", None)
+        else:
+            os.environ["MESHSMOOTH_THREADS"] = before
     stats = pstats.Stats(prof).stats
     total = sum(tt for (_, _, _), (_, _, tt, _, _) in stats.items())
     top = max((ct for (f, _, name), (_, _, _, ct, _) in stats.items() if name == "run_pipeline"), default=0.0)
@@ -418,8 +434,9 @@ def main(argv=None) -> int:
                 title="numba JIT: the first smooth() of a fresh process (a 40^3 ball, Taubin 15)")
     prof_rows = profile_run_pipeline(BRATS_DIR / cases[0] / "OTMultiClass.nii.gz")
     print_table(prof_rows, ["stage", "calls", ("cum_s", "cumulative (s)", ".3f"), "share"],
-                title=f"Where the time of load_labels + run_pipeline goes ({cases[0]}, warm, cProfile; "
-                      "indented rows are part of the row above; profiling adds overhead)")
+                title=f"Where the time of load_labels + run_pipeline goes ({cases[0]}, warm, cProfile, "
+                      "serial kernels and measurement (MESHSMOOTH_THREADS=1); indented rows are part of "
+                      "the row above; profiling adds overhead)")
     return 0
 
 
