@@ -15,9 +15,8 @@ Meshes (marching cubes done here with scikit-image, faces made outward):
 For each mesh and each contender, the median of ``--runs`` timed runs after one
 warm-up run (numba compiles during the warm-up, once per process); VTK and ours
 (build and iterations) are timed in turns, one run of each in every round, so
-background load hits them alike (the 10M mesh in blocks, ours first: see
-``bench_mesh``; the paper style before them and the scipy fallback after, each in
-its own turns):
+background load hits them alike (the paper style before them and the scipy
+fallback after, each in its own turns; see ``bench_mesh``):
 
 - ``vtk``: ``pyvista.PolyData.smooth_taubin(n_iter=15)`` (vtkWindowedSincPolyDataFilter,
   single-threaded in the PyPI wheel), PolyData built beforehand, not timed.
@@ -146,14 +145,13 @@ def vtk_smooth(pd):
 def bench_mesh(name, v, f, runs, with_scipy_fallback):
     """One table row, medians of ``runs`` after one warm-up each.
 
-    Up to 2M vertices VTK and our build and iterations are timed in turns (VTK, ours
-    build, ours iter, VTK, ...), so a change of background load between blocks of runs
-    cannot bias the ratios. The 10M mesh is timed in blocks, ours first, which favours
-    ours: after VTK runs on that mesh in the same process our 15 iterations slow down
-    (measured: 2.0-2.4 s back to back, 2.4-3.7 s after VTK runs; the coordinates got
-    their huge pages in both cases, the cause is not known), and timed in turns the
-    10M/1M linearity read 1.23-1.55 instead of 1.02. The paper-style scipy build and
-    iterations are timed before, in turns of their own."""
+    VTK and our build and iterations are timed in turns (VTK, ours build, ours
+    iter, VTK, ...), so a change of background load between blocks of runs cannot
+    bias the ratios. (Until the fifth session the 10M mesh was timed in blocks, ours
+    first, after a measured slowdown of our iterations once VTK had run on it; that
+    slowdown did not reproduce, 2.2-3.0 s after VTK against 2.5-2.6 s before, so it
+    was noise, and the block order only favoured ours.) The paper-style scipy build
+    and iterations are timed before, in turns of their own."""
     from meshsmooth import _kernels
     from meshsmooth.operators import build_operator
     from meshsmooth.smoothing import smooth_taubin
@@ -172,13 +170,8 @@ def bench_mesh(name, v, f, runs, with_scipy_fallback):
         "ours_build": lambda: build_operator(v, f),
         "ours_iter": lambda: smooth_taubin(v, f, iterations=ITERS, operator=op),
     }
-    if len(v) <= 2_000_000:
-        pd = vtk_polydata(v, f)
-        timings.update(time_interleaved({"vtk": lambda: vtk_smooth(pd), **ours}, runs=runs))
-    else:
-        timings.update(time_interleaved(ours, runs=runs))
-        pd = vtk_polydata(v, f)
-        timings.update(time_interleaved({"vtk": lambda: vtk_smooth(pd)}, runs=runs))
+    pd = vtk_polydata(v, f)
+    timings.update(time_interleaved({"vtk": lambda: vtk_smooth(pd), **ours}, runs=runs))
     row.update({k: t.median_s for k, t in timings.items()})
     # Agreement with the paper-style reference (same maths, float64).
     ref = paper_iterate(v, A, d)
@@ -231,8 +224,7 @@ def print_summary(rows):
               f"{r['paper_build'] / (r['paper_build'] + r['paper_iter']):.2f}; "
               f"ours build / paper build = {r['ours_build'] / r['paper_build']:.3f}; "
               f"load average after = {r['load']:.1f}")
-    print("\nTimes: medians of runs after one warm-up; VTK and ours timed in turns"
-          " (10M: in blocks, ours first);"
+    print("\nTimes: medians of runs after one warm-up; VTK and ours timed in turns;"
           "\n'paper b+i' = scipy build + iterations;"
           "\npeak MB: peak RSS increase of one ours build+smooth call; |d|/diag: max difference"
           "\nours vs paper-style Taubin, relative to the bounding-box diagonal.")
