@@ -672,13 +672,7 @@ if HAVE_NUMBA:
                         fs_seen[L] = fs
                         L += 1
                     else:
-                        ra = _find(parent, fs)
-                        rb = _find(parent, fs_seen[hit])
-                        if ra != rb:
-                            if ra < rb:
-                                parent[rb] = ra
-                            else:
-                                parent[ra] = rb
+                        _union(parent, fs, fs_seen[hit])
         roots = np.empty((m, 2), np.int64)
         for f in range(m):
             for side in range(2):
