@@ -103,6 +103,100 @@ def _compile():
                 f += U(1)
         return counts, raw
 
+    def half_edges(faces, n, chunks):
+        # The fast path of the adjacency build (see _adjacency_numba): each face's
+        # directed edges a -> b (a != b) in row a only, half of count_and_fill's
+        # entries. The same chunked counting sort, with each chunk's cursor kept
+        # relative to its row's start so it fits int32 (rows hold at most two
+        # entries per face of their vertex; the caller keeps m below 2**30).
+        m = faces.shape[0] // 3
+        step = (m + chunks - 1) // chunks
+        nu = U(n)
+        cnt = np.zeros(chunks * n, np.int32)
+        for t in prange(chunks):
+            base = U(t) * nu
+            f = U(t * step)
+            fe = U(min(m, (t + 1) * step))
+            while f < fe:
+                r = U(3) * f
+                for k in range(3):
+                    a = faces[r + U(k)]
+                    if a != faces[r + U((k + 1) % 3)]:
+                        cnt[base + a] += 1
+                f += U(1)
+        counts = np.empty(n + 1, np.int64)
+        counts[0] = 0
+        start = 0
+        for i in range(n):
+            off = 0
+            for t in range(chunks):
+                q = t * n + i
+                c = cnt[q]
+                cnt[q] = off
+                off += c
+            start += off
+            counts[i + 1] = start
+        raw = np.empty(start, np.int32)
+        for t in prange(chunks):
+            base = U(t) * nu
+            f = U(t * step)
+            fe = U(min(m, (t + 1) * step))
+            while f < fe:
+                r = U(3) * f
+                for k in range(3):
+                    a = faces[r + U(k)]
+                    b = faces[r + U((k + 1) % 3)]
+                    if a != b:
+                        q = base + a
+                        raw[U(counts[a]) + U(cnt[q])] = b
+                        cnt[q] += 1
+                f += U(1)
+        return counts, raw
+
+    def sort_rows_count_repeats(counts, raw, n):
+        # Insertion-sort every row in place; return how many rows repeat an entry.
+        repeats = 0
+        for i in prange(n):
+            s = U(counts[i])
+            e = U(counts[i + 1])
+            p = s + U(1)
+            while p < e:
+                v = raw[p]
+                q = p
+                while q > s and raw[q - U(1)] > v:
+                    raw[q] = raw[q - U(1)]
+                    q -= U(1)
+                raw[q] = v
+                p += U(1)
+            p = s + U(1)
+            while p < e:
+                if raw[p] == raw[p - U(1)]:
+                    repeats += 1
+                    break
+                p += U(1)
+        return repeats
+
+    def count_missing_twins(counts, raw, n):
+        # Entries b > a of row a (rows sorted) whose row b lacks a (rows are short:
+        # a scan). Checking the upward entries suffices: every face is a directed
+        # cycle, so each vertex has as many half-edges in as out, and so do the
+        # matched pairs; if no row repeats an entry and every upward entry has its
+        # twin, the unmatched rest is all downward yet balanced at every vertex,
+        # which a finite set of strictly decreasing edges cannot be: it is empty.
+        missing = 0
+        for a in prange(n):
+            for p in range(counts[a], counts[a + 1]):
+                b = np.int64(raw[p])
+                if b < a:
+                    continue
+                q = counts[b]
+                end = counts[b + 1]
+                while q < end and raw[q] < a:
+                    q += 1
+                if q == end or raw[q] != a:
+                    missing += 1
+        return missing
+
     def dedupe_rows(counts, raw, n):
         # Sort each row (rows are short: insertion sort), collapse duplicates in place,
         # and keep how many faces used each edge (saturating at 255). Unsigned positions.
@@ -229,7 +323,8 @@ def _compile():
     k = K()
     k.serial = K()
     k.parallel = K()
-    for fn in (count_and_fill, dedupe_rows, compact, laplacian_step, average):
+    for fn in (count_and_fill, half_edges, sort_rows_count_repeats, count_missing_twins,
+               dedupe_rows, compact, laplacian_step, average):
         serial, parallel = jit_serial_and_parallel(fn)
         setattr(k.serial, fn.__name__, serial)
         setattr(k.parallel, fn.__name__, parallel)
@@ -420,9 +515,26 @@ def _adjacency_numpy(faces: np.ndarray, n: int):
 
 
 def _adjacency_numba(k, faces: np.ndarray, n: int):
+    # Fast path: a closed, consistently oriented edge-manifold mesh (every surface
+    # this pipeline extracts) has each directed edge a -> b once and its twin b -> a
+    # once. Then the directed edges out of each vertex are already its unique sorted
+    # neighbours, every edge has two faces, and the CSR is the sorted half-edge
+    # lists: one third of the full build's memory (10M vertices: 0.4 against 1.2 GB
+    # of fresh pages) and half its entries. Both conditions are checked exactly
+    # (no row repeats an entry, every entry has its twin), and they imply the full
+    # build's result: an entry b of row a there means a -> b or b -> a, and its count
+    # is their sum. Any other mesh (open, flipped, non-manifold, repeated faces)
+    # takes the full build below, after the half-edge pass it wasted.
     kv = _variant(k)
     chunks = k.numba.get_num_threads() if kv is k.parallel else 1
-    counts, raw = kv.count_and_fill(faces.reshape(-1).view(np.uint64), n, chunks)
+    flat = faces.reshape(-1).view(np.uint64)
+    if len(faces) < 2**30:
+        counts, raw = kv.half_edges(flat, n, chunks)
+        if (kv.sort_rows_count_repeats(counts, raw, n) == 0
+                and kv.count_missing_twins(counts, raw, n) == 0):
+            return counts, raw, np.full(len(raw), 2, np.uint8)
+        del counts, raw
+    counts, raw = kv.count_and_fill(flat, n, chunks)
     uniq, mult = kv.dedupe_rows(counts, raw, n)
     indptr = np.cumsum(uniq)
     indices, outmult = kv.compact(counts, raw, mult, indptr, n)
@@ -498,13 +610,18 @@ def _steps_numba(k, x0, indptr, indices, weights, scale, factors):
     w = weights if weighted else np.zeros(1, np.float64)
     step = _variant(k).laplacian_step
     ip, ix = _unsigned_csr(indptr, indices)
-    a = x0.copy()
-    b = np.empty_like(a)
-    fa, fb = a.reshape(-1), b.reshape(-1)
-    for f in factors:
-        step(fa, fb, ip, ix, w, scale, float(f), weighted)
-        a, b, fa, fb = b, a, fb, fa
-    return a
+    # The first step reads the input itself (no copy), then two buffers take turns;
+    # the kernels write every entry, so each buffer's pages are first touched by
+    # the (parallel) steps.
+    out = [np.empty_like(x0), None]
+    src = x0.reshape(-1)
+    for i, f in enumerate(factors):
+        if out[i % 2] is None:
+            out[i % 2] = np.empty_like(x0)
+        dst = out[i % 2].reshape(-1)
+        step(src, dst, ip, ix, w, scale, float(f), weighted)
+        src = dst
+    return out[(len(factors) - 1) % 2]
 
 
 def run_laplacian_steps(vertices, indptr, indices, weights, scale, factors):

@@ -213,6 +213,70 @@ def test_build_operator_does_not_modify_inputs():
     np.testing.assert_array_equal(f, f0)
 
 
+def _closed_meshes():
+    """Closed, consistently oriented meshes: an icosphere, a torus, a two-triangle
+    pillow and a marching-cubes surface of two balls (two components)."""
+    from meshsmooth.surface import mask_surface_ijk
+
+    yield np.asarray(trimesh.creation.icosphere(3).faces, np.int64)
+    yield np.asarray(trimesh.creation.torus(1.0, 0.4).faces, np.int64)
+    yield np.array([[0, 1, 2], [0, 2, 1]], np.int64)
+    z, y, x = np.mgrid[:24, :24, :40]
+    mask = ((x - 10) ** 2 + (y - 12) ** 2 + (z - 12) ** 2 < 40) | ((x - 29) ** 2 + (y - 12) ** 2 + (z - 12) ** 2 < 30)
+    yield np.asarray(mask_surface_ijk(mask)[1], np.int64)
+
+
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_adjacency_half_edge_path_equals_the_full_build(monkeypatch, threads):
+    """The half-edge fast path (closed, consistently oriented, edge-manifold meshes)
+    must be taken on such meshes and give the full build's arrays; every way a mesh
+    can fail its conditions (a hole, a flipped face, a repeated face, a third face
+    on an edge, a degenerate face) must be detected and give the full build too."""
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "0")
+    monkeypatch.setenv("MESHSMOOTH_THREADS", threads)
+    if not _kernels.numba_enabled():
+        pytest.skip("numba is not importable here")
+    k = _kernels._kernels()
+    kv = _kernels._variant(k)
+    chunks = int(threads)
+    rng = np.random.default_rng(3)
+
+    def conditions(f, n):
+        counts, raw = kv.half_edges(f.reshape(-1).view(np.uint64), n, chunks)
+        return kv.sort_rows_count_repeats(counts, raw, n), kv.count_missing_twins(counts, raw, n)
+
+    def same_as_numpy(f, n):
+        for a, b in zip(_kernels._adjacency_numba(k, f, n), _kernels._adjacency_numpy(f, n)):
+            assert a.dtype == b.dtype
+            np.testing.assert_array_equal(a, b)
+
+    for f in _closed_meshes():
+        n = int(f.max()) + 1
+        perm = rng.permutation(n)  # renumbered vertices, shuffled faces, rotated corners
+        g = np.roll(perm[f], int(rng.integers(3)), axis=1)[rng.permutation(len(f))]
+        for faces in (f, g):
+            assert conditions(faces, n + 2) == (0, 0)  # two isolated vertices
+            same_as_numpy(faces, n + 2)
+        if len(f) < 4:
+            continue
+        a, b = f[0, 0], f[0, 1]
+        other = f[(np.isin(f, [a]).any(1)) & ~(f == b).any(1)][0]
+        c = [x for x in other if x != a][0]
+        variants = {
+            "hole": f[1:],
+            "flipped face": np.vstack([f[:1, ::-1], f[1:]]),
+            "repeated face": np.vstack([f, f[:1]]),
+            "third face on an edge": np.vstack([f, [[a, b, n]]]),
+            "third face, reversed": np.vstack([f, [[b, a, n]]]),
+            "degenerate face": np.vstack([f, [[a, a, c]]]),
+            "sheet of two faces": np.array([[2, 1, 4], [1, 2, 3]]),
+        }
+        for name, faces in variants.items():
+            rep, missing = conditions(faces, n + 1)
+            assert rep or missing, name
+            same_as_numpy(faces, n + 1)
+
+
 @pytest.mark.parametrize("threads", ["1", "2"])
 def test_compiled_kernels_equal_the_numpy_twins_on_random_degenerate_meshes(monkeypatch, threads):
     """The kernels index through unsigned views with hand-written loops: on random face
