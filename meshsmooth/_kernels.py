@@ -103,6 +103,16 @@ def _compile():
                 f += U(1)
         return counts, raw
 
+    def index_range(a):
+        # Least and greatest entry of a flat int64 array (non-empty), in one pass.
+        lo = a[0]
+        hi = a[0]
+        for i in prange(a.shape[0]):
+            x = a[i]
+            lo = min(lo, x)
+            hi = max(hi, x)
+        return lo, hi
+
     def half_edges(faces, n, chunks):
         # The fast path of the adjacency build (see _adjacency_numba): each face's
         # directed edges a -> b (a != b) in row a only, half of count_and_fill's
@@ -323,7 +333,7 @@ def _compile():
     k = K()
     k.serial = K()
     k.parallel = K()
-    for fn in (count_and_fill, half_edges, sort_rows_count_repeats, count_missing_twins,
+    for fn in (index_range, count_and_fill, half_edges, sort_rows_count_repeats, count_missing_twins,
                dedupe_rows, compact, laplacian_step, average):
         serial, parallel = jit_serial_and_parallel(fn)
         setattr(k.serial, fn.__name__, serial)
@@ -514,7 +524,7 @@ def _adjacency_numpy(faces: np.ndarray, n: int):
     return indptr, indices, np.minimum(mult, 255).astype(np.uint8)
 
 
-def _adjacency_numba(k, faces: np.ndarray, n: int):
+def _adjacency_numba(k, faces: np.ndarray, n: int, closed_counts: bool = True):
     # Fast path: a closed, consistently oriented edge-manifold mesh (every surface
     # this pipeline extracts) has each directed edge a -> b once and its twin b -> a
     # once. Then the directed edges out of each vertex are already its unique sorted
@@ -532,7 +542,7 @@ def _adjacency_numba(k, faces: np.ndarray, n: int):
         counts, raw = kv.half_edges(flat, n, chunks)
         if (kv.sort_rows_count_repeats(counts, raw, n) == 0
                 and kv.count_missing_twins(counts, raw, n) == 0):
-            return counts, raw, np.full(len(raw), 2, np.uint8)
+            return counts, raw, np.full(len(raw), 2, np.uint8) if closed_counts else None
         del counts, raw
     counts, raw = kv.count_and_fill(flat, n, chunks)
     uniq, mult = kv.dedupe_rows(counts, raw, n)
@@ -541,7 +551,7 @@ def _adjacency_numba(k, faces: np.ndarray, n: int):
     return indptr, indices, outmult
 
 
-def build_adjacency(faces: np.ndarray, n_vertices: int):
+def build_adjacency(faces: np.ndarray, n_vertices: int, *, closed_counts: bool = True):
     """Unique undirected vertex adjacency of a triangle mesh, as CSR.
 
     Parameters
@@ -550,6 +560,10 @@ def build_adjacency(faces: np.ndarray, n_vertices: int):
         Triangle vertex indices in ``[0, n_vertices)``; not checked here (the kernels
         index without bounds checks): the callers validate them.
     n_vertices : int
+    closed_counts : bool, default: True
+        False: where the compiled build proves the mesh closed, consistently
+        oriented and edge-manifold (every edge in two faces, once each way),
+        ``face_counts`` is None instead of an array of 2s.
 
     Returns
     -------
@@ -557,9 +571,10 @@ def build_adjacency(faces: np.ndarray, n_vertices: int):
     indices : (nnz,) int32
         Neighbours of each vertex, sorted and unique (self-loops of degenerate
         faces dropped).
-    face_counts : (nnz,) uint8
+    face_counts : (nnz,) uint8 or None
         How many faces use each edge (1 on an open boundary, 2 on a manifold,
-        more on a non-manifold edge; saturates at 255).
+        more on a non-manifold edge; saturates at 255); None only as
+        ``closed_counts`` says.
     """
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     n = int(n_vertices)
@@ -567,7 +582,16 @@ def build_adjacency(faces: np.ndarray, n_vertices: int):
         raise ValueError(f"at most 2**31 - 2 vertices are supported, got {n}")
     if len(faces) == 0:
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int32), np.zeros(0, np.uint8)
-    return _call_or_fallback("build_adjacency", _adjacency_numba, _adjacency_numpy, faces, n)
+    return _call_or_fallback("build_adjacency",
+                             lambda k, f, nv: _adjacency_numba(k, f, nv, closed_counts),
+                             _adjacency_numpy, faces, n)
+
+
+def index_range(values: np.ndarray) -> tuple[int, int]:
+    """``(min, max)`` of a non-empty int64 array in one pass (numba; NumPy's two passes without)."""
+    a = np.ascontiguousarray(values, dtype=np.int64).reshape(-1)
+    return _call_or_fallback("index_range", lambda k, x: tuple(int(t) for t in _variant(k).index_range(x)),
+                             lambda x: (int(x.min()), int(x.max())), a)
 
 
 # ----------------------------------------------------------------------------- iterations

@@ -161,7 +161,7 @@ def _validate_faces(faces, n_vertices: int) -> np.ndarray:
         raise MeshError(f"faces must be integers, got dtype {f.dtype}")
     f = np.ascontiguousarray(f, dtype=np.int64)
     if f.size:
-        lo, hi = int(f.min()), int(f.max())
+        lo, hi = _kernels.index_range(f)
         if lo < 0 or hi >= n_vertices:
             raise MeshError(f"face indices must lie in [0, {n_vertices - 1}], got range [{lo}, {hi}]")
     return f
@@ -287,10 +287,9 @@ def build_operator(vertices: np.ndarray, faces: np.ndarray, *, weights: str = "u
     v = _validate_vertices(vertices)
     n = len(v)
     f = _validate_faces(faces, n)
-    indptr, indices, counts = _kernels.build_adjacency(f, n)
+    # counts is None where the build proved every edge has two faces (closed, oriented).
+    indptr, indices, counts = _kernels.build_adjacency(f, n, closed_counts=False)
     deg = np.diff(indptr)
-    is_b_entry = counts == 1
-    is_nm_entry = counts > 2
     rows = None
 
     def entry_rows():
@@ -306,9 +305,10 @@ def build_operator(vertices: np.ndarray, faces: np.ndarray, *, weights: str = "u
 
     boundary_mask = np.zeros(n, bool)
     nonmanifold = np.zeros(n, bool)
-    boundary_mask[rows_of(is_b_entry)] = True
-    nonmanifold[rows_of(is_nm_entry)] = True
-    del is_nm_entry
+    if counts is not None:
+        is_b_entry = counts == 1
+        boundary_mask[rows_of(is_b_entry)] = True
+        nonmanifold[rows_of(counts > 2)] = True
 
     raw_w = None
     if weights == "cotangent":

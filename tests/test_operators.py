@@ -257,6 +257,7 @@ def test_adjacency_half_edge_path_equals_the_full_build(monkeypatch, threads):
         for faces in (f, g):
             assert conditions(faces, n + 2) == (0, 0)  # two isolated vertices
             same_as_numpy(faces, n + 2)
+            assert _kernels.build_adjacency(faces, n + 2, closed_counts=False)[2] is None
         if len(f) < 4:
             continue
         a, b = f[0, 0], f[0, 1]
@@ -275,6 +276,8 @@ def test_adjacency_half_edge_path_equals_the_full_build(monkeypatch, threads):
             rep, missing = conditions(faces, n + 1)
             assert rep or missing, name
             same_as_numpy(faces, n + 1)
+            np.testing.assert_array_equal(_kernels.build_adjacency(faces, n + 1, closed_counts=False)[2],
+                                          _kernels._adjacency_numpy(faces, n + 1)[2])
 
 
 @pytest.mark.parametrize("threads", ["1", "2"])
@@ -295,6 +298,7 @@ def test_compiled_kernels_equal_the_numpy_twins_on_random_degenerate_meshes(monk
         got, want = _kernels._adjacency_numba(k, f, n), _kernels._adjacency_numpy(f, n)
         for a, b in zip(got, want):
             np.testing.assert_array_equal(a, b)
+        assert tuple(_kernels._variant(k).index_range(f.reshape(-1) - n // 2)) == (f.min() - n // 2, f.max() - n // 2)
         indptr, indices, _ = got
         weights = None
         if rng.random() < 0.5 and len(indices):
