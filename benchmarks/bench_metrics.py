@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's meshsmooth, as the other scripts, installed or not
 BRATS = ROOT.parent / "shared" / "data" / "brats2015" / "brats_2013_pat0001_1" / "OTMultiClass.nii.gz"
 
 
