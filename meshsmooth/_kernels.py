@@ -53,56 +53,6 @@ def _compile():
 
     U = numba.uint64
 
-    def count_and_fill(faces, n, chunks):
-        # Directed half-edges, both ways, bucketed by their first vertex: a counting
-        # sort in which each of ``chunks`` slices of the face list counts, then fills,
-        # its own sub-range of every row (so slices run in parallel without atomics).
-        # ``faces`` is the flat uint64 view of the (m, 3) int64 faces; every index is
-        # unsigned (no wrap-around tests; see laplacian_step).
-        m = faces.shape[0] // 3
-        step = (m + chunks - 1) // chunks
-        nu = U(n)
-        cnt = np.zeros(chunks * n, np.int64)  # row t * n + i: chunk t's count, then cursor, of row i
-        for t in prange(chunks):
-            base = U(t) * nu
-            f = U(t * step)
-            fe = U(min(m, (t + 1) * step))
-            while f < fe:
-                r = U(3) * f
-                for k in range(3):
-                    a = faces[r + U(k)]
-                    b = faces[r + U((k + 1) % 3)]
-                    if a != b:
-                        cnt[base + a] += 1
-                        cnt[base + b] += 1
-                f += U(1)
-        counts = np.zeros(n + 1, np.int64)
-        start = 0
-        for i in range(n):
-            for t in range(chunks):
-                q = t * n + i
-                c = cnt[q]
-                cnt[q] = start
-                start += c
-            counts[i + 1] = start
-        raw = np.empty(counts[n], np.int32)
-        for t in prange(chunks):
-            base = U(t) * nu
-            f = U(t * step)
-            fe = U(min(m, (t + 1) * step))
-            while f < fe:
-                r = U(3) * f
-                for k in range(3):
-                    a = faces[r + U(k)]
-                    b = faces[r + U((k + 1) % 3)]
-                    if a != b:
-                        raw[U(cnt[base + a])] = b
-                        cnt[base + a] += 1
-                        raw[U(cnt[base + b])] = a
-                        cnt[base + b] += 1
-                f += U(1)
-        return counts, raw
-
     def index_range(a):
         # Least and greatest entry of a flat int64 array (non-empty), in one pass.
         lo = a[0]
@@ -113,16 +63,19 @@ def _compile():
             hi = max(hi, x)
         return lo, hi
 
-    def half_edges(faces, n, chunks):
-        # The fast path of the adjacency build (see _adjacency_numba): each face's
-        # directed edges a -> b (a != b) in row a only, half of count_and_fill's
-        # entries. The same chunked counting sort, with each chunk's cursor kept
-        # relative to its row's start so it fits int32 (rows hold at most two
-        # entries per face of their vertex; the caller keeps m below 2**30).
+    def directed_edges(faces, n, chunks, both, proto):
+        # The directed edges a -> b (a != b) of the faces bucketed by a (and, with
+        # ``both``, also b -> a bucketed by b): a counting sort in which each of
+        # ``chunks`` slices of the face list counts, then fills, its own sub-range of
+        # every row, so slices run in parallel without atomics. ``faces`` is the flat
+        # uint64 view of the (m, 3) int64 faces; every index is unsigned (no
+        # wrap-around tests; see laplacian_step). Each chunk's cursor is kept
+        # relative to its row's start, in ``proto``'s integer type (a row holds at
+        # most two entries per face: int32 below 2**30 faces, the caller decides).
         m = faces.shape[0] // 3
         step = (m + chunks - 1) // chunks
         nu = U(n)
-        cnt = np.zeros(chunks * n, np.int32)
+        cnt = np.zeros(chunks * n, proto.dtype)  # row t * n + i: chunk t's count, then cursor, of row i
         for t in prange(chunks):
             base = U(t) * nu
             f = U(t * step)
@@ -131,8 +84,11 @@ def _compile():
                 r = U(3) * f
                 for k in range(3):
                     a = faces[r + U(k)]
-                    if a != faces[r + U((k + 1) % 3)]:
+                    b = faces[r + U((k + 1) % 3)]
+                    if a != b:
                         cnt[base + a] += 1
+                        if both:
+                            cnt[base + b] += 1
                 f += U(1)
         counts = np.empty(n + 1, np.int64)
         counts[0] = 0
@@ -160,6 +116,10 @@ def _compile():
                         q = base + a
                         raw[U(counts[a]) + U(cnt[q])] = b
                         cnt[q] += 1
+                        if both:
+                            q = base + b
+                            raw[U(counts[b]) + U(cnt[q])] = a
+                            cnt[q] += 1
                 f += U(1)
         return counts, raw
 
@@ -208,22 +168,13 @@ def _compile():
         return missing
 
     def dedupe_rows(counts, raw, n):
-        # Sort each row (rows are short: insertion sort), collapse duplicates in place,
-        # and keep how many faces used each edge (saturating at 255). Unsigned positions.
+        # Collapse the duplicates of each sorted row in place and keep how many faces
+        # used each edge (saturating at 255). Unsigned positions.
         uniq = np.zeros(n + 1, np.int64)
         mult = np.zeros(raw.shape[0], np.uint8)
         for i in prange(n):
             s = U(counts[i])
             e = U(counts[i + 1])
-            p = s + U(1)
-            while p < e:
-                v = raw[p]
-                q = p
-                while q > s and raw[q - U(1)] > v:
-                    raw[q] = raw[q - U(1)]
-                    q -= U(1)
-                raw[q] = v
-                p += U(1)
             w = s
             p = s
             while p < e:
@@ -333,7 +284,7 @@ def _compile():
     k = K()
     k.serial = K()
     k.parallel = K()
-    for fn in (index_range, count_and_fill, half_edges, sort_rows_count_repeats, count_missing_twins,
+    for fn in (index_range, directed_edges, sort_rows_count_repeats, count_missing_twins,
                dedupe_rows, compact, laplacian_step, average):
         serial, parallel = jit_serial_and_parallel(fn)
         setattr(k.serial, fn.__name__, serial)
@@ -538,13 +489,14 @@ def _adjacency_numba(k, faces: np.ndarray, n: int, closed_counts: bool = True):
     kv = _variant(k)
     chunks = k.numba.get_num_threads() if kv is k.parallel else 1
     flat = faces.reshape(-1).view(np.uint64)
-    if len(faces) < 2**30:
-        counts, raw = kv.half_edges(flat, n, chunks)
-        if (kv.sort_rows_count_repeats(counts, raw, n) == 0
-                and kv.count_missing_twins(counts, raw, n) == 0):
-            return counts, raw, np.full(len(raw), 2, np.uint8) if closed_counts else None
-        del counts, raw
-    counts, raw = kv.count_and_fill(flat, n, chunks)
+    proto = np.zeros(0, np.int32 if len(faces) < 2**30 else np.int64)  # row cursors' type
+    counts, raw = kv.directed_edges(flat, n, chunks, False, proto)
+    if (kv.sort_rows_count_repeats(counts, raw, n) == 0
+            and kv.count_missing_twins(counts, raw, n) == 0):
+        return counts, raw, np.full(len(raw), 2, np.uint8) if closed_counts else None
+    del counts, raw
+    counts, raw = kv.directed_edges(flat, n, chunks, True, proto)
+    kv.sort_rows_count_repeats(counts, raw, n)
     uniq, mult = kv.dedupe_rows(counts, raw, n)
     indptr = np.cumsum(uniq)
     indices, outmult = kv.compact(counts, raw, mult, indptr, n)

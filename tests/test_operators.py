@@ -242,7 +242,7 @@ def test_adjacency_half_edge_path_equals_the_full_build(monkeypatch, threads):
     rng = np.random.default_rng(3)
 
     def conditions(f, n):
-        counts, raw = kv.half_edges(f.reshape(-1).view(np.uint64), n, chunks)
+        counts, raw = kv.directed_edges(f.reshape(-1).view(np.uint64), n, chunks, False, np.zeros(0, np.int32))
         return kv.sort_rows_count_repeats(counts, raw, n), kv.count_missing_twins(counts, raw, n)
 
     def same_as_numpy(f, n):
@@ -298,7 +298,13 @@ def test_compiled_kernels_equal_the_numpy_twins_on_random_degenerate_meshes(monk
         got, want = _kernels._adjacency_numba(k, f, n), _kernels._adjacency_numpy(f, n)
         for a, b in zip(got, want):
             np.testing.assert_array_equal(a, b)
-        assert tuple(_kernels._variant(k).index_range(f.reshape(-1) - n // 2)) == (f.min() - n // 2, f.max() - n // 2)
+        kv = _kernels._variant(k)
+        assert tuple(kv.index_range(f.reshape(-1) - n // 2)) == (f.min() - n // 2, f.max() - n // 2)
+        for both in (False, True):  # int64 row cursors (meshes of 2**30 faces or more) as int32
+            narrow, wide = (kv.directed_edges(f.reshape(-1).view(np.uint64), n, int(threads), both,
+                                              np.zeros(0, t)) for t in (np.int32, np.int64))
+            for a, b in zip(narrow, wide):
+                np.testing.assert_array_equal(a, b)
         indptr, indices, _ = got
         weights = None
         if rng.random() < 0.5 and len(indices):
