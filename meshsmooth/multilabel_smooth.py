@@ -240,7 +240,7 @@ def classify_vertices(faces: np.ndarray, face_labels: np.ndarray, n_vertices: in
 
 
 def build_multilabel_operator(faces: np.ndarray, face_labels: np.ndarray, n_vertices: int, *,
-                              w_cross: float = 0.3, classes: dict | None = None):
+                              w_cross: float = 0.3, classes: dict | None = None, adjacency=None):
     """Sparse umbrella operator ``L = D^-1 W - I`` restricted by vertex class.
 
     Rows of corner vertices are zero (they stay fixed). The neighbours come from
@@ -257,6 +257,9 @@ def build_multilabel_operator(faces: np.ndarray, face_labels: np.ndarray, n_vert
         From :func:`classify_vertices`, for ``faces`` or for faces that differ
         from them only by flips inside interfaces (those keep every vertex's
         class and every junction edge, so one classification serves all passes).
+    adjacency : (indptr, indices), optional
+        :func:`meshsmooth._kernels.build_adjacency` of these very ``faces``, where
+        the caller has it (else built here).
 
     Returns
     -------
@@ -277,7 +280,7 @@ def build_multilabel_operator(faces: np.ndarray, face_labels: np.ndarray, n_vert
     if "junction_keys" not in cls:
         je = cls["edges"][cls["junction_edge"]]
         cls = {**cls, "junction_keys": np.sort(je[:, 0].astype(np.int64) * n + je[:, 1])}
-    indptr, indices, _ = build_adjacency(faces, n)
+    indptr, indices = adjacency if adjacency is not None else build_adjacency(faces, n)[:2]
     ptr, cols, vals = umbrella_rows(indptr, indices, kind, cls["junction_keys"], w_cross)
     lap = csr_matrix((vals, cols.astype(np.int32), ptr), shape=(n, n))
     return lap, cls
@@ -545,20 +548,20 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
          else surface.vertices.copy())
     n_flips = 0
     if operator is None:
+        if "adjacency" not in topo:
+            from ._kernels import build_adjacency
+
+            topo["adjacency"] = build_adjacency(faces, n)[:2]
+        adjacency = topo["adjacency"]
         # The operator of the surface's own faces depends only on them and w_cross.
         ops = topo.setdefault("operators", {})
         if float(w_cross) not in ops:
             while len(ops) >= 2:  # a w_cross slider: keep the last two (5 MB each on BraTS)
                 del ops[next(iter(ops))]
             ops[float(w_cross)] = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross,
-                                                            classes=topo["classes"])
+                                                            classes=topo["classes"], adjacency=adjacency)
         lap, cls = ops[float(w_cross)]
         kinds = cls["kind"]
-        if "adjacency" not in topo:
-            from ._kernels import build_adjacency
-
-            topo["adjacency"] = build_adjacency(faces, n)[:2]
-        adjacency = topo["adjacency"]
     else:
         lap, kinds = operator, None
     x = _taubin_steps(x, lap, lam, mu, int(iterations))
