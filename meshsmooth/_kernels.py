@@ -480,8 +480,8 @@ def _adjacency_numba(k, faces: np.ndarray, n: int, closed_counts: bool = True):
     # this pipeline extracts) has each directed edge a -> b once and its twin b -> a
     # once. Then the directed edges out of each vertex are already its unique sorted
     # neighbours, every edge has two faces, and the CSR is the sorted half-edge
-    # lists: one third of the full build's memory (10M vertices: 0.4 against 1.2 GB
-    # of fresh pages) and half its entries. Both conditions are checked exactly
+    # lists: about a third of the full build's memory (10M vertices: 0.4 against
+    # 1.1 GB of fresh pages) and half its entries. Both conditions are checked exactly
     # (no row repeats an entry, every entry has its twin), and they imply the full
     # build's result: an entry b of row a there means a -> b or b -> a, and its count
     # is their sum. Any other mesh (open, flipped, non-manifold, repeated faces)
