@@ -231,7 +231,8 @@ def test_adjacency_half_edge_path_equals_the_full_build(monkeypatch, threads):
     """The half-edge fast path (closed, consistently oriented, edge-manifold meshes)
     must be taken on such meshes and give the full build's arrays; every way a mesh
     can fail its conditions (a hole, a flipped face, a repeated face, a third face
-    on an edge, a degenerate face) must be detected and give the full build too."""
+    on an edge, a degenerate face, an open sheet) must be detected and give the
+    full build too."""
     monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "0")
     monkeypatch.setenv("MESHSMOOTH_THREADS", threads)
     if not _kernels.numba_enabled():
