@@ -5,7 +5,8 @@ Steps, each fixing a measured trap (see ``FACTS.md`` of the project):
 1. crop to the selection's bounding box with a one-voxel background margin (the
    margin also pads labels touching the volume border, so surfaces are closed);
 2. scikit-image marching cubes (Lewiner) at 0.5 with ``gradient_direction='ascent'``
-   so triangles face outward in voxel-index space;
+   so triangles face outward in voxel-index space (its triangles applied by a
+   compiled pass where numba is in use: :mod:`meshsmooth._marching`);
 3. drop triangles emitted twice with opposite windings (they cancel);
 4. split vertices where sheets meet only along an edge or at a point (voxels
    touching diagonally), so every edge has exactly two faces;
@@ -172,6 +173,12 @@ def _split_nonmanifold_scipy(vertices, faces):
     return np.asarray(vertices)[source], new_faces, source
 
 
+def _marching_max_voxels() -> int:
+    from ._marching import MAX_VOXELS
+
+    return MAX_VOXELS
+
+
 def mask_surface_ijk(mask: np.ndarray):
     """Closed, outward marching-cubes surface of a boolean mask, in voxel indices.
 
@@ -185,14 +192,24 @@ def mask_surface_ijk(mask: np.ndarray):
         Counter-clockwise seen from outside in ijk space (positive signed volume
         for a right-handed ijk frame).
     """
-    from skimage.measure import marching_cubes
+    from .quality import _use_numba
 
-    vol = mask.astype(np.float32)
-    # On a 0/1 volume at level 0.5 every vertex is the midpoint of its own cube edge,
-    # so no two vertices coincide and skimage's degenerate-face pass (merging equal
-    # vertices, 30% of the call) has nothing to do; faces with a repeated vertex
-    # index would be dropped by remove_cancelling_faces anyway.
-    verts, faces, _, _ = marching_cubes(vol, level=0.5, gradient_direction="ascent", allow_degenerate=True)
+    if _use_numba("auto") and mask.size <= _marching_max_voxels():
+        # scikit-image's triangles from a compiled pass (2.5-3.4x faster on the BraTS
+        # labels, and it releases the GIL); see meshsmooth._marching.
+        from ._marching import marching_cubes_mask
+
+        verts, faces = marching_cubes_mask(mask)
+    else:
+        from skimage.measure import marching_cubes
+
+        # On a 0/1 volume at level 0.5 every vertex is the midpoint of its own cube
+        # edge (or a cube's centre), so no two vertices coincide and skimage's
+        # degenerate-face pass (merging equal vertices, 30% of the call) has nothing
+        # to do; faces with a repeated vertex index would be dropped by
+        # remove_cancelling_faces anyway.
+        verts, faces, _, _ = marching_cubes(mask.astype(np.float32), level=0.5,
+                                            gradient_direction="ascent", allow_degenerate=True)
     faces = remove_cancelling_faces(faces)
     verts, faces, _ = split_nonmanifold(verts.astype(np.float64), faces)
     return verts, faces

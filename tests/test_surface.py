@@ -146,3 +146,82 @@ def test_real_brats_every_label_and_region_is_watertight(brats_case):
         print(f"{case} {name}: voxels {m.meta['voxel_count']} mesh {v:.0f} mm^3 error {100 * err:+.2f}%")
         assert -0.4 < err < 0.02
     assert meshes["edema"].meta["voxel_count"] == BRATS_VOXELS[case][2]
+
+
+def _triangle_multiset(vertices, faces):
+    """Each triangle as its three corners (doubled to integers: every marching-cubes
+    vertex of a 0/1 mask is an edge midpoint or a cube centre), rotated to start at
+    the least corner so the winding is kept; with multiplicities."""
+    from collections import Counter
+
+    out = Counter()
+    for tri in np.round(np.asarray(vertices)[faces] * 2).astype(np.int64):
+        t = [tuple(x) for x in tri]
+        k = t.index(min(t))
+        out[tuple(t[k:] + t[:k])] += 1
+    return out
+
+
+def _skimage_triangles(mask):
+    from skimage.measure import marching_cubes
+
+    v, f, _, _ = marching_cubes(mask.astype(np.float32), 0.5, gradient_direction="ascent",
+                                allow_degenerate=True)
+    return _triangle_multiset(v, f)
+
+
+def _compiled_marching():
+    from meshsmooth.quality import _use_numba
+
+    if not _use_numba("auto"):
+        pytest.skip("numba is not in use here")
+    from meshsmooth._marching import marching_cubes_mask
+
+    return marching_cubes_mask
+
+
+def test_compiled_marching_cubes_gives_skimages_triangles_on_random_masks():
+    # Random masks are dense with every ambiguous face and interior case (cube
+    # centres included); the same triangles, windings and multiplicities.
+    mc = _compiled_marching()
+    rng = np.random.default_rng(11)
+    centres = 0
+    for _ in range(150):
+        shape = tuple(int(s) for s in rng.integers(2, 11, size=3))
+        mask = np.pad(rng.random(shape) < rng.uniform(0.1, 0.9), 1)
+        v, f = mc(mask)
+        assert _triangle_multiset(v, f) == _skimage_triangles(mask)
+        assert f.min() >= 0 and f.max() < len(v) and len(np.unique(f)) == len(v)
+        centres += int(np.count_nonzero(np.all(np.abs(v - np.floor(v) - 0.5) < 1e-12, axis=1)))
+    assert centres > 0  # the interior test's cube-centre vertices were exercised
+
+
+def test_compiled_marching_cubes_gives_skimages_triangles_on_brats(brats_case):
+    from meshsmooth.volume import crop_to_labels, select_labels
+
+    mc = _compiled_marching()
+    vol = load_labels(brats_case[1])
+    for values in ([1], [2], [3], [4], [1, 2, 3, 4], [1, 3, 4]):
+        values = [v for v in values if v in vol.present_labels]
+        if not values:
+            continue
+        cropped = crop_to_labels(vol, values, margin=1)
+        mask = select_labels(cropped.labels, values)
+        assert _triangle_multiset(*mc(mask)) == _skimage_triangles(mask), values
+
+
+def test_mask_surface_is_the_same_with_and_without_the_compiled_marching_cubes(monkeypatch):
+    from meshsmooth.surface import mask_surface_ijk
+
+    _compiled_marching()
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        shape = tuple(int(s) for s in rng.integers(2, 9, size=3))
+        mask = np.pad(rng.random(shape) < 0.5, 1)
+        if not mask.any():
+            continue
+        got = mask_surface_ijk(mask)
+        monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "1")
+        want = mask_surface_ijk(mask)
+        monkeypatch.delenv("MESHSMOOTH_NO_NUMBA")
+        assert _triangle_multiset(*got) == _triangle_multiset(*want)
