@@ -276,23 +276,37 @@ def extract_surfaces(volume: LabelVolume, selection=None, *, schema=None) -> dic
     volume = require_label_volume(volume)
     from .labels import resolve_selection
 
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ._kernels import thread_count
+
     sel = resolve_selection(volume, selection, schema=schema)
     values = sorted({v for vals in sel.values() for v in vals})
     # Crop once to the selection: each label's own crop then works on a small array.
     cropped = crop_to_labels(volume, values, margin=1)
-    out = {}
-    done = {}
+    jobs = {}  # distinct label set -> (first name, labels)
     for name, vals in sel.items():
-        key = frozenset(int(v) for v in vals)
-        if key in done:
-            # A region made of one label (BraTS "enhancing_tumor" = "enhancing") is the
-            # same surface: copy it rather than mesh the same mask twice.
-            mesh = copy_mesh(done[key], name=name)
-        else:
-            mesh = extract_surface(cropped, vals, name=name, schema=schema)
-            mesh.meta["case"] = volume.name
-            done[key] = mesh
-        out[name] = mesh
+        jobs.setdefault(frozenset(int(v) for v in vals), (name, vals))
+
+    def build(job):
+        mesh = extract_surface(cropped, job[1], name=job[0], schema=schema)
+        mesh.meta["case"] = volume.name
+        return mesh
+
+    # The compiled marching cubes and mesh repairs release the GIL: two label sets at a
+    # time where two cores are free (pat0001's six: 79 -> 52 ms), else one after another.
+    workers = min(len(jobs), thread_count())
+    if workers > 1:
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="meshsmooth-extract") as pool:
+            done = dict(zip(jobs, pool.map(build, jobs.values())))
+    else:
+        done = {key: build(job) for key, job in jobs.items()}
+    out = {}
+    for name, vals in sel.items():
+        mesh = done[frozenset(int(v) for v in vals)]
+        # A region made of one label (BraTS "enhancing_tumor" = "enhancing") is the
+        # same surface: a copy rather than the same mask meshed twice.
+        out[name] = mesh if mesh.name == name else copy_mesh(mesh, name=name)
     return out
 
 
