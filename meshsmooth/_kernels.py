@@ -63,6 +63,21 @@ def _compile():
             hi = max(hi, x)
         return lo, hi
 
+    def exact_uint8(src, dst):
+        # dst[i] = src[i] where src[i] is an integer in [0, 255]; returns how many
+        # entries are not (NaN fails both comparisons; nothing out of range is cast).
+        bad = 0
+        for i in prange(src.shape[0]):
+            v = src[i]
+            if v >= 0 and v <= 255:
+                u = np.uint8(v)
+                dst[i] = u
+                if u != v:
+                    bad += 1
+            else:
+                bad += 1
+        return bad
+
     def directed_edges(faces, n, chunks, both, proto):
         # The directed edges a -> b (a != b) of the faces bucketed by a (and, with
         # ``both``, also b -> a bucketed by b): a counting sort in which each of
@@ -284,7 +299,7 @@ def _compile():
     k = K()
     k.serial = K()
     k.parallel = K()
-    for fn in (index_range, directed_edges, sort_rows_count_repeats, count_missing_twins,
+    for fn in (index_range, exact_uint8, directed_edges, sort_rows_count_repeats, count_missing_twins,
                dedupe_rows, compact, laplacian_step, average):
         serial, parallel = jit_serial_and_parallel(fn)
         setattr(k.serial, fn.__name__, serial)
@@ -544,6 +559,19 @@ def index_range(values: np.ndarray) -> tuple[int, int]:
     a = np.ascontiguousarray(values, dtype=np.int64).reshape(-1)
     return _call_or_fallback("index_range", lambda k, x: tuple(int(t) for t in _variant(k).index_range(x)),
                              lambda x: (int(x.min()), int(x.max())), a)
+
+
+def exact_uint8(values: np.ndarray):
+    """``values`` (a C- or F-contiguous float array) as a uint8 array of the same
+    layout when every entry is an integer in [0, 255], else None; one compiled pass.
+    None as well where numba is not in use (the caller has its own NumPy path)."""
+    if not numba_enabled() or not (values.flags.c_contiguous or values.flags.f_contiguous):
+        return None
+    order = "C" if values.flags.c_contiguous else "F"
+    out = np.empty(values.shape, np.uint8, order=order)
+    bad = _call_or_fallback("exact_uint8", lambda k, a, b: _variant(k).exact_uint8(a, b),
+                            lambda a, b: -1, values.ravel(order="K"), out.ravel(order="K"))
+    return out if bad == 0 else None
 
 
 # ----------------------------------------------------------------------------- iterations

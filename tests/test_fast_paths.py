@@ -203,7 +203,7 @@ def test_label_table_components_equal_full_volume_count():
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_float_labels_fast_path_equals_rounding(dtype):
+def test_float_labels_fast_path_equals_rounding(dtype, monkeypatch):
     lab = RNG.integers(0, 256, (7, 8, 9)).astype(np.uint8)
     lab[0, 0, 0] = 0
     vol = nifti.load_labels(nifti_bytes(lab, dtype=dtype))
@@ -227,6 +227,13 @@ def test_float_labels_fast_path_equals_rounding(dtype):
     wrong = big_f.copy()
     wrong[-1, -1, -1] = 0.5
     assert nifti._exact_small_labels(wrong) is None
+    # Without numba, the NumPy slabs decide the same on every layout.
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "1")
+    for arr in (big_f, np.ascontiguousarray(big_f), big_f[:, ::3]):
+        assert np.array_equal(nifti._exact_small_labels(arr), arr)
+    assert nifti._exact_small_labels(wrong) is None
+    assert nifti._exact_small_labels(np.array([0.0, 1.0, np.nan], dtype)) is None
+    monkeypatch.delenv("MESHSMOOTH_NO_NUMBA")
     with pytest.raises(LabelMapError, match="NaN"):
         bad = lab.astype(dtype)
         bad[1, 1, 1] = np.nan

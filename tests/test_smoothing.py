@@ -230,7 +230,7 @@ def test_serial_and_parallel_kernels_are_cached_apart():
     k = _kernels._kernels()
     if k is None:
         pytest.skip("numba is not importable here")
-    for name in ("index_range", "directed_edges", "sort_rows_count_repeats", "count_missing_twins",
+    for name in ("index_range", "exact_uint8", "directed_edges", "sort_rows_count_repeats", "count_missing_twins",
                  "dedupe_rows", "compact", "laplacian_step", "average"):
         ser = getattr(k.serial, name)
         par = getattr(k.parallel, name)
