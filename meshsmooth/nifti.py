@@ -411,7 +411,8 @@ def _exact_small_labels(arr: np.ndarray):
 
     The common case (float32 label maps written by BraTS tools): a value equal
     to its uint8 cast is an integer in [0, 255] (NaN, infinities and values out
-    of range never are), so one cast and one comparison decide, slab by slab
+    of range never are), so one cast and one comparison decide: in one compiled
+    pass where numba is in use and the array is contiguous, else slab by slab
     (no volume-sized temporaries). Anything else returns None and takes the
     general path, which rounds (0.99999997 -> 1) and explains refusals.
     """
