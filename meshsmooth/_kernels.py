@@ -444,6 +444,22 @@ def thread_count() -> int:
     return free if free >= 2 else 1
 
 
+def map_in_threads(fn, items, *, name: str):
+    """``fn`` of each item, yielded in order: two (or more) at a time in threads where
+    :func:`thread_count` sees the free cores, else one after another, each computed
+    only when the caller asks for it. For work that releases the GIL (the compiled
+    kernels do); ``name`` prefixes the worker threads' names."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    items = list(items)
+    workers = min(len(items), thread_count())
+    if workers <= 1:
+        yield from map(fn, items)
+        return
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix=name) as pool:
+        yield from pool.map(fn, items)
+
+
 def choose_build(serial, parallel):
     """``serial`` or ``parallel`` (two builds of one kernel, or two namespaces of them) for
     the next call, as :func:`thread_count` decides; numba's thread count is set to match."""
@@ -563,10 +579,8 @@ def index_range(values: np.ndarray) -> tuple[int, int]:
 
 def exact_uint8(values: np.ndarray):
     """``values`` (a C- or F-contiguous float array) as a uint8 array of the same
-    layout when every entry is an integer in [0, 255], else None; one compiled pass.
-    None as well where numba is not in use (the caller has its own NumPy path)."""
-    if not numba_enabled() or not (values.flags.c_contiguous or values.flags.f_contiguous):
-        return None
+    layout when every entry is an integer in [0, 255], else None; one compiled pass,
+    for callers that have checked :func:`numba_enabled` (None, too, if the kernel fails)."""
     order = "C" if values.flags.c_contiguous else "F"
     out = np.empty(values.shape, np.uint8, order=order)
     bad = _call_or_fallback("exact_uint8", lambda k, a, b: _variant(k).exact_uint8(a, b),

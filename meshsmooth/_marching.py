@@ -48,9 +48,10 @@ MAX_VOXELS = 20_000_000
 
 @functools.lru_cache(maxsize=1)
 def case_table():
-    """``(triangles, counts)``: for each corner pattern (bit k = corner k inside), its
-    triangles as cube-edge codes ``(256, 12, 3) int8`` and their number ``(256,)``,
-    read from scikit-image's ``marching_cubes`` on that one cube."""
+    """``(triangles, counts, centred)``: for each corner pattern (bit k = corner k
+    inside), its triangles as cube-edge codes ``(256, 12, 3) int8``, their number
+    ``(256,)`` and whether any uses the cube's centre ``(256,) bool``, read from
+    scikit-image's ``marching_cubes`` on that one cube."""
     from skimage.measure import marching_cubes
 
     tris = np.full((256, _MAX_TRIANGLES, 3), -1, np.int8)
@@ -79,11 +80,11 @@ def case_table():
             raise RuntimeError(f"case {case} has {len(faces)} triangles, more than {_MAX_TRIANGLES}")
         tris[case, :len(faces)] = codes[faces]
         counts[case] = len(faces)
-    return tris, counts
+    return tris, counts, np.any(tris == _CENTRE, axis=(1, 2))
 
 
 @numba.njit(cache=True, nogil=True)
-def _marching_cubes(mask, tris, counts, edges):
+def _marching_cubes(mask, tris, counts, centred, edges):
     nx, ny, nz = mask.shape
     # One vertex per cube edge whose two ends differ, numbered in scan order.
     ids = np.full((3, nx, ny, nz), -1, np.int32)
@@ -112,12 +113,8 @@ def _marching_cubes(mask, tris, counts, edges):
                     if mask[i + (q & 1), j + ((q >> 1) & 1), k + ((q >> 2) & 1)]:
                         c |= 1 << q
                 cases[i, j, k] = c
-                n = counts[c]
-                nt += n
-                for t in range(n):
-                    if tris[c, t, 0] == 12 or tris[c, t, 1] == 12 or tris[c, t, 2] == 12:
-                        nc += 1
-                        break
+                nt += counts[c]
+                nc += centred[c]
     verts = np.empty((nv + nc, 3))
     for a in range(3):
         for i in range(nx):
@@ -142,7 +139,7 @@ def _marching_cubes(mask, tris, counts, edges):
                 for t in range(n):
                     for s in range(3):
                         code = tris[c, t, s]
-                        if code == 12:
+                        if code == _CENTRE:
                             if not used_centre:
                                 verts[centre, 0] = i + 0.5
                                 verts[centre, 1] = j + 0.5
@@ -169,6 +166,6 @@ def marching_cubes_mask(mask: np.ndarray):
         Voxel-index coordinates (edge midpoints and cube centres).
     faces : (m, 3) int64
     """
-    tris, counts = case_table()
+    tris, counts, centred = case_table()
     m = np.ascontiguousarray(mask, dtype=np.bool_).view(np.uint8)
-    return _marching_cubes(m, tris, counts, _EDGES)
+    return _marching_cubes(m, tris, counts, centred, _EDGES)

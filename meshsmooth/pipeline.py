@@ -222,29 +222,19 @@ def _measure_pairs(jobs: dict, report) -> dict:
     threading layer, one after another. Same results either way. ``report(i, name)``
     is called from this thread only, before each job's result is taken.
     """
-    from concurrent.futures import ThreadPoolExecutor
-
-    from ._kernels import thread_count
+    from ._kernels import map_in_threads
     from .metrics import measure_pair
 
     def run(job):
         _, orig, smoothed, topo = job
         return measure_pair(orig, smoothed, original_topology=topo)
 
-    workers = min(len(jobs), thread_count())
-    if workers <= 1:
-        out = {}
-        for i, (key, job) in enumerate(jobs.items()):
-            report(i, job[0])
-            out[key] = run(job)
-        return out
-    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="meshsmooth-measure") as pool:
-        futures = {key: pool.submit(run, job) for key, job in jobs.items()}
-        out = {}
-        for i, (key, fut) in enumerate(futures.items()):
-            report(i, jobs[key][0])
-            out[key] = fut.result()
-        return out
+    results = map_in_threads(run, jobs.values(), name="meshsmooth-measure")
+    out = {}
+    for i, (key, job) in enumerate(jobs.items()):
+        report(i, job[0])
+        out[key] = next(results)
+    return out
 
 
 def write_outputs(result: PipelineResult, out_dir, *, fmt: str = "stl", frame: str = "RAS") -> list:

@@ -173,12 +173,6 @@ def _split_nonmanifold_scipy(vertices, faces):
     return np.asarray(vertices)[source], new_faces, source
 
 
-def _marching_max_voxels() -> int:
-    from ._marching import MAX_VOXELS
-
-    return MAX_VOXELS
-
-
 def mask_surface_ijk(mask: np.ndarray):
     """Closed, outward marching-cubes surface of a boolean mask, in voxel indices.
 
@@ -194,13 +188,15 @@ def mask_surface_ijk(mask: np.ndarray):
     """
     from .quality import _use_numba
 
-    if _use_numba("auto") and mask.size <= _marching_max_voxels():
+    verts = None
+    if _use_numba("auto"):
         # scikit-image's triangles from a compiled pass (2.5-3.4x faster on the BraTS
         # labels, and it releases the GIL); see meshsmooth._marching.
-        from ._marching import marching_cubes_mask
+        from ._marching import MAX_VOXELS, marching_cubes_mask
 
-        verts, faces = marching_cubes_mask(mask)
-    else:
+        if mask.size <= MAX_VOXELS:
+            verts, faces = marching_cubes_mask(mask)
+    if verts is None:
         from skimage.measure import marching_cubes
 
         # On a 0/1 volume at level 0.5 every vertex is the midpoint of its own cube
@@ -274,11 +270,8 @@ def extract_surface(volume: LabelVolume, labels=None, *, name: str | None = None
 def extract_surfaces(volume: LabelVolume, selection=None, *, schema=None) -> dict:
     """One surface per label/region of ``selection`` (see :func:`meshsmooth.labels.resolve_selection`)."""
     volume = require_label_volume(volume)
+    from ._kernels import map_in_threads
     from .labels import resolve_selection
-
-    from concurrent.futures import ThreadPoolExecutor
-
-    from ._kernels import thread_count
 
     sel = resolve_selection(volume, selection, schema=schema)
     values = sorted({v for vals in sel.values() for v in vals})
@@ -294,13 +287,8 @@ def extract_surfaces(volume: LabelVolume, selection=None, *, schema=None) -> dic
         return mesh
 
     # The compiled marching cubes and mesh repairs release the GIL: two label sets at a
-    # time where two cores are free (pat0001's six: 79 -> 52 ms), else one after another.
-    workers = min(len(jobs), thread_count())
-    if workers > 1:
-        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="meshsmooth-extract") as pool:
-            done = dict(zip(jobs, pool.map(build, jobs.values())))
-    else:
-        done = {key: build(job) for key, job in jobs.items()}
+    # time where two cores are free (pat0001's six: 66 -> 48 ms).
+    done = dict(zip(jobs, map_in_threads(build, jobs.values(), name="meshsmooth-extract")))
     out = {}
     for name, vals in sel.items():
         mesh = done[frozenset(int(v) for v in vals)]
