@@ -211,6 +211,55 @@ def count_components(mask: np.ndarray, *, connectivity: int = 1) -> int:
     return int(ndimage.label(mask, structure=structure)[1])
 
 
+def _component_counts(lab: np.ndarray, volume: LabelVolume, selection: dict, connectivity: int) -> dict:
+    """Connected components of every item of ``selection`` (name -> label values) in
+    ``lab``, the volume cropped to its foreground (margin 0).
+
+    Compiled (numba in use, uint8/uint16 labels): one pass labels the components of
+    every label and where components of two labels touch; an item's components are
+    its labels' components joined at those contacts. Else each item is counted by
+    :func:`count_components` on its own bounding box (the same count: a component
+    never leaves the box of its mask).
+    """
+    from ._kernels import _call_or_fallback, numba_enabled
+    from .volume import select_labels
+
+    if connectivity not in (1, 2, 3):
+        raise ParameterError(f"connectivity must be 1, 2 or 3, got {connectivity!r}")
+    if numba_enabled() and lab.dtype.kind == "u" and lab.dtype.itemsize <= 2:
+        def run(_, lab):
+            from ._voxel_kernels import count_joined, label_components
+
+            comp_label, contacts = label_components(np.ascontiguousarray(lab), _back_offsets(connectivity))
+            out = {}
+            for name, vals in selection.items():
+                member = np.zeros(int(np.iinfo(lab.dtype).max) + 1, bool)
+                member[[v for v in vals if 0 < v < len(member)]] = True
+                out[name] = int(count_joined(comp_label, contacts, member))
+            return out
+
+        out = _call_or_fallback("label_components", run, lambda _: None, lab)
+        if out is not None:
+            return out
+    origin = [lo for lo, _ in volume.foreground_bounds]
+    boxes = {v: [(a - o, b - o) for (a, b), o in zip(box, origin)] for v, box in volume.label_bounds.items()}
+    out = {}
+    for name, vals in selection.items():
+        items = [boxes[v] for v in vals if v in boxes]
+        box = tuple(slice(min(b[ax][0] for b in items), max(b[ax][1] for b in items)) for ax in range(3))
+        out[name] = count_components(select_labels(lab[box], vals), connectivity=connectivity)
+    return out
+
+
+def _back_offsets(connectivity: int) -> np.ndarray:
+    """The neighbours of a voxel that come before it in C order, (m, 3) int64, for
+    face (1), edge (2) or corner (3) connectivity."""
+    from scipy import ndimage
+
+    near = np.argwhere(ndimage.generate_binary_structure(3, connectivity)) - 1
+    return np.array([o for o in near if tuple(o) < (0, 0, 0)], np.int64)
+
+
 def label_table(volume: LabelVolume, *, schema: Schema | None = None, connectivity: int = 1) -> list:
     """Voxel statistics of every label present and every composite region.
 
@@ -225,9 +274,7 @@ def label_table(volume: LabelVolume, *, schema: Schema | None = None, connectivi
     if not volume.present_labels:
         raise EmptyLabelError("the volume has no foreground labels")
     schema = schema or detect_schema(volume).schema
-    # Components are counted on each label's (or region's) own bounding box: the
-    # same count (a component never leaves the box of its mask), far less work.
-    from .volume import _mask_bounds, crop_to_labels, select_labels
+    from .volume import crop_to_labels
 
     lab = crop_to_labels(volume, margin=0).labels
     vv = volume.voxel_volume
@@ -235,11 +282,8 @@ def label_table(volume: LabelVolume, *, schema: Schema | None = None, connectivi
     sel = resolve_selection(volume, "all", schema=schema)
     n_labels = len(volume.present_labels)
     counts = volume.label_counts
-    bounds = {v: _mask_bounds(lab == v) for v in volume.present_labels}
+    components = _component_counts(lab, volume, sel, connectivity)
     for i, (name, vals) in enumerate(sel.items()):
-        boxes = [bounds[v] for v in vals if bounds.get(v) is not None]
-        box = tuple(slice(min(b[ax][0] for b in boxes), max(b[ax][1] for b in boxes)) for ax in range(3))
-        mask = select_labels(lab[box], vals)
         nvox = int(sum(int(counts.get(v, 0)) for v in vals))
         rows.append(
             {
@@ -249,7 +293,7 @@ def label_table(volume: LabelVolume, *, schema: Schema | None = None, connectivi
                 "voxels": nvox,
                 "volume_mm3": nvox * vv,
                 "volume_ml": nvox * vv / 1000.0,
-                "components": count_components(mask, connectivity=connectivity),
+                "components": components[name],
                 "color": schema.colors.get(name, "#888888"),
             }
         )

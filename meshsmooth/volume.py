@@ -91,14 +91,26 @@ class LabelVolume:
         return tuple(nib.aff2axcodes(self.affine))
 
     @cached_property
+    def _compiled_stats(self):
+        """``(label_counts, label_bounds)`` from one compiled pass, or None where it does
+        not apply (numba off, labels not uint8/uint16 or not contiguous)."""
+        return _compiled_label_stats(self.labels)
+
+    @cached_property
     def foreground_bounds(self):
         """Per axis ``(first, last + 1)`` voxel index of the non-zero labels, or None when
         there are none (computed once; the labels are not expected to change in place)."""
+        stats = self._compiled_stats
+        if stats is not None:
+            return _union_bounds(stats[1].values())
         return _mask_bounds(self.labels != 0)
 
     @cached_property
     def label_counts(self) -> dict:
         """Voxel count of every non-zero label present, ``{label: count}`` (computed once)."""
+        stats = self._compiled_stats
+        if stats is not None:
+            return stats[0]
         # Counted on the foreground's bounding box (same counts, a fraction of the voxels);
         # ravel(order="K") keeps a loaded (Fortran-ordered) array from being copied.
         bounds = self.foreground_bounds
@@ -112,6 +124,20 @@ class LabelVolume:
         else:
             values, counts = np.unique(lab, return_counts=True)
         return {int(v): int(c) for v, c in zip(values, counts) if v != 0}
+
+    @cached_property
+    def label_bounds(self) -> dict:
+        """Bounding box of every non-zero label present, ``{label: [(first, last + 1)] * 3}``
+        (voxel indices per axis; computed once)."""
+        stats = self._compiled_stats
+        if stats is not None:
+            return stats[1]
+        bounds = self.foreground_bounds
+        if bounds is None:
+            return {}
+        lab = self.labels[tuple(slice(lo, hi) for lo, hi in bounds)]
+        return {v: [(a + lo, b + lo) for (a, b), (lo, _) in zip(_mask_bounds(lab == v), bounds)]
+                for v in self.label_counts}
 
     @property
     def present_labels(self) -> list:
@@ -160,10 +186,7 @@ def select_labels(labels: np.ndarray, values) -> np.ndarray:
     (i, j, k) bool
     """
     lab = np.asarray(labels)
-    if np.ndim(values) == 0 and not isinstance(values, (set, frozenset, dict)):
-        vals = [int(values)]
-    else:
-        vals = [int(v) for v in values]
+    vals = _label_values(values)
     if not vals:
         return np.zeros(lab.shape, dtype=bool)
     if len(vals) <= 4:
@@ -191,11 +214,63 @@ def _mask_bounds(mask: np.ndarray):
     return out
 
 
+def _union_bounds(boxes):
+    """The per-axis ``(first, last + 1)`` box holding all ``boxes``, or None when there are none."""
+    boxes = list(boxes)
+    if not boxes:
+        return None
+    return [(min(b[ax][0] for b in boxes), max(b[ax][1] for b in boxes)) for ax in range(3)]
+
+
+def _compiled_label_stats(labels: np.ndarray):
+    """Label counts and boxes (see :attr:`LabelVolume.label_counts`,
+    :attr:`LabelVolume.label_bounds`) from one compiled pass over the voxels, or None
+    where numba is off or the array is not a contiguous uint8/uint16 map."""
+    from ._kernels import _call_or_fallback, numba_enabled
+
+    if not numba_enabled() or labels.dtype.kind != "u" or labels.dtype.itemsize > 2:
+        return None
+    if labels.flags.c_contiguous:
+        flat, axes = labels.reshape(-1), (2, 1, 0)  # memory axes, fastest first
+    elif labels.flags.f_contiguous:
+        flat, axes = labels.reshape(-1, order="F"), (0, 1, 2)
+    else:
+        return None
+
+    def run(_, flat):
+        from ._voxel_kernels import label_stats
+
+        per_word = 8 // flat.itemsize
+        words = flat[: len(flat) // per_word * per_word].view(np.uint64)
+        shape = labels.shape
+        return label_stats(flat, words, per_word, int(np.iinfo(flat.dtype).max) + 1,
+                           shape[axes[0]], shape[axes[1]])
+
+    out = _call_or_fallback("label_stats", run, lambda _: None, flat)
+    if out is None:
+        return None
+    counts, lo, hi = out
+    values = [int(v) for v in np.flatnonzero(counts)]
+    bounds = {}
+    for v in values:
+        box = [None] * 3
+        for m, ax in enumerate(axes):
+            box[ax] = (int(lo[v, m]), int(hi[v, m]))
+        bounds[v] = box
+    return {v: int(counts[v]) for v in values}, bounds
+
+
+def _label_values(labels) -> list:
+    """``labels`` (an int or a sequence of ints) as a list of ints."""
+    if np.ndim(labels) == 0 and not isinstance(labels, (set, frozenset, dict)):
+        return [int(labels)]
+    return [int(v) for v in labels]
+
+
 def _selects_all_foreground(volume: LabelVolume, labels) -> bool:
     """Whether ``labels`` (two or more values, no 0) cover every label present: then
     their box is the foreground's (computed once per volume), not one mask per value."""
-    vals = {int(v) for v in np.atleast_1d(np.asarray(labels if not isinstance(labels, (set, frozenset))
-                                                      else sorted(labels)))}
+    vals = set(_label_values(labels))
     return len(vals) >= 2 and 0 not in vals and vals.issuperset(volume.present_labels)
 
 
@@ -225,8 +300,11 @@ def crop_to_labels(volume: LabelVolume, labels=None, *, margin: int = 1) -> Labe
     lab = volume.labels
     if labels is None or _selects_all_foreground(volume, labels):
         bounds = volume.foreground_bounds
-    else:
+    elif 0 in _label_values(labels):  # background selected too
         bounds = _mask_bounds(select_labels(lab, labels))
+    else:  # the union of the selected labels' boxes is the box of their union
+        boxes = volume.label_bounds
+        bounds = _union_bounds([boxes[v] for v in _label_values(labels) if v in boxes])
     if bounds is None:
         raise EmptyLabelError(
             f"no voxels carry the selected labels {list(labels) if labels is not None else 'any'}; "

@@ -69,3 +69,29 @@ def test_real_brats_table(brats_case):
     assert rows["whole_tumor"]["voxels"] == sum(counts.values())
     assert rows["tumor_core"]["voxels"] == counts[1] + counts[3] + counts[4]
     assert rows["non_enhancing"]["components"] > 10  # fragmented, as real data is
+
+
+@pytest.mark.parametrize("no_numba", ["", "1"])
+@pytest.mark.parametrize("connectivity", [1, 2, 3])
+def test_table_components_match_scipy_on_every_label_and_region(monkeypatch, no_numba, connectivity):
+    # Compiled: each label's components and their contacts in one pass, regions joined
+    # at the contacts; NumPy: scipy per item. Both against ndimage.label of each mask.
+    from scipy import ndimage
+
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", no_numba)
+    rng = np.random.default_rng(connectivity)
+    structure = ndimage.generate_binary_structure(3, connectivity)
+    for trial in range(25):
+        shape = tuple(int(s) for s in rng.integers(2, 16, 3))
+        lab = ((rng.random(shape) < 0.2 + 0.5 * rng.random()) * rng.choice([1, 2, 3, 4], shape)).astype(
+            [np.uint8, np.uint16][trial % 2])
+        lab[0, 0, 0] = 4  # at least one label
+        v = LabelVolume(lab if trial % 3 else np.asfortranarray(lab), np.eye(4))
+        for row in label_table(v, connectivity=connectivity):
+            want = ndimage.label(np.isin(lab, row["labels"]), structure=structure)[1]
+            assert row["components"] == want, (trial, row["name"])
+
+
+def test_table_refuses_an_unknown_connectivity():
+    with pytest.raises(ParameterError, match="connectivity must be 1, 2 or 3"):
+        label_table(vol_with([1]), connectivity=4)

@@ -76,3 +76,45 @@ def test_foreground_bounds_are_the_nonzero_box_and_crops_use_them():
         assert np.array_equal(a.labels, b.labels) and a.meta["crop_offset"] == b.meta["crop_offset"]
     only = crop_to_labels(vol, [3], margin=0)
     assert only.shape == (1, 1, 2) and only.meta["crop_offset"] == (6, 7, 8)
+
+
+def _brute_stats(lab):
+    """Counts and boxes of every non-zero label, from the voxel list."""
+    counts, boxes = {}, {}
+    for v in np.unique(lab[lab != 0]):
+        at = np.argwhere(lab == v)
+        counts[int(v)] = len(at)
+        boxes[int(v)] = [(int(a), int(b) + 1) for a, b in zip(at.min(0), at.max(0))]
+    return counts, boxes
+
+
+@pytest.mark.parametrize("no_numba", ["", "1"])
+def test_label_counts_and_boxes_match_the_voxels_on_every_layout(monkeypatch, no_numba):
+    # The compiled one-pass statistics (contiguous uint8/uint16) and the NumPy path
+    # (numba off, other dtypes, strided views) against the voxel list; odd sizes
+    # leave a tail that fills no 8-byte word.
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", no_numba)
+    rng = np.random.default_rng(7)
+    for trial in range(60):
+        shape = tuple(int(s) for s in rng.integers(1, 14, 3))
+        lab = (rng.random(shape) < rng.random() * 0.3) * rng.integers(1, 6, shape)
+        lab[tuple(rng.integers(0, s) for s in shape)] = 300 if trial % 5 == 0 else 255
+        dtype = [np.uint8, np.uint16, np.int32][trial % 3]
+        if dtype == np.uint8:
+            lab = np.minimum(lab, 255)
+        lab = lab.astype(dtype)
+        lab = [lab, np.asfortranarray(lab), lab[:, ::-1], np.asfortranarray(lab)[::2]][trial % 4]
+        vol = LabelVolume(lab, np.eye(4))
+        counts, boxes = _brute_stats(lab)
+        assert vol.label_counts == counts
+        assert vol.label_bounds == boxes
+        assert vol.foreground_bounds == (None if not boxes else
+                                         [(min(b[ax][0] for b in boxes.values()),
+                                           max(b[ax][1] for b in boxes.values())) for ax in range(3)])
+        # A crop to some labels is the box of their voxels (absent values ignored).
+        if boxes:
+            pick = [v for v in boxes if rng.random() < 0.5] or [next(iter(boxes))]
+            at = np.argwhere(np.isin(lab, pick))
+            got = crop_to_labels(vol, pick + [99], margin=0)
+            assert got.meta["crop_offset"] == tuple(int(a) for a in at.min(0))
+            assert got.shape == tuple(int(s) for s in at.max(0) - at.min(0) + 1)
