@@ -588,6 +588,15 @@ def exact_uint8(values: np.ndarray):
     return out if bad == 0 else None
 
 
+def exact_uint8_into(src: np.ndarray, dst: np.ndarray) -> bool:
+    """Write the flat float or 8-bit integer ``src`` into the uint8 ``dst`` (same length)
+    if every entry is an integer in [0, 255]; False if one is not (``dst`` is then
+    partly written) or the kernel fails. Serial: for pieces of a volume that are in
+    cache, as :func:`meshsmooth.nifti.load_labels` inflates them."""
+    return _call_or_fallback("exact_uint8", lambda k, a, b: k.serial.exact_uint8(a, b) == 0,
+                             lambda a, b: False, src, dst)
+
+
 # ----------------------------------------------------------------------------- iterations
 
 def _scipy_matrix(indptr, indices, weights, n):

@@ -135,3 +135,106 @@ def test_threshold_turns_a_probability_map_into_a_mask():
     prob[0, 0, 0] = 0.3
     vol = load_labels(nifti_bytes(prob), threshold=0.5)
     assert vol.label_counts == {1: 64}
+
+
+def _with_extension(lab, dtype=np.float32):
+    import nibabel as nib
+
+    img = nib.Nifti1Image(lab.astype(dtype), np.diag([1.5, 1.0, 2.0, 1.0]))
+    img.set_sform(img.affine, code=1)
+    img.header.extensions.append(nib.nifti1.Nifti1Extension(6, b"written by a tool that comments"))
+    return img.to_bytes()
+
+
+@pytest.mark.parametrize("no_numba", ["", "1"])
+def test_header_extensions_are_read(monkeypatch, no_numba):
+    # AFNI and others write header extensions between the header and the data
+    # (vox_offset > 352); such files were refused as "unreadable" before.
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", no_numba)
+    lab = small_labels()
+    raw = _with_extension(lab)
+    for data in (raw, gzip.compress(raw)):
+        vol = load_labels(data)
+        assert np.array_equal(vol.labels, lab)
+        assert np.allclose(np.diag(vol.affine)[:3], [1.5, 1.0, 2.0])
+
+
+def _streaming_corpus():
+    """.nii.gz inputs for the streamed load and its fallbacks, with names."""
+    import nibabel as nib
+
+    lab = small_labels()
+    raw = nifti_bytes(lab, gz=False, dtype=np.float32)
+    corpus = {f"{np.dtype(t).name}": nifti_bytes(lab, dtype=t)
+              for t in (np.float32, np.float64, np.int8, np.uint8, np.int16, np.uint16)}
+    big_endian = nib.Nifti1Image(lab.astype(np.float32), np.eye(4), nib.Nifti1Header(endianness=">"))
+    corpus["big-endian float32"] = gzip.compress(big_endian.to_bytes())
+    corpus["nifti-2"] = gzip.compress(nib.Nifti2Image(lab.astype(np.float32), np.eye(4)).to_bytes())
+    corpus["extension"] = gzip.compress(_with_extension(lab))
+    corpus["scaled"] = gzip.compress(set_header_field(set_header_field(raw, "scl_slope", 2.0), "scl_inter", 0.0))
+    almost = lab.astype(np.float32)
+    almost[almost == 1] = np.float32(0.99999997)
+    corpus["0.99999997"] = nifti_bytes(almost)
+    corpus["label 300"] = nifti_bytes(np.where(lab == 2, 300, lab.astype(np.int32)).astype(np.float32))
+    corpus["label 300 int16"] = nifti_bytes(np.where(lab == 2, 300, lab.astype(np.int32)).astype(np.int16))
+    corpus["two members"] = gzip.compress(raw[:500]) + gzip.compress(raw[500:])
+    corpus["padding after the member"] = gzip.compress(raw) + b"\0" * 64
+    corpus["a second member"] = gzip.compress(raw) + gzip.compress(b"more")
+    corpus["a corrupt second member"] = gzip.compress(raw) + b"\x1f\x8b" + bytes(range(40))
+    corpus["bytes after the data"] = gzip.compress(raw + b"trailing bytes")
+    corpus["data short by one voxel"] = gzip.compress(raw[:-4])
+    corpus["data short by one byte"] = gzip.compress(raw[:-1])
+    good = gzip.compress(raw)
+    corpus["truncated stream"] = good[: len(good) - 12]
+    corrupt = bytearray(good)
+    corrupt[len(good) // 2] ^= 0xFF
+    corpus["corrupt stream"] = bytes(corrupt)
+    corpus.update({f"bad: {k}": v[0] for k, v in BAD.items() if v[0][:2] == b"\x1f\x8b"})
+    return corpus
+
+
+STREAMING = _streaming_corpus()
+
+
+def _outcome(data, **kwargs):
+    try:
+        vol = load_labels(data, **kwargs)
+    except MeshsmoothError as exc:
+        return type(exc).__name__, str(exc)
+    return (vol.labels.tobytes(order="A"), vol.labels.dtype.str, vol.labels.shape,
+            vol.labels.flags.f_contiguous, vol.affine.tobytes(), repr(sorted(vol.meta.items())))
+
+
+@pytest.mark.parametrize("piece, feed", [(1 << 19, 1 << 16), (24, 7), (8, 1)])
+@pytest.mark.parametrize("name", sorted(STREAMING))
+def test_streamed_load_equals_the_general_path(monkeypatch, name, piece, feed):
+    # The streamed load (numba in use) against the general one (numba off): the same
+    # labels, layout, affine and metadata, or the same error and message; tiny
+    # pieces put voxel and header boundaries across pieces.
+    import meshsmooth.nifti as nifti
+
+    data = STREAMING[name]
+    kwargs = {"max_bytes": 16 << 20} if "bomb" in name else {}
+    monkeypatch.setattr(nifti, "_STREAM_PIECE", piece)
+    monkeypatch.setattr(nifti, "_STREAM_INPUT", feed)
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "")
+    streamed = _outcome(data, **kwargs)
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "1")
+    assert streamed == _outcome(data, **kwargs)
+
+
+def test_the_common_case_is_streamed():
+    import meshsmooth.nifti as nifti
+
+    def streamed(name):
+        return nifti._inflate_small_labels(STREAMING[name], 1 << 29, "x") is not None
+
+    for name in ("float32", "float64", "uint8", "int8", "nifti-2", "extension", "padding after the member",
+                 "bytes after the data"):
+        assert streamed(name), name
+    for name in ("int16", "uint16", "big-endian float32", "scaled", "0.99999997", "label 300",
+                 "two members", "a second member", "data short by one voxel", "truncated stream", "corrupt stream"):
+        assert not streamed(name), name
+    path = brats_path("brats_2013_pat0001_1")
+    if path is not None:
+        assert nifti._inflate_small_labels(path.read_bytes(), 1 << 29, "x") is not None
