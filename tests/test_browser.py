@@ -69,6 +69,14 @@ def _open(browser, url, tmp_path):
     return ctx, page
 
 
+def _wait_load_page(page) -> None:
+    """Wait until the load page shows its label table and slice (for the screenshot)."""
+    page.wait_for_selector("text=Slice normal to voxel axis", timeout=90_000)
+    page.locator("[data-testid='stDataFrame']").first.wait_for(timeout=60_000)
+    page.locator("[data-testid='stImage'] img").first.wait_for(timeout=60_000)
+    time.sleep(0.5)  # the data grid draws its canvas after it appears
+
+
 def _coloured_pixels(png: bytes) -> int:
     """Pixels that are clearly coloured (the meshes; the scene background and grid are grey)."""
     from PIL import Image
@@ -115,10 +123,12 @@ def test_upload_smooth_view_download(browser, app_url, output_dir, tmp_path):
     path = brats_path(case)
     ctx, page = _open(browser, app_url, tmp_path)
     try:
+        _wait_load_page(page)
         page.screenshot(path=str(output_dir / "browser_01_load_sample.png"))
         page.set_input_files("input[type=file]", str(path))
         page.wait_for_selector("text=OTMultiClass · upload", timeout=60_000)
         page.wait_for_selector("text=BraTS 2015", timeout=30_000)
+        _wait_load_page(page)
         page.screenshot(path=str(output_dir / "browser_02_load_brats.png"))
 
         page.get_by_role("link", name="Smooth").click()
