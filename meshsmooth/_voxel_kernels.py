@@ -85,21 +85,22 @@ def _find(parent, i):
 
 
 @numba.njit(**_JIT)
-def label_components(lab, offsets):
+def label_components(lab, offsets, parent):
     """Connected components of every label of a C-ordered 3D label map.
 
     ``offsets`` (m, 3): the neighbours looked back at, the earlier half (in C
     order) of the connectivity's neighbourhood. Two voxels of one label that are
     neighbours join one component; neighbours of two different non-zero labels
-    give a contact between their components.
+    give a contact between their components. ``parent``: work space, one
+    (int32, or int64 for 2**31 voxels or more) entry per voxel.
 
     Returns ``component_label (c,)`` (the label of each component) and
     ``contacts (p, 2)``: pairs of components of different labels that touch
     (smaller id first; a pair may repeat).
     """
     nx, ny, nz = lab.shape
-    parent = np.full(lab.size, -1, np.int64)
     flat = lab.ravel()
+    parent[:] = -1
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
@@ -122,21 +123,21 @@ def label_components(lab, offsets):
                             parent[rb] = ra
                         else:
                             parent[ra] = rb
-    # Number the components in voxel order: a root is the least index of its set,
-    # so it is numbered before any other voxel of the set.
-    cid = np.full(lab.size, -1, np.int64)
+    # Number the components in voxel order, in place: every entry points to a smaller
+    # index (a root is the least of its set), which is numbered already; component
+    # n is stored as -2 - n (-1 stays background).
     comp_label = np.empty(lab.size, flat.dtype)
     n_comp = 0
     for idx in range(lab.size):
-        if parent[idx] < 0:
+        p = parent[idx]
+        if p == -1:
             continue
-        r = _find(parent, idx)
-        if r == idx:
-            cid[idx] = n_comp
+        if p == idx:
+            parent[idx] = -2 - n_comp
             comp_label[n_comp] = flat[idx]
             n_comp += 1
         else:
-            cid[idx] = cid[r]
+            parent[idx] = parent[p]
     m = 0
     pairs = np.empty((64, 2), np.int64)
     for i in range(nx):
@@ -146,7 +147,7 @@ def label_components(lab, offsets):
                 if v == 0:
                     continue
                 idx = (i * ny + j) * nz + k
-                ca = cid[idx]
+                ca = -2 - parent[idx]
                 for o in range(offsets.shape[0]):
                     a, b, c = i + offsets[o, 0], j + offsets[o, 1], k + offsets[o, 2]
                     if a < 0 or b < 0 or c < 0 or b >= ny or c >= nz:
@@ -155,7 +156,7 @@ def label_components(lab, offsets):
                     u = flat[nidx]
                     if u == 0 or u == v:
                         continue
-                    cb = cid[nidx]
+                    cb = -2 - parent[nidx]
                     lo, hi = min(ca, cb), max(ca, cb)
                     if m and pairs[m - 1, 0] == lo and pairs[m - 1, 1] == hi:
                         continue  # the contact just recorded (runs along a row are common)

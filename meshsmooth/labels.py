@@ -230,7 +230,9 @@ def _component_counts(lab: np.ndarray, volume: LabelVolume, selection: dict, con
         def run(_, lab):
             from ._voxel_kernels import count_joined, label_components
 
-            comp_label, contacts = label_components(np.ascontiguousarray(lab), _back_offsets(connectivity))
+            parent = np.empty(lab.size, np.int32 if lab.size < 2**31 - 2 else np.int64)
+            comp_label, contacts = label_components(np.ascontiguousarray(lab), _back_offsets(connectivity),
+                                                    parent)
             out = {}
             for name, vals in selection.items():
                 member = np.zeros(int(np.iinfo(lab.dtype).max) + 1, bool)

@@ -95,3 +95,16 @@ def test_table_components_match_scipy_on_every_label_and_region(monkeypatch, no_
 def test_table_refuses_an_unknown_connectivity():
     with pytest.raises(ParameterError, match="connectivity must be 1, 2 or 3"):
         label_table(vol_with([1]), connectivity=4)
+
+
+def test_component_kernel_gives_the_same_with_either_work_array():
+    # int32 work space below 2**31 voxels, int64 above: both builds agree.
+    pytest.importorskip("numba")
+    from meshsmooth._voxel_kernels import label_components
+    from meshsmooth.labels import _back_offsets
+
+    rng = np.random.default_rng(3)
+    lab = ((rng.random((9, 11, 7)) < 0.4) * rng.integers(1, 4, (9, 11, 7))).astype(np.uint8)
+    got = [label_components(lab, _back_offsets(1), np.empty(lab.size, t)) for t in (np.int32, np.int64)]
+    assert np.array_equal(got[0][0], got[1][0]) and np.array_equal(got[0][1], got[1][1])
+    assert len(got[0][0]) > 5 and len(got[0][1]) > 5
