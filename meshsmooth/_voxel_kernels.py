@@ -84,6 +84,15 @@ def _find(parent, i):
     return root
 
 
+@numba.njit(inline="always", **_JIT)
+def _back_neighbour(offset, i, j, k, ny, nz):
+    """C-order index of voxel ``(i, j, k) + offset`` (an earlier one), or -1 outside the map."""
+    a, b, c = i + offset[0], j + offset[1], k + offset[2]
+    if a < 0 or b < 0 or c < 0 or b >= ny or c >= nz:
+        return -1
+    return (a * ny + b) * nz + c
+
+
 @numba.njit(**_JIT)
 def label_components(lab, offsets, parent):
     """Connected components of every label of a C-ordered 3D label map.
@@ -110,10 +119,9 @@ def label_components(lab, offsets, parent):
                 idx = (i * ny + j) * nz + k
                 parent[idx] = idx
                 for o in range(offsets.shape[0]):
-                    a, b, c = i + offsets[o, 0], j + offsets[o, 1], k + offsets[o, 2]
-                    if a < 0 or b < 0 or c < 0 or b >= ny or c >= nz:
+                    nidx = _back_neighbour(offsets[o], i, j, k, ny, nz)
+                    if nidx < 0:
                         continue
-                    nidx = (a * ny + b) * nz + c
                     if flat[nidx] != v:
                         continue
                     ra = _find(parent, idx)
@@ -149,10 +157,9 @@ def label_components(lab, offsets, parent):
                 idx = (i * ny + j) * nz + k
                 ca = -2 - parent[idx]
                 for o in range(offsets.shape[0]):
-                    a, b, c = i + offsets[o, 0], j + offsets[o, 1], k + offsets[o, 2]
-                    if a < 0 or b < 0 or c < 0 or b >= ny or c >= nz:
+                    nidx = _back_neighbour(offsets[o], i, j, k, ny, nz)
+                    if nidx < 0:
                         continue
-                    nidx = (a * ny + b) * nz + c
                     u = flat[nidx]
                     if u == 0 or u == v:
                         continue

@@ -113,10 +113,9 @@ class LabelVolume:
             return stats[0]
         # Counted on the foreground's bounding box (same counts, a fraction of the voxels);
         # ravel(order="K") keeps a loaded (Fortran-ordered) array from being copied.
-        bounds = self.foreground_bounds
-        if bounds is None:
+        lab, _ = self._foreground_view()
+        if lab is None:
             return {}
-        lab = self.labels[tuple(slice(lo, hi) for lo, hi in bounds)]
         if lab.dtype.itemsize <= 2 and lab.dtype.kind == "u":
             counts = np.bincount(lab.ravel(order="K"))
             values = np.flatnonzero(counts)
@@ -125,6 +124,13 @@ class LabelVolume:
             values, counts = np.unique(lab, return_counts=True)
         return {int(v): int(c) for v, c in zip(values, counts) if v != 0}
 
+    def _foreground_view(self):
+        """The labels within the foreground box (a view) and the box, or (None, None)."""
+        bounds = self.foreground_bounds
+        if bounds is None:
+            return None, None
+        return self.labels[tuple(slice(lo, hi) for lo, hi in bounds)], bounds
+
     @cached_property
     def label_bounds(self) -> dict:
         """Bounding box of every non-zero label present, ``{label: [(first, last + 1)] * 3}``
@@ -132,10 +138,9 @@ class LabelVolume:
         stats = self._compiled_stats
         if stats is not None:
             return stats[1]
-        bounds = self.foreground_bounds
-        if bounds is None:
+        lab, bounds = self._foreground_view()
+        if lab is None:
             return {}
-        lab = self.labels[tuple(slice(lo, hi) for lo, hi in bounds)]
         return {v: [(a + lo, b + lo) for (a, b), (lo, _) in zip(_mask_bounds(lab == v), bounds)]
                 for v in self.label_counts}
 
