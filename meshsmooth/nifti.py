@@ -179,8 +179,8 @@ def _inflate_small_labels(data: bytes, max_bytes: int, display: str):
     """The common case of :func:`load_labels` without the decompressed file in memory:
     a one-member ``.nii.gz`` of unscaled native float or 8-bit integer voxels, all
     exact integers in [0, 255]. The data is inflated piece by piece and each piece
-    converted to uint8 while it is in cache (pat0001: 34 -> 13 ms, and no 36 MB
-    buffer). Returns ``(klass, header, shape, img, labels)``, or None for anything
+    converted to uint8 while it is in cache (inflating and converting BraTS pat0001:
+    34 -> 13 ms, and no 36 MB buffer). Returns ``(klass, header, shape, img, labels)``, or None for anything
     else (another type or byte order, scaling, a non-integer, another member, a
     corrupt, truncated or over-budget stream): :func:`load_labels` then reads the
     file the general way, which gives every answer and message it always gave.
