@@ -142,6 +142,15 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   pat0001, max distance 1.62 mm); 20 iterations, pass band 0.05: 0.461 / 0.594 with
   21-47 crossing pairs; 30, pass band 0.02: worse everywhere (1,220 crossing pairs).
   A sharper low-pass does not remove the tumour core's excess either.
+* Seventh session, on the region's own voxel-boundary mesh with plain Taubin (no
+  junction rules, no volume correction; tumour core pat0001 0.349, Dice 0.9997):
+  cotangent weights 0.367-0.382; edge weights 1 / length recomputed every step
+  0.333 (Dice 0.9999), 1 / length^2 0.309 (Dice 0.9885); every quad split in four
+  at its centre 0.472; one diagonal direction for all quads 0.346; 30 / 60 / 120
+  iterations 0.313 / 0.446 / 3.65 (the inflate steps blow small parts up; marching
+  cubes + Taubin: 0.229 / 0.252 / 0.732). Marching cubes' own surface with
+  cotangent Taubin: 0.265 at Dice 0.9997. Valence-4 vertices (the staircase's
+  corners, a fifth of the vertices) hold half of the spread: it is the start.
 """
 
 from __future__ import annotations
