@@ -283,6 +283,25 @@ def _parse_header(raw: bytes, display: str):
     return klass, header
 
 
+def _unset_offset_fixed(raw: bytes, klass, header, display: str) -> bytes:
+    """``raw`` with a usable ``vox_offset``: a single-file header leaving it 0 (unset,
+    as some writers do) gets the first byte after the header, where the data must
+    start (352 for NIfTI-1, 544 for NIfTI-2; ``header`` and the bytes nibabel reads
+    are both updated); any other offset inside the header is refused."""
+    start = klass.header_class.sizeof_hdr + 4
+    offset = float(header["vox_offset"])
+    if offset >= start:
+        return raw
+    if offset != 0:
+        raise InputFileError(
+            f"{display} declares its voxel data at byte {offset:g} (vox_offset), inside its "
+            f"{start}-byte header; expected {start} or more"
+        )
+    header["vox_offset"] = start
+    size = klass.header_class.sizeof_hdr
+    return header.binaryblock[:size] + raw[size:]
+
+
 class _BytesReader:
     """Minimal file-like for nibabel header parsing."""
 
@@ -401,6 +420,7 @@ def load_labels(
         raw = _gunzip_capped(data, max_bytes, display) if data[:2] == _GZIP_MAGIC else data
         del data
         klass, header = _parse_header(raw, display)
+        raw = _unset_offset_fixed(raw, klass, header, display)
         shape = _check_dims(header, display, max_bytes, len(raw))
         try:
             img = klass.from_bytes(raw)

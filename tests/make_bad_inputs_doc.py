@@ -112,6 +112,8 @@ NIFTI_CASES = [
              lambda: gzip.compress(b"patient notes " * 100, mtime=0), "InputFileError", "not a NIfTI"),
     BadNifti("analyze", "an ANALYZE/.hdr header (magic ni1)", "pair.nii",
              lambda: set_header_field(_raw(), "magic", b"ni1"), "InputFileError", ".hdr/.img"),
+    BadNifti("inner_offset", "vox_offset inside the header (200)", "offset.nii.gz",
+             lambda: _gz(set_header_field(_raw(), "vox_offset", 200)), "InputFileError", "inside its 352-byte header"),
     BadNifti("enormous", "header declaring 4000 x 4000 x 4000 voxels", "huge.nii.gz",
              lambda: _gz(set_header_field(_raw(), "dim", [3, 4000, 4000, 4000, 1, 1, 1, 1])),
              "ResourceLimitError", "before reading the data"),

@@ -238,3 +238,24 @@ def test_the_common_case_is_streamed():
     path = brats_path("brats_2013_pat0001_1")
     if path is not None:
         assert nifti._inflate_small_labels(path.read_bytes(), 1 << 29, "x") is not None
+
+
+@pytest.mark.parametrize("no_numba", ["", "1"])
+def test_an_unset_data_offset_reads_the_data_after_the_header(monkeypatch, no_numba):
+    # Some writers leave vox_offset 0 in a single-file .nii: the data then starts right
+    # after the header (352), and was read from byte 0 (the header as voxels) before.
+    import nibabel as nib
+
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", no_numba)
+    lab = small_labels()
+    for dtype in (np.uint8, np.float32):
+        raw = set_header_field(nifti_bytes(lab, gz=False, dtype=dtype), "vox_offset", 0)
+        for data in (raw, gzip.compress(raw)):
+            assert np.array_equal(load_labels(data).labels, lab)
+    scaled = set_header_field(set_header_field(nifti_bytes(lab, gz=False, dtype=np.uint8), "vox_offset", 0),
+                              "scl_slope", 2.0)  # read through nibabel's scaling
+    assert np.array_equal(load_labels(scaled).labels, 2 * lab)
+    two = nib.Nifti2Image(lab, np.eye(4)).to_bytes()
+    hdr = nib.Nifti2Header.from_fileobj(__import__("io").BytesIO(two), check=False)
+    hdr["vox_offset"] = 0
+    assert np.array_equal(load_labels(hdr.binaryblock + two[540:]).labels, lab)
