@@ -446,6 +446,16 @@ def load_labels(
         affine_source = "none (sform and qform codes 0; voxel sizes only)"
     else:
         affine_source = "sform" if sform_code > 0 else "qform"
+    if sform_code <= 0:
+        # Without an sform the affine is built from the voxel sizes, which nibabel silently
+        # sets to 1 mm where they are 0 (and to their absolute value where negative, which
+        # keeps volumes right): every volume would be off by the missing size.
+        sizes = np.asarray(header["pixdim"][1:4], dtype=np.float64)
+        if not (np.all(np.isfinite(sizes)) and np.all(sizes != 0)):
+            raise AffineError(
+                f"{display} declares voxel sizes (pixdim) {' x '.join(f'{x:g}' for x in sizes)} mm and "
+                "no sform, so its affine would be built from them; expected three non-zero sizes in mm"
+            )
 
     if not labels.any():
         raise EmptyLabelError(

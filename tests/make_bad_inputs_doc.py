@@ -139,6 +139,10 @@ NIFTI_CASES = [
              lambda: _affine_header(srow_y=[1, 0, 0, 0], srow_x=[1, 0, 0, 0]), "AffineError", "singular"),
     BadNifti("nan_affine", "NaN in the affine", "nanaff.nii.gz",
              lambda: _affine_header(srow_x=[1, 0, 0, np.nan]), "AffineError", "NaN"),
+    BadNifti("zero_pixdim", "a voxel size of 0 and no sform", "pixdim.nii.gz",
+             lambda: _gz(set_header_field(set_header_field(set_header_field(
+                 _raw(), "pixdim", [1, 0, 1, 1, 1, 1, 1, 1]), "sform_code", 0), "qform_code", 0)),
+             "AffineError", "voxel sizes (pixdim) 0 x 1 x 1"),
     BadNifti("inf_affine", "infinite affine entry", "infaff.nii.gz",
              lambda: _affine_header(srow_y=[0, np.inf, 0, 0]), "AffineError", "infinite"),
 ]
