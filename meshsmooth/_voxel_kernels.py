@@ -110,6 +110,8 @@ def label_components(lab, offsets, parent):
     nx, ny, nz = lab.shape
     flat = lab.ravel()
     parent[:] = -1
+    m = 0
+    touch = np.empty((64, 2), np.int64)  # voxel pairs of two different labels
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
@@ -122,15 +124,23 @@ def label_components(lab, offsets, parent):
                     nidx = _back_neighbour(offsets[o], i, j, k, ny, nz)
                     if nidx < 0:
                         continue
-                    if flat[nidx] != v:
-                        continue
-                    ra = _find(parent, idx)
-                    rb = _find(parent, nidx)
-                    if ra != rb:  # the smaller index becomes the root
-                        if ra < rb:
-                            parent[rb] = ra
-                        else:
-                            parent[ra] = rb
+                    u = flat[nidx]
+                    if u == v:
+                        ra = _find(parent, idx)
+                        rb = _find(parent, nidx)
+                        if ra != rb:  # the smaller index becomes the root
+                            if ra < rb:
+                                parent[rb] = ra
+                            else:
+                                parent[ra] = rb
+                    elif u != 0:
+                        if m == touch.shape[0]:
+                            grown = np.empty((2 * m, 2), np.int64)
+                            grown[:m] = touch
+                            touch = grown
+                        touch[m, 0] = idx
+                        touch[m, 1] = nidx
+                        m += 1
     # Number the components in voxel order, in place: every entry points to a smaller
     # index (a root is the least of its set), which is numbered already; component
     # n is stored as -2 - n (-1 stays background).
@@ -146,35 +156,12 @@ def label_components(lab, offsets, parent):
             n_comp += 1
         else:
             parent[idx] = parent[p]
-    m = 0
-    pairs = np.empty((64, 2), np.int64)
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                v = lab[i, j, k]
-                if v == 0:
-                    continue
-                idx = (i * ny + j) * nz + k
-                ca = -2 - parent[idx]
-                for o in range(offsets.shape[0]):
-                    nidx = _back_neighbour(offsets[o], i, j, k, ny, nz)
-                    if nidx < 0:
-                        continue
-                    u = flat[nidx]
-                    if u == 0 or u == v:
-                        continue
-                    cb = -2 - parent[nidx]
-                    lo, hi = min(ca, cb), max(ca, cb)
-                    if m and pairs[m - 1, 0] == lo and pairs[m - 1, 1] == hi:
-                        continue  # the contact just recorded (runs along a row are common)
-                    if m == pairs.shape[0]:
-                        grown = np.empty((2 * m, 2), np.int64)
-                        grown[:m] = pairs
-                        pairs = grown
-                    pairs[m, 0] = lo
-                    pairs[m, 1] = hi
-                    m += 1
-    return comp_label[:n_comp].copy(), pairs[:m].copy()
+    pairs = np.empty((m, 2), np.int64)
+    for q in range(m):
+        ca, cb = -2 - parent[touch[q, 0]], -2 - parent[touch[q, 1]]
+        pairs[q, 0] = min(ca, cb)
+        pairs[q, 1] = max(ca, cb)
+    return comp_label[:n_comp].copy(), pairs
 
 
 @numba.njit(**_JIT)
