@@ -111,7 +111,7 @@ def label_components(lab, offsets, parent):
     flat = lab.ravel()
     parent[:] = -1
     m = 0
-    touch = np.empty((64, 2), np.int64)  # voxel pairs of two different labels
+    touch = np.empty(128, np.int64)  # voxel pairs of two different labels, flat
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
@@ -134,12 +134,11 @@ def label_components(lab, offsets, parent):
                             else:
                                 parent[ra] = rb
                     elif u != 0:
-                        if m == touch.shape[0]:
-                            grown = np.empty((2 * m, 2), np.int64)
-                            grown[:m] = touch
-                            touch = grown
-                        touch[m, 0] = idx
-                        touch[m, 1] = nidx
+                        if 2 * m == touch.shape[0]:
+                            # Doubled by concatenation: a 2-D copy here costs numba ~3 s to compile.
+                            touch = np.concatenate((touch, touch))
+                        touch[2 * m] = idx
+                        touch[2 * m + 1] = nidx
                         m += 1
     # Number the components in voxel order, in place: every entry points to a smaller
     # index (a root is the least of its set), which is numbered already; component
@@ -158,7 +157,7 @@ def label_components(lab, offsets, parent):
             parent[idx] = parent[p]
     pairs = np.empty((m, 2), np.int64)
     for q in range(m):
-        ca, cb = -2 - parent[touch[q, 0]], -2 - parent[touch[q, 1]]
+        ca, cb = -2 - parent[touch[2 * q]], -2 - parent[touch[2 * q + 1]]
         pairs[q, 0] = min(ca, cb)
         pairs[q, 1] = max(ca, cb)
     return comp_label[:n_comp].copy(), pairs
