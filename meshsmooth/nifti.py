@@ -162,16 +162,31 @@ class _Inflater:
         return after.startswith(_GZIP_MAGIC)
 
 
+def _header_size(head: bytes):
+    """``(byte order, header size)`` of a NIfTI-1 (348) or NIfTI-2 (540) header from its
+    first field, or None when the first four bytes are neither in either order."""
+    if len(head) < 4:
+        return None
+    for endian in "<>":
+        size = struct.unpack(endian + "i", head[:4])[0]
+        if size in (348, 540):
+            return endian, size
+    return None
+
+
 def _declared_offset(head: bytes):
     """``vox_offset`` (where the data starts) read straight from the first bytes of a
     NIfTI-1 or NIfTI-2 header, or None when they are not one."""
-    for endian in "<>":
-        if len(head) >= 112 and struct.unpack(endian + "i", head[:4])[0] == 348:
-            value = struct.unpack(endian + "f", head[108:112])[0]
-            return int(value) if np.isfinite(value) and value >= 0 else None
-        if len(head) >= 176 and struct.unpack(endian + "i", head[:4])[0] == 540:
-            value = int(struct.unpack(endian + "q", head[168:176])[0])
-            return value if value >= 0 else None
+    kind = _header_size(head)
+    if kind is None:
+        return None
+    endian, size = kind
+    if size == 348 and len(head) >= 112:
+        value = struct.unpack(endian + "f", head[108:112])[0]
+        return int(value) if np.isfinite(value) and value >= 0 else None
+    if size == 540 and len(head) >= 176:
+        value = int(struct.unpack(endian + "q", head[168:176])[0])
+        return value if value >= 0 else None
     return None
 
 
@@ -250,26 +265,23 @@ def _parse_header(raw: bytes, display: str):
         raise InputFileError(
             f"{display} is too short to be NIfTI ({len(raw)} bytes; a NIfTI-1 header alone is 348)"
         )
-    for endian in "<>":
-        (sizeof_hdr,) = struct.unpack(endian + "i", raw[:4])
-        if sizeof_hdr == 348:
-            magic = raw[344:348]
-            if magic not in (b"n+1\x00", b"ni1\x00"):
-                raise InputFileError(
-                    f"{display} has a 348-byte header but no NIfTI-1 magic (found {magic!r}); "
-                    "ANALYZE 7.5 and other formats are not supported, expected NIfTI-1/2"
-                )
-            if magic == b"ni1\x00":
-                raise InputFileError(
-                    f"{display} is a two-file NIfTI (.hdr/.img) header; upload a single .nii or .nii.gz"
-                )
-            klass = nib.Nifti1Image
-            break
-        if sizeof_hdr == 540:
-            if len(raw) < 540:
-                raise InputFileError(f"{display} is a truncated NIfTI-2 header ({len(raw)} bytes)")
-            klass = nib.Nifti2Image
-            break
+    kind = _header_size(raw)
+    if kind is not None and kind[1] == 348:
+        magic = raw[344:348]
+        if magic not in (b"n+1\x00", b"ni1\x00"):
+            raise InputFileError(
+                f"{display} has a 348-byte header but no NIfTI-1 magic (found {magic!r}); "
+                "ANALYZE 7.5 and other formats are not supported, expected NIfTI-1/2"
+            )
+        if magic == b"ni1\x00":
+            raise InputFileError(
+                f"{display} is a two-file NIfTI (.hdr/.img) header; upload a single .nii or .nii.gz"
+            )
+        klass = nib.Nifti1Image
+    elif kind is not None:
+        if len(raw) < 540:
+            raise InputFileError(f"{display} is a truncated NIfTI-2 header ({len(raw)} bytes)")
+        klass = nib.Nifti2Image
     else:
         raise InputFileError(
             f"{display} is not a NIfTI file (its first 4 bytes {raw[:4]!r} are not a NIfTI header size); "
