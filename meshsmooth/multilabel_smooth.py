@@ -150,7 +150,23 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   iterations 0.313 / 0.446 / 3.65 (the inflate steps blow small parts up; marching
   cubes + Taubin: 0.229 / 0.252 / 0.732). Marching cubes' own surface with
   cotangent Taubin: 0.265 at Dice 0.9997. Valence-4 vertices (the staircase's
-  corners, a fifth of the vertices) hold half of the spread: it is the start.
+  corners, a fifth of the vertices) hold half of the spread.
+* Eighth session, a marching-cubes-like start (probe, not kept): the cuberille's
+  dual, one vertex per voxel face at its centre (where marching cubes puts its
+  vertices on a mask), one per junction edge at its midpoint and one per corner;
+  each fan of one interface's faces around a cuberille vertex becomes a polygon,
+  triangulated by shortest diagonals. Every label is watertight, 0 crossings.
+  Plain Taubin on its tumour-core mesh: 0.316 / 0.456 (cuberille 0.349 / 0.500,
+  marching cubes 0.247 / 0.353; the junction points stay on the staircase).
+  Through this smoother: 0.408 on pat0001 without the volume correction (the
+  cuberille's figure; 0.425 without relaxation and flips, so the junction rules
+  cost more here than on the cuberille), 0.473 / 0.548 with it. Whole tumour
+  0.388 / 0.353, but necrosis Dice on pat0002 0.905, non-enhancing 0.969 / 0.942,
+  and 12 / 1 crossing pairs left. Its face vertices slid along their voxel edge to
+  where Gaussian-blurred (sigma 1 voxel) indicators of the two labels are equal
+  (signs consistent on 57 % of faces): 0.468 / 0.549, Dice lower again. A better
+  start alone does not close the gap; the junction rules and the correction hold
+  the rest.
 """
 
 from __future__ import annotations
