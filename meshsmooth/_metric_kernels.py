@@ -9,15 +9,27 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .quality import ORIENT_ERRBOUND
+
 _JIT = dict(cache=True, nogil=True)
 
 
 @numba.njit(inline="always", **_JIT)
 def _orient(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
+    """Sign of six times the signed volume of tetrahedron abcd: +1, -1, or 0 where
+    rounding could have decided it (|det| within the error bound), as for exactly
+    coplanar points (:data:`ORIENT_ERRBOUND`)."""
     ux, uy, uz = bx - ax, by - ay, bz - az
     vx, vy, vz = cx - ax, cy - ay, cz - az
     wx, wy, wz = dx - ax, dy - ay, dz - az
-    return (uy * vz - uz * vy) * wx + (uz * vx - ux * vz) * wy + (ux * vy - uy * vx) * wz
+    det = (uy * vz - uz * vy) * wx + (uz * vx - ux * vz) * wy + (ux * vy - uy * vx) * wz
+    perm = ((abs(uy * vz) + abs(uz * vy)) * abs(wx) + (abs(uz * vx) + abs(ux * vz)) * abs(wy)
+            + (abs(ux * vy) + abs(uy * vx)) * abs(wz))
+    if det > ORIENT_ERRBOUND * perm:
+        return 1
+    if -det > ORIENT_ERRBOUND * perm:
+        return -1
+    return 0
 
 
 @numba.njit(**_JIT)

@@ -427,9 +427,26 @@ def _ranges(starts, sizes):
     return np.repeat(np.asarray(starts, np.int64) - first, sizes) + np.arange(int(sizes.sum()))
 
 
+#: Shewchuk's static error bound of the orientation determinant, in units of its
+#: permanent: ``(7 + 56 eps) eps`` with ``eps = 2**-53`` ("Adaptive precision
+#: floating-point arithmetic and fast robust geometric predicates", 1997). A sign
+#: within it is taken as 0 (coplanar) by both crossing tests.
+ORIENT_ERRBOUND = (7.0 + 56.0 * 2.0 ** -53) * 2.0 ** -53
+
+
 def _orient(a, b, c, d):
-    """Six times the signed volume of tetrahedron abcd, per row."""
-    return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a)
+    """Sign of six times the signed volume of tetrahedron abcd, per row: +1, -1, or 0
+    where rounding could have decided it (the compiled kernel's rule, Shewchuk's
+    static error bound), so exactly coplanar points count as coplanar after any
+    affine, whatever the rounding of their coordinates."""
+    u, w, d = b - a, c - a, d - a
+    det = (u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]) * d[:, 0] + (u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]) * d[:, 1] \
+        + (u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]) * d[:, 2]
+    perm = ((np.abs(u[:, 1] * w[:, 2]) + np.abs(u[:, 2] * w[:, 1])) * np.abs(d[:, 0])
+            + (np.abs(u[:, 2] * w[:, 0]) + np.abs(u[:, 0] * w[:, 2])) * np.abs(d[:, 1])
+            + (np.abs(u[:, 0] * w[:, 1]) + np.abs(u[:, 1] * w[:, 0])) * np.abs(d[:, 2]))
+    bound = ORIENT_ERRBOUND * perm
+    return np.where(det > bound, 1, np.where(-det > bound, -1, 0))
 
 
 def _segments_cross_triangles(p, q, a, b, c):
@@ -528,8 +545,13 @@ def find_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
 
     Faces are bucketed in a uniform grid (cell = twice the median face bounding-box
     size) so only faces with overlapping bounding boxes in a common cell are
-    tested; each pair is tested exactly once, by exact orientation predicates
-    (an edge of one triangle crossing the interior of the other).
+    tested; each pair is tested exactly once, by orientation predicates (an edge
+    of one triangle crossing the interior of the other). Proper crossings only: an
+    orientation within Shewchuk's floating-point error bound counts as zero, so
+    faces that touch (at a vertex or an edge, coplanar or not, as on a voxel
+    staircase or at the split contacts of a multi-label surface) do not count,
+    whatever the rounding of rotated coordinates; nor do surfaces that cross
+    exactly edge on edge (a mirror-symmetric pair), a degenerate case.
 
     Parameters
     ----------

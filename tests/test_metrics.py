@@ -146,7 +146,10 @@ def test_open_and_degenerate_mesh_give_no_nan():
 
 def test_self_intersections_option():
     a = trimesh.creation.icosphere(2)
-    v = np.vstack([a.vertices, a.vertices + [0.8, 0, 0]])
+    # Shifted off the x axis: shifted along it, the two icospheres are mirror images in
+    # the plane x = 0.4 and meet only edge on edge there, a degenerate contact that the
+    # robust crossing test does not count (a proper crossing needs certain signs).
+    v = np.vstack([a.vertices, a.vertices + [0.8, 0.07, 0.03]])
     f = np.vstack([a.faces, a.faces + len(a.vertices)])
     d = measure(Mesh(v, f), self_intersections=True)
     c = q.count_self_intersections(v, f)

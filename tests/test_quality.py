@@ -211,6 +211,33 @@ def test_self_intersections_backends_agree_on_folded_surface():
     np.testing.assert_array_equal(a, b)
 
 
+def random_rotation(rng):
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q * np.sign(np.diag(r))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_coplanar_and_touching_triangles_do_not_cross_after_any_rigid_motion(backend):
+    """Exactly coplanar or touching faces (a voxel staircase, split contact vertices)
+    must not count as crossing once rounding of rotated coordinates tips the sign of
+    a near-zero orientation; the orientations within Shewchuk's error bound count as
+    zero. A real crossing moved the same way is still found."""
+    # In the z = 0 plane: a pair with overlapping boxes and no common point, and a
+    # pair touching at one point held by two distinct vertices (a split corner).
+    flat = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0.6, 1, 0], [1, 0.6, 0],
+                     [0, 0, 0], [-1, 0, 0], [0, -1, 0]], float)
+    flat_f = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8]])
+    cross = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0], [0.5, 0.5, -1], [0.5, 0.5, 1], [1.5, 1.5, 0.5]])
+    cross_f = np.array([[0, 1, 2], [3, 4, 5]])
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        rot, shift, scale = random_rotation(rng), rng.uniform(-200, 200, 3), rng.uniform(0.3, 3.0)
+        v = flat * scale @ rot.T + shift
+        assert len(q.find_self_intersections(v, flat_f, backend=backend)) == 0
+        w = cross * scale @ rot.T + shift
+        np.testing.assert_array_equal(q.find_self_intersections(w, cross_f, backend=backend), [[0, 1]])
+
+
 def test_invalid_inputs():
     v, f = EQUILATERAL
     with pytest.raises(MeshError, match=r"\(n, 3\)"):
