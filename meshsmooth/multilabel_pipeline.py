@@ -188,12 +188,36 @@ def smooth_multilabel_regions(regions: MultiLabelRegions, *, method: str = "taub
     for name, orig in regions.originals.items():
         b = smoothed.region_mesh([v for v in regions.selection[name] if v in meshed], name=name)
         pairs[name] = (orig, Mesh(b.vertices, b.faces, name=name, meta={**b.meta, **extra}))
-    notes = list(regions.notes)
-    vc = smoothed.meta.get("smoothing", {}).get("volume_correction")
-    if vc:
-        notes.append(f"multi-label: {vc['components']} components held at their voxel volume "
-                     f"(largest relative residual {vc['max_rel_residual']:.1e})")
+    notes = list(regions.notes) + _smoothing_notes(smoothed.meta.get("smoothing", {}))
     return pairs, notes
+
+
+#: Largest relative volume residual still reported as "held at the voxel volume".
+_HELD_RESIDUAL = 1e-6
+
+
+def _smoothing_notes(info: dict) -> list:
+    """One line each on the volume correction and on any crossing repair of a
+    :func:`smooth_multilabel` run (``meta['smoothing']``), for the run's notes."""
+    notes = []
+    vc = info.get("volume_correction")
+    if vc:
+        if vc["max_rel_residual"] <= _HELD_RESIDUAL:
+            notes.append(f"multi-label: {vc['components']} components held at their voxel volume "
+                         f"(largest relative residual {vc['max_rel_residual']:.1e})")
+        else:
+            notes.append(f"multi-label: the volume correction did not converge: largest relative residual "
+                         f"{vc['max_rel_residual']:.1e} over {vc['components']} components (see the volume "
+                         f"error per label)")
+    fix = vc or info.get("crossing_repair") or {}
+    if "flips_dropped" in info:
+        notes.append(f"multi-label: edge flips left {info['flips_dropped']['crossings_with_flips']} crossing "
+                     f"face pairs next to labels that touch at an edge or a corner; smoothed again without "
+                     f"flips (the extracted triangles)")
+    if fix.get("new_crossings"):
+        notes.append(f"multi-label: {fix['new_crossings']} crossing face pairs are left where labels touch "
+                     f"at an edge or a corner")
+    return notes
 
 
 def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "taubin",

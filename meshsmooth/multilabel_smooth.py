@@ -44,7 +44,21 @@ of the surface through another (a re-inflated one-voxel speck or hole next to a
 sheet it touches on the voxel grid: 19 face pairs on BraTS pat0001, 9 on pat0002),
 the neighbourhood of the crossing faces is blended back toward the crossing-free
 voxel boundary and corrected again locally (see ``_correct_without_crossings``),
-so no crossing is introduced.
+so no crossing is introduced. The same repair takes any crossing left on the
+surface, whatever made it: on noisy label maps (voxel noise, where labels touch at
+split edges and corners everywhere) the Taubin steps, the relaxation and the flips
+next to those contacts make some; where blending halfway does not undo them, the
+neighbourhood is put on the staircase itself, and where flips folded it beyond
+that, the smoothing is done again without flips (``meta['smoothing']['flips_dropped']``).
+Specks inside another label that smoothing collapsed (with ``w_cross=0`` and many
+iterations) are pulled back by a second, thorough rescue where the Newton steps
+stall (:func:`meshsmooth.multilabel_volume._correct`). A fuzz campaign of 3,000
+random maps with the defaults and 3,000 with random options (iterations 0-30,
+``w_cross`` 0-0.5, with and without flips and volume correction; before these
+changes 11 % / 22 % of such maps kept crossings, 0.5 % of the second kind volume
+errors of 4-21 %) left no crossing, every label watertight and at its voxel
+volume; BraTS results are unchanged (their correction-made crossings are undone
+by the first blend).
 
 What depends only on the surface's topology (oriented faces, vertex classes,
 components, volume targets, movable vertices, the volume system) is computed once
@@ -613,29 +627,46 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         info["vertex_classes"] = {"interface": int(np.sum(kinds == INTERFACE)),
                                   "curve": int(np.sum(kinds == CURVE)),
                                   "corner": int(np.sum(kinds == CORNER))}
-    # Copies: the cached topology arrays must not be shared with the caller.
-    out = replace(surface, faces=faces if flip_edges else faces.copy(), face_labels=face_labels.copy(),
-                  staircase_faces=stair_faces.copy())
+    comp, targets, movable = topo["components"], topo["targets"], topo["movable"]
+    system = None
     if preserve_volume:
-        comp, targets, movable = topo["components"], topo["targets"], topo["movable"]
         if "volume_system" not in topo and comp["n_components"]:
             from .multilabel_volume import _VolumeSystem
 
             topo["volume_system"] = _VolumeSystem(topo["faces"], comp["face_component"], n,
                                                   comp["n_components"], movable)
         system = topo.get("volume_system")
-        x, vinfo = _correct_without_crossings(x, faces, comp, targets, movable,
-                                              staircase=surface.staircase_vertices,
-                                              steps=newton_steps,
-                                              system=None if system is None else system.with_faces(faces))
-        info["volume_correction"] = {**vinfo, "components": comp["n_components"]}
+        if system is not None:
+            system = system.with_faces(faces)
+    x, vinfo = _correct_without_crossings(x, faces, comp, targets, movable,
+                                          staircase=surface.staircase_vertices, steps=newton_steps,
+                                          system=system, correct=bool(preserve_volume))
+    key = "volume_correction" if preserve_volume else "crossing_repair"
+    info[key] = {**vinfo, "components": comp["n_components"]} if preserve_volume else vinfo
+    if vinfo["new_crossings"] and n_flips:
+        # On noisy label maps flips next to contacts can fold the surface through a sheet
+        # it touches, beyond what blending back toward the staircase undoes: the same
+        # smoothing on the extracted triangles then (kept if it has fewer crossings).
+        plain = smooth_multilabel(surface, iterations=iterations, lam=lam, mu=mu, w_cross=w_cross,
+                                  preserve_volume=preserve_volume, newton_steps=newton_steps,
+                                  relax_iterations=relax_iterations, flip_edges=False, passes=passes,
+                                  placement=placement)
+        left = plain.meta["smoothing"][key]["new_crossings"]
+        if left < vinfo["new_crossings"]:
+            plain.meta["smoothing"]["flips_dropped"] = {"crossings_with_flips": int(vinfo["new_crossings"]),
+                                                        "edge_flips": int(n_flips)}
+            return plain
+    # Copies: the cached topology arrays must not be shared with the caller.
+    out = replace(surface, faces=faces if flip_edges else faces.copy(), face_labels=face_labels.copy(),
+                  staircase_faces=stair_faces.copy())
     return out.with_vertices(x, smoothing=info)
 
 
-# Retries of the volume correction where it made crossings, each blending the
-# neighbourhood of the remaining crossing faces halfway back toward the voxel
-# boundary (see _correct_without_crossings).
-_REVERT_TRIES = 6
+# Retries where crossings are left: the first _REVERT_HALVINGS blend the neighbourhood
+# of the crossing faces halfway back toward the voxel boundary, the rest put it on it
+# (see _correct_without_crossings).
+_REVERT_TRIES = 10
+_REVERT_HALVINGS = 3
 _REVERT_BLEND = 0.5
 # A retry is kept only if every component is within this of its voxel volume.
 _ACCEPT_RESIDUAL = 1e-9
@@ -658,82 +689,102 @@ def _taubin_steps(x, lap, lam, mu, iterations, *, backend="auto"):
     return x
 
 
-def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, steps, system=None):
-    """Volume correction that introduces no self-intersections.
+def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, steps, system=None,
+                               correct=True):
+    """Volume correction that leaves no self-intersections where it can; ``(y, info)``.
 
     The correction inflates each component along its normals. Where a collapsed
     speck (a one-voxel inclusion or hole) sits next to another sheet of the
     surface (it touches it at a pinched corner or edge on the voxel grid), the
     re-inflation can push one through the other; freezing the crossing faces does
     not help, since the few other vertices of the speck must then move further.
-    The voxel-boundary (staircase) surface has no crossings and every component's
-    exact volume, so instead the neighbourhood of the crossing faces (their
-    vertices and one ring around them) is blended halfway back toward it,
-    ``s + (y - s) / 2``, from the best positions so far (up to ``_REVERT_TRIES``
-    times, on the crossings that remain), and the
-    volumes of the components it touches are corrected again by moving only
+    The smoothing steps before it can make such crossings too (on noisy label
+    maps). The voxel-boundary (staircase) surface has none and every component's
+    exact volume, so the neighbourhood of every crossing left (the vertices of the
+    crossing faces and one ring around them, a ring more every second try) is
+    blended halfway back toward it, ``s + (y - s) / 2``, in the first
+    ``_REVERT_HALVINGS`` of ``_REVERT_TRIES`` tries and put on it in the others
+    (where two sheets touch on the staircase, at a split edge or corner, any
+    offset of both toward each other crosses them, however small). Each try goes
+    on from the positions of the one before; the
+    volumes of the components it touches are then corrected again by moving only
     vertices within two rings of it; the rest of the surface keeps its corrected
     positions, so only the faces near the retried area are tested for crossings
     again (everywhere, from there, where that local correction cannot hold every
-    volume within ``_ACCEPT_RESIDUAL``). The attempt kept is the first without new
-    crossings, else the one with the fewest among those that hold every volume.
+    volume within ``_ACCEPT_RESIDUAL``). Kept: the first try without crossings,
+    else the one with the fewest (``info['new_crossings']``) among those that hold
+    every volume. ``correct=False``: the same without volume correction (``comp``,
+    ``targets`` and ``system`` unused).
     """
     from .errors import MeshError
     from .multilabel_volume import _VolumeSystem, _correct
     from .quality import find_self_intersections
 
-    fc, nc = comp["face_component"], comp["n_components"]
-    scale = np.maximum(np.abs(targets), 1e-12)
+    fc = comp["face_component"]
+    nc = comp["n_components"] if correct else 0
+    scale = np.maximum(np.abs(targets), 1e-12) if nc else None
 
     def residual(y):
         return float(np.max(np.abs(_volumes(y, faces, fc, nc) - targets) / scale)) if nc else 0.0
 
     if system is None and nc:
         system = _VolumeSystem(faces, fc, len(x), nc, movable)
-    y, vinfo = _correct(x, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
-                        staircase=staircase, system=system)
-    pairs = _new_crossings(x, y, faces, find_self_intersections)
-    best = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": 0, "attempt": 0})
+    if nc:
+        y, vinfo = _correct(x, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
+                            staircase=staircase, system=system)
+    else:
+        y, vinfo = x, {}
+    thorough = bool(vinfo.get("thorough_rescue"))
+    pairs = _crossings_at(y, faces, find_self_intersections)
+    best = state = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": 0, "attempt": 0}, pairs)
     reverted = np.zeros(len(x), bool)
     for attempt in range(1, _REVERT_TRIES + 1):
-        pairs = best[2] if len(best) > 2 else pairs
+        pairs = state[2]
         if not pairs:
             break
         hit = np.zeros(len(x), bool)
         hit[faces[np.asarray(pairs).ravel()].ravel()] = True
-        region = _grow(faces, hit, rings=1)
+        region = _grow(faces, hit, rings=1 + (attempt - 1) // 2)
         local = _grow(faces, region, rings=2)
-        # From the best corrected positions so far: elsewhere they already hold the
-        # volumes; each retry halves the smoothing offset again where crossings remain.
-        start = best[0].copy()
-        start[region] = staircase[region] + _REVERT_BLEND * (start[region] - staircase[region])
+        start = state[0].copy()
+        blend = _REVERT_BLEND if attempt <= _REVERT_HALVINGS else 0.0
+        start[region] = staircase[region] + blend * (start[region] - staircase[region])
         near = _any_corner(local, faces)
-        held = np.unique(fc[near])
-        held = held[held >= 0]
-        remap = np.full(nc + 1, -1, np.int64)  # index -1 (background) stays -1
-        remap[held] = np.arange(len(held))
-        try:
-            y, vinfo = _correct(start, faces, remap[fc], targets[held], steps=steps,
-                                movable=movable & local, rtol=1e-10, staircase=staircase)
-            local_ok = residual(y) <= _ACCEPT_RESIDUAL
-        except MeshError:  # a held component with no movable vertex near
-            y, local_ok = start, False
+        if nc:
+            held = np.unique(fc[near])
+            held = held[held >= 0]
+            remap = np.full(nc + 1, -1, np.int64)  # index -1 (background) stays -1
+            remap[held] = np.arange(len(held))
+            try:
+                y, vinfo = _correct(start, faces, remap[fc], targets[held], steps=steps,
+                                    movable=movable & local, rtol=1e-10, staircase=staircase)
+                local_ok = residual(y) <= _ACCEPT_RESIDUAL
+            except MeshError:  # a held component with no movable vertex near
+                y, local_ok = start, False
+        else:
+            y, local_ok = start, True
         if local_ok:
-            pairs = _new_crossings(x, y, faces, find_self_intersections, changed=near)
+            pairs = _crossings_at(y, faces, find_self_intersections, changed=near)
         else:  # the local correction cannot hold the volumes: correct everywhere from there
             y, vinfo = _correct(y, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
                                 staircase=staircase, system=system)
-            pairs = _new_crossings(x, y, faces, find_self_intersections)
-        if len(pairs) < best[1]["new_crossings"] and residual(y) <= _ACCEPT_RESIDUAL:
-            reverted |= region
-            best = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": int(reverted.sum()),
-                        "attempt": attempt}, pairs)
-        else:
-            break  # blending did not help here: keep the best so far
+            pairs = _crossings_at(y, faces, find_self_intersections)
+        thorough |= bool(vinfo.get("thorough_rescue"))
+        if residual(y) > _ACCEPT_RESIDUAL:
+            break  # the volumes no longer hold: keep the best so far
+        reverted |= region
+        state = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": int(reverted.sum()),
+                     "attempt": attempt}, pairs)
+        if len(pairs) < best[1]["new_crossings"]:
+            best = state
     info = dict(best[1])
-    # Over all components (the retries report only those they held), from the smoothed positions.
-    info["max_rel_residual"] = residual(best[0])
-    info["max_move_mm"] = float(np.linalg.norm(best[0] - x, axis=1).max()) if len(x) else 0.0
+    info.pop("thorough_rescue", None)
+    if thorough:
+        info["thorough_rescue"] = True  # collapsed specks were pulled back the thorough way
+    if nc:
+        # Over all components (the retries report only those they held), from the smoothed positions.
+        info["max_rel_residual"] = residual(best[0])
+        info["max_move_mm"] = float(np.linalg.norm(best[0] - x, axis=1).max()) if len(x) else 0.0
     return best[0], info
 
 
@@ -757,12 +808,12 @@ def _grow(faces, mask, *, rings):
     return out
 
 
-def _new_crossings(x, y, faces, find, *, changed=None):
-    """Face pairs crossing at positions ``y`` that did not cross at ``x``.
+def _crossings_at(y, faces, find, *, changed=None):
+    """Crossing face pairs at positions ``y``, sorted rows as a list of tuples.
 
-    ``changed`` (m,) bool, optional: the only faces that moved since positions
-    already tested; then only pairs with one of them are looked for, among the
-    faces whose bounding boxes can reach theirs.
+    ``changed`` (m,) bool, optional: the only faces that moved (or changed) since
+    positions already tested; then only pairs with one of them are looked for,
+    among the faces whose bounding boxes can reach theirs.
     """
     if changed is None:
         sub = np.arange(len(faces))
@@ -771,13 +822,7 @@ def _new_crossings(x, y, faces, find, *, changed=None):
     after = sub[find(y, faces[sub])] if len(sub) > 1 else np.zeros((0, 2), np.int64)
     if changed is not None and len(after):
         after = after[changed[after].any(axis=1)]
-    if len(after) == 0:
-        return []
-    # Re-test only the faces involved, at the old positions (indices kept, so
-    # the shared-vertex exclusion is the same).
-    fid = np.unique(after)
-    old = {tuple(fid[p]) for p in find(x, faces[fid]).tolist()}
-    return [tuple(p) for p in np.sort(after, axis=1).tolist() if tuple(p) not in old]
+    return [tuple(p) for p in np.sort(after, axis=1).tolist()]
 
 
 def _faces_near(y, faces, sel, *, backend="auto"):

@@ -311,8 +311,30 @@ def _volumes_about(points):
     return volumes
 
 
+#: A correction whose largest relative residual stays above this is tried again with
+#: the thorough rescue of collapsed components (see :func:`_rescue_collapsed`).
+_RETRY_ABOVE = 1e-6
+
+
 def _correct(x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None):
-    """:func:`correct_volumes` on validated arrays; ``system`` a ``_VolumeSystem`` to reuse."""
+    """:func:`correct_volumes` on validated arrays; ``system`` a ``_VolumeSystem`` to reuse.
+
+    Where the Newton steps stall (a speck inside another label that smoothing
+    collapsed: its volume's gradient vanishes), once more from ``x`` with the
+    thorough rescue; the result with the smaller residual is kept.
+    """
+    y, info = _correct_once(x, faces, face_component, targets, steps=steps, movable=movable, rtol=rtol,
+                            staircase=staircase, system=system)
+    if info["max_rel_residual"] > _RETRY_ABOVE and staircase is not None and len(targets):
+        y2, info2 = _correct_once(x, faces, face_component, targets, steps=steps, movable=movable,
+                                  rtol=rtol, staircase=staircase, system=system, thorough=True)
+        if info2["max_rel_residual"] < info["max_rel_residual"]:
+            return y2, {**info2, "thorough_rescue": True}
+    return y, info
+
+
+def _correct_once(x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None,
+                  thorough=False):
     from scipy.sparse import identity
     from scipy.sparse.linalg import splu
 
@@ -330,7 +352,7 @@ def _correct(x, faces, face_component, targets, *, steps, movable, rtol, stairca
     vols = _local_volumes(x0, faces, face_component, nc)
     xl, n_rescued = _rescue_collapsed(x0, faces, face_component, targets, vols, movable,
                                       staircase=None if staircase is None else staircase - origin,
-                                      volumes=_local_volumes)
+                                      volumes=_local_volumes, thorough=thorough)
     # Nothing rescued: the volumes at xl are those just computed (xl is x0).
     res = (vols if xl is x0 else _local_volumes(xl, faces, face_component, nc)) - targets
     lu = None
@@ -383,7 +405,7 @@ def _correct(x, faces, face_component, targets, *, steps, movable, rtol, stairca
 
 
 def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0.5, high=2.0,
-                      staircase=None, volumes=None):
+                      staircase=None, volumes=None, thorough=False):
     """Pull badly shrunk (or swollen) components back toward their voxel boundary.
 
     Taubin smoothing collapses specks (a single voxel, a two-voxel bar) to almost
@@ -394,7 +416,11 @@ def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0
     20% of the target (``a = 0`` is the exact voxel boundary). Only vertices all
     of whose components are such are moved (a vertex shared by several goes
     with the smallest); vertices shared with a well-behaved component are left
-    to the Newton steps that follow, so large neighbours are not dented.
+    to the Newton steps that follow, so large neighbours are not dented; except
+    for a component with no vertex of its own (a speck inside another label),
+    which takes its shared ones, and movable or not (moving back toward the
+    staircase cannot push a contact through a sheet), when ``thorough``: the
+    second try of :func:`_correct` where the Newton steps did not converge.
     Without ``staircase`` positions the component is scaled about its own
     centroid instead (never about the world origin). ``volumes`` computes the
     component volumes (default :func:`signed_volumes`).
@@ -419,6 +445,12 @@ def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0
     comp_s = np.concatenate(comp_s)
     vert_s = np.concatenate(vert_s)
     own = ~shared_good[vert_s]
+    if thorough:
+        # A speck inside another label shares every vertex with it: such a component
+        # takes its shared vertices too (moving them back toward the staircase dents the
+        # surrounding component by the speck's volume only, which the Newton steps restore).
+        none_own = np.bincount(comp_s[own], minlength=len(targets)) == 0
+        own |= none_own[comp_s]
     comp_s, vert_s = comp_s[own], vert_s[own]
     pair = np.unique(comp_s * len(x) + vert_s)
     comp_s, vert_s = pair // len(x), pair % len(x)
@@ -426,7 +458,7 @@ def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0
     vs, cs = vert_s[order], comp_s[order]
     firstv = np.r_[True, vs[1:] != vs[:-1]][: len(vs)]
     vs, cs = vs[firstv], cs[firstv]
-    if movable is not None:
+    if movable is not None and not (thorough and staircase is not None):
         keep = np.asarray(movable, bool)[vs]
         vs, cs = vs[keep], cs[keep]
     out = x.copy()

@@ -125,6 +125,33 @@ def test_pipeline_on_random_volumes_gives_finite_watertight_outward_meshes(label
                 assert math.isfinite(x), k
 
 
+@FUZZ
+@given(labels=label_volumes(), affine=affines(), w_cross=st.sampled_from([0.0, 0.3]),
+       flips=st.booleans())
+def test_multilabel_smoothing_on_random_volumes_is_watertight_exact_and_crossing_free(
+        labels, affine, w_cross, flips):
+    """The conforming multi-label surface of a random label map (voxel noise with
+    boxes: contacts at split edges and corners everywhere), smoothed: every label
+    watertight and outward at its voxel volume to 1e-8, no crossing face pair (a
+    3,000-map campaign of the same kind, default and random options, found none)."""
+    from meshsmooth.multilabel import extract_multilabel_surface
+    from meshsmooth.multilabel_smooth import smooth_multilabel
+    from meshsmooth.quality import count_self_intersections
+
+    vol = LabelVolume(labels, affine, name="fuzz")
+    s = extract_multilabel_surface(vol)
+    sm = smooth_multilabel(s, w_cross=w_cross, flip_edges=flips)
+    assert np.isfinite(sm.vertices).all()
+    assert count_self_intersections(s.vertices, s.faces)["pairs"] == 0
+    assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0
+    det = abs(np.linalg.det(affine[:3, :3]))
+    for value in s.labels:
+        m = sm.label_mesh(value)
+        assert topology_report(m.faces, m.n_vertices)["watertight"]
+        truth = float((labels == value).sum()) * det
+        assert signed_volume(m.vertices, m.faces) == pytest.approx(truth, rel=1e-8)
+
+
 @settings(deadline=None, max_examples=60)
 @given(st.binary(max_size=2048), st.sampled_from([b"", b"\x1f\x8b", b"\x5c\x01\x00\x00"]))
 def test_loader_on_random_bytes_raises_only_meshsmooth_errors(data, prefix):

@@ -736,7 +736,7 @@ def test_operator_after_flips_matches_a_fresh_classification():
 def test_local_crossing_check_finds_what_the_global_one_finds():
     """Moving a few faces through the surface: the check restricted to the moved faces and
     their neighbourhood reports the same new pairs as the test of every face."""
-    from meshsmooth.multilabel_smooth import _new_crossings
+    from meshsmooth.multilabel_smooth import _crossings_at
     from meshsmooth.quality import find_self_intersections
 
     s = extract_multilabel_surface(LabelVolume(nested_balls(), np.eye(4)))
@@ -748,8 +748,9 @@ def test_local_crossing_check_finds_what_the_global_one_finds():
     patch = (r > 6) & (x[:, 0] - centre[0] > 6.5)
     y[patch] = centre + (x[patch] - centre) * 0.45
     moved = patch[s.faces].any(axis=1)
-    full = _new_crossings(x, y, s.faces, find_self_intersections)
-    local = _new_crossings(x, y, s.faces, find_self_intersections, changed=moved)
+    assert _crossings_at(x, s.faces, find_self_intersections) == []
+    full = _crossings_at(y, s.faces, find_self_intersections)
+    local = _crossings_at(y, s.faces, find_self_intersections, changed=moved)
     assert len(full) > 0
     assert sorted(full) == sorted(local)
 
@@ -946,7 +947,7 @@ def test_volume_correction_that_pushes_a_speck_through_a_sheet_is_undone(seed):
     """The plain correction makes crossings here (specks re-inflated next to a sheet);
     the blend back toward the voxel boundary removes all of them, every volume stays
     exact, and the crossing count (brute force, written here) is 0 for every label."""
-    from meshsmooth.multilabel_smooth import _new_crossings, _topology
+    from meshsmooth.multilabel_smooth import _crossings_at, _topology
     from meshsmooth.multilabel_volume import _correct
     from meshsmooth.quality import find_self_intersections
 
@@ -957,7 +958,8 @@ def test_volume_correction_that_pushes_a_speck_through_a_sheet_is_undone(seed):
     comp = topo["components"]
     plain, _ = _correct(loose.vertices, loose.faces, comp["face_component"], topo["targets"], steps=6,
                         movable=topo["movable"], rtol=1e-10, staircase=s.staircase_vertices)
-    assert len(_new_crossings(loose.vertices, plain, loose.faces, find_self_intersections)) > 0
+    assert _crossings_at(loose.vertices, loose.faces, find_self_intersections) == []
+    assert len(_crossings_at(plain, loose.faces, find_self_intersections)) > 0
     sm = smooth_multilabel(s)
     vc = sm.meta["smoothing"]["volume_correction"]
     assert vc["attempt"] >= 1 and vc["reverted_vertices"] > 0 and vc["new_crossings"] == 0
@@ -968,6 +970,90 @@ def test_volume_correction_that_pushes_a_speck_through_a_sheet_is_undone(seed):
     truth = compute_component_volumes(s, staircase=True)["volume"]
     assert np.max(np.abs(comp_vol - truth) / np.abs(truth)) < 1e-9
     assert compute_staircase_distance(sm).max() < 1.0
+
+
+def noisy_labels(seed):
+    """The multi-label fuzz campaign's maps (seed-reproducible): uniform label noise,
+    blurred-field argmax with 5 % specks, or overlapping boxes, 2-13 voxels a side and
+    1-5 labels; odd seeds get a random rotation, scaling, mirroring and shift."""
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng(seed)
+    kind = seed % 3
+    shape = tuple(int(v) for v in rng.integers(2, 14, 3))
+    nl = int(rng.integers(1, 6))
+    if kind == 0:
+        lab = rng.integers(0, nl + 1, size=shape)
+        lab[rng.random(shape) < rng.random()] = 0
+    elif kind == 1:
+        f = [gaussian_filter(rng.normal(size=shape), rng.uniform(0.5, 2)) for _ in range(nl + 1)]
+        lab = np.argmax(f, axis=0)
+        sp = rng.random(shape) < 0.05
+        lab[sp] = rng.integers(0, nl + 1, size=int(sp.sum()))
+    else:
+        lab = np.zeros(shape, int)
+        for _ in range(int(rng.integers(1, 6))):
+            lo = [int(rng.integers(0, v)) for v in shape]
+            hi = [int(rng.integers(a + 1, v + 1)) for a, v in zip(lo, shape)]
+            lab[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = rng.integers(0, nl + 1)
+    aff = np.eye(4)
+    if seed % 2:
+        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+        aff[:3, :3] = (q * np.sign(np.diag(r))) @ np.diag(rng.uniform(0.3, 3, 3) * rng.choice([-1, 1], 3))
+        aff[:3, 3] = rng.uniform(-200, 200, 3)
+    return lab.astype(np.int16), aff
+
+
+@pytest.mark.parametrize("seed", [7, 15, 69, 93, 135])
+def test_voxel_boundary_has_no_crossings_under_rotated_affines(seed):
+    """Coplanar staircase faces and split contact vertices touch; a rotated affine's
+    rounding used to tip near-zero orientations and count 1-18 crossings here."""
+    from meshsmooth.quality import find_self_intersections
+
+    lab, aff = noisy_labels(seed)
+    s = extract_multilabel_surface(LabelVolume(lab, aff))
+    for backend in ("numba", "numpy"):
+        assert len(find_self_intersections(s.vertices, s.faces, backend=backend)) == 0
+
+
+@pytest.mark.parametrize("seed, options, path", [
+    (66, {}, "flips_dropped"),         # flips folded the surface beyond blending back
+    (135, {}, "flips_dropped"),
+    (27, {}, "on_staircase"),          # fixed by putting the neighbourhood on the staircase
+    (153, {"preserve_volume": False}, "on_staircase"),
+    (105, {}, None),
+    (217, {"iterations": 27, "w_cross": 0.0}, "thorough_rescue"),  # collapsed specks in a label
+    (253, {"iterations": 30, "w_cross": 0.0}, "thorough_rescue"),
+    (438, {"iterations": 4, "w_cross": 0.5, "flip_edges": False}, None),
+    (480, {"iterations": 2, "preserve_volume": False, "flip_edges": False}, "on_staircase"),
+])
+def test_noisy_label_maps_smooth_without_crossings_and_with_exact_volumes(seed, options, path):
+    """Label maps from the fuzz campaign where smoothing used to leave 1-19 crossing
+    pairs or, with collapsed specks inside another label, volumes 12-21 % off: now 0
+    crossings, every label watertight and (volume preserved) at its voxel volume."""
+    from meshsmooth.quality import count_self_intersections
+
+    lab, aff = noisy_labels(seed)
+    s = extract_multilabel_surface(LabelVolume(lab, aff))
+    sm = smooth_multilabel(s, **options)
+    info = sm.meta["smoothing"]
+    fix = info["volume_correction" if options.get("preserve_volume", True) else "crossing_repair"]
+    assert fix["new_crossings"] == 0
+    assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0
+    if not seed % 2:  # the brute-force counter has no error bound: axis-aligned grids only
+        assert count_crossings(sm.vertices, sm.faces) == 0
+    vv = abs(np.linalg.det(aff[:3, :3]))
+    if options.get("preserve_volume", True):
+        check_label_surfaces(sm, lab, vv, rel=1e-8)
+    else:
+        for value in s.labels:
+            assert topology_report(sm.label_mesh(value).faces)["watertight"]
+    if path == "flips_dropped":
+        assert info["flips_dropped"]["crossings_with_flips"] > 0 and info["edge_flips"] == 0
+    elif path == "on_staircase":
+        assert fix["attempt"] > 3
+    elif path == "thorough_rescue":
+        assert fix["thorough_rescue"]
 
 
 def test_smoothing_is_deterministic_and_leaves_inputs_alone():

@@ -121,3 +121,20 @@ def test_pipeline_checks_parameters_before_extracting(monkeypatch):
     vol = LabelVolume(_sectors_with_island(), AFFINE)
     with pytest.raises(ParameterError, match="unknown multi-label smoothing parameters"):
         mp.multilabel_pipeline(vol, SELECTION, params={"pass_band": 0.1})
+
+
+def test_notes_say_when_flips_were_dropped_and_when_volumes_do_not_hold():
+    """A noisy map where flips folded the surface (fuzz seed 66): the run's notes say it
+    was smoothed again without flips, and every volume held; a correction that did not
+    converge is never reported as held."""
+    from meshsmooth.multilabel_pipeline import _smoothing_notes
+    from test_multilabel import noisy_labels
+
+    lab, aff = noisy_labels(66)
+    pairs, notes = multilabel_pipeline(LabelVolume(lab, aff), None)
+    assert any("smoothed again without flips" in n for n in notes), notes
+    assert any("held at their voxel volume" in n for n in notes), notes
+    assert not any("crossing face pairs are left" in n for n in notes), notes
+    bad = _smoothing_notes({"volume_correction": {"components": 3, "max_rel_residual": 0.2, "new_crossings": 2}})
+    assert "did not converge" in bad[0] and "2.0e-01" in bad[0]
+    assert "2 crossing face pairs are left" in bad[1]
