@@ -705,7 +705,8 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
     blended halfway back toward it, ``s + (y - s) / 2``, in the first
     ``_REVERT_HALVINGS`` of ``_REVERT_TRIES`` tries and put on it in the others
     (where two sheets touch on the staircase, at a split edge or corner, any
-    offset of both toward each other crosses them, however small). Each try goes
+    offset of both toward each other crosses them, however small; the copies of
+    such a contact are kept 1/1000 of an edge apart, :func:`_contacts_apart`). Each try goes
     on from the positions of the one before; the
     volumes of the components it touches are then corrected again by moving only
     vertices within two rings of it; the rest of the surface keeps its corrected
@@ -738,6 +739,7 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
     pairs = _crossings_at(y, faces, find_self_intersections)
     best = state = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": 0, "attempt": 0}, pairs)
     reverted = np.zeros(len(x), bool)
+    apart = None
     for attempt in range(1, _REVERT_TRIES + 1):
         pairs = state[2]
         if not pairs:
@@ -747,8 +749,12 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
         region = _grow(faces, hit, rings=1 + (attempt - 1) // 2)
         local = _grow(faces, region, rings=2)
         start = state[0].copy()
-        blend = _REVERT_BLEND if attempt <= _REVERT_HALVINGS else 0.0
-        start[region] = staircase[region] + blend * (start[region] - staircase[region])
+        if attempt <= _REVERT_HALVINGS:
+            start[region] = staircase[region] + _REVERT_BLEND * (start[region] - staircase[region])
+        else:
+            if apart is None:
+                apart = _contacts_apart(staircase, faces)
+            start[region] = apart[region]
         near = _any_corner(local, faces)
         if nc:
             held = np.unique(fc[near])
@@ -786,6 +792,30 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
         info["max_rel_residual"] = residual(best[0])
         info["max_move_mm"] = float(np.linalg.norm(best[0] - x, axis=1).max()) if len(x) else 0.0
     return best[0], info
+
+
+def _contacts_apart(staircase, faces):
+    """The staircase positions, with the vertices that share a position (the copies of
+    a split corner or edge, where labels touch) moved ``_MID_EDGE_OFFSET`` of the way
+    to the mean of their neighbours: each copy goes into its own fan, so the copies
+    stay apart in a file whose reader welds vertices by position (STL) and touching
+    sheets do not cross."""
+    from .multilabel import _MID_EDGE_OFFSET
+
+    _, inv, cnt = np.unique(staircase, axis=0, return_inverse=True, return_counts=True)
+    shared = cnt[inv.ravel()] > 1
+    out = staircase.copy()
+    if not shared.any():
+        return out
+    n = len(staircase)
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = e[shared[e[:, 0]]]
+    total = np.zeros((n, 3))
+    np.add.at(total, e[:, 0], staircase[e[:, 1]])
+    deg = np.bincount(e[:, 0], minlength=n)
+    idx = np.flatnonzero(shared & (deg > 0))
+    out[idx] += _MID_EDGE_OFFSET * (total[idx] / deg[idx, None] - staircase[idx])
+    return out
 
 
 def _volumes(x, faces, fc, nc):

@@ -1056,6 +1056,28 @@ def test_noisy_label_maps_smooth_without_crossings_and_with_exact_volumes(seed, 
         assert fix["thorough_rescue"]
 
 
+@pytest.mark.parametrize("seed, options", [(27, {}), (153, {"preserve_volume": False})])
+def test_repair_on_the_staircase_keeps_touching_copies_apart_for_stl(seed, options):
+    """Where the repair puts a neighbourhood on the voxel boundary, the copies of a split
+    corner or edge (labels touching there) must not coincide again: an STL reader welds
+    vertices by position and would join two edges into one with four faces."""
+    import io
+
+    import trimesh
+
+    from meshsmooth.export import mesh_to_bytes
+
+    lab, aff = noisy_labels(seed)
+    sm = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, aff)), **options)
+    fix = sm.meta["smoothing"]["volume_correction" if not options else "crossing_repair"]
+    assert fix["attempt"] > 3  # the staircase tries ran
+    assert len(np.unique(sm.vertices, axis=0)) == sm.n_vertices
+    for value in sm.labels:
+        m = sm.label_mesh(value)
+        tm = trimesh.load(io.BytesIO(mesh_to_bytes(m, "stl")), file_type="stl")
+        assert tm.is_watertight, value
+
+
 def test_smoothing_is_deterministic_and_leaves_inputs_alone():
     lab = random_labels(4)
     keep = lab.copy()
