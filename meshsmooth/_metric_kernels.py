@@ -235,13 +235,23 @@ def _seg_dist2(px, py, pz, ax, ay, az, bx, by, bz):
     return dx * dx + dy * dy + dz * dz
 
 
+@numba.njit(inline="always", **_JIT)
+def _edges_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Squared distance to the nearest of a triangle's three edges."""
+    d = _seg_dist2(px, py, pz, ax, ay, az, bx, by, bz)
+    d = min(d, _seg_dist2(px, py, pz, bx, by, bz, cx, cy, cz))
+    return min(d, _seg_dist2(px, py, pz, cx, cy, cz, ax, ay, az))
+
+
 @numba.njit(**_JIT)
 def point_triangle_dist2(px, py, pz, tri):
     """Squared distance from a point to a triangle (3, 3), by the Voronoi regions
     of its corners and edges (Ericson, Real-Time Collision Detection, 5.1.5):
     two dot products decide most points, and a point on a corner gets exactly 0.
     Inside the face it is the plane distance ``h^2 / |n|^2``; a degenerate
-    (zero-area) triangle reaching that branch is treated as its three edges."""
+    (zero-area) triangle reaching that branch is treated as its three edges, as is
+    one whose edge region has an edge of zero length (there the regions do not
+    hold, and the edge's parameter would be 0 / 0)."""
     ax, ay, az = tri[0, 0], tri[0, 1], tri[0, 2]
     bx, by, bz = tri[1, 0], tri[1, 1], tri[1, 2]
     cx, cy, cz = tri[2, 0], tri[2, 1], tri[2, 2]
@@ -259,6 +269,8 @@ def point_triangle_dist2(px, py, pz, tri):
         return bpx * bpx + bpy * bpy + bpz * bpz
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:  # edge ab
+        if d1 == d3:  # both 0: b coincides with a, a degenerate face
+            return _edges_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
         t = d1 / (d1 - d3)
         qx, qy, qz = apx - t * abx, apy - t * aby, apz - t * abz
         return qx * qx + qy * qy + qz * qz
@@ -269,11 +281,15 @@ def point_triangle_dist2(px, py, pz, tri):
         return cpx * cpx + cpy * cpy + cpz * cpz
     vb = d5 * d2 - d1 * d6
     if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:  # edge ac
+        if d2 == d6:  # both 0: c coincides with a, a degenerate face
+            return _edges_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
         t = d2 / (d2 - d6)
         qx, qy, qz = apx - t * acx, apy - t * acy, apz - t * acz
         return qx * qx + qy * qy + qz * qz
     va = d3 * d6 - d5 * d4
     if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:  # edge bc
+        if (d4 - d3) + (d5 - d6) == 0.0:  # both 0: c coincides with b, a degenerate face
+            return _edges_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
         t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
         qx, qy, qz = bpx - t * (cx - bx), bpy - t * (cy - by), bpz - t * (cz - bz)
         return qx * qx + qy * qy + qz * qz
@@ -284,9 +300,7 @@ def point_triangle_dist2(px, py, pz, tri):
     if nn > 0.0:  # face interior
         h = apx * nx + apy * ny + apz * nz
         return h * h / nn
-    d = _seg_dist2(px, py, pz, ax, ay, az, bx, by, bz)
-    d = min(d, _seg_dist2(px, py, pz, bx, by, bz, cx, cy, cz))
-    return min(d, _seg_dist2(px, py, pz, cx, cy, cz, ax, ay, az))
+    return _edges_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
 
 
 @numba.njit(**_JIT)

@@ -179,3 +179,39 @@ def test_point_on_a_corner_is_at_distance_zero():
             d = dv.compute_point_to_surface_distances(tris[:, k], tris.reshape(-1, 3),
                                                       np.arange(600).reshape(200, 3), backend=backend)
             assert np.all(d == 0.0), (backend, k)
+
+
+def test_triangles_with_a_zero_length_edge_are_measured_as_their_edges():
+    """Smoothers can make two corners of a face coincide (bilateral on a few-voxel
+    blob did). The compiled search divided 0 by 0 there and raised ZeroDivisionError;
+    both backends must give the distance to the closed (degenerate) triangle."""
+    rng = np.random.default_rng(5)
+    a, b = np.array([0.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    tris = np.array([[a, a, b], [a, b, a], [b, a, a], [a, b, b], [a, a, a]])
+    v = tris.reshape(-1, 3)
+    f = np.arange(len(v)).reshape(-1, 3)
+    pts = np.vstack([rng.normal(scale=1.5, size=(300, 3)), [[0.5, 0.0, 0.0], [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]]])
+    # The truth: distance to the segment ab (every triangle is a, b or the segment).
+    t = np.clip(pts[:, 0], 0.0, 1.0)
+    truth = np.linalg.norm(pts - np.stack([t, 0 * t, 0 * t], axis=1), axis=1)
+    for backend in BACKENDS:
+        got = dv.compute_point_to_surface_distances(pts, v, f, backend=backend)
+        np.testing.assert_allclose(got, truth, rtol=1e-12, atol=1e-12)
+    for k in range(len(tris)):  # each degenerate face alone, point by point
+        for p in pts[:40]:
+            d = [dv.compute_point_to_surface_distances(p[None], tris[k], np.array([[0, 1, 2]]),
+                                                        backend=be)[0] for be in BACKENDS]
+            assert d[0] == pytest.approx(d[1], abs=1e-12)
+
+
+def test_bilateral_pipeline_on_a_few_voxel_blob_measures_without_error():
+    """The fuzz map where bilateral smoothing made coincident corners (see above)."""
+    from test_multilabel import noisy_labels
+
+    from meshsmooth.pipeline import run_pipeline
+    from meshsmooth.volume import LabelVolume
+
+    lab, aff = noisy_labels(3)
+    r = run_pipeline(LabelVolume(lab, aff, name="blob"), method="bilateral", iterations=11)
+    for item in r.items.values():
+        assert np.isfinite(item.metrics["after"]["hausdorff_mm"])
