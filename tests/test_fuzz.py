@@ -126,6 +126,27 @@ def test_pipeline_on_random_volumes_gives_finite_watertight_outward_meshes(label
 
 
 @FUZZ
+@given(labels=label_volumes(), affine=affines(), iterations=st.integers(0, 25),
+       method=st.sampled_from(["laplacian", "taubin", "label_aware_taubin", "bilateral",
+                               "curvature_adaptive", "hc_laplacian", "windowed_sinc"]))
+def test_every_method_through_the_pipeline_gives_finite_metrics(labels, affine, iterations, method):
+    """Any smoother on any small label map, measured as the app and the CLI do: no
+    exception, finite vertices, watertight meshes, every float metric finite
+    (bilateral smoothing of a few-voxel blob once made coincident corners that the
+    compiled distance search divided 0 by 0 on)."""
+    from meshsmooth.pipeline import run_pipeline
+
+    r = run_pipeline(LabelVolume(labels, affine, name="fuzz"), method=method, iterations=iterations)
+    for item in r.items.values():
+        m = item.smoothed
+        assert np.isfinite(m.vertices).all()
+        assert topology_report(m.faces, m.n_vertices)["watertight"]
+        for key, value in item.metrics["after"].items():
+            if isinstance(value, float):
+                assert math.isfinite(value), key
+
+
+@FUZZ
 @given(labels=label_volumes(), affine=affines(), w_cross=st.sampled_from([0.0, 0.3]),
        flips=st.booleans())
 def test_multilabel_smoothing_on_random_volumes_is_watertight_exact_and_crossing_free(
