@@ -185,6 +185,8 @@ def compute_point_to_surface_distances(points: np.ndarray, vertices: np.ndarray,
 
 #: Upper bound on the cells of the dense search grid (8 bytes each).
 _MAX_GRID_CELLS = 8_000_000
+#: Upper bound on the cells of that grid along one axis.
+_MAX_AXIS_CELLS = 4096
 
 
 def _grid_kernel():
@@ -196,6 +198,24 @@ def _grid_kernel():
     return choose_build(grid_nearest_serial, grid_nearest_parallel)
 
 
+def _grid_cell_size(ext, lo, hi):
+    """Cell size (mm) of the search grid of triangles with largest extents ``ext`` (mm)
+    in the box ``[lo, hi]``."""
+    # 1.5 x the median triangle size: measured fastest among 0.75-2 x on BraTS surfaces.
+    h = 1.5 * float(np.median(ext))
+    size = np.maximum(hi - lo, 1e-9)
+    # At most _MAX_AXIS_CELLS along any axis: a surface that smoothing collapsed to a
+    # few specks far apart (tiny triangles, a long box) would otherwise get millions of
+    # cells along that axis, and the ring search from a point off it visits millions
+    # of empty cells per ring (a fuzz map took minutes for 12 points).
+    h = max(h, float(np.prod(size) / _MAX_GRID_CELLS) ** (1.0 / 3.0), float(size.max()) / _MAX_AXIS_CELLS, 1e-9)
+    dims = np.minimum(np.floor(size / h).astype(np.int64) + 1, _MAX_GRID_CELLS)
+    while np.prod(dims) > _MAX_GRID_CELLS:  # flat meshes: keep the grid within budget
+        h *= 1.26
+        dims = np.floor(size / h).astype(np.int64) + 1
+    return h
+
+
 def _nearest_grid(p, v, f, *, kernel=None):
     """Compiled exact search in a uniform grid of the triangles of ``(v, f)``.
 
@@ -205,14 +225,7 @@ def _nearest_grid(p, v, f, *, kernel=None):
     from ._metric_kernels import build_triangle_grid, triangle_soup
 
     tris, boxes, ext, lo, hi = triangle_soup(np.ascontiguousarray(v), np.ascontiguousarray(f))
-    # 1.5 x the median triangle size: measured fastest among 0.75-2 x on BraTS surfaces.
-    h = 1.5 * float(np.median(ext))
-    size = np.maximum(hi - lo, 1e-9)
-    h = max(h, float(np.prod(size) / _MAX_GRID_CELLS) ** (1.0 / 3.0), 1e-9)
-    dims = np.minimum(np.floor(size / h).astype(np.int64) + 1, _MAX_GRID_CELLS)
-    while np.prod(dims) > _MAX_GRID_CELLS:  # flat meshes: keep the grid within budget
-        h *= 1.26
-        dims = np.floor(size / h).astype(np.int64) + 1
+    h = _grid_cell_size(ext, lo, hi)
     # Offset the grid from the mesh's own lattice (marching-cubes vertices sit on
     # voxel planes), so fewer triangles straddle cell walls.
     origin = lo - 0.37 * h

@@ -215,3 +215,21 @@ def test_bilateral_pipeline_on_a_few_voxel_blob_measures_without_error():
     r = run_pipeline(LabelVolume(lab, aff, name="blob"), method="bilateral", iterations=11)
     for item in r.items.values():
         assert np.isfinite(item.metrics["after"]["hausdorff_mm"])
+
+
+def test_grid_of_a_collapsed_surface_stays_coarse_along_its_long_axis():
+    """Laplacian smoothing of a few-voxel bar collapsed it to two specks 2 mm apart
+    (triangles of 1e-7 mm): the grid had 8 million cells along the bar and the search
+    from the unsmoothed vertices, 0.5 mm off it, did not finish in minutes. The cells
+    per axis are capped; distances still match the NumPy search."""
+    ext = np.full(16, 1.2e-7)
+    lo, hi = np.zeros(3), np.array([2.4e-7, 2.0, 2.4e-7])
+    h = dv._grid_cell_size(ext, lo, hi)
+    assert np.all(np.floor((hi - lo) / h) + 1 <= dv._MAX_AXIS_CELLS + 1)
+    speck = np.array([[0, 0, 0], [1e-7, 0, 0], [0, 1e-7, 0]])
+    v = np.vstack([speck, speck + [0, 2.0, 0]])
+    f = np.array([[0, 1, 2], [3, 4, 5]])
+    pts = np.random.default_rng(2).uniform(-0.5, 2.5, size=(50, 3))
+    a = dv.compute_point_to_surface_distances(pts, v, f, backend="numba")
+    b = dv.compute_point_to_surface_distances(pts, v, f, backend="numpy")
+    np.testing.assert_allclose(a, b, rtol=1e-12)
