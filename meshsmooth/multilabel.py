@@ -189,7 +189,9 @@ class MultiLabelSurface:
         if len(region) > 1:
             # Two labels of a region can touch diagonally across an edge whose other
             # two voxels are outside: split such edges for the region alone.
-            faces, pos, n_split = _split_region_edges(faces, pos, self.staircase_vertices[used])
+            rows = self.face_labels[idx]
+            inside_label = np.where(_in_region(rows[:, 0], region), rows[:, 0], rows[:, 1])
+            faces, pos, n_split = _split_region_edges(faces, pos, self.staircase_vertices[used], inside_label)
             vindex = np.concatenate([used, np.full(len(pos) - len(used), -1, np.int64)])
         if name is None:
             name = f"label_{region[0]}" if len(region) == 1 else "region_" + "_".join(map(str, region))
@@ -234,7 +236,7 @@ def _compact(faces: np.ndarray, n_vertices: int) -> tuple:
 _MID_EDGE_OFFSET = 1e-3
 
 
-def _split_region_edges(faces, pos, stair):
+def _split_region_edges(faces, pos, stair, inside_label=None):
     """Make a region's surface edge-manifold where it has edges with four faces.
 
     At such an edge two faces run a->b and two b->a. Each a->b face is paired
@@ -243,7 +245,10 @@ def _split_region_edges(faces, pos, stair):
     pair gets its own mid-edge vertex; the faces are split there (planar, so
     areas and volumes are unchanged). The two vertices lie on the edge at distinct
     points (``_MID_EDGE_OFFSET`` either side of the midpoint) so the surface stays
-    edge-manifold when a file format drops the vertex indices.
+    edge-manifold when a file format drops the vertex indices. ``inside_label``
+    (k,) int, optional: the region label on each face's inside, to pair the faces
+    of each touching label where the angular rule pairs two faces of one direction
+    (after edge flips).
 
     Returns
     -------
@@ -291,6 +296,18 @@ def _split_region_edges(faces, pos, stair):
     group = np.empty_like(order)
     rows = np.arange(len(order))[:, None]
     group[rows, order] = np.array([0, 0, 1, 1])[None, :]
+    if inside_label is not None:
+        # Each pair must be one face a->b and one b->a. The angular rule gives that on
+        # the voxel-boundary triangulation; after edge flips a face at the edge can
+        # have its third vertex across a step, where the angle misplaces it. Such rows
+        # pair each touching label's two faces (its wedge) instead.
+        bad = ((forward & (group == 0)).sum(axis=1) != 1) | ((forward & (group == 1)).sum(axis=1) != 1)
+        lab = inside_label[face_of]
+        by_label = (lab != lab[:, :1]).astype(group.dtype)
+        two_each = (by_label.sum(axis=1) == 2) & ((forward & (by_label == 0)).sum(axis=1) == 1) \
+            & ((forward & (by_label == 1)).sum(axis=1) == 1)
+        fix = bad & two_each
+        group[fix] = by_label[fix]
     nb = len(bad)
     mid = n + 2 * np.arange(nb)[:, None] + group  # (nb, 4)
     new_pos = np.empty((2 * nb, 3))

@@ -1078,6 +1078,22 @@ def test_repair_on_the_staircase_keeps_touching_copies_apart_for_stl(seed, optio
         assert tm.is_watertight, value
 
 
+def test_region_edge_split_after_flips_keeps_the_region_oriented():
+    """Two labels of a region touching across an edge get that edge split for the region,
+    pairing the faces around it by their angles on the voxel boundary; after edge flips a
+    face there can have its third vertex across a step and the angles paired two faces of
+    one direction (fuzz map 1345: its tumour core was not oriented). Such an edge pairs
+    each label's own faces instead."""
+    from meshsmooth.pipeline import run_pipeline
+
+    lab, aff = noisy_labels(1345)
+    r = run_pipeline(LabelVolume(lab, aff, name="fuzz"), multilabel=True, iterations=18)
+    for name, item in r.items.items():
+        m = item.smoothed
+        assert topology_report(m.faces, m.n_vertices)["watertight"], name
+    assert r.items["tumor_core"].smoothed.meta["region_split_edges"] > 0
+
+
 def test_smoothing_is_deterministic_and_leaves_inputs_alone():
     lab = random_labels(4)
     keep = lab.copy()
