@@ -212,7 +212,7 @@ def decimate_for_display(vertices: np.ndarray, faces: np.ndarray, *, max_faces: 
     # two calls at once (two app sessions, each a thread of one server) corrupt the
     # heap and abort the process. One call at a time.
     with _SIMPLIFY_LOCK:
-        _, dec_faces, collapses = fast_simplification.simplify(
+        dec_points, dec_faces, collapses = fast_simplification.simplify(
             v, f, target_count=int(max_faces), return_collapses=True
         )
         _, _, mapping = fast_simplification.replay_simplification(v, f, collapses)
@@ -223,15 +223,30 @@ def decimate_for_display(vertices: np.ndarray, faces: np.ndarray, *, max_faces: 
         alive[np.asarray(collapses, dtype=np.int64)[:, 1]] = False
     alive &= mapping >= 0
     n_dec = int(dec_faces.max()) + 1 if len(dec_faces) else 0
+    dec_points = np.asarray(dec_points, dtype=np.float64)
+
+    def nearest_per_display_vertex(cand):
+        # Where several full vertices map to one display vertex (a speck the simplifier
+        # deleted whole keeps a survivor that maps onto a neighbour's index: on noisy maps
+        # that drew 20-50 mm triangles across the holes), the one nearest the
+        # simplifier's own point for it stands for it.
+        k = mapping[cand]
+        gap = np.linalg.norm(v[cand] - dec_points[np.minimum(k, len(dec_points) - 1)], axis=1)
+        order = np.lexsort((gap, k))
+        k, cand = k[order], cand[order]
+        first = np.r_[True, k[1:] != k[:-1]]
+        return k[first], cand[first]
+
     vertex_index = np.full(n_dec, -1, dtype=np.int64)
     survivors = np.flatnonzero(alive)
-    ok = mapping[survivors] < n_dec
-    vertex_index[mapping[survivors[ok]]] = survivors[ok]
+    survivors = survivors[mapping[survivors] < n_dec]
+    k, s = nearest_per_display_vertex(survivors)
+    vertex_index[k] = s
     missing = np.flatnonzero(vertex_index < 0)
     if len(missing):
-        # Fallback: any full vertex mapped to the display vertex stands for it.
-        members = np.flatnonzero(np.isin(mapping, missing))
-        vertex_index[mapping[members]] = members
+        # Fallback: the full vertex mapped to the display vertex nearest its point stands for it.
+        k, s = nearest_per_display_vertex(np.flatnonzero(np.isin(mapping, missing)))
+        vertex_index[k] = s
     return DisplayMesh(np.asarray(dec_faces, dtype=np.int32), vertex_index, len(v), len(f), True)
 
 

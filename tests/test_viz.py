@@ -226,3 +226,36 @@ def test_decimation_guided_by_the_smooth_shape_shows_smoothed_positions_better()
     assert e1 < 0.8 * e0, (e0, e1)  # measured 12.6 -> 8.3 degrees
     with pytest.raises(ParameterError, match="guide_iterations"):
         viz.decimate_for_display(v, f, max_faces=100, guide_iterations=-1)
+
+
+def test_display_decimation_never_joins_separate_components():
+    """BraTS pat0001 with 3 % of its tumour voxels set to random labels (a noisy
+    segmentation: 1,171 components in the edema mesh), decimated for display: a speck
+    the simplifier deletes whole keeps a survivor that mapped onto another display
+    vertex's index, and taking it drew 20-50 mm triangles across the holes (250 edges
+    over 8 mm). Every display edge must join two vertices of one full-mesh component."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from conftest import brats_path
+    from meshsmooth.nifti import load_labels
+    from meshsmooth.pipeline import run_pipeline
+    from meshsmooth.volume import LabelVolume, crop_to_labels
+
+    crop = crop_to_labels(load_labels(brats_path("brats_2013_pat0001_1")), margin=2)
+    rng = np.random.default_rng(1)
+    lab = crop.labels.astype(np.int16).copy()
+    fg = np.flatnonzero(lab.ravel() > 0)
+    pick = rng.choice(fg, int(0.03 * len(fg)), replace=False)
+    lab.ravel()[pick] = rng.integers(0, 5, len(pick))
+    r = run_pipeline(LabelVolume(lab, crop.affine, name="noisy"), selection=["edema"], multilabel=True)
+    m = r.items["edema"].smoothed
+    d = viz.decimate_for_display(m.vertices, m.faces, max_faces=20_000)
+    assert d.decimated
+    n, f = m.n_vertices, m.faces
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]]])
+    n_comp, comp = connected_components(coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)))
+    assert n_comp > 500
+    de = np.concatenate([d.faces[:, [0, 1]], d.faces[:, [1, 2]], d.faces[:, [2, 0]]])
+    vi = d.vertex_index
+    assert np.all(comp[vi[de[:, 0]]] == comp[vi[de[:, 1]]])
