@@ -706,10 +706,10 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
     ``_REVERT_HALVINGS`` of ``_REVERT_TRIES`` tries and put on it in the others
     (where two sheets touch on the staircase, at a split edge or corner, any
     offset of both toward each other crosses them, however small; the copies of
-    such a contact are kept 1/1000 of an edge apart, :func:`_contacts_apart`). Each try goes
-    on from the positions of the one before; the
-    volumes of the components it touches are then corrected again by moving only
-    vertices within two rings of it; the rest of the surface keeps its corrected
+    such a contact are kept 1/1000 of an edge apart, :func:`_contacts_apart`).
+    Each try goes on from the positions of the one before; the volumes of the
+    components it touches are then corrected again by moving only vertices
+    within two rings of it; the rest of the surface keeps its corrected
     positions, so only the faces near the retried area are tested for crossings
     again (everywhere, from there, where that local correction cannot hold every
     volume within ``_ACCEPT_RESIDUAL``). Kept: the first try without crossings,
