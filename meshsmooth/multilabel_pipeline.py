@@ -210,6 +210,10 @@ def _smoothing_notes(info: dict) -> list:
                          f"{vc['max_rel_residual']:.1e} over {vc['components']} components (see the volume "
                          f"error per label)")
     fix = vc or info.get("crossing_repair") or {}
+    if "flips_frozen" in info:
+        notes.append(f"multi-label: edge flips left {info['flips_frozen']['crossings_with_flips']} crossing "
+                     f"face pairs next to labels that touch at an edge or a corner; smoothed again with no "
+                     f"flips or relaxation near them ({info['flips_frozen']['frozen_vertices']} vertices)")
     if "flips_dropped" in info:
         notes.append(f"multi-label: edge flips left {info['flips_dropped']['crossings_with_flips']} crossing "
                      f"face pairs next to labels that touch at an edge or a corner; smoothed again without "

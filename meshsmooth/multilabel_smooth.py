@@ -49,7 +49,11 @@ surface, whatever made it: on noisy label maps (voxel noise, where labels touch 
 split edges and corners everywhere) the Taubin steps, the relaxation and the flips
 next to those contacts make some; where blending halfway does not undo them, the
 neighbourhood is put on the staircase itself, and where flips folded it beyond
-that, the smoothing is done again without flips (``meta['smoothing']['flips_dropped']``).
+that, the smoothing is done again with no flip or relaxation within
+``_FREEZE_RINGS`` rings of the faces that still cross (``meta['smoothing']['flips_frozen']``;
+BraTS pat0001 with 3 % label noise: 74 vertices, mean aspect ratio 1.20 instead of
+1.27 without flips), and if crossings are still left, without flips at all
+(``meta['smoothing']['flips_dropped']``; 8 of 700 fuzz maps).
 Specks inside another label that smoothing collapsed (with ``w_cross=0`` and many
 iterations) are pulled back by a second, thorough rescue where the Newton steps
 stall (:func:`meshsmooth.multilabel_volume._correct`). A fuzz campaign of 3,000
@@ -208,6 +212,8 @@ _PLACEMENT_HALF_WIDTH = 0.5  # voxels
 # Flip rounds per pass: on BraTS the first round makes >99% of the flips (7673 then
 # 11, then none); what a round leaves is picked up by the next pass.
 _FLIP_ROUNDS = 1
+# Where flips left crossings: rings around the crossing faces kept unflipped and unrelaxed.
+_FREEZE_RINGS = 3
 
 
 def _pair_ids(face_labels):
@@ -565,10 +571,6 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         New vertex positions (world mm); ``meta['smoothing']`` holds the parameters,
         vertex-class counts, the number of flips and the volume-correction residual.
     """
-    from dataclasses import replace
-
-    from .multilabel_flips import flip_interface_edges
-
     _check_params(iterations, lam, mu, w_cross, newton_steps)
     if int(passes) != passes or passes < 1:
         raise ParameterError(f"passes must be an integer >= 1, got {passes!r}")
@@ -578,6 +580,48 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         raise ParameterError(f"flip_edges must be true or false, got {flip_edges!r}")
     if placement not in PLACEMENTS:
         raise ParameterError(f"placement must be one of {list(PLACEMENTS)}, got {placement!r}")
+    common = dict(iterations=iterations, lam=lam, mu=mu, w_cross=w_cross, preserve_volume=preserve_volume,
+                  newton_steps=newton_steps, relax_iterations=relax_iterations, passes=passes,
+                  placement=placement)
+    out, left, n_flips = _smooth_once(surface, flip_edges=flip_edges, operator=operator, **common)
+    if not (left and n_flips):
+        return out
+    # On noisy label maps flips and relaxation next to labels that touch at an edge or a
+    # corner can fold the surface through a sheet it touches, beyond what blending back
+    # toward the staircase undoes. Again with no flip or relaxation within a few rings of
+    # the faces that still cross, then (if crossings are left) with no flips at all; the
+    # result with the fewest crossings is kept.
+    key = "volume_correction" if preserve_volume else "crossing_repair"
+    from .quality import find_self_intersections
+
+    pairs = find_self_intersections(out.vertices, out.faces)
+    hit = np.zeros(out.n_vertices, bool)
+    hit[out.faces[pairs.ravel()].ravel()] = True
+    frozen = _grow(out.faces, hit, rings=_FREEZE_RINGS)
+    local, left_local, _ = _smooth_once(surface, flip_edges=True, operator=None, frozen=frozen, **common)
+    best, best_left = out, left
+    if left_local < best_left:
+        best, best_left = local, left_local
+        best.meta["smoothing"]["flips_frozen"] = {"crossings_with_flips": int(left),
+                                                  "frozen_vertices": int(frozen.sum())}
+    if best_left:
+        plain, left_plain, _ = _smooth_once(surface, flip_edges=False, operator=None, **common)
+        if left_plain < best_left:
+            plain.meta["smoothing"]["flips_dropped"] = {"crossings_with_flips": int(left),
+                                                        "edge_flips": int(n_flips)}
+            return plain
+    return best
+
+
+def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newton_steps, relax_iterations,
+                 flip_edges, passes, placement, operator, frozen=None):
+    """One run of :func:`smooth_multilabel`'s steps on validated parameters: ``(result,
+    crossing pairs left, edge flips made)``. ``frozen`` (n,) bool, optional: vertices
+    whose faces are not flipped and which relaxation does not move."""
+    from dataclasses import replace
+
+    from .multilabel_flips import flip_interface_edges
+
     topo = _topology(surface, oriented=bool(flip_edges))
     faces, face_labels, stair_faces = topo["faces"], topo["face_labels"], topo["staircase_faces"]
     if flip_edges:
@@ -604,15 +648,25 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     else:
         lap, kinds = operator, None
     x = _taubin_steps(x, lap, lam, mu, int(iterations))
+    flip_labels = relax_kinds = None
+    if frozen is not None and kinds is not None:
+        # No flip of an edge with a frozen vertex on its two faces (a face touching one
+        # gets labels of its own, so no pair matches), no relaxation of frozen vertices.
+        touch = np.flatnonzero(frozen[faces].any(axis=1))
+        flip_labels = face_labels.copy()
+        flip_labels[touch] = -1 - np.arange(len(touch))[:, None]
+        relax_kinds = kinds.copy()
+        relax_kinds[frozen] = CORNER
     n_pass = int(passes) if flip_edges else 0
     for i in range(n_pass + 1):
         if relax_iterations and kinds is not None:
-            x = _relax_tangentially(x, lap, faces, face_labels, kinds, None,
-                                    iterations=relax_iterations, ends=topo["curve_ends"])
+            x = _relax_tangentially(x, lap, faces, face_labels, kinds if relax_kinds is None else relax_kinds,
+                                    None, iterations=relax_iterations, ends=topo["curve_ends"])
         if i == n_pass:
             break
         old_faces = faces
-        faces, done = flip_interface_edges(x, faces, face_labels, rounds=_FLIP_ROUNDS)
+        faces, done = flip_interface_edges(x, faces, face_labels if flip_labels is None else flip_labels,
+                                           rounds=_FLIP_ROUNDS)
         n_flips += done
         # Flips keep every vertex's class and junction edge; the operator follows the new edges,
         # updated where they changed (none flipped: the operator of the pass before).
@@ -643,23 +697,10 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
                                           system=system, correct=bool(preserve_volume))
     key = "volume_correction" if preserve_volume else "crossing_repair"
     info[key] = {**vinfo, "components": comp["n_components"]} if preserve_volume else vinfo
-    if vinfo["new_crossings"] and n_flips:
-        # On noisy label maps flips next to contacts can fold the surface through a sheet
-        # it touches, beyond what blending back toward the staircase undoes: the same
-        # smoothing on the extracted triangles then (kept if it has fewer crossings).
-        plain = smooth_multilabel(surface, iterations=iterations, lam=lam, mu=mu, w_cross=w_cross,
-                                  preserve_volume=preserve_volume, newton_steps=newton_steps,
-                                  relax_iterations=relax_iterations, flip_edges=False, passes=passes,
-                                  placement=placement)
-        left = plain.meta["smoothing"][key]["new_crossings"]
-        if left < vinfo["new_crossings"]:
-            plain.meta["smoothing"]["flips_dropped"] = {"crossings_with_flips": int(vinfo["new_crossings"]),
-                                                        "edge_flips": int(n_flips)}
-            return plain
     # Copies: the cached topology arrays must not be shared with the caller.
     out = replace(surface, faces=faces if flip_edges else faces.copy(), face_labels=face_labels.copy(),
                   staircase_faces=stair_faces.copy())
-    return out.with_vertices(x, smoothing=info)
+    return out.with_vertices(x, smoothing=info), vinfo["new_crossings"], n_flips
 
 
 # Retries where crossings are left: the first _REVERT_HALVINGS blend the neighbourhood

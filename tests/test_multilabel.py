@@ -1017,8 +1017,9 @@ def test_voxel_boundary_has_no_crossings_under_rotated_affines(seed):
 
 
 @pytest.mark.parametrize("seed, options, path", [
-    (66, {}, "flips_dropped"),         # flips folded the surface beyond blending back
-    (135, {}, "flips_dropped"),
+    (66, {}, "flips_frozen"),          # flips folded the surface beyond blending back
+    (135, {}, "flips_frozen"),
+    (13, {}, "flips_dropped"),         # ... and freezing the flips near it was not enough
     (27, {}, "on_staircase"),          # fixed by putting the neighbourhood on the staircase
     (153, {"preserve_volume": False}, "on_staircase"),
     (105, {}, None),
@@ -1050,6 +1051,9 @@ def test_noisy_label_maps_smooth_without_crossings_and_with_exact_volumes(seed, 
             assert topology_report(sm.label_mesh(value).faces)["watertight"]
     if path == "flips_dropped":
         assert info["flips_dropped"]["crossings_with_flips"] > 0 and info["edge_flips"] == 0
+    elif path == "flips_frozen":
+        assert info["flips_frozen"]["crossings_with_flips"] > 0 and info["edge_flips"] > 0
+        assert "flips_dropped" not in info
     elif path == "on_staircase":
         assert fix["attempt"] > 3
     elif path == "thorough_rescue":

@@ -124,17 +124,21 @@ def test_pipeline_checks_parameters_before_extracting(monkeypatch):
 
 
 def test_notes_say_when_flips_were_dropped_and_when_volumes_do_not_hold():
-    """A noisy map where flips folded the surface (fuzz seed 66): the run's notes say it
+    """A noisy map where flips folded the surface (fuzz seed 13): the run's notes say it
     was smoothed again without flips, and every volume held; a correction that did not
-    converge is never reported as held."""
+    converge is never reported as held; where flips were only held back near the
+    contacts (seed 66) the notes say that."""
     from meshsmooth.multilabel_pipeline import _smoothing_notes
     from test_multilabel import noisy_labels
 
-    lab, aff = noisy_labels(66)
+    lab, aff = noisy_labels(13)
     pairs, notes = multilabel_pipeline(LabelVolume(lab, aff), None)
     assert any("smoothed again without flips" in n for n in notes), notes
     assert any("held at their voxel volume" in n for n in notes), notes
     assert not any("crossing face pairs are left" in n for n in notes), notes
+    lab, aff = noisy_labels(66)
+    pairs, notes = multilabel_pipeline(LabelVolume(lab, aff), None)
+    assert any("no flips or relaxation near them" in n for n in notes), notes
     bad = _smoothing_notes({"volume_correction": {"components": 3, "max_rel_residual": 0.2, "new_crossings": 2}})
     assert "did not converge" in bad[0] and "2.0e-01" in bad[0]
     assert "2 crossing face pairs are left" in bad[1]
