@@ -15,10 +15,28 @@ _JIT = dict(cache=True, nogil=True)
 
 
 @numba.njit(inline="always", **_JIT)
+def _before(ax, ay, az, bx, by, bz):
+    """Whether point a comes before point b in (x, y, z) order."""
+    return ax < bx or (ax == bx and (ay < by or (ay == by and az < bz)))
+
+
+@numba.njit(inline="always", **_JIT)
 def _orient(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
     """Sign of six times the signed volume of tetrahedron abcd: +1, -1, or 0 where
     rounding could have decided it (|det| within the error bound), as for exactly
-    coplanar points (:data:`ORIENT_ERRBOUND`)."""
+    coplanar points (:data:`ORIENT_ERRBOUND`). The determinant is evaluated with
+    the four points in (x, y, z) order (and the sign of that permutation), so the
+    answer, borderline cases included, does not depend on the order they are given
+    in: a pair of faces gets one verdict whatever their winding."""
+    sign = 1
+    p = [(ax, ay, az), (bx, by, bz), (cx, cy, cz), (dx, dy, dz)]
+    for i in range(1, 4):  # insertion sort, counting transpositions
+        j = i
+        while j > 0 and _before(p[j][0], p[j][1], p[j][2], p[j - 1][0], p[j - 1][1], p[j - 1][2]):
+            p[j], p[j - 1] = p[j - 1], p[j]
+            sign = -sign
+            j -= 1
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz), (dx, dy, dz) = p[0], p[1], p[2], p[3]
     ux, uy, uz = bx - ax, by - ay, bz - az
     vx, vy, vz = cx - ax, cy - ay, cz - az
     wx, wy, wz = dx - ax, dy - ay, dz - az
@@ -26,9 +44,9 @@ def _orient(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
     perm = ((abs(uy * vz) + abs(uz * vy)) * abs(wx) + (abs(uz * vx) + abs(ux * vz)) * abs(wy)
             + (abs(ux * vy) + abs(uy * vx)) * abs(wz))
     if det > ORIENT_ERRBOUND * perm:
-        return 1
+        return sign
     if -det > ORIENT_ERRBOUND * perm:
-        return -1
+        return -sign
     return 0
 
 

@@ -438,7 +438,22 @@ def _orient(a, b, c, d):
     """Sign of six times the signed volume of tetrahedron abcd, per row: +1, -1, or 0
     where rounding could have decided it (the compiled kernel's rule, Shewchuk's
     static error bound), so exactly coplanar points count as coplanar after any
-    affine, whatever the rounding of their coordinates."""
+    affine, whatever the rounding of their coordinates. As in the kernel, the four
+    points are put in (x, y, z) order first (the sign follows the permutation), so
+    the verdict does not depend on the order they are given in."""
+    pts = np.stack([a, b, c, d], axis=1).copy()  # (k, 4, 3)
+    sign = np.ones(len(pts), np.int64)
+    for i in range(1, 4):  # insertion sort per row, counting transpositions
+        for j in range(i, 0, -1):
+            p, q = pts[:, j], pts[:, j - 1]
+            swap = (p[:, 0] < q[:, 0]) | ((p[:, 0] == q[:, 0]) & ((p[:, 1] < q[:, 1])
+                                                                  | ((p[:, 1] == q[:, 1]) & (p[:, 2] < q[:, 2]))))
+            if swap.any():
+                tmp = pts[swap, j].copy()
+                pts[swap, j] = pts[swap, j - 1]
+                pts[swap, j - 1] = tmp
+                sign[swap] = -sign[swap]
+    a, b, c, d = pts[:, 0], pts[:, 1], pts[:, 2], pts[:, 3]
     u, w, d = b - a, c - a, d - a
     det = (u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]) * d[:, 0] + (u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]) * d[:, 1] \
         + (u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]) * d[:, 2]
@@ -446,7 +461,7 @@ def _orient(a, b, c, d):
             + (np.abs(u[:, 2] * w[:, 0]) + np.abs(u[:, 0] * w[:, 2])) * np.abs(d[:, 1])
             + (np.abs(u[:, 0] * w[:, 1]) + np.abs(u[:, 1] * w[:, 0])) * np.abs(d[:, 2]))
     bound = ORIENT_ERRBOUND * perm
-    return np.where(det > bound, 1, np.where(-det > bound, -1, 0))
+    return sign * np.where(det > bound, 1, np.where(-det > bound, -1, 0))
 
 
 def _segments_cross_triangles(p, q, a, b, c):

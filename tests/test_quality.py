@@ -238,6 +238,36 @@ def test_coplanar_and_touching_triangles_do_not_cross_after_any_rigid_motion(bac
         np.testing.assert_array_equal(q.find_self_intersections(w, cross_f, backend=backend), [[0, 1]])
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_crossing_verdict_does_not_depend_on_vertex_order(backend):
+    """Two faces through one point (split copies of a vertex where labels touch) that
+    barely cross near it: the orientations are within the rounding bound in some
+    argument orders and not in others. A mesh and its reoriented label mesh once
+    disagreed on such pairs (5 of them on a fuzz map); the points are now put in a
+    fixed order before the determinant, so every winding and order gives one answer.
+    One mesh holds 400 such pairs, each face in its 6 vertex orders (the orders of one
+    face share its vertices, so only the 36 order pairs of the two faces are tested)."""
+    rng = np.random.default_rng(11)
+    perms = np.array([(0, 1, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0), (1, 0, 2), (0, 2, 1)])
+    verts, faces, owner = [], [], []
+    for i in range(400):
+        p = np.array([20.0 * (i % 20), 20.0 * (i // 20), 0.0]) + rng.uniform(-1, 1, 3)
+        ta = np.array([p, p + rng.normal(size=3), p + rng.normal(size=3)])
+        n = np.cross(ta[1] - p, ta[2] - p)
+        # The second face: through p, nearly in the first face's plane (a sliver of
+        # crossing, or none), its other corners tilted out of it by ~1e-15 mm.
+        tb = np.array([p, p + rng.normal(size=3), p + rng.normal(size=3)])
+        tb[1:] -= np.outer((tb[1:] - p) @ n / (n @ n), n)
+        tb[1:] += np.outer(rng.normal(size=2) * 1e-15, n / np.linalg.norm(n))
+        base = 6 * i
+        verts += [ta, tb]
+        faces += [base + perms, base + 3 + perms]
+        owner += [i] * 12
+    v, f, owner = np.vstack(verts), np.vstack(faces), np.array(owner)
+    hits = np.bincount(owner[q.find_self_intersections(v, f, backend=backend)[:, 0]], minlength=400)
+    assert set(hits.tolist()) <= {0, 36}, sorted(set(hits.tolist()))
+
+
 def test_invalid_inputs():
     v, f = EQUILATERAL
     with pytest.raises(MeshError, match=r"\(n, 3\)"):
