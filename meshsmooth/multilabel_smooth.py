@@ -193,7 +193,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .multilabel import MultiLabelSurface
-from .multilabel_volume import correct_volumes, label_components, signed_volumes
+from .multilabel_volume import label_components, signed_volumes
 
 __all__ = ["INTERFACE", "CURVE", "CORNER", "PLACEMENTS", "classify_vertices",
            "build_multilabel_operator", "place_vertices", "smooth_multilabel"]
@@ -462,12 +462,14 @@ def _topology(surface: MultiLabelSurface, *, oriented: bool) -> dict:
     cls = _classify_for_smoothing(faces, face_labels, n)
     je = cls["junction_edges"]
     comp = label_components(faces, face_labels, n)
+    copies = _contact_copies(surface)
     data = {
         "faces": faces, "face_labels": face_labels, "staircase_faces": stair_faces, "classes": cls,
         "curve_ends": _curve_ends(cls["kind"], je, n), "components": comp,
         "targets": signed_volumes(surface.staircase_vertices, stair_faces, comp["face_component"],
                                   comp["n_components"]),
-        "movable": _away_from_contacts(surface, comp["face_component"], comp["n_components"]),
+        "contact_copies": copies,
+        "movable": _away_from_contacts(surface, comp["face_component"], comp["n_components"], copies),
     }
 
     def _drop(ref, key=key):
@@ -583,30 +585,27 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     common = dict(iterations=iterations, lam=lam, mu=mu, w_cross=w_cross, preserve_volume=preserve_volume,
                   newton_steps=newton_steps, relax_iterations=relax_iterations, passes=passes,
                   placement=placement)
-    out, left, n_flips = _smooth_once(surface, flip_edges=flip_edges, operator=operator, **common)
-    if not (left and n_flips):
+    out, pairs, n_flips = _smooth_once(surface, flip_edges=flip_edges, operator=operator, **common)
+    if not (pairs and n_flips):
         return out
     # On noisy label maps flips and relaxation next to labels that touch at an edge or a
     # corner can fold the surface through a sheet it touches, beyond what blending back
     # toward the staircase undoes. Again with no flip or relaxation within a few rings of
     # the faces that still cross, then (if crossings are left) with no flips at all; the
     # result with the fewest crossings is kept.
-    key = "volume_correction" if preserve_volume else "crossing_repair"
-    from .quality import find_self_intersections
-
-    pairs = find_self_intersections(out.vertices, out.faces)
     hit = np.zeros(out.n_vertices, bool)
-    hit[out.faces[pairs.ravel()].ravel()] = True
+    hit[out.faces[np.asarray(pairs).ravel()].ravel()] = True
     frozen = _grow(out.faces, hit, rings=_FREEZE_RINGS)
-    local, left_local, _ = _smooth_once(surface, flip_edges=True, operator=None, frozen=frozen, **common)
+    local, pairs_local, _ = _smooth_once(surface, flip_edges=True, operator=None, frozen=frozen, **common)
+    left, left_local = len(pairs), len(pairs_local)
     best, best_left = out, left
     if left_local < best_left:
         best, best_left = local, left_local
         best.meta["smoothing"]["flips_frozen"] = {"crossings_with_flips": int(left),
                                                   "frozen_vertices": int(frozen.sum())}
     if best_left:
-        plain, left_plain, _ = _smooth_once(surface, flip_edges=False, operator=None, **common)
-        if left_plain < best_left:
+        plain, pairs_plain, _ = _smooth_once(surface, flip_edges=False, operator=None, **common)
+        if len(pairs_plain) < best_left:
             plain.meta["smoothing"]["flips_dropped"] = {"crossings_with_flips": int(left),
                                                         "edge_flips": int(n_flips)}
             return plain
@@ -616,7 +615,7 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
 def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newton_steps, relax_iterations,
                  flip_edges, passes, placement, operator, frozen=None):
     """One run of :func:`smooth_multilabel`'s steps on validated parameters: ``(result,
-    crossing pairs left, edge flips made)``. ``frozen`` (n,) bool, optional: vertices
+    the crossing face pairs left, edge flips made)``. ``frozen`` (n,) bool, optional: vertices
     whose faces are not flipped and which relaxation does not move."""
     from dataclasses import replace
 
@@ -692,15 +691,16 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
         system = topo.get("volume_system")
         if system is not None:
             system = system.with_faces(faces)
-    x, vinfo = _correct_without_crossings(x, faces, comp, targets, movable,
-                                          staircase=surface.staircase_vertices, steps=newton_steps,
-                                          system=system, correct=bool(preserve_volume))
+    x, vinfo, pairs = _correct_without_crossings(x, faces, comp, targets, movable,
+                                                 staircase=surface.staircase_vertices,
+                                                 contacts=topo["contact_copies"], steps=newton_steps,
+                                                 system=system, correct=bool(preserve_volume))
     key = "volume_correction" if preserve_volume else "crossing_repair"
     info[key] = {**vinfo, "components": comp["n_components"]} if preserve_volume else vinfo
     # Copies: the cached topology arrays must not be shared with the caller.
     out = replace(surface, faces=faces if flip_edges else faces.copy(), face_labels=face_labels.copy(),
                   staircase_faces=stair_faces.copy())
-    return out.with_vertices(x, smoothing=info), vinfo["new_crossings"], n_flips
+    return out.with_vertices(x, smoothing=info), pairs, n_flips
 
 
 # Retries where crossings are left: the first _REVERT_HALVINGS blend the neighbourhood
@@ -730,9 +730,9 @@ def _taubin_steps(x, lap, lam, mu, iterations, *, backend="auto"):
     return x
 
 
-def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, steps, system=None,
-                               correct=True):
-    """Volume correction that leaves no self-intersections where it can; ``(y, info)``.
+def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, contacts, steps,
+                               system=None, correct=True):
+    """Volume correction that leaves no self-intersections where it can; ``(y, info, pairs)``.
 
     The correction inflates each component along its normals. Where a collapsed
     speck (a one-voxel inclusion or hole) sits next to another sheet of the
@@ -755,8 +755,9 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
     again (everywhere, from there, where that local correction cannot hold every
     volume within ``_ACCEPT_RESIDUAL``). Kept: the first try without crossings,
     else the one with the fewest (``info['new_crossings']``) among those that hold
-    every volume. ``correct=False``: the same without volume correction (``comp``,
-    ``targets`` and ``system`` unused).
+    every volume, and its crossing pairs. ``contacts``: the split copies
+    (:func:`_contact_copies`). ``correct=False``: the same without volume correction
+    (``comp``, ``targets`` and ``system`` unused).
     """
     from .errors import MeshError
     from .multilabel_volume import _VolumeSystem, _correct
@@ -794,7 +795,7 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
             start[region] = staircase[region] + _REVERT_BLEND * (start[region] - staircase[region])
         else:
             if apart is None:
-                apart = _contacts_apart(staircase, faces)
+                apart = _contacts_apart(staircase, faces, contacts)
             start[region] = apart[region]
         near = _any_corner(local, faces)
         if nc:
@@ -832,19 +833,17 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, s
         # Over all components (the retries report only those they held), from the smoothed positions.
         info["max_rel_residual"] = residual(best[0])
         info["max_move_mm"] = float(np.linalg.norm(best[0] - x, axis=1).max()) if len(x) else 0.0
-    return best[0], info
+    return best[0], info, best[2]
 
 
-def _contacts_apart(staircase, faces):
-    """The staircase positions, with the vertices that share a position (the copies of
-    a split corner or edge, where labels touch) moved ``_MID_EDGE_OFFSET`` of the way
-    to the mean of their neighbours: each copy goes into its own fan, so the copies
-    stay apart in a file whose reader welds vertices by position (STL) and touching
-    sheets do not cross."""
+def _contacts_apart(staircase, faces, shared):
+    """The staircase positions, with the vertices that share a position (``shared``: the
+    copies of a split corner or edge, where labels touch) moved ``_MID_EDGE_OFFSET`` of
+    the way to the mean of their neighbours: each copy goes into its own fan, so the
+    copies stay apart in a file whose reader welds vertices by position (STL) and
+    touching sheets do not cross."""
     from .multilabel import _MID_EDGE_OFFSET
 
-    _, inv, cnt = np.unique(staircase, axis=0, return_inverse=True, return_counts=True)
-    shared = cnt[inv.ravel()] > 1
     out = staircase.copy()
     if not shared.any():
         return out
@@ -977,8 +976,9 @@ def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, it
     return x
 
 
-def _away_from_contacts(surface, face_component, n_components):
-    """Vertices the volume correction may move: all but the split copies.
+def _away_from_contacts(surface, face_component, n_components, copies):
+    """Vertices the volume correction may move: all but the split copies
+    (``copies``, from :func:`_contact_copies`).
 
     Where a label touches itself (or another part of the surface) only along an
     edge or at a corner, the extraction made several vertices at one position;
@@ -987,20 +987,7 @@ def _away_from_contacts(surface, face_component, n_components):
     movable vertex (a speck touching others only through such contacts) gets
     its vertices back.
     """
-    aff = surface.meta.get("affine")
-    if aff is None:
-        _, inv, cnt = np.unique(surface.staircase_vertices, axis=0, return_inverse=True,
-                                return_counts=True)
-    else:
-        # Staircase vertices sit on a quarter-voxel lattice (corners, mid-edges, face
-        # centres): an integer key per position is exact and faster than row-unique.
-        a_inv = np.linalg.inv(aff)
-        q = np.round(4.0 * (surface.staircase_vertices @ a_inv[:3, :3].T + a_inv[:3, 3])).astype(np.int64)
-        q -= q.min(axis=0)
-        base = int(q.max()) + 1
-        _, inv, cnt = np.unique((q[:, 0] * base + q[:, 1]) * base + q[:, 2], return_inverse=True,
-                                return_counts=True)
-    movable = cnt[inv.ravel()] == 1
+    movable = ~copies
     faces = surface.faces
     has = np.zeros(n_components, bool)
     for side in (0, 1):
@@ -1014,3 +1001,22 @@ def _away_from_contacts(surface, face_component, n_components):
             sel = np.isin(c, lost)
             movable[faces[sel].ravel()] = True
     return movable
+
+
+def _contact_copies(surface):
+    """Vertices that share their staircase position with another (the copies of a split
+    corner or edge, where labels touch), (n,) bool."""
+    aff = surface.meta.get("affine")
+    if aff is None:
+        _, inv, cnt = np.unique(surface.staircase_vertices, axis=0, return_inverse=True,
+                                return_counts=True)
+    else:
+        # Staircase vertices sit on a quarter-voxel lattice (corners, mid-edges, face
+        # centres): an integer key per position is exact and faster than row-unique.
+        a_inv = np.linalg.inv(aff)
+        q = np.round(4.0 * (surface.staircase_vertices @ a_inv[:3, :3].T + a_inv[:3, 3])).astype(np.int64)
+        q -= q.min(axis=0)
+        base = int(q.max()) + 1
+        _, inv, cnt = np.unique((q[:, 0] * base + q[:, 1]) * base + q[:, 2], return_inverse=True,
+                                return_counts=True)
+    return cnt[inv.ravel()] > 1
