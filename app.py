@@ -9,12 +9,16 @@ from pathlib import Path
 
 import streamlit as st
 
+import app_services as svc
 import app_state as S
 
 ROOT = Path(__file__).resolve().parent
 
 st.set_page_config(page_title="meshsmooth", page_icon=":material/deployed_code:", layout="wide")
 S.init_state()
+# numba compiles each kernel on its first call; after an install a child process compiles
+# them all at low priority while the first pages are read (meshsmooth.warmup).
+svc.kernel_warm_up()
 # While a rerun computes, Streamlit fades the elements it has not redrawn yet (a 1 s
 # opacity animation after 0.5 s). Without a GPU every frame of that fade recomposites
 # the WebGL chart: measured in headless Chromium on a slider change of a BraTS case,

@@ -13,7 +13,8 @@ call the library and cache its results:
 - metrics by mesh and parameters.
 
 Every cache has ``max_entries`` and a ``ttl``: medical data is not kept longer
-than needed, and memory stays bounded. Nothing is written to disk.
+than needed, and memory stays bounded. Nothing is written to disk (the kernel
+warm-up's child writes only numba's cache of compiled code, from synthetic maps).
 """
 
 from __future__ import annotations
@@ -35,6 +36,28 @@ TTL_S = 3600
 MIN_COMPONENT_VOXELS = 0
 
 MeshKey = tuple  # (digest, schema key, name, multilabel flag, selection)
+
+
+# --------------------------------------------------------------------------- kernel warm-up
+@st.cache_resource(show_spinner=False)
+def kernel_warm_up():
+    """The background compile of meshsmooth's numba kernels (:func:`meshsmooth.warmup.start_warm_up`),
+    started once per server process; None where numba is off or ``MESHSMOOTH_NO_WARMUP`` is set.
+    It reads no user data and writes only numba's cache of compiled code."""
+    import threading
+
+    from meshsmooth.warmup import start_warm_up
+
+    proc = start_warm_up()
+    if proc is not None:  # reaped when it ends, whether or not a page asks
+        threading.Thread(target=proc.wait, name="meshsmooth-warmup-wait", daemon=True).start()
+    return proc
+
+
+def kernels_warming() -> bool:
+    """Whether the warm-up child is still compiling (a first run may then take up to half a minute)."""
+    proc = kernel_warm_up()
+    return proc is not None and proc.poll() is None
 
 
 # --------------------------------------------------------------------------- loading

@@ -77,6 +77,10 @@ if not selection:
         st.info("Choose at least one label or region.")
     st.stop()
 
+if svc.kernels_warming():
+    with preview:
+        st.caption("Compiling meshsmooth's fast kernels in the background (once after installing): "
+                   "this first run can take up to half a minute; later ones take about a second.")
 try:
     # The spinner covers the surface extraction (once per file and selection); a parameter
     # change only smooths again, under the dimmed preview: an animated spinner there would

@@ -1,0 +1,195 @@
+"""Compile the numba kernels ahead of their first use, in a low-priority background process.
+
+numba compiles each kernel on its first call and keeps the machine code in its
+on-disk cache, so only the first run after installing pays for it. That run is
+long: measured on this project's 2-core machine with an empty ``NUMBA_CACHE_DIR``,
+the first multi-label ``run_pipeline`` of the built-in sample took 34.5 s, all but
+half a second of it compiling, on one core (numba compiles one function at a
+time). The kernels also come in two builds, serial and parallel
+(:func:`meshsmooth._kernels.thread_count` picks one per call from the load), so a
+later call on a quieter or busier machine could stall again while the other
+build compiles.
+
+:func:`start_warm_up` runs :func:`warm_up` in a child process at the lowest CPU
+priority. It runs every compiled path once on small synthetic label maps, through
+the public API (so the kernels get exactly the argument types the real calls
+give them), serial builds first, then the parallel ones. The parent's own first
+run, compiling in its pipeline order, finds in numba's cache whatever the child
+has written by then, and the child starts with the stages the parent reaches
+last (the single-label pipeline, whose measurement kernels the multi-label run
+uses last). The app starts it once per server process; measured on the same
+machine, the sample's first multi-label run then took 20.6 s instead of 34.5 s,
+and the child had both builds of everything compiled 38 s after it started.
+
+Nothing is written but numba's own cache; the maps are made here, no user data
+is read. Set ``MESHSMOOTH_NO_WARMUP=1`` to keep :func:`start_warm_up` from
+starting anything.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+__all__ = ["ENV_DISABLE", "warm_up", "start_warm_up", "warm_up_threads"]
+
+ENV_DISABLE = "MESHSMOOTH_NO_WARMUP"
+_THREADS_ENV = "MESHSMOOTH_THREADS"
+
+
+def warm_up_threads() -> tuple:
+    """The ``MESHSMOOTH_THREADS`` values whose kernel builds this machine can choose:
+    ``(1,)`` (serial) and, with two or more cores and a thread-safe numba threading
+    layer, ``2`` (parallel)."""
+    from ._kernels import _threadsafe_layer
+
+    if (os.cpu_count() or 1) >= 2 and _threadsafe_layer():
+        return (1, 2)
+    return (1,)
+
+
+def _compact_map() -> np.ndarray:
+    """A BraTS-like 22^3 map (labels 1, 2, 3, 4 nested, a few one-voxel specks)."""
+    g = np.indices((22, 22, 22)).astype(np.float64) - 10.5
+    r = np.sqrt((g ** 2).sum(0))
+    lab = np.zeros((22, 22, 22), np.uint8)
+    lab[r < 9.5] = 2
+    lab[r < 6.5] = 4
+    lab[r < 3.5] = 1
+    lab[(g[0] > 2) & (g[1] > 0) & (r < 8.0) & (lab == 2)] = 3
+    lab[3, 11, 11] = 1   # specks: one inside edema, one in the background
+    lab[11, 11, 20] = 4
+    return lab
+
+
+def _noisy_map() -> np.ndarray:
+    """A 9^3 map of uniform label noise: labels touch at edges and corners everywhere,
+    which is what sends the multi-label smoothing through its crossing repair."""
+    rng = np.random.default_rng(5)
+    lab = rng.integers(0, 5, size=(9, 9, 9)).astype(np.uint8)
+    lab[rng.random(lab.shape) < 0.3] = 0
+    return lab
+
+
+def _nifti_bytes(lab: np.ndarray, dtype) -> bytes:
+    import gzip
+
+    import nibabel as nib
+
+    aff = np.diag([-1.0, -1.0, 1.0, 1.0])
+    img = nib.Nifti1Image(lab.astype(dtype), aff)
+    img.set_sform(aff, code=1)
+    return gzip.compress(img.to_bytes(), mtime=0)
+
+
+def _workload(check) -> None:
+    """Every compiled path once, at the current ``MESHSMOOTH_THREADS``; ``check()``
+    is called before each step."""
+    from .nifti import load_labels
+    from .pipeline import run_pipeline
+    from .smoothing import SMOOTHING_METHODS
+    from .viz import decimate_for_display
+
+    # BraTS files store float32 labels (the streamed float path); uint8 as written by us.
+    check()
+    vol = load_labels(_nifti_bytes(_compact_map(), np.float32), name="warmup")
+    load_labels(_nifti_bytes(_compact_map(), np.uint8), name="warmup")
+    # The single-label pipeline first: its measurement kernels are the ones a
+    # multi-label run in the parent process reaches last.
+    check()
+    res = run_pipeline(vol)
+    check()
+    run_pipeline(vol, multilabel=True)
+    check()
+    noisy = load_labels(_nifti_bytes(_noisy_map(), np.uint8), name="warmup-noisy")
+    run_pipeline(noisy, multilabel=True)
+    for method in SMOOTHING_METHODS:
+        if method != "taubin":
+            check()
+            run_pipeline(vol, method=method, iterations=3, selection=["whole_tumor"])
+    item = next(iter(res.items.values()))
+    decimate_for_display(item.smoothed.vertices, item.smoothed.faces, max_faces=200)
+
+
+def _keep_going() -> None:
+    pass
+
+
+def warm_up(threads=None, *, check=_keep_going) -> bool:
+    """Run every compiled path of meshsmooth once, so numba's on-disk cache holds it.
+
+    Parameters
+    ----------
+    threads : sequence of int, optional
+        ``MESHSMOOTH_THREADS`` values to run under, in order (1 compiles the serial
+        builds, 2 or more the parallel ones); default :func:`warm_up_threads`.
+        The variable is restored afterwards.
+    check : callable, optional
+        Called before each step; it may raise to stop (the background child stops
+        this way once the process that started it has gone).
+
+    Returns
+    -------
+    bool
+        False where numba is off (``MESHSMOOTH_NO_NUMBA``) or not installed: there
+        is nothing to compile.
+    """
+    from ._kernels import numba_enabled
+
+    if not numba_enabled():
+        return False
+    saved = os.environ.get(_THREADS_ENV)
+    try:
+        for t in (warm_up_threads() if threads is None else threads):
+            os.environ[_THREADS_ENV] = str(int(t))
+            _workload(check)
+    finally:
+        if saved is None:
+            os.environ.pop(_THREADS_ENV, None)
+        else:
+            os.environ[_THREADS_ENV] = saved
+    return True
+
+
+def start_warm_up():
+    """Start :func:`warm_up` in a child process at the lowest CPU priority.
+
+    Returns
+    -------
+    subprocess.Popen or None
+        The child (its output discarded), or None where ``MESHSMOOTH_NO_WARMUP`` is
+        set or numba is off. The child is in the caller's process group, so stopping
+        the caller from its terminal stops it too; stopped otherwise, the caller leaves
+        a child that ends once the step it is in is done.
+    """
+    from ._kernels import numba_enabled
+
+    if os.environ.get(ENV_DISABLE, "").strip() not in ("", "0") or not numba_enabled():
+        return None
+    return subprocess.Popen([sys.executable, "-m", "meshsmooth.warmup", str(os.getpid())],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, close_fds=True)
+
+
+def _main() -> None:
+    try:
+        os.nice(19)
+    except (AttributeError, OSError):
+        pass
+    # The starter's pid comes as the argument: by the time this runs it may have gone.
+    parent = int(sys.argv[1]) if len(sys.argv) > 1 else os.getppid()
+
+    def parent_alive():
+        # An orphan is re-parented (to init or a subreaper): the app server that
+        # started this child has stopped, so nobody waits for what it compiles.
+        if os.getppid() != parent:
+            raise SystemExit(0)
+
+    warm_up(check=parent_alive)
+
+
+if __name__ == "__main__":
+    _main()
