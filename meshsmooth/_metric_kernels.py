@@ -20,14 +20,18 @@ def _before(ax, ay, az, bx, by, bz):
     return ax < bx or (ax == bx and (ay < by or (ay == by and az < bz)))
 
 
-@numba.njit(inline="always", **_JIT)
+@numba.njit(**_JIT)
 def _orient(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
     """Sign of six times the signed volume of tetrahedron abcd: +1, -1, or 0 where
     rounding could have decided it (|det| within the error bound), as for exactly
     coplanar points (:data:`ORIENT_ERRBOUND`). The determinant is evaluated with
     the four points in (x, y, z) order (and the sign of that permutation), so the
     answer, borderline cases included, does not depend on the order they are given
-    in: a pair of faces gets one verdict whatever their winding."""
+    in: a pair of faces gets one verdict whatever their winding.
+
+    Called, not inlined: five inlined copies made :func:`_segment_crosses` take
+    2.6 s to compile instead of 1.0 s, and the crossing test is as fast (pat0001's
+    whole tumour, medians of 21: 28.2-28.8 ms against 28.0-28.8 ms)."""
     sign = 1
     p = [(ax, ay, az), (bx, by, bz), (cx, cy, cz), (dx, dy, dz)]
     for i in range(1, 4):  # insertion sort, counting transpositions
@@ -253,9 +257,11 @@ def _seg_dist2(px, py, pz, ax, ay, az, bx, by, bz):
     return dx * dx + dy * dy + dz * dz
 
 
-@numba.njit(inline="always", **_JIT)
+@numba.njit(**_JIT)
 def _edges_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
-    """Squared distance to the nearest of a triangle's three edges."""
+    """Squared distance to the nearest of a triangle's three edges. Only degenerate
+    faces take it, so it is called, not inlined: four inlined copies made
+    :func:`point_triangle_dist2` take 2.6 s to compile instead of 1.0 s."""
     d = _seg_dist2(px, py, pz, ax, ay, az, bx, by, bz)
     d = min(d, _seg_dist2(px, py, pz, bx, by, bz, cx, cy, cz))
     return min(d, _seg_dist2(px, py, pz, cx, cy, cz, ax, ay, az))
