@@ -3,9 +3,9 @@
 numba compiles each kernel on its first call and keeps the machine code in its
 on-disk cache, so only the first run after installing pays for it. That run is
 long: measured on this project's 2-core machine with an empty ``NUMBA_CACHE_DIR``,
-the first multi-label ``run_pipeline`` of the built-in sample took 34.5 s, all but
-half a second of it compiling, on one core (numba compiles one function at a
-time). The kernels also come in two builds, serial and parallel
+the first multi-label ``run_pipeline`` of the built-in sample takes about 32 s,
+all but half a second of it compiling, on one core (numba compiles one function
+at a time). The kernels also come in two builds, serial and parallel
 (:func:`meshsmooth._kernels.thread_count` picks one per call from the load), so a
 later call on a quieter or busier machine could stall again while the other
 build compiles.
@@ -18,8 +18,10 @@ run, compiling in its pipeline order, finds in numba's cache whatever the child
 has written by then, and the child starts with the stages the parent reaches
 last (the single-label pipeline, whose measurement kernels the multi-label run
 uses last). The app starts it once per server process; measured on the same
-machine, the sample's first multi-label run then took 20.6 s instead of 34.5 s,
-and the child had both builds of everything compiled 38 s after it started.
+machine, the sample's first multi-label run started beside it took 18 s, and the
+child had both builds of everything compiled 38-39 s after it started. In the
+app in headless Chromium, the Smooth page's first chart came 20-21 s after the
+click instead of 33-34 s.
 
 Nothing is written but numba's own cache; the maps are made here, no user data
 is read. Set ``MESHSMOOTH_NO_WARMUP=1`` to keep :func:`start_warm_up` from
