@@ -171,8 +171,12 @@ def start_warm_up():
 
     if os.environ.get(ENV_DISABLE, "").strip() not in ("", "0") or not numba_enabled():
         return None
+    # Run from the folder that holds this package, so the child imports this same
+    # meshsmooth whether it is installed or only on the caller's path (`streamlit run`
+    # adds the app's folder).
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     return subprocess.Popen([sys.executable, "-m", "meshsmooth.warmup", str(os.getpid())],
-                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            cwd=here, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, close_fds=True)
 
 
