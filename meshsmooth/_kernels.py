@@ -51,6 +51,10 @@ def _compile():
     import numba
     from numba import prange
 
+    from ._numba_cache import install
+
+    install()
+
     U = numba.uint64
 
     def index_range(a):

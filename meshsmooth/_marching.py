@@ -20,6 +20,10 @@ import functools
 import numba
 import numpy as np
 
+from ._numba_cache import install as _guard_cache_saves
+
+_guard_cache_saves()
+
 #: Cube corner k sits at offset ((k >> 0) & 1, (k >> 1) & 1, (k >> 2) & 1) (axes 0, 1, 2).
 _CORNERS = np.array([[(k >> 0) & 1, (k >> 1) & 1, (k >> 2) & 1] for k in range(8)], np.int64)
 

@@ -9,7 +9,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from ._numba_cache import install as _guard_cache_saves
 from .quality import ORIENT_ERRBOUND
+
+_guard_cache_saves()
 
 _JIT = dict(cache=True, nogil=True)
 

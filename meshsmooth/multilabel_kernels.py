@@ -14,6 +14,9 @@ __all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_ro
 try:
     import numba
 
+    from ._numba_cache import install as _guard_cache_saves
+
+    _guard_cache_saves()
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - numba is a declared dependency
     HAVE_NUMBA = False

@@ -24,7 +24,10 @@ app in headless Chromium, the Smooth page's first chart came 20-21 s after the
 click instead of 33-34 s.
 
 Nothing is written but numba's own cache; the maps are made here, no user data
-is read. Set ``MESHSMOOTH_NO_WARMUP=1`` to keep :func:`start_warm_up` from
+is read. The child and the app compile the same kernels at the same time, which
+numba's cache alone does not survive for two signatures of one kernel (the index
+can come to name the wrong machine code); :mod:`meshsmooth._numba_cache` locks
+each kernel's saves across processes. Set ``MESHSMOOTH_NO_WARMUP=1`` to keep :func:`start_warm_up` from
 starting anything.
 """
 
@@ -163,13 +166,18 @@ def start_warm_up():
     -------
     subprocess.Popen or None
         The child (its output discarded), or None where ``MESHSMOOTH_NO_WARMUP`` is
-        set or numba is off. The child is in the caller's process group, so stopping
+        set, numba is off, or cache saves cannot be locked across processes (no
+        ``fcntl``: see :mod:`meshsmooth._numba_cache`). The child is in the caller's process group, so stopping
         the caller from its terminal stops it too; stopped otherwise, the caller leaves
         a child that ends once the step it is in is done.
     """
     from ._kernels import numba_enabled
+    from ._numba_cache import locking_available
 
-    if os.environ.get(ENV_DISABLE, "").strip() not in ("", "0") or not numba_enabled():
+    # Without flock, two processes saving one kernel could corrupt numba's cache
+    # (meshsmooth._numba_cache): no child there.
+    if (os.environ.get(ENV_DISABLE, "").strip() not in ("", "0") or not numba_enabled()
+            or not locking_available()):
         return None
     # Run from the folder that holds this package, so the child imports this same
     # meshsmooth whether it is installed or only on the caller's path (`streamlit run`
