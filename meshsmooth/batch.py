@@ -702,9 +702,25 @@ _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NU
 
 
 def _init_worker() -> None:
-    # Set before the worker imports numpy/numba: N workers then use N cores, not N x cores.
+    # Set before the worker runs numpy/numba: N workers then use N cores, not N x cores.
     for k in _THREAD_ENV:
         os.environ[k] = "1"
+    # Unpickling this initializer may already have imported numba, which read its
+    # thread count (all cores) then. numba re-reads the environment only when it
+    # next compiles; if a cached parallel kernel launched its threads before that,
+    # the re-read raises ("Cannot set NUMBA_NUM_THREADS ... once the threads have
+    # been launched") and the kernel falls back to scipy for the rest of the worker
+    # (seen with a cache half filled: ~1e-15 different results). Re-read it now,
+    # before any thread is launched.
+    import sys
+
+    if "numba" in sys.modules:
+        try:
+            from numba.core import config
+
+            config.reload_config()
+        except Exception:  # pragma: no cover - numba internals moved: keep numba's reading
+            pass
 
 
 def _run_local(todo, out_dir, settings, workers, on_done):

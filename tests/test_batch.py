@@ -14,6 +14,8 @@ import gzip
 import json
 import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import nibabel as nib
@@ -504,3 +506,22 @@ def test_report_criteria_and_summaries_on_hand_made_rows():
     assert "timing.case_total_s" not in summ
     page = render_report(rows, title="t <x>")
     assert "t &lt;x&gt;" in page and "4D &lt;image&gt;" in page  # escaped, not injected
+
+
+def test_worker_init_lets_numba_compile_after_its_threads_started():
+    """A pool worker may import numba (reading all cores as its thread count) before
+    the initializer sets NUMBA_NUM_THREADS=1; numba re-read that only at its next
+    compile and, if a cached parallel kernel had launched the threads by then, raised,
+    so every kernel of that worker fell back to scipy (a half-filled cache: ~1e-15
+    different results than the other workers). Fails without the re-read in
+    ``_init_worker``."""
+    script = ("import numba\n"
+              "from meshsmooth.batch import _init_worker\n"
+              "_init_worker()\n"
+              "numba.get_num_threads()  # launches the threads, as a cached parallel kernel would\n"
+              "f = numba.njit(lambda x: x + 1)\n"
+              "print(f(1))\n")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["2"]
