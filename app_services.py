@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import io
 import json
+import threading
 import zipfile
 from pathlib import Path
 
@@ -39,19 +40,24 @@ MeshKey = tuple  # (digest, schema key, name, multilabel flag, selection)
 
 
 # --------------------------------------------------------------------------- kernel warm-up
-@st.cache_resource(show_spinner=False)
+_WARM_UP: list = []  # the child, once started (a module global: once per server process)
+_WARM_UP_LOCK = threading.Lock()
+
+
 def kernel_warm_up():
     """The background compile of meshsmooth's numba kernels (:func:`meshsmooth.warmup.start_warm_up`),
     started once per server process; None where numba is off or ``MESHSMOOTH_NO_WARMUP`` is set.
-    It reads no user data and writes only numba's cache of compiled code."""
-    import threading
+    It reads no user data and writes only numba's cache of compiled code. (Not an
+    ``st.cache_resource``: every one of those here expires, and this must not start again.)"""
+    with _WARM_UP_LOCK:
+        if not _WARM_UP:
+            from meshsmooth.warmup import start_warm_up
 
-    from meshsmooth.warmup import start_warm_up
-
-    proc = start_warm_up()
-    if proc is not None:  # reaped when it ends, whether or not a page asks
-        threading.Thread(target=proc.wait, name="meshsmooth-warmup-wait", daemon=True).start()
-    return proc
+            proc = start_warm_up()
+            if proc is not None:  # reaped when it ends, whether or not a page asks
+                threading.Thread(target=proc.wait, name="meshsmooth-warmup-wait", daemon=True).start()
+            _WARM_UP.append(proc)
+        return _WARM_UP[0]
 
 
 def kernels_warming() -> bool:
