@@ -33,8 +33,9 @@ def _orient(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
     in: a pair of faces gets one verdict whatever their winding.
 
     Called, not inlined: five inlined copies made :func:`_segment_crosses` take
-    2.6 s to compile instead of 1.0 s, and the crossing test is as fast (pat0001's
-    whole tumour, medians of 21: 28.2-28.8 ms against 28.0-28.8 ms)."""
+    2.6 s to compile instead of 1.0 s. The crossing test stays within run-to-run
+    noise (pat0001's whole tumour, serial, four runs alternating with the inlined
+    build, medians of 21 each: 27.7-28.7 ms and one 31.2 ms, against 28.1-28.5 ms)."""
     sign = 1
     p = [(ax, ay, az), (bx, by, bz), (cx, cy, cz), (dx, dy, dz)]
     for i in range(1, 4):  # insertion sort, counting transpositions

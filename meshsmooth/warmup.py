@@ -27,8 +27,9 @@ Nothing is written but numba's own cache; the maps are made here, no user data
 is read. The child and the app compile the same kernels at the same time, which
 numba's cache alone does not survive for two signatures of one kernel (the index
 can come to name the wrong machine code); :mod:`meshsmooth._numba_cache` locks
-each kernel's saves across processes. Set ``MESHSMOOTH_NO_WARMUP=1`` to keep :func:`start_warm_up` from
-starting anything.
+each kernel's saves across processes. Set ``MESHSMOOTH_NO_WARMUP=1`` to keep
+:func:`start_warm_up` from starting anything. ``python3 -m meshsmooth.warmup``
+runs the same in the foreground (a server image, a shared install).
 """
 
 from __future__ import annotations
@@ -167,9 +168,10 @@ def start_warm_up():
     subprocess.Popen or None
         The child (its output discarded), or None where ``MESHSMOOTH_NO_WARMUP`` is
         set, numba is off, or cache saves cannot be locked across processes (no
-        ``fcntl``: see :mod:`meshsmooth._numba_cache`). The child is in the caller's process group, so stopping
-        the caller from its terminal stops it too; stopped otherwise, the caller leaves
-        a child that ends once the step it is in is done.
+        ``fcntl``: see :mod:`meshsmooth._numba_cache`). The child is in the
+        caller's process group, so stopping the caller from its terminal stops it
+        too; stopped otherwise, the caller leaves a child that ends once the step
+        it is in is done.
     """
     from ._kernels import numba_enabled
     from ._numba_cache import locking_available
