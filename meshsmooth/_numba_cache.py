@@ -55,7 +55,8 @@ def guard_saves(dispatcher) -> bool:
     ``flock`` is missing.
     """
     cache = getattr(dispatcher, "_cache", None)
-    if fcntl is None or cache is None or getattr(cache, "cache_path", None) is None:
+    if (fcntl is None or cache is None or getattr(cache, "cache_path", None) is None
+            or not callable(getattr(cache, "save_overload", None))):
         return False
     if getattr(cache, _WRAPPED_ATTR, False):
         return True
@@ -94,7 +95,10 @@ def install() -> None:
                 disp = ev.data.get("dispatcher")
                 func = getattr(disp, "py_func", None)
                 if func is not None and func.__module__.startswith("meshsmooth"):
-                    guard_saves(disp)
+                    try:
+                        guard_saves(disp)
+                    except Exception:  # numba internals moved: compile on, unguarded
+                        pass
 
             def on_end(self, ev):
                 pass
