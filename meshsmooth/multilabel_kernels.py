@@ -351,9 +351,9 @@ if HAVE_NUMBA:
             cnew[q] = min(qc, qd) * n + max(qc, qd)
             cang[q] = cang_all[r]
             q += 1
-        out = faces.copy()
         if q == 0:
-            return out, 0
+            return (np.empty(0, np.int64), cf1[:0], cf2[:0], cpa[:0], cpb[:0], cpc[:0], cpd[:0],
+                    cnew[:0])
         # Independent set: a flip is done where it is the strongest candidate on both
         # its faces (ties broken by position, so the result is deterministic).
         score = np.empty(q)
@@ -371,19 +371,8 @@ if HAVE_NUMBA:
             if best[cf1[i]] == score[i] and best[cf2[i]] == score[i]:
                 sel[ns] = i
                 ns += 1
-        sel = sel[:ns]
-        # Two flips of one round must not create the same edge: the first one wins.
-        nks = cnew[sel]
-        o = np.argsort(nks, kind="mergesort")
-        done = 0
-        for r in range(ns):
-            if r > 0 and nks[o[r]] == nks[o[r - 1]]:
-                continue
-            i = sel[o[r]]
-            out[cf1[i], 0], out[cf1[i], 1], out[cf1[i], 2] = cpa[i], cpd[i], cpc[i]
-            out[cf2[i], 0], out[cf2[i], 1], out[cf2[i], 2] = cpd[i], cpb[i], cpc[i]
-            done += 1
-        return out, done
+        # The selected flips (each face in one at most); flip_round applies them.
+        return sel[:ns].copy(), cf1[:q], cf2[:q], cpa[:q], cpb[:q], cpc[:q], cpd[:q], cnew[:q]
 
     _flip_round_serial, _flip_round_parallel = _jit_pair(_flip_round)
 
@@ -784,11 +773,9 @@ if HAVE_NUMBA:
                         nl += 1
             n_labels[v] = nl
             kind[v] = 2 if (nl >= 4 or valence != 2) else 1
-        a = je_a[:nj].copy()
-        b = je_b[:nj].copy()
-        # Junction edges sorted by (a, b): a already increases; sort b within each a.
-        o = np.argsort(a * n + b)
-        return kind, n_labels, a[o], b[o]
+        # Junction edges, a increasing; the caller sorts b within each a (NumPy's
+        # sort: numba's argsort took a second to compile on first use).
+        return kind, n_labels, je_a[:nj].copy(), je_b[:nj].copy()
 
     @numba.njit(inline="always")
     def _voxel_beside(padded, e0, e1, e2, eu, ew, offu, offw):  # pragma: no cover
@@ -982,19 +969,37 @@ def umbrella_rows(indptr, indices, kind, junction_keys, w_cross, *, backend="aut
     return _umbrella_rows_numpy(indptr, indices, kind, junction_keys, float(w_cross))
 
 
-def flip_round(x, faces, face_labels, min_cos):
+def flip_round(x, faces, face_labels, min_cos, *, build=None):
     """One round of independent Delaunay flips inside interfaces (compiled).
 
     The same rule and selection as ``multilabel_flips._flip_once`` (its NumPy
     version); returns ``(new faces, number of flips)``, or None without numba.
+    ``build``: ``_flip_round_serial`` or ``_flip_round_parallel`` (default: as the
+    load decides, :func:`meshsmooth._kernels.choose_build`).
     """
     if not _compiled():
         return None
     from ._kernels import choose_build
 
-    fn = choose_build(_flip_round_serial, _flip_round_parallel)
-    return fn(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(faces, np.int64),
-              np.ascontiguousarray(face_labels, np.int64), int(len(x)), float(min_cos))
+    fn = build or choose_build(_flip_round_serial, _flip_round_parallel)
+    faces = np.ascontiguousarray(faces, np.int64)
+    sel, cf1, cf2, cpa, cpb, cpc, cpd, cnew = fn(np.ascontiguousarray(x, np.float64), faces,
+                                                 np.ascontiguousarray(face_labels, np.int64),
+                                                 int(len(x)), float(min_cos))
+    out = faces.copy()
+    if len(sel) == 0:
+        return out, 0
+    # Two flips of one round must not create the same edge: the first one (in the
+    # order of `sel`) wins. A stable sort, in NumPy: numba's took a second to compile
+    # in each build on first use.
+    nks = cnew[sel]
+    o = np.argsort(nks, kind="stable")
+    first = np.ones(len(o), bool)
+    first[1:] = nks[o[1:]] != nks[o[:-1]]
+    i = sel[o[first]]
+    out[cf1[i]] = np.stack([cpa[i], cpd[i], cpc[i]], axis=1)
+    out[cf2[i]] = np.stack([cpd[i], cpb[i], cpc[i]], axis=1)
+    return out, int(len(i))
 
 
 def pair_dots(grads, pair_a, pair_b, pair_out, n_out, *, backend="auto"):
@@ -1133,5 +1138,9 @@ def vertex_classes(faces, face_labels, pid, n_vertices):
     """
     if not _compiled():
         return None
-    return _vertex_classes_numba(np.ascontiguousarray(faces, np.int64), np.ascontiguousarray(face_labels, np.int64),
-                                 np.ascontiguousarray(pid, np.int64), int(n_vertices))
+    n = int(n_vertices)
+    kind, n_labels, a, b = _vertex_classes_numba(np.ascontiguousarray(faces, np.int64),
+                                                 np.ascontiguousarray(face_labels, np.int64),
+                                                 np.ascontiguousarray(pid, np.int64), n)
+    o = np.argsort(a * n + b)  # every (a, b) once: no ties, any sort gives this order
+    return kind, n_labels, a[o], b[o]

@@ -495,7 +495,7 @@ def test_compiled_flip_round_matches_numpy(case):
             ref, k_ref = _flip_once(x, ff, fl, len(x), 0.2)
             got, k_got = mk.flip_round(x, ff, fl, 0.2)
             assert k_got == k_ref and np.array_equal(got, ref)
-            got, k_got = mk._flip_round_parallel(x, ff, fl, len(x), 0.2)
+            got, k_got = mk.flip_round(x, ff, fl, 0.2, build=mk._flip_round_parallel)
             assert k_got == k_ref and np.array_equal(got, ref)
             flipped += k_ref
             ff = ref
@@ -595,7 +595,7 @@ def test_compiled_flip_round_matches_numpy_on_brats(brats_case, brats_results):
     for _ in range(2):
         ref, k_ref = _flip_once(x, f, fl, len(x), 0.2)
         for build in (mk._flip_round_serial, mk._flip_round_parallel):  # both, whatever the load
-            got, k_got = build(x, f, fl, len(x), 0.2)
+            got, k_got = mk.flip_round(x, f, fl, 0.2, build=build)
             assert k_got == k_ref and np.array_equal(got, ref)
         flipped += k_ref
         f = ref
