@@ -3,7 +3,7 @@
 numba compiles each kernel on its first call and keeps the machine code in its
 on-disk cache, so only the first run after installing pays for it. That run is
 long: measured on this project's 2-core machine with an empty ``NUMBA_CACHE_DIR``,
-the first multi-label ``run_pipeline`` of the built-in sample takes about 32 s,
+the first multi-label ``run_pipeline`` of the built-in sample takes 28-29 s,
 all but half a second of it compiling, on one core (numba compiles one function
 at a time). The kernels also come in two builds, serial and parallel
 (:func:`meshsmooth._kernels.thread_count` picks one per call from the load), so a
@@ -18,10 +18,10 @@ run, compiling in its pipeline order, finds in numba's cache whatever the child
 has written by then, and the child starts with the stages the parent reaches
 last (the single-label pipeline, whose measurement kernels the multi-label run
 uses last). The app starts it once per server process; measured on the same
-machine, the sample's first multi-label run started beside it took 18 s, and the
-child had both builds of everything compiled 38-39 s after it started. In the
-app in headless Chromium, the Smooth page's first chart came 20-21 s after the
-click instead of 33-34 s.
+machine, the sample's first multi-label run started beside it took 16 s, and the
+child had both builds of everything compiled 36 s after it started. In the app
+in headless Chromium, the Smooth page's first chart came 18-19 s after the click
+instead of 28-31 s.
 
 Nothing is written but numba's own cache; the maps are made here, no user data
 is read. The child and the app compile the same kernels at the same time, which
