@@ -593,9 +593,7 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     # toward the staircase undoes. Again with no flip or relaxation within a few rings of
     # the faces that still cross, then (if crossings are left) with no flips at all; the
     # result with the fewest crossings is kept.
-    hit = np.zeros(out.n_vertices, bool)
-    hit[out.faces[np.asarray(pairs).ravel()].ravel()] = True
-    frozen = _grow(out.faces, hit, rings=_FREEZE_RINGS)
+    frozen = _around_pairs(out.faces, pairs, out.n_vertices, rings=_FREEZE_RINGS)
     local, pairs_local, _ = _smooth_once(surface, flip_edges=True, operator=None, frozen=frozen, **common)
     left, left_local = len(pairs), len(pairs_local)
     best, best_left = out, left
@@ -786,9 +784,7 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, c
         pairs = state[2]
         if not pairs:
             break
-        hit = np.zeros(len(x), bool)
-        hit[faces[np.asarray(pairs).ravel()].ravel()] = True
-        region = _grow(faces, hit, rings=1 + (attempt - 1) // 2)
+        region = _around_pairs(faces, pairs, len(x), rings=1 + (attempt - 1) // 2)
         local = _grow(faces, region, rings=2)
         start = state[0].copy()
         if attempt <= _REVERT_HALVINGS:
@@ -876,6 +872,14 @@ def _grow(faces, mask, *, rings):
     for _ in range(int(rings)):
         out[faces[_any_corner(out, faces)].ravel()] = True
     return out
+
+
+def _around_pairs(faces, pairs, n, *, rings):
+    """The vertices of the faces in ``pairs`` (face index pairs), grown by ``rings``
+    rings of face neighbours, (n,) bool."""
+    hit = np.zeros(n, bool)
+    hit[faces[np.asarray(pairs).ravel()].ravel()] = True
+    return _grow(faces, hit, rings=rings)
 
 
 def _crossings_at(y, faces, find, *, changed=None):
