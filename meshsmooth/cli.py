@@ -217,12 +217,35 @@ def _cmd_app(args) -> int:
     return subprocess.call([sys.executable, "-m", "streamlit", "run", str(app), *args.streamlit_args])
 
 
+def _compile_in_background(*, quiet: bool) -> None:
+    """On a fresh install, say why the first run waits, and compile the rest alongside it
+    (:func:`meshsmooth.warmup.warm_up_on_first_compile`)."""
+    from .warmup import warm_up_on_first_compile
+
+    def notify(child_started):
+        if quiet:
+            return
+        helper = "; a background process compiles the rest meanwhile" if child_started else ""
+        text = ("meshsmooth: compiling the numba kernels on their first use: this run takes up to a "
+                f"minute, later runs seconds{helper} (`python3 -m meshsmooth.warmup` compiles them ahead)")
+        try:
+            from tqdm import tqdm
+        except ImportError:  # pragma: no cover
+            print(text, file=sys.stderr, flush=True)
+        else:  # above the progress bar, if one is drawn
+            tqdm.write(text, file=sys.stderr)
+
+    warm_up_on_first_compile(notify)
+
+
 def main(argv=None) -> int:
     """Entry point of the ``meshsmooth`` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     from .errors import MeshsmoothError
 
+    if args.command != "app":
+        _compile_in_background(quiet=getattr(args, "quiet", False))
     try:
         return int(args.func(args) or 0)
     except MeshsmoothError as exc:

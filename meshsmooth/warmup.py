@@ -29,7 +29,8 @@ numba's cache alone does not survive for two signatures of one kernel (the index
 can come to name the wrong machine code); :mod:`meshsmooth._numba_cache` locks
 each kernel's saves across processes. Set ``MESHSMOOTH_NO_WARMUP=1`` to keep
 :func:`start_warm_up` from starting anything. ``python3 -m meshsmooth.warmup``
-runs the same in the foreground (a server image, a shared install).
+runs the same in the foreground (a server image, a shared install). The command
+line starts the child only when it compiles (:func:`warm_up_on_first_compile`).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ import sys
 
 import numpy as np
 
-__all__ = ["ENV_DISABLE", "warm_up", "start_warm_up", "warm_up_threads"]
+__all__ = ["ENV_DISABLE", "warm_up", "start_warm_up", "warm_up_threads", "warm_up_on_first_compile"]
 
 ENV_DISABLE = "MESHSMOOTH_NO_WARMUP"
 _THREADS_ENV = "MESHSMOOTH_THREADS"
@@ -188,6 +189,63 @@ def start_warm_up():
     return subprocess.Popen([sys.executable, "-m", "meshsmooth.warmup", str(os.getpid())],
                             cwd=here, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, close_fds=True)
+
+
+_FIRST_COMPILE = {"registered": False, "child": None}
+
+
+def warm_up_on_first_compile(notify=None) -> bool:
+    """Start :func:`start_warm_up`'s child when this process first compiles a meshsmooth kernel.
+
+    For a short-lived process such as a command-line run: on a warm cache nothing
+    compiles and nothing starts; on a fresh install the child compiles the kernels
+    this process reaches later while it compiles the ones it needs now, on the
+    other core. Measured on this project's 2-core machine with an empty cache, a
+    multi-label ``meshsmooth run`` of BraTS pat0001 took 21-24 s with the child and
+    35-37 s without it (14 against 17.5 s single-label).
+
+    Parameters
+    ----------
+    notify : callable(started: bool), optional
+        Called once, at that first compile (in the compiling thread), with whether a
+        child was started; the command line prints a line saying why the run waits.
+
+    Returns
+    -------
+    bool
+        Whether the listener is registered (False where numba is off or missing).
+        Registering twice in one process does nothing more.
+    """
+    from ._kernels import numba_enabled
+
+    if not numba_enabled():
+        return False
+    if _FIRST_COMPILE["registered"]:
+        return True
+    from numba.core import event
+
+    class _OnFirstCompile(event.Listener):
+        def on_start(self, ev):
+            if _FIRST_COMPILE["child"] is not None:
+                return
+            func = getattr(ev.data.get("dispatcher"), "py_func", None)
+            if func is None or not func.__module__.startswith("meshsmooth"):
+                return
+            _FIRST_COMPILE["child"] = False  # once, whatever follows
+            try:
+                child = start_warm_up()
+            except OSError:  # no process could be started: compile on alone
+                child = None
+            _FIRST_COMPILE["child"] = child or False
+            if notify is not None:
+                notify(child is not None)
+
+        def on_end(self, ev):
+            pass
+
+    event.register("numba:compile", _OnFirstCompile())
+    _FIRST_COMPILE["registered"] = True
+    return True
 
 
 def _main() -> None:

@@ -149,3 +149,44 @@ def test_the_background_child_stops_once_its_parent_has_gone(tmp_path):
         time.sleep(0.2)
     else:
         pytest.fail("the warm-up child was still running 2 minutes after its parent exited")
+
+
+_FIRST_COMPILE_PROBE = r"""
+import sys
+import numpy as np
+from meshsmooth import cli, warmup
+from meshsmooth._kernels import index_range
+
+cli._compile_in_background(quiet=sys.argv[1] == "quiet")
+index_range(np.arange(5, dtype=np.int64))  # compiles one small kernel on an empty cache
+child = warmup._FIRST_COMPILE["child"]
+print("child", child.pid if child else None, flush=True)
+if child:
+    child.kill()
+    child.wait()
+"""
+
+
+@needs_numba
+def test_a_command_line_run_that_compiles_says_so_and_compiles_the_rest_alongside(tmp_path):
+    """The command line's first run on a fresh install prints why it waits and starts the
+    warm-up child at its first compile; on a warm cache it prints nothing and starts nothing."""
+    env = _env(tmp_path / "numba-cache")
+
+    def probe(mode):
+        out = subprocess.run([sys.executable, "-c", _FIRST_COMPILE_PROBE, mode], cwd=ROOT, env=env,
+                             check=True, capture_output=True, text=True, timeout=120)
+        return out.stdout.split()[-1], out.stderr
+
+    child, err = probe("loud")
+    assert child != "None", "no warm-up child started at the first compile"
+    assert "compiling the numba kernels on their first use" in err
+    assert "a background process compiles the rest" in err
+    child, err = probe("loud")  # the kernel is in the cache now
+    assert child == "None"
+    assert "compiling" not in err
+
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "other-cache")
+    child, err = probe("quiet")
+    assert child != "None"
+    assert err == ""
