@@ -701,7 +701,7 @@ _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NU
                "VECLIB_MAXIMUM_THREADS")
 
 
-def _init_worker() -> None:
+def _init_worker(notice: bool = False) -> None:
     # Set before the worker runs numpy/numba: N workers then use N cores, not N x cores.
     for k in _THREAD_ENV:
         os.environ[k] = "1"
@@ -721,9 +721,18 @@ def _init_worker() -> None:
             config.reload_config()
         except Exception:  # pragma: no cover - numba internals moved: keep numba's reading
             pass
+    if notice:  # a fresh install: say why the first cases take long (stderr is the parent's)
+        from .warmup import warm_up_on_first_compile
+
+        def notify(_):
+            lead = "\n" if sys.stderr.isatty() else ""  # off the parent's progress bar line
+            print(f"{lead}meshsmooth batch: worker {os.getpid()} is compiling the numba kernels on their first "
+                  "use; its first case takes up to a minute, later ones seconds", file=sys.stderr, flush=True)
+
+        warm_up_on_first_compile(notify, start_child=False)
 
 
-def _run_local(todo, out_dir, settings, workers, on_done):
+def _run_local(todo, out_dir, settings, workers, on_done, notice=False):
     if workers == 0:
         for case, sha in todo:
             on_done(case, process_case(case, out_dir, settings, input_sha256=sha))
@@ -733,7 +742,7 @@ def _run_local(todo, out_dir, settings, workers, on_done):
 
     ctx = mp.get_context("spawn")  # fork after numba/BLAS/dask threads can deadlock
     with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                             initializer=_init_worker) as pool:
+                             initializer=_init_worker, initargs=(notice,)) as pool:
         futs = {pool.submit(process_case, case, str(out_dir), settings, input_sha256=sha): case
                 for case, sha in todo}
         try:
@@ -860,7 +869,7 @@ def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, work
             if scheduler is not None:
                 _run_dask(todo, out, settings, scheduler, on_done)
             else:
-                _run_local(todo, out, settings, workers, on_done)
+                _run_local(todo, out, settings, workers, on_done, notice=progress)
     finally:
         bar.close()
 

@@ -194,7 +194,7 @@ def start_warm_up():
 _FIRST_COMPILE = {"registered": False, "child": None}
 
 
-def warm_up_on_first_compile(notify=None) -> bool:
+def warm_up_on_first_compile(notify=None, *, start_child: bool = True) -> bool:
     """Start :func:`start_warm_up`'s child when this process first compiles a meshsmooth kernel.
 
     For a short-lived process such as a command-line run: on a warm cache nothing
@@ -209,6 +209,8 @@ def warm_up_on_first_compile(notify=None) -> bool:
     notify : callable(started: bool), optional
         Called once, at that first compile (in the compiling thread), with whether a
         child was started; the command line prints a line saying why the run waits.
+    start_child : bool, default: True
+        False: only ``notify`` (a batch worker, whose siblings already use the cores).
 
     Returns
     -------
@@ -233,10 +235,14 @@ def warm_up_on_first_compile(notify=None) -> bool:
                 return
             _FIRST_COMPILE["child"] = False  # once, whatever follows
             try:
-                child = start_warm_up()
+                child = start_warm_up() if start_child else None
             except OSError:  # no process could be started: compile on alone
                 child = None
             _FIRST_COMPILE["child"] = child or False
+            if child is not None:  # reaped when it ends, in a process that lives on
+                import threading
+
+                threading.Thread(target=child.wait, name="meshsmooth-warmup-wait", daemon=True).start()
             if notify is not None:
                 notify(child is not None)
 

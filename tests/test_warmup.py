@@ -157,7 +157,12 @@ import numpy as np
 from meshsmooth import cli, warmup
 from meshsmooth._kernels import index_range
 
-cli._compile_in_background(quiet=sys.argv[1] == "quiet")
+if sys.argv[1] == "batch-worker":
+    from meshsmooth.batch import _init_worker
+
+    _init_worker(True)
+else:
+    cli._compile_in_background(quiet=sys.argv[1] == "quiet")
 index_range(np.arange(5, dtype=np.int64))  # compiles one small kernel on an empty cache
 child = warmup._FIRST_COMPILE["child"]
 print("child", child.pid if child else None, flush=True)
@@ -190,3 +195,12 @@ def test_a_command_line_run_that_compiles_says_so_and_compiles_the_rest_alongsid
     child, err = probe("quiet")
     assert child != "None"
     assert err == ""
+
+
+@needs_numba
+def test_a_batch_worker_that_compiles_says_so_and_starts_no_child(tmp_path):
+    env = _env(tmp_path / "numba-cache")
+    out = subprocess.run([sys.executable, "-c", _FIRST_COMPILE_PROBE, "batch-worker"], cwd=ROOT, env=env,
+                         check=True, capture_output=True, text=True, timeout=120)
+    assert out.stdout.split()[-1] == "None"
+    assert "meshsmooth batch: worker" in out.stderr and "compiling the numba kernels" in out.stderr
