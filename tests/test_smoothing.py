@@ -88,10 +88,15 @@ def test_every_method_reduces_deviation_from_true_sphere(method, noisy_sphere):
 
 @pytest.mark.parametrize("method", ["taubin", "windowed_sinc"])
 def test_taubin_and_windowed_sinc_keep_volume(method, noisy_sphere):
+    """Neither shrinks the surface below the noisy input (0.42 % under the ball: facets and
+    noise) nor inflates it past the ball. Measured: Taubin -0.05 % of the ball (it removes
+    the noise's deficit), windowed sinc -0.42 % (gain 1 at zero frequency: the input's
+    volume); Laplacian -6.6 %, and the Hamming window's gain of 1.0023 +0.004 %."""
     v, f = noisy_sphere
     truth = 4.0 / 3.0 * np.pi * R**3
+    start = enclosed_volume(v, f) / truth - 1
     out = smooth(v, f, method, 15)
-    assert abs(enclosed_volume(out, f) / truth - 1) < 1e-3
+    assert start - 1e-3 < enclosed_volume(out, f) / truth - 1 < 1e-3
 
 
 def test_laplacian_shrinks_measurably(noisy_sphere):
@@ -323,6 +328,30 @@ def test_windowed_sinc_matches_vtk(noisy_sphere, window, normalize, pass_band):
     diag = np.linalg.norm(v.max(0) - v.min(0))
     # Measured 3e-16 of the diagonal: the same recurrence and coefficients as VTK.
     assert np.abs(out - ref).max() < 1e-9 * diag
+
+
+def test_windowed_sinc_defaults_are_vtks_filter_defaults(noisy_sphere):
+    """With no window given, the same filter as vtkWindowedSincPolyDataFilter with none set
+    (Nuttall since VTK 9.1), set up as 3D Slicer does (normalised coordinates)."""
+    vtk = pytest.importorskip("vtk")
+    pv = pytest.importorskip("pyvista")
+    v, f = noisy_sphere
+    flt = vtk.vtkWindowedSincPolyDataFilter()
+    flt.SetInputData(pv.PolyData(v, np.hstack([np.full((len(f), 1), 3), f]).ravel()))
+    flt.SetNumberOfIterations(15)
+    flt.NormalizeCoordinatesOn()
+    flt.Update()
+    ref = np.asarray(pv.wrap(flt.GetOutput()).points)
+    out = smooth(v, f, method="windowed_sinc", iterations=15)
+    assert np.abs(out - ref).max() < 1e-9 * np.linalg.norm(v.max(0) - v.min(0))
+
+
+def test_default_windowed_sinc_does_not_scale_the_surface():
+    """Gain 1 at zero frequency (Hamming's is 1.0023 at 15 iterations: the surface grows)."""
+    for n in (10, 15, 20, 40):
+        c = windowed_sinc_coefficients(n, 0.1)
+        assert abs(np.polynomial.chebyshev.chebval(1.0, c) - 1.0) < 2e-4, n
+    assert np.polynomial.chebyshev.chebval(1.0, windowed_sinc_coefficients(15, 0.1, "hamming")) > 1.002
 
 
 def test_windowed_sinc_coefficients_pass_band_gain_is_one():
