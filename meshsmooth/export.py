@@ -3,6 +3,14 @@
 Coordinates are world millimetres, RAS by default (NIfTI's frame) or LPS
 (DICOM's, 3D Slicer's default export): LPS negates x and y, a rotation by 180
 degrees about z, so the winding, and the outward orientation, is unchanged.
+
+Every file names its frame as 3D Slicer writes and reads it (``SPACE=RAS`` or
+``SPACE=LPS``: in the 80-byte header of a binary STL, the first comment of an OBJ,
+a ``comment`` line of a PLY header). Slicer (4.11 and later) reads a model file
+without that tag as LPS, so an untagged RAS file would open there rotated by 180
+degrees about the vertical axis, left and right swapped; with the tag it opens
+where it belongs in either frame. :func:`meshsmooth.meshio.load_mesh` reads the
+tag back.
 """
 
 from __future__ import annotations
@@ -16,7 +24,7 @@ import numpy as np
 from .errors import ParameterError
 from .mesh import Mesh
 
-__all__ = ["FORMATS", "FRAMES", "export", "mesh_to_bytes", "write_atomic", "to_frame"]
+__all__ = ["FORMATS", "FRAMES", "export", "mesh_to_bytes", "space_tag", "write_atomic", "to_frame"]
 
 FORMATS = ("stl", "obj", "ply")
 FRAMES = ("RAS", "LPS")
@@ -45,19 +53,33 @@ def _check_format(fmt: str) -> str:
     return f
 
 
+def space_tag(frame: str) -> str:
+    """3D Slicer's coordinate-system tag for ``frame``: ``"SPACE=RAS"`` or ``"SPACE=LPS"``."""
+    return f"SPACE={_check_frame(frame)}"
+
+
 def mesh_to_bytes(mesh: Mesh, fmt: str = "stl", *, frame: str = "RAS") -> bytes:
-    """Encode ``mesh`` as ``fmt`` ("stl" binary, "obj", "ply" binary) in ``frame``."""
+    """Encode ``mesh`` as ``fmt`` ("stl" binary, "obj", "ply" binary) in ``frame``,
+    the frame named in the file as 3D Slicer reads it (see the module docstring)."""
     import trimesh
 
     fmt = _check_format(fmt)
+    tag = space_tag(frame)
+    label = f"{tag} meshsmooth {mesh.name} (mm)"
     tm = trimesh.Trimesh(to_frame(mesh.vertices, frame), mesh.faces, process=False)
     if fmt == "stl":
         data = trimesh.exchange.stl.export_stl(tm)
+        # The 80-byte header; it must not begin with "solid" (readers would take the file for ASCII).
+        header = label.encode("ascii", errors="replace")[:80].ljust(80, b"\0")
+        data = header + bytes(data[80:])
     elif fmt == "ply":
-        data = trimesh.exchange.ply.export_ply(tm, encoding="binary", vertex_normal=False)
+        data = bytes(trimesh.exchange.ply.export_ply(tm, encoding="binary", vertex_normal=False))
+        first = data.index(b"\n", data.index(b"\nformat ") + 1) + 1  # after the format line
+        comment = f"comment {label}\n".encode("ascii", errors="replace")
+        data = data[:first] + comment + data[first:]
     else:
         text = trimesh.exchange.obj.export_obj(tm, include_normals=False, include_texture=False,
-                                               header=f"meshsmooth {mesh.name} ({_check_frame(frame)} mm)")
+                                               header=label)
         data = text.encode("utf-8")
     return bytes(data)
 

@@ -21,8 +21,12 @@ open boundaries            kept and reported (``watertight`` False); refused wit
 unused vertices            removed
 ========================== ========================================================
 
-Coordinates are taken as millimetres; ``frame="LPS"`` converts a DICOM/3D Slicer
-export to the RAS frame used by the rest of meshsmooth.
+Coordinates are taken as millimetres. The frame is the one the file names in 3D
+Slicer's tag (``SPACE=RAS`` / ``SPACE=LPS`` in a binary STL's header or an ASCII
+STL's first line, an OBJ's leading comments, a PLY's header comments), as Slicer
+reads it and :mod:`meshsmooth.export` writes it; RAS where the file names none
+(Slicer would assume LPS there: pass ``frame="LPS"`` for its untagged files). LPS
+is converted to the RAS frame used by the rest of meshsmooth.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from .errors import InputFileError, MeshError, ParameterError, ResourceLimitErro
 from .mesh import Mesh, edge_face_counts, topology_report, unique_rows
 from .naming import sanitize_name
 
-__all__ = ["MESH_FORMATS", "DEFAULT_MAX_MESH_BYTES", "DEFAULT_MAX_FACES", "load_mesh", "parse_mesh",
+__all__ = ["MESH_FORMATS", "DEFAULT_MAX_MESH_BYTES", "DEFAULT_MAX_FACES", "file_frame", "load_mesh", "parse_mesh",
            "repair_mesh", "repair_report"]
 
 MESH_FORMATS = ("stl", "obj", "ply")
@@ -177,6 +181,11 @@ def parse_mesh(source, *, fmt: str | None = None, max_bytes: int = DEFAULT_MAX_M
         The file's name (unsanitised, for messages) or ``"uploaded mesh"``.
     """
     data, display = _read_source(source, max_bytes)
+    return _parse_bytes(data, display, fmt)
+
+
+def _parse_bytes(data: bytes, display: str, fmt: str | None):
+    """:func:`parse_mesh` of a file's content."""
     if len(data) == 0:
         raise MeshError(f"{display} is empty (0 bytes); expected an .stl, .obj or .ply mesh")
     if fmt is None:
@@ -457,7 +466,38 @@ def repair_mesh(vertices, faces, *, display: str = "mesh", max_faces: int = DEFA
     return v, f, rep
 
 
-def load_mesh(source, *, fmt: str | None = None, name: str | None = None, frame: str = "RAS",
+def file_frame(data: bytes, fmt: str) -> str | None:
+    """The frame a mesh file names in 3D Slicer's ``SPACE=RAS`` / ``SPACE=LPS`` tag, or None.
+
+    Looked for where Slicer writes it: the 80-byte header of a binary STL (the
+    first line of an ASCII one), the comment lines before an OBJ's first
+    statement, the ``comment`` lines of a PLY header.
+    """
+    if fmt == "stl":
+        if len(data) >= 84 and len(data) == 84 + 50 * struct.unpack("<I", data[80:84])[0]:
+            text = data[:80]
+        else:
+            text = data[:data.find(b"\n")] if b"\n" in data[:4096] else data[:4096]
+    elif fmt == "obj":
+        lines = []
+        for line in data[:65536].splitlines():
+            stripped = line.strip()
+            if stripped and not stripped.startswith(b"#"):
+                break
+            lines.append(stripped)
+        text = b"\n".join(lines)
+    elif fmt == "ply":
+        end = data.find(b"end_header")
+        head = data[:end if end >= 0 else 65536]
+        text = b"\n".join(ln for ln in head.splitlines() if ln.strip().startswith(b"comment"))
+    else:
+        return None
+    found = [(text.find(tag), frame) for tag, frame in ((b"SPACE=RAS", "RAS"), (b"SPACE=LPS", "LPS"))
+             if tag in text]
+    return min(found)[1] if found else None
+
+
+def load_mesh(source, *, fmt: str | None = None, name: str | None = None, frame: str | None = None,
               require_watertight: bool = False, max_bytes: int = DEFAULT_MAX_MESH_BYTES,
               max_faces: int = DEFAULT_MAX_FACES) -> Mesh:
     """Load an uploaded STL, OBJ or PLY mesh, refusing or repairing what is wrong.
@@ -470,8 +510,10 @@ def load_mesh(source, *, fmt: str | None = None, name: str | None = None, frame:
         Default from the file's suffix, else from its content.
     name : str, optional
         Mesh name; default the file's stem. Always sanitised.
-    frame : {"RAS", "LPS"}, default: "RAS"
-        Frame of the file's coordinates (mm); LPS is converted to RAS.
+    frame : {"RAS", "LPS"}, optional
+        Frame of the file's coordinates (mm); LPS is converted to RAS. Default: the
+        frame the file names (:func:`file_frame`), else RAS. Given, it must agree
+        with the file's tag where there is one.
     require_watertight : bool, default: False
         Refuse a mesh that is still open after repair.
     max_bytes, max_faces : int
@@ -481,7 +523,9 @@ def load_mesh(source, *, fmt: str | None = None, name: str | None = None, frame:
     -------
     Mesh
         Vertices (n, 3) in world mm (RAS), faces (m, 3), consistently wound, closed
-        parts outward. ``meta["repair"]`` holds the report of :func:`repair_mesh`
+        parts outward. ``meta["frame_in"]`` is the file's frame and
+        ``meta["frame_source"]`` where it came from ("file", "argument" or
+        "default"). ``meta["repair"]`` holds the report of :func:`repair_mesh`
         (``actions``: what was changed; ``warnings``: what is still not ideal),
         ``meta["diagnosis"]`` that of :func:`repair_report` on the file as read.
 
@@ -494,14 +538,27 @@ def load_mesh(source, *, fmt: str | None = None, name: str | None = None, frame:
         ``require_watertight``.
     ResourceLimitError
         Over ``max_bytes`` or ``max_faces``.
+    ParameterError
+        An unknown ``frame``, or one the file's tag contradicts.
     """
     from .export import to_frame
 
-    frame = str(frame).upper()
-    if frame not in ("RAS", "LPS"):
-        raise ParameterError(f"unknown coordinate frame {frame!r}; expected 'RAS' or 'LPS'")
-    vertices, faces, fmt, display = parse_mesh(source, fmt=fmt, max_bytes=max_bytes)
+    if frame is not None:
+        frame = str(frame).upper()
+        if frame not in ("RAS", "LPS"):
+            raise ParameterError(f"unknown coordinate frame {frame!r}; expected 'RAS', 'LPS' or None "
+                                 "(the frame the file names)")
+    data, display = _read_source(source, max_bytes)
+    vertices, faces, fmt, display = _parse_bytes(data, display, fmt)
     safe_display = display if display == "uploaded mesh" else sanitize_name(display, default="mesh")
+    tagged = file_frame(data, fmt)
+    if frame is None:
+        frame, frame_source = (tagged, "file") if tagged else ("RAS", "default")
+    elif tagged is not None and tagged != frame:
+        raise ParameterError(f"{safe_display} names its frame SPACE={tagged}, but frame={frame!r} was given; "
+                             "leave frame out to use the file's, or give the one the file names")
+    else:
+        frame_source = "argument"
     diagnosis = repair_report(vertices, faces)
     v, f, rep = repair_mesh(vertices, faces, display=safe_display, max_faces=max_faces)
     if require_watertight and not rep["topology"]["watertight"]:
@@ -517,4 +574,5 @@ def load_mesh(source, *, fmt: str | None = None, name: str | None = None, frame:
         name = stem if display != "uploaded mesh" else "mesh"
     return Mesh(v, f, name=sanitize_name(name, default="mesh"),
                 meta={"source_format": fmt, "filename": safe_display, "frame_in": frame,
+                      "frame_source": frame_source,
                       "repair": rep, "diagnosis": diagnosis})

@@ -20,7 +20,8 @@ c1, c2 = st.columns(2)
 c1.radio("Format", ["stl", "obj", "ply"], key=S.EXPORT_FORMAT, persist_state=S.PERSIST, horizontal=True,
          format_func=str.upper, help="STL binary, OBJ text, PLY binary.")
 c2.radio("Coordinate frame", ["RAS", "LPS"], key=S.EXPORT_FRAME, persist_state=S.PERSIST, horizontal=True,
-         help="RAS: NIfTI world mm. LPS: DICOM / 3D Slicer's default (x and y negated).")
+         help="RAS: NIfTI world mm. LPS: DICOM / 3D Slicer's default (x and y negated). Either way the file "
+              "names its frame (SPACE=RAS or SPACE=LPS), so 3D Slicer opens it in place.")
 fmt = st.session_state[S.EXPORT_FORMAT]
 frame = st.session_state[S.EXPORT_FRAME]
 mime = {"stl": "model/stl", "obj": "model/obj", "ply": "application/octet-stream"}[fmt]

@@ -1,4 +1,5 @@
-"""Every format round-trips; LPS flips x and y; names are sanitised; writes are atomic."""
+"""Every format round-trips; LPS flips x and y; every file names its frame as 3D Slicer reads it;
+names are sanitised; writes are atomic."""
 
 import numpy as np
 import pytest
@@ -66,3 +67,72 @@ def test_output_and_case_names():
     assert case_name_from_filename("BraTS-GLI-00001-000-seg.nii.gz") == "BraTS-GLI-00001-000-seg"
     assert output_filename("../x y", "whole tumor", "STL") == "x_y_whole_tumor.stl"
     assert output_filename("c", "a/..", "stl") == "c_mesh.stl"  # nothing left of the name
+
+
+# ----------------------------------------------------------------------------- frame tags (3D Slicer)
+
+@pytest.mark.parametrize("fmt", ["stl", "obj", "ply"])
+@pytest.mark.parametrize("frame", ["RAS", "LPS"])
+def test_files_name_their_frame_where_vtk_and_slicer_read_it(tmp_path, fmt, frame):
+    """3D Slicer takes a model file's frame from "SPACE=RAS"/"SPACE=LPS" in what VTK's
+    readers return as the header (STL), the comment (OBJ) or the comments (PLY), and
+    assumes LPS without one: an untagged RAS file would open rotated by 180 degrees."""
+    vtk = pytest.importorskip("vtk")
+    path = export(sample_mesh(), tmp_path / f"x.{fmt}", frame=frame)
+    reader = {"stl": vtk.vtkSTLReader, "obj": vtk.vtkOBJReader, "ply": vtk.vtkPLYReader}[fmt]()
+    reader.SetFileName(str(path))
+    reader.Update()
+    if fmt == "stl":
+        text = reader.GetHeader()
+    elif fmt == "obj":
+        text = reader.GetComment()
+    else:
+        comments = reader.GetComments()
+        text = "\n".join(comments.GetValue(i) for i in range(comments.GetNumberOfValues()))
+    assert f"SPACE={frame}" in text
+    other = "LPS" if frame == "RAS" else "RAS"
+    assert f"SPACE={other}" not in text
+    assert reader.GetOutput().GetNumberOfCells() == sample_mesh().n_faces
+
+
+@pytest.mark.parametrize("fmt", ["stl", "obj", "ply"])
+@pytest.mark.parametrize("frame", ["RAS", "LPS"])
+def test_load_mesh_takes_the_frame_the_file_names(fmt, frame):
+    from meshsmooth.meshio import file_frame, load_mesh
+
+    m = sample_mesh()
+    data = mesh_to_bytes(m, fmt, frame=frame)
+    assert file_frame(data, fmt) == frame
+    back = load_mesh(data, fmt=fmt)  # no frame given: the file's
+    assert back.meta["frame_in"] == frame and back.meta["frame_source"] == "file"
+    assert np.allclose(np.sort(back.vertices, 0), np.sort(m.vertices, 0), atol=1e-4)
+    assert load_mesh(data, fmt=fmt, frame=frame).meta["frame_source"] == "argument"
+    other = "LPS" if frame == "RAS" else "RAS"
+    with pytest.raises(ParameterError, match=f"SPACE={frame}, but frame='{other}'"):
+        load_mesh(data, fmt=fmt, frame=other)
+
+
+def test_slicer_written_and_untagged_files():
+    """A header as 3D Slicer writes it is read; an untagged file is RAS unless told."""
+    from meshsmooth.meshio import file_frame, load_mesh
+
+    m = sample_mesh()
+    lps = mesh_to_bytes(m, "stl", frame="LPS")
+    slicer = b"3D Slicer output. SPACE=LPS".ljust(80, b" ") + lps[80:]
+    back = load_mesh(slicer, fmt="stl")
+    assert back.meta["frame_in"] == "LPS"
+    assert np.allclose(np.sort(back.vertices, 0), np.sort(m.vertices, 0), atol=1e-4)
+    untagged = bytes(80) + lps[80:]
+    assert file_frame(untagged, "stl") is None
+    plain = load_mesh(untagged, fmt="stl")
+    assert plain.meta["frame_in"] == "RAS" and plain.meta["frame_source"] == "default"
+    assert np.allclose(np.sort(load_mesh(untagged, fmt="stl", frame="LPS").vertices, 0),
+                       np.sort(m.vertices, 0), atol=1e-4)
+    # ASCII STL and OBJ written elsewhere: the first line / the leading comments.
+    ascii_stl = b"solid x SPACE=LPS\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n" \
+                b"vertex 0 1 0\nendloop\nendfacet\nendsolid x\n"
+    assert file_frame(ascii_stl, "stl") == "LPS"
+    obj = b"# made by hand\n# SPACE=RAS\nv 0 0 0\nv 1 0 0\nv 0 1 0\n# SPACE=LPS\nf 1 2 3\n"
+    assert file_frame(obj, "obj") == "RAS"  # only the comments before the first statement count
+    with pytest.raises(ParameterError, match="expected 'RAS', 'LPS' or None"):
+        load_mesh(lps, fmt="stl", frame="XYZ")
