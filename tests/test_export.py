@@ -136,3 +136,31 @@ def test_slicer_written_and_untagged_files():
     assert file_frame(obj, "obj") == "RAS"  # only the comments before the first statement count
     with pytest.raises(ParameterError, match="expected 'RAS', 'LPS' or None"):
         load_mesh(lps, fmt="stl", frame="XYZ")
+
+
+@pytest.mark.parametrize("kind", ["stl-binary", "stl-ascii", "ply"])
+def test_files_written_as_3d_slicer_writes_them_load_in_their_frame(tmp_path, kind):
+    """VTK's writers with the tag 3D Slicer gives them (header / comment "SPACE=LPS")."""
+    vtk = pytest.importorskip("vtk")
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    from meshsmooth.meshio import load_mesh
+
+    src = vtk.vtkSphereSource()
+    src.SetCenter(10.0, -20.0, 30.0)
+    src.Update()
+    path = tmp_path / f"model.{kind[:3]}"
+    if kind.startswith("stl"):
+        writer = vtk.vtkSTLWriter()
+        writer.SetHeader("3D Slicer output. SPACE=LPS")
+    else:
+        writer = vtk.vtkPLYWriter()
+        writer.AddComment("SPACE=LPS")
+    writer.SetFileName(str(path))
+    writer.SetInputData(src.GetOutput())
+    writer.SetFileTypeToASCII() if kind == "stl-ascii" else writer.SetFileTypeToBinary()
+    writer.Write()
+    m = load_mesh(path)
+    assert m.meta["frame_in"] == "LPS" and m.meta["frame_source"] == "file"
+    lps = vtk_to_numpy(src.GetOutput().GetPoints().GetData()).astype(float)
+    assert np.allclose(m.vertices.mean(axis=0), lps.mean(axis=0) * [-1, -1, 1], atol=1e-4)
