@@ -254,13 +254,41 @@ def warm_up_on_first_compile(notify=None, *, start_child: bool = True) -> bool:
     return True
 
 
-def _main() -> None:
+def _cache_folder() -> str:
+    """Where numba keeps the compiled code of one meshsmooth kernel (its cache locator's
+    choice: ``NUMBA_CACHE_DIR``, the module's ``__pycache__``, or numba's user folder)."""
+    try:
+        from ._metric_kernels import triangle_soup
+
+        return str(triangle_soup._cache.cache_path)
+    except Exception:  # numba internals moved
+        return os.environ.get("NUMBA_CACHE_DIR") or "numba's cache folder"
+
+
+def _main(argv=None) -> int:
+    """``python3 -m meshsmooth.warmup``: compile everything in the foreground, saying so on
+    stderr. With a process id (how :func:`start_warm_up` starts it): the background
+    child, at the lowest priority, silent, stopping once that process has gone."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv:
+        import time
+
+        print("meshsmooth.warmup: compiling every numba kernel, serial and parallel builds "
+              "(about a minute on 2 cores; once per install)", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        if not warm_up():
+            print("meshsmooth.warmup: numba is switched off (MESHSMOOTH_NO_NUMBA) or not installed: "
+                  "nothing to compile", file=sys.stderr)
+            return 0
+        print(f"meshsmooth.warmup: done in {time.perf_counter() - t0:.0f} s; numba's cache of the "
+              f"compiled code is in {_cache_folder()}", file=sys.stderr)
+        return 0
     try:
         os.nice(19)
     except (AttributeError, OSError):
         pass
     # The starter's pid comes as the argument: by the time this runs it may have gone.
-    parent = int(sys.argv[1]) if len(sys.argv) > 1 else os.getppid()
+    parent = int(argv[0])
 
     def parent_alive():
         # An orphan is re-parented (to init or a subreaper): the app server that
@@ -269,7 +297,8 @@ def _main() -> None:
             raise SystemExit(0)
 
     warm_up(check=parent_alive)
+    return 0
 
 
 if __name__ == "__main__":
-    _main()
+    sys.exit(_main())

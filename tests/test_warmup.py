@@ -204,3 +204,12 @@ def test_a_batch_worker_that_compiles_says_so_and_starts_no_child(tmp_path):
                          check=True, capture_output=True, text=True, timeout=120)
     assert out.stdout.split()[-1] == "None"
     assert "meshsmooth batch: worker" in out.stderr and "compiling the numba kernels" in out.stderr
+
+
+def test_the_foreground_command_says_what_it_does(monkeypatch, capsys):
+    """``python3 -m meshsmooth.warmup`` (no process id) reports on stderr; with numba off
+    there is nothing to compile, and it says so."""
+    monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "1")
+    assert warmup._main([]) == 0
+    err = capsys.readouterr().err
+    assert "compiling every numba kernel" in err and "nothing to compile" in err
