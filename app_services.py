@@ -161,7 +161,14 @@ def slice_image(digest: str, axis: int, schema_key: str, _volume) -> np.ndarray:
     colors = {v: sch.colors.get(sch.label_name(v), None) for v in _volume.present_labels}
     palette = ("#4a7bd0", "#f2c84b", "#8e5fc2", "#e0413a", "#2ca58d", "#f28e2b")
     colors = {v: c or palette[i % len(palette)] for i, (v, c) in enumerate(colors.items())}
-    return label_slice_rgb(_volume.labels, axis=axis, colors=colors)
+    return label_slice_rgb(_volume.labels, axis=axis, colors=colors, axcodes=_volume.axcodes)
+
+
+def slice_edges(volume, axis: int) -> dict:
+    """Patient directions (R/L/A/P/S/I) at the edges of :func:`slice_image`'s image."""
+    from meshsmooth.viz import slice_edges as edges
+
+    return edges(volume.axcodes, axis)
 
 
 # --------------------------------------------------------------------------- smoothing methods

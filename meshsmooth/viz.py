@@ -37,6 +37,7 @@ __all__ = [
     "display_positions",
     "display_values",
     "label_style",
+    "slice_edges",
     "vertex_displacement",
     "vertex_face_average",
     "build_mesh_trace",
@@ -523,8 +524,57 @@ def build_convergence_figure(curves: dict, *, height: int = 340):
     return fig
 
 
+_OPPOSITE = {"L": "R", "R": "L", "A": "P", "P": "A", "S": "I", "I": "S"}
+_RANK = {"R": 0, "L": 0, "A": 1, "P": 1, "S": 2, "I": 2}
+
+
+def _check_axcodes(axcodes, axis):
+    codes = [str(c).upper() for c in axcodes]
+    if len(codes) != 3 or any(c not in _OPPOSITE for c in codes):
+        raise ParameterError(f"axcodes must be three of R/L/A/P/S/I, got {tuple(axcodes)!r}")
+    if axis not in (0, 1, 2):
+        raise ParameterError(f"axis must be 0, 1 or 2, got {axis}")
+    return codes
+
+
+def _radiological_layout(codes, axis):
+    """``(horizontal axis, vertical axis, flip horizontal, flip vertical, edges)`` that show a
+    slice as radiologists do: right-left horizontal with the patient's right on the left
+    (axial, coronal), else anterior on the left (sagittal); superior, else anterior, on top."""
+    a, b = (k for k in range(3) if k != axis)
+    hor, ver = (b, a) if _RANK[codes[b]] < _RANK[codes[a]] else (a, b)
+    ch, cv = codes[hor], codes[ver]
+    left = "R" if ch in "RL" else "A"
+    top = "S" if cv in "SI" else "A"
+    # Index increasing along `hor` runs towards ch: left to right unless ch is the left edge.
+    # Index increasing along `ver` runs bottom to top unless cv is the bottom edge.
+    edges = {"left": left, "right": _OPPOSITE[left], "bottom": _OPPOSITE[top], "top": top}
+    return hor, ver, ch == left, cv != top, edges
+
+
+def slice_edges(axcodes, axis: int) -> dict:
+    """The patient directions at the edges of :func:`label_slice_rgb`'s image when it is
+    given ``axcodes`` (the radiological layout).
+
+    Parameters
+    ----------
+    axcodes : sequence of 3 str
+        Direction each voxel axis increases towards, e.g. ``("L", "P", "S")``
+        (:attr:`meshsmooth.volume.LabelVolume.axcodes`).
+    axis : {0, 1, 2}
+        Voxel axis normal to the slice.
+
+    Returns
+    -------
+    dict
+        ``left``, ``right``, ``bottom``, ``top``: one of "R", "L", "A", "P", "S", "I".
+        An axial slice: R left, A top; coronal: R left, S top; sagittal: A left, S top.
+    """
+    return _radiological_layout(_check_axcodes(axcodes, axis), axis)[4]
+
+
 def label_slice_rgb(labels: np.ndarray, *, axis: int = 2, index: int | None = None,
-                    colors: dict | None = None) -> np.ndarray:
+                    colors: dict | None = None, axcodes=None) -> np.ndarray:
     """A colour image of one slice of a label map, ``(h, w, 3) uint8``.
 
     Parameters
@@ -537,12 +587,16 @@ def label_slice_rgb(labels: np.ndarray, *, axis: int = 2, index: int | None = No
         Slice index; default the slice with the most labelled voxels.
     colors : dict of int -> hex str, optional
         Colour per label value; default the palette in label order.
+    axcodes : sequence of 3 str, optional
+        Patient direction of each voxel axis (``LabelVolume.axcodes``). Given, the
+        slice is laid out as radiologists view it (:func:`slice_edges`: an axial
+        slice with the patient's right on the left and anterior on top); else the
+        first remaining voxel axis runs left to right and the second bottom to top.
 
     Returns
     -------
     (h, w, 3) uint8
-        The slice with the first remaining voxel axis horizontal (left to right)
-        and the second vertical (bottom to top); background dark grey.
+        The slice; background dark grey.
     """
     lab = np.asarray(labels)
     if lab.ndim != 3:
@@ -561,5 +615,15 @@ def label_slice_rgb(labels: np.ndarray, *, axis: int = 2, index: int | None = No
         hexcol = (colors or {}).get(value, _PALETTE[n % len(_PALETTE)])
         rgb = [int(hexcol[i:i + 2], 16) for i in (1, 3, 5)]
         img[sl == value] = rgb
-    # Array axis 0 -> horizontal, axis 1 -> vertical with the origin at the bottom.
-    return np.ascontiguousarray(np.transpose(img, (1, 0, 2))[::-1])
+    if axcodes is None:
+        # Array axis 0 -> horizontal, axis 1 -> vertical with the origin at the bottom.
+        return np.ascontiguousarray(np.transpose(img, (1, 0, 2))[::-1])
+    hor, ver, flip_h, flip_v, _ = _radiological_layout(_check_axcodes(axcodes, axis), axis)
+    a, _ = (k for k in range(3) if k != axis)
+    rows_cols = img if hor == a else np.transpose(img, (1, 0, 2))  # (horizontal, vertical, 3)
+    if flip_h:
+        rows_cols = rows_cols[::-1]
+    out = np.transpose(rows_cols, (1, 0, 2))  # image rows = vertical axis, row 0 at the top
+    if not flip_v:
+        out = out[::-1]  # index increasing upwards
+    return np.ascontiguousarray(out)

@@ -81,6 +81,8 @@ with icol:
     axis = int(st.session_state[S.SLICE_AXIS])
     img = svc.slice_image(digest, axis, detection.schema.key, volume)
     other = [a for a in range(3) if a != axis]
+    edge = svc.slice_edges(volume, axis)
     st.image(img, caption=f"Slice with most labelled voxels, normal to voxel axis {'ijk'[axis]} "
-                          f"(horizontal: {'ijk'[other[0]]}, vertical: {'ijk'[other[1]]})",
+                          f"(horizontal: {'ijk'[other[0]]}, vertical: {'ijk'[other[1]]}). Patient directions: "
+                          f"{edge['left']} left, {edge['right']} right, {edge['bottom']} bottom, {edge['top']} top",
              width="stretch", clamp=True)

@@ -259,3 +259,33 @@ def test_display_decimation_never_joins_separate_components():
     de = np.concatenate([d.faces[:, [0, 1]], d.faces[:, [1, 2]], d.faces[:, [2, 0]]])
     vi = d.vertex_index
     assert np.all(comp[vi[de[:, 0]]] == comp[vi[de[:, 1]]])
+
+
+@pytest.mark.parametrize("axcodes", [("L", "P", "S"), ("R", "A", "S"), ("L", "A", "I"),
+                                     ("A", "S", "R"), ("S", "R", "P"), ("P", "I", "L")])
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_label_slice_is_shown_as_radiologists_view_it(axcodes, axis):
+    """With the volume's orientation, a voxel at the far end of each in-plane axis (the side
+    that axis points to) lands at the image edge slice_edges names for that direction, and
+    axial slices get the patient's right on the left, anterior on top."""
+    from meshsmooth.viz import label_slice_rgb, slice_edges
+
+    shape = (9, 11, 13)
+    lab = np.zeros(shape, np.uint8)
+    a, b = (k for k in range(3) if k != axis)
+    mid = [s // 2 for s in shape]
+    for value, k in ((1, a), (2, b)):
+        idx = list(mid)
+        idx[k] = shape[k] - 1  # the end axis k increases towards: direction axcodes[k]
+        lab[tuple(idx)] = value
+    cols = {1: "#ff0000", 2: "#00ff00"}
+    img = label_slice_rgb(lab, axis=axis, index=mid[axis], colors=cols, axcodes=axcodes)
+    edges = slice_edges(axcodes, axis)
+    h, w = img.shape[:2]
+    for value, k, rgb in ((1, a, [255, 0, 0]), (2, b, [0, 255, 0])):
+        row, col = np.argwhere((img == rgb).all(-1))[0]
+        where = {"left": col == 0, "right": col == w - 1, "top": row == 0, "bottom": row == h - 1}
+        side = next(e for e, d in edges.items() if d == axcodes[k])
+        assert where[side], (axcodes, axis, value, side, row, col, img.shape)
+    if {axcodes[a], axcodes[b]} <= {"R", "L", "A", "P"}:  # an axial slice
+        assert (edges["left"], edges["top"]) == ("R", "A")
