@@ -42,6 +42,19 @@ MeshKey = tuple  # (digest, schema key, name, multilabel flag, selection)
 # --------------------------------------------------------------------------- kernel warm-up
 _WARM_UP: list = []  # the child, once started (a module global: once per server process)
 _WARM_UP_LOCK = threading.Lock()
+_WARM_UP_COMPILING = threading.Event()  # set once the child says it compiles (a cold cache)
+
+
+def _follow_warm_up(proc) -> None:
+    """Read the child's reports until it ends, then reap it."""
+    from meshsmooth.warmup import COMPILING
+
+    try:
+        for line in proc.stdout:
+            if line.strip() == COMPILING:
+                _WARM_UP_COMPILING.set()
+    finally:
+        proc.wait()
 
 
 def kernel_warm_up():
@@ -53,17 +66,19 @@ def kernel_warm_up():
         if not _WARM_UP:
             from meshsmooth.warmup import start_warm_up
 
-            proc = start_warm_up()
-            if proc is not None:  # reaped when it ends, whether or not a page asks
-                threading.Thread(target=proc.wait, name="meshsmooth-warmup-wait", daemon=True).start()
+            proc = start_warm_up(report=True)
+            if proc is not None:  # followed and reaped, whether or not a page asks
+                threading.Thread(target=_follow_warm_up, args=(proc,), name="meshsmooth-warmup-wait",
+                                 daemon=True).start()
             _WARM_UP.append(proc)
         return _WARM_UP[0]
 
 
 def kernels_warming() -> bool:
-    """Whether the warm-up child is still compiling (a first run may then take up to half a minute)."""
+    """Whether the warm-up child is still compiling (a first run may then take up to half a
+    minute). False on a warm cache: the child then compiles nothing and says nothing."""
     proc = kernel_warm_up()
-    return proc is not None and proc.poll() is None
+    return proc is not None and proc.poll() is None and _WARM_UP_COMPILING.is_set()
 
 
 # --------------------------------------------------------------------------- loading

@@ -21,7 +21,9 @@ uses last). The app starts it once per server process; measured on the same
 machine, the sample's first multi-label run started beside it took 16 s, and the
 child had both builds of everything compiled 36 s after it started. In the app
 in headless Chromium, the Smooth page's first chart came 18-19 s after the click
-instead of 28-31 s.
+instead of 28-31 s. The app's child reports its first compile on a pipe
+(``start_warm_up(report=True)``), and the Smooth page's first-run note shows only
+then: on a warm cache the child compiles nothing and ends after 2-5 s of loading.
 
 Nothing is written but numba's own cache; the maps are made here, no user data
 is read. The child and the app compile the same kernels at the same time, which
@@ -41,7 +43,7 @@ import sys
 
 import numpy as np
 
-__all__ = ["ENV_DISABLE", "warm_up", "start_warm_up", "warm_up_threads", "warm_up_on_first_compile"]
+__all__ = ["ENV_DISABLE", "COMPILING", "warm_up", "start_warm_up", "warm_up_threads", "warm_up_on_first_compile"]
 
 ENV_DISABLE = "MESHSMOOTH_NO_WARMUP"
 _THREADS_ENV = "MESHSMOOTH_THREADS"
@@ -161,13 +163,21 @@ def warm_up(threads=None, *, check=_keep_going) -> bool:
     return True
 
 
-def start_warm_up():
+def start_warm_up(*, report: bool = False):
     """Start :func:`warm_up` in a child process at the lowest CPU priority.
+
+    Parameters
+    ----------
+    report : bool, default: False
+        Give the child a pipe as its standard output: it writes the line
+        ``compiling`` there when it first compiles a kernel, and nothing on a warm
+        cache, where it only loads what is cached and ends in a few seconds (the
+        app says a first run will be slow only then).
 
     Returns
     -------
     subprocess.Popen or None
-        The child (its output discarded), or None where ``MESHSMOOTH_NO_WARMUP`` is
+        The child (its output discarded unless ``report``), or None where ``MESHSMOOTH_NO_WARMUP`` is
         set, numba is off, or cache saves cannot be locked across processes (no
         ``fcntl``: see :mod:`meshsmooth._numba_cache`). The child is in the
         caller's process group, so stopping the caller from its terminal stops it
@@ -187,9 +197,13 @@ def start_warm_up():
     # adds the app's folder).
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     return subprocess.Popen([sys.executable, "-m", "meshsmooth.warmup", str(os.getpid())],
-                            cwd=here, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, close_fds=True)
+                            cwd=here, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE if report else subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, close_fds=True, text=report or None)
 
+
+#: The line the background child writes to its standard output at its first compile.
+COMPILING = "compiling"
 
 _FIRST_COMPILE = {"registered": False, "child": None}
 
@@ -296,6 +310,13 @@ def _main(argv=None) -> int:
         if os.getppid() != parent:
             raise SystemExit(0)
 
+    def say_compiling(_):
+        try:
+            print(COMPILING, flush=True)  # to the starter's pipe, or to nothing
+        except (OSError, ValueError):  # the reader has gone
+            pass
+
+    warm_up_on_first_compile(say_compiling, start_child=False)
     warm_up(check=parent_alive)
     return 0
 

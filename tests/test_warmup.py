@@ -61,9 +61,15 @@ def _env(cache_dir, **extra):
 def test_after_the_warm_up_a_real_run_compiles_nothing(tmp_path):
     cache = tmp_path / "numba-cache"
     env = _env(cache, MESHSMOOTH_THREADS="1")
+    # Both builds (as `python3 -m meshsmooth.warmup` does), so the background child below finds
+    # everything it runs cached.
     subprocess.run([sys.executable, "-c", "from meshsmooth.warmup import warm_up; "
-                    "assert warm_up(threads=(1,))"], cwd=ROOT, env=env, check=True, timeout=600)
+                    "assert warm_up()"], cwd=ROOT, env=env, check=True, timeout=600)
     assert any(cache.rglob("*.nbi")), "the warm-up wrote nothing to numba's cache"
+    # On this warm cache the app's reporting child compiles nothing, so says nothing, and ends.
+    out = subprocess.run([sys.executable, "-c", _REPORTING_CHILD], cwd=ROOT, env=env, check=True,
+                         timeout=600, capture_output=True, text=True)
+    assert out.stdout.split("\n")[-2] == "child said '' and exited 0", out.stdout
     # The real cases where present (they reach paths the sample does not); the sample always.
     cases = ["sample"] + [str(p) for p in (BRATS_DIR / c / "OTMultiClass.nii.gz" for c in BRATS_CASES)
                           if p.exists()]
@@ -71,6 +77,27 @@ def test_after_the_warm_up_a_real_run_compiles_nothing(tmp_path):
                          check=True, timeout=600, capture_output=True, text=True)
     compiled = json.loads(out.stdout.strip().splitlines()[-1])
     assert compiled == [], f"compiled on first use although the warm-up ran: {compiled}"
+
+
+_REPORTING_CHILD = r"""
+from meshsmooth.warmup import start_warm_up
+p = start_warm_up(report=True)
+said = p.stdout.read()
+p.wait()
+print(f"child said {said!r} and exited {p.returncode}")
+"""
+
+
+@needs_numba
+def test_the_reporting_child_says_when_it_compiles(tmp_path):
+    """The app shows its first-run note only once its warm-up child says it compiles: on an
+    empty cache it says so within seconds (the warm case is in the slow test above)."""
+    script = ("import time; from meshsmooth.warmup import start_warm_up; p = start_warm_up(report=True); "
+              "t = time.time(); line = p.stdout.readline(); print(repr(line), round(time.time() - t, 1)); "
+              "p.kill(); p.wait()")
+    out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=_env(tmp_path / "numba-cache"),
+                         check=True, capture_output=True, text=True, timeout=120)
+    assert out.stdout.startswith("'compiling\\n'"), out.stdout
 
 
 @needs_numba
