@@ -548,7 +548,8 @@ def _radiological_layout(codes, axis):
     top = "S" if cv in "SI" else "A"
     # Index increasing along `hor` runs towards ch: left to right unless ch is the left edge.
     # Index increasing along `ver` runs bottom to top unless cv is the bottom edge.
-    edges = {"left": left, "right": _OPPOSITE[left], "bottom": _OPPOSITE[top], "top": top}
+    edges = {"left": left, "right": _OPPOSITE[left], "bottom": _OPPOSITE[top], "top": top,
+             "horizontal": hor, "vertical": ver}
     return hor, ver, ch == left, cv != top, edges
 
 
@@ -569,6 +570,7 @@ def slice_edges(axcodes, axis: int) -> dict:
     dict
         ``left``, ``right``, ``bottom``, ``top``: one of "R", "L", "A", "P", "S", "I".
         An axial slice: R left, A top; coronal: R left, S top; sagittal: A left, S top.
+        ``horizontal``, ``vertical``: the voxel axes (0, 1, 2) shown across and up.
     """
     return _radiological_layout(_check_axcodes(axcodes, axis), axis)[4]
 

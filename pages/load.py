@@ -80,9 +80,9 @@ with icol:
              format_func=lambda a: "ijk"[a])
     axis = int(st.session_state[S.SLICE_AXIS])
     img = svc.slice_image(digest, axis, detection.schema.key, volume)
-    other = [a for a in range(3) if a != axis]
     edge = svc.slice_edges(volume, axis)
     st.image(img, caption=f"Slice with most labelled voxels, normal to voxel axis {'ijk'[axis]} "
-                          f"(horizontal: {'ijk'[other[0]]}, vertical: {'ijk'[other[1]]}). Patient directions: "
+                          f"(horizontal: {'ijk'[edge['horizontal']]}, vertical: {'ijk'[edge['vertical']]}). "
+                          "Patient directions: "
                           f"{edge['left']} left, {edge['right']} right, {edge['bottom']} bottom, {edge['top']} top",
              width="stretch", clamp=True)

@@ -289,3 +289,8 @@ def test_label_slice_is_shown_as_radiologists_view_it(axcodes, axis):
         assert where[side], (axcodes, axis, value, side, row, col, img.shape)
     if {axcodes[a], axcodes[b]} <= {"R", "L", "A", "P"}:  # an axial slice
         assert (edges["left"], edges["top"]) == ("R", "A")
+    # The voxel axes named as horizontal and vertical are the ones laid out so.
+    for value, k, rgb in ((1, a, [255, 0, 0]), (2, b, [0, 255, 0])):
+        row, col = np.argwhere((img == rgb).all(-1))[0]
+        assert (col in (0, w - 1)) == (k == edges["horizontal"]), (axcodes, axis, k)
+        assert (row in (0, h - 1)) == (k == edges["vertical"]), (axcodes, axis, k)
