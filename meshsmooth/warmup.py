@@ -282,7 +282,8 @@ def _cache_folder() -> str:
 def _main(argv=None) -> int:
     """``python3 -m meshsmooth.warmup``: compile everything in the foreground, saying so on
     stderr. With a process id (how :func:`start_warm_up` starts it): the background
-    child, at the lowest priority, silent, stopping once that process has gone."""
+    child, at the lowest priority, stopping once that process has gone; its only
+    output is the line :data:`COMPILING` on its standard output at its first compile."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if not argv:
         import time
