@@ -80,6 +80,32 @@ def guard_saves(dispatcher) -> bool:
     return True
 
 
+def on_kernel_compile(callback) -> None:
+    """Call ``callback(dispatcher)`` as each compile of a meshsmooth kernel starts, in the
+    compiling thread (a listener for numba's ``numba:compile`` events; other packages'
+    compiles are left alone)."""
+    from numba.core import event
+
+    class _OnKernelCompile(event.Listener):
+        def on_start(self, ev):
+            disp = ev.data.get("dispatcher")
+            func = getattr(disp, "py_func", None)
+            if func is not None and func.__module__.startswith("meshsmooth"):
+                callback(disp)
+
+        def on_end(self, ev):
+            pass
+
+    event.register("numba:compile", _OnKernelCompile())
+
+
+def _guard(dispatcher) -> None:
+    try:
+        guard_saves(dispatcher)
+    except Exception:  # numba internals moved: compile on, unguarded
+        pass
+
+
 def install() -> None:
     """Guard the cache saves of every meshsmooth kernel from its first compile on (idempotent)."""
     global _INSTALLED
@@ -88,20 +114,5 @@ def install() -> None:
     with _INSTALL_LOCK:
         if _INSTALLED:
             return
-        from numba.core import event
-
-        class _GuardOnCompile(event.Listener):
-            def on_start(self, ev):
-                disp = ev.data.get("dispatcher")
-                func = getattr(disp, "py_func", None)
-                if func is not None and func.__module__.startswith("meshsmooth"):
-                    try:
-                        guard_saves(disp)
-                    except Exception:  # numba internals moved: compile on, unguarded
-                        pass
-
-            def on_end(self, ev):
-                pass
-
-        event.register("numba:compile", _GuardOnCompile())
+        on_kernel_compile(_guard)
         _INSTALLED = True

@@ -538,9 +538,10 @@ def _check_axcodes(axcodes, axis):
 
 
 def _radiological_layout(codes, axis):
-    """``(horizontal axis, vertical axis, flip horizontal, flip vertical, edges)`` that show a
-    slice as radiologists do: right-left horizontal with the patient's right on the left
-    (axial, coronal), else anterior on the left (sagittal); superior, else anterior, on top."""
+    """``(flip horizontal, flip vertical, edges)`` that show a slice as radiologists do:
+    right-left horizontal with the patient's right on the left (axial, coronal), else
+    anterior on the left (sagittal); superior, else anterior, on top (``edges``: as
+    :func:`slice_edges` returns them)."""
     a, b = (k for k in range(3) if k != axis)
     hor, ver = (b, a) if _RANK[codes[b]] < _RANK[codes[a]] else (a, b)
     ch, cv = codes[hor], codes[ver]
@@ -550,7 +551,7 @@ def _radiological_layout(codes, axis):
     # Index increasing along `ver` runs bottom to top unless cv is the bottom edge.
     edges = {"left": left, "right": _OPPOSITE[left], "bottom": _OPPOSITE[top], "top": top,
              "horizontal": hor, "vertical": ver}
-    return hor, ver, ch == left, cv != top, edges
+    return ch == left, cv != top, edges
 
 
 def slice_edges(axcodes, axis: int) -> dict:
@@ -572,7 +573,7 @@ def slice_edges(axcodes, axis: int) -> dict:
         An axial slice: R left, A top; coronal: R left, S top; sagittal: A left, S top.
         ``horizontal``, ``vertical``: the voxel axes (0, 1, 2) shown across and up.
     """
-    return _radiological_layout(_check_axcodes(axcodes, axis), axis)[4]
+    return _radiological_layout(_check_axcodes(axcodes, axis), axis)[2]
 
 
 def label_slice_rgb(labels: np.ndarray, *, axis: int = 2, index: int | None = None,
@@ -620,9 +621,10 @@ def label_slice_rgb(labels: np.ndarray, *, axis: int = 2, index: int | None = No
     if axcodes is None:
         # Array axis 0 -> horizontal, axis 1 -> vertical with the origin at the bottom.
         return np.ascontiguousarray(np.transpose(img, (1, 0, 2))[::-1])
-    hor, ver, flip_h, flip_v, _ = _radiological_layout(_check_axcodes(axcodes, axis), axis)
-    a, _ = (k for k in range(3) if k != axis)
-    rows_cols = img if hor == a else np.transpose(img, (1, 0, 2))  # (horizontal, vertical, 3)
+    flip_h, flip_v, edges = _radiological_layout(_check_axcodes(axcodes, axis), axis)
+    first = min(k for k in range(3) if k != axis)  # the slice array's axis 0
+    # (horizontal, vertical, 3)
+    rows_cols = img if edges["horizontal"] == first else np.transpose(img, (1, 0, 2))
     if flip_h:
         rows_cols = rows_cols[::-1]
     out = np.transpose(rows_cols, (1, 0, 2))  # image rows = vertical axis, row 0 at the top

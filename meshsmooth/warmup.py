@@ -238,32 +238,25 @@ def warm_up_on_first_compile(notify=None, *, start_child: bool = True) -> bool:
         return False
     if _FIRST_COMPILE["registered"]:
         return True
-    from numba.core import event
+    from ._numba_cache import on_kernel_compile
 
-    class _OnFirstCompile(event.Listener):
-        def on_start(self, ev):
-            if _FIRST_COMPILE["child"] is not None:
-                return
-            func = getattr(ev.data.get("dispatcher"), "py_func", None)
-            if func is None or not func.__module__.startswith("meshsmooth"):
-                return
-            _FIRST_COMPILE["child"] = False  # once, whatever follows
-            try:
-                child = start_warm_up() if start_child else None
-            except OSError:  # no process could be started: compile on alone
-                child = None
-            _FIRST_COMPILE["child"] = child or False
-            if child is not None:  # reaped when it ends, in a process that lives on
-                import threading
+    def first_compile(_dispatcher):
+        if _FIRST_COMPILE["child"] is not None:
+            return
+        _FIRST_COMPILE["child"] = False  # once, whatever follows
+        try:
+            child = start_warm_up() if start_child else None
+        except OSError:  # no process could be started: compile on alone
+            child = None
+        _FIRST_COMPILE["child"] = child or False
+        if child is not None:  # reaped when it ends, in a process that lives on
+            import threading
 
-                threading.Thread(target=child.wait, name="meshsmooth-warmup-wait", daemon=True).start()
-            if notify is not None:
-                notify(child is not None)
+            threading.Thread(target=child.wait, name="meshsmooth-warmup-wait", daemon=True).start()
+        if notify is not None:
+            notify(child is not None)
 
-        def on_end(self, ev):
-            pass
-
-    event.register("numba:compile", _OnFirstCompile())
+    on_kernel_compile(first_compile)
     _FIRST_COMPILE["registered"] = True
     return True
 
