@@ -816,7 +816,8 @@ def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, work
     scheduler : str or dask.distributed.Client, optional
         Address of a running Dask scheduler (``"tcp://host:8786"``) or a client.
     progress : bool, default: True
-        Show a tqdm progress bar on stderr.
+        Show progress on stderr: a tqdm bar where stderr is a terminal, else one
+        line per finished case (a log file would collect every redraw of a bar).
     report : bool, default: True
         Write ``report.html`` (:func:`meshsmooth.report.write_report`).
 
@@ -862,8 +863,9 @@ def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, work
 
     from tqdm.auto import tqdm
 
+    terminal = sys.stderr.isatty()
     bar = tqdm(total=len(cases), initial=len(done), desc="meshsmooth batch", unit="case",
-               file=sys.stderr, disable=not progress, dynamic_ncols=True)
+               file=sys.stderr, disable=not (progress and terminal), dynamic_ncols=True)
 
     def on_done(case, rec):
         done[case.name] = rec
@@ -873,6 +875,9 @@ def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, work
             bar.write(f"{case.name}: {rec.get('error_type')}: {rec.get('error_message')}", file=sys.stderr)
         bar.set_postfix(failed=summary.failed, refresh=False)
         bar.update(1)
+        if progress and not terminal:
+            print(f"meshsmooth batch: {len(done)}/{len(cases)} cases done ({summary.failed} failed), "
+                  f"last {case.name}: {rec.get('status')}", file=sys.stderr, flush=True)
 
     try:
         if todo:

@@ -345,7 +345,9 @@ def test_rerun_redoes_changed_settings_changed_input_and_incomplete_cases(tmp_pa
     out = tmp_path / "out"
     s1 = run_batch(root, out, settings=FAST, workers=0, progress=True)
     assert s1.processed == 3 and s1.failed == 0
-    assert "meshsmooth batch" in capsys.readouterr().err  # the tqdm bar went to stderr
+    err = capsys.readouterr().err  # not a terminal: one line per case, no bar redraws
+    assert "\r" not in err and err.count("meshsmooth batch: ") == 3, err
+    assert "meshsmooth batch: 3/3 cases done (0 failed)" in err, err
     # Incomplete case: meshes written, metrics.json (written last) missing.
     (out / "synth_003" / METRICS_FILE).unlink()
     # Changed input: same name, different labels.

@@ -102,6 +102,43 @@ def test_good_run_writes_meshes_and_metrics_last(tmp_path):
     assert "case Case_01_test_" in proc.stdout
 
 
+def test_progress_bar_is_drawn_on_a_terminal_only(tmp_path):
+    """A pipe or a log file gets no bar (every redraw would pile up in it); a terminal does."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    src, _ = two_label_file(tmp_path)
+    piped = run_cli("run", src, "--out", tmp_path / "piped", "--iterations", "2")
+    assert piped.returncode == 0, piped.stderr
+    assert "\r" not in piped.stderr and "measuring" not in piped.stderr, piped.stderr
+    # The same run with stderr on a pseudo-terminal (read while it runs: a closed
+    # terminal's unread output is gone): the bar and its stage names are there.
+    leader, follower = pty.openpty()
+    # A new pseudo-terminal is 0 columns wide, where tqdm draws nothing: give it 100.
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "meshsmooth.cli", "run", str(src), "--out",
+                             str(tmp_path / "tty"), "--iterations", "2"], stdout=subprocess.DEVNULL,
+                            stderr=follower, env=env)
+    os.close(follower)
+    seen = b""
+    try:
+        while True:
+            try:
+                chunk = os.read(leader, 65536)
+            except OSError:  # the child has exited and closed the terminal
+                break
+            if not chunk:
+                break
+            seen += chunk
+    finally:
+        os.close(leader)
+    assert proc.wait(timeout=300) == 0
+    assert b"measuring" in seen and b"\r" in seen, seen[-500:]
+
+
 def test_threshold_option_reads_a_probability_map(tmp_path):
     prob = np.zeros((12, 12, 12), np.float32)
     prob[3:9, 3:9, 3:9] = 0.8
