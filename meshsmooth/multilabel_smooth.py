@@ -185,6 +185,22 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   (signs consistent on 57 % of faces): 0.468 / 0.549, Dice lower again. A better
   start alone does not close the gap; the junction rules and the correction hold
   the rest.
+* Twelfth session, curvature fairing (Schneider & Kobbelt's criterion, the mean
+  curvature equal to its 1-ring average): after the Taubin steps, before relaxation
+  and flips, each interface vertex moved along its normal by
+  ``beta (H_ring - H_i) / g_i`` (``g_i = sum_j (cot a_ij + cot b_ij) / (4 A_i)``,
+  the rate at which such a move changes ``H_i``; curve and corner vertices held;
+  each move capped). 5 passes, beta 0.3, cap 0.03 mm: every label and region lower,
+  pat0001 / pat0002 tumour core 0.438 / 0.574, whole tumour 0.367 / 0.375 (MC +
+  Taubin 0.299 / 0.376), edema 0.412 / 0.438, enhancing 0.450 / 0.605; aspect
+  ratios unchanged, no crossings. But it is vertex-scale: over 1 ring the tumour
+  core goes 0.202 -> 0.196 and over 3 rings not at all (0.126 -> 0.125), and
+  rendered side by side the two surfaces differ only in a few small bumps. It
+  costs Dice on thin labels (pat0002 necrosis 0.967 -> 0.938, enhancing
+  0.9970 -> 0.9923 on pat0001; a cap of 0.02 mm still 0.941), and without the cap
+  20 passes folded faces (mean aspect ratio 800 on pat0001's necrosis). The
+  junction curves, where most of the tumour core's excess lies (pat0002: 85 % of
+  its area within 2 rings of a curve), are untouched by it.
 """
 
 from __future__ import annotations
