@@ -290,7 +290,8 @@ def multilabel_regions(digest: str, schema_key: str, selection: tuple, min_compo
     from meshsmooth.multilabel_pipeline import extract_multilabel_regions
 
     sel = resolve_selection(_volume, _selection_items(selection), schema=SCHEMAS[schema_key])
-    return extract_multilabel_regions(_volume, sel, min_component_voxels=int(min_component_voxels))
+    return extract_multilabel_regions(_volume, sel, min_component_voxels=int(min_component_voxels),
+                                      schema=SCHEMAS[schema_key])
 
 
 @st.cache_resource(max_entries=12, ttl=TTL_S, show_spinner=False)

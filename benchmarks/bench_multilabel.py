@@ -6,7 +6,9 @@ region, measured in the same run:
 (a) ours: one conforming cuberille surface, junction-aware Taubin (15 iterations,
     lam 0.5, mu -0.53, w_cross 0.3), tangential relaxation and three rounds of
     Delaunay flips inside interfaces (defaults of ``smooth_multilabel``), and
-    per-component volume constraints;
+    per-component volume constraints, with the schema's composite regions kept
+    smooth where their labels meet, tumour core first (``regions``, as the pipeline
+    and the app run it); "ours -reg" is the same without regions;
 (b) skimage marching cubes per label/region (``meshsmooth.surface.extract_surface``)
     + plain Taubin, 15 iterations (``meshsmooth.smoothing.smooth_taubin``);
 (c) ``pyvista.ImageData.contour_labels`` (VTK SurfaceNets3D) with its own
@@ -24,8 +26,9 @@ app's slider path).
 
 ``--curvature-breakdown`` prints, for the compact regions, where our curvature
 spread comes from: (b), plain Taubin (15 iterations) on the region's own
-voxel-boundary mesh (no junction rules, no volume correction), (a) without and
-with its volume correction; each as the sigma of the mean curvature and of the
+voxel-boundary mesh (no junction rules, no volume correction), (a) without regions,
+without and with its volume correction, and (a) as the pipeline runs it (regions);
+each as the sigma of the mean curvature and of the
 mean curvature averaged over 1 and 3 rings of neighbours (area-weighted), so a
 spread at the scale of single vertices shows apart from the shape's.
 
@@ -54,6 +57,7 @@ from meshsmooth.labels import detect_schema  # noqa: E402
 from meshsmooth.mesh import topology_report  # noqa: E402
 from meshsmooth.multilabel import extract_multilabel_surface  # noqa: E402
 from meshsmooth.multilabel_measure import compute_staircase_distance  # noqa: E402
+from meshsmooth.multilabel_pipeline import smoothing_regions  # noqa: E402
 from meshsmooth.multilabel_smooth import smooth_multilabel  # noqa: E402
 from meshsmooth.nifti import load_labels  # noqa: E402
 from meshsmooth.quality import compute_aspect_ratio, compute_signed_volume, count_self_intersections  # noqa: E402
@@ -114,9 +118,11 @@ def median_time(fn, repeats=None):
     return (float(np.median(ts)), float(np.median(cs))), out
 
 
-def run_ours(vol, placement="corners"):
+def run_ours(vol, placement="corners", regions=True):
+    """Extract and smooth as the pipeline does (the schema's regions, tumour core first)."""
     s = extract_multilabel_surface(vol)
-    return s, smooth_multilabel(s, placement=placement)
+    reg = smoothing_regions(detect_schema(vol).schema, s.labels) if regions else None
+    return s, smooth_multilabel(s, placement=placement, regions=reg)
 
 
 def run_mc_taubin(vol, regions):
@@ -193,12 +199,14 @@ def bench_case(case, placement="corners"):
     vol, schema, regions, crop, vv = loaded
 
     t_a, (orig, ours) = median_time(lambda: run_ours(vol, placement))
+    reg = smoothing_regions(schema, orig.labels)
+    plain = smooth_multilabel(orig, placement=placement)
     # smooth_multilabel alone: on a new surface object (topology computed), and again on
     # the same one (topology cached: what a slider change in the app costs).
     from dataclasses import replace
 
-    t_first, _ = median_time(lambda: smooth_multilabel(replace(orig), placement=placement))
-    t_again, _ = median_time(lambda: smooth_multilabel(orig, placement=placement))
+    t_first, _ = median_time(lambda: smooth_multilabel(replace(orig), placement=placement, regions=reg))
+    t_again, _ = median_time(lambda: smooth_multilabel(orig, placement=placement, regions=reg))
     t_b, mc = median_time(lambda: run_mc_taubin(vol, regions))
     t_c, sn = median_time(lambda: run_surface_nets(crop))
     print(f"\n## {case}  placement {placement}  (schema {schema.key}; {orig.n_faces} faces in our conforming surface; "
@@ -223,14 +231,17 @@ def bench_case(case, placement="corners"):
         m0 = orig.region_mesh(vals)
         m1 = ours.region_mesh(vals)
         rows = {"ours": measure_row(m0.vertices, m0.faces, m1.vertices, m1.faces, truth_mask, vv, crop)}
+        mp = plain.region_mesh(vals)
+        rows["ours -reg"] = measure_row(m0.vertices, m0.faces, mp.vertices, mp.faces, truth_mask, vv, crop)
         v0, f0, v1 = mc[name]
         rows["MC+Taubin"] = measure_row(v0, f0, v1, f0, truth_mask, vv, crop)
         (sv0, sf0, sb0), (sv1, sf1, sb1) = sn[False], sn[True]
         rows["SurfNets"] = measure_row(sv0, region_faces(sf0, sb0, vals), sv1,
                                        region_faces(sf1, sb1, vals), truth_mask, vv, crop)
-        dist = float(compute_staircase_distance(ours, vals).max())
+        dist = {"ours": float(compute_staircase_distance(ours, vals).max()),
+                "ours -reg": float(compute_staircase_distance(plain, vals).max())}
         for method, r in rows.items():
-            d = f"{dist:11.2f}" if method == "ours" else f"{'':11s}"
+            d = f"{dist[method]:11.2f}" if method in dist else f"{'':11s}"
             print(f"{name:16s} {method:10s} {r['err']:10.3f} {r['dice']:7.4f} "
                   f"{r['ar'][0]:8.3f}->{r['ar'][1]:6.3f}   {r['h'][0]:10.3f}->{r['h'][1]:7.3f}  "
                   f"{str(r['wt']):>10s} {d}")
@@ -306,10 +317,12 @@ def curvature_breakdown(case):
         return
     vol, schema, regions, crop, vv = loaded
     s = extract_multilabel_surface(vol)
-    ours = smooth_multilabel(s)
+    reg = smoothing_regions(schema, s.labels)
+    plain = smooth_multilabel(s)
     novol = smooth_multilabel(s, preserve_volume=False)
+    ours = smooth_multilabel(s, regions=reg)
     print(f"\n## {case}: curvature sigma (1/mm) of the mean curvature averaged over 0 / 1 / 3 rings")
-    hdr = f"{'region':12s} {'surface':34s} {'0 rings':>8s} {'1 ring':>8s} {'3 rings':>8s} {'Dice':>7s}"
+    hdr = f"{'region':12s} {'surface':36s} {'0 rings':>8s} {'1 ring':>8s} {'3 rings':>8s} {'Dice':>7s}"
     print(hdr)
     print("-" * len(hdr))
     for name in COMPACT:
@@ -321,13 +334,13 @@ def curvature_breakdown(case):
         st = s.region_mesh(vals, staircase=True)
         rows = {"MC + Taubin 15": (smooth_taubin(m.vertices, m.faces, iterations=15), m.faces),
                 "voxel boundary + Taubin 15": (smooth_taubin(st.vertices, st.faces, iterations=15), st.faces)}
-        for tag, r in (("ours, no volume correction", novol), ("ours", ours)):
+        for tag, r in (("ours -reg, no volume correction", novol), ("ours -reg", plain), ("ours", ours)):
             rm = r.region_mesh(vals)
             rows[tag] = (rm.vertices, rm.faces)
         for tag, (v, f) in rows.items():
             sig = curvature_scales(v, f)
             dice = compute_dice(voxelize_mesh(v, f, crop.shape, crop.affine), mask)
-            print(f"{name:12s} {tag:34s} {sig[0]:8.3f} {sig[1]:8.3f} {sig[2]:8.3f} {dice:7.4f}")
+            print(f"{name:12s} {tag:36s} {sig[0]:8.3f} {sig[1]:8.3f} {sig[2]:8.3f} {dice:7.4f}")
 
 
 def main(argv=None):

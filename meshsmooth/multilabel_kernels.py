@@ -65,7 +65,7 @@ def _slot_gradients_numpy(v, faces, slot_fsc, n_slots):
     return out
 
 
-def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross):
+def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross, vertex_pair, internal_pair):
     n = len(indptr) - 1
     rows = np.repeat(np.arange(n), np.diff(indptr))
     cols = indices.astype(np.int64)
@@ -76,7 +76,11 @@ def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross):
     else:
         junc = np.zeros(len(key), bool)
     ka = kind[rows]
-    wgt = np.where(ka == 0, 1.0, np.where(ka == 1, np.where(junc, 1.0, w_cross), 0.0))
+    # Off-curve neighbours of a curve vertex whose internal sheet is known: 0 on that
+    # sheet, 1 on the two others (the curve moves with the surface they make).
+    ip, vp = internal_pair[rows], vertex_pair[cols]
+    off = np.where((ip >= 0) & (vp >= 0), np.where(vp == ip, 0.0, 1.0), w_cross)
+    wgt = np.where(ka == 0, 1.0, np.where(ka == 1, np.where(junc, 1.0, off), 0.0))
     deg = np.bincount(rows, weights=wgt, minlength=n)
     movable = deg > 0
     inv = np.zeros(n)
@@ -128,7 +132,8 @@ if HAVE_NUMBA:
         return out
 
     @numba.njit(cache=True)
-    def _umbrella_rows_numba(indptr, indices, kind, junction_keys, w_cross):  # pragma: no cover
+    def _umbrella_rows_numba(indptr, indices, kind, junction_keys, w_cross, vertex_pair,
+                             internal_pair):  # pragma: no cover
         n = indptr.shape[0] - 1
         nj = junction_keys.shape[0]
         ptr = np.zeros(n + 1, np.int64)
@@ -160,6 +165,8 @@ if HAVE_NUMBA:
                             hi = mid
                     if not (lo < nj and junction_keys[lo] == key):
                         wt = w_cross
+                        if internal_pair[i] >= 0 and vertex_pair[j] >= 0:
+                            wt = 0.0 if vertex_pair[j] == internal_pair[i] else 1.0
                 w[t - s0] = wt
                 deg += wt
             if deg <= 0.0:
@@ -950,23 +957,35 @@ def slot_gradients(v, faces, slot_fsc, n_slots, *, backend="auto"):
     return _slot_gradients_numpy(v, faces, slot_fsc, int(n_slots))
 
 
-def umbrella_rows(indptr, indices, kind, junction_keys, w_cross, *, backend="auto"):
+def umbrella_rows(indptr, indices, kind, junction_keys, w_cross, *, vertex_pair=None, internal_pair=None,
+                  backend="auto"):
     """CSR rows of the class-restricted umbrella operator ``D^-1 W - I``.
 
     ``indptr``, ``indices``: the unique, sorted vertex adjacency; ``kind`` (n,) the
     vertex classes (0 interface: weight 1 for every neighbour; 1 curve: 1 along a
     junction edge, ``w_cross`` otherwise; 2 corner: an empty row);
     ``junction_keys`` sorted ``min(a, b) * n + max(a, b)`` of the junction edges.
-    Returns ``(indptr, indices, data)`` with sorted columns and the diagonal -1 of
-    every row that has a positive degree; zero weights are left out.
+    ``vertex_pair`` (n,), optional: the label-pair id of each interface vertex (-1
+    elsewhere); ``internal_pair`` (n,), optional: per curve vertex the pair id of the
+    sheet its curve does not follow (-1: none). Where both are known, an off-curve
+    neighbour on that sheet gets weight 0 and one on the two other sheets weight 1
+    instead of ``w_cross``. Returns ``(indptr, indices, data)`` with sorted columns
+    and the diagonal -1 of every row that has a positive degree; zero weights are
+    left out.
     """
     indptr = np.ascontiguousarray(indptr, np.int64)
     indices = np.ascontiguousarray(indices, np.int64)
     kind = np.ascontiguousarray(kind, np.int8)
     junction_keys = np.ascontiguousarray(junction_keys, np.int64)
+    n = len(indptr) - 1
+    none = np.full(n, -1, np.int64) if vertex_pair is None or internal_pair is None else None
+    vertex_pair = none if none is not None else np.ascontiguousarray(vertex_pair, np.int64)
+    internal_pair = none if none is not None else np.ascontiguousarray(internal_pair, np.int64)
     if backend == "numba" or (backend == "auto" and _compiled()):
-        return _umbrella_rows_numba(indptr, indices, kind, junction_keys, float(w_cross))
-    return _umbrella_rows_numpy(indptr, indices, kind, junction_keys, float(w_cross))
+        return _umbrella_rows_numba(indptr, indices, kind, junction_keys, float(w_cross), vertex_pair,
+                                    internal_pair)
+    return _umbrella_rows_numpy(indptr, indices, kind, junction_keys, float(w_cross), vertex_pair,
+                                internal_pair)
 
 
 def flip_round(x, faces, face_labels, min_cos, *, build=None):

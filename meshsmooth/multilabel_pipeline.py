@@ -17,21 +17,27 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from .errors import ParameterError
 from .mesh import Mesh
 from .multilabel import MultiLabelSurface, extract_multilabel_surface
 from .multilabel_smooth import smooth_multilabel
 from .volume import LabelVolume, require_label_volume
 
-__all__ = ["MultiLabelRegions", "extract_multilabel_regions", "multilabel_pipeline", "multilabel_surfaces",
-           "smooth_multilabel_regions"]
+__all__ = ["MultiLabelRegions", "REGION_PRIORITY", "extract_multilabel_regions", "multilabel_pipeline",
+           "multilabel_surfaces", "smooth_multilabel_regions", "smoothing_regions"]
 
 
 def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 15, lam: float = 0.5,
                         mu: float = -0.53, w_cross: float = 0.3, min_component_voxels: int = 0,
                         relax_iterations: int = 4, flip_edges: bool = True, passes: int = 3,
-                        placement: str = "corners") -> tuple:
+                        placement: str = "corners", regions=None) -> tuple:
     """Extract and smooth the conforming surface of ``labels``.
+
+    ``regions``: composite regions to keep smooth where their labels meet, first
+    smoothest (see :func:`meshsmooth.multilabel_smooth.smooth_multilabel`; the
+    pipeline passes :func:`smoothing_regions` of the schema); default none.
 
     Returns
     -------
@@ -44,12 +50,39 @@ def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 1
     original = extract_multilabel_surface(volume, labels, min_component_voxels=min_component_voxels)
     smoothed = smooth_multilabel(original, iterations=iterations, lam=lam, mu=mu, w_cross=w_cross,
                                  relax_iterations=relax_iterations, flip_edges=flip_edges,
-                                 passes=passes, placement=placement)
+                                 passes=passes, placement=placement, regions=regions)
     return original, smoothed
 
 
 _TAUBIN_METHODS = ("taubin", "label_aware_taubin")
-_PARAMS = ("lam", "mu", "w_cross", "relax_iterations", "flip_edges", "passes", "placement")
+_PARAMS = ("lam", "mu", "w_cross", "relax_iterations", "flip_edges", "passes", "placement", "region_aware")
+
+#: The order in which a schema's composite regions are kept smooth where their
+#: labels meet (see :func:`meshsmooth.multilabel_smooth.region_sheets`): the tumour
+#: core first. On the BraTS 2015 cases (``benchmarks/bench_multilabel.py``) it takes the
+#: tumour core's curvature sigma 0.461 / 0.603 -> 0.394 / 0.527, the whole tumour's
+#: stays within 1 %, the enhancing label's 0.485 / 0.634 -> 0.482 / 0.667. With the curve
+#: rule alone, the whole tumour first gave the whole tumour 0.385 (from 0.401) on pat0001
+#: and left the core at 0.470. Regions not named here follow in the schema's order.
+REGION_PRIORITY = ("tumor_core", "whole_tumor", "enhancing_tumor")
+
+
+def smoothing_regions(schema, labels, *, names: bool = False) -> tuple:
+    """The composite regions of ``schema`` that conforming-surface smoothing keeps
+    smooth, as label tuples restricted to ``labels`` (those on the surface), in the
+    order of :data:`REGION_PRIORITY` (regions left with no label, and repeats, are
+    dropped). ``()`` for a schema without regions (generic labels). ``names``: also
+    return the region names, ``(regions, names)``."""
+    labels = {int(v) for v in labels}
+    order = [n for n in REGION_PRIORITY if n in schema.regions]
+    order += [n for n in schema.regions if n not in order]
+    out, kept = [], []
+    for name in order:
+        vals = tuple(sorted(labels.intersection(int(v) for v in schema.regions[name])))
+        if vals and vals not in out:
+            out.append(vals)
+            kept.append(name)
+    return (tuple(out), tuple(kept)) if names else tuple(out)
 
 
 @dataclass(frozen=True)
@@ -75,6 +108,12 @@ class MultiLabelRegions:
     notes : tuple of str
         What a user should know about the extraction (dropped components, names
         left without voxels).
+    regions : tuple of label tuples
+        The schema's composite regions that smoothing keeps smooth where their
+        labels meet (:func:`smoothing_regions`), first kept smoothest; ``()``
+        without a schema's regions.
+    region_names : tuple of str
+        Their names, for the notes.
     """
 
     surface: MultiLabelSurface
@@ -82,6 +121,8 @@ class MultiLabelRegions:
     originals: dict
     min_component_voxels: int = 0
     notes: tuple = field(default=())
+    regions: tuple = field(default=())
+    region_names: tuple = field(default=())
 
 
 def _check_method(method: str, params: dict | None) -> dict:
@@ -113,7 +154,8 @@ def extract_multilabel_regions(volume: LabelVolume, selection=None, *, min_compo
     min_component_voxels : int, default: 0
         See :func:`meshsmooth.multilabel.extract_multilabel_surface`.
     schema : meshsmooth.labels.Schema, optional
-        Default :func:`meshsmooth.labels.detect_schema`.
+        Names the default selection and the composite regions smoothing keeps
+        smooth; default :func:`meshsmooth.labels.detect_schema`.
 
     Returns
     -------
@@ -123,8 +165,8 @@ def extract_multilabel_regions(volume: LabelVolume, selection=None, *, min_compo
     """
     from .labels import detect_schema, resolve_selection
 
+    schema = schema or detect_schema(volume).schema
     if not isinstance(selection, dict):
-        schema = schema or detect_schema(volume).schema
         selection = resolve_selection(volume, selection, schema=schema)
     selection = {name: [int(v) for v in vals] for name, vals in selection.items()}
     values = sorted({v for vals in selection.values() for v in vals})
@@ -145,8 +187,10 @@ def extract_multilabel_regions(volume: LabelVolume, selection=None, *, min_compo
     gone = [name for name in selection if name not in originals]
     if gone:
         notes.append(f"multi-label: {gone} have no voxels left after dropping small components")
+    regions, region_names = smoothing_regions(schema, meshed, names=True)
     return MultiLabelRegions(surface=surface, selection=selection, originals=originals,
-                             min_component_voxels=int(min_component_voxels), notes=tuple(notes))
+                             min_component_voxels=int(min_component_voxels), notes=tuple(notes),
+                             regions=regions, region_names=region_names)
 
 
 def smooth_multilabel_regions(regions: MultiLabelRegions, *, method: str = "taubin", iterations: int = 15,
@@ -175,11 +219,14 @@ def smooth_multilabel_regions(regions: MultiLabelRegions, *, method: str = "taub
     """
     params = _check_method(method, params)
     original = regions.surface
+    region_aware = params.get("region_aware", True)
+    if not isinstance(region_aware, (bool, np.bool_)):
+        raise ParameterError(f"region_aware must be true or false, got {region_aware!r}")
     smoothed = smooth_multilabel(
         original, iterations=iterations, lam=params.get("lam", 0.5), mu=params.get("mu", -0.53),
         w_cross=params.get("w_cross", 0.3), relax_iterations=params.get("relax_iterations", 4),
         flip_edges=params.get("flip_edges", True), passes=params.get("passes", 3),
-        placement=params.get("placement", "corners"))
+        placement=params.get("placement", "corners"), regions=regions.regions if region_aware else None)
     extra = {"smoothing": smoothed.meta.get("smoothing", {}),
              "dropped_components": original.meta.get("dropped_components", []),
              "multilabel": True}
@@ -189,6 +236,11 @@ def smooth_multilabel_regions(regions: MultiLabelRegions, *, method: str = "taub
         b = smoothed.region_mesh([v for v in regions.selection[name] if v in meshed], name=name)
         pairs[name] = (orig, Mesh(b.vertices, b.faces, name=name, meta={**b.meta, **extra}))
     notes = list(regions.notes) + _smoothing_notes(smoothed.meta.get("smoothing", {}))
+    if region_aware and regions.regions:
+        listed = ", ".join(f"{name} ({', '.join(map(str, vals))})"
+                           for name, vals in zip(regions.region_names, regions.regions))
+        notes.append(f"multi-label: composite regions kept smooth where their labels meet, the first "
+                     f"smoothest: {listed}")
     return pairs, notes
 
 
@@ -246,7 +298,8 @@ def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "t
     params : dict, optional
         ``lam`` (0.5), ``mu`` (-0.53), ``w_cross`` (0.3), ``relax_iterations`` (4),
         ``flip_edges`` (True), ``passes`` (3), ``placement`` ("corners" or
-        "surface_nets"); see
+        "surface_nets"), ``region_aware`` (True: keep the schema's composite regions
+        smooth where their labels meet, :func:`smoothing_regions`); see
         :func:`meshsmooth.multilabel_smooth.smooth_multilabel`. ``iterations`` Taubin
         iterations are run in total, spread over the passes.
     min_component_voxels : int, default: 0

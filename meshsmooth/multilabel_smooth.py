@@ -15,6 +15,21 @@ Vertices are classified by the label pairs (interfaces) of their faces:
   the same label pair, so no neighbour is "cross-label" there;
 * **corner** vertices (curve ends, branch points, four or more labels) stay fixed.
 
+With ``regions`` (composite regions, first kept smoothest; the pipeline passes its
+schema's, the BraTS tumour core first, see
+:data:`meshsmooth.multilabel_pipeline.REGION_PRIORITY`), a curve vertex whose three
+labels the first region holding one or two of them splits is smoothed as a vertex of
+that region's surface: weight 1 for its neighbours on the two sheets that bound the
+region, 0 on the third (between the two labels on the same side), so the region has
+no crease along the curves where the labels inside it meet, and the third sheet
+follows. The volume correction then weighs each vertex ``0.6 ** rank`` of the first
+region whose surface passes through it (:func:`region_sheets`), so the labels inside
+a region trade volume across the sheets they share before its surface moves. On the
+BraTS cases the tumour core's curvature spread falls 0.461 / 0.603 -> 0.394 / 0.527;
+the whole tumour's stays within 1 %; the enhancing label, whose surface now meets
+the core's sheets at a crease, goes 0.485 / 0.634 -> 0.482 / 0.667 (its mean aspect
+ratio on pat0002 1.172 -> 1.192).
+
 Optionally (``placement="surface_nets"``), before the Taubin iterations, every
 vertex is moved off the voxel staircase by constrained smoothing
 (:func:`place_vertices`): umbrella steps with the same vertex classes (curve
@@ -150,9 +165,11 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   0.350, plain Taubin's 0.349), 0.413 / 0.560 with it, but non-enhancing Dice
   -0.0037 (pat0001); half weight on that sheet: 0.437 / 0.584 within the Dice
   bound, enhancing and whole tumour unchanged; whole tumour first: 0.453 / 0.560.
-  It needs the label hierarchy, which this function is not given, and the regions
-  disagree at curves (whole tumour against tumour core where edema, background and
-  enhancing meet).
+  It needs the label hierarchy, and the regions disagree at curves (whole tumour
+  against tumour core where edema, background and enhancing meet). Twelfth
+  session: kept, as ``regions`` (above), with the region-weighted volume
+  correction; it trades a few thousandths of Dice on the fragmented labels
+  (non-enhancing 0.9927 -> 0.985, 0.989 -> 0.970) for the tumour core's surface.
 * VTK's windowed-sinc filter (Chebyshev recurrence, Hamming window, coordinates
   normalised to the bounding box) on the same junction-aware operator in place of
   the 15 Taubin iterations, corners held: 15 iterations, pass band 0.1: 0.446 / 0.584
@@ -212,7 +229,7 @@ from .multilabel import MultiLabelSurface
 from .multilabel_volume import label_components, signed_volumes
 
 __all__ = ["INTERFACE", "CURVE", "CORNER", "PLACEMENTS", "classify_vertices",
-           "build_multilabel_operator", "place_vertices", "smooth_multilabel"]
+           "build_multilabel_operator", "region_sheets", "place_vertices", "smooth_multilabel"]
 
 INTERFACE, CURVE, CORNER = 0, 1, 2
 
@@ -230,6 +247,16 @@ _PLACEMENT_HALF_WIDTH = 0.5  # voxels
 _FLIP_ROUNDS = 1
 # Where flips left crossings: rings around the crossing faces kept unflipped and unrelaxed.
 _FREEZE_RINGS = 3
+# Volume-correction weight per rank of the region a vertex bounds (region_sheets): with the
+# three BraTS regions 0.6 ** 3 on the tumour core's surface, 1 inside every region. Measured
+# on BraTS pat0001 / pat0002 with the curve rule (curvature sigma of the tumour core; of the
+# enhancing label, which pays for it; the largest distance of a vertex from the voxel
+# boundary): 1 (no weights) 0.410 / 0.561, 0.477 / 0.650, 0.95 / 0.74 mm; 0.7 0.398 / 0.536,
+# 0.481 / 0.663; 0.6 0.394 / 0.527, 0.482 / 0.667 (the enhancing label's mean aspect ratio
+# on pat0002 1.172 -> 1.192), 0.95 / 0.89 mm; 0.5 0.389 / 0.519, but 1.13 mm on pat0002
+# (more than a voxel); 0.3 0.381 / 0.508. Without regions: 0.461 / 0.603, 0.485 / 0.634,
+# 0.95 / 0.69 mm.
+_CORRECTION_BASE = 0.6
 
 
 def _pair_ids(face_labels):
@@ -301,7 +328,8 @@ def classify_vertices(faces: np.ndarray, face_labels: np.ndarray, n_vertices: in
 
 
 def build_multilabel_operator(faces: np.ndarray, face_labels: np.ndarray, n_vertices: int, *,
-                              w_cross: float = 0.3, classes: dict | None = None, adjacency=None):
+                              w_cross: float = 0.3, classes: dict | None = None, adjacency=None,
+                              sheets: dict | None = None):
     """Sparse umbrella operator ``L = D^-1 W - I`` restricted by vertex class.
 
     Rows of corner vertices are zero (they stay fixed). The neighbours come from
@@ -321,6 +349,10 @@ def build_multilabel_operator(faces: np.ndarray, face_labels: np.ndarray, n_vert
     adjacency : (indptr, indices), optional
         :func:`meshsmooth._kernels.build_adjacency` of these very ``faces``, where
         the caller has it (else built here).
+    sheets : dict, optional
+        From :func:`region_sheets`: the sheet each junction curve does not follow
+        (its off-curve neighbours there get weight 0, those on the two other
+        sheets weight 1, in place of ``w_cross``).
 
     Returns
     -------
@@ -342,12 +374,121 @@ def build_multilabel_operator(faces: np.ndarray, face_labels: np.ndarray, n_vert
         je = cls["edges"][cls["junction_edge"]]
         cls = {**cls, "junction_keys": np.sort(je[:, 0].astype(np.int64) * n + je[:, 1])}
     indptr, indices = adjacency if adjacency is not None else build_adjacency(faces, n)[:2]
-    ptr, cols, vals = umbrella_rows(indptr, indices, kind, cls["junction_keys"], w_cross)
+    ptr, cols, vals = umbrella_rows(indptr, indices, kind, cls["junction_keys"], w_cross,
+                                    **_sheet_arrays(sheets))
     lap = csr_matrix((vals, cols.astype(np.int32), ptr), shape=(n, n))
     return lap, cls
 
 
-def _operator_after_flips(adjacency, old_faces, faces, n, *, w_cross, classes):
+def _sheet_arrays(sheets):
+    if sheets is None:
+        return {}
+    return {"vertex_pair": sheets["vertex_pair"], "internal_pair": sheets["internal_pair"]}
+
+
+def _check_regions(regions):
+    """``regions`` as a tuple of sorted label tuples (empty ones dropped), or ParameterError."""
+    if regions is None:
+        return ()
+    if isinstance(regions, (str, bytes)) or not hasattr(regions, "__iter__"):
+        raise ParameterError(f"regions must be a sequence of label sets (e.g. [[1, 3, 4], [1, 2, 3, 4]]), "
+                             f"got {regions!r}")
+    out = []
+    for r in regions:
+        if isinstance(r, (str, bytes)) or not hasattr(r, "__iter__"):
+            raise ParameterError(f"each region must be a collection of integer labels, got {r!r}")
+        vals = []
+        for v in r:
+            if isinstance(v, (bool, np.bool_)) or int(v) != v or v < 0:
+                raise ParameterError(f"region labels must be integers >= 0, got {v!r} in {r!r}")
+            vals.append(int(v))
+        vals = tuple(sorted(set(vals)))
+        if vals and vals not in out:
+            out.append(vals)
+    return tuple(out)
+
+
+def region_sheets(faces: np.ndarray, face_labels: np.ndarray, kind: np.ndarray, regions) -> dict:
+    """Which sheet each junction curve leaves behind, and how freely each vertex may
+    move in the volume correction, from composite regions in priority order.
+
+    Three labels meet at a curve vertex, so three sheets (label pairs) do. The
+    first region of ``regions`` that holds one or two of the three labels splits
+    them: two sheets are that region's boundary, the third (between the two labels
+    on the same side) lies inside or outside it. The curve is then smoothed as a
+    vertex of the region's boundary (see :func:`build_multilabel_operator`), so the
+    region's surface has no crease along the curves of the labels inside it; the
+    third sheet follows. A curve no region splits keeps the ``w_cross`` rule.
+
+    The volume correction weighs each vertex by ``_CORRECTION_BASE ** c`` (0.6) in its
+    minimum-norm step, ``c`` the rank of the first region whose boundary passes through
+    the vertex (``len(regions)`` for the first, ..., 1 for the last; 0 for none): the
+    labels inside a region trade volume across their shared sheets before its own
+    surface moves.
+
+    Parameters
+    ----------
+    faces : (m, 3) int
+    face_labels : (m, 2) int
+    kind : (n,) int8
+        Vertex classes (:func:`classify_vertices`).
+    regions : sequence of label tuples
+        Priority order, first kept smoothest.
+
+    Returns
+    -------
+    dict
+        ``vertex_pair`` (n,) int64: label-pair id of each interface vertex (-1 elsewhere);
+        ``internal_pair`` (n,) int64: per curve vertex the pair id of the sheet it does not
+        follow (-1: no region splits its labels); ``weights`` (n,) float, in (0, 1],
+        the volume correction's vertex weights; ``split_curves`` (int), curve vertices
+        a region splits.
+    """
+    faces = np.asarray(faces, np.int64)
+    fl = np.asarray(face_labels, np.int64)
+    n = len(kind)
+    pid, base = _pair_ids(fl)
+    lo, hi = _spread(faces.ravel(), np.repeat(pid, 3), n)
+    vertex_pair = np.where((hi >= 0) & (lo == hi) & (kind == INTERFACE), lo, -1)
+    internal = np.full(n, -1, np.int64)
+    weights = np.ones(n)
+    if not regions:
+        return {"vertex_pair": vertex_pair, "internal_pair": internal, "weights": weights, "split_curves": 0}
+    # The three labels of every curve vertex, sorted.
+    curve = np.flatnonzero(kind == CURVE)
+    is_curve = np.zeros(n, bool)
+    is_curve[curve] = True
+    fv = faces.ravel()
+    sel = is_curve[fv]
+    fi = np.repeat(np.arange(len(faces)), 3)[sel]
+    keys = np.unique(np.concatenate([fv[sel] * base + fl[fi, 0], fv[sel] * base + fl[fi, 1]]))
+    owner, lab = keys // base, keys % base
+    count = np.bincount(owner, minlength=n)
+    three = curve[count[curve] == 3]
+    start = np.searchsorted(owner, three)
+    labs = np.stack([lab[start], lab[start + 1], lab[start + 2]], axis=1)
+    todo = np.ones(len(three), bool)
+    for region in regions:
+        inside = np.isin(labs, region)
+        k = inside.sum(axis=1)
+        hit = todo & ((k == 1) | (k == 2))
+        # The two labels on the same side of the region: inside if two are, else outside.
+        same = inside == (k == 2)[:, None]
+        pick = np.sort(np.where(same, labs, np.iinfo(np.int64).max), axis=1)[:, :2]
+        internal[three[hit]] = pick[hit, 0] * base + pick[hit, 1]
+        todo &= ~hit
+    cost = np.zeros(len(fl))
+    for rank, region in enumerate(regions):
+        inside = np.isin(fl, region)
+        cost = np.maximum(cost, np.where(inside[:, 0] ^ inside[:, 1], len(regions) - rank, 0))
+    vcost = np.zeros(n)
+    np.maximum.at(vcost, faces.ravel(), np.repeat(cost, 3))
+    weights = _CORRECTION_BASE ** vcost
+    return {"vertex_pair": vertex_pair, "internal_pair": internal, "weights": weights,
+            "split_curves": int(np.count_nonzero(internal >= 0))}
+
+
+def _operator_after_flips(adjacency, old_faces, faces, n, *, w_cross, classes, sheets=None):
     """:func:`build_multilabel_operator` for ``faces``, which differ from ``old_faces``
     by flips inside interfaces; ``adjacency`` ``(indptr, indices)`` of ``old_faces``
     (None: build it). Returns ``(L, adjacency of faces)``: the rows of the flipped
@@ -360,7 +501,8 @@ def _operator_after_flips(adjacency, old_faces, faces, n, *, w_cross, classes):
     adj = None if adjacency is None else adjacency_after_flips(*adjacency, old_faces, faces)
     if adj is None:
         adj = build_adjacency(faces, n)[:2]
-    ptr, cols, vals = umbrella_rows(*adj, classes["kind"], classes["junction_keys"], w_cross)
+    ptr, cols, vals = umbrella_rows(*adj, classes["kind"], classes["junction_keys"], w_cross,
+                                    **_sheet_arrays(sheets))
     return csr_matrix((vals, cols.astype(np.int32), ptr), shape=(n, n)), adj
 
 
@@ -534,7 +676,7 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
                       mu: float = -0.53, w_cross: float = 0.3, preserve_volume: bool = True,
                       newton_steps: int = 6, relax_iterations: int = 4, flip_edges: bool = True,
                       passes: int = 3, placement: str = "corners",
-                      operator=None) -> MultiLabelSurface:
+                      operator=None, regions=None) -> MultiLabelSurface:
     """Smooth a conforming multi-label surface, keeping every component's voxel volume.
 
     Steps: ``iterations`` Taubin iterations on the cuberille's own triangles,
@@ -582,6 +724,14 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         ``w_cross``, to reuse across calls. Only used with ``flip_edges=False``
         (flips change the faces, so the operator is rebuilt after them); it also
         turns the relaxation off.
+    regions : sequence of label collections, optional
+        Composite regions (e.g. BraTS tumour core ``(1, 3, 4)``, whole tumour
+        ``(1, 2, 3, 4)``, enhancing tumour ``(4,)``), first kept smoothest. A
+        junction curve that the first region holding one or two of its three labels
+        splits is smoothed as part of that region's surface, and the volume
+        correction moves the sheets inside a region before its surface (see
+        :func:`region_sheets`). Default none: every curve follows the ``w_cross``
+        rule and every vertex moves alike in the correction.
 
     Returns
     -------
@@ -598,9 +748,10 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         raise ParameterError(f"flip_edges must be true or false, got {flip_edges!r}")
     if placement not in PLACEMENTS:
         raise ParameterError(f"placement must be one of {list(PLACEMENTS)}, got {placement!r}")
+    regions = _check_regions(regions)
     common = dict(iterations=iterations, lam=lam, mu=mu, w_cross=w_cross, preserve_volume=preserve_volume,
                   newton_steps=newton_steps, relax_iterations=relax_iterations, passes=passes,
-                  placement=placement)
+                  placement=placement, regions=regions)
     out, pairs, n_flips = _smooth_once(surface, flip_edges=flip_edges, operator=operator, **common)
     if not (pairs and n_flips):
         return out
@@ -627,7 +778,7 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
 
 
 def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newton_steps, relax_iterations,
-                 flip_edges, passes, placement, operator, frozen=None):
+                 flip_edges, passes, placement, operator, regions=(), frozen=None):
     """One run of :func:`smooth_multilabel`'s steps on validated parameters: ``(result,
     the crossing face pairs left, edge flips made)``. ``frozen`` (n,) bool, optional: vertices
     whose faces are not flipped and which relaxation does not move."""
@@ -643,20 +794,27 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
     x = (place_vertices(surface, classes=topo["classes"]) if placement == "surface_nets"
          else surface.vertices.copy())
     n_flips = 0
+    sheets = None
+    if regions:
+        cache = topo.setdefault("sheets", {})
+        if regions not in cache:
+            cache[regions] = region_sheets(faces, face_labels, topo["classes"]["kind"], regions)
+        sheets = cache[regions]
     if operator is None:
         if "adjacency" not in topo:
             from ._kernels import build_adjacency
 
             topo["adjacency"] = build_adjacency(faces, n)[:2]
         adjacency = topo["adjacency"]
-        # The operator of the surface's own faces depends only on them and w_cross.
+        # The operator of the surface's own faces depends only on them, w_cross and the regions.
         ops = topo.setdefault("operators", {})
-        if float(w_cross) not in ops:
+        key = (float(w_cross), regions)
+        if key not in ops:
             while len(ops) >= 2:  # a w_cross slider: keep the last two (5 MB each on BraTS)
                 del ops[next(iter(ops))]
-            ops[float(w_cross)] = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross,
-                                                            classes=topo["classes"], adjacency=adjacency)
-        lap, cls = ops[float(w_cross)]
+            ops[key] = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross,
+                                                 classes=topo["classes"], adjacency=adjacency, sheets=sheets)
+        lap, cls = ops[key]
         kinds = cls["kind"]
     else:
         lap, kinds = operator, None
@@ -685,11 +843,14 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
         # updated where they changed (none flipped: the operator of the pass before).
         if done:
             lap, adjacency = _operator_after_flips(adjacency, old_faces, faces, n, w_cross=w_cross,
-                                                   classes=cls)
+                                                   classes=cls, sheets=sheets)
     info = {"iterations": int(iterations), "lam": float(lam), "mu": float(mu),
             "w_cross": float(w_cross), "relax_iterations": int(relax_iterations),
             "flip_edges": bool(flip_edges), "passes": int(n_pass), "edge_flips": int(n_flips),
             "placement": placement}
+    if regions:
+        info["regions"] = [list(r) for r in regions]
+        info["region_split_curve_vertices"] = sheets["split_curves"]
     if kinds is not None:
         info["vertex_classes"] = {"interface": int(np.sum(kinds == INTERFACE)),
                                   "curve": int(np.sum(kinds == CURVE)),
@@ -708,7 +869,8 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
     x, vinfo, pairs = _correct_without_crossings(x, faces, comp, targets, movable,
                                                  staircase=surface.staircase_vertices,
                                                  contacts=topo["contact_copies"], steps=newton_steps,
-                                                 system=system, correct=bool(preserve_volume))
+                                                 system=system, correct=bool(preserve_volume),
+                                                 weights=None if sheets is None else sheets["weights"])
     key = "volume_correction" if preserve_volume else "crossing_repair"
     info[key] = {**vinfo, "components": comp["n_components"]} if preserve_volume else vinfo
     # Copies: the cached topology arrays must not be shared with the caller.
@@ -745,7 +907,7 @@ def _taubin_steps(x, lap, lam, mu, iterations, *, backend="auto"):
 
 
 def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, contacts, steps,
-                               system=None, correct=True):
+                               system=None, correct=True, weights=None):
     """Volume correction that leaves no self-intersections where it can; ``(y, info, pairs)``.
 
     The correction inflates each component along its normals. Where a collapsed
@@ -771,7 +933,8 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, c
     else the one with the fewest (``info['new_crossings']``) among those that hold
     every volume, and its crossing pairs. ``contacts``: the split copies
     (:func:`_contact_copies`). ``correct=False``: the same without volume correction
-    (``comp``, ``targets`` and ``system`` unused).
+    (``comp``, ``targets`` and ``system`` unused). ``weights`` (n,), optional: the
+    correction's vertex weights (:func:`region_sheets`).
     """
     from .errors import MeshError
     from .multilabel_volume import _VolumeSystem, _correct
@@ -788,7 +951,7 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, c
         system = _VolumeSystem(faces, fc, len(x), nc, movable)
     if nc:
         y, vinfo = _correct(x, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
-                            staircase=staircase, system=system)
+                            staircase=staircase, system=system, weights=weights)
     else:
         y, vinfo = x, {}
     thorough = bool(vinfo.get("thorough_rescue"))
@@ -817,7 +980,8 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, c
             remap[held] = np.arange(len(held))
             try:
                 y, vinfo = _correct(start, faces, remap[fc], targets[held], steps=steps,
-                                    movable=movable & local, rtol=1e-10, staircase=staircase)
+                                    movable=movable & local, rtol=1e-10, staircase=staircase,
+                                    weights=weights)
                 local_ok = residual(y) <= _ACCEPT_RESIDUAL
             except MeshError:  # a held component with no movable vertex near
                 y, local_ok = start, False
@@ -827,7 +991,7 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, c
             pairs = _crossings_at(y, faces, find_self_intersections, changed=near)
         else:  # the local correction cannot hold the volumes: correct everywhere from there
             y, vinfo = _correct(y, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
-                                staircase=staircase, system=system)
+                                staircase=staircase, system=system, weights=weights)
             pairs = _crossings_at(y, faces, find_self_intersections)
         thorough |= bool(vinfo.get("thorough_rescue"))
         if residual(y) > _ACCEPT_RESIDUAL:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import MeshError
+from .errors import MeshError, ParameterError
 
 __all__ = ["label_components", "signed_volumes", "volume_jacobian", "correct_volumes", "cross_rows"]
 
@@ -263,7 +263,8 @@ def volume_jacobian(vertices: np.ndarray, faces: np.ndarray, face_component: np.
 
 def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.ndarray,
                     targets: np.ndarray, *, steps: int = 3, movable: np.ndarray | None = None,
-                    rtol: float = 1e-10, staircase: np.ndarray | None = None) -> tuple:
+                    rtol: float = 1e-10, staircase: np.ndarray | None = None,
+                    weights: np.ndarray | None = None) -> tuple:
     """Move vertices so every component encloses its target volume.
 
     Parameters
@@ -284,6 +285,9 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
         Positions at which every component has its target volume (the voxel
         boundary); components that smoothing collapsed are first blended back
         toward them (see ``_rescue_collapsed``).
+    weights : (n,) float, optional
+        Positive vertex weights of the minimum-norm step, ``dx = W J^T (J W J^T)^-1 r``:
+        a vertex with a smaller weight moves less (default: all 1).
 
     Returns
     -------
@@ -297,8 +301,13 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
     faces = np.asarray(faces, np.int64)
     face_component = np.asarray(face_component, np.int64)
     targets = np.asarray(targets, np.float64)
+    if weights is not None:
+        weights = np.asarray(weights, np.float64)
+        if weights.shape != (len(x),) or not np.all(np.isfinite(weights) & (weights > 0)):
+            raise ParameterError(f"weights must be {len(x)} finite values > 0, one per vertex; got shape "
+                                 f"{weights.shape}")
     return _correct(x, faces, face_component, targets, steps=steps, movable=movable, rtol=rtol,
-                    staircase=staircase)
+                    staircase=staircase, weights=weights)
 
 
 def _volumes_about(points):
@@ -316,7 +325,8 @@ def _volumes_about(points):
 _RETRY_ABOVE = 1e-6
 
 
-def _correct(x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None):
+def _correct(x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None,
+             weights=None):
     """:func:`correct_volumes` on validated arrays; ``system`` a ``_VolumeSystem`` to reuse.
 
     Where the Newton steps stall (a speck inside another label that smoothing
@@ -324,17 +334,18 @@ def _correct(x, faces, face_component, targets, *, steps, movable, rtol, stairca
     thorough rescue; the result with the smaller residual is kept.
     """
     y, info = _correct_once(x, faces, face_component, targets, steps=steps, movable=movable, rtol=rtol,
-                            staircase=staircase, system=system)
+                            staircase=staircase, system=system, weights=weights)
     if info["max_rel_residual"] > _RETRY_ABOVE and staircase is not None and len(targets):
         y2, info2 = _correct_once(x, faces, face_component, targets, steps=steps, movable=movable,
-                                  rtol=rtol, staircase=staircase, system=system, thorough=True)
+                                  rtol=rtol, staircase=staircase, system=system, thorough=True,
+                                  weights=weights)
         if info2["max_rel_residual"] < info["max_rel_residual"]:
             return y2, {**info2, "thorough_rescue": True}
     return y, info
 
 
 def _correct_once(x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None,
-                  thorough=False):
+                  thorough=False, weights=None):
     from scipy.sparse import identity
     from scipy.sparse.linalg import splu
 
@@ -369,7 +380,14 @@ def _correct_once(x, faces, face_component, targets, *, steps, movable, rtol, st
             # vertices cannot change their total, as in a local retry), the leftover
             # goes to the large components, whose relative tolerance it barely touches.
             grads = system.gradients(xl, centred=True) / scale[system.slot_c][:, None]
-            jjt = system.normal_matrix(grads)
+            if weights is not None:
+                # Weighted minimum norm, dx = W J^T (J W J^T)^-1 r: J W J^T from the
+                # gradients scaled by sqrt(w), the step from those scaled by w.
+                w_slot = weights[system.slot_v][:, None]
+                jjt = system.normal_matrix(grads * np.sqrt(w_slot))
+                grads = grads * w_slot
+            else:
+                jjt = system.normal_matrix(grads)
             diag = jjt.diagonal()
             if np.any(diag <= 0):
                 bad = int(np.flatnonzero(diag <= 0)[0])

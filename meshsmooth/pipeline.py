@@ -160,7 +160,7 @@ def run_pipeline(
         t = time.perf_counter()
         pairs, ml_notes = multilabel_pipeline(
             volume, sel, method=method, iterations=iterations, params=params,
-            min_component_voxels=min_component_voxels,
+            min_component_voxels=min_component_voxels, schema=sch,
         )
         notes.extend(ml_notes)
         timings["surface_and_smoothing"] = time.perf_counter() - t

@@ -8,10 +8,11 @@ The maps are :func:`test_multilabel.noisy_labels` (seed-reproducible: voxel nois
 blurred blobs with specks, overlapping boxes; 2-13 voxels a side, 1-5 labels; odd
 seeds with a random rotation, scaling, mirroring and shift). Checks, per map:
 
-- ``multilabel``: the conforming surface with the default smoothing: every label
-  watertight at its voxel volume (1e-8 relative), no crossing face pair;
+- ``multilabel``: the conforming surface with the default smoothing and the BraTS
+  2015 regions (as the pipeline smooths a BraTS map): every label watertight at its
+  voxel volume (1e-8 relative), no crossing face pair;
 - ``options``: the same with random options (iterations 0-30, ``w_cross`` 0-0.5,
-  flips and volume correction on or off);
+  flips and volume correction on or off, half with up to three random regions);
 - ``methods``: one smoothing method (in turn) through :func:`run_pipeline`: no
   exception other than a :class:`MeshsmoothError`, finite vertices and metrics,
   watertight meshes;
@@ -45,6 +46,8 @@ from test_multilabel import noisy_labels  # noqa: E402
 from meshsmooth.errors import MeshsmoothError  # noqa: E402
 from meshsmooth.mesh import topology_report  # noqa: E402
 from meshsmooth.multilabel import extract_multilabel_surface  # noqa: E402
+from meshsmooth.labels import SCHEMAS  # noqa: E402
+from meshsmooth.multilabel_pipeline import smoothing_regions  # noqa: E402
 from meshsmooth.multilabel_smooth import smooth_multilabel  # noqa: E402
 from meshsmooth.pipeline import run_pipeline  # noqa: E402
 from meshsmooth.quality import compute_signed_volume, count_self_intersections  # noqa: E402
@@ -65,12 +68,24 @@ def _labels_exact(surface, lab, det, *, volumes=True):
     return None
 
 
+def _random_regions(labels, rng):
+    """Up to three random label subsets (nested or not) as composite regions."""
+    labels = list(labels)
+    out = []
+    for _ in range(int(rng.integers(1, 4))):
+        k = int(rng.integers(1, len(labels) + 1))
+        out.append(sorted(int(v) for v in rng.choice(labels, size=k, replace=False)))
+    return out
+
+
 def check_multilabel(lab, aff, rng, *, options=False):
     s = extract_multilabel_surface(LabelVolume(lab, aff))
-    opts = {}
+    # The defaults as the pipeline runs them on a BraTS map: its regions, tumour core first.
+    opts = {"regions": [list(r) for r in smoothing_regions(SCHEMAS["brats2015"], s.labels)]}
     if options:
         opts = dict(iterations=int(rng.integers(0, 31)), w_cross=float(rng.choice([0.0, 0.1, 0.3, 0.5])),
-                    preserve_volume=bool(rng.random() < 0.8), flip_edges=bool(rng.random() < 0.8))
+                    preserve_volume=bool(rng.random() < 0.8), flip_edges=bool(rng.random() < 0.8),
+                    regions=_random_regions(s.labels, rng) if rng.random() < 0.5 and s.labels else None)
     sm = smooth_multilabel(s, **opts)
     if not np.isfinite(sm.vertices).all():
         return f"{opts}: non-finite vertices"

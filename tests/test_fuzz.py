@@ -148,9 +148,9 @@ def test_every_method_through_the_pipeline_gives_finite_metrics(labels, affine, 
 
 @FUZZ
 @given(labels=label_volumes(), affine=affines(), w_cross=st.sampled_from([0.0, 0.3]),
-       flips=st.booleans())
+       flips=st.booleans(), regions=st.booleans())
 def test_multilabel_smoothing_on_random_volumes_is_watertight_exact_and_crossing_free(
-        labels, affine, w_cross, flips):
+        labels, affine, w_cross, flips, regions):
     """The conforming multi-label surface of a random label map (voxel noise with
     boxes: contacts at split edges and corners everywhere), smoothed: every label
     watertight and outward at its voxel volume to 1e-8, no crossing face pair (a
@@ -161,7 +161,12 @@ def test_multilabel_smoothing_on_random_volumes_is_watertight_exact_and_crossing
 
     vol = LabelVolume(labels, affine, name="fuzz")
     s = extract_multilabel_surface(vol)
-    sm = smooth_multilabel(s, w_cross=w_cross, flip_edges=flips)
+    # regions: the BraTS 2015 regions, tumour core first, as the pipeline smooths them.
+    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.multilabel_pipeline import smoothing_regions
+
+    sm = smooth_multilabel(s, w_cross=w_cross, flip_edges=flips,
+                           regions=smoothing_regions(SCHEMAS["brats2015"], s.labels) if regions else None)
     assert np.isfinite(sm.vertices).all()
     assert count_self_intersections(s.vertices, s.faces)["pairs"] == 0
     assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0

@@ -420,7 +420,7 @@ def test_volume_jacobian_matches_finite_differences():
 
 
 @pytest.mark.parametrize("kernel", ["component_volumes", "component_volumes_about", "vertex_normals",
-                                    "slot_gradients", "umbrella_rows", "pair_dots"])
+                                    "slot_gradients", "umbrella_rows", "umbrella_rows_regions", "pair_dots"])
 def test_compiled_kernels_match_numpy(kernel):
     from meshsmooth import multilabel_kernels as mk
     from meshsmooth.multilabel_volume import _VolumeSystem
@@ -440,14 +440,20 @@ def test_compiled_kernels_match_numpy(kernel):
             kw = {"origins": np.random.default_rng(1).normal(size=(comp["n_components"], 3))}
     elif kernel == "vertex_normals":
         args = (v, s.faces)
-    elif kernel == "umbrella_rows":
+    elif kernel.startswith("umbrella_rows"):
         from meshsmooth._kernels import build_adjacency
+        from meshsmooth.multilabel_smooth import region_sheets
 
         cls = classify_vertices(s.faces, s.face_labels, s.n_vertices)
         assert np.any(cls["kind"] == CURVE) and np.any(cls["kind"] == CORNER)
         je = cls["edges"][cls["junction_edge"]]
         indptr, indices, _ = build_adjacency(s.faces, s.n_vertices)
         args = (indptr, indices, cls["kind"], np.sort(je[:, 0] * s.n_vertices + je[:, 1]), 0.3)
+        if kernel == "umbrella_rows_regions":
+            kernel = "umbrella_rows"
+            sh = region_sheets(s.faces, s.face_labels, cls["kind"], ((1, 3, 4), (1, 2, 3, 4), (4,)))
+            assert sh["split_curves"] > 0
+            kw = {"vertex_pair": sh["vertex_pair"], "internal_pair": sh["internal_pair"]}
     else:
         system = _VolumeSystem(s.faces, comp["face_component"], s.n_vertices, comp["n_components"])
         if kernel == "pair_dots":
@@ -1422,6 +1428,61 @@ def test_brats_self_intersections(brats_case, brats_results):
         before = count_self_intersections(*_vf(s.region_mesh(vals, staircase=True)))["pairs"]
         after = count_self_intersections(*_vf(sm.region_mesh(vals)))["pairs"]
         assert after <= before, (name, before, after)
+
+
+@pytest.fixture(scope="module")
+def brats_region_aware():
+    """The BraTS cases smoothed as the pipeline does it: the schema's regions, tumour core first."""
+    from meshsmooth.multilabel_pipeline import smoothing_regions
+    from meshsmooth.labels import SCHEMAS
+
+    cache = {}
+
+    def get(case, s):
+        if case not in cache:
+            cache[case] = smooth_multilabel(s, regions=smoothing_regions(SCHEMAS["brats2015"], s.labels))
+        return cache[case]
+
+    return get
+
+
+def test_brats_region_aware_smoothing_smooths_the_tumour_core_and_keeps_every_volume(
+        brats_case, brats_results, brats_region_aware, brats_mc_taubin):
+    """Tumour core first (the pipeline's default): measured curvature sigma of the tumour
+    core 0.461 -> 0.394 (pat0001), 0.603 -> 0.527 (pat0002); the whole tumour within 1 %;
+    the enhancing label 0.485 -> 0.482 and 0.634 -> 0.667. Every label and region still
+    watertight at its voxel volume, Dice > 0.95, no crossing, every vertex within a voxel
+    of the voxel boundary (max 0.95 / 0.89 mm)."""
+    from meshsmooth.quality import count_self_intersections
+    from meshsmooth.volume import crop_to_labels
+
+    case, path = brats_case
+    vol, s, plain = brats_results(case, path)
+    aware = brats_region_aware(case, s)
+    assert aware.meta["smoothing"]["regions"] == [[1, 3, 4], [1, 2, 3, 4], [4]]
+    sig = {name: (area_weighted_h_sigma(*_vf(plain.region_mesh(vals))),
+                  area_weighted_h_sigma(*_vf(aware.region_mesh(vals))))
+           for name, vals in REGIONS_2015.items()}
+    assert sig["tumor_core"][1] < 0.9 * sig["tumor_core"][0], sig
+    assert sig["whole_tumor"][1] < 1.02 * sig["whole_tumor"][0], sig
+    assert sig["enhancing_tumor"][1] < 1.1 * sig["enhancing_tumor"][0], sig
+    box = crop_to_labels(vol, margin=2)
+    items = {**{str(v): [v] for v in BRATS_VOXELS[case]}, **REGIONS_2015}
+    for name, vals in items.items():
+        m = aware.region_mesh(vals)
+        assert topology_report(m.faces)["watertight"], name
+        truth = sum(BRATS_VOXELS[case][v] for v in vals) * vol.voxel_volume
+        assert abs(signed_volume(m.vertices, m.faces) - truth) / truth < 1e-6, name
+        dice = compute_dice(voxelize_mesh(m.vertices, m.faces, box.shape, box.affine), np.isin(box.labels, vals))
+        assert dice > 0.95, (name, dice)
+        # Triangles: within 3 % of plain Taubin's (measured: the enhancing label on
+        # pat0002 1.192 against 1.166, 1.172 without regions; every other within 1 %).
+        ours_ar = compute_aspect_ratio(m.vertices, m.faces).mean()
+        plain_ar = compute_aspect_ratio(*_vf(plain.region_mesh(vals))).mean()
+        assert ours_ar <= 1.03 * max(brats_mc_taubin(case, vol, vals)[0], plain_ar), (name, ours_ar)
+    assert count_self_intersections(aware.vertices, aware.faces)["pairs"] == 0
+    assert aware.meta["smoothing"]["volume_correction"]["new_crossings"] == 0
+    assert compute_staircase_distance(aware).max() < 1.0
 
 
 # ---------------------------------------------------------------------------

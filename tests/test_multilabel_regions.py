@@ -1,0 +1,270 @@
+"""Region-aware smoothing of the conforming surface: composite regions (BraTS tumour core,
+whole tumour, enhancing tumour) kept smooth where the labels inside them meet.
+
+Checked against dense references (the operator's weights from the faces, the vertex
+weights from the label pairs), against the same smoothing without regions (a region's
+curvature spread falls, every label keeps its voxel volume and watertight surface, no
+crossing), and through the pipeline's defaults.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from meshsmooth.errors import ParameterError
+from meshsmooth.labels import SCHEMAS
+from meshsmooth.mesh import topology_report
+from meshsmooth.multilabel import extract_multilabel_surface
+from meshsmooth.multilabel_pipeline import (
+    REGION_PRIORITY,
+    extract_multilabel_regions,
+    smooth_multilabel_regions,
+    smoothing_regions,
+)
+from meshsmooth.multilabel_smooth import (
+    CURVE,
+    INTERFACE,
+    _CORRECTION_BASE,
+    build_multilabel_operator,
+    classify_vertices,
+    region_sheets,
+    smooth_multilabel,
+)
+from meshsmooth.multilabel_volume import correct_volumes, label_components
+from meshsmooth.quality import count_self_intersections
+from meshsmooth.volume import LabelVolume
+from tests.test_multilabel import area_weighted_h_sigma, check_label_surfaces, signed_volume
+
+CORE = (1, 3)
+WHOLE = (1, 2, 3)
+REGIONS = (CORE, WHOLE)
+
+
+def core_in_shell(n=24, r_core=6.5, r_shell=9.5):
+    """A ball of label 2 around a ball cut by an oblique plane into labels 1 and 3:
+    the core {1, 3} meets the shell along a staircase junction curve (1, 2, 3)."""
+    g = np.mgrid[:n, :n, :n].astype(float) - (n - 1) / 2
+    r = np.sqrt((g**2).sum(0))
+    lab = np.zeros(r.shape, np.int16)
+    lab[r <= r_shell] = 2
+    core = r <= r_core
+    side = g[0] + 0.4 * g[1] + 0.2 * g[2] < 0.3
+    lab[core & side] = 1
+    lab[core & ~side] = 3
+    return lab
+
+
+@pytest.fixture(scope="module")
+def shell():
+    lab = core_in_shell()
+    return lab, extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+
+
+def _labels_around(faces, face_labels, n):
+    around = [set() for _ in range(n)]
+    pairs = [set() for _ in range(n)]
+    for f, (a, b) in zip(faces, face_labels):
+        for v in f:
+            around[v].update((int(a), int(b)))
+            pairs[v].add((min(int(a), int(b)), max(int(a), int(b))))
+    return around, pairs
+
+
+def test_region_sheets_against_the_label_pairs_of_every_vertex(shell):
+    lab, s = shell
+    kind = classify_vertices(s.faces, s.face_labels, s.n_vertices)["kind"]
+    sh = region_sheets(s.faces, s.face_labels, kind, REGIONS)
+    base = int(s.face_labels.max()) + 1
+    around, pairs = _labels_around(s.faces, s.face_labels, s.n_vertices)
+    curves = np.flatnonzero(kind == CURVE)
+    assert len(curves) and sh["split_curves"] == len(curves)
+    for v in range(s.n_vertices):
+        if kind[v] == INTERFACE:
+            (a, b), = pairs[v]
+            assert sh["vertex_pair"][v] == a * base + b
+        else:
+            assert sh["vertex_pair"][v] == -1
+        if kind[v] == CURVE:
+            # Every curve here is where 1, 3 (the core) meet 2: the core splits it and
+            # the sheet between 1 and 3, inside the core, is the one left behind.
+            assert around[v] == {1, 2, 3}
+            assert sh["internal_pair"][v] == 1 * base + 3
+        # Weights: the first region's surface (a 1|2 or 2|3 face) 0.5 ** 2, the whole
+        # surface's only (0|2) 0.5 ** 1, inside both (1|3) 1.
+        cost = max({(1, 2): 2, (2, 3): 2, (0, 2): 1, (1, 3): 0}[p] for p in pairs[v])
+        assert sh["weights"][v] == pytest.approx(_CORRECTION_BASE ** cost)
+    # Without regions: nothing split, every weight 1.
+    none = region_sheets(s.faces, s.face_labels, kind, ())
+    assert none["split_curves"] == 0 and np.all(none["internal_pair"] == -1) and np.all(none["weights"] == 1)
+
+
+def test_operator_with_regions_matches_a_dense_reference(shell):
+    lab, s = shell
+    w_cross = 0.3
+    cls = classify_vertices(s.faces, s.face_labels, s.n_vertices)
+    kind = cls["kind"]
+    sh = region_sheets(s.faces, s.face_labels, kind, REGIONS)
+    lap, _ = build_multilabel_operator(s.faces, s.face_labels, s.n_vertices, w_cross=w_cross, sheets=sh)
+    n = s.n_vertices
+    edge_pairs = {}
+    for f, (a, b) in zip(s.faces, s.face_labels):
+        for i in range(3):
+            e = tuple(sorted((int(f[i]), int(f[(i + 1) % 3]))))
+            edge_pairs.setdefault(e, set()).add((min(int(a), int(b)), max(int(a), int(b))))
+    ref = np.zeros((n, n))
+    for (a, b), p in edge_pairs.items():
+        for u, v in ((a, b), (b, a)):
+            if kind[u] == INTERFACE:
+                ref[u, v] = 1.0
+            elif kind[u] == CURVE:
+                if len(p) >= 2:
+                    ref[u, v] = 1.0  # along the curve
+                elif kind[v] == INTERFACE:
+                    ref[u, v] = 0.0 if p == {(1, 3)} else 1.0  # the core's surface, not inside it
+                else:
+                    ref[u, v] = w_cross
+    deg = ref.sum(axis=1)
+    mov = deg > 0
+    ref[mov] /= deg[mov, None]
+    ref[mov, np.flatnonzero(mov)] -= 1.0
+    dense = lap.toarray()
+    assert np.allclose(dense, ref)
+    # The rule is what changed: without regions the same curve rows use w_cross.
+    plain, _ = build_multilabel_operator(s.faces, s.face_labels, s.n_vertices, w_cross=w_cross)
+    curve = kind == CURVE
+    assert not np.allclose(plain.toarray()[curve], dense[curve])
+    assert np.allclose(plain.toarray()[~curve], dense[~curve])
+
+
+def test_a_region_gets_smoother_and_every_label_keeps_its_volume(shell):
+    lab, s = shell
+    plain = smooth_multilabel(s)
+    aware = smooth_multilabel(s, regions=[list(CORE), list(WHOLE)])
+    # Measured: the core {1, 3} 0.179 -> 0.119 1/mm; its labels, which now meet its
+    # surface at a crease, 0.283 -> 0.305 and 0.273 -> 0.286; the shell 0.181 -> 0.165.
+    core0 = area_weighted_h_sigma(*_vf(plain.region_mesh(list(CORE))))
+    core1 = area_weighted_h_sigma(*_vf(aware.region_mesh(list(CORE))))
+    assert core1 < 0.8 * core0
+    shell0 = area_weighted_h_sigma(*_vf(plain.label_mesh(2)))
+    shell1 = area_weighted_h_sigma(*_vf(aware.label_mesh(2)))
+    assert shell1 < shell0
+    check_label_surfaces(aware, lab, 1.0)
+    for vals in (CORE, WHOLE):
+        m = aware.region_mesh(list(vals))
+        assert topology_report(m.faces)["watertight"]
+        assert signed_volume(m.vertices, m.faces) == pytest.approx(float(np.isin(lab, vals).sum()), rel=1e-9)
+    assert count_self_intersections(aware.vertices, aware.faces)["pairs"] == 0
+    info = aware.meta["smoothing"]
+    assert info["regions"] == [list(CORE), list(WHOLE)]
+    assert info["region_split_curve_vertices"] > 0
+    assert info["volume_correction"]["max_rel_residual"] < 1e-9
+    assert "regions" not in plain.meta["smoothing"]
+
+
+def test_regions_are_checked_and_normalised(shell):
+    _, s = shell
+    for bad in ("tumor_core", [[1.5]], [[-1]], [[True]], [3], 7):
+        with pytest.raises(ParameterError, match="region"):
+            smooth_multilabel(s, iterations=1, regions=bad)
+    out = smooth_multilabel(s, iterations=2, regions=[[3, 1], (1, 3), [], [2, 1, 3]])
+    assert out.meta["smoothing"]["regions"] == [[1, 3], [1, 2, 3]]
+    # No region, or one of a label the surface lacks (it splits no curve and bounds no
+    # face): the plain result, bit for bit.
+    ref = smooth_multilabel(s, iterations=2)
+    for same in (None, [], [[7]]):
+        assert np.array_equal(smooth_multilabel(s, iterations=2, regions=same).vertices, ref.vertices), same
+
+
+def test_weighted_volume_correction_moves_low_weight_vertices_less():
+    lab = np.zeros((4, 4, 4), np.int16)
+    lab[1:3, 1:3, 1:3] = 1
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    comp = label_components(s.faces, s.face_labels, s.n_vertices)
+    centre = s.vertices.mean(axis=0)
+    shrunk = centre + 0.9 * (s.vertices - centre)
+    top = s.vertices[:, 2] > centre[2]
+    w = np.where(top, 1.0, 0.01)
+    target = np.array([8.0])
+    plain, _ = correct_volumes(shrunk, s.faces, comp["face_component"], target, steps=8)
+    x, info = correct_volumes(shrunk, s.faces, comp["face_component"], target, steps=8, weights=w)
+    m = s.label_mesh(1)
+    idx = m.meta["multilabel_vertex_index"]
+    assert signed_volume(x[idx], m.faces) == pytest.approx(8.0, rel=1e-10)
+    assert info["max_rel_residual"] < 1e-10
+    move_w = np.linalg.norm(x - shrunk, axis=1)
+    move_p = np.linalg.norm(plain - shrunk, axis=1)
+    # The bottom barely moves (weight 0.01; measured 3-8 % of its unweighted move, the
+    # multiplier being larger); the top takes the volume and moves more than unweighted.
+    assert np.all(move_w[~top] < 0.1 * move_p[~top])
+    assert move_w[top].min() > move_p[top].max()
+    for bad in (np.ones(3), np.where(top, 1.0, 0.0), np.where(top, 1.0, np.nan)):
+        with pytest.raises(ParameterError, match="weights"):
+            correct_volumes(shrunk, s.faces, comp["face_component"], target, weights=bad)
+
+
+def test_smoothing_regions_follow_the_priority_and_the_labels_present():
+    b15 = SCHEMAS["brats2015"]
+    assert REGION_PRIORITY[0] == "tumor_core"
+    assert smoothing_regions(b15, [1, 2, 3, 4]) == ((1, 3, 4), (1, 2, 3, 4), (4,))
+    # Restricted to the labels on the surface; empty regions and repeats dropped.
+    assert smoothing_regions(b15, [1, 2]) == ((1,), (1, 2))
+    assert smoothing_regions(b15, [2]) == ((2,),)
+    assert smoothing_regions(SCHEMAS["brats2021"], [1, 2, 4]) == ((1, 4), (1, 2, 4), (4,))
+    # The 2024 post-treatment resection cavity is in no region.
+    assert smoothing_regions(SCHEMAS["brats2024"], [1, 2, 3, 4]) == ((1, 3), (1, 2, 3), (3,))
+    assert smoothing_regions(SCHEMAS["generic"], [1, 2, 3]) == ()
+    assert smoothing_regions(b15, [1, 2], names=True) == (((1,), (1, 2)), ("tumor_core", "whole_tumor"))
+
+
+def brats_like():
+    """Labels 1-4 nested as in BraTS 2015 (edema around a core of necrosis, a
+    non-enhancing patch and an enhancing rim)."""
+    n = 22
+    g = np.mgrid[:n, :n, :n].astype(float) - (n - 1) / 2
+    r = np.sqrt((g**2).sum(0))
+    lab = np.zeros(r.shape, np.int16)
+    lab[r <= 9] = 2
+    lab[r <= 6] = 4
+    lab[r <= 4] = 1
+    lab[(r <= 6) & (g[0] > 2.5) & (g[1] > 0)] = 3
+    return lab
+
+
+def test_pipeline_smooths_the_schema_regions_by_default_and_can_switch_it_off():
+    vol = LabelVolume(brats_like(), np.eye(4), name="synthetic")
+    regions = extract_multilabel_regions(vol, schema=SCHEMAS["brats2015"])
+    assert regions.regions == ((1, 3, 4), (1, 2, 3, 4), (4,))
+    assert regions.region_names == ("tumor_core", "whole_tumor", "enhancing_tumor")
+    pairs, notes = smooth_multilabel_regions(regions)
+    assert any("kept smooth" in n and n.endswith("tumor_core (1, 3, 4), whole_tumor (1, 2, 3, 4), "
+                                                 "enhancing_tumor (4)") for n in notes), notes
+    info = pairs["tumor_core"][1].meta["smoothing"]
+    assert info["regions"] == [[1, 3, 4], [1, 2, 3, 4], [4]]
+    assert info["region_split_curve_vertices"] > 0
+    off, off_notes = smooth_multilabel_regions(regions, params={"region_aware": False})
+    assert "regions" not in off["tumor_core"][1].meta["smoothing"]
+    assert not any("kept smooth" in n for n in off_notes)
+    ref = smooth_multilabel(regions.surface)
+    assert np.array_equal(off["tumor_core"][1].vertices, ref.region_mesh([1, 3, 4]).vertices)
+    assert not np.array_equal(pairs["tumor_core"][1].vertices, off["tumor_core"][1].vertices)
+    with pytest.raises(ParameterError, match="region_aware"):
+        smooth_multilabel_regions(regions, params={"region_aware": "yes"})
+    # Generic labels: no regions, the plain smoothing.
+    generic = extract_multilabel_regions(vol, schema=SCHEMAS["generic"])
+    assert generic.regions == ()
+
+
+def test_run_pipeline_passes_its_schema_to_the_conforming_surface():
+    from meshsmooth.pipeline import run_pipeline
+
+    vol = LabelVolume(brats_like(), np.eye(4), name="synthetic")
+    res = run_pipeline(vol, multilabel=True, iterations=5)
+    assert res.schema == "brats2015"
+    assert res.items["tumor_core"].smoothed.meta["smoothing"]["regions"] == [[1, 3, 4], [1, 2, 3, 4], [4]]
+    generic = run_pipeline(vol, multilabel=True, iterations=5, schema="generic")
+    assert all("regions" not in it.smoothed.meta["smoothing"] for it in generic.items.values())
+
+
+def _vf(m):
+    return m.vertices, m.faces
