@@ -1288,23 +1288,33 @@ def brats_results():
 REGIONS_2015 = {"whole_tumor": [1, 2, 3, 4], "tumor_core": [1, 3, 4], "enhancing_tumor": [4]}
 
 
-def test_brats_volume_topology_and_dice(brats_case, brats_results):
-    case, path = brats_case
-    vol, s, sm = brats_results(case, path)
-    assert s.voxel_counts == BRATS_VOXELS[case]
+def check_brats_items(sm, vol, case, *, rel, dice_above=None):
+    """Every label and BraTS region of ``sm``: watertight, within ``rel`` of its voxel
+    volume and (``dice_above``) re-voxelised with a Dice above it. Returns
+    ``{name: (labels, mesh)}`` for further checks."""
     from meshsmooth.volume import crop_to_labels
 
     box = crop_to_labels(vol, margin=2)  # every voxel outside it is background
-    items = {**{str(v): [v] for v in BRATS_VOXELS[case]}, **REGIONS_2015}
-    for name, vals in items.items():
+    out = {}
+    for name, vals in {**{str(v): [v] for v in BRATS_VOXELS[case]}, **REGIONS_2015}.items():
         m = sm.region_mesh(vals)
         assert topology_report(m.faces)["watertight"], name
         truth = sum(BRATS_VOXELS[case][v] for v in vals) * vol.voxel_volume
         err = abs(signed_volume(m.vertices, m.faces) - truth) / truth
-        assert err < 0.005, (name, err)
-        mask = voxelize_mesh(m.vertices, m.faces, box.shape, box.affine)
-        dice = compute_dice(mask, np.isin(box.labels, vals))
-        assert dice > 0.95, (name, dice)
+        assert err < rel, (name, err)
+        if dice_above is not None:
+            dice = compute_dice(voxelize_mesh(m.vertices, m.faces, box.shape, box.affine),
+                                np.isin(box.labels, vals))
+            assert dice > dice_above, (name, dice)
+        out[name] = (vals, m)
+    return out
+
+
+def test_brats_volume_topology_and_dice(brats_case, brats_results):
+    case, path = brats_case
+    vol, s, sm = brats_results(case, path)
+    assert s.voxel_counts == BRATS_VOXELS[case]
+    check_brats_items(sm, vol, case, rel=0.005, dice_above=0.95)
     # Interfaces are shared: every face of label 3 that borders label 2 is a face of both.
     both = np.all(np.sort(s.face_labels, axis=1) == [2, 3], axis=1)
     assert both.any()
@@ -1454,7 +1464,6 @@ def test_brats_region_aware_smoothing_smooths_the_tumour_core_and_keeps_every_vo
     watertight at its voxel volume, Dice > 0.95, no crossing, every vertex within a voxel
     of the voxel boundary (max 0.95 / 0.89 mm)."""
     from meshsmooth.quality import count_self_intersections
-    from meshsmooth.volume import crop_to_labels
 
     case, path = brats_case
     vol, s, plain = brats_results(case, path)
@@ -1466,15 +1475,7 @@ def test_brats_region_aware_smoothing_smooths_the_tumour_core_and_keeps_every_vo
     assert sig["tumor_core"][1] < 0.9 * sig["tumor_core"][0], sig
     assert sig["whole_tumor"][1] < 1.02 * sig["whole_tumor"][0], sig
     assert sig["enhancing_tumor"][1] < 1.1 * sig["enhancing_tumor"][0], sig
-    box = crop_to_labels(vol, margin=2)
-    items = {**{str(v): [v] for v in BRATS_VOXELS[case]}, **REGIONS_2015}
-    for name, vals in items.items():
-        m = aware.region_mesh(vals)
-        assert topology_report(m.faces)["watertight"], name
-        truth = sum(BRATS_VOXELS[case][v] for v in vals) * vol.voxel_volume
-        assert abs(signed_volume(m.vertices, m.faces) - truth) / truth < 1e-6, name
-        dice = compute_dice(voxelize_mesh(m.vertices, m.faces, box.shape, box.affine), np.isin(box.labels, vals))
-        assert dice > 0.95, (name, dice)
+    for name, (vals, m) in check_brats_items(aware, vol, case, rel=1e-6, dice_above=0.95).items():
         # Triangles: within 3 % of plain Taubin's (measured: the enhancing label on
         # pat0002 1.192 against 1.166, 1.172 without regions; every other within 1 %).
         ours_ar = compute_aspect_ratio(m.vertices, m.faces).mean()
@@ -1610,12 +1611,7 @@ def test_brats_surface_nets_placement(brats_case):
     vol = load_labels(path)
     sm = smooth_multilabel(extract_multilabel_surface(vol), placement="surface_nets")
     box = crop_to_labels(vol, margin=2)
-    items = {**{str(v): [v] for v in BRATS_VOXELS[case]}, **REGIONS_2015}
-    for name, vals in items.items():
-        m = sm.region_mesh(vals)
-        assert topology_report(m.faces)["watertight"], name
-        truth = sum(BRATS_VOXELS[case][v] for v in vals) * vol.voxel_volume
-        assert signed_volume(m.vertices, m.faces) == pytest.approx(truth, rel=1e-5), name
+    check_brats_items(sm, vol, case, rel=1e-5)
     m = sm.region_mesh(REGIONS_2015["whole_tumor"])
     dice = compute_dice(voxelize_mesh(m.vertices, m.faces, box.shape, box.affine),
                         np.isin(box.labels, REGIONS_2015["whole_tumor"]))
