@@ -4,7 +4,7 @@ For each real BraTS 2015 case (``../shared/data/brats2015``), per label and comp
 region, measured in the same run:
 
 (a) ours: one conforming cuberille surface, junction-aware Taubin (15 iterations,
-    lam 0.5, mu -0.53, w_cross 0.3), tangential relaxation and three rounds of
+    lam 0.5, mu -0.53, w_cross 0.3), 3 passes of curvature fairing, tangential relaxation and three rounds of
     Delaunay flips inside interfaces (defaults of ``smooth_multilabel``), and
     per-component volume constraints, with the schema's composite regions kept
     smooth where their labels meet, tumour core first (``regions``, as the pipeline

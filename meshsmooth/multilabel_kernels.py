@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "taubin_steps", "component_points", "adjacency_after_flips", "faces_near", "label_component_roots", "vertex_classes", "cuberille_edges", "corner_vertices", "HAVE_NUMBA"]
+__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "fair_steps", "taubin_steps", "component_points", "adjacency_after_flips", "faces_near", "label_component_roots", "vertex_classes", "cuberille_edges", "corner_vertices", "HAVE_NUMBA"]
 
 try:
     import numba
@@ -97,8 +97,42 @@ def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross, vertex_p
     return ptr, all_cols[order], all_vals[order]
 
 
+def _fair_steps_numpy(x, faces, indptr, indices, interface, movable, passes, beta, cap, rtol):
+    from scipy.sparse import csr_matrix
+
+    from .curvature import compute_curvature
+
+    n = len(x)
+    ring = csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n))
+    y = x.copy()
+    f0, f1, f2 = faces[:, 0], faces[:, 1], faces[:, 2]
+    for _ in range(int(passes)):
+        cur = compute_curvature(y, faces, boundary=~interface, backend="numpy")
+        a, b, c = y[f0], y[f1], y[f2]
+        cr = np.cross(b - a, c - a)
+        d = np.linalg.norm(cr, axis=1)
+        sq = np.stack([np.einsum("ij,ij->i", c - b, c - b), np.einsum("ij,ij->i", a - c, a - c),
+                       np.einsum("ij,ij->i", b - a, b - a)], axis=1)
+        ok = d > rtol * sq.max(axis=1)
+        dots = 0.5 * (sq[:, [1, 2, 0]] + sq[:, [2, 0, 1]] - sq)
+        cot = np.where(ok[:, None], dots / np.where(ok, d, 1.0)[:, None], 0.0)
+        gsum = (np.bincount(f0, cot[:, 1] + cot[:, 2], n) + np.bincount(f1, cot[:, 2] + cot[:, 0], n)
+                + np.bincount(f2, cot[:, 0] + cot[:, 1], n))
+        h, area, nrm = cur.mean, cur.mixed_area, cur.normals
+        valid = interface & np.isfinite(h) & (area > 0)
+        ah = np.where(valid, area * h, 0.0)
+        aw = np.where(valid, area, 0.0)
+        hbar = (ah + ring @ ah) / np.where(valid, aw + ring @ aw, 1.0)
+        g = gsum / (4.0 * np.where(valid, area, 1.0))
+        go = valid & movable & (g > 0)
+        step = np.where(go, beta * (hbar - np.where(valid, h, 0.0)) / np.where(go, g, 1.0), 0.0)
+        y = y + np.clip(step, -cap, cap)[:, None] * nrm
+    return y
+
+
 if HAVE_NUMBA:
     from ._metric_kernels import _corners_by_vertex
+    from ._metric_kernels import curvature_sums as _curvature_sums
     from ._metric_kernels import jit_serial_and_parallel as _jit_pair
 
     @numba.njit(cache=True)
@@ -410,6 +444,74 @@ if HAVE_NUMBA:
             a2 += w * xf[j + U(2)]
             t += U(1)
         return a0, a1, a2
+
+    @numba.njit(cache=True)
+    def _fair_steps_numba(x, faces, indptr, indices, interface, movable, passes, beta, cap,
+                          rtol):  # pragma: no cover
+        # Serial, like the relaxation: a few passes of a few ms on BraTS.
+        n = x.shape[0]
+        y = x.copy()
+        h = np.zeros(n)
+        nrm = np.zeros((n, 3))
+        valid = np.zeros(n, np.bool_)
+        step = np.zeros(n)
+        for _ in range(passes):
+            area, _, nsum, lap, _, _ = _curvature_sums(y, faces, rtol, False)
+            gsum = np.zeros(n)
+            for t in range(faces.shape[0]):
+                i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+                s0 = 0.0
+                s1 = 0.0
+                s2 = 0.0
+                for a in range(3):
+                    e0 = y[i2, a] - y[i1, a]
+                    e1 = y[i0, a] - y[i2, a]
+                    e2 = y[i1, a] - y[i0, a]
+                    s0 += e0 * e0
+                    s1 += e1 * e1
+                    s2 += e2 * e2
+                ux, uy, uz = y[i1, 0] - y[i0, 0], y[i1, 1] - y[i0, 1], y[i1, 2] - y[i0, 2]
+                vx, vy, vz = y[i2, 0] - y[i0, 0], y[i2, 1] - y[i0, 1], y[i2, 2] - y[i0, 2]
+                cx = uy * vz - uz * vy
+                cy = uz * vx - ux * vz
+                cz = ux * vy - uy * vx
+                d = np.sqrt(cx * cx + cy * cy + cz * cz)
+                if not d > rtol * max(s0, s1, s2):
+                    continue
+                c0 = 0.5 * (s1 + s2 - s0) / d
+                c1 = 0.5 * (s2 + s0 - s1) / d
+                c2 = 0.5 * (s0 + s1 - s2) / d
+                gsum[i0] += c1 + c2
+                gsum[i1] += c2 + c0
+                gsum[i2] += c0 + c1
+            for i in range(n):
+                nn = np.sqrt(nsum[i, 0] ** 2 + nsum[i, 1] ** 2 + nsum[i, 2] ** 2)
+                valid[i] = interface[i] and area[i] > 0 and nn > 0
+                if valid[i]:
+                    for a in range(3):
+                        nrm[i, a] = nsum[i, a] / nn
+                    h[i] = (lap[i, 0] * nrm[i, 0] + lap[i, 1] * nrm[i, 1] + lap[i, 2] * nrm[i, 2]) / (4.0 * area[i])
+            for i in range(n):
+                step[i] = 0.0
+                if not (valid[i] and movable[i]):
+                    continue
+                g = gsum[i] / (4.0 * area[i])
+                if not g > 0:
+                    continue
+                num = area[i] * h[i]
+                den = area[i]
+                for q in range(indptr[i], indptr[i + 1]):
+                    j = indices[q]
+                    if valid[j]:
+                        num += area[j] * h[j]
+                        den += area[j]
+                dd = beta * (num / den - h[i]) / g
+                step[i] = min(max(dd, -cap), cap)
+            for i in range(n):
+                if step[i] != 0.0:
+                    for a in range(3):
+                        y[i, a] += step[i] * nrm[i, a]
+        return y
 
     @numba.njit(cache=True)
     def _relax_steps_numba(x, indptr, indices, data, faces, kinds, ends, iterations, step):  # pragma: no cover
@@ -1029,6 +1131,36 @@ def pair_dots(grads, pair_a, pair_b, pair_out, n_out, *, backend="auto"):
                                 int(n_out))
     vals = np.einsum("ij,ij->i", grads[pair_a], grads[pair_b])
     return np.bincount(pair_out, weights=vals, minlength=int(n_out))
+
+
+def fair_steps(x, faces, indptr, indices, interface, movable, *, passes, beta, cap, backend="auto"):
+    """Curvature fairing of interface vertices: ``passes`` Jacobi steps toward a mean
+    curvature equal to its 1-ring average (Schneider & Kobbelt's fairness criterion).
+
+    Per pass, every ``movable`` vertex moves along its unit (area-weighted) normal by
+    ``beta (H_ring - H_i) / g_i``, clamped to ``[-cap, cap]`` (mm): ``H`` the
+    cotangent mean curvature of ``faces`` (Meyer's mixed areas, as
+    :func:`meshsmooth.curvature.compute_curvature`), ``H_ring`` its area-weighted
+    average over the vertex and its ``interface`` neighbours (CSR ``indptr,
+    indices``), ``g_i = sum_j (cot a_ij + cot b_ij) / (4 A_i)`` the rate at which such
+    a move changes ``H_i``. Only ``interface`` vertices (one label pair around them)
+    have a curvature here; curve and corner vertices neither move nor count in the
+    averages. Returns a new (n, 3) array; compiled where numba is available, else
+    NumPy (the same numbers to rounding).
+    """
+    from .quality import DEGENERATE_RTOL
+
+    x = np.ascontiguousarray(x, np.float64)
+    faces = np.ascontiguousarray(faces, np.int64)
+    indptr = np.ascontiguousarray(indptr, np.int64)
+    indices = np.ascontiguousarray(indices, np.int64)
+    interface = np.ascontiguousarray(interface, np.bool_)
+    movable = np.ascontiguousarray(movable, np.bool_)
+    if backend == "numba" or (backend == "auto" and _compiled()):
+        return _fair_steps_numba(x, faces, indptr, indices, interface, movable, int(passes), float(beta),
+                                 float(cap), DEGENERATE_RTOL)
+    return _fair_steps_numpy(x, faces, indptr, indices, interface, movable, int(passes), float(beta),
+                             float(cap), DEGENERATE_RTOL)
 
 
 def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):

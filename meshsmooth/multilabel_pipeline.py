@@ -32,7 +32,7 @@ __all__ = ["MultiLabelRegions", "REGION_PRIORITY", "extract_multilabel_regions",
 def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 15, lam: float = 0.5,
                         mu: float = -0.53, w_cross: float = 0.3, min_component_voxels: int = 0,
                         relax_iterations: int = 4, flip_edges: bool = True, passes: int = 3,
-                        placement: str = "corners", regions=None) -> tuple:
+                        placement: str = "corners", regions=None, fair_passes: int = 3) -> tuple:
     """Extract and smooth the conforming surface of ``labels``.
 
     ``regions``: composite regions to keep smooth where their labels meet, first
@@ -50,12 +50,14 @@ def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 1
     original = extract_multilabel_surface(volume, labels, min_component_voxels=min_component_voxels)
     smoothed = smooth_multilabel(original, iterations=iterations, lam=lam, mu=mu, w_cross=w_cross,
                                  relax_iterations=relax_iterations, flip_edges=flip_edges,
-                                 passes=passes, placement=placement, regions=regions)
+                                 passes=passes, placement=placement, regions=regions,
+                                 fair_passes=fair_passes)
     return original, smoothed
 
 
 _TAUBIN_METHODS = ("taubin", "label_aware_taubin")
-_PARAMS = ("lam", "mu", "w_cross", "relax_iterations", "flip_edges", "passes", "placement", "region_aware")
+_PARAMS = ("lam", "mu", "w_cross", "relax_iterations", "flip_edges", "passes", "placement", "region_aware",
+           "fair_passes")
 
 #: The order in which a schema's composite regions are kept smooth where their
 #: labels meet (see :func:`meshsmooth.multilabel_smooth.region_sheets`): the tumour
@@ -226,7 +228,8 @@ def smooth_multilabel_regions(regions: MultiLabelRegions, *, method: str = "taub
         original, iterations=iterations, lam=params.get("lam", 0.5), mu=params.get("mu", -0.53),
         w_cross=params.get("w_cross", 0.3), relax_iterations=params.get("relax_iterations", 4),
         flip_edges=params.get("flip_edges", True), passes=params.get("passes", 3),
-        placement=params.get("placement", "corners"), regions=regions.regions if region_aware else None)
+        placement=params.get("placement", "corners"), regions=regions.regions if region_aware else None,
+        fair_passes=params.get("fair_passes", 3))
     extra = {"smoothing": smoothed.meta.get("smoothing", {}),
              "dropped_components": original.meta.get("dropped_components", []),
              "multilabel": True}
@@ -299,7 +302,8 @@ def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "t
         ``lam`` (0.5), ``mu`` (-0.53), ``w_cross`` (0.3), ``relax_iterations`` (4),
         ``flip_edges`` (True), ``passes`` (3), ``placement`` ("corners" or
         "surface_nets"), ``region_aware`` (True: keep the schema's composite regions
-        smooth where their labels meet, :func:`smoothing_regions`); see
+        smooth where their labels meet, :func:`smoothing_regions`), ``fair_passes``
+        (3: curvature fairing after the Taubin steps); see
         :func:`meshsmooth.multilabel_smooth.smooth_multilabel`. ``iterations`` Taubin
         iterations are run in total, spread over the passes.
     min_component_voxels : int, default: 0

@@ -48,8 +48,14 @@ One iteration is one shrink step (``lam > 0``) and one inflate step (``mu < -lam
 with one sparse CSR operator built once. Every vertex is moved once for all the
 labels that share it, so no gap or overlap can open between labels.
 
-After the Taubin iterations the triangles are improved without changing the
-shape: tangential relaxation, then (by default three times) Delaunay edge flips
+After the Taubin iterations, ``fair_passes`` (3) passes of curvature fairing
+(:func:`meshsmooth.multilabel_kernels.fair_steps`, Schneider & Kobbelt's criterion: the
+mean curvature equal to its 1-ring average) move each interface vertex along its
+normal, at most 0.03 voxel a pass: the uniform umbrella leaves vertex-scale
+curvature noise on the cuberille (valence 4 and 6 vertices side by side), which this
+evens out; every BraTS label's curvature spread falls 4-10 %, the largest Dice cost is
+0.011 (pat0002's 163-voxel necrosis). Then the triangles are improved without
+changing the shape: tangential relaxation, then (by default three times) Delaunay edge flips
 inside each interface (:mod:`meshsmooth.multilabel_flips`) and relaxation again.
 The cuberille's right isosceles triangles (mean ``R / (2 r)`` 1.207) become
 near-equilateral (1.10-1.18 on compact BraTS labels). Last, each component of
@@ -203,8 +209,9 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   start alone does not close the gap; the junction rules and the correction hold
   the rest.
 * Twelfth session, curvature fairing (Schneider & Kobbelt's criterion, the mean
-  curvature equal to its 1-ring average): after the Taubin steps, before relaxation
-  and flips, each interface vertex moved along its normal by
+  curvature equal to its 1-ring average; first measured as below without the
+  regions, then kept with them at 3 passes, see ``_FAIR_STEP``): after the Taubin
+  steps, before relaxation and flips, each interface vertex moved along its normal by
   ``beta (H_ring - H_i) / g_i`` (``g_i = sum_j (cot a_ij + cot b_ij) / (4 A_i)``,
   the rate at which such a move changes ``H_i``; curve and corner vertices held;
   each move capped). 5 passes, beta 0.3, cap 0.03 mm: every label and region lower,
@@ -247,6 +254,16 @@ _PLACEMENT_HALF_WIDTH = 0.5  # voxels
 _FLIP_ROUNDS = 1
 # Where flips left crossings: rings around the crossing faces kept unflipped and unrelaxed.
 _FREEZE_RINGS = 3
+# Curvature fairing after the Taubin steps (fair_steps): step factor and largest move per
+# pass, in voxels. Measured on BraTS pat0001 / pat0002 with the regions (curvature sigma of
+# the tumour core, whole tumour, edema; the lowest Dice), 0 / 3 / 5 / 8 passes: tumour core
+# 0.394 / 0.527 -> 0.372 / 0.494 -> 0.364 / 0.483 -> 0.357 / 0.474; whole tumour
+# 0.406 / 0.443 -> 0.380 / 0.396 -> 0.371 / 0.377 -> 0.362 / 0.356; edema 0.437 / 0.467 ->
+# 0.411 / 0.423 -> 0.402 / 0.407 -> 0.393 / 0.390; pat0002's necrosis (163 voxels) Dice
+# 0.967 -> 0.956 -> 0.938 -> 0.927. Every label lower at 3 passes. Without a cap, 20 passes
+# folded faces (mean aspect ratio 800 on pat0001's necrosis).
+_FAIR_STEP = 0.3
+_FAIR_CAP = 0.03
 # Volume-correction weight per rank of the region a vertex bounds (region_sheets): with the
 # three BraTS regions 0.6 ** 3 on the tumour core's surface, 1 inside every region. Measured
 # on BraTS pat0001 / pat0002 with the curve rule (curvature sigma of the tumour core; of the
@@ -676,12 +693,12 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
                       mu: float = -0.53, w_cross: float = 0.3, preserve_volume: bool = True,
                       newton_steps: int = 6, relax_iterations: int = 4, flip_edges: bool = True,
                       passes: int = 3, placement: str = "corners",
-                      operator=None, regions=None) -> MultiLabelSurface:
+                      operator=None, regions=None, fair_passes: int = 3) -> MultiLabelSurface:
     """Smooth a conforming multi-label surface, keeping every component's voxel volume.
 
     Steps: ``iterations`` Taubin iterations on the cuberille's own triangles,
-    ``relax_iterations`` tangential relaxation steps, then (when ``flip_edges``)
-    ``passes`` times: Delaunay flips of the edges inside every interface
+    ``fair_passes`` curvature-fairing passes, ``relax_iterations`` tangential
+    relaxation steps, then (when ``flip_edges``) ``passes`` times: Delaunay flips of the edges inside every interface
     (:func:`meshsmooth.multilabel_flips.flip_interface_edges`) and
     ``relax_iterations`` relaxation steps on the new triangles; last, the volume
     correction. Flips and relaxation move the surface within itself, so the shape
@@ -732,6 +749,13 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         correction moves the sheets inside a region before its surface (see
         :func:`region_sheets`). Default none: every curve follows the ``w_cross``
         rule and every vertex moves alike in the correction.
+    fair_passes : int, default: 3
+        Curvature-fairing passes after the Taubin steps, >= 0 (0 turns it off):
+        each interface vertex moves along its normal toward a mean curvature equal
+        to its 1-ring average, at most 0.03 voxel a pass
+        (:func:`meshsmooth.multilabel_kernels.fair_steps`). It evens out the
+        curvature the Taubin steps leave at the scale of single vertices; curve and
+        corner vertices are not moved. Not with ``operator``.
 
     Returns
     -------
@@ -748,10 +772,12 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         raise ParameterError(f"flip_edges must be true or false, got {flip_edges!r}")
     if placement not in PLACEMENTS:
         raise ParameterError(f"placement must be one of {list(PLACEMENTS)}, got {placement!r}")
+    if isinstance(fair_passes, (bool, np.bool_)) or int(fair_passes) != fair_passes or fair_passes < 0:
+        raise ParameterError(f"fair_passes must be an integer >= 0, got {fair_passes!r}")
     regions = _check_regions(regions)
     common = dict(iterations=iterations, lam=lam, mu=mu, w_cross=w_cross, preserve_volume=preserve_volume,
                   newton_steps=newton_steps, relax_iterations=relax_iterations, passes=passes,
-                  placement=placement, regions=regions)
+                  placement=placement, regions=regions, fair_passes=int(fair_passes))
     out, pairs, n_flips = _smooth_once(surface, flip_edges=flip_edges, operator=operator, **common)
     if not (pairs and n_flips):
         return out
@@ -778,7 +804,7 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
 
 
 def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newton_steps, relax_iterations,
-                 flip_edges, passes, placement, operator, regions=(), frozen=None):
+                 flip_edges, passes, placement, operator, regions=(), fair_passes=0, frozen=None):
     """One run of :func:`smooth_multilabel`'s steps on validated parameters: ``(result,
     the crossing face pairs left, edge flips made)``. ``frozen`` (n,) bool, optional: vertices
     whose faces are not flipped and which relaxation does not move."""
@@ -819,6 +845,12 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
     else:
         lap, kinds = operator, None
     x = _taubin_steps(x, lap, lam, mu, int(iterations))
+    if fair_passes and kinds is not None:
+        from .multilabel_kernels import fair_steps
+
+        interface = kinds == INTERFACE
+        x = fair_steps(x, faces, *adjacency, interface, interface if frozen is None else interface & ~frozen,
+                       passes=fair_passes, beta=_FAIR_STEP, cap=_FAIR_CAP * _voxel_size(surface, topo))
     flip_labels = relax_kinds = None
     if frozen is not None and kinds is not None:
         # No flip of an edge with a frozen vertex on its two faces (a face touching one
@@ -845,7 +877,8 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
             lap, adjacency = _operator_after_flips(adjacency, old_faces, faces, n, w_cross=w_cross,
                                                    classes=cls, sheets=sheets)
     info = {"iterations": int(iterations), "lam": float(lam), "mu": float(mu),
-            "w_cross": float(w_cross), "relax_iterations": int(relax_iterations),
+            "w_cross": float(w_cross), "fair_passes": int(fair_passes) if kinds is not None else 0,
+            "relax_iterations": int(relax_iterations),
             "flip_edges": bool(flip_edges), "passes": int(n_pass), "edge_flips": int(n_flips),
             "placement": placement}
     if regions:
@@ -887,6 +920,17 @@ _REVERT_HALVINGS = 3
 _REVERT_BLEND = 0.5
 # A retry is kept only if every component is within this of its voxel volume.
 _ACCEPT_RESIDUAL = 1e-9
+
+
+def _voxel_size(surface, topo):
+    """The voxel's edge length (mm), the median shortest edge of the staircase triangles
+    (right triangles whose legs are voxel edges); cached with the topology."""
+    if "voxel_size" not in topo:
+        st = surface.staircase_vertices[topo["staircase_faces"]]
+        e = np.stack([np.linalg.norm(st[:, 1] - st[:, 0], axis=1), np.linalg.norm(st[:, 2] - st[:, 1], axis=1),
+                      np.linalg.norm(st[:, 0] - st[:, 2], axis=1)], axis=1)
+        topo["voxel_size"] = float(np.median(e.min(axis=1))) if len(e) else 1.0
+    return topo["voxel_size"]
 
 
 def _taubin_steps(x, lap, lam, mu, iterations, *, backend="auto"):

@@ -12,7 +12,8 @@ seeds with a random rotation, scaling, mirroring and shift). Checks, per map:
   2015 regions (as the pipeline smooths a BraTS map): every label watertight at its
   voxel volume (1e-8 relative), no crossing face pair;
 - ``options``: the same with random options (iterations 0-30, ``w_cross`` 0-0.5,
-  flips and volume correction on or off, half with up to three random regions);
+  flips and volume correction on or off, half with up to three random regions,
+  0-8 curvature-fairing passes);
 - ``methods``: one smoothing method (in turn) through :func:`run_pipeline`: no
   exception other than a :class:`MeshsmoothError`, finite vertices and metrics,
   watertight meshes;
@@ -85,7 +86,8 @@ def check_multilabel(lab, aff, rng, *, options=False):
     if options:
         opts = dict(iterations=int(rng.integers(0, 31)), w_cross=float(rng.choice([0.0, 0.1, 0.3, 0.5])),
                     preserve_volume=bool(rng.random() < 0.8), flip_edges=bool(rng.random() < 0.8),
-                    regions=_random_regions(s.labels, rng) if rng.random() < 0.5 and s.labels else None)
+                    regions=_random_regions(s.labels, rng) if rng.random() < 0.5 and s.labels else None,
+                    fair_passes=int(rng.integers(0, 9)))
     sm = smooth_multilabel(s, **opts)
     if not np.isfinite(sm.vertices).all():
         return f"{opts}: non-finite vertices"

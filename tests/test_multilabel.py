@@ -1037,12 +1037,20 @@ def test_voxel_boundary_has_no_crossings_under_rotated_affines(seed):
 def test_noisy_label_maps_smooth_without_crossings_and_with_exact_volumes(seed, options, path):
     """Label maps from the fuzz campaign where smoothing used to leave 1-19 crossing
     pairs or, with collapsed specks inside another label, volumes 12-21 % off: now 0
-    crossings, every label watertight and (volume preserved) at its voxel volume."""
-    from meshsmooth.quality import count_self_intersections
+    crossings, every label watertight and (volume preserved) at its voxel volume.
 
+    The repair paths named were found without the curvature fairing (``fair_passes=0``),
+    which is how they are checked; with it (the default) the same maps are checked for
+    crossings and volumes only (seed 27, for one, then needs no repair)."""
     lab, aff = noisy_labels(seed)
     s = extract_multilabel_surface(LabelVolume(lab, aff))
-    sm = smooth_multilabel(s, **options)
+    _check_noisy_result(smooth_multilabel(s, **options), s, lab, aff, seed, options, path=None)
+    _check_noisy_result(smooth_multilabel(s, fair_passes=0, **options), s, lab, aff, seed, options, path)
+
+
+def _check_noisy_result(sm, s, lab, aff, seed, options, path):
+    from meshsmooth.quality import count_self_intersections
+
     info = sm.meta["smoothing"]
     fix = info["volume_correction" if options.get("preserve_volume", True) else "crossing_repair"]
     assert fix["new_crossings"] == 0
@@ -1078,7 +1086,8 @@ def test_repair_on_the_staircase_keeps_touching_copies_apart_for_stl(seed, optio
     from meshsmooth.export import mesh_to_bytes
 
     lab, aff = noisy_labels(seed)
-    sm = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, aff)), **options)
+    # Without the curvature fairing, as found (with it these maps need no staircase repair).
+    sm = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, aff)), fair_passes=0, **options)
     fix = sm.meta["smoothing"]["volume_correction" if not options else "crossing_repair"]
     assert fix["attempt"] > 3  # the staircase tries ran
     assert len(np.unique(sm.vertices, axis=0)) == sm.n_vertices
@@ -1369,10 +1378,10 @@ def brats_mc_taubin():
 def test_brats_aspect_ratio_at_least_as_good_as_plain_taubin(brats_case, brats_results, brats_mc_taubin):
     """Flips + relaxation: mean R/(2r) 1.10-1.23 on every label and region.
 
-    Measured (ours vs MC+Taubin): pat0001 1.13/1.22, 1.11/1.29, 1.23/2.38, 1.13/1.17,
-    WT 1.11/1.15, TC 1.14/1.15; pat0002 1.18/1.24, 1.12/1.17, 1.22/2.35, 1.17/1.17,
-    WT 1.10/1.16, TC 1.17/1.16. Below plain Taubin everywhere except pat0002's
-    enhancing label and tumour core (within 2%).
+    Measured (ours without regions, with the curvature fairing, vs MC+Taubin): pat0001
+    1.12/1.22, 1.11/1.29, 1.22/2.38, 1.12/1.17, WT 1.11/1.15, TC 1.13/1.15; pat0002
+    1.18/1.24, 1.13/1.17, 1.22/2.35, 1.18/1.17, WT 1.11/1.16, TC 1.18/1.16. Below plain
+    Taubin everywhere except pat0002's enhancing label and tumour core (within 2%).
     """
     case, path = brats_case
     vol, s, sm = brats_results(case, path)
@@ -1398,9 +1407,10 @@ def test_brats_curvature_spread_falls_but_stays_above_plain_taubin_on_compact_la
     """Not reached: the curvature target. 15 Taubin iterations leave the staircase's
     terraces in (their spacing is within Taubin's pass band); more iterations lower
     sigma a little (WT 0.40 -> 0.37 at 30) at the cost of Dice and self-intersections.
-    Measured sigma (1/mm), ours vs MC+Taubin: pat0001 0.54/0.52, 0.45/0.47, 0.66/1.38,
-    0.48/0.39, WT 0.40/0.30, TC 0.46/0.25; pat0002 0.53/0.78, 0.49/0.39, 0.65/1.10,
-    0.63/0.44, WT 0.44/0.38, TC 0.60/0.35.
+    Measured sigma (1/mm), ours (without regions, with the curvature fairing) vs
+    MC+Taubin: pat0001 0.51/0.52, 0.42/0.47, 0.65/1.38, 0.46/0.39, WT 0.38/0.30, TC
+    0.44/0.25; pat0002 0.50/0.78, 0.45/0.39, 0.64/1.10, 0.61/0.44, WT 0.39/0.38, TC
+    0.58/0.35 (with the regions the pipeline uses, TC 0.37 / 0.49).
     """
     case, path = brats_case
     vol, s, sm = brats_results(case, path)
