@@ -772,7 +772,11 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         raise ParameterError(f"flip_edges must be true or false, got {flip_edges!r}")
     if placement not in PLACEMENTS:
         raise ParameterError(f"placement must be one of {list(PLACEMENTS)}, got {placement!r}")
-    if isinstance(fair_passes, (bool, np.bool_)) or int(fair_passes) != fair_passes or fair_passes < 0:
+    try:
+        fair_ok = not isinstance(fair_passes, (bool, np.bool_)) and int(fair_passes) == fair_passes >= 0
+    except (TypeError, ValueError):
+        fair_ok = False
+    if not fair_ok:
         raise ParameterError(f"fair_passes must be an integer >= 0, got {fair_passes!r}")
     regions = _check_regions(regions)
     common = dict(iterations=iterations, lam=lam, mu=mu, w_cross=w_cross, preserve_volume=preserve_volume,

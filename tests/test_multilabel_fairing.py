@@ -93,11 +93,9 @@ def test_fair_passes_is_checked_and_reaches_the_pipeline():
 
     lab = random_labels(2, shape=(6, 6, 6), n_labels=3)
     s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
-    for bad in (-1, 1.5, True, "3"):
-        with pytest.raises((ParameterError, TypeError, ValueError)):
+    for bad in (-1, 1.5, True, "3", None, "three", float("nan")):
+        with pytest.raises(ParameterError, match="fair_passes"):
             smooth_multilabel(s, iterations=1, fair_passes=bad)
-    with pytest.raises(ParameterError, match="fair_passes"):
-        smooth_multilabel(s, iterations=1, fair_passes=-1)
     from meshsmooth.labels import SCHEMAS
 
     # Generic labels (no regions): the pipeline's result is smooth_multilabel's own.
