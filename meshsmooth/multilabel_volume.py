@@ -303,9 +303,13 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
     targets = np.asarray(targets, np.float64)
     if weights is not None:
         weights = np.asarray(weights, np.float64)
-        if weights.shape != (len(x),) or not np.all(np.isfinite(weights) & (weights > 0)):
-            raise ParameterError(f"weights must be {len(x)} finite values > 0, one per vertex; got shape "
+        if weights.shape != (len(x),):
+            raise ParameterError(f"weights must be one value per vertex, shape ({len(x)},); got shape "
                                  f"{weights.shape}")
+        bad = ~(np.isfinite(weights) & (weights > 0))
+        if bad.any():
+            raise ParameterError(f"weights must be finite and > 0; {int(bad.sum())} are not (the first "
+                                 f"{weights[bad][0]!r} at vertex {int(np.flatnonzero(bad)[0])})")
     return _correct(x, faces, face_component, targets, steps=steps, movable=movable, rtol=rtol,
                     staircase=staircase, weights=weights)
 
