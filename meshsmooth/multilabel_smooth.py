@@ -416,7 +416,11 @@ def _check_regions(regions):
             raise ParameterError(f"each region must be a collection of integer labels, got {r!r}")
         vals = []
         for v in r:
-            if isinstance(v, (bool, np.bool_)) or int(v) != v or v < 0:
+            try:
+                ok = not isinstance(v, (bool, np.bool_)) and int(v) == v >= 0
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
                 raise ParameterError(f"region labels must be integers >= 0, got {v!r} in {r!r}")
             vals.append(int(v))
         vals = tuple(sorted(set(vals)))

@@ -164,7 +164,7 @@ def test_a_region_gets_smoother_and_every_label_keeps_its_volume(shell):
 
 def test_regions_are_checked_and_normalised(shell):
     _, s = shell
-    for bad in ("tumor_core", [[1.5]], [[-1]], [[True]], [3], 7):
+    for bad in ("tumor_core", [[1.5]], [[-1]], [[True]], [3], 7, [["a"]], [[None]], [[float("nan")]]):
         with pytest.raises(ParameterError, match="region"):
             smooth_multilabel(s, iterations=1, regions=bad)
     out = smooth_multilabel(s, iterations=2, regions=[[3, 1], (1, 3), [], [2, 1, 3]])
