@@ -403,6 +403,14 @@ def _sheet_arrays(sheets):
     return {"vertex_pair": sheets["vertex_pair"], "internal_pair": sheets["internal_pair"]}
 
 
+def _is_count(value) -> bool:
+    """Whether ``value`` is a whole number >= 0 (not a bool; text, None and NaN are not)."""
+    try:
+        return not isinstance(value, (bool, np.bool_)) and int(value) == value >= 0
+    except (TypeError, ValueError):
+        return False
+
+
 def _check_regions(regions):
     """``regions`` as a tuple of sorted label tuples (empty ones dropped), or ParameterError."""
     if regions is None:
@@ -416,11 +424,7 @@ def _check_regions(regions):
             raise ParameterError(f"each region must be a collection of integer labels, got {r!r}")
         vals = []
         for v in r:
-            try:
-                ok = not isinstance(v, (bool, np.bool_)) and int(v) == v >= 0
-            except (TypeError, ValueError):
-                ok = False
-            if not ok:
+            if not _is_count(v):
                 raise ParameterError(f"region labels must be integers >= 0, got {v!r} in {r!r}")
             vals.append(int(v))
         vals = tuple(sorted(set(vals)))
@@ -776,11 +780,7 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         raise ParameterError(f"flip_edges must be true or false, got {flip_edges!r}")
     if placement not in PLACEMENTS:
         raise ParameterError(f"placement must be one of {list(PLACEMENTS)}, got {placement!r}")
-    try:
-        fair_ok = not isinstance(fair_passes, (bool, np.bool_)) and int(fair_passes) == fair_passes >= 0
-    except (TypeError, ValueError):
-        fair_ok = False
-    if not fair_ok:
+    if not _is_count(fair_passes):
         raise ParameterError(f"fair_passes must be an integer >= 0, got {fair_passes!r}")
     regions = _check_regions(regions)
     common = dict(iterations=iterations, lam=lam, mu=mu, w_cross=w_cross, preserve_volume=preserve_volume,
