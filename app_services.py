@@ -345,6 +345,26 @@ def min_component_voxels(state, multilabel: bool) -> int:
     return max(int(state.get(S.MIN_COMPONENT_VOXELS) or 0), 0) if multilabel else 0
 
 
+def multilabel_params(state, multilabel: bool) -> dict:
+    """The Smooth page's conforming-surface options as smoothing parameters
+    (``region_aware``, ``fair_passes``; see
+    :func:`meshsmooth.multilabel_pipeline.smooth_multilabel_regions`); ``{}`` for
+    separate surfaces, which have neither."""
+    import app_state as S
+
+    if not multilabel:
+        return {}
+    return {"region_aware": bool(state.get(S.REGION_AWARE, True)),
+            "fair_passes": max(int(state.get(S.FAIR_PASSES) or 0), 0)}
+
+
+def schema_has_regions(schema_key: str) -> bool:
+    """Whether the schema names composite regions (BraTS: whole tumour, tumour core...)."""
+    from meshsmooth.labels import SCHEMAS
+
+    return bool(SCHEMAS[schema_key].regions)
+
+
 def prepare_surfaces(volume, schema_key: str, selection: tuple, *, multilabel: bool,
                      min_component_voxels: int = 0) -> None:
     """Extract (or find cached) the unsmoothed surfaces :func:`smoothed_pairs` will smooth.
@@ -624,6 +644,7 @@ def current_pairs(state) -> tuple:
     ensure_multilabel_default(state, volume)
     multilabel = use_multilabel(state[S.MULTILABEL], method, selection, options)
     min_voxels = min_component_voxels(state, multilabel)
+    params.update(multilabel_params(state, multilabel))
     pairs, notes = smoothed_pairs(volume, schema_key, selection, method, iterations, params, multilabel=multilabel,
                                   min_component_voxels=min_voxels)
     settings = (method, iterations, tuple(sorted(params.items())), multilabel, min_voxels)

@@ -36,6 +36,8 @@ METHOD = "w_method"                    # key of SMOOTHING_METHODS
 ITERATIONS = "w_iterations"            # int
 MULTILABEL = "w_multilabel"            # conforming multi-label surfaces (default: on for multi-label maps)
 MIN_COMPONENT_VOXELS = "w_min_component_voxels"  # conforming surfaces: drop components under this (0: keep)
+REGION_AWARE = "w_region_aware"        # conforming surfaces: keep the schema's composite regions smooth
+FAIR_PASSES = "w_fair_passes"          # conforming surfaces: curvature-fairing passes (0: off)
 PARAM_PREFIX = "w_param:"              # w_param:<method>:<name> -> float
 
 # --- View page ---------------------------------------------------------------
@@ -77,6 +79,8 @@ DEFAULTS = {
     METHOD: "taubin",
     ITERATIONS: 15,
     MIN_COMPONENT_VOXELS: 0,
+    REGION_AWARE: True,
+    FAIR_PASSES: 3,
     COLOR_MODE: "label",
     SHOW_BEFORE: True,
     MAX_DISPLAY_FACES: 20_000,

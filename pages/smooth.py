@@ -46,6 +46,15 @@ with controls:
                         help="Conforming surfaces: remove connected components of a label smaller than this "
                              "many voxels before meshing (specks, for printing). 0 keeps every component; "
                              "the notes say what was dropped.")
+        if svc.schema_has_regions(schema_key):
+            st.checkbox("Keep composite regions smooth", key=S.REGION_AWARE, persist_state=S.PERSIST,
+                        help="Where labels meet inside a region (the tumour core first, then the whole tumour "
+                             "and the enhancing tumour), smooth the region's surface across them; the labels "
+                             "inside it take the creases. Off: every junction curve is treated alike.")
+        st.number_input("Curvature fairing passes", min_value=0, max_value=20, step=1, key=S.FAIR_PASSES,
+                        persist_state=S.PERSIST,
+                        help="After the Taubin steps, even out the curvature at the scale of single vertices "
+                             "(each pass moves a vertex at most 0.03 voxel along its normal). 0 turns it off.")
     st.selectbox("Algorithm", list(specs), key=S.METHOD, persist_state=S.PERSIST, help=svc.method_help(st.session_state[S.METHOD]))
     method = st.session_state[S.METHOD]
     st.caption(svc.method_help(method))
@@ -92,6 +101,7 @@ try:
     # change only smooths again, under the dimmed preview: an animated spinner there would
     # cost a browser without a GPU as much CPU as the smoothing it waits for.
     min_voxels = svc.min_component_voxels(st.session_state, multilabel)
+    params.update(svc.multilabel_params(st.session_state, multilabel))
     with st.spinner("Meshing..."):
         svc.prepare_surfaces(volume, schema_key, selection, multilabel=multilabel, min_component_voxels=min_voxels)
     pairs, notes = svc.smoothed_pairs(volume, schema_key, selection, method,

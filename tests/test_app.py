@@ -567,6 +567,50 @@ def test_smooth_page_drops_small_components_of_conforming_surfaces_when_asked():
     assert S.MIN_COMPONENT_VOXELS not in [n.key for n in at.number_input]
 
 
+def test_smooth_page_region_and_fairing_options_of_conforming_surfaces():
+    """A BraTS 2015 map: 'Keep composite regions smooth' (on) and 'Curvature fairing passes' (3)
+    reach the smoothing, its notes and every page; a generic map has no region option."""
+    import app_services as svc
+    from tests.helpers_nifti import nifti_bytes
+    from tests.test_multilabel_regions import brats_like
+
+    at = _new_app()
+    _inject_upload(at, "brats_like.nii.gz", nifti_bytes(brats_like().astype(np.uint8)))
+    _run(at, "pages/smooth.py")
+    assert at.checkbox(key=S.MULTILABEL).value is True
+    assert at.checkbox(key=S.REGION_AWARE).value is True
+    assert at.number_input(key=S.FAIR_PASSES).value == 3
+    assert any("kept smooth" in c.value for c in at.caption), [c.value for c in at.caption]
+    _, _, selection, pairs, notes, settings = svc.current_pairs(at.session_state)
+    name = selection[0]  # the default selection: the labels
+    info = pairs[name][1].meta["smoothing"]
+    assert info["regions"] == [[1, 3, 4], [1, 2, 3, 4], [4]] and info["fair_passes"] == 3
+    assert dict(settings[2])["region_aware"] is True and dict(settings[2])["fair_passes"] == 3
+    at.checkbox(key=S.REGION_AWARE).uncheck()
+    at.number_input(key=S.FAIR_PASSES).set_value(0)
+    _run(at)
+    assert not any("kept smooth" in c.value for c in at.caption)
+    _, _, _, pairs, _, _ = svc.current_pairs(at.session_state)
+    info = pairs[name][1].meta["smoothing"]
+    assert "regions" not in info and info["fair_passes"] == 0
+    for page in ("pages/view.py", "pages/metrics.py", "pages/export.py"):
+        _run(at, page)
+        assert not at.error, page
+    # Generic labels: no composite regions, so no such option; the fairing stays.
+    at = _new_app()
+    lab = np.zeros((14, 14, 14), np.uint8)
+    lab[2:9, 2:9, 2:9] = 5
+    lab[6:12, 6:12, 6:12] = 6
+    _inject_upload(at, "generic.nii.gz", nifti_bytes(lab))
+    _run(at, "pages/smooth.py")
+    assert S.REGION_AWARE not in [c.key for c in at.checkbox]
+    assert at.number_input(key=S.FAIR_PASSES).value == 3
+    # Separate surfaces have neither option.
+    at.checkbox(key=S.MULTILABEL).uncheck()
+    _run(at)
+    assert S.FAIR_PASSES not in [n.key for n in at.number_input]
+
+
 # --------------------------------------------------------------------------- Export
 def test_export_page_offers_every_mesh_and_a_zip():
     at = _new_app(**{S.SELECTION: ["necrotic", "enhancing"]})
