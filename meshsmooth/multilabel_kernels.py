@@ -97,25 +97,21 @@ def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross, vertex_p
     return ptr, all_cols[order], all_vals[order]
 
 
-def _fair_steps_numpy(x, faces, indptr, indices, interface, movable, passes, beta, cap, rtol):
+def _fair_steps_numpy(x, faces, indptr, indices, interface, movable, passes, beta, cap):
+    # Degenerate faces as in the compiled kernel: compute_face_geometry uses DEGENERATE_RTOL too.
     from scipy.sparse import csr_matrix
 
     from .curvature import compute_curvature
+    from .quality import compute_face_geometry
 
     n = len(x)
     ring = csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n))
     y = x.copy()
     f0, f1, f2 = faces[:, 0], faces[:, 1], faces[:, 2]
     for _ in range(int(passes)):
-        cur = compute_curvature(y, faces, boundary=~interface, backend="numpy")
-        a, b, c = y[f0], y[f1], y[f2]
-        cr = np.cross(b - a, c - a)
-        d = np.linalg.norm(cr, axis=1)
-        sq = np.stack([np.einsum("ij,ij->i", c - b, c - b), np.einsum("ij,ij->i", a - c, a - c),
-                       np.einsum("ij,ij->i", b - a, b - a)], axis=1)
-        ok = d > rtol * sq.max(axis=1)
-        dots = 0.5 * (sq[:, [1, 2, 0]] + sq[:, [2, 0, 1]] - sq)
-        cot = np.where(ok[:, None], dots / np.where(ok, d, 1.0)[:, None], 0.0)
+        geom = compute_face_geometry(y, faces, backend="numpy")
+        cur = compute_curvature(y, faces, geometry=geom, boundary=~interface, backend="numpy")
+        cot = geom.cotangents
         gsum = (np.bincount(f0, cot[:, 1] + cot[:, 2], n) + np.bincount(f1, cot[:, 2] + cot[:, 0], n)
                 + np.bincount(f2, cot[:, 0] + cot[:, 1], n))
         h, area, nrm = cur.mean, cur.mixed_area, cur.normals
@@ -457,6 +453,10 @@ if HAVE_NUMBA:
         step = np.zeros(n)
         for _ in range(passes):
             area, _, nsum, lap, _, _ = _curvature_sums(y, faces, rtol, False)
+            # sum_j (cot a_ij + cot b_ij): each face adds the cotangents of its two other
+            # corners to a corner's vertex. The cotangents of _metric_kernels.face_geometry
+            # (same formula and degenerate-face rule), computed here without its angles:
+            # calling it made the three passes 36 -> 53 ms on BraTS pat0001.
             gsum = np.zeros(n)
             for t in range(faces.shape[0]):
                 i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
@@ -1160,7 +1160,7 @@ def fair_steps(x, faces, indptr, indices, interface, movable, *, passes, beta, c
         return _fair_steps_numba(x, faces, indptr, indices, interface, movable, int(passes), float(beta),
                                  float(cap), DEGENERATE_RTOL)
     return _fair_steps_numpy(x, faces, indptr, indices, interface, movable, int(passes), float(beta),
-                             float(cap), DEGENERATE_RTOL)
+                             float(cap))
 
 
 def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
