@@ -65,7 +65,8 @@ def _slot_gradients_numpy(v, faces, slot_fsc, n_slots):
     return out
 
 
-def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross, vertex_pair, internal_pair):
+def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross, vertex_pair, internal_pair,
+                         corner_keys):
     n = len(indptr) - 1
     rows = np.repeat(np.arange(n), np.diff(indptr))
     cols = indices.astype(np.int64)
@@ -80,7 +81,8 @@ def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross, vertex_p
     # sheet, 1 on the two others (the curve moves with the surface they make).
     ip, vp = internal_pair[rows], vertex_pair[cols]
     off = np.where((ip >= 0) & (vp >= 0), np.where(vp == ip, 0.0, 1.0), w_cross)
-    wgt = np.where(ka == 0, 1.0, np.where(ka == 1, np.where(junc, 1.0, off), 0.0))
+    on_region = np.isin(rows * n + cols, corner_keys) if len(corner_keys) else np.zeros(len(rows), bool)
+    wgt = np.where(ka == 0, 1.0, np.where(ka == 1, np.where(junc, 1.0, off), np.where(on_region, 1.0, 0.0)))
     deg = np.bincount(rows, weights=wgt, minlength=n)
     movable = deg > 0
     inv = np.zeros(n)
@@ -163,9 +165,10 @@ if HAVE_NUMBA:
 
     @numba.njit(cache=True)
     def _umbrella_rows_numba(indptr, indices, kind, junction_keys, w_cross, vertex_pair,
-                             internal_pair):  # pragma: no cover
+                             internal_pair, corner_keys):  # pragma: no cover
         n = indptr.shape[0] - 1
         nj = junction_keys.shape[0]
+        nc = corner_keys.shape[0]
         ptr = np.zeros(n + 1, np.int64)
         nnz_max = indices.shape[0] + n
         cols = np.empty(nnz_max, np.int64)
@@ -175,7 +178,7 @@ if HAVE_NUMBA:
         for i in range(n):
             k = kind[i]
             s0, s1 = indptr[i], indptr[i + 1]
-            if k == 2 or s1 == s0:
+            if (k == 2 and nc == 0) or s1 == s0:
                 ptr[i + 1] = q
                 continue
             if s1 - s0 > w.shape[0]:
@@ -197,6 +200,16 @@ if HAVE_NUMBA:
                         wt = w_cross
                         if internal_pair[i] >= 0 and vertex_pair[j] >= 0:
                             wt = 0.0 if vertex_pair[j] == internal_pair[i] else 1.0
+                elif k == 2:  # a corner moves on a region's surface: its neighbours there
+                    key = i * n + j
+                    lo, hi = 0, nc
+                    while lo < hi:
+                        mid = (lo + hi) // 2
+                        if corner_keys[mid] < key:
+                            lo = mid + 1
+                        else:
+                            hi = mid
+                    wt = 1.0 if lo < nc and corner_keys[lo] == key else 0.0
                 w[t - s0] = wt
                 deg += wt
             if deg <= 0.0:
@@ -1060,18 +1073,20 @@ def slot_gradients(v, faces, slot_fsc, n_slots, *, backend="auto"):
 
 
 def umbrella_rows(indptr, indices, kind, junction_keys, w_cross, *, vertex_pair=None, internal_pair=None,
-                  backend="auto"):
+                  corner_keys=None, backend="auto"):
     """CSR rows of the class-restricted umbrella operator ``D^-1 W - I``.
 
     ``indptr``, ``indices``: the unique, sorted vertex adjacency; ``kind`` (n,) the
     vertex classes (0 interface: weight 1 for every neighbour; 1 curve: 1 along a
-    junction edge, ``w_cross`` otherwise; 2 corner: an empty row);
+    junction edge, ``w_cross`` otherwise; 2 corner: an empty row, except with ``corner_keys``);
     ``junction_keys`` sorted ``min(a, b) * n + max(a, b)`` of the junction edges.
     ``vertex_pair`` (n,), optional: the label-pair id of each interface vertex (-1
     elsewhere); ``internal_pair`` (n,), optional: per curve vertex the pair id of the
     sheet its curve does not follow (-1: none). Where both are known, an off-curve
     neighbour on that sheet gets weight 0 and one on the two other sheets weight 1
-    instead of ``w_cross``. Returns ``(indptr, indices, data)`` with sorted columns
+    instead of ``w_cross``. ``corner_keys``, optional: sorted ``c * n + j`` of the
+    corners ``c`` that move on a region's surface and their neighbours ``j`` on it
+    (weight 1; a corner's other neighbours 0). Returns ``(indptr, indices, data)`` with sorted columns
     and the diagonal -1 of every row that has a positive degree; zero weights are
     left out.
     """
@@ -1083,11 +1098,12 @@ def umbrella_rows(indptr, indices, kind, junction_keys, w_cross, *, vertex_pair=
     none = np.full(n, -1, np.int64) if vertex_pair is None or internal_pair is None else None
     vertex_pair = none if none is not None else np.ascontiguousarray(vertex_pair, np.int64)
     internal_pair = none if none is not None else np.ascontiguousarray(internal_pair, np.int64)
+    corner_keys = np.ascontiguousarray(np.empty(0, np.int64) if corner_keys is None else corner_keys, np.int64)
     if backend == "numba" or (backend == "auto" and _compiled()):
         return _umbrella_rows_numba(indptr, indices, kind, junction_keys, float(w_cross), vertex_pair,
-                                    internal_pair)
+                                    internal_pair, corner_keys)
     return _umbrella_rows_numpy(indptr, indices, kind, junction_keys, float(w_cross), vertex_pair,
-                                internal_pair)
+                                internal_pair, corner_keys)
 
 
 def flip_round(x, faces, face_labels, min_cos, *, build=None):

@@ -442,7 +442,7 @@ def test_compiled_kernels_match_numpy(kernel):
         args = (v, s.faces)
     elif kernel.startswith("umbrella_rows"):
         from meshsmooth._kernels import build_adjacency
-        from meshsmooth.multilabel_smooth import region_sheets
+        from meshsmooth.multilabel_smooth import _corner_keys, region_sheets
 
         cls = classify_vertices(s.faces, s.face_labels, s.n_vertices)
         assert np.any(cls["kind"] == CURVE) and np.any(cls["kind"] == CORNER)
@@ -452,8 +452,9 @@ def test_compiled_kernels_match_numpy(kernel):
         if kernel == "umbrella_rows_regions":
             kernel = "umbrella_rows"
             sh = region_sheets(s.faces, s.face_labels, cls["kind"], ((1, 3, 4), (1, 2, 3, 4), (4,)))
-            assert sh["split_curves"] > 0
-            kw = {"vertex_pair": sh["vertex_pair"], "internal_pair": sh["internal_pair"]}
+            assert sh["split_curves"] > 0 and sh["free_corners"] > 0
+            kw = {"vertex_pair": sh["vertex_pair"], "internal_pair": sh["internal_pair"],
+                  "corner_keys": _corner_keys(s.faces, sh)}
     else:
         system = _VolumeSystem(s.faces, comp["face_component"], s.n_vertices, comp["n_components"])
         if kernel == "pair_dots":
@@ -1494,6 +1495,32 @@ def test_brats_region_aware_smoothing_smooths_the_tumour_core_and_keeps_every_vo
     assert count_self_intersections(aware.vertices, aware.faces)["pairs"] == 0
     assert aware.meta["smoothing"]["volume_correction"]["new_crossings"] == 0
     assert compute_staircase_distance(aware).max() < 1.0
+
+
+def test_brats_corners_free_on_the_tumour_core_smooth_it(brats_case, brats_results, brats_region_aware,
+                                                         monkeypatch):
+    """Corners where the core's labels end on its surface move on that surface: measured,
+    the core's curvature sigma 0.372 -> 0.357 (pat0001, 383 corners) and 0.494 -> 0.486
+    (pat0002, 103), every other label and region within 1 %."""
+    import meshsmooth.multilabel_smooth as ms
+    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.multilabel_pipeline import smoothing_regions
+
+    case, path = brats_case
+    vol, s, _ = brats_results(case, path)
+    aware = brats_region_aware(case, s)
+    assert aware.meta["smoothing"]["region_free_corners"] > 50
+    monkeypatch.setattr(ms, "_corner_regions", lambda *a: np.full(len(a[2]), -1, np.int64))
+    monkeypatch.setattr(ms, "_TOPOLOGY_CACHE", {})
+    held = smooth_multilabel(s, regions=smoothing_regions(SCHEMAS["brats2015"], s.labels))
+    assert held.meta["smoothing"]["region_free_corners"] == 0
+    for name, vals in REGIONS_2015.items():
+        free = area_weighted_h_sigma(*_vf(aware.region_mesh(vals)))
+        fixed = area_weighted_h_sigma(*_vf(held.region_mesh(vals)))
+        if name == "tumor_core":
+            assert free < 0.99 * fixed, (free, fixed)
+        else:
+            assert free < 1.01 * fixed, (name, free, fixed)
 
 
 # ---------------------------------------------------------------------------

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from meshsmooth.curvature import compute_curvature
 from meshsmooth.errors import ParameterError
 from meshsmooth.labels import SCHEMAS
 from meshsmooth.mesh import topology_report
@@ -23,6 +24,7 @@ from meshsmooth.multilabel_pipeline import (
     smoothing_regions,
 )
 from meshsmooth.multilabel_smooth import (
+    CORNER,
     CURVE,
     INTERFACE,
     _CORRECTION_BASE,
@@ -160,6 +162,124 @@ def test_a_region_gets_smoother_and_every_label_keeps_its_volume(shell):
     assert info["region_split_curve_vertices"] > 0
     assert info["volume_correction"]["max_rel_residual"] < 1e-9
     assert "regions" not in plain.meta["smoothing"]
+
+
+def core_of_three_in_shell(n=24, r_core=6.5, r_shell=9.5):
+    """A ball of label 2 around a ball cut in three sectors, labels 1, 3 and 4, that
+    meet along an oblique axis: that junction curve (1, 3, 4) lies inside the core
+    {1, 3, 4} and ends on its surface at corners where all four labels meet."""
+    g = np.mgrid[:n, :n, :n].astype(float) - (n - 1) / 2
+    r = np.sqrt((g**2).sum(0))
+    lab = np.zeros(r.shape, np.int16)
+    lab[r <= r_shell] = 2
+    core = r <= r_core
+    u = g[0] + 0.3 * g[2]
+    w = g[1] - 0.2 * g[2]
+    lab[core & (u <= 0)] = 1
+    lab[core & (u > 0) & (w > 0)] = 3
+    lab[core & (u > 0) & (w <= 0)] = 4
+    return lab
+
+
+THREE_CORE = ((1, 3, 4), (1, 2, 3, 4))
+
+
+@pytest.fixture(scope="module")
+def three_core():
+    lab = core_of_three_in_shell()
+    return lab, extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+
+
+def _fan_region(v, faces, face_labels, regions):
+    """Brute force: the first region with a face of its surface at vertex ``v``, if those
+    faces make one closed fan around it (walked edge to edge), else -1; and that
+    region's neighbours of ``v``."""
+    around = [i for i, f in enumerate(faces) if v in f]
+    for r, region in enumerate(regions):
+        on = [i for i in around if (face_labels[i][0] in region) != (face_labels[i][1] in region)]
+        if not on:
+            continue
+        edges = [tuple(int(u) for u in faces[i] if u != v) for i in on]
+        ends = [u for e in edges for u in e]
+        if len(on) < 3 or any(ends.count(u) != 2 for u in ends):
+            return -1, set()
+        # Walk the fan: from one edge to the other edge through each shared neighbour.
+        todo, seen, stack = list(edges), set(), [edges[0]]
+        while stack:
+            e = stack.pop()
+            if e in seen:
+                continue
+            seen.add(e)
+            stack += [x for x in todo if x not in seen and set(x) & set(e)]
+        return (r, set(ends)) if len(seen) == len(edges) else (-1, set())
+    return -1, set()
+
+
+def test_corners_move_on_the_first_region_whose_surface_is_a_disk_there(three_core):
+    lab, s = three_core
+    cls = classify_vertices(s.faces, s.face_labels, s.n_vertices)
+    kind = cls["kind"]
+    sh = region_sheets(s.faces, s.face_labels, kind, THREE_CORE)
+    corners = np.flatnonzero(kind == CORNER)
+    around, _ = _labels_around(s.faces, s.face_labels, s.n_vertices)
+    assert any(around[c] == {1, 2, 3, 4} for c in corners)
+    ref = np.full(s.n_vertices, -1)
+    nbrs = {}
+    for c in corners:
+        ref[c], nbrs[c] = _fan_region(c, s.faces.tolist(), s.face_labels.tolist(), THREE_CORE)
+    assert np.array_equal(sh["corner_region"], ref)
+    assert sh["free_corners"] == np.count_nonzero(ref >= 0) > 0
+    # Where the core's three labels end on its surface, the corner is a regular point of it.
+    assert all(ref[c] == 0 for c in corners if around[c] == {1, 2, 3, 4})
+    # The operator: a free corner's row averages its neighbours on that surface.
+    lap, _ = build_multilabel_operator(s.faces, s.face_labels, s.n_vertices, classes=cls, sheets=sh)
+    dense = lap.toarray()
+    for c in corners:
+        row = np.zeros(s.n_vertices)
+        if ref[c] >= 0:
+            row[sorted(nbrs[c])] = 1.0 / len(nbrs[c])
+            row[c] = -1.0
+        assert np.allclose(dense[c], row), c
+    # Without regions corners keep empty rows.
+    plain, _ = build_multilabel_operator(s.faces, s.face_labels, s.n_vertices, classes=cls)
+    assert np.all(plain.toarray()[corners] == 0)
+
+
+def test_free_corners_make_the_region_smoother_and_keep_every_volume(three_core, monkeypatch):
+    import meshsmooth.multilabel_smooth as ms
+
+    lab, s = three_core
+    aware = smooth_multilabel(s, regions=THREE_CORE)
+    kind = classify_vertices(s.faces, s.face_labels, s.n_vertices)["kind"]
+    free = region_sheets(s.faces, s.face_labels, kind, THREE_CORE)["corner_region"] >= 0
+    assert aware.meta["smoothing"]["region_free_corners"] == np.count_nonzero(free)
+    # The same with every corner held (the rule before corners moved), from a fresh
+    # topology (the sheets are cached with it).
+    monkeypatch.setattr(ms, "_corner_regions", lambda *a: np.full(len(a[2]), -1, np.int64))
+    monkeypatch.setattr(ms, "_TOPOLOGY_CACHE", type(ms._TOPOLOGY_CACHE)())
+    held = smooth_multilabel(s, regions=THREE_CORE)
+    still = smooth_multilabel(s, regions=THREE_CORE, preserve_volume=False)
+    monkeypatch.undo()
+    moving = smooth_multilabel(s, regions=THREE_CORE, preserve_volume=False)
+    # Before the volume correction (which moves every vertex a little), held corners stay.
+    assert np.array_equal(still.vertices[free], s.vertices[free])
+    assert np.abs(moving.vertices[free] - s.vertices[free]).min() > 0.02
+    # A held corner is a spike on the core's surface: measured, its mean curvature
+    # 0.280 and 0.274 1/mm against 0.257 and 0.237 free, on a ball of 1/r = 0.154.
+    core = list(THREE_CORE[0])
+    spike = []
+    for out in (aware, held):
+        m = out.region_mesh(core)
+        at = np.isin(m.meta["multilabel_vertex_index"], np.flatnonzero(free))
+        h = compute_curvature(m.vertices, m.faces).mean
+        spike.append(np.abs(h[at] - 1 / 6.5))
+    assert np.all(spike[0] < spike[1])
+    check_label_surfaces(aware, lab, 1.0)
+    for vals in THREE_CORE:
+        m = aware.region_mesh(list(vals))
+        assert topology_report(m.faces)["watertight"]
+        assert signed_volume(m.vertices, m.faces) == pytest.approx(float(np.isin(lab, vals).sum()), rel=1e-9)
+    assert count_self_intersections(aware.vertices, aware.faces)["pairs"] == 0
 
 
 def test_regions_are_checked_and_normalised(shell):
