@@ -236,6 +236,16 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   20 passes folded faces (mean aspect ratio 800 on pat0001's necrosis). The
   junction curves, where most of the tumour core's excess lies (pat0002: 85 % of
   its area within 2 rings of a curve), are untouched by it.
+* Thirteenth session (tumour core, defaults with free corners 0.357 / 0.486; MC +
+  Taubin 0.247 / 0.353): 25 / 40 Taubin iterations 0.344 / 0.463 and 0.342 / 0.454
+  (Dice 0.9964 / 0.9807 at 40), saturating, the enhancing label on pat0002 stuck
+  at 0.644; 25 iterations and 8 fairing passes (corners held) 0.349 / 0.461 (pat0002's
+  necrosis Dice 0.883);
+  correction weights divided by each vertex's area (steps of equal length along
+  unit normals) 0.387 / 0.543, worse; the correction's displacement smoothed 2-20
+  umbrella steps and corrected again, within 0.005. About half the excess is the
+  specks kept at their voxel volume: components under 5 voxels dropped, 0.267 / 0.366
+  against MC + Taubin's 0.223 / 0.300 on the same map.
 """
 
 from __future__ import annotations
