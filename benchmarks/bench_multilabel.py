@@ -27,8 +27,10 @@ app's slider path).
 ``--curvature-breakdown`` prints, for the compact regions, where our curvature
 spread comes from: (b), plain Taubin (15 iterations) on the region's own
 voxel-boundary mesh (no junction rules, no volume correction), (a) without regions,
-without and with its volume correction, and (a) as the pipeline runs it (regions);
-each as the sigma of the mean curvature and of the
+without and with its volume correction, and (a) as the pipeline runs it (regions),
+then (a) and (b) on the map with components under ``DROP_BELOW`` (5) voxels dropped,
+which shows how much of the gap the specks kept at their voxel volume make (Dice
+against the original mask); each as the sigma of the mean curvature and of the
 mean curvature averaged over 1 and 3 rings of neighbours (area-weighted), so a
 spread at the scale of single vertices shows apart from the shape's.
 
@@ -55,7 +57,7 @@ sys.path.insert(0, str(ROOT))
 from meshsmooth.curvature import compute_curvature  # noqa: E402
 from meshsmooth.labels import detect_schema  # noqa: E402
 from meshsmooth.mesh import topology_report  # noqa: E402
-from meshsmooth.multilabel import extract_multilabel_surface  # noqa: E402
+from meshsmooth.multilabel import drop_small_components, extract_multilabel_surface  # noqa: E402
 from meshsmooth.multilabel_measure import compute_staircase_distance  # noqa: E402
 from meshsmooth.multilabel_pipeline import smoothing_regions  # noqa: E402
 from meshsmooth.multilabel_smooth import smooth_multilabel  # noqa: E402
@@ -64,7 +66,7 @@ from meshsmooth.quality import compute_aspect_ratio, compute_signed_volume, coun
 from meshsmooth.revoxelize import compute_dice, voxelize_mesh  # noqa: E402
 from meshsmooth.smoothing import smooth_taubin  # noqa: E402
 from meshsmooth.surface import extract_surface  # noqa: E402
-from meshsmooth.volume import crop_to_labels  # noqa: E402
+from meshsmooth.volume import LabelVolume, crop_to_labels  # noqa: E402
 
 CASES = ("brats_2013_pat0001_1", "brats_2013_pat0002_1")
 DATA = ROOT.parent / "shared" / "data" / "brats2015"
@@ -308,6 +310,8 @@ def compare_placement(case):
 
 
 COMPACT = ("tumor_core", "enhancing", "whole_tumor", "edema")
+#: --curvature-breakdown also compares both methods with components under this many voxels dropped.
+DROP_BELOW = 5
 
 
 def curvature_breakdown(case):
@@ -321,6 +325,12 @@ def curvature_breakdown(case):
     plain = smooth_multilabel(s)
     novol = smooth_multilabel(s, preserve_volume=False)
     ours = smooth_multilabel(s, regions=reg)
+    # The specks every label keeps at its voxel volume, dropped (relabelled to their
+    # surroundings) on both sides: ours and MC + Taubin on the same map.
+    dropped_lab = drop_small_components(np.asarray(vol.labels), DROP_BELOW)[0]
+    dropped_vol = LabelVolume(dropped_lab, vol.affine)
+    sd = extract_multilabel_surface(vol, min_component_voxels=DROP_BELOW)
+    ours_dropped = smooth_multilabel(sd, regions=smoothing_regions(schema, sd.labels))
     print(f"\n## {case}: curvature sigma (1/mm) of the mean curvature averaged over 0 / 1 / 3 rings")
     hdr = f"{'region':12s} {'surface':36s} {'0 rings':>8s} {'1 ring':>8s} {'3 rings':>8s} {'Dice':>7s}"
     print(hdr)
@@ -337,6 +347,13 @@ def curvature_breakdown(case):
         for tag, r in (("ours -reg, no volume correction", novol), ("ours -reg", plain), ("ours", ours)):
             rm = r.region_mesh(vals)
             rows[tag] = (rm.vertices, rm.faces)
+        kept = [v for v in vals if v in sd.labels]
+        if kept:
+            md = extract_surface(dropped_vol, kept)
+            rows[f"MC + Taubin 15, under {DROP_BELOW} vox dropped"] = (
+                smooth_taubin(md.vertices, md.faces, iterations=15), md.faces)
+            rm = ours_dropped.region_mesh(kept)
+            rows[f"ours, under {DROP_BELOW} vox dropped"] = (rm.vertices, rm.faces)
         for tag, (v, f) in rows.items():
             sig = curvature_scales(v, f)
             dice = compute_dice(voxelize_mesh(v, f, crop.shape, crop.affine), mask)

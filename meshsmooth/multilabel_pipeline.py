@@ -261,6 +261,12 @@ def _smoothing_notes(info: dict) -> list:
         if vc["max_rel_residual"] <= _HELD_RESIDUAL:
             notes.append(f"multi-label: {vc['components']} components held at their voxel volume "
                          f"(largest relative residual {vc['max_rel_residual']:.1e})")
+            if vc.get("specks"):
+                notes.append(f"multi-label: {vc['specks']} of these components have fewer than "
+                             f"{vc['speck_voxels']} voxels; held at their volume they show as small bumps "
+                             f"or pits. Dropping components under {vc['speck_voxels']} voxels ('Drop "
+                             f"components under' in the app, --min-component-voxels in the CLI) relabels "
+                             f"them to their surroundings")
         else:
             notes.append(f"multi-label: the volume correction did not converge: largest relative residual "
                          f"{vc['max_rel_residual']:.1e} over {vc['components']} components (see the volume "

@@ -1021,12 +1021,24 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
                                                  system=system, correct=bool(preserve_volume),
                                                  weights=None if sheets is None else sheets["weights"])
     key = "volume_correction" if preserve_volume else "crossing_repair"
-    info[key] = {**vinfo, "components": comp["n_components"]} if preserve_volume else vinfo
+    if preserve_volume:
+        # Specks: components under _SPECK_VOXELS voxels, held at their volume as small bumps or
+        # pits (positive targets: a cavity's wall, a shell of its own, has a negative one).
+        specks = int(np.count_nonzero((targets > 0) & (targets < (_SPECK_VOXELS - 0.5) * surface.voxel_volume)))
+        info[key] = {**vinfo, "components": comp["n_components"], "specks": specks,
+                     "speck_voxels": _SPECK_VOXELS}
+    else:
+        info[key] = vinfo
     # Copies: the cached topology arrays must not be shared with the caller.
     out = replace(surface, faces=faces if flip_edges else faces.copy(), face_labels=face_labels.copy(),
                   staircase_faces=stair_faces.copy())
     return out.with_vertices(x, smoothing=info), pairs, n_flips
 
+
+# Components under this many voxels are counted as specks in meta['smoothing']['volume_correction']
+# (the run's notes point at min_component_voxels): kept at their voxel volume, they are about half
+# of the tumour core's curvature excess over marching cubes + Taubin on BraTS.
+_SPECK_VOXELS = 5
 
 # Retries where crossings are left: the first _REVERT_HALVINGS blend the neighbourhood
 # of the crossing faces halfway back toward the voxel boundary, the rest put it on it

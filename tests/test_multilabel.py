@@ -1202,6 +1202,46 @@ def test_min_component_voxels_drops_and_reports_small_components():
     check_label_surfaces(smooth_multilabel(s), clean, 1.0, rel=1e-8)
 
 
+def test_dropping_repeats_until_no_small_component_is_left():
+    """A 26-voxel shell of label 3 around one voxel of label 2, inside label 2: one pass
+    relabels the shell to 2 and its one-voxel hole to 3, the shell's label, which makes a
+    new one-voxel speck; the second pass takes it too."""
+    from scipy import ndimage
+
+    lab = np.zeros((9, 9, 9), np.int16)
+    lab[1:8, 1:8, 1:8] = 2
+    lab[3:6, 3:6, 3:6] = 3
+    lab[4, 4, 4] = 2
+    clean, rep = drop_small_components(lab, 30)
+    assert np.all(clean[1:8, 1:8, 1:8] == 2) and np.all(clean[lab == 0] == 0)
+    assert [(d["label"], d["voxels"], d["relabelled_to"]) for d in rep] == [(2, 1, 3), (3, 26, 2), (3, 1, 2)]
+    for value in np.unique(clean[clean > 0]):
+        sizes = np.bincount(ndimage.label(clean == value)[0].ravel())[1:]
+        assert sizes.min() >= 30
+    # The surface and its notes: nothing under the size is left to report.
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)), min_component_voxels=30)
+    assert s.labels == [2]
+
+
+def test_specks_are_counted_and_pointed_at_in_the_notes():
+    """Components under 5 voxels kept at their volume are counted (not a cavity's wall,
+    whose target is negative), and the notes say how to drop them."""
+    from scipy import ndimage
+
+    from meshsmooth.multilabel_pipeline import _smoothing_notes
+
+    lab = specks()
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    vc = smooth_multilabel(s).meta["smoothing"]["volume_correction"]
+    sizes = [int(v) for value in s.labels for v in np.bincount(ndimage.label(lab == value)[0].ravel())[1:]]
+    assert vc["speck_voxels"] == 5 and vc["specks"] == sum(1 for v in sizes if v < 5) > 0
+    notes = _smoothing_notes({"volume_correction": vc})
+    assert any(f"{vc['specks']} of these components have fewer than 5 voxels" in n
+               and "--min-component-voxels" in n for n in notes), notes
+    cleaned = extract_multilabel_surface(LabelVolume(lab, np.eye(4)), min_component_voxels=5)
+    assert smooth_multilabel(cleaned).meta["smoothing"]["volume_correction"]["specks"] == 0
+
+
 # ---------------------------------------------------------------------------
 # Errors and the pipeline entry point
 # ---------------------------------------------------------------------------
