@@ -163,11 +163,22 @@ if HAVE_NUMBA:
                     out[s1, 2] -= gz
         return out
 
+    @numba.njit(inline="always")
+    def _has_key(keys, key):  # pragma: no cover
+        # Whether the sorted array ``keys`` holds ``key`` (binary search).
+        lo, hi = 0, keys.shape[0]
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if keys[mid] < key:
+                lo = mid + 1
+            else:
+                hi = mid
+        return lo < keys.shape[0] and keys[lo] == key
+
     @numba.njit(cache=True)
     def _umbrella_rows_numba(indptr, indices, kind, junction_keys, w_cross, vertex_pair,
                              internal_pair, corner_keys):  # pragma: no cover
         n = indptr.shape[0] - 1
-        nj = junction_keys.shape[0]
         nc = corner_keys.shape[0]
         ptr = np.zeros(n + 1, np.int64)
         nnz_max = indices.shape[0] + n
@@ -188,28 +199,12 @@ if HAVE_NUMBA:
                 j = indices[t]
                 wt = 1.0
                 if k == 1:
-                    key = min(i, j) * n + max(i, j)
-                    lo, hi = 0, nj
-                    while lo < hi:
-                        mid = (lo + hi) // 2
-                        if junction_keys[mid] < key:
-                            lo = mid + 1
-                        else:
-                            hi = mid
-                    if not (lo < nj and junction_keys[lo] == key):
+                    if not _has_key(junction_keys, min(i, j) * n + max(i, j)):
                         wt = w_cross
                         if internal_pair[i] >= 0 and vertex_pair[j] >= 0:
                             wt = 0.0 if vertex_pair[j] == internal_pair[i] else 1.0
                 elif k == 2:  # a corner moves on a region's surface: its neighbours there
-                    key = i * n + j
-                    lo, hi = 0, nc
-                    while lo < hi:
-                        mid = (lo + hi) // 2
-                        if corner_keys[mid] < key:
-                            lo = mid + 1
-                        else:
-                            hi = mid
-                    wt = 1.0 if lo < nc and corner_keys[lo] == key else 0.0
+                    wt = 1.0 if _has_key(corner_keys, i * n + j) else 0.0
                 w[t - s0] = wt
                 deg += wt
             if deg <= 0.0:
