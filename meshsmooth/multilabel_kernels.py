@@ -720,17 +720,9 @@ if HAVE_NUMBA:
                         want[q] = (a * dims[1] + b) * dims[2] + c
                         q += 1
         want = np.unique(want)
-        nw = want.shape[0]
         for f in range(m):
             key = ((k[f, 0] - kmin[0] + 1) * dims[1] + (k[f, 1] - kmin[1] + 1)) * dims[2] + (k[f, 2] - kmin[2] + 1)
-            lo, hi = 0, nw
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if want[mid] < key:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            out[f] = lo < nw and want[lo] == key
+            out[f] = _has_key(want, key)
         return out
 
     @numba.njit(inline="always")
