@@ -376,7 +376,7 @@ def drop_small_components(labels: np.ndarray, min_voxels: int) -> tuple:
     labels before it; that can leave a new small one (a one-voxel hole of a dropped
     speck takes the speck's label while the speck takes its surroundings'), so passes
     repeat on the result until none is left (at most ``_DROP_PASSES``; on BraTS
-    pat0001, components under 5 voxels: 494 in the first pass, 4 left by it).
+    pat0001, components under 5 voxels: 494 in the first pass, 2 left by it).
 
     Parameters
     ----------

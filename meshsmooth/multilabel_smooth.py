@@ -39,7 +39,7 @@ and the curves inside the region that end there follow. Held, each such corner w
 spike on the core: on BraTS pat0001 / pat0002 383 / 103 corners move, their share of
 the core's curvature spread (area-weighted squared deviation) falls 11.8 % -> 2.7 % on
 pat0001, the core's spread 0.372 / 0.494 -> 0.357 / 0.486, every other label and region
-within 1 %, Dice unchanged to 0.001 (necrosis on pat0002 0.956 -> 0.953).
+within 1 %, Dice within 0.003 (necrosis on pat0002 0.956 -> 0.953).
 
 Optionally (``placement="surface_nets"``), before the Taubin iterations, every
 vertex is moved off the voxel staircase by constrained smoothing
