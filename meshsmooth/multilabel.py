@@ -372,11 +372,11 @@ def drop_small_components(labels: np.ndarray, min_voxels: int) -> tuple:
     Components are 6-connected per label. A dropped component takes the most
     frequent label among the voxels face-adjacent to it (background when it
     touches only background), so a speck of one label inside another does not
-    become a hole. All small components of a pass are relabelled at once, from the
-    labels before it; that can leave a new small one (a one-voxel hole of a dropped
-    speck takes the speck's label while the speck takes its surroundings'), so passes
-    repeat on the result until none is left (at most ``_DROP_PASSES``; on BraTS
-    pat0001, components under 5 voxels: 494 in the first pass, 2 left by it).
+    become a hole. Relabelling can leave a new small component (a one-voxel hole of
+    a dropped speck, relabelled with it in one pass, takes the speck's label while the
+    speck takes its surroundings'), so passes repeat on the result until none is
+    left; a component next to one relabelled in the same pass waits for the next (at
+    most ``_DROP_PASSES``; on BraTS pat0001, components under 5 voxels: 491 in all).
 
     Parameters
     ----------
@@ -399,26 +399,35 @@ def drop_small_components(labels: np.ndarray, min_voxels: int) -> tuple:
     dropped = []
     if min_voxels <= 1:
         return out, dropped
+    only = None
     for _ in range(_DROP_PASSES):
-        before = out.copy()
-        found = _drop_pass(before, out, int(min_voxels), dropped)
-        if not found:
+        only = _drop_pass(out.copy(), out, int(min_voxels), dropped, only)
+        if not only:
             break
     return out, dropped
 
 
-#: Most relabelling passes of :func:`drop_small_components` (each relabels from the last).
-_DROP_PASSES = 8
+#: Most relabelling passes of :func:`drop_small_components`. Each relabelling merges a
+#: component into a neighbouring one or the background, so the components only get
+#: fewer and the passes end; on noisy 4-16 voxel maps (up to 6 labels, 2-29 voxels)
+#: 3,000 of 3,000 ended within it.
+_DROP_PASSES = 64
 
 
-def _drop_pass(labels, out, min_voxels, dropped):
-    """One pass of :func:`drop_small_components`: relabel, in ``out``, every component
-    of ``labels`` under ``min_voxels`` voxels; append them to ``dropped``; how many."""
+def _drop_pass(labels, out, min_voxels, dropped, only=None):
+    """One pass of :func:`drop_small_components` over the labels ``only`` (default all):
+    relabel, in ``out``, the components of ``labels`` under ``min_voxels`` voxels whose
+    neighbourhood no earlier relabelling of this pass has changed (the others wait for
+    the next pass, from fresh components: relabelled at once, two specks side by side
+    could swap labels for ever); append them to ``dropped``. Returns the labels the next
+    pass must look at again (empty: none under ``min_voxels`` is left)."""
     from scipy import ndimage
 
-    found = 0
     struct = ndimage.generate_binary_structure(3, 1)
-    for lab in [int(x) for x in np.unique(labels) if x != 0]:
+    changed = np.zeros(labels.shape, bool)
+    dirty = set()
+    values = [int(x) for x in np.unique(labels) if x != 0]
+    for lab in values if only is None else [v for v in values if v in only]:
         comp, n = ndimage.label(labels == lab, structure=struct)
         if n == 0:
             continue
@@ -431,6 +440,9 @@ def _drop_pass(labels, out, min_voxels, dropped):
             sl = tuple(slice(max(s.start - 1, 0), s.stop + 1) for s in objs[c - 1])
             m = comp[sl] == c
             ring = ndimage.binary_dilation(m, structure=struct) & ~m
+            if changed[sl][ring | m].any():
+                dirty.add(lab)
+                continue
             around = labels[sl][ring]
             around = around[around != lab]
             if around.size:
@@ -440,11 +452,13 @@ def _drop_pass(labels, out, min_voxels, dropped):
             else:
                 new = 0
             out[sl][m] = new
+            changed[sl][m] = True
+            dirty.update((lab, new))
             first = np.argwhere(m)[0] + np.array([s.start for s in sl])
             dropped.append({"label": lab, "voxels": int(sizes[c]), "relabelled_to": new,
                             "first_voxel_ijk": tuple(int(x) for x in first)})
-            found += 1
-    return found
+    dirty.discard(0)
+    return dirty
 
 
 # ----------------------------------------------------------------------------

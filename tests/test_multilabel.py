@@ -1203,9 +1203,11 @@ def test_min_component_voxels_drops_and_reports_small_components():
 
 
 def test_dropping_repeats_until_no_small_component_is_left():
-    """A 26-voxel shell of label 3 around one voxel of label 2, inside label 2: one pass
-    relabels the shell to 2 and its one-voxel hole to 3, the shell's label, which makes a
-    new one-voxel speck; the second pass takes it too."""
+    """A 26-voxel shell of label 3 around one voxel of label 2, inside label 2. Relabelled
+    in one pass from the same labels, the shell would take 2 and its one-voxel hole 3,
+    a new speck (what the first version did, leaving it). Now the hole takes the shell's
+    label first; the shell, next to it, waits for the next pass, where the whole
+    27-voxel block takes its surroundings' label. And noisy maps end with none left."""
     from scipy import ndimage
 
     lab = np.zeros((9, 9, 9), np.int16)
@@ -1214,10 +1216,22 @@ def test_dropping_repeats_until_no_small_component_is_left():
     lab[4, 4, 4] = 2
     clean, rep = drop_small_components(lab, 30)
     assert np.all(clean[1:8, 1:8, 1:8] == 2) and np.all(clean[lab == 0] == 0)
-    assert [(d["label"], d["voxels"], d["relabelled_to"]) for d in rep] == [(2, 1, 3), (3, 26, 2), (3, 1, 2)]
+    assert [(d["label"], d["voxels"], d["relabelled_to"]) for d in rep] == [(2, 1, 3), (3, 27, 2)]
     for value in np.unique(clean[clean > 0]):
         sizes = np.bincount(ndimage.label(clean == value)[0].ravel())[1:]
         assert sizes.min() >= 30
+    # Voxel noise, where specks side by side relabelled at once could swap for ever
+    # (54 of 3,000 such maps kept some after 8 simultaneous passes).
+    for seed in (21, 68, 78, 158):
+        rng = np.random.default_rng(seed)
+        shape = tuple(rng.integers(4, 16, 3))
+        noise = rng.integers(0, rng.integers(2, 7), size=shape).astype(np.int16)
+        if rng.random() < 0.3:
+            noise = ndimage.median_filter(noise, size=2)
+        n_min = int(rng.integers(2, 30))
+        clean, _ = drop_small_components(noise, n_min)
+        for value in np.unique(clean[clean > 0]):
+            assert np.bincount(ndimage.label(clean == value)[0].ravel())[1:].min() >= n_min, (seed, value)
     # The surface and its notes: nothing under the size is left to report.
     s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)), min_component_voxels=30)
     assert s.labels == [2]
