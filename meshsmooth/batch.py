@@ -71,7 +71,18 @@ __all__ = [
     "run_batch_command",
     "ID_COLUMNS",
     "TIMING_PREFIX",
+    "is_terminal",
 ]
+
+
+def is_terminal(stream) -> bool:
+    """Whether ``stream`` is a terminal (False for a pipe, a file, or a stream without
+    ``isatty`` or closed): progress bars are drawn only there."""
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
+
 
 #: Leading columns of ``results.csv``, in this order; metrics follow, sorted.
 ID_COLUMNS = ("case", "label", "status", "error_type", "error_message", "input")
@@ -735,7 +746,7 @@ def _init_worker(notice: bool = False) -> None:
         from .warmup import warm_up_on_first_compile
 
         def notify(_):
-            lead = "\n" if sys.stderr.isatty() else ""  # off the parent's progress bar line
+            lead = "\n" if is_terminal(sys.stderr) else ""  # off the parent's progress bar line
             print(f"{lead}meshsmooth batch: worker {os.getpid()} is compiling the numba kernels on their first "
                   "use; its first case takes up to a minute, later ones seconds", file=sys.stderr, flush=True)
 
@@ -863,7 +874,7 @@ def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, work
 
     from tqdm.auto import tqdm
 
-    terminal = sys.stderr.isatty()
+    terminal = is_terminal(sys.stderr)
     bar = tqdm(total=len(cases), initial=len(done), desc="meshsmooth batch", unit="case",
                file=sys.stderr, disable=not (progress and terminal), dynamic_ncols=True)
 

@@ -160,7 +160,9 @@ def check_output_folder(out) -> None:
 def _progress_printer(quiet: bool):
     """The pipeline's progress as a bar on stderr, where stderr is a terminal; None
     elsewhere (a log file or a pipe would collect every redraw of the bar)."""
-    if quiet or not _is_terminal(sys.stderr):
+    from .batch import is_terminal
+
+    if quiet or not is_terminal(sys.stderr):
         return None
     try:
         from tqdm import tqdm
@@ -176,13 +178,6 @@ def _progress_printer(quiet: bool):
             bar.close()
 
     return report
-
-
-def _is_terminal(stream) -> bool:
-    try:
-        return bool(stream.isatty())
-    except (AttributeError, ValueError):  # no isatty, or closed
-        return False
 
 
 def _cmd_run(args) -> int:
