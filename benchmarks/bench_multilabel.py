@@ -28,7 +28,7 @@ app's slider path).
 spread comes from: (b), plain Taubin (15 iterations) on the region's own
 voxel-boundary mesh (no junction rules, no volume correction), (a) without regions,
 without and with its volume correction, and (a) as the pipeline runs it (regions),
-then (a) and (b) on the map with components under ``DROP_BELOW`` (5) voxels dropped,
+then (a) and (b) on the map with components under each of ``DROP_BELOW`` (5, 50) voxels dropped,
 which shows how much of the gap the specks kept at their voxel volume make (Dice
 against the original mask); each as the sigma of the mean curvature and of the
 mean curvature averaged over 1 and 3 rings of neighbours (area-weighted), so a
@@ -310,8 +310,8 @@ def compare_placement(case):
 
 
 COMPACT = ("tumor_core", "enhancing", "whole_tumor", "edema")
-#: --curvature-breakdown also compares both methods with components under this many voxels dropped.
-DROP_BELOW = 5
+#: --curvature-breakdown also compares both methods with components under these many voxels dropped.
+DROP_BELOW = (5, 50)
 
 
 def curvature_breakdown(case):
@@ -327,10 +327,12 @@ def curvature_breakdown(case):
     ours = smooth_multilabel(s, regions=reg)
     # The specks every label keeps at its voxel volume, dropped (relabelled to their
     # surroundings) on both sides: ours and MC + Taubin on the same map.
-    dropped_lab = drop_small_components(np.asarray(vol.labels), DROP_BELOW)[0]
-    dropped_vol = LabelVolume(dropped_lab, vol.affine)
-    sd = extract_multilabel_surface(vol, min_component_voxels=DROP_BELOW)
-    ours_dropped = smooth_multilabel(sd, regions=smoothing_regions(schema, sd.labels))
+    dropped = {}
+    for below in DROP_BELOW:
+        dropped_lab = drop_small_components(np.asarray(vol.labels), below)[0]
+        sd = extract_multilabel_surface(vol, min_component_voxels=below)
+        dropped[below] = (LabelVolume(dropped_lab, vol.affine), sd,
+                          smooth_multilabel(sd, regions=smoothing_regions(schema, sd.labels)))
     print(f"\n## {case}: curvature sigma (1/mm) of the mean curvature averaged over 0 / 1 / 3 rings")
     hdr = f"{'region':12s} {'surface':36s} {'0 rings':>8s} {'1 ring':>8s} {'3 rings':>8s} {'Dice':>7s}"
     print(hdr)
@@ -347,13 +349,14 @@ def curvature_breakdown(case):
         for tag, r in (("ours -reg, no volume correction", novol), ("ours -reg", plain), ("ours", ours)):
             rm = r.region_mesh(vals)
             rows[tag] = (rm.vertices, rm.faces)
-        kept = [v for v in vals if v in sd.labels]
-        if kept:
-            md = extract_surface(dropped_vol, kept)
-            rows[f"MC + Taubin 15, under {DROP_BELOW} vox dropped"] = (
-                smooth_taubin(md.vertices, md.faces, iterations=15), md.faces)
-            rm = ours_dropped.region_mesh(kept)
-            rows[f"ours, under {DROP_BELOW} vox dropped"] = (rm.vertices, rm.faces)
+        for below, (dropped_vol, sd, ours_dropped) in dropped.items():
+            kept = [v for v in vals if v in sd.labels]
+            if kept:
+                md = extract_surface(dropped_vol, kept)
+                rows[f"MC + Taubin 15, under {below} vox dropped"] = (
+                    smooth_taubin(md.vertices, md.faces, iterations=15), md.faces)
+                rm = ours_dropped.region_mesh(kept)
+                rows[f"ours, under {below} vox dropped"] = (rm.vertices, rm.faces)
         for tag, (v, f) in rows.items():
             sig = curvature_scales(v, f)
             dice = compute_dice(voxelize_mesh(v, f, crop.shape, crop.affine), mask)
