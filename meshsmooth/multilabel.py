@@ -144,16 +144,58 @@ class MultiLabelSurface:
             Their rows in :attr:`faces`.
         """
         region = _as_label_list(labels, name="labels")
-        inside = _in_region(self.face_labels, region)
-        keep = inside[:, 0] ^ inside[:, 1]
-        idx = np.flatnonzero(keep)
+        idx = self._region_rows(region)
         f = (self.staircase_faces if staircase else self.faces)[idx]  # a new array
         # Reverse the faces whose first label is outside: (a, b, c) -> (c, b, a).
-        flip = ~inside[idx, 0]
+        flip = ~_in_region(self.face_labels[idx, 0], region)
         first = f[:, 0].copy()
         np.copyto(f[:, 0], f[:, 2], where=flip)
         np.copyto(f[:, 2], first, where=flip)
         return f, idx
+
+    def _rows_by_label(self) -> tuple:
+        """Rows of :attr:`face_labels` by label, ``(values, starts, rows)``: the rows with
+        label ``values[i]`` on a side are ``rows[starts[i]:starts[i + 1]]`` (those with it
+        on side 0, then those with it on side 1, each ascending). Built once per surface
+        object (its faces' labels never change), so cutting each of many labels from it
+        reads only that label's rows instead of every face."""
+        got = self.__dict__.get("_label_rows")
+        if got is None:
+            fl = self.face_labels
+            m = len(fl)
+            flat = fl.T.ravel()  # side 0 of every row, then side 1
+            if m and (flat.min() < 0 or flat.max() > _MAX_LABEL_TABLE):
+                values, rank = np.unique(flat, return_inverse=True)
+            else:
+                counts = np.bincount(flat) if m else np.zeros(0, np.int64)
+                values = np.flatnonzero(counts)
+                lut = np.zeros(len(counts), np.int64)
+                lut[values] = np.arange(len(values))
+                rank = lut[flat]
+            # Radix sort of small keys; stable, so each label's rows keep their order.
+            rank = rank.astype(np.uint16 if len(values) <= 1 << 16 else np.int64)
+            order = np.argsort(rank, kind="stable")
+            starts = np.searchsorted(rank[order], np.arange(len(values) + 1))
+            got = (values.astype(np.int64), starts, order % m if m else order)
+            object.__setattr__(self, "_label_rows", got)
+        return got
+
+    def _region_rows(self, region: list) -> np.ndarray:
+        """Ascending rows of the faces with exactly one side in ``region`` (sorted
+        non-zero labels): ``np.flatnonzero(inside[:, 0] ^ inside[:, 1])``."""
+        values, starts, rows = self._rows_by_label()
+        pos = np.searchsorted(values, region)
+        parts = [rows[starts[p]:starts[p + 1]] for p, r in zip(pos, region)
+                 if p < len(values) and values[p] == r]
+        if not parts:
+            return np.zeros(0, np.int64)
+        idx = np.sort(np.concatenate(parts), kind="stable")
+        if len(parts) > 1:
+            # A face between two labels of the region is listed twice (once per label): drop it.
+            twice = np.zeros(len(idx) + 1, bool)
+            twice[1:-1] = idx[1:] == idx[:-1]
+            idx = idx[~(twice[1:] | twice[:-1])]
+        return idx
 
     def region_mesh(self, labels, *, name: str | None = None, staircase: bool = False) -> Mesh:
         """Closed, outward surface of the union of ``labels`` as a :class:`Mesh`.
@@ -210,6 +252,10 @@ class MultiLabelSurface:
     def label_mesh(self, label: int, *, name: str | None = None, staircase: bool = False) -> Mesh:
         """Closed, outward surface of one label (see :meth:`region_mesh`)."""
         return self.region_mesh([label], name=name, staircase=staircase)
+
+
+#: Largest label value indexed through a dense table (above it, by sorting).
+_MAX_LABEL_TABLE = 1 << 20
 
 
 def _in_region(face_labels: np.ndarray, region: list) -> np.ndarray:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "fair_steps", "taubin_steps", "component_points", "adjacency_after_flips", "faces_near", "label_component_roots", "vertex_classes", "cuberille_edges", "corner_vertices", "HAVE_NUMBA"]
+__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "fair_steps", "taubin_steps", "component_points", "volume_slots", "slots_of_rows", "adjacency_after_flips", "faces_near", "label_component_roots", "vertex_classes", "cuberille_edges", "corner_vertices", "HAVE_NUMBA"]
 
 try:
     import numba
@@ -985,6 +985,174 @@ if HAVE_NUMBA:
         return out, nxt
 
     @numba.njit(cache=True)
+    def _volume_slots_numba(faces, face_component, movable, n, nc):  # pragma: no cover
+        # The arrays of multilabel_volume._VolumeSystem in linear time (counting sorts and
+        # per-vertex lists instead of np.unique over every entry), in the same order.
+        m = faces.shape[0]
+        # Components touching each movable vertex (an entry per face side and corner).
+        ptr = np.zeros(n + 1, np.int64)
+        for f in range(m):
+            for s in range(2):
+                if face_component[f, s] >= 0:
+                    for k in range(3):
+                        if movable[faces[f, k]]:
+                            ptr[faces[f, k] + 1] += 1
+        for v in range(n):
+            ptr[v + 1] += ptr[v]
+        comps = np.empty(ptr[n], np.int64)
+        fill = ptr[:n].copy()
+        for f in range(m):
+            for s in range(2):
+                c = face_component[f, s]
+                if c >= 0:
+                    for k in range(3):
+                        v = faces[f, k]
+                        if movable[v]:
+                            comps[fill[v]] = c
+                            fill[v] += 1
+        # Each vertex's distinct components, ascending, at the front of its list.
+        kv = np.zeros(n, np.int64)
+        for v in range(n):
+            a, b = ptr[v], ptr[v + 1]
+            for i in range(a + 1, b):
+                x = comps[i]
+                j = i - 1
+                while j >= a and comps[j] > x:
+                    comps[j + 1] = comps[j]
+                    j -= 1
+                comps[j + 1] = x
+            w = a
+            for i in range(a, b):
+                if w == a or comps[i] != comps[w - 1]:
+                    comps[w] = comps[i]
+                    w += 1
+            kv[v] = w - a
+        # Slots (component, vertex) sorted by component, then vertex: a counting sort.
+        cptr = np.zeros(nc + 1, np.int64)
+        for v in range(n):
+            for i in range(ptr[v], ptr[v] + kv[v]):
+                cptr[comps[i] + 1] += 1
+        for c in range(nc):
+            cptr[c + 1] += cptr[c]
+        ns = cptr[nc]
+        slot_c = np.empty(ns, np.int64)
+        slot_v = np.empty(ns, np.int64)
+        slot_of = np.empty(ptr[n], np.int64)  # slot of each distinct (vertex, component)
+        cfill = cptr[:nc].copy()
+        for v in range(n):
+            for i in range(ptr[v], ptr[v] + kv[v]):
+                c = comps[i]
+                q = cfill[c]
+                cfill[c] += 1
+                slot_c[q] = c
+                slot_v[q] = v
+                slot_of[i] = q
+        slot_fsc = np.full((m, 2, 3), -1, np.int64)
+        for f in range(m):
+            for s in range(2):
+                c = face_component[f, s]
+                if c < 0:
+                    continue
+                for k in range(3):
+                    v = faces[f, k]
+                    if movable[v]:
+                        for i in range(ptr[v], ptr[v] + kv[v]):
+                            if comps[i] == c:
+                                slot_fsc[f, s, k] = slot_of[i]
+                                break
+        # Ordered pairs of slots sharing a vertex: vertices ascending, each vertex's slots
+        # ascending (their components ascending), every slot with every one.
+        npairs = 0
+        for v in range(n):
+            npairs += kv[v] * kv[v]
+        pair_a = np.empty(npairs, np.int64)
+        pair_b = np.empty(npairs, np.int64)
+        rptr = np.zeros(nc + 1, np.int64)
+        p = 0
+        for v in range(n):
+            a, k = ptr[v], kv[v]
+            for i in range(k):
+                rptr[comps[a + i] + 1] += k
+                for j in range(k):
+                    pair_a[p] = slot_of[a + i]
+                    pair_b[p] = slot_of[a + j]
+                    p += 1
+        # The pattern of J J^T: each row's distinct columns, ascending.
+        for c in range(nc):
+            rptr[c + 1] += rptr[c]
+        cols = np.empty(rptr[nc], np.int64)
+        rfill = rptr[:nc].copy()
+        for v in range(n):
+            a, k = ptr[v], kv[v]
+            for i in range(k):
+                r = comps[a + i]
+                for j in range(k):
+                    cols[rfill[r]] = comps[a + j]
+                    rfill[r] += 1
+        pat_ptr = np.zeros(nc + 1, np.int64)
+        w = 0
+        for r in range(nc):
+            seg = np.sort(cols[rptr[r]:rptr[r + 1]])
+            start = w
+            for i in range(seg.shape[0]):
+                if w == start or seg[i] != cols[w - 1]:
+                    cols[w] = seg[i]
+                    w += 1
+            pat_ptr[r + 1] = w
+        pat_r = np.empty(w, np.int64)
+        pat_c = cols[:w].copy()
+        for r in range(nc):
+            for i in range(pat_ptr[r], pat_ptr[r + 1]):
+                pat_r[i] = r
+        pair_out = np.empty(npairs, np.int64)
+        for p in range(npairs):
+            r = slot_c[pair_a[p]]
+            x = slot_c[pair_b[p]]
+            lo, hi = pat_ptr[r], pat_ptr[r + 1]
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if pat_c[mid] < x:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            pair_out[p] = lo
+        return slot_c, slot_v, slot_fsc, pair_a, pair_b, pair_out, pat_r, pat_c
+
+    @numba.njit(cache=True)
+    def _slots_of_rows_numba(faces, face_component, movable, rows, slot_c, slot_v, n):  # pragma: no cover
+        # slot_fsc of faces ``rows`` looked up in each vertex's own slots (ascending
+        # components) instead of a search of every key; ok False where a pair is missing.
+        ptr = np.zeros(n + 1, np.int64)
+        for q in range(slot_v.shape[0]):
+            ptr[slot_v[q] + 1] += 1
+        for v in range(n):
+            ptr[v + 1] += ptr[v]
+        by_v = np.empty(slot_v.shape[0], np.int64)
+        fill = ptr[:n].copy()
+        for q in range(slot_v.shape[0]):
+            by_v[fill[slot_v[q]]] = q
+            fill[slot_v[q]] += 1
+        out = np.full((rows.shape[0], 2, 3), -1, np.int64)
+        ok = True
+        for r in range(rows.shape[0]):
+            f = rows[r]
+            for s in range(2):
+                c = face_component[f, s]
+                if c < 0:
+                    continue
+                for k in range(3):
+                    v = faces[f, k]
+                    if not movable[v]:
+                        continue
+                    for i in range(ptr[v], ptr[v + 1]):
+                        if slot_c[by_v[i]] == c:
+                            out[r, s, k] = by_v[i]
+                            break
+                    if out[r, s, k] < 0:
+                        ok = False
+        return out, ok
+
+    @numba.njit(cache=True)
     def _component_volumes_numba(v, faces, face_component, n_components, origins):  # pragma: no cover
         vol = np.zeros(n_components)
         for f in range(faces.shape[0]):
@@ -1219,6 +1387,29 @@ def adjacency_after_flips(indptr, indices, old_faces, faces):
     rows = np.flatnonzero(ne[:, 0] | ne[:, 1] | ne[:, 2])
     return _adjacency_after_flips_numba(np.ascontiguousarray(indptr, np.int64),
                                         np.ascontiguousarray(indices, np.int32), old_faces, faces, rows)
+
+
+def volume_slots(faces, face_component, n_vertices, n_components, movable):
+    """Compiled slots of ``multilabel_volume._VolumeSystem`` (the same arrays, in the same
+    order): ``(slot_c, slot_v, slot_fsc, pair_a, pair_b, pair_out, pat_r, pat_c)``, or None
+    without numba. ``movable`` (n,) bool: only corners whose vertex moves get a slot."""
+    if not _compiled():
+        return None
+    return _volume_slots_numba(np.ascontiguousarray(faces, np.int64),
+                               np.ascontiguousarray(face_component, np.int64),
+                               np.ascontiguousarray(movable, np.bool_), int(n_vertices), int(n_components))
+
+
+def slots_of_rows(faces, face_component, movable, rows, slot_c, slot_v, n_vertices):
+    """Compiled slot lookup of ``_VolumeSystem.with_faces``: ``(slot_fsc of faces rows,
+    every pair found)``, or None without numba."""
+    if not _compiled():
+        return None
+    return _slots_of_rows_numba(np.ascontiguousarray(faces, np.int64),
+                                np.ascontiguousarray(face_component, np.int64),
+                                np.ascontiguousarray(movable, np.bool_), np.ascontiguousarray(rows, np.int64),
+                                np.ascontiguousarray(slot_c, np.int64), np.ascontiguousarray(slot_v, np.int64),
+                                int(n_vertices))
 
 
 def component_points(faces, face_component, n_components):

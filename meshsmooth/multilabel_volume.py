@@ -149,36 +149,48 @@ class _VolumeSystem:
     couples components through the vertices they share.
     """
 
-    def __init__(self, faces, face_component, n_vertices, n_components, movable=None):
+    def __init__(self, faces, face_component, n_vertices, n_components, movable=None, *, backend="auto"):
         self.n = int(n_vertices)
         self.nc = int(n_components)
         self.faces = faces
         self.face_component = face_component
         self.movable = None if movable is None else np.asarray(movable, bool)
+        built = None
+        if backend != "numpy":
+            from .multilabel_kernels import volume_slots
+
+            built = volume_slots(faces, face_component, self.n, self.nc,
+                                 np.ones(self.n, bool) if self.movable is None else self.movable)
+        if built is None:
+            built = self._slots_numpy(faces)
+        (self.slot_c, self.slot_v, self.slot_fsc, self.pair_a, self.pair_b, self.pair_out,
+         self.pat_r, self.pat_c) = built
+        self.keys = self.slot_c * self.n + self.slot_v
+
+    def _slots_numpy(self, faces):
+        """The slots and the pattern of ``J J^T`` by sorting (the compiled
+        ``multilabel_kernels.volume_slots`` gives the same arrays in linear time)."""
         # Only faces with a vertex that moves contribute slots.
-        rows = (np.arange(len(faces)) if movable is None
+        rows = (np.arange(len(faces)) if self.movable is None
                 else np.flatnonzero(self.movable[faces].any(axis=1)))
         ent_face, ent_side, ent_corner, ent_c, ent_v = self._entries(faces, rows)
         keys, slot_of_ent = np.unique(ent_c * self.n + ent_v, return_inverse=True)
-        self.keys = keys
-        self.slot_fsc = np.full((len(faces), 2, 3), -1, np.int64)
-        self.slot_fsc[ent_face, ent_side, ent_corner] = slot_of_ent.ravel()
-        self.slot_c = keys // self.n
-        self.slot_v = keys % self.n
+        slot_fsc = np.full((len(faces), 2, 3), -1, np.int64)
+        slot_fsc[ent_face, ent_side, ent_corner] = slot_of_ent.ravel()
+        slot_c = keys // self.n
+        slot_v = keys % self.n
         # All ordered pairs of slots sharing a vertex.
-        order = np.argsort(self.slot_v, kind="stable")
-        sizes = np.bincount(self.slot_v, minlength=self.n)
+        order = np.argsort(slot_v, kind="stable")
+        sizes = np.bincount(slot_v, minlength=self.n)
         starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        k = sizes[self.slot_v[order]]
+        k = sizes[slot_v[order]]
         a = np.repeat(order, k)
-        first = np.repeat(starts[self.slot_v[order]], k)
+        first = np.repeat(starts[slot_v[order]], k)
         offs = np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k)
         b = order[first + offs]
-        pk = self.slot_c[a] * self.nc + self.slot_c[b]
-        pkeys, self.pair_out = np.unique(pk, return_inverse=True)
-        self.pair_a, self.pair_b = a, b
-        self.pat_r = pkeys // self.nc
-        self.pat_c = pkeys % self.nc
+        pk = slot_c[a] * self.nc + slot_c[b]
+        pkeys, pair_out = np.unique(pk, return_inverse=True)
+        return slot_c, slot_v, slot_fsc, a, b, pair_out.ravel(), pkeys // self.nc, pkeys % self.nc
 
     def _entries(self, faces, rows):
         """(face, side, corner, component, vertex) of every slot entry of faces ``rows``."""
@@ -191,7 +203,7 @@ class _VolumeSystem:
         fi, ent_side, ent_corner = np.nonzero(valid)
         return rows[fi], ent_side, ent_corner, fc[fi, ent_side], fv[fi, ent_corner]
 
-    def with_faces(self, faces):
+    def with_faces(self, faces, *, backend="auto"):
         """The same system for ``faces`` that differ from this one's by edge flips inside
         interfaces (same face components, same vertex set per component): the slots and
         their pairs are kept, only the rows of the changed faces are looked up again."""
@@ -203,14 +215,26 @@ class _VolumeSystem:
         out.slot_fsc = self.slot_fsc.copy()
         ne = faces != self.faces
         rows = np.flatnonzero(ne[:, 0] | ne[:, 1] | ne[:, 2])
-        out.slot_fsc[rows] = -1
-        ent_face, ent_side, ent_corner, ent_c, ent_v = self._entries(faces, rows)
-        key = ent_c * self.n + ent_v
-        pos = np.searchsorted(self.keys, key)
-        if np.any(pos >= len(self.keys)) or np.any(self.keys[np.minimum(pos, len(self.keys) - 1)] != key):
+        found = None
+        if backend != "numpy":
+            from .multilabel_kernels import slots_of_rows
+
+            movable = np.ones(self.n, bool) if self.movable is None else self.movable
+            found = slots_of_rows(faces, self.face_component, movable, rows, self.slot_c, self.slot_v, self.n)
+        if found is not None:
+            out.slot_fsc[rows], complete = found
+        else:
+            out.slot_fsc[rows] = -1
+            ent_face, ent_side, ent_corner, ent_c, ent_v = self._entries(faces, rows)
+            key = ent_c * self.n + ent_v
+            pos = np.searchsorted(self.keys, key)
+            complete = not (np.any(pos >= len(self.keys))
+                            or np.any(self.keys[np.minimum(pos, len(self.keys) - 1)] != key))
+            if complete:
+                out.slot_fsc[ent_face, ent_side, ent_corner] = pos
+        if not complete:
             raise MeshError("faces changed more than by flips inside interfaces: a (component, vertex) "
                             "pair is new")
-        out.slot_fsc[ent_face, ent_side, ent_corner] = pos
         return out
 
     def gradients(self, x, *, centred=False):

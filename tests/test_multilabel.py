@@ -4,12 +4,14 @@ Truth: voxel counts, analytic shapes, a dense operator written here, independent
 marching cubes + Taubin on the same labels, and the real BraTS 2015 cases.
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from conftest import BRATS_VOXELS
 from meshsmooth.curvature import compute_curvature
-from meshsmooth.errors import EmptyLabelError, LabelMapError, ParameterError
+from meshsmooth.errors import EmptyLabelError, LabelMapError, MeshError, ParameterError
 from meshsmooth.mesh import Mesh, topology_report
 from meshsmooth.multilabel import (
     MultiLabelSurface,
@@ -565,7 +567,49 @@ def _check_component_points(s):
         assert comp["n_components"] > 0 and np.array_equal(got, ref)
 
 
-@pytest.mark.parametrize("check", [_check_taubin_steps, _check_adjacency_after_flips, _check_component_points])
+def _check_volume_slots(s):
+    """The compiled slots of the volume system are the sorted ones, array for array."""
+    from meshsmooth.multilabel_smooth import _topology
+    from meshsmooth.multilabel_volume import _VolumeSystem
+
+    topo = _topology(s, oriented=True)
+    comp = topo["components"]
+    assert comp["n_components"] > 1
+    args = (topo["faces"], comp["face_component"], s.n_vertices, comp["n_components"])
+    some = np.random.default_rng(3).random(s.n_vertices) < 0.5
+    for movable in (None, topo["movable"], topo["movable"] & some):
+        got = _VolumeSystem(*args, movable)
+        ref = _VolumeSystem(*args, movable, backend="numpy")
+        assert len(ref.pair_out) > len(ref.slot_c) > 0
+        for name in ("keys", "slot_c", "slot_v", "slot_fsc", "pair_a", "pair_b", "pair_out", "pat_r", "pat_c"):
+            a, b = getattr(got, name), getattr(ref, name)
+            assert a.dtype == b.dtype and np.array_equal(a, b), name
+    # After edge flips, the rows of the changed faces looked up again, both ways, and a
+    # face that no flip makes (a vertex of another component) refused both ways.
+    from meshsmooth.multilabel_flips import flip_interface_edges
+
+    f = topo["faces"]
+    x = smooth_multilabel(s, flip_edges=False, preserve_volume=False).vertices
+    g, flipped = flip_interface_edges(x, f, topo["face_labels"], rounds=2)
+    assert flipped > 0
+    system = _VolumeSystem(*args, topo["movable"])
+    a, b = system.with_faces(g), system.with_faces(g, backend="numpy")
+    assert np.array_equal(a.slot_fsc, b.slot_fsc) and not np.array_equal(a.slot_fsc, system.slot_fsc)
+    assert np.array_equal(a.slot_fsc, _VolumeSystem(g, *args[1:], topo["movable"], backend="numpy").slot_fsc)
+    fc = comp["face_component"]
+    row = int(np.flatnonzero(topo["movable"][f].all(axis=1) & (fc[:, 1] >= 0))[0])
+    others = np.flatnonzero(~np.isin(np.arange(s.n_vertices), f[np.isin(fc[:, 0], fc[row])
+                                                                  | np.isin(fc[:, 1], fc[row])].ravel())
+                            & topo["movable"])
+    bad = f.copy()
+    bad[row, 0] = others[0]
+    for backend in ("auto", "numpy"):
+        with pytest.raises(MeshError, match="a \\(component, vertex\\) pair is new"):
+            system.with_faces(bad, backend=backend)
+
+
+@pytest.mark.parametrize("check", [_check_taubin_steps, _check_adjacency_after_flips, _check_component_points,
+                                   _check_volume_slots])
 def test_same_surface_fast_paths_match_numpy_on_synthetic(check):
     from meshsmooth import multilabel_kernels as mk
 
@@ -575,7 +619,8 @@ def test_same_surface_fast_paths_match_numpy_on_synthetic(check):
         check(s)
 
 
-@pytest.mark.parametrize("check", [_check_taubin_steps, _check_adjacency_after_flips, _check_component_points])
+@pytest.mark.parametrize("check", [_check_taubin_steps, _check_adjacency_after_flips, _check_component_points,
+                                   _check_volume_slots])
 def test_same_surface_fast_paths_match_numpy_on_brats(check, brats_case, brats_results):
     from meshsmooth import multilabel_kernels as mk
 
@@ -584,6 +629,32 @@ def test_same_surface_fast_paths_match_numpy_on_brats(check, brats_case, brats_r
     case, path = brats_case
     _, s, _ = brats_results(case, path)
     check(s)
+
+
+def _all_rows_region(s, region):
+    from meshsmooth.multilabel import _in_region
+
+    inside = _in_region(s.face_labels, region)
+    return np.flatnonzero(inside[:, 0] ^ inside[:, 1])
+
+
+def test_region_rows_from_the_label_index_are_the_full_scan():
+    """Each label's rows, taken from the surface's index by label, are the rows a scan
+    of every face finds: single labels, unions (faces inside dropped), absent labels."""
+    import itertools
+
+    for _, s in _same_surface_cases():
+        labs = s.labels
+        assert len(labs) >= 3
+        regions = ([[v] for v in labs] + [list(c) for c in itertools.combinations(labs, 2)]
+                   + [labs, labs + [max(labs) + 7], [max(labs) + 5]])
+        for region in regions:
+            got = s._region_rows(sorted(region))
+            assert np.array_equal(got, _all_rows_region(s, sorted(region))), region
+        # A large label value goes through the sorted index, with the same rows.
+        big = replace(s, face_labels=np.where(s.face_labels == labs[0], 5_000_000, s.face_labels))
+        assert np.array_equal(big._region_rows([5_000_000]), _all_rows_region(s, [labs[0]]))
+        assert np.array_equal(big.region_mesh([5_000_000]).faces, s.region_mesh([labs[0]]).faces)
 
 
 def test_compiled_flip_round_matches_numpy_on_brats(brats_case, brats_results):
