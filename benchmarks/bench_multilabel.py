@@ -34,6 +34,11 @@ against the original mask); each as the sigma of the mean curvature and of the
 mean curvature averaged over 1 and 3 rings of neighbours (area-weighted), so a
 spread at the scale of single vertices shows apart from the shape's.
 
+``--balls`` measures, against the analytic sphere, what each smoothing leaves of
+the voxel terraces on digitised balls of radius 10, 20 and 40 voxels (no data
+needed): ours and marching cubes + Taubin at 15 and 40 iterations, and marching
+cubes + the windowed sinc as 3D Slicer sets it up (20 iterations, pass band 0.01).
+
 ``--placement surface_nets`` starts (a) from the surface-nets vertex placement
 (``smooth_multilabel(placement="surface_nets")``) instead of the voxel corners;
 ``--compare-placement`` runs (a) with both placements in the same run and prints
@@ -363,6 +368,51 @@ def curvature_breakdown(case):
             print(f"{name:12s} {tag:36s} {sig[0]:8.3f} {sig[1]:8.3f} {sig[2]:8.3f} {dice:7.4f}")
 
 
+#: --balls: radii (voxels) of the digitised balls, and the Taubin iterations compared.
+BALL_RADII = (10, 20, 40)
+BALL_ITERATIONS = (15, 40)
+
+
+def ball_terraces():
+    """Voxel terraces left on digitised balls: the curvature spread relative to the ball's."""
+    from meshsmooth.smoothing import smooth_windowed_sinc
+
+    print("\n## Digitised balls (1 mm voxels): what smoothing leaves of the voxel terraces")
+    print("sigma*R: area-weighted sigma of the mean curvature times the radius R of the voxels' volume "
+          "(0 on a true sphere); H*R: its area-weighted mean times R (1 on a sphere); radial rms: "
+          "vertex distance from the centre minus R, mm; volume error against the voxel count")
+    hdr = f"{'R':>4s} {'surface':38s} {'sigma*R':>8s} {'H*R':>6s} {'radial rms':>10s} {'vol err %':>9s}"
+    print(hdr)
+    print("-" * len(hdr))
+    for r in BALL_RADII:
+        n = 2 * r + 6
+        centre = np.full(3, (n - 1) / 2 + 0.3)  # off the lattice
+        z, y, x = np.mgrid[:n, :n, :n]
+        lab = (((x - centre[0]) ** 2 + (y - centre[1]) ** 2 + (z - centre[2]) ** 2) < r * r).astype(np.int16)
+        vol = LabelVolume(lab, np.eye(4))
+        radius = (lab.sum() * 3 / (4 * np.pi)) ** (1 / 3)
+        s = extract_multilabel_surface(vol)
+        mc = extract_surface(vol, [1])
+        rows = {}
+        for it in BALL_ITERATIONS:
+            m = smooth_multilabel(s, iterations=it).region_mesh([1])
+            rows[f"ours, Taubin {it}"] = (m.vertices, m.faces)
+        for it in BALL_ITERATIONS:
+            rows[f"MC + Taubin {it}"] = (smooth_taubin(mc.vertices, mc.faces, iterations=it), mc.faces)
+        rows["MC + windowed sinc 20, pass band 0.01"] = (
+            smooth_windowed_sinc(mc.vertices, mc.faces, iterations=20, pass_band=0.01), mc.faces)
+        for tag, (v, f) in rows.items():
+            cur = compute_curvature(v, f)
+            h, w = cur.mean, cur.mixed_area
+            ok = np.isfinite(h) & (w > 0)
+            mean = np.average(h[ok], weights=w[ok])
+            sigma = np.sqrt(np.average((h[ok] - mean) ** 2, weights=w[ok]))
+            rad = np.linalg.norm(v - centre, axis=1) - radius
+            err = 100 * (compute_signed_volume(v, f) - lab.sum()) / lab.sum()
+            print(f"{r:4d} {tag:38s} {sigma * radius:8.3f} {mean * radius:6.3f} "
+                  f"{np.sqrt(np.mean(rad ** 2)):10.3f} {err:9.3f}")
+
+
 def main(argv=None):
     import argparse
 
@@ -372,8 +422,13 @@ def main(argv=None):
     ap.add_argument("--compare-placement", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--curvature-breakdown", action="store_true")
+    ap.add_argument("--balls", action="store_true",
+                    help="only the digitised balls (voxel terraces against the analytic sphere)")
     args = ap.parse_args(argv)
     REPEATS = max(1, args.repeats)
+    if args.balls:
+        ball_terraces()
+        return
     for case in CASES:
         if args.curvature_breakdown:
             curvature_breakdown(case)

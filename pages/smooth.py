@@ -59,7 +59,9 @@ with controls:
     method = st.session_state[S.METHOD]
     st.caption(svc.method_help(method))
     st.slider("Iterations", 0, 200, key=S.ITERATIONS, persist_state=S.PERSIST, step=1,
-              help="For Taubin one iteration is a shrink step (lam) and an inflate step (mu).")
+              help="For Taubin one iteration is a shrink step (lam) and an inflate step (mu). Large, gently "
+                   "curved surfaces (a whole brain, an organ) keep faint voxel terraces at 15; about 40 "
+                   "removes most of them.")
     params = {}
     for spec in specs[method]:
         key = S.param_key(method, spec.name)
