@@ -175,6 +175,24 @@ if HAVE_NUMBA:
                 hi = mid
         return lo < keys.shape[0] and keys[lo] == key
 
+    @numba.njit(inline="always")
+    def _sort_unique(a, s, e):  # pragma: no cover
+        # Sort a[s:e] in place (insertion sort: short segments), drop repeats to its front;
+        # returns the end of the distinct values.
+        for p in range(s + 1, e):
+            v = a[p]
+            q = p - 1
+            while q >= s and a[q] > v:
+                a[q + 1] = a[q]
+                q -= 1
+            a[q + 1] = v
+        w = s
+        for p in range(s, e):
+            if p == s or a[p] != a[w - 1]:
+                a[w] = a[p]
+                w += 1
+        return w
+
     @numba.njit(cache=True)
     def _umbrella_rows_numba(indptr, indices, kind, junction_keys, w_cross, vertex_pair,
                              internal_pair, corner_keys):  # pragma: no cover
@@ -635,20 +653,8 @@ if HAVE_NUMBA:
             if not touched[i]:
                 size[i] = indptr[i + 1] - indptr[i]
                 continue
-            s, e = cnt[i], cnt[i + 1]
-            for p in range(s + 1, e):  # sort, then drop repeats: sorted, unique rows
-                v = raw[p]
-                q = p - 1
-                while q >= s and raw[q] > v:
-                    raw[q + 1] = raw[q]
-                    q -= 1
-                raw[q + 1] = v
-            w = s
-            for p in range(s, e):
-                if p == s or raw[p] != raw[w - 1]:
-                    raw[w] = raw[p]
-                    w += 1
-            size[i] = w - s
+            s = cnt[i]
+            size[i] = _sort_unique(raw, s, cnt[i + 1]) - s  # sorted, unique rows
         out_ptr = np.zeros(n + 1, np.int64)
         for i in range(n):
             out_ptr[i + 1] = out_ptr[i] + size[i]
@@ -1013,20 +1019,7 @@ if HAVE_NUMBA:
         # Each vertex's distinct components, ascending, at the front of its list.
         kv = np.zeros(n, np.int64)
         for v in range(n):
-            a, b = ptr[v], ptr[v + 1]
-            for i in range(a + 1, b):
-                x = comps[i]
-                j = i - 1
-                while j >= a and comps[j] > x:
-                    comps[j + 1] = comps[j]
-                    j -= 1
-                comps[j + 1] = x
-            w = a
-            for i in range(a, b):
-                if w == a or comps[i] != comps[w - 1]:
-                    comps[w] = comps[i]
-                    w += 1
-            kv[v] = w - a
+            kv[v] = _sort_unique(comps, ptr[v], ptr[v + 1]) - ptr[v]
         # Slots (component, vertex) sorted by component, then vertex: a counting sort.
         cptr = np.zeros(nc + 1, np.int64)
         for v in range(n):
