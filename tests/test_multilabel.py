@@ -890,6 +890,36 @@ def test_smoothing_improves_a_ball_like_taubin_does_on_marching_cubes(ball_label
     assert compute_staircase_distance(s, [1]).max() == pytest.approx(0.0, abs=1e-12)
 
 
+def test_more_iterations_remove_the_terraces_of_a_large_ball():
+    """A large gently curved surface keeps voxel terraces after the default 15 iterations
+    (rings in the shading); 40 remove most of them, the volume still exact. Truth: the
+    sphere (its curvature spread is 0). Measured (bench_multilabel.py --balls, R = 20):
+    spread x R 1.70 at 15 iterations, 1.02 at 40; marching cubes + Taubin 15: 1.89."""
+    from meshsmooth.smoothing import smooth_taubin
+    from meshsmooth.surface import extract_surface
+
+    r, n = 20, 46
+    centre = np.full(3, (n - 1) / 2 + 0.3)  # off the lattice
+    g = np.mgrid[:n, :n, :n] - centre[:, None, None, None]
+    lab = ((g**2).sum(0) < r * r).astype(np.int16)
+    radius = (lab.sum() * 3 / (4 * np.pi)) ** (1 / 3)
+    vol = LabelVolume(lab, np.eye(4))
+    s = extract_multilabel_surface(vol)
+    spread = {}
+    for it in (15, 40):
+        sm = smooth_multilabel(s, iterations=it)
+        m = sm.label_mesh(1)
+        spread[it] = area_weighted_h_sigma(m.vertices, m.faces) * radius
+        assert abs(compute_signed_volume(m.vertices, m.faces) / lab.sum() - 1) < 1e-9
+        assert compute_staircase_distance(sm, [1]).max() < 1.0
+        cur = compute_curvature(m.vertices, m.faces)
+        assert np.average(cur.mean, weights=cur.mixed_area) * radius == pytest.approx(1.0, rel=0.01)
+    mc = extract_surface(vol, [1])
+    mc_spread = area_weighted_h_sigma(smooth_taubin(mc.vertices, mc.faces, iterations=15), mc.faces) * radius
+    assert spread[15] < mc_spread
+    assert spread[40] < 0.7 * spread[15]
+
+
 def test_flip_turns_a_bad_diagonal_of_one_quad():
     from meshsmooth.multilabel_flips import flip_interface_edges
 
