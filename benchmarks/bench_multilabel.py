@@ -35,9 +35,10 @@ mean curvature averaged over 1 and 3 rings of neighbours (area-weighted), so a
 spread at the scale of single vertices shows apart from the shape's.
 
 ``--balls`` measures, against the analytic sphere, what each smoothing leaves of
-the voxel terraces on digitised balls of radius 10, 20 and 40 voxels (no data
-needed): ours and marching cubes + Taubin at 15 and 40 iterations, and marching
-cubes + the windowed sinc as 3D Slicer sets it up (20 iterations, pass band 0.01).
+the voxel terraces on digitised balls of radius 10, 20 and 40 mm in 1 mm voxels and
+of 20 mm in 0.5 x 0.5 x 3 mm voxels (thick slices; no data needed): ours and
+marching cubes + Taubin at 15 and 40 iterations, and marching cubes + the windowed
+sinc as 3D Slicer sets it up (20 iterations, pass band 0.01).
 
 ``--placement surface_nets`` starts (a) from the surface-nets vertex placement
 (``smooth_multilabel(placement="surface_nets")``) instead of the voxel corners;
@@ -368,8 +369,8 @@ def curvature_breakdown(case):
             print(f"{name:12s} {tag:36s} {sig[0]:8.3f} {sig[1]:8.3f} {sig[2]:8.3f} {dice:7.4f}")
 
 
-#: --balls: radii (voxels) of the digitised balls, and the Taubin iterations compared.
-BALL_RADII = (10, 20, 40)
+#: --balls: (radius mm, voxel spacing mm) of the digitised balls, and the Taubin iterations compared.
+BALLS = ((10, (1, 1, 1)), (20, (1, 1, 1)), (40, (1, 1, 1)), (20, (0.5, 0.5, 3)))
 BALL_ITERATIONS = (15, 40)
 
 
@@ -377,20 +378,25 @@ def ball_terraces():
     """Voxel terraces left on digitised balls: the curvature spread relative to the ball's."""
     from meshsmooth.smoothing import smooth_windowed_sinc
 
-    print("\n## Digitised balls (1 mm voxels): what smoothing leaves of the voxel terraces")
+    print("\n## Digitised balls: what smoothing leaves of the voxel terraces")
     print("sigma*R: area-weighted sigma of the mean curvature times the radius R of the voxels' volume "
           "(0 on a true sphere); H*R: its area-weighted mean times R (1 on a sphere); radial rms: "
-          "vertex distance from the centre minus R, mm; volume error against the voxel count")
-    hdr = f"{'R':>4s} {'surface':38s} {'sigma*R':>8s} {'H*R':>6s} {'radial rms':>10s} {'vol err %':>9s}"
+          "vertex distance from the centre minus R, mm; volume error against the voxel count; mean "
+          "aspect ratio R/(2r); Dice of the re-voxelised surface")
+    hdr = (f"{'R mm':>4s} {'voxel mm':>12s} {'surface':38s} {'sigma*R':>8s} {'H*R':>6s} {'radial rms':>10s}"
+           f" {'vol err %':>9s} {'AR':>6s} {'Dice':>7s}")
     print(hdr)
     print("-" * len(hdr))
-    for r in BALL_RADII:
-        n = 2 * r + 6
-        centre = np.full(3, (n - 1) / 2 + 0.3)  # off the lattice
-        z, y, x = np.mgrid[:n, :n, :n]
-        lab = (((x - centre[0]) ** 2 + (y - centre[1]) ** 2 + (z - centre[2]) ** 2) < r * r).astype(np.int16)
-        vol = LabelVolume(lab, np.eye(4))
-        radius = (lab.sum() * 3 / (4 * np.pi)) ** (1 / 3)
+    for r, spacing in BALLS:
+        sp = np.asarray(spacing, float)
+        n = np.ceil((2 * r + 6) / sp).astype(int)
+        centre = (n - 1) / 2 * sp + 0.3  # off the lattice
+        g = np.stack(np.meshgrid(*[np.arange(k) * h for k, h in zip(n, sp)], indexing="ij"))
+        lab = (((g - centre[:, None, None, None]) ** 2).sum(0) < r * r).astype(np.int16)
+        aff = np.diag([*sp, 1.0])
+        vol = LabelVolume(lab, aff)
+        truth = lab.sum() * sp.prod()
+        radius = (truth * 3 / (4 * np.pi)) ** (1 / 3)
         s = extract_multilabel_surface(vol)
         mc = extract_surface(vol, [1])
         rows = {}
@@ -408,9 +414,11 @@ def ball_terraces():
             mean = np.average(h[ok], weights=w[ok])
             sigma = np.sqrt(np.average((h[ok] - mean) ** 2, weights=w[ok]))
             rad = np.linalg.norm(v - centre, axis=1) - radius
-            err = 100 * (compute_signed_volume(v, f) - lab.sum()) / lab.sum()
-            print(f"{r:4d} {tag:38s} {sigma * radius:8.3f} {mean * radius:6.3f} "
-                  f"{np.sqrt(np.mean(rad ** 2)):10.3f} {err:9.3f}")
+            err = 100 * (compute_signed_volume(v, f) - truth) / truth
+            dice = compute_dice(voxelize_mesh(v, f, lab.shape, aff), lab.astype(bool))
+            print(f"{r:4d} {'x'.join(f'{h:g}' for h in sp):>12s} {tag:38s} {sigma * radius:8.3f} "
+                  f"{mean * radius:6.3f} {np.sqrt(np.mean(rad ** 2)):10.3f} {err:9.3f} "
+                  f"{compute_aspect_ratio(v, f).mean():6.3f} {dice:7.4f}")
 
 
 def main(argv=None):
