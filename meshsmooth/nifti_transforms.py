@@ -127,7 +127,10 @@ def itk_transform(sform, sform_code: int, qform, qform_code: int, pixdim) -> tup
         return None, "its sform has shear (ITK reads only orthonormal directions) and it has no qform"
     r = chosen[:3, :3]
     out = np.eye(4)
-    out[:3, :3] = r / np.linalg.norm(r, axis=0) * spacing
+    # A zero column (a zero voxel size in a broken header) gives nan here, quietly: such an
+    # affine is refused by name where it is asked for (zero voxel sizes) and warns of nothing.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out[:3, :3] = r / np.linalg.norm(r, axis=0) * spacing
     out[:3, 3] = chosen[:3, 3]
     return out, source
 
@@ -136,7 +139,8 @@ def max_apart(a: np.ndarray, b: np.ndarray, shape) -> float:
     """Largest distance (mm) between where ``a`` and ``b`` put a voxel centre of the grid."""
     corners = np.array([[i, j, k, 1.0] for i in (0, shape[0] - 1) for j in (0, shape[1] - 1)
                         for k in (0, shape[2] - 1)])
-    return float(np.max(np.linalg.norm((corners @ (a - b).T)[:, :3], axis=1)))
+    with np.errstate(invalid="ignore", over="ignore"):  # a nan transform (above): nan, no warning
+        return float(np.max(np.linalg.norm((corners @ (a - b).T)[:, :3], axis=1)))
 
 
 @dataclass(frozen=True)

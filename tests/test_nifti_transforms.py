@@ -188,6 +188,22 @@ def test_itk_choice_refuses_zero_voxel_sizes(tmp_path):
         load_labels(path, affine="itk")
 
 
+def test_a_zero_voxel_axis_in_both_transforms_is_refused_without_numpy_warnings(tmp_path):
+    """sform and qform with a zero column (pixdim 0): every choice is refused by name, and
+    working out ITK's transform and the distances between them warns of nothing (a fuzzed
+    header used to print numpy's 'invalid value' warnings from here)."""
+    import warnings
+
+    flat = np.diag([1.0, 1.0, 0.0, 1.0])
+    path = _file(tmp_path, flat, 1, np.eye(4), 1, pixdim=[1.0, 1.0, 0.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(AffineError, match="affine is singular"):
+            load_labels(path)
+        with pytest.raises(AffineError, match=r"pixdim\) 1 x 1 x 0 mm and affine='itk' builds its affine"):
+            load_labels(path, affine="itk")
+
+
 def test_a_broken_quaternion_is_ignored_where_the_sform_places_the_voxels(tmp_path):
     img = nib.Nifti1Image(_labels(), BASE)
     img.set_sform(BASE, code=2)
