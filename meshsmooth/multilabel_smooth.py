@@ -246,6 +246,23 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   umbrella steps and corrected again, within 0.005. About half the excess is the
   specks kept at their voxel volume: components under 5 voxels dropped, 0.267 / 0.366
   against MC + Taubin's 0.223 / 0.300 on the same map.
+* Fourteenth session (same defaults): components under 50 voxels dropped on both
+  sides, 0.251 / 0.330 against 0.220 / 0.296 (whole tumour 0.326 / 0.386 against
+  0.288 / 0.369, edema 0.348 / 0.377 against 0.355 / 0.363). On the whole tumour
+  the curve vertices are 4 % of the area and 20 % of the spread (pat0001, specks
+  dropped): a curve that the tumour core splits is smoothed as part of its surface,
+  so the whole tumour's and edema's surfaces keep the crease there. The whole tumour
+  first instead: whole tumour 0.347 / 0.392, tumour core 0.444 / 0.506, worse at
+  the worst. Three fairing passes after the volume correction, then the correction
+  again: every label 2-7 % lower (tumour core 0.349 / 0.475, whole tumour
+  0.365 / 0.368) for pat0002's necrosis Dice 0.953 -> 0.935. The Taubin steps
+  without the quads' diagonals in the operator (half / no weight): 0.363 / 0.501
+  and 0.422 / 0.571, Dice higher. VTK's windowed sinc (Nuttall) on the same
+  operator: 20 iterations, pass band 0.01, 0.339 / 0.457 but necrosis Dice 0.865;
+  30 iterations diverge on pat0002 (edema 1.43: the operator is not symmetric).
+  On smooth shapes the cuberille start is not the limit: on digitised balls ours
+  leaves less than marching cubes + Taubin at the same iterations
+  (``bench_multilabel.py --balls``).
 """
 
 from __future__ import annotations
