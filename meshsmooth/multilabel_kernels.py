@@ -991,6 +991,40 @@ if HAVE_NUMBA:
         return out, nxt
 
     @numba.njit(cache=True)
+    def _slots_of_rows_numba(faces, face_component, movable, rows, slot_c, slot_v, n):  # pragma: no cover
+        # slot_fsc of faces ``rows`` looked up in each vertex's own slots (ascending
+        # components) instead of a search of every key; ok False where a pair is missing.
+        ptr = np.zeros(n + 1, np.int64)
+        for q in range(slot_v.shape[0]):
+            ptr[slot_v[q] + 1] += 1
+        for v in range(n):
+            ptr[v + 1] += ptr[v]
+        by_v = np.empty(slot_v.shape[0], np.int64)
+        fill = ptr[:n].copy()
+        for q in range(slot_v.shape[0]):
+            by_v[fill[slot_v[q]]] = q
+            fill[slot_v[q]] += 1
+        out = np.full((rows.shape[0], 2, 3), -1, np.int64)
+        ok = True
+        for r in range(rows.shape[0]):
+            f = rows[r]
+            for s in range(2):
+                c = face_component[f, s]
+                if c < 0:
+                    continue
+                for k in range(3):
+                    v = faces[f, k]
+                    if not movable[v]:
+                        continue
+                    for i in range(ptr[v], ptr[v + 1]):
+                        if slot_c[by_v[i]] == c:
+                            out[r, s, k] = by_v[i]
+                            break
+                    if out[r, s, k] < 0:
+                        ok = False
+        return out, ok
+
+    @numba.njit(cache=True)
     def _volume_slots_numba(faces, face_component, movable, n, nc):  # pragma: no cover
         # The arrays of multilabel_volume._VolumeSystem in linear time (counting sorts and
         # per-vertex lists instead of np.unique over every entry), in the same order.
@@ -1040,19 +1074,7 @@ if HAVE_NUMBA:
                 slot_c[q] = c
                 slot_v[q] = v
                 slot_of[i] = q
-        slot_fsc = np.full((m, 2, 3), -1, np.int64)
-        for f in range(m):
-            for s in range(2):
-                c = face_component[f, s]
-                if c < 0:
-                    continue
-                for k in range(3):
-                    v = faces[f, k]
-                    if movable[v]:
-                        for i in range(ptr[v], ptr[v] + kv[v]):
-                            if comps[i] == c:
-                                slot_fsc[f, s, k] = slot_of[i]
-                                break
+        slot_fsc = _slots_of_rows_numba(faces, face_component, movable, np.arange(m), slot_c, slot_v, n)[0]
         # Ordered pairs of slots sharing a vertex: vertices ascending, each vertex's slots
         # ascending (their components ascending), every slot with every one.
         npairs = 0
@@ -1110,40 +1132,6 @@ if HAVE_NUMBA:
                     hi = mid
             pair_out[p] = lo
         return slot_c, slot_v, slot_fsc, pair_a, pair_b, pair_out, pat_r, pat_c
-
-    @numba.njit(cache=True)
-    def _slots_of_rows_numba(faces, face_component, movable, rows, slot_c, slot_v, n):  # pragma: no cover
-        # slot_fsc of faces ``rows`` looked up in each vertex's own slots (ascending
-        # components) instead of a search of every key; ok False where a pair is missing.
-        ptr = np.zeros(n + 1, np.int64)
-        for q in range(slot_v.shape[0]):
-            ptr[slot_v[q] + 1] += 1
-        for v in range(n):
-            ptr[v + 1] += ptr[v]
-        by_v = np.empty(slot_v.shape[0], np.int64)
-        fill = ptr[:n].copy()
-        for q in range(slot_v.shape[0]):
-            by_v[fill[slot_v[q]]] = q
-            fill[slot_v[q]] += 1
-        out = np.full((rows.shape[0], 2, 3), -1, np.int64)
-        ok = True
-        for r in range(rows.shape[0]):
-            f = rows[r]
-            for s in range(2):
-                c = face_component[f, s]
-                if c < 0:
-                    continue
-                for k in range(3):
-                    v = faces[f, k]
-                    if not movable[v]:
-                        continue
-                    for i in range(ptr[v], ptr[v + 1]):
-                        if slot_c[by_v[i]] == c:
-                            out[r, s, k] = by_v[i]
-                            break
-                    if out[r, s, k] < 0:
-                        ok = False
-        return out, ok
 
     @numba.njit(cache=True)
     def _component_volumes_numba(v, faces, face_component, n_components, origins):  # pragma: no cover
