@@ -164,15 +164,20 @@ if HAVE_NUMBA:
         return out
 
     @numba.njit(inline="always")
-    def _has_key(keys, key):  # pragma: no cover
-        # Whether the sorted array ``keys`` holds ``key`` (binary search).
-        lo, hi = 0, keys.shape[0]
+    def _lower_bound(keys, lo, hi, key):  # pragma: no cover
+        # The first position in the sorted keys[lo:hi] whose key is not below ``key``.
         while lo < hi:
             mid = (lo + hi) // 2
             if keys[mid] < key:
                 lo = mid + 1
             else:
                 hi = mid
+        return lo
+
+    @numba.njit(inline="always")
+    def _has_key(keys, key):  # pragma: no cover
+        # Whether the sorted array ``keys`` holds ``key`` (binary search).
+        lo = _lower_bound(keys, 0, keys.shape[0], key)
         return lo < keys.shape[0] and keys[lo] == key
 
     @numba.njit(inline="always")
@@ -1122,15 +1127,7 @@ if HAVE_NUMBA:
         pair_out = np.empty(npairs, np.int64)
         for p in range(npairs):
             r = slot_c[pair_a[p]]
-            x = slot_c[pair_b[p]]
-            lo, hi = pat_ptr[r], pat_ptr[r + 1]
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if pat_c[mid] < x:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            pair_out[p] = lo
+            pair_out[p] = _lower_bound(pat_c, pat_ptr[r], pat_ptr[r + 1], slot_c[pair_b[p]])
         return slot_c, slot_v, slot_fsc, pair_a, pair_b, pair_out, pat_r, pat_c
 
     @numba.njit(cache=True)
