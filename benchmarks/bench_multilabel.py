@@ -78,15 +78,24 @@ CASES = ("brats_2013_pat0001_1", "brats_2013_pat0002_1")
 DATA = ROOT.parent / "shared" / "data" / "brats2015"
 
 
-def quality(v, f):
-    """Mean aspect ratio and area-weighted sigma of the mean curvature (1/mm)."""
+def mean_aspect_ratio(v, f):
+    """Mean triangle aspect ratio R/(2r) over the finite ones."""
     ar = compute_aspect_ratio(v, f)
+    return float(np.mean(ar[np.isfinite(ar)]))
+
+
+def mean_curvature_stats(v, f):
+    """Area-weighted mean and sigma of the mean curvature (1/mm)."""
     cur = compute_curvature(v, f)
     h, w = cur.mean, cur.mixed_area
     ok = np.isfinite(h) & (w > 0)
-    mean = np.average(h[ok], weights=w[ok])
-    sigma = float(np.sqrt(np.average((h[ok] - mean) ** 2, weights=w[ok])))
-    return float(np.mean(ar[np.isfinite(ar)])), sigma
+    mean = float(np.average(h[ok], weights=w[ok]))
+    return mean, float(np.sqrt(np.average((h[ok] - mean) ** 2, weights=w[ok])))
+
+
+def quality(v, f):
+    """Mean aspect ratio and area-weighted sigma of the mean curvature (1/mm)."""
+    return mean_aspect_ratio(v, f), mean_curvature_stats(v, f)[1]
 
 
 def curvature_scales(v, f, rings=(0, 1, 3)):
@@ -408,17 +417,13 @@ def ball_terraces():
         rows["MC + windowed sinc 20, pass band 0.01"] = (
             smooth_windowed_sinc(mc.vertices, mc.faces, iterations=20, pass_band=0.01), mc.faces)
         for tag, (v, f) in rows.items():
-            cur = compute_curvature(v, f)
-            h, w = cur.mean, cur.mixed_area
-            ok = np.isfinite(h) & (w > 0)
-            mean = np.average(h[ok], weights=w[ok])
-            sigma = np.sqrt(np.average((h[ok] - mean) ** 2, weights=w[ok]))
+            mean, sigma = mean_curvature_stats(v, f)
             rad = np.linalg.norm(v - centre, axis=1) - radius
             err = 100 * (compute_signed_volume(v, f) - truth) / truth
             dice = compute_dice(voxelize_mesh(v, f, lab.shape, aff), lab.astype(bool))
             print(f"{r:4d} {'x'.join(f'{h:g}' for h in sp):>12s} {tag:38s} {sigma * radius:8.3f} "
                   f"{mean * radius:6.3f} {np.sqrt(np.mean(rad ** 2)):10.3f} {err:9.3f} "
-                  f"{compute_aspect_ratio(v, f).mean():6.3f} {dice:7.4f}")
+                  f"{mean_aspect_ratio(v, f):6.3f} {dice:7.4f}")
 
 
 def main(argv=None):
