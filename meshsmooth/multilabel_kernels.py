@@ -545,6 +545,36 @@ if HAVE_NUMBA:
         return y
 
     @numba.njit(cache=True)
+    def _normals_and_centroids_numba(v, faces):  # pragma: no cover
+        # Per vertex, over its faces in face order (as the NumPy twin's bincounts): the sum
+        # of the cross products (twice the area-weighted normal), the sum of the face
+        # areas times the face centroids, and the sum of the face areas.
+        n = v.shape[0]
+        nrm = np.zeros((n, 3))
+        cen = np.zeros((n, 3))
+        area = np.zeros(n)
+        for f in range(faces.shape[0]):
+            i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+            ax, ay, az = v[j, 0] - v[i, 0], v[j, 1] - v[i, 1], v[j, 2] - v[i, 2]
+            bx, by, bz = v[k, 0] - v[i, 0], v[k, 1] - v[i, 1], v[k, 2] - v[i, 2]
+            nx = ay * bz - az * by
+            ny = az * bx - ax * bz
+            nz = ax * by - ay * bx
+            a = 0.5 * np.sqrt(nx * nx + ny * ny + nz * nz)
+            cx = a * ((v[i, 0] + v[j, 0] + v[k, 0]) / 3.0)
+            cy = a * ((v[i, 1] + v[j, 1] + v[k, 1]) / 3.0)
+            cz = a * ((v[i, 2] + v[j, 2] + v[k, 2]) / 3.0)
+            for q in (i, j, k):
+                nrm[q, 0] += nx
+                nrm[q, 1] += ny
+                nrm[q, 2] += nz
+                cen[q, 0] += cx
+                cen[q, 1] += cy
+                cen[q, 2] += cz
+                area[q] += a
+        return nrm, cen, area
+
+    @numba.njit(cache=True)
     def _relax_steps_numba(x, indptr, indices, data, faces, kinds, ends, iterations, step):  # pragma: no cover
         # Serial: two threads gained 6 % wall for 1.7x the CPU on BraTS pat0001 (55K vertices,
         # a pass is ~0.5 ms, so the barriers and OpenMP's spinning workers cost as much).
@@ -556,12 +586,20 @@ if HAVE_NUMBA:
         y = np.empty_like(x)
         for _ in range(iterations):
             # Serial: a scatter over faces (its sums in face order, as the NumPy twin).
-            vn = _vertex_normals_numba(x, faces)
+            vn, cen, area = _normals_and_centroids_numba(x, faces)
             xf = x.reshape(-1)
             for i in range(n):
-                d0, d1, d2 = _row_sum3(xf, indptr, indices, data, U(i))
                 k = kinds[i]
                 if k == 0:
+                    # Interface vertex: toward the area-weighted centroid of its faces.
+                    if area[i] > 0.0:
+                        d0 = cen[i, 0] / area[i] - x[i, 0]
+                        d1 = cen[i, 1] / area[i] - x[i, 1]
+                        d2 = cen[i, 2] / area[i] - x[i, 2]
+                    else:
+                        d0 = 0.0
+                        d1 = 0.0
+                        d2 = 0.0
                     nx, ny, nz = vn[i, 0], vn[i, 1], vn[i, 2]
                     ln = max(np.sqrt(nx * nx + ny * ny + nz * nz), 1e-300)
                     nx /= ln
@@ -572,6 +610,7 @@ if HAVE_NUMBA:
                     d1 = d1 - dot * ny
                     d2 = d2 - dot * nz
                 elif k == 1 and ends[i, 1] >= 0:
+                    d0, d1, d2 = _row_sum3(xf, indptr, indices, data, U(i))
                     p, q = ends[i, 0], ends[i, 1]
                     tx, ty, tz = x[q, 0] - x[p, 0], x[q, 1] - x[p, 1], x[q, 2] - x[p, 2]
                     ln = max(np.sqrt(tx * tx + ty * ty + tz * tz), 1e-300)
@@ -591,7 +630,6 @@ if HAVE_NUMBA:
                 y[i, 2] = x[i, 2] + step * d2
             x, y = y, x
         return x
-
 
     @numba.njit(cache=True)
     def _taubin_steps_numba(x, indptr, indices, data, lam, mu, iterations):  # pragma: no cover
@@ -1316,11 +1354,12 @@ def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
     """Tangential relaxation steps (compiled), or None without numba.
 
     The same steps as ``multilabel_smooth._relax_tangentially``'s NumPy loop: per
-    step, the umbrella displacement ``L x`` (CSR ``indptr, indices, data``), projected
-    on the tangent plane of the area-weighted normal of ``faces`` at interface
-    vertices (``kinds`` 0) and on the chord of the curve neighbours ``ends`` at
-    curve vertices (1 with two ends); every vertex moves ``step`` of it from the
-    positions of the step before.
+    step, at interface vertices (``kinds`` 0) the displacement toward the
+    area-weighted mean of the centroids of the vertex's ``faces``, projected on the
+    tangent plane of their area-weighted normal; at curve vertices (1 with two
+    ends) the umbrella displacement ``L x`` (CSR ``indptr, indices, data``) projected
+    on the chord of the curve neighbours ``ends``; every vertex moves ``step`` of
+    it from the positions of the step before.
     """
     if not _compiled():
         return None

@@ -68,8 +68,19 @@ evens out; every BraTS label's curvature spread falls 4-10 %, the largest Dice c
 0.011 (pat0002's 163-voxel necrosis). Then the triangles are improved without
 changing the shape: tangential relaxation, then (by default three times) Delaunay edge flips
 inside each interface (:mod:`meshsmooth.multilabel_flips`) and relaxation again.
-The cuberille's right isosceles triangles (mean ``R / (2 r)`` 1.207) become
-near-equilateral (1.10-1.18 on compact BraTS labels). Last, each component of
+The relaxation moves each interface vertex toward the area-weighted mean of its
+faces' centroids, within its tangent plane (curve vertices along their curve by the
+umbrella). The cuberille's right isosceles triangles (mean ``R / (2 r)`` 1.207) become
+near-equilateral (1.08-1.16 on compact BraTS labels, below marching cubes + Taubin's
+1.15-1.29, on every label and region). Fifteenth session: the umbrella's neighbour
+average, used before, left thin wedges where a vertex next to a junction curve has
+an irregular valence (faces with one curve vertex: mean 1.31 on pat0002's enhancing
+label, most of them obtuse with a short sheet edge opposite the curve vertex). The
+area-weighted centroid took pat0002's enhancing label 1.192 -> 1.151 and tumour core
+1.163 -> 1.132 (marching cubes + Taubin: 1.166, 1.156), every other label and region
+by 0.018-0.057; the curvature spread fell with it (tumour core 0.357 / 0.486 -> 0.350
+/ 0.477, whole tumour 0.379 / 0.396 -> 0.373 / 0.380, none rose)
+and Dice stayed within 0.001, except pat0002's 163-voxel necrosis (0.953 -> 0.946). Last, each component of
 each label is brought back to its voxel volume by
 :func:`meshsmooth.multilabel_volume.correct_volumes`; where that pushes one sheet
 of the surface through another (a re-inflated one-voxel speck or hole next to a
@@ -271,7 +282,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .multilabel import MultiLabelSurface
-from .multilabel_volume import label_components, signed_volumes
+from .multilabel_volume import cross_rows, label_components, signed_volumes
 
 __all__ = ["INTERFACE", "CURVE", "CORNER", "PLACEMENTS", "classify_vertices",
            "build_multilabel_operator", "region_sheets", "place_vertices", "smooth_multilabel"]
@@ -1314,12 +1325,18 @@ def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, it
                         step=0.5, ends=None, backend="auto"):
     """Move vertices within their surface (or along their curve) to even out triangles.
 
-    Normals of interface vertices come from faces oriented out of their smaller
-    label, so both windings of one interface agree. Curve vertices move along the
-    chord of their two curve neighbours (``ends``, from :func:`_curve_ends`);
-    corners stay.
+    Each interface vertex moves toward the area-weighted mean of the centroids of
+    its faces, projected on its tangent plane: the area-weighted centroid evens out
+    triangle areas and angles where the vertex's valence is irregular (next to
+    junction curves), where the umbrella's neighbour average leaves thin wedges
+    (BraTS pat0002's enhancing label: mean aspect ratio 1.151 against 1.192 with the
+    umbrella; fifteenth session, see the module notes). Normals of interface
+    vertices come from faces oriented out of their smaller label, so both windings of
+    one interface agree. Curve vertices move along the chord of their two curve
+    neighbours (``ends``, from :func:`_curve_ends`) by the umbrella ``lap``'s
+    displacement; corners stay.
     """
-    from .multilabel_kernels import relax_steps, vertex_normals
+    from .multilabel_kernels import relax_steps
 
     f = faces.copy()
     flip = face_labels[:, 0] > face_labels[:, 1]
@@ -1327,24 +1344,32 @@ def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, it
     n = len(x)
     if ends is None:
         ends = _curve_ends(kinds, junction_edges, n)
+    lap = lap.tocsr()
     if backend != "numpy":
-        lap = lap.tocsr()
         out = relax_steps(x, lap.indptr, lap.indices, lap.data, f, kinds, ends, int(iterations), float(step))
         if out is not None:
             return out
     curve = np.flatnonzero((kinds == CURVE) & (ends[:, 1] >= 0))
     iface = kinds == INTERFACE
+    at = f.ravel()
     x = x.copy()
     for _ in range(int(iterations)):
-        d = lap @ x
-        vn = vertex_normals(x, f)
+        a, b, c = x[f[:, 0]], x[f[:, 1]], x[f[:, 2]]
+        fn = cross_rows(b - a, c - a)
+        area = 0.5 * np.sqrt(fn[:, 0] * fn[:, 0] + fn[:, 1] * fn[:, 1] + fn[:, 2] * fn[:, 2])
+        cen = area[:, None] * ((a + b + c) / 3.0)
+        vn = np.stack([np.bincount(at, weights=np.repeat(fn[:, k], 3), minlength=n) for k in range(3)], axis=1)
+        cs = np.stack([np.bincount(at, weights=np.repeat(cen[:, k], 3), minlength=n) for k in range(3)], axis=1)
+        ws = np.bincount(at, weights=np.repeat(area, 3), minlength=n)
         vn /= np.maximum(np.linalg.norm(vn, axis=1), 1e-300)[:, None]
         dt = np.zeros_like(x)
-        di = d[iface]
-        dt[iface] = di - np.einsum("ij,ij->i", di, vn[iface])[:, None] * vn[iface]
+        ok = iface & (ws > 0)
+        di = cs[ok] / ws[ok, None] - x[ok]
+        dt[ok] = di - np.einsum("ij,ij->i", di, vn[ok])[:, None] * vn[ok]
+        d = lap[curve] @ x
         t = x[ends[curve, 1]] - x[ends[curve, 0]]
         t /= np.maximum(np.linalg.norm(t, axis=1), 1e-300)[:, None]
-        dt[curve] = np.einsum("ij,ij->i", d[curve], t)[:, None] * t
+        dt[curve] = np.einsum("ij,ij->i", d, t)[:, None] * t
         x += step * dt
     return x
 

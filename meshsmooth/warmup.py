@@ -74,10 +74,16 @@ def _compact_map() -> np.ndarray:
     return lab
 
 
-def _noisy_map() -> np.ndarray:
+# Seeds of the noisy maps: both send the multi-label smoothing through its crossing repair
+# and its local re-test (``tests/test_warmup.py`` checks that they still do; the fifteenth
+# session's relaxation left the earlier seed 5 without a crossing to repair).
+_NOISY_SEEDS = (0, 2)
+
+
+def _noisy_map(seed: int) -> np.ndarray:
     """A 9^3 map of uniform label noise: labels touch at edges and corners everywhere,
     which is what sends the multi-label smoothing through its crossing repair."""
-    rng = np.random.default_rng(5)
+    rng = np.random.default_rng(seed)
     lab = rng.integers(0, 5, size=(9, 9, 9)).astype(np.uint8)
     lab[rng.random(lab.shape) < 0.3] = 0
     return lab
@@ -113,8 +119,10 @@ def _workload(check) -> None:
     check()
     run_pipeline(vol, multilabel=True)
     check()
-    noisy = load_labels(_nifti_bytes(_noisy_map(), np.uint8), name="warmup-noisy")
-    run_pipeline(noisy, multilabel=True)
+    for seed in _NOISY_SEEDS:
+        check()
+        noisy = load_labels(_nifti_bytes(_noisy_map(seed), np.uint8), name="warmup-noisy")
+        run_pipeline(noisy, multilabel=True)
     for method in SMOOTHING_METHODS:
         if method != "taubin":
             check()

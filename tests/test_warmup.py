@@ -79,6 +79,33 @@ def test_after_the_warm_up_a_real_run_compiles_nothing(tmp_path):
     assert compiled == [], f"compiled on first use although the warm-up ran: {compiled}"
 
 
+@needs_numba
+def test_the_warm_up_noisy_maps_go_through_the_crossing_repair(monkeypatch):
+    """The noisy maps are the warm-up's only way into the crossing repair and its local
+    re-test (``_faces_near``), which real BraTS runs reach. A change to the smoothing can
+    leave a seed without crossings (the fifteenth session's relaxation did so to seed 5:
+    the slow test above then named the two kernels it compiled); this says so directly."""
+    import numpy as np
+
+    from meshsmooth import multilabel_kernels
+    from meshsmooth.nifti import load_labels
+    from meshsmooth.pipeline import run_pipeline
+
+    calls = []
+    real = multilabel_kernels.faces_near
+
+    def counted(*args):
+        calls.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(multilabel_kernels, "faces_near", counted)
+    for seed in warmup._NOISY_SEEDS:
+        before = len(calls)
+        vol = load_labels(warmup._nifti_bytes(warmup._noisy_map(seed), np.uint8), name="noisy")
+        run_pipeline(vol, multilabel=True)
+        assert len(calls) > before, f"seed {seed}: no crossing repaired and tested again locally"
+
+
 _REPORTING_CHILD = r"""
 from meshsmooth.warmup import start_warm_up
 p = start_warm_up(report=True)
