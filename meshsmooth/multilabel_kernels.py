@@ -544,6 +544,13 @@ if HAVE_NUMBA:
                         y[i, a] += step[i] * nrm[i, a]
         return y
 
+    @numba.njit(inline="always")
+    def _face_cross(v, i, j, k):  # pragma: no cover
+        # (v_j - v_i) x (v_k - v_i): twice the face's area times its unit normal.
+        ax, ay, az = v[j, 0] - v[i, 0], v[j, 1] - v[i, 1], v[j, 2] - v[i, 2]
+        bx, by, bz = v[k, 0] - v[i, 0], v[k, 1] - v[i, 1], v[k, 2] - v[i, 2]
+        return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
     @numba.njit(cache=True)
     def _normals_and_centroids_numba(v, faces):  # pragma: no cover
         # Per vertex, over its faces in face order (as the NumPy twin's bincounts): the sum
@@ -555,11 +562,7 @@ if HAVE_NUMBA:
         area = np.zeros(n)
         for f in range(faces.shape[0]):
             i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
-            ax, ay, az = v[j, 0] - v[i, 0], v[j, 1] - v[i, 1], v[j, 2] - v[i, 2]
-            bx, by, bz = v[k, 0] - v[i, 0], v[k, 1] - v[i, 1], v[k, 2] - v[i, 2]
-            nx = ay * bz - az * by
-            ny = az * bx - ax * bz
-            nz = ax * by - ay * bx
+            nx, ny, nz = _face_cross(v, i, j, k)
             a = 0.5 * np.sqrt(nx * nx + ny * ny + nz * nz)
             cx = a * ((v[i, 0] + v[j, 0] + v[k, 0]) / 3.0)
             cy = a * ((v[i, 1] + v[j, 1] + v[k, 1]) / 3.0)
@@ -1193,11 +1196,7 @@ if HAVE_NUMBA:
         out = np.zeros(v.shape)
         for f in range(faces.shape[0]):
             i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
-            ax, ay, az = v[j, 0] - v[i, 0], v[j, 1] - v[i, 1], v[j, 2] - v[i, 2]
-            bx, by, bz = v[k, 0] - v[i, 0], v[k, 1] - v[i, 1], v[k, 2] - v[i, 2]
-            nx = ay * bz - az * by
-            ny = az * bx - ax * bz
-            nz = ax * by - ay * bx
+            nx, ny, nz = _face_cross(v, i, j, k)
             for q in (i, j, k):
                 out[q, 0] += nx
                 out[q, 1] += ny

@@ -274,6 +274,14 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   On smooth shapes the cuberille start is not the limit: on digitised balls ours
   leaves less than marching cubes + Taubin at the same iterations
   (``bench_multilabel.py --balls``).
+* Fifteenth session, with the centroid relaxation (tumour core 0.350 / 0.477): the
+  three fairing passes moved after the flips and relaxation (on near-equilateral
+  triangles instead of the cuberille's): 0.347 / 0.471, every label 1-3 % lower,
+  but the mean aspect ratio up again (pat0002's enhancing label 1.151 -> 1.166);
+  three passes both before and after: 0.337 / 0.457 (whole tumour 0.356 / 0.344,
+  pat0002's edema 0.377, both below marching cubes + Taubin) for pat0002's necrosis
+  Dice 0.946 -> 0.921. Neither kept. Relaxation steps 2 / 8 instead of 4: within
+  0.01 of the aspect ratios and 0.003 of the spreads.
 """
 
 from __future__ import annotations
