@@ -65,7 +65,7 @@ mean curvature equal to its 1-ring average) move each interface vertex along its
 normal, at most 0.03 voxel a pass: the uniform umbrella leaves vertex-scale
 curvature noise on the cuberille (valence 4 and 6 vertices side by side), which this
 evens out; every BraTS label's curvature spread falls 4-10 %, the largest Dice cost is
-0.011 (pat0002's 163-voxel necrosis). Then the triangles are improved without
+0.011 (pat0002's 163-voxel necrosis; 2-10 % and 0.021 with the centroid relaxation below). Then the triangles are improved without
 changing the shape: tangential relaxation, then (by default three times) Delaunay edge flips
 inside each interface (:mod:`meshsmooth.multilabel_flips`) and relaxation again.
 The relaxation moves each interface vertex toward the area-weighted mean of its
