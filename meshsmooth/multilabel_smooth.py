@@ -281,7 +281,15 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   three passes both before and after: 0.337 / 0.457 (whole tumour 0.356 / 0.344,
   pat0002's edema 0.377, both below marching cubes + Taubin) for pat0002's necrosis
   Dice 0.946 -> 0.921. Neither kept. Relaxation steps 2 / 8 instead of 4: within
-  0.01 of the aspect ratios and 0.003 of the spreads.
+  0.01 of the aspect ratios and 0.003 of the spreads. Relaxation and flips also
+  between the Taubin steps (after 5 or 8 of the 15, or after each of 3 + 3 + 3), so
+  the rest run on Delaunay triangles: tumour core 0.334 / 0.456 (5), 0.329 / 0.445
+  (3 + 3 + 3), whole tumour down to 0.356 / 0.344 and pat0002's edema to 0.373
+  (marching cubes + Taubin 0.376, 0.387), every label 0.5-9.5 % lower, but pat0002's
+  necrosis Dice 0.946 -> 0.918 / 0.908 and every other label 0.0005-0.012 lower. The
+  umbrella on near-equilateral triangles smooths more per step; like every such gain
+  measured so far it moves the surface across voxel centres of the small labels,
+  and the core stays 1.3x marching cubes + Taubin's. Not kept.
 """
 
 from __future__ import annotations
