@@ -347,15 +347,17 @@ def min_component_voxels(state, multilabel: bool) -> int:
 
 def multilabel_params(state, multilabel: bool) -> dict:
     """The Smooth page's conforming-surface options as smoothing parameters
-    (``region_aware``, ``fair_passes``; see
+    (``region_aware``, ``fair_passes``, ``hold_voxels``; see
     :func:`meshsmooth.multilabel_pipeline.smooth_multilabel_regions`); ``{}`` for
     separate surfaces, which have neither."""
     import app_state as S
 
     if not multilabel:
         return {}
+    hold = state.get(S.HOLD_VOXELS)
     return {"region_aware": bool(state.get(S.REGION_AWARE, True)),
-            "fair_passes": max(int(state.get(S.FAIR_PASSES) or 0), 0)}
+            "fair_passes": max(int(state.get(S.FAIR_PASSES) or 0), 0),
+            "hold_voxels": min(max(float(0.5 if hold is None else hold), 0.0), 10.0)}
 
 
 def schema_has_regions(schema_key: str) -> bool:

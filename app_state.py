@@ -38,6 +38,7 @@ MULTILABEL = "w_multilabel"            # conforming multi-label surfaces (defaul
 MIN_COMPONENT_VOXELS = "w_min_component_voxels"  # conforming surfaces: drop components under this (0: keep)
 REGION_AWARE = "w_region_aware"        # conforming surfaces: keep the schema's composite regions smooth
 FAIR_PASSES = "w_fair_passes"          # conforming surfaces: curvature-fairing passes (0: off)
+HOLD_VOXELS = "w_hold_voxels"          # conforming surfaces: hold each vertex within this many voxels (0: off)
 PARAM_PREFIX = "w_param:"              # w_param:<method>:<name> -> float
 
 # --- View page ---------------------------------------------------------------
@@ -81,6 +82,7 @@ DEFAULTS = {
     MIN_COMPONENT_VOXELS: 0,
     REGION_AWARE: True,
     FAIR_PASSES: 3,
+    HOLD_VOXELS: 0.5,
     COLOR_MODE: "label",
     SHOW_BEFORE: True,
     MAX_DISPLAY_FACES: 20_000,

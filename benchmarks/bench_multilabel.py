@@ -413,6 +413,9 @@ def ball_terraces():
             m = smooth_multilabel(s, iterations=it).region_mesh([1])
             rows[f"ours, Taubin {it}"] = (m.vertices, m.faces)
         for it in BALL_ITERATIONS:
+            m = smooth_multilabel(s, iterations=it, hold_voxels=0).region_mesh([1])
+            rows[f"ours, Taubin {it}, hold_voxels=0"] = (m.vertices, m.faces)
+        for it in BALL_ITERATIONS:
             rows[f"MC + Taubin {it}"] = (smooth_taubin(mc.vertices, mc.faces, iterations=it), mc.faces)
         rows["MC + windowed sinc 20, pass band 0.01"] = (
             smooth_windowed_sinc(mc.vertices, mc.faces, iterations=20, pass_band=0.01), mc.faces)

@@ -635,12 +635,16 @@ if HAVE_NUMBA:
         return x
 
     @numba.njit(cache=True)
-    def _taubin_steps_numba(x, indptr, indices, data, lam, mu, iterations):  # pragma: no cover
+    def _taubin_steps_numba(x, indptr, indices, data, lam, mu, iterations, anchor, to_voxels, to_world,
+                            half):  # pragma: no cover
         # Serial: two threads gained 0.007 s wall for 0.014 s more CPU on BraTS pat0001's
         # 15 iterations (0.03 s; ~0.5 ms a pass, memory-bound).
         # Row sums in column order from 0.0, then x + f * d: what scipy's CSR
         # product and ``x += f * (L @ x)`` compute, row by row; each half-step
-        # reads x and writes y, one pass over the rows.
+        # reads x and writes y, one pass over the rows. With half > 0, a new position
+        # whose displacement from ``anchor`` leaves the box of that half-width in voxel
+        # units (``to_voxels``) is put on the box: the clipped voxel-unit displacement
+        # mapped back (``to_world``).
         U = numba.uint64
         n = x.shape[0]
         x = x.copy()
@@ -656,10 +660,23 @@ if HAVE_NUMBA:
                 yf[b] = xf[b] + f * a0
                 yf[b + U(1)] = xf[b + U(1)] + f * a1
                 yf[b + U(2)] = xf[b + U(2)] + f * a2
+                if half > 0.0:
+                    d0 = yf[b] - anchor[ii, 0]
+                    d1 = yf[b + U(1)] - anchor[ii, 1]
+                    d2 = yf[b + U(2)] - anchor[ii, 2]
+                    v0 = to_voxels[0, 0] * d0 + to_voxels[0, 1] * d1 + to_voxels[0, 2] * d2
+                    v1 = to_voxels[1, 0] * d0 + to_voxels[1, 1] * d1 + to_voxels[1, 2] * d2
+                    v2 = to_voxels[2, 0] * d0 + to_voxels[2, 1] * d1 + to_voxels[2, 2] * d2
+                    if abs(v0) > half or abs(v1) > half or abs(v2) > half:
+                        v0 = min(max(v0, -half), half)
+                        v1 = min(max(v1, -half), half)
+                        v2 = min(max(v2, -half), half)
+                        for a in range(3):
+                            yf[b + U(a)] = anchor[ii, a] + (to_world[a, 0] * v0 + to_world[a, 1] * v1
+                                                            + to_world[a, 2] * v2)
             x, y = y, x
             xf, yf = yf, xf
         return x
-
 
     @numba.njit(cache=True)
     def _adjacency_after_flips_numba(indptr, indices, old_faces, faces, rows):  # pragma: no cover
@@ -1370,20 +1387,27 @@ def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
                               np.ascontiguousarray(ends, np.int64), int(iterations), float(step))
 
 
-def taubin_steps(x, indptr, indices, data, lam, mu, iterations):
+def taubin_steps(x, indptr, indices, data, lam, mu, iterations, *, anchor=None, to_voxels=None, half=0.0):
     """``iterations`` Taubin iterations ``x += lam * (L x); x += mu * (L x)`` (compiled),
     or None without numba.
 
     ``L`` is the CSR operator ``indptr, indices, data``; the same numbers as the
-    scipy products (row sums in column order).
+    scipy products (row sums in column order). With ``half`` > 0, after every step
+    each vertex whose displacement from ``anchor`` (n, 3), in voxel units (times
+    ``to_voxels``, (3, 3)), leaves the box of half-width ``half`` is put on the box
+    (:func:`meshsmooth.multilabel_smooth._taubin_steps`).
     """
     if not _compiled():
         return None
     from ._kernels import _unsigned_csr
 
+    held = half > 0
+    m = np.ascontiguousarray(to_voxels if held else np.eye(3), np.float64)
     return _taubin_steps_numba(np.ascontiguousarray(x, np.float64), *_unsigned_csr(indptr, indices),
                                np.ascontiguousarray(data, np.float64),
-                               float(lam), float(mu), int(iterations))
+                               float(lam), float(mu), int(iterations),
+                               np.ascontiguousarray(anchor if held else np.zeros((1, 3)), np.float64),
+                               m, np.ascontiguousarray(np.linalg.inv(m)), float(half) if held else 0.0)
 
 
 def adjacency_after_flips(indptr, indices, old_faces, faces):

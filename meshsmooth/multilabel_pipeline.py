@@ -32,7 +32,8 @@ __all__ = ["MultiLabelRegions", "REGION_PRIORITY", "extract_multilabel_regions",
 def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 15, lam: float = 0.5,
                         mu: float = -0.53, w_cross: float = 0.3, min_component_voxels: int = 0,
                         relax_iterations: int = 4, flip_edges: bool = True, passes: int = 3,
-                        placement: str = "corners", regions=None, fair_passes: int = 3) -> tuple:
+                        placement: str = "corners", regions=None, fair_passes: int = 3,
+                        hold_voxels: float = 0.5) -> tuple:
     """Extract and smooth the conforming surface of ``labels``.
 
     ``regions``: composite regions to keep smooth where their labels meet, first
@@ -51,13 +52,13 @@ def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 1
     smoothed = smooth_multilabel(original, iterations=iterations, lam=lam, mu=mu, w_cross=w_cross,
                                  relax_iterations=relax_iterations, flip_edges=flip_edges,
                                  passes=passes, placement=placement, regions=regions,
-                                 fair_passes=fair_passes)
+                                 fair_passes=fair_passes, hold_voxels=hold_voxels)
     return original, smoothed
 
 
 _TAUBIN_METHODS = ("taubin", "label_aware_taubin")
 _PARAMS = ("lam", "mu", "w_cross", "relax_iterations", "flip_edges", "passes", "placement", "region_aware",
-           "fair_passes")
+           "fair_passes", "hold_voxels")
 
 #: The order in which a schema's composite regions are kept smooth where their
 #: labels meet (see :func:`meshsmooth.multilabel_smooth.region_sheets`): the tumour
@@ -230,7 +231,7 @@ def smooth_multilabel_regions(regions: MultiLabelRegions, *, method: str = "taub
         w_cross=params.get("w_cross", 0.3), relax_iterations=params.get("relax_iterations", 4),
         flip_edges=params.get("flip_edges", True), passes=params.get("passes", 3),
         placement=params.get("placement", "corners"), regions=regions.regions if region_aware else None,
-        fair_passes=params.get("fair_passes", 3))
+        fair_passes=params.get("fair_passes", 3), hold_voxels=params.get("hold_voxels", 0.5))
     extra = {"smoothing": smoothed.meta.get("smoothing", {}),
              "dropped_components": original.meta.get("dropped_components", []),
              "multilabel": True}
@@ -310,7 +311,9 @@ def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "t
         ``flip_edges`` (True), ``passes`` (3), ``placement`` ("corners" or
         "surface_nets"), ``region_aware`` (True: keep the schema's composite regions
         smooth where their labels meet, :func:`smoothing_regions`), ``fair_passes``
-        (3: curvature fairing after the Taubin steps); see
+        (3: curvature fairing after the Taubin steps), ``hold_voxels`` (0.5: every
+        vertex kept within that many voxels of its start during the Taubin steps, 0
+        turns it off); see
         :func:`meshsmooth.multilabel_smooth.smooth_multilabel`. ``iterations`` Taubin
         iterations are run in total, spread over the passes.
     min_component_voxels : int, default: 0

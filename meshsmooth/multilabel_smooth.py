@@ -59,6 +59,28 @@ One iteration is one shrink step (``lam > 0``) and one inflate step (``mu < -lam
 with one sparse CSR operator built once. Every vertex is moved once for all the
 labels that share it, so no gap or overlap can open between labels.
 
+During the Taubin iterations every vertex is held in the box of half-width
+``hold_voxels`` (0.5) voxels around its start, along the volume's own axes: with 0.5 the
+cube between the eight voxel centres around its voxel corner, the constraint of
+Gibson's constrained surface nets (1998). Of more than ``_FLIP_AFTER`` (5) iterations,
+the triangles are relaxed and flipped once after the first five, so the rest run on
+near-equilateral triangles, where the umbrella smooths more evenly than on the
+cuberille's split squares (fifteenth session). The flips alone take every BraTS label's
+curvature spread 0.5-9.5 % lower but move the small labels across their voxel centres
+(pat0002's 163-voxel necrosis Dice 0.946 -> 0.918); with the hold (measured against the
+centroid relaxation's code, pat0001 / pat0002): tumour core 0.350 / 0.477 -> 0.338 /
+0.467, whole tumour 0.373 / 0.380 -> 0.370 / 0.381, edema 0.408 / 0.408 -> 0.404 / 0.406,
+non-enhancing 0.629 / 0.609 -> 0.619 / 0.600, and the Dice up on every label and region
+but pat0001's non-enhancing label (0.9849 -> 0.9843): pat0002's edema 0.9922 -> 0.9949,
+non-enhancing 0.9683 -> 0.9781, enhancing 0.9885 -> 0.9926, tumour core 0.9929 -> 0.9963
+(its necrosis stays 0.9464). A ball of half-width 0.75 voxel instead of the box gave
+higher Dice still but left more of the terraces of digitised balls; holding only after
+each inflate step kept the terraces off the balls and cost the necrosis Dice (0.929).
+On large, gently curved surfaces smoothed for 40 iterations the box keeps some terraces:
+sigma x R 1.077 / 1.980 on balls of radius 20 / 40 voxels, against 0.950 / 1.580 with
+``hold_voxels=0`` (and 0.936 / 1.793 before the mid-way flips); at the default 15
+iterations the hold costs little (1.735 / 3.138 against 1.651 / 2.934).
+
 After the Taubin iterations, ``fair_passes`` (3) passes of curvature fairing
 (:func:`meshsmooth.multilabel_kernels.fair_steps`, Schneider & Kobbelt's criterion: the
 mean curvature equal to its 1-ring average) move each interface vertex along its
@@ -852,10 +874,13 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
                       mu: float = -0.53, w_cross: float = 0.3, preserve_volume: bool = True,
                       newton_steps: int = 6, relax_iterations: int = 4, flip_edges: bool = True,
                       passes: int = 3, placement: str = "corners",
-                      operator=None, regions=None, fair_passes: int = 3) -> MultiLabelSurface:
+                      operator=None, regions=None, fair_passes: int = 3,
+                      hold_voxels: float = 0.5) -> MultiLabelSurface:
     """Smooth a conforming multi-label surface, keeping every component's voxel volume.
 
-    Steps: ``iterations`` Taubin iterations on the cuberille's own triangles,
+    Steps: ``iterations`` Taubin iterations on the cuberille's own triangles (of
+    more than five: relaxation and one round of flips after the first five), every
+    vertex held within ``hold_voxels`` of where it started,
     ``fair_passes`` curvature-fairing passes, ``relax_iterations`` tangential
     relaxation steps, then (when ``flip_edges``) ``passes`` times: Delaunay flips of the edges inside every interface
     (:func:`meshsmooth.multilabel_flips.flip_interface_edges`) and
@@ -915,6 +940,16 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         (:func:`meshsmooth.multilabel_kernels.fair_steps`). It evens out the
         curvature the Taubin steps leave at the scale of single vertices; curve and
         corner vertices are not moved. Not with ``operator``.
+    hold_voxels : float, default: 0.5
+        During the Taubin steps every vertex stays in the box of this half-width, in
+        voxels (along the volume's own axes), around its starting position: with 0.5,
+        the cube between the eight voxel centres around its voxel corner, as in
+        constrained surface nets (Gibson 1998). It keeps small labels on their voxels
+        while the flips after the first five iterations smooth more (BraTS: every
+        label's curvature spread lower or within 0.001, its Dice higher or within
+        0.001; see the module notes), but it also keeps some of the terraces of large,
+        gently curved surfaces smoothed for 40 or more iterations, where 0 (off) is
+        better. In [0, 10].
 
     Returns
     -------
@@ -933,10 +968,15 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         raise ParameterError(f"placement must be one of {list(PLACEMENTS)}, got {placement!r}")
     if not _is_count(fair_passes):
         raise ParameterError(f"fair_passes must be an integer >= 0, got {fair_passes!r}")
+    if isinstance(hold_voxels, (bool, np.bool_)) or not isinstance(hold_voxels, (int, float, np.integer, np.floating)) \
+            or not 0 <= float(hold_voxels) <= 10:
+        raise ParameterError(f"hold_voxels must be a number in [0, 10] (voxels; 0 turns the hold off), "
+                             f"got {hold_voxels!r}")
     regions = _check_regions(regions)
     common = dict(iterations=iterations, lam=lam, mu=mu, w_cross=w_cross, preserve_volume=preserve_volume,
                   newton_steps=newton_steps, relax_iterations=relax_iterations, passes=passes,
-                  placement=placement, regions=regions, fair_passes=int(fair_passes))
+                  placement=placement, regions=regions, fair_passes=int(fair_passes),
+                  hold_voxels=float(hold_voxels))
     out, pairs, n_flips = _smooth_once(surface, flip_edges=flip_edges, operator=operator, **common)
     if not (pairs and n_flips):
         return out
@@ -963,7 +1003,8 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
 
 
 def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newton_steps, relax_iterations,
-                 flip_edges, passes, placement, operator, regions=(), fair_passes=0, frozen=None):
+                 flip_edges, passes, placement, operator, regions=(), fair_passes=0, hold_voxels=0.0,
+                 frozen=None):
     """One run of :func:`smooth_multilabel`'s steps on validated parameters: ``(result,
     the crossing face pairs left, edge flips made)``. ``frozen`` (n,) bool, optional: vertices
     whose faces are not flipped and which relaxation does not move."""
@@ -1003,13 +1044,6 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
         kinds = cls["kind"]
     else:
         lap, kinds = operator, None
-    x = _taubin_steps(x, lap, lam, mu, int(iterations))
-    if fair_passes and kinds is not None:
-        from .multilabel_kernels import fair_steps
-
-        interface = kinds == INTERFACE
-        x = fair_steps(x, faces, *adjacency, interface, interface if frozen is None else interface & ~frozen,
-                       passes=fair_passes, beta=_FAIR_STEP, cap=_FAIR_CAP * _voxel_size(surface, topo))
     flip_labels = relax_kinds = None
     if frozen is not None and kinds is not None:
         # No flip of an edge with a frozen vertex on its two faces (a face touching one
@@ -1019,13 +1053,15 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
         flip_labels[touch] = -1 - np.arange(len(touch))[:, None]
         relax_kinds = kinds.copy()
         relax_kinds[frozen] = CORNER
-    n_pass = int(passes) if flip_edges else 0
-    for i in range(n_pass + 1):
+
+    def relax(x):
         if relax_iterations and kinds is not None:
             x = _relax_tangentially(x, lap, faces, face_labels, kinds if relax_kinds is None else relax_kinds,
                                     None, iterations=relax_iterations, ends=topo["curve_ends"])
-        if i == n_pass:
-            break
+        return x
+
+    def flip(x):
+        nonlocal faces, lap, adjacency, n_flips
         old_faces = faces
         faces, done = flip_interface_edges(x, faces, face_labels if flip_labels is None else flip_labels,
                                            rounds=_FLIP_ROUNDS)
@@ -1035,9 +1071,34 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
         if done:
             lap, adjacency = _operator_after_flips(adjacency, old_faces, faces, n, w_cross=w_cross,
                                                    classes=cls, sheets=sheets)
+
+    # Every vertex is held within hold_voxels of where it started during the Taubin steps;
+    # after the first _FLIP_AFTER of them the triangles are relaxed and flipped once, so the
+    # rest run on near-equilateral ones (see the module notes).
+    hold = {"anchor": x.copy(), "to_voxels": _to_voxels(surface, topo), "half": float(hold_voxels)}
+    first = int(iterations)
+    if flip_edges and kinds is not None and int(iterations) > _FLIP_AFTER:
+        first = _FLIP_AFTER
+    x = _taubin_steps(x, lap, lam, mu, first, **hold)
+    if first < int(iterations):
+        x = relax(x)
+        flip(x)
+        x = _taubin_steps(x, lap, lam, mu, int(iterations) - first, **hold)
+    if fair_passes and kinds is not None:
+        from .multilabel_kernels import fair_steps
+
+        interface = kinds == INTERFACE
+        x = fair_steps(x, faces, *adjacency, interface, interface if frozen is None else interface & ~frozen,
+                       passes=fair_passes, beta=_FAIR_STEP, cap=_FAIR_CAP * _voxel_size(surface, topo))
+    n_pass = int(passes) if flip_edges else 0
+    for i in range(n_pass + 1):
+        x = relax(x)
+        if i == n_pass:
+            break
+        flip(x)
     info = {"iterations": int(iterations), "lam": float(lam), "mu": float(mu),
             "w_cross": float(w_cross), "fair_passes": int(fair_passes) if kinds is not None else 0,
-            "relax_iterations": int(relax_iterations),
+            "relax_iterations": int(relax_iterations), "hold_voxels": float(hold_voxels),
             "flip_edges": bool(flip_edges), "passes": int(n_pass), "edge_flips": int(n_flips),
             "placement": placement}
     if regions:
@@ -1079,6 +1140,10 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
     return out.with_vertices(x, smoothing=info), pairs, n_flips
 
 
+# Of more Taubin iterations than this, the triangles are relaxed and flipped once after
+# this many (fifteenth session; see the module notes).
+_FLIP_AFTER = 5
+
 # Components under this many voxels are counted as specks in meta['smoothing']['volume_correction']
 # (the run's notes point at min_component_voxels): kept at their voxel volume, they are about half
 # of the tumour core's curvature excess over marching cubes + Taubin on BraTS.
@@ -1105,21 +1170,45 @@ def _voxel_size(surface, topo):
     return topo["voxel_size"]
 
 
-def _taubin_steps(x, lap, lam, mu, iterations, *, backend="auto"):
+def _taubin_steps(x, lap, lam, mu, iterations, *, anchor=None, to_voxels=None, half=0.0, backend="auto"):
     """``iterations`` times ``x += lam * (L x)`` then ``x += mu * (L x)``; a new array
-    (compiled where numba is available, the same numbers as the scipy products)."""
+    (compiled where numba is available, the same numbers as the scipy products).
+
+    With ``half`` > 0, after every step each vertex is kept in the box of half-width
+    ``half`` voxels around its ``anchor`` position ((n, 3) world mm; the box is taken in
+    voxel coordinates, ``to_voxels`` the inverse of the affine's 3 x 3 part): a vertex
+    that left it is put on it, its displacement clipped axis by axis in voxel units.
+    """
+    held = half > 0 and anchor is not None
     if iterations and backend != "numpy":
         from .multilabel_kernels import taubin_steps
 
         csr = lap.tocsr()
-        out = taubin_steps(x, csr.indptr, csr.indices, csr.data, lam, mu, iterations)
+        out = taubin_steps(x, csr.indptr, csr.indices, csr.data, lam, mu, iterations,
+                           anchor=anchor, to_voxels=to_voxels, half=half if held else 0.0)
         if out is not None:
             return out
     x = x.copy()
+    to_world = np.linalg.inv(to_voxels) if held else None
     for _ in range(int(iterations)):
-        x += lam * (lap @ x)
-        x += mu * (lap @ x)
+        for f in (lam, mu):
+            x += f * (lap @ x)
+            if held:
+                v = (x - anchor) @ to_voxels.T
+                out = (np.abs(v) > half).any(axis=1)
+                x[out] = anchor[out] + np.clip(v[out], -half, half) @ to_world.T
     return x
+
+
+def _to_voxels(surface, topo):
+    """(3, 3): world-mm displacements to voxel units, the inverse of the extraction
+    affine's 3 x 3 part (``meta['affine']``); without one, 1 / the voxel edge."""
+    aff = surface.meta.get("affine")
+    if aff is not None:
+        lin = np.asarray(aff, np.float64)[:3, :3]
+        if np.isfinite(lin).all() and abs(np.linalg.det(lin)) > 0:
+            return np.linalg.inv(lin)
+    return np.eye(3) / _voxel_size(surface, topo)
 
 
 def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, contacts, steps,

@@ -76,8 +76,8 @@ def _compact_map() -> np.ndarray:
 
 # Seeds of the noisy maps: both send the multi-label smoothing through its crossing repair
 # and its local re-test (``tests/test_warmup.py`` checks that they still do; the fifteenth
-# session's relaxation left the earlier seed 5 without a crossing to repair).
-_NOISY_SEEDS = (0, 2)
+# session's relaxation and hold left the earlier seeds 5 and 0 without a crossing to repair).
+_NOISY_SEEDS = (2, 6)
 
 
 def _noisy_map(seed: int) -> np.ndarray:

@@ -55,13 +55,19 @@ with controls:
                         persist_state=S.PERSIST,
                         help="After the Taubin steps, even out the curvature at the scale of single vertices "
                              "(each pass moves a vertex at most 0.03 voxel along its normal). 0 turns it off.")
+        st.number_input("Hold vertices within (voxels)", min_value=0.0, max_value=10.0, step=0.1, format="%.2f",
+                        key=S.HOLD_VOXELS, persist_state=S.PERSIST,
+                        help="During the Taubin steps every vertex stays within this many voxels of its voxel "
+                             "corner, along each voxel axis: 0.5 keeps small labels on their voxels. For large, "
+                             "gently curved surfaces smoothed for about 40 iterations, 0 (off) removes more of "
+                             "the voxel terraces.")
     st.selectbox("Algorithm", list(specs), key=S.METHOD, persist_state=S.PERSIST, help=svc.method_help(st.session_state[S.METHOD]))
     method = st.session_state[S.METHOD]
     st.caption(svc.method_help(method))
     st.slider("Iterations", 0, 200, key=S.ITERATIONS, persist_state=S.PERSIST, step=1,
               help="For Taubin one iteration is a shrink step (lam) and an inflate step (mu). Large, gently "
                    "curved surfaces (a whole brain, an organ) keep faint voxel terraces at 15; about 40 "
-                   "removes most of them.")
+                   "removes most of them (with conforming surfaces, also set 'Hold vertices within' to 0).")
     params = {}
     for spec in specs[method]:
         key = S.param_key(method, spec.name)

@@ -580,19 +580,23 @@ def test_smooth_page_region_and_fairing_options_of_conforming_surfaces():
     assert at.checkbox(key=S.MULTILABEL).value is True
     assert at.checkbox(key=S.REGION_AWARE).value is True
     assert at.number_input(key=S.FAIR_PASSES).value == 3
+    assert at.number_input(key=S.HOLD_VOXELS).value == 0.5
     assert any("kept smooth" in c.value for c in at.caption), [c.value for c in at.caption]
     _, _, selection, pairs, notes, settings = svc.current_pairs(at.session_state)
     name = selection[0]  # the default selection: the labels
     info = pairs[name][1].meta["smoothing"]
     assert info["regions"] == [[1, 3, 4], [1, 2, 3, 4], [4]] and info["fair_passes"] == 3
+    assert info["hold_voxels"] == 0.5
     assert dict(settings[2])["region_aware"] is True and dict(settings[2])["fair_passes"] == 3
     at.checkbox(key=S.REGION_AWARE).uncheck()
     at.number_input(key=S.FAIR_PASSES).set_value(0)
+    at.number_input(key=S.HOLD_VOXELS).set_value(0.0)
     _run(at)
     assert not any("kept smooth" in c.value for c in at.caption)
-    _, _, _, pairs, _, _ = svc.current_pairs(at.session_state)
+    _, _, _, pairs, _, settings = svc.current_pairs(at.session_state)
     info = pairs[name][1].meta["smoothing"]
-    assert "regions" not in info and info["fair_passes"] == 0
+    assert "regions" not in info and info["fair_passes"] == 0 and info["hold_voxels"] == 0.0
+    assert dict(settings[2])["hold_voxels"] == 0.0
     for page in ("pages/view.py", "pages/metrics.py", "pages/export.py"):
         _run(at, page)
         assert not at.error, page
@@ -609,6 +613,7 @@ def test_smooth_page_region_and_fairing_options_of_conforming_surfaces():
     at.checkbox(key=S.MULTILABEL).uncheck()
     _run(at)
     assert S.FAIR_PASSES not in [n.key for n in at.number_input]
+    assert S.HOLD_VOXELS not in [n.key for n in at.number_input]
 
 
 # --------------------------------------------------------------------------- Export

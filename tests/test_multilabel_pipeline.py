@@ -124,15 +124,15 @@ def test_pipeline_checks_parameters_before_extracting(monkeypatch):
 
 
 def test_notes_say_when_flips_were_dropped_and_when_volumes_do_not_hold():
-    """A noisy map where flips folded the surface (fuzz seed 6; seed 13 until the
-    fifteenth session's relaxation, which now needs only the flips near the contacts
-    held back): the run's notes say it was smoothed again without flips, and every
-    volume held; a correction that did not converge is never reported as held; where
-    flips were only held back near the contacts (seed 66) the notes say that."""
+    """A noisy map where flips folded the surface (fuzz seed 72; seeds 13 and 6 did until
+    the fifteenth session's relaxation and hold): the run's notes say it was smoothed
+    again without flips, and every volume held; a correction that did not converge is
+    never reported as held; where flips were only held back near the contacts (seed 66)
+    the notes say that."""
     from meshsmooth.multilabel_pipeline import _smoothing_notes
     from test_multilabel import noisy_labels
 
-    lab, aff = noisy_labels(6)
+    lab, aff = noisy_labels(72)
     pairs, notes = multilabel_pipeline(LabelVolume(lab, aff), None)
     assert any("smoothed again without flips" in n for n in notes), notes
     assert any("held at their voxel volume" in n for n in notes), notes
