@@ -1575,11 +1575,12 @@ def test_brats_aspect_ratio_at_least_as_good_as_plain_taubin(brats_case, brats_r
     """Flips + relaxation toward the faces' area-weighted centroid: mean R/(2r) below the
     staircase's 1.207 and below marching cubes + Taubin on every label and region.
 
-    Measured (ours without regions, with the curvature fairing, vs MC+Taubin): pat0001
-    1.090/1.219, 1.086/1.291, 1.183/2.378, 1.093/1.165, WT 1.087/1.148, TC 1.108/1.146;
-    pat0002 1.162/1.236, 1.097/1.167, 1.176/2.350, 1.141/1.166, WT 1.081/1.164, TC
-    1.140/1.156. With the umbrella relaxation before (fourteenth session) pat0002's
-    enhancing label and tumour core were above (1.18 / 1.17, 1.18 / 1.16).
+    Measured (ours without regions, with the curvature fairing and the hold, vs
+    MC+Taubin): pat0001 1.089/1.219, 1.086/1.291, 1.176/2.378, 1.092/1.165, WT
+    1.087/1.148, TC 1.106/1.146; pat0002 1.159/1.236, 1.095/1.167, 1.161/2.350,
+    1.136/1.166, WT 1.081/1.164, TC 1.133/1.156. With the umbrella relaxation before
+    (fourteenth session) pat0002's enhancing label and tumour core were above (1.18 /
+    1.17, 1.18 / 1.16).
     """
     case, path = brats_case
     vol, s, sm = brats_results(case, path)
@@ -1699,8 +1700,8 @@ def test_brats_region_aware_smoothing_smooths_the_tumour_core_and_keeps_every_vo
     assert sig["enhancing_tumor"][1] < 1.1 * sig["enhancing_tumor"][0], sig
     for name, (vals, m) in check_brats_items(aware, vol, case, rel=1e-6, dice_above=0.94).items():
         # Triangles: better than marching cubes + Taubin's on every label and region
-        # (measured: the closest, pat0002's enhancing label 1.151 against 1.166 and its
-        # tumour core 1.132 against 1.156; 1.192 and 1.163 with the umbrella relaxation).
+        # (measured: the closest, pat0002's enhancing label 1.144 against 1.166 and its
+        # tumour core 1.127 against 1.156; 1.192 and 1.163 with the umbrella relaxation).
         ours_ar = compute_aspect_ratio(m.vertices, m.faces).mean()
         assert ours_ar < brats_mc_taubin(case, vol, vals)[0], (name, ours_ar)
     assert count_self_intersections(aware.vertices, aware.faces)["pairs"] == 0

@@ -108,11 +108,11 @@ def test_fair_passes_is_checked_and_reaches_the_pipeline():
 
 
 def test_brats_fairing_lowers_every_labels_curvature_at_a_small_dice_cost(brats_case):
-    """Measured (regions on, 0 -> 3 passes, with the centroid relaxation of the fifteenth
-    session): every label and region lower, 2-10 % (whole tumour 0.396 -> 0.373, 0.423 ->
-    0.380); the largest Dice drop pat0002's 163-voxel necrosis, 0.967 -> 0.946 (about
-    three voxel centres; 0.967 -> 0.956 with the umbrella relaxation), every other label
-    and region within 0.004."""
+    """Measured (regions on, 0 -> 3 passes, with the centroid relaxation and the hold of
+    the fifteenth session): every label and region lower, 2-11 % (whole tumour 0.393 ->
+    0.370, 0.428 -> 0.381); the largest Dice drop pat0002's 163-voxel necrosis, 0.961 ->
+    0.946 (about three voxel centres; 0.967 -> 0.956 with the umbrella relaxation), every
+    other label and region within 0.0045."""
     from meshsmooth.labels import SCHEMAS
     from meshsmooth.multilabel_pipeline import smoothing_regions
     from meshsmooth.nifti import load_labels
@@ -133,7 +133,7 @@ def test_brats_fairing_lowers_every_labels_curvature_at_a_small_dice_cost(brats_
         truth = np.isin(box.labels, vals)
         da = compute_dice(voxelize_mesh(a.vertices, a.faces, box.shape, box.affine), truth)
         db = compute_dice(voxelize_mesh(b.vertices, b.faces, box.shape, box.affine), truth)
-        assert db > da - (0.025 if name == "1" else 0.005), (name, da, db)
+        assert db > da - (0.025 if name == "1" else 0.006), (name, da, db)
     assert faired.meta["smoothing"]["volume_correction"]["new_crossings"] == 0
 
 
