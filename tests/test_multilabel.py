@@ -1516,9 +1516,9 @@ def test_brats_volume_topology_and_dice(brats_case, brats_results):
     case, path = brats_case
     vol, s, sm = brats_results(case, path)
     assert s.voxel_counts == BRATS_VOXELS[case]
-    # The lowest Dice is pat0002's 163-voxel necrosis, 0.949: 17 voxel centres on the wrong
+    # The lowest Dice is pat0002's 163-voxel necrosis, 0.946: 18 voxel centres on the wrong
     # side (15 with the umbrella relaxation before the fifteenth session, 0.953); every other
-    # label and region is above 0.96.
+    # label and region is above 0.98.
     check_brats_items(sm, vol, case, rel=0.005, dice_above=0.94)
     # Interfaces are shared: every face of label 3 that borders label 2 is a face of both.
     both = np.all(np.sort(s.face_labels, axis=1) == [2, 3], axis=1)
