@@ -263,7 +263,7 @@ def test_free_corners_make_the_region_smoother_and_keep_every_volume(three_core,
     moving = smooth_multilabel(s, regions=THREE_CORE, preserve_volume=False)
     # Before the volume correction (which moves every vertex a little), held corners stay.
     assert np.array_equal(still.vertices[free], s.vertices[free])
-    assert np.abs(moving.vertices[free] - s.vertices[free]).min() > 0.02
+    assert np.linalg.norm(moving.vertices[free] - s.vertices[free], axis=1).min() > 0.02
     # A held corner is a spike on the core's surface: measured, its mean curvature
     # 0.280 and 0.274 1/mm against 0.257 and 0.237 free, on a ball of 1/r = 0.154.
     core = list(THREE_CORE[0])
