@@ -87,9 +87,9 @@ mean curvature equal to its 1-ring average) move each interface vertex along its
 normal, at most 0.03 voxel a pass: the uniform umbrella leaves vertex-scale
 curvature noise on the cuberille (valence 4 and 6 vertices side by side), which this
 evens out; every BraTS label's curvature spread falls 4-10 %, the largest Dice cost is
-0.011 (pat0002's 163-voxel necrosis; 2-10 % and 0.021 with the centroid relaxation below). Then the triangles are improved without
-changing the shape: tangential relaxation, then (by default three times) Delaunay edge flips
-inside each interface (:mod:`meshsmooth.multilabel_flips`) and relaxation again.
+0.011 (pat0002's 163-voxel necrosis; 2-10 % and 0.021 with the centroid relaxation
+below). Then the triangles are improved without changing the shape: tangential
+relaxation, then (by default three times) Delaunay edge flips inside each interface (:mod:`meshsmooth.multilabel_flips`) and relaxation again.
 The relaxation moves each interface vertex toward the area-weighted mean of its
 faces' centroids, within its tangent plane (curve vertices along their curve by the
 umbrella). The cuberille's right isosceles triangles (mean ``R / (2 r)`` 1.207) become
@@ -101,8 +101,8 @@ label, most of them obtuse with a short sheet edge opposite the curve vertex). T
 area-weighted centroid took pat0002's enhancing label 1.192 -> 1.151 and tumour core
 1.163 -> 1.132 (marching cubes + Taubin: 1.166, 1.156), every other label and region
 by 0.018-0.057; the curvature spread fell with it (tumour core 0.357 / 0.486 -> 0.350
-/ 0.477, whole tumour 0.379 / 0.396 -> 0.373 / 0.380, none rose)
-and Dice stayed within 0.001, except pat0002's 163-voxel necrosis (0.953 -> 0.946). Last, each component of
+/ 0.477, whole tumour 0.379 / 0.396 -> 0.373 / 0.380, none rose) and Dice stayed within
+0.001, except pat0002's 163-voxel necrosis (0.953 -> 0.946). Last, each component of
 each label is brought back to its voxel volume by
 :func:`meshsmooth.multilabel_volume.correct_volumes`; where that pushes one sheet
 of the surface through another (a re-inflated one-voxel speck or hole next to a
@@ -880,14 +880,15 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
 
     Steps: ``iterations`` Taubin iterations on the cuberille's own triangles (of
     more than five: relaxation and one round of flips after the first five), every
-    vertex held within ``hold_voxels`` of where it started,
-    ``fair_passes`` curvature-fairing passes, ``relax_iterations`` tangential
-    relaxation steps, then (when ``flip_edges``) ``passes`` times: Delaunay flips of the edges inside every interface
-    (:func:`meshsmooth.multilabel_flips.flip_interface_edges`) and
+    vertex held within ``hold_voxels`` of where it started; ``fair_passes``
+    curvature-fairing passes; ``relax_iterations`` tangential relaxation steps, then
+    (when ``flip_edges``) ``passes`` times: Delaunay flips of the edges inside every
+    interface (:func:`meshsmooth.multilabel_flips.flip_interface_edges`) and
     ``relax_iterations`` relaxation steps on the new triangles; last, the volume
-    correction. Flips and relaxation move the surface within itself, so the shape
-    (and the Dice with the voxels) is that of the Taubin steps. The flips replace the voxel grid's right isosceles triangles by
-    near-equilateral ones once the staircase has been rounded.
+    correction. Flips and relaxation move the surface within itself; the flips
+    replace the voxel grid's right isosceles triangles by near-equilateral ones once
+    the staircase has been rounded, and the Taubin steps after the first flips smooth
+    on those.
 
     Parameters
     ----------
@@ -968,8 +969,8 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         raise ParameterError(f"placement must be one of {list(PLACEMENTS)}, got {placement!r}")
     if not _is_count(fair_passes):
         raise ParameterError(f"fair_passes must be an integer >= 0, got {fair_passes!r}")
-    if isinstance(hold_voxels, (bool, np.bool_)) or not isinstance(hold_voxels, (int, float, np.integer, np.floating)) \
-            or not 0 <= float(hold_voxels) <= 10:
+    numeric = isinstance(hold_voxels, (int, float, np.integer, np.floating))
+    if isinstance(hold_voxels, (bool, np.bool_)) or not numeric or not 0 <= float(hold_voxels) <= 10:
         raise ParameterError(f"hold_voxels must be a number in [0, 10] (voxels; 0 turns the hold off), "
                              f"got {hold_voxels!r}")
     regions = _check_regions(regions)
