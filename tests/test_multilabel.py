@@ -925,9 +925,10 @@ def test_smoothing_improves_a_ball_like_taubin_does_on_marching_cubes(ball_label
 
 def test_more_iterations_remove_the_terraces_of_a_large_ball():
     """A large gently curved surface keeps voxel terraces after the default 15 iterations
-    (rings in the shading); 40 remove most of them, the volume still exact. Truth: the
-    sphere (its curvature spread is 0). Measured (bench_multilabel.py --balls, R = 20):
-    spread x R 1.70 at 15 iterations, 1.02 at 40; marching cubes + Taubin 15: 1.89."""
+    (rings in the shading); 40 remove most of them, the volume still exact, and more with
+    the hold off. Truth: the sphere (its curvature spread is 0). Measured
+    (bench_multilabel.py --balls, R = 20): spread x R 1.69 at 15 iterations, 1.11 at 40,
+    0.90 at 40 with hold_voxels=0; marching cubes + Taubin 15 / 40: 1.89 / 1.06."""
     from meshsmooth.smoothing import smooth_taubin
     from meshsmooth.surface import extract_surface
 
@@ -939,18 +940,22 @@ def test_more_iterations_remove_the_terraces_of_a_large_ball():
     vol = LabelVolume(lab, np.eye(4))
     s = extract_multilabel_surface(vol)
     spread = {}
-    for it in (15, 40):
-        sm = smooth_multilabel(s, iterations=it)
+    for it, hold in ((15, 0.5), (40, 0.5), (40, 0.0)):
+        sm = smooth_multilabel(s, iterations=it, hold_voxels=hold)
         m = sm.label_mesh(1)
-        spread[it] = area_weighted_h_sigma(m.vertices, m.faces) * radius
+        spread[it, hold] = area_weighted_h_sigma(m.vertices, m.faces) * radius
         assert abs(compute_signed_volume(m.vertices, m.faces) / lab.sum() - 1) < 1e-9
         assert compute_staircase_distance(sm, [1]).max() < 1.0
         cur = compute_curvature(m.vertices, m.faces)
         assert np.average(cur.mean, weights=cur.mixed_area) * radius == pytest.approx(1.0, rel=0.01)
     mc = extract_surface(vol, [1])
-    mc_spread = area_weighted_h_sigma(smooth_taubin(mc.vertices, mc.faces, iterations=15), mc.faces) * radius
-    assert spread[15] < mc_spread
-    assert spread[40] < 0.7 * spread[15]
+    mc_spread = {it: area_weighted_h_sigma(smooth_taubin(mc.vertices, mc.faces, iterations=it), mc.faces) * radius
+                 for it in (15, 40)}
+    assert spread[15, 0.5] < mc_spread[15]
+    assert spread[40, 0.5] < 0.7 * spread[15, 0.5]
+    # For organ-sized labels the README says 40 iterations and the hold off: then ours
+    # leaves less than marching cubes + Taubin 40.
+    assert spread[40, 0.0] < mc_spread[40] and spread[40, 0.0] < spread[40, 0.5]
 
 
 def test_flip_turns_a_bad_diagonal_of_one_quad():
