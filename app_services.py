@@ -354,10 +354,9 @@ def multilabel_params(state, multilabel: bool) -> dict:
 
     if not multilabel:
         return {}
-    hold = state.get(S.HOLD_VOXELS)
     return {"region_aware": bool(state.get(S.REGION_AWARE, True)),
             "fair_passes": max(int(state.get(S.FAIR_PASSES) or 0), 0),
-            "hold_voxels": min(max(float(0.5 if hold is None else hold), 0.0), 10.0)}
+            "hold_voxels": float(state.get(S.HOLD_VOXELS, 0.5))}
 
 
 def schema_has_regions(schema_key: str) -> bool:

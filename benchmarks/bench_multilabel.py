@@ -37,8 +37,8 @@ spread at the scale of single vertices shows apart from the shape's.
 ``--balls`` measures, against the analytic sphere, what each smoothing leaves of
 the voxel terraces on digitised balls of radius 10, 20 and 40 mm in 1 mm voxels and
 of 20 mm in 0.5 x 0.5 x 3 mm voxels (thick slices; no data needed): ours and
-marching cubes + Taubin at 15 and 40 iterations, and marching cubes + the windowed
-sinc as 3D Slicer sets it up (20 iterations, pass band 0.01).
+marching cubes + Taubin at 15 and 40 iterations (ours also with ``hold_voxels=0``), and
+marching cubes + the windowed sinc as 3D Slicer sets it up (20 iterations, pass band 0.01).
 
 ``--placement surface_nets`` starts (a) from the surface-nets vertex placement
 (``smooth_multilabel(placement="surface_nets")``) instead of the voxel corners;
@@ -409,12 +409,10 @@ def ball_terraces():
         s = extract_multilabel_surface(vol)
         mc = extract_surface(vol, [1])
         rows = {}
-        for it in BALL_ITERATIONS:
-            m = smooth_multilabel(s, iterations=it).region_mesh([1])
-            rows[f"ours, Taubin {it}"] = (m.vertices, m.faces)
-        for it in BALL_ITERATIONS:
-            m = smooth_multilabel(s, iterations=it, hold_voxels=0).region_mesh([1])
-            rows[f"ours, Taubin {it}, hold_voxels=0"] = (m.vertices, m.faces)
+        for hold, suffix in ((0.5, ""), (0.0, ", hold_voxels=0")):
+            for it in BALL_ITERATIONS:
+                m = smooth_multilabel(s, iterations=it, hold_voxels=hold).region_mesh([1])
+                rows[f"ours, Taubin {it}{suffix}"] = (m.vertices, m.faces)
         for it in BALL_ITERATIONS:
             rows[f"MC + Taubin {it}"] = (smooth_taubin(mc.vertices, mc.faces, iterations=it), mc.faces)
         rows["MC + windowed sinc 20, pass band 0.01"] = (

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["component_volumes", "vertex_normals", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "fair_steps", "taubin_steps", "component_points", "volume_slots", "slots_of_rows", "adjacency_after_flips", "faces_near", "label_component_roots", "vertex_classes", "cuberille_edges", "corner_vertices", "HAVE_NUMBA"]
+__all__ = ["component_volumes", "vertex_normals", "normals_and_centroids", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "fair_steps", "taubin_steps", "component_points", "volume_slots", "slots_of_rows", "adjacency_after_flips", "faces_near", "label_component_roots", "vertex_classes", "cuberille_edges", "corner_vertices", "HAVE_NUMBA"]
 
 try:
     import numba
@@ -44,13 +44,25 @@ def _component_volumes_numpy(v, faces, face_component, n_components, origins):
     return vol
 
 
+def _vertex_sums(faces, w, n):
+    """(n, k): per vertex, the sum of the (m, k) values ``w`` of its faces (face order)."""
+    at = faces.ravel()
+    return np.stack([np.bincount(at, weights=np.repeat(w[:, k], 3), minlength=n)
+                     for k in range(w.shape[1])], axis=1)
+
+
 def _vertex_normals_numpy(v, faces):
     a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
+    return _vertex_sums(faces, np.cross(b - a, c - a), len(v))
+
+
+def _normals_and_centroids_numpy(v, faces):
+    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
     fn = np.cross(b - a, c - a)
+    area = 0.5 * np.sqrt(fn[:, 0] * fn[:, 0] + fn[:, 1] * fn[:, 1] + fn[:, 2] * fn[:, 2])
     n = len(v)
-    out = np.stack([np.bincount(faces.ravel(), weights=np.repeat(fn[:, k], 3), minlength=n)
-                    for k in range(3)], axis=1)
-    return out
+    return (_vertex_sums(faces, fn, n), _vertex_sums(faces, area[:, None] * ((a + b + c) / 3.0), n),
+            _vertex_sums(faces, area[:, None], n)[:, 0])
 
 
 def _slot_gradients_numpy(v, faces, slot_fsc, n_slots):
@@ -1244,6 +1256,15 @@ def vertex_normals(v, faces, *, backend="auto"):
         return _vertex_normals_numba(np.ascontiguousarray(v, np.float64),
                                      np.ascontiguousarray(faces, np.int64))
     return _vertex_normals_numpy(v, faces)
+
+
+def normals_and_centroids(v, faces, *, backend="auto"):
+    """Per vertex, over its faces: the sum of the cross products (n, 3), of the face
+    areas times the face centroids (n, 3), and of the face areas (n,)."""
+    if backend == "numba" or (backend == "auto" and _compiled()):
+        return _normals_and_centroids_numba(np.ascontiguousarray(v, np.float64),
+                                            np.ascontiguousarray(faces, np.int64))
+    return _normals_and_centroids_numpy(v, faces)
 
 
 def slot_gradients(v, faces, slot_fsc, n_slots, *, backend="auto"):

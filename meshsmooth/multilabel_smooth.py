@@ -320,7 +320,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .multilabel import MultiLabelSurface
-from .multilabel_volume import cross_rows, label_components, signed_volumes
+from .multilabel_volume import label_components, signed_volumes
 
 __all__ = ["INTERFACE", "CURVE", "CORNER", "PLACEMENTS", "classify_vertices",
            "build_multilabel_operator", "region_sheets", "place_vertices", "smooth_multilabel"]
@@ -1442,7 +1442,7 @@ def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, it
     neighbours (``ends``, from :func:`_curve_ends`) by the umbrella ``lap``'s
     displacement; corners stay.
     """
-    from .multilabel_kernels import relax_steps
+    from .multilabel_kernels import normals_and_centroids, relax_steps
 
     f = faces.copy()
     flip = face_labels[:, 0] > face_labels[:, 1]
@@ -1457,16 +1457,9 @@ def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, it
             return out
     curve = np.flatnonzero((kinds == CURVE) & (ends[:, 1] >= 0))
     iface = kinds == INTERFACE
-    at = f.ravel()
     x = x.copy()
     for _ in range(int(iterations)):
-        a, b, c = x[f[:, 0]], x[f[:, 1]], x[f[:, 2]]
-        fn = cross_rows(b - a, c - a)
-        area = 0.5 * np.sqrt(fn[:, 0] * fn[:, 0] + fn[:, 1] * fn[:, 1] + fn[:, 2] * fn[:, 2])
-        cen = area[:, None] * ((a + b + c) / 3.0)
-        vn = np.stack([np.bincount(at, weights=np.repeat(fn[:, k], 3), minlength=n) for k in range(3)], axis=1)
-        cs = np.stack([np.bincount(at, weights=np.repeat(cen[:, k], 3), minlength=n) for k in range(3)], axis=1)
-        ws = np.bincount(at, weights=np.repeat(area, 3), minlength=n)
+        vn, cs, ws = normals_and_centroids(x, f, backend="numpy")
         vn /= np.maximum(np.linalg.norm(vn, axis=1), 1e-300)[:, None]
         dt = np.zeros_like(x)
         ok = iface & (ws > 0)
