@@ -10,7 +10,10 @@ region, measured in the same run:
     smooth where their labels meet, tumour core first (``regions``, as the pipeline
     and the app run it); "ours -reg" is the same without regions;
 (b) skimage marching cubes per label/region (``meshsmooth.surface.extract_surface``)
-    + plain Taubin, 15 iterations (``meshsmooth.smoothing.smooth_taubin``);
+    + plain Taubin, 15 iterations (``meshsmooth.smoothing.smooth_taubin``); "VB+Taubin"
+    is plain Taubin (15 iterations) on each label's or region's own voxel-boundary
+    mesh, separate meshes from the surface (a) starts from, so that the two differ
+    only in the smoothing;
 (c) ``pyvista.ImageData.contour_labels`` (VTK SurfaceNets3D) with its own
     constrained smoothing (defaults: 16 iterations, relaxation 0.5).
 
@@ -18,7 +21,9 @@ Columns: volume error against voxel truth (%), Dice of the re-voxelised surface
 with the voxel mask, mean triangle aspect ratio R/(2r) before -> after smoothing,
 area-weighted standard deviation of the mean curvature (1/mm) before -> after,
 whether the label's surface is watertight, and the largest distance of a
-vertex from the voxel-boundary (staircase) surface for (a); then the number of
+vertex from the voxel-boundary (staircase) surface for (a); then, per case, the
+labels and regions where (a)'s mean aspect ratio or curvature sigma after smoothing
+is above that of MC+Taubin or of VB+Taubin; then the number of
 self-intersecting face pairs per label for (a) and (b). Times are medians of
 three runs, given as ratios to (a); ``smooth_multilabel`` alone is also timed, on a
 new surface object and again on the same one (its topology data cached, as in the
@@ -243,6 +248,7 @@ def bench_case(case, placement="corners"):
            f" {'H sigma before->after':>22s} {'watertight':>10s} {'max dist mm':>11s}")
     print(hdr)
     print("-" * len(hdr))
+    above = {(ref, key): [] for ref in ("MC+Taubin", "VB+Taubin") for key in ("ar", "h")}
     for name, vals in regions.items():
         truth_mask = np.isin(crop.labels, vals)
         m0 = orig.region_mesh(vals)
@@ -252,6 +258,12 @@ def bench_case(case, placement="corners"):
         rows["ours -reg"] = measure_row(m0.vertices, m0.faces, mp.vertices, mp.faces, truth_mask, vv, crop)
         v0, f0, v1 = mc[name]
         rows["MC+Taubin"] = measure_row(v0, f0, v1, f0, truth_mask, vv, crop)
+        # Plain Taubin on this label's or region's own voxel-boundary mesh: a separate
+        # mesh from the very surface ours starts from, so the two differ only in the
+        # smoothing (junction rules, volume constraints, relaxation and flips).
+        rows["VB+Taubin"] = measure_row(m0.vertices, m0.faces,
+                                        smooth_taubin(m0.vertices, m0.faces, iterations=15), m0.faces,
+                                        truth_mask, vv, crop)
         (sv0, sf0, sb0), (sv1, sf1, sb1) = sn[False], sn[True]
         rows["SurfNets"] = measure_row(sv0, region_faces(sf0, sb0, vals), sv1,
                                        region_faces(sf1, sb1, vals), truth_mask, vv, crop)
@@ -262,6 +274,16 @@ def bench_case(case, placement="corners"):
             print(f"{name:16s} {method:10s} {r['err']:10.3f} {r['dice']:7.4f} "
                   f"{r['ar'][0]:8.3f}->{r['ar'][1]:6.3f}   {r['h'][0]:10.3f}->{r['h'][1]:7.3f}  "
                   f"{str(r['wt']):>10s} {d}")
+        for ref in ("MC+Taubin", "VB+Taubin"):
+            for key in ("ar", "h"):
+                if rows["ours"][key][1] > rows[ref][key][1]:
+                    above[(ref, key)].append(f"{name} {rows['ours'][key][1]:.3f} vs {rows[ref][key][1]:.3f}")
+    for ref in ("MC+Taubin", "VB+Taubin"):
+        for key, what in (("ar", "mean aspect ratio"), ("h", "curvature sigma")):
+            worse = above[(ref, key)]
+            print(f"ours' {what} after smoothing vs {ref}: "
+                  + (f"above on {len(worse)} of {len(regions)}: {'; '.join(worse)}" if worse
+                     else f"at or below on all {len(regions)} labels and regions"))
     present = vol.present_labels
     pairs = {"ours": [], "MC+Taubin": []}
     for v in present:

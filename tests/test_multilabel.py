@@ -1714,6 +1714,42 @@ def test_brats_region_aware_smoothing_smooths_the_tumour_core_and_keeps_every_vo
     assert compute_staircase_distance(aware).max() < 1.0
 
 
+def test_brats_smoother_than_plain_taubin_on_the_same_voxel_boundary_meshes(
+        brats_case, brats_results, brats_region_aware):
+    """Against plain Taubin (15 iterations) on each label's and region's own
+    voxel-boundary mesh, separate meshes from the very surface ours starts from (the
+    "VB+Taubin" rows of bench_multilabel.py): with every volume kept and the labels
+    conforming, ours leaves a lower mean aspect ratio on every label and region (plain
+    Taubin raises it from the staircase's 1.207 to 1.25-1.52) and a lower curvature
+    spread on every one but pat0002's enhancing label. Measured sigma (1/mm), ours vs
+    plain Taubin: pat0001 necrosis 0.495/0.597, edema 0.404/0.506, non-enhancing
+    0.619/1.237, enhancing 0.440/0.476, whole tumour 0.370/0.372, tumour core
+    0.338/0.349; pat0002 0.470/0.929, 0.406/0.474, 0.600/1.011, enhancing 0.651/0.574,
+    0.381/0.462, 0.467/0.500. The exception: pat0002's enhancing label carries the
+    non-enhancing label's specks on its surface, each held at its voxel volume (two
+    thirds of the label's spread lies within one ring of where they touch it), and
+    meets the tumour core's smooth surface at creases (0.597 without the regions,
+    0.543 without regions or volume correction)."""
+    from meshsmooth.smoothing import smooth_taubin
+
+    case, path = brats_case
+    vol, s, _ = brats_results(case, path)
+    aware = brats_region_aware(case, s)
+    items = {**{str(v): [v] for v in BRATS_VOXELS[case]}, **REGIONS_2015}
+    for name, vals in items.items():
+        st = s.region_mesh(vals, staircase=True)
+        ref_v = smooth_taubin(st.vertices, st.faces, iterations=15, lam=0.5, mu=-0.53)
+        m = aware.region_mesh(vals)
+        ar, ref_ar = (compute_aspect_ratio(m.vertices, m.faces).mean(),
+                      compute_aspect_ratio(ref_v, st.faces).mean())
+        h, ref_h = area_weighted_h_sigma(m.vertices, m.faces), area_weighted_h_sigma(ref_v, st.faces)
+        assert ar < ref_ar, (name, ar, ref_ar)
+        if "pat0002" in case and vals == [4]:
+            assert h < 1.2 * ref_h, (name, h, ref_h)  # measured 1.13x
+        else:
+            assert h < ref_h, (name, h, ref_h)
+
+
 def test_brats_hold_keeps_the_labels_on_their_voxels(brats_case, brats_results, brats_region_aware):
     """The hold (half a voxel, the pipeline's default) against none, both with the flips
     after five Taubin iterations: measured Dice of pat0002's necrosis 0.918 -> 0.946,
