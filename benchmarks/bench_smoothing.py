@@ -32,6 +32,10 @@ over the RSS just before it, sampled every 2 ms by a thread (psutil); numba's
 allocations are invisible to tracemalloc, hence RSS.
 
 Every ratio is against VTK measured in the same run on the same mesh.
+
+Linearity (with the 10M mesh): besides 10M total / (10 x 1M total) from the table's
+rows, ours in total on the 1M and the 10M mesh timed in turns with each other
+(``print_linearity``), both under the same background load.
 """
 
 from __future__ import annotations
@@ -259,6 +263,8 @@ def main(argv=None):
     print()
     print(HEADER)
     print("-" * len(HEADER), flush=True)
+    # The 1M mesh (72 MB) is kept for the linearity check in turns with the 10M one.
+    small = meshes.get("1m") if "10m" in meshes else None
     for name in ("brats-wt", "brain", "1m", "10m"):
         if name not in meshes:
             continue
@@ -267,9 +273,30 @@ def main(argv=None):
         row["load"] = os.getloadavg()[0]
         rows.append(row)
         print(format_row(row), flush=True)
+        if name == "10m" and small is not None:
+            print_linearity(small, (v, f), a.runs)
         del v, f
         gc.collect()
     print_summary(rows)
+
+
+def print_linearity(small, big, runs):
+    """Ours in total (build + 15 iterations) on the 1M and the 10M mesh, timed in turns
+    (1M, 10M, 1M, ...) with nothing else between them, so that both see the same
+    background load; the table's rows time each mesh in its own block, minutes apart."""
+    from meshsmooth.operators import build_operator
+    from meshsmooth.smoothing import smooth_taubin
+
+    def total(v, f):
+        return lambda: smooth_taubin(v, f, iterations=ITERS, operator=build_operator(v, f))
+
+    gc.collect()
+    t = time_interleaved({"1m": total(*small), "10m": total(*big)}, runs=runs)
+    r = t["10m"].median_s / (10 * t["1m"].median_s)
+    per = [b / (10 * s) for s, b in zip(t["1m"].times_s, t["10m"].times_s)]
+    print(f"linearity, ours total in turns (median of {runs}): 1M {t['1m'].median_s:.3f} s, "
+          f"10M {t['10m'].median_s:.3f} s, 10M / (10 x 1M) = {r:.3f} "
+          f"(per round {min(per):.2f}-{max(per):.2f})", flush=True)
 
 
 if __name__ == "__main__":
