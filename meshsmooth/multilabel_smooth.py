@@ -1121,11 +1121,25 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
         system = topo.get("volume_system")
         if system is not None:
             system = system.with_faces(faces)
+    smoothed = x
     x, vinfo, pairs = _correct_without_crossings(x, faces, comp, targets, movable,
                                                  staircase=surface.staircase_vertices,
                                                  contacts=topo["contact_copies"], steps=newton_steps,
                                                  system=system, correct=bool(preserve_volume),
                                                  weights=None if sheets is None else sheets["weights"])
+    if preserve_volume and flip_edges and kinds is not None and system is not None and not pairs:
+        x, faces, mended, sliver_flips = _mend_slivers(
+            x, faces, face_labels, face_labels if flip_labels is None else flip_labels,
+            kinds if relax_kinds is None else relax_kinds, lap, topo["curve_ends"],
+            comp, targets, movable, staircase=surface.staircase_vertices, steps=newton_steps,
+            weights=None if sheets is None else sheets["weights"], relax_iterations=relax_iterations)
+        if mended:
+            n_flips += sliver_flips
+            info["edge_flips"] = int(n_flips)
+            scale = np.maximum(np.abs(targets), 1e-12)
+            res = np.abs(_volumes(x, faces, comp["face_component"], comp["n_components"]) - targets) / scale
+            vinfo = {**vinfo, "slivers_mended": mended, "max_rel_residual": float(res.max()),
+                     "max_move_mm": float(np.linalg.norm(x - smoothed, axis=1).max())}
     key = "volume_correction" if preserve_volume else "crossing_repair"
     if preserve_volume:
         # Specks: components under _SPECK_VOXELS voxels, held at their volume as small bumps or
@@ -1158,6 +1172,10 @@ _REVERT_HALVINGS = 3
 _REVERT_BLEND = 0.5
 # A retry is kept only if every component is within this of its voxel volume.
 _ACCEPT_RESIDUAL = 1e-9
+# Faces of aspect ratio R / (2 r) above this after the volume correction are mended, in up to
+# _SLIVER_ROUNDS rounds (see _mend_slivers).
+_SLIVER_AR = 8.0
+_SLIVER_ROUNDS = 3
 
 
 def _voxel_size(surface, topo):
@@ -1316,6 +1334,103 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, c
         info["max_rel_residual"] = residual(best[0])
         info["max_move_mm"] = float(np.linalg.norm(best[0] - x, axis=1).max()) if len(x) else 0.0
     return best[0], info, best[2]
+
+
+def _mend_slivers(x, faces, face_labels, flip_labels, kinds, lap, ends, comp, targets, movable, *, staircase,
+                  steps, weights, relax_iterations):
+    """Mend the near-flat triangles the volume correction left; ``(x, faces, mended, flips)``.
+
+    The correction moves each vertex along its component's volume gradient, and where
+    neighbouring vertices are pushed unequally (next to a junction curve, where the
+    region weights change, or around a re-inflated speck) a triangle can fold nearly
+    flat: an obtuse corner pushed onto the opposite edge (BraTS pat0002 at 20
+    iterations: one face of aspect ratio 223 made from one of 1.03). For up to
+    ``_SLIVER_ROUNDS`` rounds, while faces of aspect ratio above ``_SLIVER_AR`` are
+    left: their vertices and one ring around them are relaxed within the surface
+    (:func:`_relax_tangentially`, the others held), the edges of those faces are
+    Delaunay-flipped within their interface, and the volumes of the components there
+    are corrected again by moving only vertices within two rings (as the crossing
+    repair does). A round is kept only if every component stays within
+    ``_ACCEPT_RESIDUAL`` of its volume, no crossing appears near it and it leaves
+    fewer such faces; ``mended`` counts the faces above ``_SLIVER_AR`` that the kept
+    rounds removed (0: nothing changed).
+    """
+    from .quality import compute_aspect_ratio
+
+    fc, nc = comp["face_component"], comp["n_components"]
+    if not nc:
+        return x, faces, 0, 0
+    mended = flips = 0
+    bad = compute_aspect_ratio(x, faces) > _SLIVER_AR
+    for _ in range(_SLIVER_ROUNDS):
+        if not bad.any():
+            break
+        # Relaxed and flipped, else (a crossing or a volume it cannot hold) flipped only.
+        for relax in (True, False):
+            got = _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, nc, targets,
+                              movable, staircase=staircase, steps=steps, weights=weights,
+                              relax_iterations=relax_iterations if relax else 0)
+            if got is not None:
+                break
+        if got is None:
+            break
+        y, new_faces, done, still = got
+        mended += int(bad.sum() - still.sum())
+        flips += done
+        x, faces, bad = y, new_faces, still
+    return x, faces, mended, flips
+
+
+def _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, nc, targets, movable, *,
+                staircase, steps, weights, relax_iterations):
+    """One round of :func:`_mend_slivers` on the faces ``bad``: ``(x, faces, flips, still bad)``,
+    or None where it is not kept."""
+    from .errors import MeshError
+    from .multilabel_flips import flip_interface_edges
+    from .multilabel_volume import _correct
+    from .quality import compute_aspect_ratio, find_self_intersections
+
+    n = len(x)
+    at = np.zeros(n, bool)
+    at[faces[bad].ravel()] = True
+    ring = _grow(faces, at, rings=1)
+    # Every face of a vertex in the ring: all that relaxing the ring reads, and every face
+    # at the ends of a new edge (so a flip cannot make an edge that exists outside).
+    sub = np.flatnonzero(ring[faces].any(axis=1))
+    y = x
+    if relax_iterations:
+        held_kinds = np.where(ring, kinds, CORNER).astype(kinds.dtype)
+        y = _relax_tangentially(x, lap, faces[sub], face_labels[sub], held_kinds, None,
+                                iterations=relax_iterations, ends=ends)
+    # Flip only the edges of the slivers (a face keeps its labels where two of its
+    # vertices are theirs; every other face gets a label of its own).
+    labels = flip_labels[sub].copy()
+    other = np.flatnonzero(at[faces[sub]].sum(axis=1) < 2)
+    labels[other] = -1 - np.arange(len(other))[:, None]
+    new_faces = faces.copy()
+    new_faces[sub], done = flip_interface_edges(y, faces[sub], labels, rounds=1)
+    local = _grow(new_faces, ring, rings=2)
+    near = _any_corner(local, new_faces) | _any_corner(local, faces)
+    held = np.unique(fc[near])
+    held = held[held >= 0]
+    remap = np.full(nc + 1, -1, np.int64)
+    remap[held] = np.arange(len(held))
+    try:
+        y, _ = _correct(y, new_faces, remap[fc], targets[held], steps=steps, movable=movable & local,
+                        rtol=1e-10, staircase=staircase, weights=weights)
+    except MeshError:  # a component there has no movable vertex near
+        return None
+    scale = np.maximum(np.abs(targets), 1e-12)
+    if np.max(np.abs(_volumes(y, new_faces, fc, nc) - targets) / scale) > _ACCEPT_RESIDUAL:
+        return None
+    if _crossings_at(y, new_faces, find_self_intersections, changed=near):
+        return None
+    # Faces with no vertex in `local` neither moved nor changed.
+    still = bad.copy()
+    still[near] = compute_aspect_ratio(y, new_faces[near]) > _SLIVER_AR
+    if still.sum() >= bad.sum():
+        return None
+    return y, new_faces, done, still
 
 
 def _contacts_apart(staircase, faces, shared):

@@ -740,6 +740,44 @@ def test_the_hold_keeps_every_vertex_in_its_voxel_box_during_the_taubin_steps(af
     assert np.abs((free.vertices - s.staircase_vertices) @ to_vox.T).max() > 0.5
 
 
+def blurred_blobs(seed, n=20, k=4):
+    """Four labels of Gaussian-blurred noise inside a ball: curved interfaces, junction
+    curves and thin parts, where the volume correction folds a few triangles flat."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(seed)
+    lab = (ndimage.gaussian_filter(rng.random((k, n, n, n)), 2.0).argmax(axis=0) + 1).astype(np.uint8)
+    g = np.indices((n, n, n)) - n / 2 + 0.5
+    lab[np.sqrt((g ** 2).sum(axis=0)) > n / 2 - 1.5] = 0
+    return lab
+
+
+@pytest.mark.parametrize("seed, iterations, hold", [(0, 30, 0.0), (0, 20, 0.5), (3, 40, 0.5), (2, 20, 0.0)])
+def test_slivers_the_volume_correction_folds_are_mended(seed, iterations, hold, monkeypatch):
+    """Where the volume correction pushes neighbouring vertices unequally it folds a few
+    triangles nearly flat (measured worst aspect ratio on these maps without the mending:
+    84, 10.4, 19.7, 30.5; after it 7.5, 7.0, 6.5, 7.5). The mending relaxes and flips
+    them locally and corrects the volumes there again: every face at most _SLIVER_AR
+    (8), every label watertight at its voxel volume, no crossing, the count in the
+    volume correction's record."""
+    from meshsmooth import multilabel_smooth as ms
+
+    lab = blurred_blobs(seed)
+    s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+    sm = smooth_multilabel(s, iterations=iterations, hold_voxels=hold)
+    vc = sm.meta["smoothing"]["volume_correction"]
+    assert vc["slivers_mended"] >= 1, vc
+    assert compute_aspect_ratio(sm.vertices, sm.faces).max() <= ms._SLIVER_AR
+    check_label_surfaces(sm, lab, 1.0)
+    assert count_crossings(sm.vertices, sm.faces) == 0
+    assert vc["new_crossings"] == 0
+    # Without the mending the same smoothing leaves such faces.
+    monkeypatch.setattr(ms, "_SLIVER_ROUNDS", 0)
+    plain = smooth_multilabel(s, iterations=iterations, hold_voxels=hold)
+    assert "slivers_mended" not in plain.meta["smoothing"]["volume_correction"]
+    assert compute_aspect_ratio(plain.vertices, plain.faces).max() > 10
+
+
 @pytest.mark.parametrize("bad", [-0.1, 10.5, float("nan"), "0.5", True, None])
 def test_hold_voxels_out_of_range_is_refused_by_name(bad):
     s = extract_multilabel_surface(LabelVolume(three_sectors(), np.eye(4)))
@@ -1748,6 +1786,26 @@ def test_brats_smoother_than_plain_taubin_on_the_same_voxel_boundary_meshes(
             assert h < 1.2 * ref_h, (name, h, ref_h)  # measured 1.13x
         else:
             assert h < ref_h, (name, h, ref_h)
+
+
+def test_brats_no_near_flat_triangle_at_20_iterations(brats_case, brats_results):
+    """At 20 iterations (a slider step above the default) the volume correction folded
+    triangles nearly flat: worst aspect ratio 172 on pat0001 (6 faces above 10) and 223
+    on pat0002's necrosis, made from faces of 1.03. The sliver mending takes them to
+    20.0 (one face above 10) and 7.1 (none); volumes, watertightness and crossings as
+    at the default."""
+    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.multilabel_pipeline import smoothing_regions
+    from meshsmooth.quality import count_self_intersections
+
+    case, path = brats_case
+    vol, s, _ = brats_results(case, path)
+    sm = smooth_multilabel(s, iterations=20, regions=smoothing_regions(SCHEMAS["brats2015"], s.labels))
+    ar = compute_aspect_ratio(sm.vertices, sm.faces)
+    assert ar.max() < 25 and int((ar > 10).sum()) <= 1, (ar.max(), int((ar > 10).sum()))
+    assert sm.meta["smoothing"]["volume_correction"]["slivers_mended"] >= 1
+    check_brats_items(sm, vol, case, rel=1e-6)
+    assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0
 
 
 def test_brats_hold_keeps_the_labels_on_their_voxels(brats_case, brats_results, brats_region_aware):
