@@ -109,7 +109,11 @@ of the surface through another (a re-inflated one-voxel speck or hole next to a
 sheet it touches on the voxel grid: 19 face pairs on BraTS pat0001, 9 on pat0002),
 the neighbourhood of the crossing faces is blended back toward the crossing-free
 voxel boundary and corrected again locally (see ``_correct_without_crossings``),
-so no crossing is introduced. The same repair takes any crossing left on the
+so no crossing is introduced. Where the correction folds a triangle nearly flat
+(aspect ratio above ``_SLIVER_AR``, 8: an obtuse corner pushed onto the opposite edge;
+pat0002 at 20 iterations had one of 223), its neighbourhood is relaxed and flipped and
+its volumes corrected again locally (:func:`_mend_slivers`; sixteenth session). The
+same repair takes any crossing left on the
 surface, whatever made it: on noisy label maps (voxel noise, where labels touch at
 split edges and corners everywhere) the Taubin steps, the relaxation and the flips
 next to those contacts make some; where blending halfway does not undo them, the
@@ -885,10 +889,10 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     (when ``flip_edges``) ``passes`` times: Delaunay flips of the edges inside every
     interface (:func:`meshsmooth.multilabel_flips.flip_interface_edges`) and
     ``relax_iterations`` relaxation steps on the new triangles; last, the volume
-    correction. Flips and relaxation move the surface within itself; the flips
-    replace the voxel grid's right isosceles triangles by near-equilateral ones once
-    the staircase has been rounded, and the Taubin steps after the first flips smooth
-    on those.
+    correction, and the local mending of any triangle it folds nearly flat. Flips
+    and relaxation move the surface within itself; the flips replace the voxel
+    grid's right isosceles triangles by near-equilateral ones once the staircase has
+    been rounded, and the Taubin steps after the first flips smooth on those.
 
     Parameters
     ----------
@@ -956,7 +960,8 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     -------
     MultiLabelSurface
         New vertex positions (world mm); ``meta['smoothing']`` holds the parameters,
-        vertex-class counts, the number of flips and the volume-correction residual.
+        vertex-class counts, the number of flips and the volume-correction record
+        (residual, crossing repair, ``slivers_mended`` where near-flat faces were).
     """
     _check_params(iterations, lam, mu, w_cross, newton_steps)
     if int(passes) != passes or passes < 1:
