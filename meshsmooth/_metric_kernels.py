@@ -385,17 +385,22 @@ def face_geometry(v, f, rtol):
 
 
 @numba.njit(**_JIT)
-def curvature_sums(v, f, rtol, with_quality):
+def curvature_sums(v, f, rtol, with_quality, with_angles):
     """One pass over the faces, scattering onto the vertices: Meyer mixed area,
-    corner-angle sum, area-weighted normal sum (twice the area) and cotangent
-    Laplacian sum. Faces with double area <= rtol x longest edge^2 carry no
-    cotangent weight and no normal (as in :class:`meshsmooth.quality.FaceGeometry`).
+    corner-angle sum, area-weighted normal sum (twice the area), cotangent
+    Laplacian sum and the sum of each corner's two other cotangents. Faces with
+    double area <= rtol x longest edge^2 carry no cotangent weight and no normal
+    (as in :class:`meshsmooth.quality.FaceGeometry`).
 
     With ``with_quality`` also each face's aspect ratio and minimum angle, by the
-    expressions of :func:`triangle_quality` (the same values; else two empty arrays)."""
+    expressions of :func:`triangle_quality` (the same values; else two empty arrays).
+    Without ``with_angles`` (and ``with_quality``) the corner angles are not computed
+    (three arctangents a face) and the angle sums stay 0: the curvature fairing needs
+    only the areas, normals and cotangents."""
     n = v.shape[0]
     area = np.zeros(n)
     angle_sum = np.zeros(n)
+    cot_sum = np.zeros(n)
     nsum = np.zeros((n, 3))
     lap = np.zeros((n, 3))
     mq = f.shape[0] if with_quality else 0
@@ -425,8 +430,9 @@ def curvature_sums(v, f, rtol, with_quality):
         dots[1] = 0.5 * (sq[2] + sq[0] - sq[1])
         dots[2] = 0.5 * (sq[0] + sq[1] - sq[2])
         ok = d > rtol * max(sq[0], sq[1], sq[2])
-        for k in range(3):
-            ang[k] = np.arctan2(d, dots[k])
+        if with_angles or with_quality:
+            for k in range(3):
+                ang[k] = np.arctan2(d, dots[k])
         if with_quality:
             if ok:
                 l0, l1, l2 = np.sqrt(sq[0]), np.sqrt(sq[1]), np.sqrt(sq[2])
@@ -444,7 +450,8 @@ def curvature_sums(v, f, rtol, with_quality):
                 amin[t] = 0.0
         obtuse = dots[0] < 0 or dots[1] < 0 or dots[2] < 0
         for k in range(3):
-            angle_sum[idx[k]] += ang[k]
+            if with_angles:
+                angle_sum[idx[k]] += ang[k]
             cot[k] = dots[k] / d if ok else 0.0
         if ok:
             for k in range(3):
@@ -455,6 +462,7 @@ def curvature_sums(v, f, rtol, with_quality):
             k1 = k + 1 if k < 2 else 0
             k2 = k1 + 1 if k1 < 2 else 0
             i, j1, j2 = idx[k], idx[k1], idx[k2]
+            cot_sum[i] += cot[k1] + cot[k2]
             if obtuse:
                 area[i] += 0.25 * d if dots[k] < 0 else 0.125 * d
             else:
@@ -466,7 +474,7 @@ def curvature_sums(v, f, rtol, with_quality):
                     dd = w * (v[j1, a] - v[j2, a])
                     lap[j1, a] += dd
                     lap[j2, a] -= dd
-    return area, angle_sum, nsum, lap, ar, amin
+    return area, angle_sum, nsum, lap, ar, amin, cot_sum
 
 
 @numba.njit(**_JIT)

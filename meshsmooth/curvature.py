@@ -274,7 +274,7 @@ def _curvature_numba(vertices, faces, boundary, with_quality):
 
     v, f = _as_arrays(vertices, faces)
     vc, fc = np.ascontiguousarray(v), np.ascontiguousarray(f)
-    area, angle_sum, nsum, lap, ar, amin = curvature_sums(vc, fc, DEGENERATE_RTOL, with_quality)
+    area, angle_sum, nsum, lap, ar, amin, _ = curvature_sums(vc, fc, DEGENERATE_RTOL, with_quality, True)
     if boundary is None:
         boundary = open_fan_vertices(fc, len(v))
     mean, gauss, defect, normals = curvature_finish(area, angle_sum, nsum, lap, boundary)

@@ -495,38 +495,10 @@ if HAVE_NUMBA:
         valid = np.zeros(n, np.bool_)
         step = np.zeros(n)
         for _ in range(passes):
-            area, _, nsum, lap, _, _ = _curvature_sums(y, faces, rtol, False)
-            # sum_j (cot a_ij + cot b_ij): each face adds the cotangents of its two other
-            # corners to a corner's vertex. The cotangents of _metric_kernels.face_geometry
-            # (same formula and degenerate-face rule), computed here without its angles:
-            # calling it made the three passes 36 -> 53 ms on BraTS pat0001.
-            gsum = np.zeros(n)
-            for t in range(faces.shape[0]):
-                i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
-                s0 = 0.0
-                s1 = 0.0
-                s2 = 0.0
-                for a in range(3):
-                    e0 = y[i2, a] - y[i1, a]
-                    e1 = y[i0, a] - y[i2, a]
-                    e2 = y[i1, a] - y[i0, a]
-                    s0 += e0 * e0
-                    s1 += e1 * e1
-                    s2 += e2 * e2
-                ux, uy, uz = y[i1, 0] - y[i0, 0], y[i1, 1] - y[i0, 1], y[i1, 2] - y[i0, 2]
-                vx, vy, vz = y[i2, 0] - y[i0, 0], y[i2, 1] - y[i0, 1], y[i2, 2] - y[i0, 2]
-                cx = uy * vz - uz * vy
-                cy = uz * vx - ux * vz
-                cz = ux * vy - uy * vx
-                d = np.sqrt(cx * cx + cy * cy + cz * cz)
-                if not d > rtol * max(s0, s1, s2):
-                    continue
-                c0 = 0.5 * (s1 + s2 - s0) / d
-                c1 = 0.5 * (s2 + s0 - s1) / d
-                c2 = 0.5 * (s0 + s1 - s2) / d
-                gsum[i0] += c1 + c2
-                gsum[i1] += c2 + c0
-                gsum[i2] += c0 + c1
+            # gsum: sum_j (cot a_ij + cot b_ij), each face adding the cotangents of its two
+            # other corners to a corner's vertex; from the same pass, without the corner
+            # angles (three arctangents a face) that the fairing does not use.
+            area, _, nsum, lap, _, _, gsum = _curvature_sums(y, faces, rtol, False, False)
             for i in range(n):
                 nn = np.sqrt(nsum[i, 0] ** 2 + nsum[i, 1] ** 2 + nsum[i, 2] ** 2)
                 valid[i] = interface[i] and area[i] > 0 and nn > 0
