@@ -1187,10 +1187,13 @@ def _voxel_size(surface, topo):
     """The voxel's edge length (mm), the median shortest edge of the staircase triangles
     (right triangles whose legs are voxel edges); cached with the topology."""
     if "voxel_size" not in topo:
-        st = surface.staircase_vertices[topo["staircase_faces"]]
-        e = np.stack([np.linalg.norm(st[:, 1] - st[:, 0], axis=1), np.linalg.norm(st[:, 2] - st[:, 1], axis=1),
-                      np.linalg.norm(st[:, 0] - st[:, 2], axis=1)], axis=1)
-        topo["voxel_size"] = float(np.median(e.min(axis=1))) if len(e) else 1.0
+        sv, sf = surface.staircase_vertices, topo["staircase_faces"]
+        a, b, c = sv[sf[:, 0]], sv[sf[:, 1]], sv[sf[:, 2]]
+        # The shortest edge's squared length, then one square root a face (the same
+        # numbers as the norms of all three: the root is monotonic and correctly rounded).
+        sq = np.minimum(np.minimum(((b - a) ** 2).sum(axis=1), ((c - b) ** 2).sum(axis=1)),
+                        ((a - c) ** 2).sum(axis=1))
+        topo["voxel_size"] = float(np.median(np.sqrt(sq))) if len(sq) else 1.0
     return topo["voxel_size"]
 
 
