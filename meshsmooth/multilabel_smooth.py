@@ -1411,10 +1411,12 @@ def _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, n
         y = _relax_tangentially(x, lap, faces[sub], face_labels[sub], held_kinds, None,
                                 iterations=relax_iterations, ends=ends)
     # Flip only the edges of the slivers (a face keeps its labels where two of its
-    # vertices are theirs; every other face gets a label of its own).
+    # vertices are theirs; every other face gets a label of its own, below every label
+    # in use: faces next to frozen vertices already carry negative labels of their own).
     labels = flip_labels[sub].copy()
     other = np.flatnonzero(at[faces[sub]].sum(axis=1) < 2)
-    labels[other] = -1 - np.arange(len(other))[:, None]
+    below = min(int(labels.min()), 0) if len(labels) else 0
+    labels[other] = below - 1 - np.arange(len(other))[:, None]
     new_faces = faces.copy()
     new_faces[sub], done = flip_interface_edges(y, faces[sub], labels, rounds=1)
     local = _grow(new_faces, ring, rings=2)
