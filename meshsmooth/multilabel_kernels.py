@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["component_volumes", "vertex_normals", "normals_and_centroids", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "fair_steps", "taubin_steps", "component_points", "volume_slots", "slots_of_rows", "adjacency_after_flips", "faces_near", "label_component_roots", "vertex_classes", "cuberille_edges", "corner_vertices", "HAVE_NUMBA"]
+__all__ = ["component_volumes", "normals_and_centroids", "slot_gradients", "umbrella_rows", "flip_round", "pair_dots", "relax_steps", "fair_steps", "taubin_steps", "component_points", "volume_slots", "slots_of_rows", "adjacency_after_flips", "faces_near", "label_component_roots", "vertex_classes", "cuberille_edges", "corner_vertices", "HAVE_NUMBA"]
 
 try:
     import numba
@@ -49,11 +49,6 @@ def _vertex_sums(faces, w, n):
     at = faces.ravel()
     return np.stack([np.bincount(at, weights=np.repeat(w[:, k], 3), minlength=n)
                      for k in range(w.shape[1])], axis=1)
-
-
-def _vertex_normals_numpy(v, faces):
-    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
-    return _vertex_sums(faces, np.cross(b - a, c - a), len(v))
 
 
 def _normals_and_centroids_numpy(v, faces):
@@ -1192,18 +1187,6 @@ if HAVE_NUMBA:
                     vol[c] -= det
         return vol
 
-    @numba.njit(cache=True)
-    def _vertex_normals_numba(v, faces):  # pragma: no cover
-        out = np.zeros(v.shape)
-        for f in range(faces.shape[0]):
-            i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
-            nx, ny, nz = _face_cross(v, i, j, k)
-            for q in (i, j, k):
-                out[q, 0] += nx
-                out[q, 1] += ny
-                out[q, 2] += nz
-        return out
-
 
 def component_volumes(v, faces, face_component, n_components, *, origins=None, backend="auto"):
     """Signed volume per component (faces count + for side 0, - for side 1), mm^3.
@@ -1220,14 +1203,6 @@ def component_volumes(v, faces, face_component, n_components, *, origins=None, b
                                         np.ascontiguousarray(face_component, np.int64), nc, o)
     return _component_volumes_numpy(np.asarray(v, np.float64), np.asarray(faces, np.int64),
                                     np.asarray(face_component, np.int64), nc, o)
-
-
-def vertex_normals(v, faces, *, backend="auto"):
-    """Unnormalised area-weighted vertex normals (sum of face cross products), (n, 3)."""
-    if backend == "numba" or (backend == "auto" and _compiled()):
-        return _vertex_normals_numba(np.ascontiguousarray(v, np.float64),
-                                     np.ascontiguousarray(faces, np.int64))
-    return _vertex_normals_numpy(v, faces)
 
 
 def normals_and_centroids(v, faces, *, backend="auto"):

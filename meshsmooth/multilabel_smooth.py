@@ -1141,9 +1141,8 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
         if mended:
             n_flips += sliver_flips
             info["edge_flips"] = int(n_flips)
-            scale = np.maximum(np.abs(targets), 1e-12)
-            res = np.abs(_volumes(x, faces, comp["face_component"], comp["n_components"]) - targets) / scale
-            vinfo = {**vinfo, "slivers_mended": mended, "max_rel_residual": float(res.max()),
+            res = _max_residual(x, faces, comp["face_component"], comp["n_components"], targets)
+            vinfo = {**vinfo, "slivers_mended": mended, "max_rel_residual": res,
                      "max_move_mm": float(np.linalg.norm(x - smoothed, axis=1).max())}
     key = "volume_correction" if preserve_volume else "crossing_repair"
     if preserve_volume:
@@ -1274,10 +1273,9 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, c
 
     fc = comp["face_component"]
     nc = comp["n_components"] if correct else 0
-    scale = np.maximum(np.abs(targets), 1e-12) if nc else None
 
     def residual(y):
-        return float(np.max(np.abs(_volumes(y, faces, fc, nc) - targets) / scale)) if nc else 0.0
+        return _max_residual(y, faces, fc, nc, targets)
 
     if system is None and nc:
         system = _VolumeSystem(faces, fc, len(x), nc, movable)
@@ -1306,14 +1304,9 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, c
             start[region] = apart[region]
         near = _any_corner(local, faces)
         if nc:
-            held = np.unique(fc[near])
-            held = held[held >= 0]
-            remap = np.full(nc + 1, -1, np.int64)  # index -1 (background) stays -1
-            remap[held] = np.arange(len(held))
             try:
-                y, vinfo = _correct(start, faces, remap[fc], targets[held], steps=steps,
-                                    movable=movable & local, rtol=1e-10, staircase=staircase,
-                                    weights=weights)
+                y, vinfo = _correct_near(start, faces, fc, nc, targets, movable & local, near, steps=steps,
+                                         staircase=staircase, weights=weights)
                 local_ok = residual(y) <= _ACCEPT_RESIDUAL
             except MeshError:  # a held component with no movable vertex near
                 y, local_ok = start, False
@@ -1342,6 +1335,29 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, c
         info["max_rel_residual"] = residual(best[0])
         info["max_move_mm"] = float(np.linalg.norm(best[0] - x, axis=1).max()) if len(x) else 0.0
     return best[0], info, best[2]
+
+
+def _max_residual(y, faces, fc, nc, targets) -> float:
+    """Largest relative volume residual ``|V - target| / |target|`` over the ``nc``
+    components (face components ``fc``) at positions ``y``; 0 without components."""
+    if not nc:
+        return 0.0
+    return float(np.max(np.abs(_volumes(y, faces, fc, nc) - targets) / np.maximum(np.abs(targets), 1e-12)))
+
+
+def _correct_near(y, faces, fc, nc, targets, movable, near, *, steps, staircase, weights):
+    """The volume correction of only the components with a face in ``near`` (m,) bool,
+    moving only the ``movable`` vertices: ``(positions, info)``, as the crossing repair
+    and the sliver mending correct locally. Raises MeshError where such a component
+    has no movable vertex."""
+    from .multilabel_volume import _correct
+
+    held = np.unique(fc[near])
+    held = held[held >= 0]
+    remap = np.full(nc + 1, -1, np.int64)  # index -1 (background) stays -1
+    remap[held] = np.arange(len(held))
+    return _correct(y, faces, remap[fc], targets[held], steps=steps, movable=movable, rtol=1e-10,
+                    staircase=staircase, weights=weights)
 
 
 def _mend_slivers(x, faces, face_labels, flip_labels, kinds, lap, ends, comp, targets, movable, *, staircase,
@@ -1395,7 +1411,6 @@ def _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, n
     or None where it is not kept."""
     from .errors import MeshError
     from .multilabel_flips import flip_interface_edges
-    from .multilabel_volume import _correct
     from .quality import compute_aspect_ratio, find_self_intersections
 
     n = len(x)
@@ -1421,17 +1436,12 @@ def _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, n
     new_faces[sub], done = flip_interface_edges(y, faces[sub], labels, rounds=1)
     local = _grow(new_faces, ring, rings=2)
     near = _any_corner(local, new_faces) | _any_corner(local, faces)
-    held = np.unique(fc[near])
-    held = held[held >= 0]
-    remap = np.full(nc + 1, -1, np.int64)
-    remap[held] = np.arange(len(held))
     try:
-        y, _ = _correct(y, new_faces, remap[fc], targets[held], steps=steps, movable=movable & local,
-                        rtol=1e-10, staircase=staircase, weights=weights)
+        y, _ = _correct_near(y, new_faces, fc, nc, targets, movable & local, near, steps=steps,
+                             staircase=staircase, weights=weights)
     except MeshError:  # a component there has no movable vertex near
         return None
-    scale = np.maximum(np.abs(targets), 1e-12)
-    if np.max(np.abs(_volumes(y, new_faces, fc, nc) - targets) / scale) > _ACCEPT_RESIDUAL:
+    if _max_residual(y, new_faces, fc, nc, targets) > _ACCEPT_RESIDUAL:
         return None
     if _crossings_at(y, new_faces, find_self_intersections, changed=near):
         return None

@@ -421,7 +421,7 @@ def test_volume_jacobian_matches_finite_differences():
         assert np.allclose(j[:, 3 * v + k], fd, atol=1e-6)
 
 
-@pytest.mark.parametrize("kernel", ["component_volumes", "component_volumes_about", "vertex_normals",
+@pytest.mark.parametrize("kernel", ["component_volumes", "component_volumes_about", "normals_and_centroids",
                                     "slot_gradients", "umbrella_rows", "umbrella_rows_regions", "pair_dots"])
 def test_compiled_kernels_match_numpy(kernel):
     from meshsmooth import multilabel_kernels as mk
@@ -440,7 +440,7 @@ def test_compiled_kernels_match_numpy(kernel):
         if kernel == "component_volumes_about":
             kernel = "component_volumes"
             kw = {"origins": np.random.default_rng(1).normal(size=(comp["n_components"], 3))}
-    elif kernel == "vertex_normals":
+    elif kernel == "normals_and_centroids":
         args = (v, s.faces)
     elif kernel.startswith("umbrella_rows"):
         from meshsmooth._kernels import build_adjacency
