@@ -799,7 +799,8 @@ def _topology(surface: MultiLabelSurface, *, oriented: bool) -> dict:
     """Parameter-independent data of ``surface`` for smoothing, cached per surface.
 
     ``oriented``: faces wound out of their smaller label (:func:`orient_by_label`,
-    needed by the flips). The volume targets, components and movable vertices do
+    needed by the flips, and by the relaxation and fairing, which sum face normals at
+    each vertex; smoothing always asks for it). The volume targets, components and movable vertices do
     not change with flips inside interfaces (each face keeps its labels, its
     components and a component its vertex set), so they are computed once here.
     Treat the returned arrays as read-only.
@@ -1018,7 +1019,10 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
 
     from .multilabel_flips import flip_interface_edges
 
-    topo = _topology(surface, oriented=bool(flip_edges))
+    # Faces wound out of their smaller label with or without flips: the relaxation and the
+    # fairing sum face normals at each vertex, which rows wound out of either label would
+    # cancel (seventeenth session: before, the smoothing without flips did so).
+    topo = _topology(surface, oriented=True)
     faces, face_labels, stair_faces = topo["faces"], topo["face_labels"], topo["staircase_faces"]
     if flip_edges:
         operator = None
@@ -1153,9 +1157,13 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
                      "speck_voxels": _SPECK_VOXELS}
     else:
         info[key] = vinfo
-    # Copies: the cached topology arrays must not be shared with the caller.
-    out = replace(surface, faces=faces if flip_edges else faces.copy(), face_labels=face_labels.copy(),
-                  staircase_faces=stair_faces.copy())
+    # Copies: the cached topology arrays must not be shared with the caller. Where no edge
+    # was flipped the triangles are the surface's own, and so are its rows.
+    if faces is topo["faces"]:
+        out = replace(surface, faces=surface.faces.copy(), face_labels=surface.face_labels.copy(),
+                      staircase_faces=surface.staircase_faces.copy())
+    else:
+        out = replace(surface, faces=faces, face_labels=face_labels.copy(), staircase_faces=stair_faces.copy())
     return out.with_vertices(x, smoothing=info), pairs, n_flips
 
 

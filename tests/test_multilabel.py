@@ -702,6 +702,29 @@ def test_smoothing_unchanged_by_cached_operator_and_topology(brats_case, brats_r
         assert out.meta["smoothing"] == sm.meta["smoothing"]
 
 
+@pytest.mark.parametrize("flip_edges", [False, True])
+def test_smoothing_does_not_depend_on_how_each_face_row_is_written(flip_edges):
+    """A face separating labels a and b may be written (a, b) wound out of a, or (b, a)
+    wound out of b: the same surface. Smoothing must give the same positions either way.
+    Until the seventeenth session the smoothing without flips used the rows as given, so
+    the relaxation and the fairing summed oppositely wound faces into vertex normals
+    (on BraTS pat0001 at 28,844 of 51,553 interface vertices)."""
+    from dataclasses import replace
+
+    s = extract_multilabel_surface(LabelVolume(three_sectors(), AFFINES["oblique"]))
+    rng = np.random.default_rng(3)
+    swap = rng.random(s.n_faces) < 0.5
+    faces, stair, fl = s.faces.copy(), s.staircase_faces.copy(), s.face_labels.copy()
+    faces[swap] = faces[swap][:, ::-1]
+    stair[swap] = stair[swap][:, ::-1]
+    fl[swap] = fl[swap][:, ::-1]
+    other = replace(s, faces=faces, staircase_faces=stair, face_labels=fl)
+    a = smooth_multilabel(s, flip_edges=flip_edges)
+    b = smooth_multilabel(other, flip_edges=flip_edges)
+    assert np.abs(a.vertices - s.vertices).max() > 0.1  # it does smooth
+    assert np.allclose(a.vertices, b.vertices, rtol=0, atol=1e-9)
+
+
 def test_compiled_relaxation_matches_numpy():
     from meshsmooth import multilabel_kernels as mk
     from meshsmooth.multilabel_flips import orient_by_label
