@@ -278,9 +278,11 @@ def _smoothing_notes(info: dict) -> list:
                      f"face pairs next to labels that touch at an edge or a corner; smoothed again with no "
                      f"flips or relaxation near them ({info['flips_frozen']['frozen_vertices']} vertices)")
     if "flips_dropped" in info:
+        mend = (f"; {vc['sliver_flips']} edges of near-flat triangles flipped where that made no crossing"
+                if (vc or {}).get("sliver_flips") else "")
         notes.append(f"multi-label: edge flips left {info['flips_dropped']['crossings_with_flips']} crossing "
                      f"face pairs next to labels that touch at an edge or a corner; smoothed again without "
-                     f"flips (the extracted triangles)")
+                     f"flips (the extracted triangles){mend}")
     if fix.get("new_crossings"):
         notes.append(f"multi-label: {fix['new_crossings']} crossing face pairs are left where labels touch "
                      f"at an edge or a corner")

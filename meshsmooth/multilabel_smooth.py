@@ -112,7 +112,8 @@ voxel boundary and corrected again locally (see ``_correct_without_crossings``),
 so no crossing is introduced. Where the correction folds a triangle nearly flat
 (aspect ratio above ``_SLIVER_AR``, 8: an obtuse corner pushed onto the opposite edge;
 pat0002 at 20 iterations had one of 223), its neighbourhood is relaxed and flipped and
-its volumes corrected again locally (:func:`_mend_slivers`; sixteenth session). The
+its volumes corrected again locally (:func:`_mend_slivers`; sixteenth session;
+cluster by cluster where they cannot all be mended together, seventeenth). The
 same repair takes any crossing left on the
 surface, whatever made it: on noisy label maps (voxel noise, where labels touch at
 split edges and corners everywhere) the Taubin steps, the relaxation and the flips
@@ -122,7 +123,9 @@ that, the smoothing is done again with no flip or relaxation within
 ``_FREEZE_RINGS`` rings of the faces that still cross (``meta['smoothing']['flips_frozen']``;
 BraTS pat0001 with 3 % label noise: 74 vertices, mean aspect ratio 1.20 instead of
 1.27 without flips), and if crossings are still left, without flips at all
-(``meta['smoothing']['flips_dropped']``; 8 of 700 fuzz maps).
+(``meta['smoothing']['flips_dropped']``; 8 of 700 fuzz maps), where the sliver mending
+may still flip the edges of near-flat faces, each round checked for crossings
+(``volume_correction['sliver_flips']``, seventeenth session).
 Specks inside another label that smoothing collapsed (with ``w_cross=0`` and many
 iterations) are pulled back by a second, thorough rescue where the Newton steps
 stall (:func:`meshsmooth.multilabel_volume._correct`). A fuzz campaign of 3,000
@@ -1001,7 +1004,7 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         best.meta["smoothing"]["flips_frozen"] = {"crossings_with_flips": int(left),
                                                   "frozen_vertices": int(frozen.sum())}
     if best_left:
-        plain, pairs_plain, _ = _smooth_once(surface, flip_edges=False, operator=None, **common)
+        plain, pairs_plain, _ = _smooth_once(surface, flip_edges=False, operator=None, mend_flips=True, **common)
         if len(pairs_plain) < best_left:
             plain.meta["smoothing"]["flips_dropped"] = {"crossings_with_flips": int(left),
                                                         "edge_flips": int(n_flips)}
@@ -1011,7 +1014,7 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
 
 def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newton_steps, relax_iterations,
                  flip_edges, passes, placement, operator, regions=(), fair_passes=0, hold_voxels=0.0,
-                 frozen=None):
+                 frozen=None, mend_flips=False):
     """One run of :func:`smooth_multilabel`'s steps on validated parameters: ``(result,
     the crossing face pairs left, edge flips made)``. ``frozen`` (n,) bool, optional: vertices
     whose faces are not flipped and which relaxation does not move."""
@@ -1136,7 +1139,7 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
                                                  contacts=topo["contact_copies"], steps=newton_steps,
                                                  system=system, correct=bool(preserve_volume),
                                                  weights=None if sheets is None else sheets["weights"])
-    if preserve_volume and flip_edges and kinds is not None and system is not None and not pairs:
+    if preserve_volume and (flip_edges or mend_flips) and kinds is not None and system is not None and not pairs:
         x, faces, mended, sliver_flips = _mend_slivers(
             x, faces, face_labels, face_labels if flip_labels is None else flip_labels,
             kinds if relax_kinds is None else relax_kinds, lap, topo["curve_ends"],
@@ -1146,7 +1149,7 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
             n_flips += sliver_flips
             info["edge_flips"] = int(n_flips)
             res = _max_residual(x, faces, comp["face_component"], comp["n_components"], targets)
-            vinfo = {**vinfo, "slivers_mended": mended, "max_rel_residual": res,
+            vinfo = {**vinfo, "slivers_mended": mended, "sliver_flips": int(sliver_flips), "max_rel_residual": res,
                      "max_move_mm": float(np.linalg.norm(x - smoothed, axis=1).max())}
     key = "volume_correction" if preserve_volume else "crossing_repair"
     if preserve_volume:
@@ -1188,6 +1191,9 @@ _ACCEPT_RESIDUAL = 1e-9
 # _SLIVER_ROUNDS rounds (see _mend_slivers).
 _SLIVER_AR = 8.0
 _SLIVER_ROUNDS = 3
+# Where a round cannot mend them all together, they are tried cluster by cluster, the
+# worst first, in at most this many tries in all (a try: one variant of a round).
+_MEND_TRIES = 16
 
 
 def _voxel_size(surface, topo):
@@ -1364,7 +1370,11 @@ def _correct_near(y, faces, fc, nc, targets, movable, near, *, steps, staircase,
     held = held[held >= 0]
     remap = np.full(nc + 1, -1, np.int64)  # index -1 (background) stays -1
     remap[held] = np.arange(len(held))
-    return _correct(y, faces, remap[fc], targets[held], steps=steps, movable=movable, rtol=1e-10,
+    # Only the faces of those components: their volumes and gradients depend on nothing
+    # else, and the faces keep their order (the same sums, the same numbers).
+    sub_fc = remap[fc]
+    keep = (sub_fc[:, 0] >= 0) | (sub_fc[:, 1] >= 0)
+    return _correct(y, faces[keep], sub_fc[keep], targets[held], steps=steps, movable=movable, rtol=1e-10,
                     staircase=staircase, weights=weights)
 
 
@@ -1383,34 +1393,103 @@ def _mend_slivers(x, faces, face_labels, flip_labels, kinds, lap, ends, comp, ta
     Delaunay-flipped within their interface, and the volumes of the components there
     are corrected again by moving only vertices within two rings (as the crossing
     repair does). A round is kept only if every component stays within
-    ``_ACCEPT_RESIDUAL`` of its volume, no crossing appears near it and it leaves
-    fewer such faces; ``mended`` counts the faces above ``_SLIVER_AR`` that the kept
-    rounds removed (0: nothing changed).
+    ``_ACCEPT_RESIDUAL`` of its volume, no crossing appears near it, it leaves fewer
+    such faces and no worse a face there (:func:`_mend_round`); else it is tried again
+    without the relaxation. Where neither is kept for all the faces together, each
+    cluster of them (faces sharing a vertex) is tried on its own, the worst first, one
+    after another, with the relaxation's full, half, one and no steps, in at most
+    ``_MEND_TRIES`` tries in all (seventeenth session: one fold that cannot be mended,
+    such as a one-voxel tube collapsed to a thread, no longer holds back the others).
+    ``mended`` counts the faces above ``_SLIVER_AR`` that the kept rounds removed (0:
+    nothing changed).
     """
     from .quality import compute_aspect_ratio
 
     fc, nc = comp["face_component"], comp["n_components"]
     if not nc:
         return x, faces, 0, 0
+    relax = int(relax_iterations)
+    together = sorted({relax, 0}, reverse=True)
+    alone = sorted({relax, relax // 2, min(1, relax), 0}, reverse=True)
+
+    tries = [0]  # one-by-one tries made, at most _MEND_TRIES
+
+    def attempt(x, faces, bad, variants, *, count=False):
+        for k in variants:
+            if count:
+                if tries[0] >= _MEND_TRIES:
+                    return None
+                tries[0] += 1
+            got = _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, nc, targets,
+                              movable, staircase=staircase, steps=steps, weights=weights, relax_iterations=k)
+            if got is not None:
+                return got
+        return None
+
     mended = flips = 0
     bad = compute_aspect_ratio(x, faces) > _SLIVER_AR
+    # Once a round fails on all the faces together, the rest go cluster by cluster; faces of
+    # clusters that no variant mended are not tried again (the same faces in the same
+    # neighbourhood give the same verdict) and are still counted as left.
+    one_by_one = False
+    given_up = np.zeros(len(faces), bool)
     for _ in range(_SLIVER_ROUNDS):
-        if not bad.any():
+        todo = bad & ~given_up
+        if not todo.any():
             break
-        # Relaxed and flipped, else (a crossing or a volume it cannot hold) flipped only.
-        for relax in (True, False):
-            got = _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, nc, targets,
-                              movable, staircase=staircase, steps=steps, weights=weights,
-                              relax_iterations=relax_iterations if relax else 0)
-            if got is not None:
-                break
+        got = None if one_by_one else attempt(x, faces, todo, together)
         if got is None:
-            break
+            clusters = _face_clusters(faces, todo)
+            variants = alone if one_by_one or len(clusters) > 1 else [k for k in alone if k not in together]
+            one_by_one = True
+            # The worst first, at most _MEND_TRIES tries in all (each costs a local volume
+            # correction, ~30 ms on BraTS: a noisy map can have hundreds of such faces).
+            ar = compute_aspect_ratio(x, faces)
+            worst = [float(ar[c].max()) for c in clusters]
+            order = sorted(range(len(clusters)), key=lambda i: (-worst[i], i))
+            y, new_faces, done = x, faces, 0
+            for i in order:
+                if tries[0] >= _MEND_TRIES:
+                    break
+                one = attempt(y, new_faces, clusters[i], variants, count=True)
+                if one is None:
+                    given_up |= clusters[i]
+                else:
+                    y, new_faces, d, _ = one
+                    done += d
+            if y is x:
+                break
+            got = y, new_faces, done, None
         y, new_faces, done, still = got
+        if still is None or given_up.any():
+            still = compute_aspect_ratio(y, new_faces) > _SLIVER_AR
         mended += int(bad.sum() - still.sum())
         flips += done
         x, faces, bad = y, new_faces, still
     return x, faces, mended, flips
+
+
+def _face_clusters(faces, sel):
+    """The faces ``sel`` (m,) bool split into groups joined by shared vertices: a list of
+    (m,) bool masks, ordered by each group's first face."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    idx = np.flatnonzero(sel)
+    if not len(idx):
+        return []
+    verts, inv = np.unique(faces[idx].ravel(), return_inverse=True)
+    k = len(idx)
+    rows = np.repeat(np.arange(k), 3)
+    graph = coo_matrix((np.ones(3 * k), (rows, k + inv)), shape=(k + len(verts), k + len(verts)))
+    _, lab = connected_components(graph, directed=False)
+    lab = lab[:k]
+    out = []
+    for c in lab[np.sort(np.unique(lab, return_index=True)[1])]:
+        mask = np.zeros(len(faces), bool)
+        mask[idx[lab == c]] = True
+        out.append(mask)
+    return out
 
 
 def _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, nc, targets, movable, *,
@@ -1427,7 +1506,7 @@ def _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, n
     ring = _grow(faces, at, rings=1)
     # Every face of a vertex in the ring: all that relaxing the ring reads, and every face
     # at the ends of a new edge (so a flip cannot make an edge that exists outside).
-    sub = np.flatnonzero(ring[faces].any(axis=1))
+    sub = np.flatnonzero(_any_corner(ring, faces))
     y = x
     if relax_iterations:
         held_kinds = np.where(ring, kinds, CORNER).astype(kinds.dtype)
@@ -1453,10 +1532,12 @@ def _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, n
         return None
     if _crossings_at(y, new_faces, find_self_intersections, changed=near):
         return None
-    # Faces with no vertex in `local` neither moved nor changed.
+    # Faces with no vertex in `local` neither moved nor changed. Kept only with fewer faces
+    # above _SLIVER_AR and no worse a face than before there.
+    after = compute_aspect_ratio(y, new_faces[near])
     still = bad.copy()
-    still[near] = compute_aspect_ratio(y, new_faces[near]) > _SLIVER_AR
-    if still.sum() >= bad.sum():
+    still[near] = after > _SLIVER_AR
+    if still.sum() >= bad.sum() or after.max() > compute_aspect_ratio(x, faces[near]).max():
         return None
     return y, new_faces, done, still
 

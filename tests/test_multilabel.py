@@ -1269,7 +1269,9 @@ def _check_noisy_result(sm, s, lab, aff, seed, options, path):
         for value in s.labels:
             assert topology_report(sm.label_mesh(value).faces)["watertight"]
     if path == "flips_dropped":
-        assert info["flips_dropped"]["crossings_with_flips"] > 0 and info["edge_flips"] == 0
+        # No flips in the smoothing; the sliver mending may flip the edges of near-flat faces.
+        assert info["flips_dropped"]["crossings_with_flips"] > 0
+        assert info["edge_flips"] == fix.get("sliver_flips", 0)
     elif path == "flips_frozen":
         assert info["flips_frozen"]["crossings_with_flips"] > 0 and info["edge_flips"] > 0
         assert "flips_dropped" not in info
@@ -1829,6 +1831,53 @@ def test_brats_no_near_flat_triangle_at_20_iterations(brats_case, brats_results)
     assert sm.meta["smoothing"]["volume_correction"]["slivers_mended"] >= 1
     check_brats_items(sm, vol, case, rel=1e-6)
     assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0
+
+
+def test_brats_near_flat_triangles_mended_one_cluster_at_a_time(brats_case, brats_results, monkeypatch):
+    """At 40 iterations without the hold (the setting the README gives for large labels)
+    the mending cannot take all the near-flat faces together: one fold it cannot mend
+    held back the others (pat0001 28 faces above 10, pat0002 6). Cluster by cluster,
+    the worst first, measured 15 and 0; with no one-by-one tries the old counts."""
+    import meshsmooth.multilabel_smooth as ms
+    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.multilabel_pipeline import smoothing_regions
+    from meshsmooth.quality import count_self_intersections
+
+    case, path = brats_case
+    vol, s, _ = brats_results(case, path)
+    reg = smoothing_regions(SCHEMAS["brats2015"], s.labels)
+    sm = smooth_multilabel(s, iterations=40, hold_voxels=0, regions=reg)
+    ar = compute_aspect_ratio(sm.vertices, sm.faces)
+    above = int((ar > 10).sum())
+    assert above <= (20 if "0001" in case else 0), (case, ar.max(), above)
+    check_brats_items(sm, vol, case, rel=1e-6)
+    assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0
+    monkeypatch.setattr(ms, "_MEND_TRIES", 0)
+    plain = smooth_multilabel(s, iterations=40, hold_voxels=0, regions=reg)
+    assert int((compute_aspect_ratio(plain.vertices, plain.faces) > 10).sum()) >= above + 5
+
+
+def test_slivers_mended_where_the_flips_were_dropped(monkeypatch):
+    """Where flips left crossings that freezing them near could not undo, the surface is
+    smoothed again without flips; the sliver mending may still flip the edges of its
+    near-flat faces there, each round checked for crossings. A fuzz map at 30
+    iterations: worst aspect ratio 41 (12 faces above 8) without the mending, 8.6 (one)
+    with it; every label watertight at its volume, no crossing."""
+    import meshsmooth.multilabel_smooth as ms
+    from meshsmooth.quality import count_self_intersections
+
+    lab, aff = noisy_labels(39)
+    s = extract_multilabel_surface(LabelVolume(lab, aff))
+    sm = smooth_multilabel(s, iterations=30)
+    info = sm.meta["smoothing"]
+    vc = info["volume_correction"]
+    assert "flips_dropped" in info and vc["sliver_flips"] > 0 and info["edge_flips"] == vc["sliver_flips"]
+    assert compute_aspect_ratio(sm.vertices, sm.faces).max() < 10
+    check_label_surfaces(sm, lab, abs(np.linalg.det(aff[:3, :3])), rel=1e-8)
+    assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0
+    monkeypatch.setattr(ms, "_SLIVER_ROUNDS", 0)
+    plain = smooth_multilabel(s, iterations=30)
+    assert compute_aspect_ratio(plain.vertices, plain.faces).max() > 20
 
 
 def test_brats_hold_keeps_the_labels_on_their_voxels(brats_case, brats_results, brats_region_aware):
