@@ -319,6 +319,13 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   umbrella on near-equilateral triangles smooths more per step; like every such gain
   measured so far it moves the surface across voxel centres of the small labels,
   and the core stays 1.3x marching cubes + Taubin's. Not kept.
+* Seventeenth session: the fairing applied also to the curve vertices a region
+  splits, their mean curvature taken on that region's surface: 3 / 10 passes after
+  the Taubin steps, tumour core 0.328 / 0.453 and 0.321 / 0.444 (from 0.338 / 0.467)
+  for non-enhancing Dice 0.983 / 0.972 and 0.977 / 0.964 (from 0.984 / 0.978); 10
+  passes after the volume correction, then the correction again with them held,
+  0.315 / 0.429 for 0.970 / 0.956. Saturating, at the fragmented label's cost. Not
+  kept.
 """
 
 from __future__ import annotations
