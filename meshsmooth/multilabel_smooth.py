@@ -1540,12 +1540,14 @@ def _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, n
     if _crossings_at(y, new_faces, find_self_intersections, changed=near):
         return None
     # Faces with no vertex in `local` neither moved nor changed. Kept only with fewer faces
-    # above _SLIVER_AR and no worse a face than before there.
+    # above _SLIVER_AR there (counting any of them, not only those of `bad`: near a
+    # cluster mended on its own lie faces of others) and no worse a face than before.
+    before = compute_aspect_ratio(x, faces[near])
     after = compute_aspect_ratio(y, new_faces[near])
+    if np.count_nonzero(after > _SLIVER_AR) >= np.count_nonzero(before > _SLIVER_AR) or after.max() > before.max():
+        return None
     still = bad.copy()
     still[near] = after > _SLIVER_AR
-    if still.sum() >= bad.sum() or after.max() > compute_aspect_ratio(x, faces[near]).max():
-        return None
     return y, new_faces, done, still
 
 

@@ -1837,7 +1837,7 @@ def test_brats_near_flat_triangles_mended_one_cluster_at_a_time(brats_case, brat
     """At 40 iterations without the hold (the setting the README gives for large labels)
     the mending cannot take all the near-flat faces together: one fold it cannot mend
     held back the others (pat0001 28 faces above 10, pat0002 6). Cluster by cluster,
-    the worst first, measured 15 and 0; with no one-by-one tries the old counts."""
+    the worst first, measured 9 and 0; with no one-by-one tries the old counts."""
     import meshsmooth.multilabel_smooth as ms
     from meshsmooth.labels import SCHEMAS
     from meshsmooth.multilabel_pipeline import smoothing_regions
@@ -1849,7 +1849,7 @@ def test_brats_near_flat_triangles_mended_one_cluster_at_a_time(brats_case, brat
     sm = smooth_multilabel(s, iterations=40, hold_voxels=0, regions=reg)
     ar = compute_aspect_ratio(sm.vertices, sm.faces)
     above = int((ar > 10).sum())
-    assert above <= (20 if "0001" in case else 0), (case, ar.max(), above)
+    assert above <= (12 if "0001" in case else 0), (case, ar.max(), above)
     check_brats_items(sm, vol, case, rel=1e-6)
     assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0
     monkeypatch.setattr(ms, "_MEND_TRIES", 0)
