@@ -805,30 +805,28 @@ def _fingerprint(surface) -> int:
     return crc
 
 
-def _topology(surface: MultiLabelSurface, *, oriented: bool) -> dict:
+def _topology(surface: MultiLabelSurface) -> dict:
     """Parameter-independent data of ``surface`` for smoothing, cached per surface.
 
-    ``oriented``: faces wound out of their smaller label (:func:`orient_by_label`,
-    needed by the flips, and by the relaxation and fairing, which sum face normals at
-    each vertex; smoothing always asks for it). The volume targets, components and movable vertices do
-    not change with flips inside interfaces (each face keeps its labels, its
-    components and a component its vertex set), so they are computed once here.
-    Treat the returned arrays as read-only.
+    Its faces are wound out of their smaller label (:func:`orient_by_label`): the
+    flips need one winding per interface, and so do the relaxation and the fairing,
+    which sum face normals at each vertex (seventeenth session: the smoothing without
+    flips used the rows as given, wound out of either label). The volume targets,
+    components and movable vertices do not change with flips inside interfaces (each
+    face keeps its labels, its components and a component its vertex set), so they
+    are computed once here. Treat the returned arrays as read-only.
     """
     import weakref
 
     from .multilabel_flips import orient_by_label
 
-    key = (id(surface), oriented)
+    key = id(surface)
     fp = _fingerprint(surface)
     hit = _TOPOLOGY_CACHE.get(key)
     if hit is not None and hit[0]() is surface and hit[1] == fp:
         return hit[2]
-    if oriented:
-        faces, face_labels = orient_by_label(surface.faces, surface.face_labels)
-        stair_faces, _ = orient_by_label(surface.staircase_faces, surface.face_labels)
-    else:
-        faces, face_labels, stair_faces = surface.faces, surface.face_labels, surface.staircase_faces
+    faces, face_labels = orient_by_label(surface.faces, surface.face_labels)
+    stair_faces, _ = orient_by_label(surface.staircase_faces, surface.face_labels)
     n = surface.n_vertices
     cls = _classify_for_smoothing(faces, face_labels, n)
     je = cls["junction_edges"]
@@ -1029,10 +1027,7 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
 
     from .multilabel_flips import flip_interface_edges
 
-    # Faces wound out of their smaller label with or without flips: the relaxation and the
-    # fairing sum face normals at each vertex, which rows wound out of either label would
-    # cancel (seventeenth session: before, the smoothing without flips did so).
-    topo = _topology(surface, oriented=True)
+    topo = _topology(surface)  # faces wound out of their smaller label, with or without flips
     faces, face_labels, stair_faces = topo["faces"], topo["face_labels"], topo["staircase_faces"]
     if flip_edges:
         operator = None

@@ -549,7 +549,7 @@ def _check_adjacency_after_flips(s):
 
     f, fl = orient_by_label(s.faces, s.face_labels)
     x = smooth_multilabel(s, flip_edges=False, preserve_volume=False).vertices
-    cls = _topology(s, oriented=True)["classes"]
+    cls = _topology(s)["classes"]
     adj = build_adjacency(f, s.n_vertices)[:2]
     flipped = 0
     for _ in range(3):
@@ -580,7 +580,7 @@ def _check_volume_slots(s):
     from meshsmooth.multilabel_smooth import _topology
     from meshsmooth.multilabel_volume import _VolumeSystem
 
-    topo = _topology(s, oriented=True)
+    topo = _topology(s)
     comp = topo["components"]
     assert comp["n_components"] > 1
     args = (topo["faces"], comp["face_component"], s.n_vertices, comp["n_components"])
@@ -1161,7 +1161,7 @@ def test_volume_correction_that_pushes_a_speck_through_a_sheet_is_undone(seed):
     lab = speckled_blobs(seed)
     s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
     loose = smooth_multilabel(s, preserve_volume=False)
-    topo = _topology(s, oriented=True)
+    topo = _topology(s)
     comp = topo["components"]
     plain, _ = _correct(loose.vertices, loose.faces, comp["face_component"], topo["targets"], steps=6,
                         movable=topo["movable"], rtol=1e-10, staircase=s.staircase_vertices)

@@ -29,7 +29,7 @@ from tests.test_multilabel import (
 def _smoothed_without_fairing(lab, aff):
     s = extract_multilabel_surface(LabelVolume(lab, aff))
     sm = smooth_multilabel(s, preserve_volume=False, flip_edges=False, fair_passes=0)
-    topo = _topology(s, oriented=True)
+    topo = _topology(s)
     indptr, indices = build_adjacency(topo["faces"], s.n_vertices)[:2]
     return s, sm, topo, indptr, indices
 
