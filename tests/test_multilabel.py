@@ -1837,7 +1837,7 @@ def test_brats_near_flat_triangles_mended_one_cluster_at_a_time(brats_case, brat
     """At 40 iterations without the hold (the setting the README gives for large labels)
     the mending cannot take all the near-flat faces together: one fold it cannot mend
     held back the others (pat0001 28 faces above 10, pat0002 6). Cluster by cluster,
-    the worst first, measured 9 and 0; with no one-by-one tries the old counts."""
+    the worst first, measured 9 and 0; with no one-by-one tries 29 and 6."""
     import meshsmooth.multilabel_smooth as ms
     from meshsmooth.labels import SCHEMAS
     from meshsmooth.multilabel_pipeline import smoothing_regions
