@@ -1414,14 +1414,15 @@ def _mend_slivers(x, faces, face_labels, flip_labels, kinds, lap, ends, comp, ta
     together = sorted({relax, 0}, reverse=True)
     alone = sorted({relax, relax // 2, min(1, relax), 0}, reverse=True)
 
-    tries = [0]  # one-by-one tries made, at most _MEND_TRIES
+    tries = 0  # one-by-one tries made, at most _MEND_TRIES
 
     def attempt(x, faces, bad, variants, *, count=False):
+        nonlocal tries
         for k in variants:
             if count:
-                if tries[0] >= _MEND_TRIES:
+                if tries >= _MEND_TRIES:
                     return None
-                tries[0] += 1
+                tries += 1
             got = _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, nc, targets,
                               movable, staircase=staircase, steps=steps, weights=weights, relax_iterations=k)
             if got is not None:
@@ -1446,12 +1447,13 @@ def _mend_slivers(x, faces, face_labels, flip_labels, kinds, lap, ends, comp, ta
             one_by_one = True
             # The worst first, at most _MEND_TRIES tries in all (each costs a local volume
             # correction, ~30 ms on BraTS: a noisy map can have hundreds of such faces).
-            ar = compute_aspect_ratio(x, faces)
+            ar = np.zeros(len(faces))
+            ar[todo] = compute_aspect_ratio(x, faces[todo])
             worst = [float(ar[c].max()) for c in clusters]
             order = sorted(range(len(clusters)), key=lambda i: (-worst[i], i))
             y, new_faces, done = x, faces, 0
             for i in order:
-                if tries[0] >= _MEND_TRIES:
+                if tries >= _MEND_TRIES:
                     break
                 one = attempt(y, new_faces, clusters[i], variants, count=True)
                 if one is None:
@@ -1463,7 +1465,7 @@ def _mend_slivers(x, faces, face_labels, flip_labels, kinds, lap, ends, comp, ta
                 break
             got = y, new_faces, done, None
         y, new_faces, done, still = got
-        if still is None or given_up.any():
+        if still is None:  # cluster by cluster: each try reported only its own neighbourhood
             still = compute_aspect_ratio(y, new_faces) > _SLIVER_AR
         mended += int(bad.sum() - still.sum())
         flips += done
