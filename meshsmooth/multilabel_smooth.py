@@ -375,6 +375,18 @@ _FAIR_CAP = 0.03
 # (more than a voxel); 0.3 0.381 / 0.508. Without regions: 0.461 / 0.603, 0.485 / 0.634,
 # 0.95 / 0.69 mm.
 _CORRECTION_BASE = 0.6
+# Sliding the curves a region splits (_slide_split_curves): Newton steps and their
+# Levenberg-Marquardt damping; the largest slide of a curve vertex (voxels), as a share of
+# its edges, and its box around its voxel corner (half-width, voxels); rounds of undoing
+# slides that make faces cross or fold, before giving them all up; the share of a slide
+# the interface vertices 1, 2, 3 rings away follow with.
+_SLIDE_STEPS = 2
+_SLIDE_DAMPING = 1.0
+_SLIDE_CAP = 0.25
+_SLIDE_EDGE_SHARE = 0.3
+_SLIDE_BOX = 0.5
+_SLIDE_UNDO_TRIES = 3
+_SLIDE_RINGS = (0.7, 0.4, 0.15)
 
 
 def _pair_ids(face_labels):
@@ -482,22 +494,27 @@ def build_multilabel_operator(faces: np.ndarray, face_labels: np.ndarray, n_vert
         ``a * n + b``, ``a < b``, of the junction edges) added; pass it back in
         for the next faces.
     """
-    from scipy.sparse import csr_matrix
-
     from ._kernels import build_adjacency
-    from .multilabel_kernels import umbrella_rows
 
     cls = classes if classes is not None else classify_vertices(faces, face_labels, n_vertices)
     n = int(n_vertices)
-    kind = cls["kind"]
     if "junction_keys" not in cls:
         je = cls["edges"][cls["junction_edge"]]
         cls = {**cls, "junction_keys": np.sort(je[:, 0].astype(np.int64) * n + je[:, 1])}
     indptr, indices = adjacency if adjacency is not None else build_adjacency(faces, n)[:2]
-    ptr, cols, vals = umbrella_rows(indptr, indices, kind, cls["junction_keys"], w_cross,
+    return _umbrella_matrix(indptr, indices, cls, w_cross, sheets, faces), cls
+
+
+def _umbrella_matrix(indptr, indices, classes, w_cross, sheets, faces):
+    """The operator's CSR matrix from an adjacency (:func:`build_multilabel_operator`)."""
+    from scipy.sparse import csr_matrix
+
+    from .multilabel_kernels import umbrella_rows
+
+    n = len(indptr) - 1
+    ptr, cols, vals = umbrella_rows(indptr, indices, classes["kind"], classes["junction_keys"], w_cross,
                                     **_sheet_arrays(sheets, faces))
-    lap = csr_matrix((vals, cols.astype(np.int32), ptr), shape=(n, n))
-    return lap, cls
+    return csr_matrix((vals, cols.astype(np.int32), ptr), shape=(n, n))
 
 
 def _sheet_arrays(sheets, faces):
@@ -587,6 +604,7 @@ def region_sheets(faces: np.ndarray, face_labels: np.ndarray, kind: np.ndarray, 
     weights = np.ones(n)
     if not regions:
         return {"vertex_pair": vertex_pair, "internal_pair": internal, "weights": weights, "split_curves": 0,
+                "split_region": np.full(n, -1, np.int64),
                 "corner_region": np.full(n, -1, np.int64), "region_boundary": np.zeros((0, len(fl)), bool),
                 "free_corners": 0}
     # The three labels of every curve vertex, sorted.
@@ -603,7 +621,8 @@ def region_sheets(faces: np.ndarray, face_labels: np.ndarray, kind: np.ndarray, 
     start = np.searchsorted(owner, three)
     labs = np.stack([lab[start], lab[start + 1], lab[start + 2]], axis=1)
     todo = np.ones(len(three), bool)
-    for region in regions:
+    split_region = np.full(n, -1, np.int64)
+    for rank, region in enumerate(regions):
         inside = np.isin(labs, region)
         k = inside.sum(axis=1)
         hit = todo & ((k == 1) | (k == 2))
@@ -611,6 +630,7 @@ def region_sheets(faces: np.ndarray, face_labels: np.ndarray, kind: np.ndarray, 
         same = inside == (k == 2)[:, None]
         pick = np.sort(np.where(same, labs, np.iinfo(np.int64).max), axis=1)[:, :2]
         internal[three[hit]] = pick[hit, 0] * base + pick[hit, 1]
+        split_region[three[hit]] = rank
         todo &= ~hit
     cost = np.zeros(len(fl))
     boundary = np.zeros((len(regions), len(fl)), bool)
@@ -624,6 +644,7 @@ def region_sheets(faces: np.ndarray, face_labels: np.ndarray, kind: np.ndarray, 
     corner_region = _corner_regions(faces, fl, kind, regions, boundary)
     return {"vertex_pair": vertex_pair, "internal_pair": internal, "weights": weights,
             "split_curves": int(np.count_nonzero(internal >= 0)),
+            "split_region": split_region,
             "corner_region": corner_region, "region_boundary": boundary,
             "free_corners": int(np.count_nonzero(corner_region >= 0))}
 
@@ -705,17 +726,13 @@ def _operator_after_flips(adjacency, old_faces, faces, n, *, w_cross, classes, s
     by flips inside interfaces; ``adjacency`` ``(indptr, indices)`` of ``old_faces``
     (None: build it). Returns ``(L, adjacency of faces)``: the rows of the flipped
     faces' vertices are rebuilt (compiled), else the whole adjacency."""
-    from scipy.sparse import csr_matrix
-
     from ._kernels import build_adjacency
-    from .multilabel_kernels import adjacency_after_flips, umbrella_rows
+    from .multilabel_kernels import adjacency_after_flips
 
     adj = None if adjacency is None else adjacency_after_flips(*adjacency, old_faces, faces)
     if adj is None:
         adj = build_adjacency(faces, n)[:2]
-    ptr, cols, vals = umbrella_rows(*adj, classes["kind"], classes["junction_keys"], w_cross,
-                                    **_sheet_arrays(sheets, faces))
-    return csr_matrix((vals, cols.astype(np.int32), ptr), shape=(n, n)), adj
+    return _umbrella_matrix(*adj, classes, w_cross, sheets, faces), adj
 
 
 def place_vertices(surface: MultiLabelSurface, *, iterations: int = _PLACEMENT_ITERATIONS,
@@ -1105,6 +1122,12 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
         interface = kinds == INTERFACE
         x = fair_steps(x, faces, *adjacency, interface, interface if frozen is None else interface & ~frozen,
                        passes=fair_passes, beta=_FAIR_STEP, cap=_FAIR_CAP * _voxel_size(surface, topo))
+    if preserve_volume and sheets is not None and kinds is not None and sheets["split_curves"] and _SLIDE_STEPS:
+        # The curves a region splits slide within its surface to give back the volume the
+        # smoothing moved across them, before relaxation and flips even out the triangles.
+        x = _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions, topo,
+                                _voxel_size(surface, topo), anchor=hold["anchor"], to_voxels=hold["to_voxels"],
+                                frozen=frozen)
     n_pass = int(passes) if flip_edges else 0
     for i in range(n_pass + 1):
         x = relax(x)
@@ -1701,6 +1724,163 @@ def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, it
         dt[curve] = np.einsum("ij,ij->i", d, t)[:, None] * t
         x += step * dt
     return x
+
+
+def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions, topo, voxel, *,
+                        anchor, to_voxels, frozen=None):
+    """Give the components back the volume they lost along the curves a region splits,
+    by sliding those curves within the region's surface (eighteenth session).
+
+    Where the labels inside a region meet its surface (a one-voxel plate of the
+    non-enhancing label on the enhancing rim, under the tumour core's surface), the
+    region's surface rounds the voxel step over the curve, and the curve stays at the
+    step's middle: the plate loses the corner the rounding cut and its neighbour
+    inside gains it. Correcting that along the sheets' normals dents the neighbour's
+    surface next to every such curve. Moving the curve across the region's surface
+    (in its tangent plane there) trades the same volume between the two labels
+    inside without changing the region's shape, and leaves the sheet between them
+    meeting the region's surface at a flatter angle.
+
+    Damped Newton steps (``_SLIDE_STEPS``, Levenberg-Marquardt ``_SLIDE_DAMPING``) on
+    every component's volume with only these curve vertices moving, each by at most
+    ``_SLIDE_CAP`` voxels and ``_SLIDE_EDGE_SHARE`` of its edges to neighbours that do
+    not follow, and within the half-voxel box around its voxel corner; the interface
+    vertices up to three rings away follow by ``_SLIDE_RINGS`` of their moved
+    neighbours' mean displacement, in their own tangent plane. Where that makes faces
+    cross or folds a triangle past ``_SLIVER_AR``, the slides around them are undone.
+    The exact volume correction after the smoothing is still what makes every volume
+    exact. ``anchor``: the positions the smoothing started from; ``to_voxels``: world
+    displacements to voxel units. Returns a new array (``x`` itself where no curve
+    slides).
+    """
+    from scipy.sparse import csr_matrix, diags
+    from scipy.sparse.linalg import splu
+
+    from .multilabel_kernels import normals_and_centroids
+
+    n = len(x)
+    internal, region_of = sheets["internal_pair"], sheets["split_region"]
+    curves = (internal >= 0) & topo["movable"]
+    slide = curves if frozen is None else curves & ~frozen
+    if not slide.any():
+        return x
+    # The region's outward normal at each sliding vertex: its faces on the region's two
+    # sheets (not the one inside), each wound out of the region. Only the faces at a
+    # sliding vertex change while they slide.
+    touch = np.flatnonzero(_any_corner(slide, faces))
+    sub, sub_labels = faces[touch], face_labels[touch]
+    base = int(face_labels.max()) + 1  # the pair ids' base of region_sheets
+    pid = sub_labels.min(axis=1) * base + sub_labels.max(axis=1)
+    member = np.zeros((len(regions), max(base, max(max(r) for r in regions) + 1)), bool)
+    for r, region in enumerate(regions):
+        member[r, list(region)] = True
+    fv = sub.ravel()
+    fi = np.repeat(np.arange(len(sub)), 3)
+    sel = slide[fv] & (pid[fi] != internal[fv])
+    v, f = fv[sel], fi[sel]
+    fn = np.cross(x[sub[:, 1]] - x[sub[:, 0]], x[sub[:, 2]] - x[sub[:, 0]])
+    out_of = np.where(member[region_of[v], sub_labels[f, 0]], 1.0, -1.0)
+    nu = np.zeros((n, 3))
+    np.add.at(nu, v, fn[f] * out_of[:, None])
+    length = np.linalg.norm(nu, axis=1)
+    slide &= length > 0
+    idx = np.flatnonzero(slide)
+    if len(idx) == 0:
+        return x
+    nu = nu[idx] / length[idx, None]
+    from .multilabel_volume import _VolumeSystem
+
+    comp, targets = topo["components"], topo["targets"]
+    fc, nc = comp["face_component"][touch], comp["n_components"]
+    system = _VolumeSystem(sub, fc, n, nc, slide)
+    scale = np.maximum(np.abs(targets), 1e-12)
+    at = np.searchsorted(idx, system.slot_v)  # each slot's row among the sliding vertices
+    nv = nu[at]
+    start, y = x.copy(), x.copy()
+    # The volumes change only through the faces at a sliding vertex.
+    res0 = _volumes(x, faces, comp["face_component"], nc) - targets - _volumes(x, sub, fc, nc)
+    # Each within _SLIDE_CAP voxels and a share of its edges (those to interface neighbours,
+    # which follow by _SLIDE_RINGS[0] of its slide, count 1 / (1 - that) as long), so no
+    # triangle folds.
+    indptr, indices = adjacency
+    follow = (kinds == INTERFACE) & topo["movable"]
+    if frozen is not None:
+        follow &= ~frozen
+    deg = np.diff(indptr)[idx]
+    owner = np.repeat(idx, deg)
+    nbr = indices[np.repeat(indptr[idx] - np.cumsum(deg) + deg, deg) + np.arange(deg.sum())]
+    keep = np.where(follow[nbr], 1.0 - _SLIDE_RINGS[0], 1.0)
+    edge = np.linalg.norm(x[nbr] - x[owner], axis=1) / keep
+    short = np.full(n, np.inf)
+    np.minimum.at(short, owner, edge)
+    cap = np.minimum(_SLIDE_CAP * voxel, _SLIDE_EDGE_SHARE * short[idx])
+    # And none leaves the half-voxel box around its voxel corner (the hold's box, Gibson's
+    # cell): the curve stays as close to the voxel boundary as the Taubin steps keep it.
+    u0 = (x[idx] - anchor[idx]) @ to_voxels.T
+    for _ in range(_SLIDE_STEPS):
+        res = res0 + _volumes(y, sub, fc, nc)
+        g = system.gradients(y) / scale[system.slot_c][:, None]
+        # Damped by the gradients before the projection: a component whose volume the
+        # slides barely change (its gradient across the region's surface, as the edema's
+        # is) keeps a small multiplier instead of a large one along what is left.
+        full = np.bincount(system.slot_c, weights=np.einsum("ij,ij->i", g, g), minlength=nc)
+        g -= np.einsum("ij,ij->i", g, nv)[:, None] * nv
+        jjt = system.normal_matrix(g)
+        # A component without a sliding vertex gets a unit row (and no move).
+        jjt = jjt + diags(_SLIDE_DAMPING * full + np.where(full > 0, 0.0, 1.0), format="csc")
+        lam = splu(jjt).solve(res / scale)
+        t = y[idx] - system.transpose_apply(g, lam)[idx] - start[idx]
+        w = t @ to_voxels.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(w > 0, (_SLIDE_BOX - u0) / w, np.where(w < 0, (-_SLIDE_BOX - u0) / w, np.inf))
+        share = np.clip(np.minimum(room.min(axis=1), cap / np.maximum(np.linalg.norm(t, axis=1), 1e-300)), 0.0, 1.0)
+        y[idx] = start[idx] + t * share[:, None]
+    disp = y - start
+    moved = slide.copy()
+    disp[~moved] = 0.0
+    adj = csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n))
+    vn = normals_and_centroids(start, faces)[0]  # faces wound out of their smaller label
+    vn /= np.maximum(np.linalg.norm(vn, axis=1), 1e-300)[:, None]
+    for share in _SLIDE_RINGS:
+        count = adj @ moved.astype(np.float64)
+        ring = follow & ~moved & (count > 0)
+        if not ring.any():
+            break
+        dr = (adj @ disp)[ring] / count[ring, None] * share
+        dr -= np.einsum("ij,ij->i", dr, vn[ring])[:, None] * vn[ring]
+        disp[ring] = dr
+        moved |= ring
+    # Where the slides make faces cross (next to a sheet the neighbourhood touches) or fold
+    # a triangle nearly flat, the vertices around those faces stay where they were: no
+    # Taubin step follows to pull them apart, and blending such places back toward the
+    # staircase, as the crossing repair does, leaves near-flat triangles.
+    from .quality import compute_aspect_ratio, find_self_intersections
+
+    near = np.flatnonzero(_any_corner(moved, faces))
+    ar0 = compute_aspect_ratio(start, faces[near])
+    changed = None  # first a full search; then among the faces around what was undone
+    for _ in range(_SLIDE_UNDO_TRIES):
+        y = start + disp
+        pairs = _crossings_at(y, faces, find_self_intersections, changed=changed)
+        if pairs:
+            # Pairs that crossed before the slides are the crossing repair's.
+            hit = np.unique(np.asarray(pairs).ravel())
+            before = {tuple(p) for p in np.sort(hit[find_self_intersections(start, faces[hit])], axis=1).tolist()}
+            pairs = [p for p in pairs if p not in before]
+        ar1 = compute_aspect_ratio(y, faces[near])
+        folded = near[(ar1 > _SLIVER_AR) & (ar1 > ar0)]
+        if not pairs and not len(folded):
+            break
+        undone = np.zeros(n, bool)
+        undone[faces[folded].ravel()] = True
+        undone = _grow(faces, undone, rings=1)
+        if pairs:
+            undone |= _around_pairs(faces, pairs, n, rings=2)
+        disp[undone] = 0.0
+        changed = _any_corner(undone, faces)
+    else:
+        return start
+    return start + disp
 
 
 def _away_from_contacts(surface, face_component, n_components, copies):

@@ -388,3 +388,121 @@ def test_run_pipeline_passes_its_schema_to_the_conforming_surface():
 
 def _vf(m):
     return m.vertices, m.faces
+
+
+def rim_with_plates(n=26, r_in=7.5, r_out=10.5, count=120, seed=3):
+    """A ball of label 4 (an enhancing rim) inside a ball of label 2, with ``count``
+    single voxels of label 3 laid on the inner ball's surface (94 components of 1-3
+    voxels at seed 3): each meets the rim and the shell along a curve that the core
+    {1, 3, 4} splits, like the non-enhancing specks on BraTS pat0002's enhancing rim."""
+    from scipy import ndimage as ndi
+
+    g = np.mgrid[:n, :n, :n].astype(float) - (n - 1) / 2
+    r = np.sqrt((g**2).sum(0))
+    lab = np.zeros(r.shape, np.int16)
+    lab[r <= r_out] = 2
+    ball = r <= r_in
+    lab[ball] = 4
+    layer = np.argwhere(ndi.binary_dilation(ball) & ~ball)
+    pick = layer[np.random.default_rng(seed).choice(len(layer), count, replace=False)]
+    lab[tuple(pick.T)] = 3
+    return lab
+
+
+RIM_REGIONS = ((1, 3, 4), (1, 2, 3, 4), (4,))
+
+
+@pytest.fixture(scope="module")
+def rim():
+    lab = rim_with_plates()
+    return lab, extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
+
+
+def test_sliding_the_split_curves_lowers_every_spread_and_keeps_every_volume(rim, monkeypatch):
+    """The curves where the specks meet the rim under the core's surface slide within
+    that surface (``_slide_split_curves``). Measured sigma (1/mm) without -> with: the
+    rim (label 4) 0.506 -> 0.469, the core 0.582 -> 0.552, the shell 0.397 -> 0.372,
+    the specks 0.496 -> 0.447."""
+    import meshsmooth.multilabel_smooth as ms
+
+    lab, s = rim
+    slid = smooth_multilabel(s, regions=RIM_REGIONS)
+    monkeypatch.setattr(ms, "_SLIDE_STEPS", 0)
+    held = smooth_multilabel(s, regions=RIM_REGIONS)
+    monkeypatch.undo()
+    for vals in ([4], [1, 3, 4], [2], [3]):
+        h = [area_weighted_h_sigma(*_vf(m.region_mesh(vals))) for m in (held, slid)]
+        assert h[1] < 0.96 * h[0], (vals, h)
+    check_label_surfaces(slid, lab, 1.0)
+    for vals in RIM_REGIONS:
+        m = slid.region_mesh(list(vals))
+        assert topology_report(m.faces)["watertight"]
+        assert signed_volume(m.vertices, m.faces) == pytest.approx(float(np.isin(lab, vals).sum()), rel=1e-9)
+    assert count_self_intersections(slid.vertices, slid.faces)["pairs"] == 0
+    ar = compute_aspect_ratio_of(slid)
+    assert ar.max() < 8, ar.max()
+
+
+def compute_aspect_ratio_of(surface):
+    from meshsmooth.quality import compute_aspect_ratio
+
+    return compute_aspect_ratio(surface.vertices, surface.faces)
+
+
+def test_the_curves_slide_within_the_region_surface_and_give_volume_back(rim, monkeypatch):
+    """What one slide does, checked against a dense recomputation: only the curve
+    vertices the core splits and interface vertices up to three rings from them move;
+    each curve vertex moves in the tangent plane of the core's surface there (its faces
+    on the core's two sheets), by at most a quarter voxel; the components' volume
+    residuals fall; no faces cross that did not before."""
+    import meshsmooth.multilabel_smooth as ms
+    from meshsmooth.multilabel_volume import signed_volumes
+    from meshsmooth.quality import find_self_intersections
+
+    lab, s = rim
+    seen = []
+    real = ms._slide_split_curves
+
+    def spy(x, faces, face_labels, kinds, adjacency, sheets, regions, topo, voxel, **kw):
+        out = real(x, faces, face_labels, kinds, adjacency, sheets, regions, topo, voxel, **kw)
+        seen.append((x.copy(), out, faces.copy(), face_labels, kinds, sheets, topo))
+        return out
+
+    monkeypatch.setattr(ms, "_slide_split_curves", spy)
+    smooth_multilabel(s, regions=RIM_REGIONS)
+    assert len(seen) == 1
+    x, y, faces, fl, kinds, sheets, topo = seen[0]
+    d = y - x
+    moved = np.linalg.norm(d, axis=1) > 0
+    split = sheets["internal_pair"] >= 0
+    assert np.count_nonzero(moved & split) > 100
+    # Nothing but split curve vertices and interface vertices moves.
+    assert not np.any(moved & ~split & (kinds != INTERFACE))
+    # Interface movers lie within three rings of a sliding vertex.
+    near = split & moved
+    for _ in range(3):
+        near = near | np.isin(np.arange(len(x)), faces[near[faces].any(axis=1)].ravel())
+    assert not np.any(moved & ~near)
+    # Each sliding vertex in the tangent plane of the core's surface: the area-weighted
+    # normal of its faces not on its internal sheet, wound out of the core.
+    core = set(RIM_REGIONS[0])
+    base = int(fl.max()) + 1
+    for v in np.flatnonzero(moved & split):
+        nrm = np.zeros(3)
+        for f in np.flatnonzero((faces == v).any(axis=1)):
+            a, b = int(fl[f, 0]), int(fl[f, 1])
+            if min(a, b) * base + max(a, b) == sheets["internal_pair"][v]:
+                continue
+            p = x[faces[f]]
+            n = np.cross(p[1] - p[0], p[2] - p[0])
+            nrm += n if a in core else -n
+        nrm /= np.linalg.norm(nrm)
+        assert abs(d[v] @ nrm) < 1e-9 * max(1.0, np.linalg.norm(d[v])) + 1e-12, v
+        assert np.linalg.norm(d[v]) <= 0.25 + 1e-12
+    comp = topo["components"]
+    res = [np.abs(signed_volumes(p, faces, comp["face_component"], comp["n_components"]) - topo["targets"]).sum()
+           for p in (x, y)]
+    assert res[1] < 0.9 * res[0], res
+    before = {tuple(p) for p in np.sort(find_self_intersections(x, faces), axis=1).tolist()}
+    after = {tuple(p) for p in np.sort(find_self_intersections(y, faces), axis=1).tolist()}
+    assert after <= before
