@@ -1785,14 +1785,15 @@ def test_brats_smoother_than_plain_taubin_on_the_same_voxel_boundary_meshes(
     conforming, ours leaves a lower mean aspect ratio on every label and region (plain
     Taubin raises it from the staircase's 1.207 to 1.25-1.52) and a lower curvature
     spread on every one but pat0002's enhancing label. Measured sigma (1/mm), ours vs
-    plain Taubin: pat0001 necrosis 0.495/0.597, edema 0.404/0.506, non-enhancing
-    0.619/1.237, enhancing 0.440/0.476, whole tumour 0.370/0.372, tumour core
-    0.338/0.349; pat0002 0.470/0.929, 0.406/0.474, 0.600/1.011, enhancing 0.651/0.574,
-    0.381/0.462, 0.467/0.500. The exception: pat0002's enhancing label carries the
+    plain Taubin: pat0001 necrosis 0.494/0.597, edema 0.397/0.506, non-enhancing
+    0.597/1.237, enhancing 0.431/0.476, whole tumour 0.360/0.372, tumour core
+    0.323/0.349; pat0002 0.463/0.929, 0.402/0.474, 0.579/1.011, enhancing 0.623/0.574,
+    0.381/0.462, 0.453/0.500. The exception: pat0002's enhancing label carries the
     non-enhancing label's specks on its surface, each held at its voxel volume (two
-    thirds of the label's spread lies within one ring of where they touch it), and
+    thirds of the label's spread lay within one ring of where they touch it), and
     meets the tumour core's smooth surface at creases (0.597 without the regions,
-    0.543 without regions or volume correction)."""
+    0.543 without regions or volume correction; 0.651 before the split curves slid,
+    eighteenth session)."""
     from meshsmooth.smoothing import smooth_taubin
 
     case, path = brats_case
@@ -1808,9 +1809,39 @@ def test_brats_smoother_than_plain_taubin_on_the_same_voxel_boundary_meshes(
         h, ref_h = area_weighted_h_sigma(m.vertices, m.faces), area_weighted_h_sigma(ref_v, st.faces)
         assert ar < ref_ar, (name, ar, ref_ar)
         if "pat0002" in case and vals == [4]:
-            assert h < 1.2 * ref_h, (name, h, ref_h)  # measured 1.13x
+            assert h < 1.12 * ref_h, (name, h, ref_h)  # measured 1.085x (1.13x before the slides)
         else:
             assert h < ref_h, (name, h, ref_h)
+
+
+def test_brats_sliding_the_split_curves_lowers_the_core_and_its_labels_spread(
+        brats_case, brats_results, brats_region_aware, monkeypatch):
+    """The curves the tumour core splits slide within its surface before the last
+    relaxation (``_slide_split_curves``). Measured sigma (1/mm) without -> with, pat0001 /
+    pat0002: tumour core 0.338 / 0.467 -> 0.323 / 0.453, enhancing 0.440 / 0.651 ->
+    0.431 / 0.623, non-enhancing 0.620 / 0.600 -> 0.597 / 0.579, edema 0.404 / 0.406 ->
+    0.397 / 0.402; the non-enhancing label's Dice 0.9843 / 0.9781 -> 0.9861 / 0.9864."""
+    import meshsmooth.multilabel_smooth as ms
+    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.multilabel_pipeline import smoothing_regions
+
+    case, path = brats_case
+    vol, s, _ = brats_results(case, path)
+    slid = brats_region_aware(case, s)
+    monkeypatch.setattr(ms, "_SLIDE_STEPS", 0)
+    held = smooth_multilabel(s, regions=smoothing_regions(SCHEMAS["brats2015"], s.labels))
+    monkeypatch.undo()
+    for vals in ([1, 3, 4], [4], [3], [2]):
+        h = [area_weighted_h_sigma(*_vf(m.region_mesh(vals))) for m in (held, slid)]
+        # Lower on each; by 3 % and more on the core and pat0002's enhancing rim.
+        assert h[1] < (0.975 if vals == [1, 3, 4] or (vals == [4] and "0002" in case) else 0.995) * h[0], \
+            (vals, h)
+    from meshsmooth.volume import crop_to_labels
+
+    box = crop_to_labels(vol, margin=2)
+    dice = [compute_dice(voxelize_mesh(*_vf(m.region_mesh([3])), box.shape, box.affine), box.labels == 3)
+            for m in (held, slid)]
+    assert dice[1] > dice[0] - 0.001, dice
 
 
 def test_brats_no_near_flat_triangle_at_20_iterations(brats_case, brats_results):
