@@ -378,7 +378,7 @@ _CORRECTION_BASE = 0.6
 # Sliding the curves a region splits (_slide_split_curves): Newton steps and their
 # Levenberg-Marquardt damping; the largest slide of a curve vertex (voxels), as a share of
 # its edges, and its box around its voxel corner (half-width, voxels); rounds of undoing
-# slides that make faces cross or fold, before giving them all up; the share of a slide
+# slides that fold triangles, before giving them all up; the share of a slide
 # the interface vertices 1, 2, 3 rings away follow with.
 _SLIDE_STEPS = 2
 _SLIDE_DAMPING = 1.0
@@ -1746,8 +1746,8 @@ def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions
     ``_SLIDE_CAP`` voxels and ``_SLIDE_EDGE_SHARE`` of its edges to neighbours that do
     not follow, and within the half-voxel box around its voxel corner; the interface
     vertices up to three rings away follow by ``_SLIDE_RINGS`` of their moved
-    neighbours' mean displacement, in their own tangent plane. Where that makes faces
-    cross or folds a triangle past ``_SLIVER_AR``, the slides around them are undone.
+    neighbours' mean displacement, in their own tangent plane. Where that folds a
+    triangle past ``_SLIVER_AR``, the slides around it are undone.
     The exact volume correction after the smoothing is still what makes every volume
     exact. ``anchor``: the positions the smoothing started from; ``to_voxels``: world
     displacements to voxel units. Returns a new array (``x`` itself where no curve
@@ -1850,37 +1850,22 @@ def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions
         dr -= np.einsum("ij,ij->i", dr, vn[ring])[:, None] * vn[ring]
         disp[ring] = dr
         moved |= ring
-    # Where the slides make faces cross (next to a sheet the neighbourhood touches) or fold
-    # a triangle nearly flat, the vertices around those faces stay where they were: no
-    # Taubin step follows to pull them apart, and blending such places back toward the
-    # staircase, as the crossing repair does, leaves near-flat triangles.
-    from .quality import compute_aspect_ratio, find_self_intersections
+    # Where the slides fold a triangle nearly flat, the vertices around it stay where they
+    # were: no Taubin step follows to even it out. (Crossings are the correction's repair's:
+    # on BraTS the slides made at most one pair, and a search for them took ~50 ms.)
+    from .quality import compute_aspect_ratio
 
     near = np.flatnonzero(_any_corner(moved, faces))
     ar0 = compute_aspect_ratio(start, faces[near])
-    changed = None  # first a full search; then among the faces around what was undone
     for _ in range(_SLIDE_UNDO_TRIES):
-        y = start + disp
-        pairs = _crossings_at(y, faces, find_self_intersections, changed=changed)
-        if pairs:
-            # Pairs that crossed before the slides are the crossing repair's.
-            hit = np.unique(np.asarray(pairs).ravel())
-            before = {tuple(p) for p in np.sort(hit[find_self_intersections(start, faces[hit])], axis=1).tolist()}
-            pairs = [p for p in pairs if p not in before]
-        ar1 = compute_aspect_ratio(y, faces[near])
+        ar1 = compute_aspect_ratio(start + disp, faces[near])
         folded = near[(ar1 > _SLIVER_AR) & (ar1 > ar0)]
-        if not pairs and not len(folded):
-            break
+        if not len(folded):
+            return start + disp
         undone = np.zeros(n, bool)
         undone[faces[folded].ravel()] = True
-        undone = _grow(faces, undone, rings=1)
-        if pairs:
-            undone |= _around_pairs(faces, pairs, n, rings=2)
-        disp[undone] = 0.0
-        changed = _any_corner(undone, faces)
-    else:
-        return start
-    return start + disp
+        disp[_grow(faces, undone, rings=1)] = 0.0
+    return start
 
 
 def _away_from_contacts(surface, face_component, n_components, copies):

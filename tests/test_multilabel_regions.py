@@ -454,7 +454,8 @@ def test_the_curves_slide_within_the_region_surface_and_give_volume_back(rim, mo
     vertices the core splits and interface vertices up to three rings from them move;
     each curve vertex moves in the tangent plane of the core's surface there (its faces
     on the core's two sheets), by at most a quarter voxel; the components' volume
-    residuals fall; no faces cross that did not before."""
+    residuals fall; no triangle is folded past aspect ratio 8 that was not (and, on this
+    surface, no faces cross that did not before)."""
     import meshsmooth.multilabel_smooth as ms
     from meshsmooth.multilabel_volume import signed_volumes
     from meshsmooth.quality import find_self_intersections
@@ -503,6 +504,10 @@ def test_the_curves_slide_within_the_region_surface_and_give_volume_back(rim, mo
     res = [np.abs(signed_volumes(p, faces, comp["face_component"], comp["n_components"]) - topo["targets"]).sum()
            for p in (x, y)]
     assert res[1] < 0.9 * res[0], res
+    from meshsmooth.quality import compute_aspect_ratio
+
+    ar0, ar1 = compute_aspect_ratio(x, faces), compute_aspect_ratio(y, faces)
+    assert not np.any((ar1 > 8) & (ar1 > ar0))
     before = {tuple(p) for p in np.sort(find_self_intersections(x, faces), axis=1).tolist()}
     after = {tuple(p) for p in np.sort(find_self_intersections(y, faces), axis=1).tolist()}
     assert after <= before
