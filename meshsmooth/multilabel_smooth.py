@@ -136,6 +136,26 @@ errors of 4-21 %) left no crossing, every label watertight and at its voxel
 volume; BraTS results are unchanged (their correction-made crossings are undone
 by the first blend).
 
+With ``regions``, after the fairing and before the last relaxation, the curves a region
+splits slide within its surface (:func:`_slide_split_curves`, eighteenth session). Where a
+label inside the region meets its surface as a one-voxel plate (BraTS pat0002's
+non-enhancing label: all its components one voxel thick, the largest 84 voxels, laid on
+the enhancing rim under the tumour core's surface), the core's surface rounds each voxel
+step and the curve stayed at the step's middle: smoothing took 34 % of the volume of the
+plates of 30 voxels or more and 59 % of the smaller ones, and gave 4.4 % to the rim, so the
+correction along normals dented the rim next to every plate (with only the plates of 30
+voxels or more corrected, the rim's spread 0.598 -> 0.632). A curve vertex moved across the
+region's surface trades volume between the two labels inside without changing the
+region's shape: two damped Newton steps on every component's volume with only these curve
+vertices moving, in the tangent plane of the region's surface, by at most a quarter voxel,
+0.3 of their edges and within the half-voxel box of their voxel corner, three rings of
+interface vertices following; where a triangle would fold past ``_SLIVER_AR`` the slides
+around it are undone. BraTS pat0001 / pat0002 (sigma, 1/mm): tumour core 0.338 / 0.467 ->
+0.323 / 0.453, enhancing 0.440 / 0.651 -> 0.431 / 0.623, non-enhancing 0.620 / 0.600 ->
+0.597 / 0.579, edema 0.404 / 0.406 -> 0.397 / 0.402, whole tumour 0.370 / 0.381 -> 0.360 /
+0.381, the non-enhancing label's Dice 0.9843 / 0.9781 -> 0.9861 / 0.9864, near-flat faces at
+15-40 iterations as before or fewer; the slider path 0.399 / 0.189 -> 0.454 / 0.202 s.
+
 What depends only on the surface's topology (oriented faces, vertex classes,
 components, volume targets, movable vertices, the volume system) is computed once
 per surface and kept for the last few surfaces (``_topology``): a slider change
@@ -326,6 +346,25 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   passes after the volume correction, then the correction again with them held,
   0.315 / 0.429 for 0.970 / 0.956. Saturating, at the fragmented label's cost. Not
   kept.
+* Eighteenth session (pat0002's enhancing label / tumour core, pat0001's tumour core;
+  0.651 / 0.467, 0.338 before the slides): the curve rule of a curve the tumour core
+  splits blended with the enhancing tumour's rule there (weight a on the core's): a = 0.75
+  0.636 / 0.489, 0.347; 0.5 0.618 / 0.523, 0.361; the enhancing tumour first (a = 0)
+  0.580 / 0.590, 0.399, and with its volume-correction weights too 0.530 / 0.617, 0.415: a
+  trade between the two surfaces that never reaches plain Taubin's 0.574 / 0.500, 0.349
+  on both while every volume is kept (without the volume correction a = 0.75 does:
+  0.566 / 0.454, 0.298). The correction's weights by the enhancing tumour first: 0.627 /
+  0.523. With the slides, a = 0.7 gave 0.565 / 0.476, 0.326 (every BraTS label and region
+  at or below plain Taubin from the same start, the closest by 0.009), but moved by
+  +-0.01 with small changes of the slides' limits, and trades the core's surface for the
+  rim's; not kept. Slides also after the first five Taubin steps (before the box and the
+  fold check): 0.603 / 0.450, 0.317, but at 40 iterations without the hold pat0002 kept 10
+  faces above aspect ratio 10 (none without them). In the first probe (without the blend,
+  one slide after the fairing 0.618 / 0.454): slides after every Taubin step 0.671 /
+  0.595, slides before each of the four relaxation passes 0.647 / 0.562 with mean aspect
+  ratios 1.3-1.4; with a = 0.75 and slides at both points (0.569 / 0.471), no damping
+  (Newton steps on the projected gradients alone) 0.615 / 0.483. A crossing search after
+  the slides, undoing them around new crossings: the same figures for ~50 ms more.
 """
 
 from __future__ import annotations
