@@ -1836,8 +1836,14 @@ def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions
     at = np.searchsorted(idx, system.slot_v)  # each slot's row among the sliding vertices
     nv = nu[at]
     start, y = x.copy(), x.copy()
-    # The volumes change only through the faces at a sliding vertex.
-    res0 = _volumes(x, faces, comp["face_component"], nc) - targets - _volumes(x, sub, fc, nc)
+    # The volumes change only through the faces at a sliding vertex. Those are no closed
+    # surface, so their share is taken about points that stay put.
+    from .multilabel_kernels import component_volumes
+    from .multilabel_volume import _component_points
+
+    fixed = x[_component_points(sub, fc, nc)]
+    res0 = _volumes(x, faces, comp["face_component"], nc) - targets - component_volumes(x, sub, fc, nc,
+                                                                                        origins=fixed)
     # Each within _SLIDE_CAP voxels and a share of its edges (those to interface neighbours,
     # which follow by _SLIDE_RINGS[0] of its slide, count 1 / (1 - that) as long), so no
     # triangle folds.
@@ -1857,7 +1863,7 @@ def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions
     # cell): the curve stays as close to the voxel boundary as the Taubin steps keep it.
     u0 = (x[idx] - anchor[idx]) @ to_voxels.T
     for _ in range(_SLIDE_STEPS):
-        res = res0 + _volumes(y, sub, fc, nc)
+        res = res0 + component_volumes(y, sub, fc, nc, origins=fixed)
         g = system.gradients(y) / scale[system.slot_c][:, None]
         # Damped by the gradients before the projection: a component whose volume the
         # slides barely change (its gradient across the region's surface, as the edema's
@@ -1872,8 +1878,8 @@ def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions
         w = t @ to_voxels.T
         with np.errstate(divide="ignore", invalid="ignore"):
             room = np.where(w > 0, (_SLIDE_BOX - u0) / w, np.where(w < 0, (-_SLIDE_BOX - u0) / w, np.inf))
-        share = np.clip(np.minimum(room.min(axis=1), cap / np.maximum(np.linalg.norm(t, axis=1), 1e-300)), 0.0, 1.0)
-        y[idx] = start[idx] + t * share[:, None]
+        frac = np.clip(np.minimum(room.min(axis=1), cap / np.maximum(np.linalg.norm(t, axis=1), 1e-300)), 0.0, 1.0)
+        y[idx] = start[idx] + t * frac[:, None]
     disp = y - start
     moved = slide.copy()
     disp[~moved] = 0.0
