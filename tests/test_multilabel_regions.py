@@ -34,13 +34,23 @@ from meshsmooth.multilabel_smooth import (
     smooth_multilabel,
 )
 from meshsmooth.multilabel_volume import correct_volumes, label_components
-from meshsmooth.quality import count_self_intersections
+from meshsmooth.quality import compute_aspect_ratio, count_self_intersections
 from meshsmooth.volume import LabelVolume
 from tests.test_multilabel import area_weighted_h_sigma, check_label_surfaces, signed_volume
 
 CORE = (1, 3)
 WHOLE = (1, 2, 3)
 REGIONS = (CORE, WHOLE)
+
+
+def check_labels_and_regions(surface, lab, regions):
+    """Every label and region watertight, outward, at its voxel volume; no crossing."""
+    check_label_surfaces(surface, lab, 1.0)
+    for vals in regions:
+        m = surface.region_mesh(list(vals))
+        assert topology_report(m.faces)["watertight"], vals
+        assert signed_volume(m.vertices, m.faces) == pytest.approx(float(np.isin(lab, vals).sum()), rel=1e-9)
+    assert count_self_intersections(surface.vertices, surface.faces)["pairs"] == 0
 
 
 def core_in_shell(n=24, r_core=6.5, r_shell=9.5):
@@ -151,12 +161,7 @@ def test_a_region_gets_smoother_and_every_label_keeps_its_volume(shell):
     shell0 = area_weighted_h_sigma(*_vf(plain.label_mesh(2)))
     shell1 = area_weighted_h_sigma(*_vf(aware.label_mesh(2)))
     assert shell1 < shell0
-    check_label_surfaces(aware, lab, 1.0)
-    for vals in (CORE, WHOLE):
-        m = aware.region_mesh(list(vals))
-        assert topology_report(m.faces)["watertight"]
-        assert signed_volume(m.vertices, m.faces) == pytest.approx(float(np.isin(lab, vals).sum()), rel=1e-9)
-    assert count_self_intersections(aware.vertices, aware.faces)["pairs"] == 0
+    check_labels_and_regions(aware, lab, (CORE, WHOLE))
     info = aware.meta["smoothing"]
     assert info["regions"] == [list(CORE), list(WHOLE)]
     assert info["region_split_curve_vertices"] > 0
@@ -274,12 +279,7 @@ def test_free_corners_make_the_region_smoother_and_keep_every_volume(three_core,
         h = compute_curvature(m.vertices, m.faces).mean
         spike.append(np.abs(h[at] - 1 / 6.5))
     assert np.all(spike[0] < spike[1])
-    check_label_surfaces(aware, lab, 1.0)
-    for vals in THREE_CORE:
-        m = aware.region_mesh(list(vals))
-        assert topology_report(m.faces)["watertight"]
-        assert signed_volume(m.vertices, m.faces) == pytest.approx(float(np.isin(lab, vals).sum()), rel=1e-9)
-    assert count_self_intersections(aware.vertices, aware.faces)["pairs"] == 0
+    check_labels_and_regions(aware, lab, THREE_CORE)
 
 
 def test_regions_are_checked_and_normalised(shell):
@@ -433,20 +433,9 @@ def test_sliding_the_split_curves_lowers_every_spread_and_keeps_every_volume(rim
     for vals in ([4], [1, 3, 4], [2], [3]):
         h = [area_weighted_h_sigma(*_vf(m.region_mesh(vals))) for m in (held, slid)]
         assert h[1] < 0.96 * h[0], (vals, h)
-    check_label_surfaces(slid, lab, 1.0)
-    for vals in RIM_REGIONS:
-        m = slid.region_mesh(list(vals))
-        assert topology_report(m.faces)["watertight"]
-        assert signed_volume(m.vertices, m.faces) == pytest.approx(float(np.isin(lab, vals).sum()), rel=1e-9)
-    assert count_self_intersections(slid.vertices, slid.faces)["pairs"] == 0
-    ar = compute_aspect_ratio_of(slid)
+    check_labels_and_regions(slid, lab, RIM_REGIONS)
+    ar = compute_aspect_ratio(slid.vertices, slid.faces)
     assert ar.max() < 8, ar.max()
-
-
-def compute_aspect_ratio_of(surface):
-    from meshsmooth.quality import compute_aspect_ratio
-
-    return compute_aspect_ratio(surface.vertices, surface.faces)
 
 
 def test_the_curves_slide_within_the_region_surface_and_give_volume_back(rim, monkeypatch):
@@ -504,8 +493,6 @@ def test_the_curves_slide_within_the_region_surface_and_give_volume_back(rim, mo
     res = [np.abs(signed_volumes(p, faces, comp["face_component"], comp["n_components"]) - topo["targets"]).sum()
            for p in (x, y)]
     assert res[1] < 0.9 * res[0], res
-    from meshsmooth.quality import compute_aspect_ratio
-
     ar0, ar1 = compute_aspect_ratio(x, faces), compute_aspect_ratio(y, faces)
     assert not np.any((ar1 > 8) & (ar1 > ar0))
     before = {tuple(p) for p in np.sort(find_self_intersections(x, faces), axis=1).tolist()}
