@@ -1833,7 +1833,7 @@ def test_brats_sliding_the_split_curves_lowers_the_core_and_its_labels_spread(
     monkeypatch.undo()
     for vals in ([1, 3, 4], [4], [3], [2]):
         h = [area_weighted_h_sigma(*_vf(m.region_mesh(vals))) for m in (held, slid)]
-        # Lower on each; by 3 % and more on the core and pat0002's enhancing rim.
+        # Lower on each; by 2.5 % and more on the core and pat0002's enhancing rim (measured 3-4.5 %).
         assert h[1] < (0.975 if vals == [1, 3, 4] or (vals == [4] and "0002" in case) else 0.995) * h[0], \
             (vals, h)
     from meshsmooth.volume import crop_to_labels
