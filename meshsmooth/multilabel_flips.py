@@ -101,12 +101,17 @@ def _flip_once(x, faces, face_labels, n_vertices, min_cos):
     if len(idx) == 0:
         return faces, 0
     # Independent set: a flip is done where it is the strongest candidate on both
-    # its faces (ties broken by position, so the result is deterministic).
+    # its faces (ties broken by position, so the result is deterministic). Each face's
+    # winner is kept as a rank: two candidates whose perturbed scores round to the same
+    # number must not both win a face they share (that rewrote the face twice and
+    # opened the surface: fuzz seed 7132).
     score = angle_sum[idx] + 1e-12 * np.arange(len(idx)) / len(idx)
-    best = np.full(m, -np.inf)
-    np.maximum.at(best, f1[idx], score)
-    np.maximum.at(best, f2[idx], score)
-    idx = idx[(best[f1[idx]] == score) & (best[f2[idx]] == score)]
+    rank = np.empty(len(idx), np.int64)
+    rank[np.lexsort((np.arange(len(idx)), score))] = np.arange(len(idx))
+    best = np.full(m, -1, np.int64)
+    np.maximum.at(best, f1[idx], rank)
+    np.maximum.at(best, f2[idx], rank)
+    idx = idx[(best[f1[idx]] == rank) & (best[f2[idx]] == rank)]
     # Two flips of one round must not create the same edge.
     _, first = np.unique(new_key[idx], return_index=True)
     idx = idx[np.sort(first)]

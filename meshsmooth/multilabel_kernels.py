@@ -430,20 +430,23 @@ if HAVE_NUMBA:
             return (np.empty(0, np.int64), cf1[:0], cf2[:0], cpa[:0], cpb[:0], cpc[:0], cpd[:0],
                     cnew[:0])
         # Independent set: a flip is done where it is the strongest candidate on both
-        # its faces (ties broken by position, so the result is deterministic).
+        # its faces (ties broken by position, so the result is deterministic). The
+        # winner of each face is kept by index: two candidates whose perturbed scores
+        # round to the same number must not both win a face they share (that rewrote
+        # the face twice and opened the surface: fuzz seed 7132).
         score = np.empty(q)
         for i in range(q):
             score[i] = cang[i] + 1e-12 * i / q
-        best = np.full(m, -np.inf)
+        best = np.full(m, -1, np.int64)
         for i in range(q):
-            if score[i] > best[cf1[i]]:
-                best[cf1[i]] = score[i]
-            if score[i] > best[cf2[i]]:
-                best[cf2[i]] = score[i]
+            for f in (cf1[i], cf2[i]):
+                j = best[f]
+                if j < 0 or score[i] >= score[j]:
+                    best[f] = i
         sel = np.empty(q, np.int64)
         ns = 0
         for i in range(q):
-            if best[cf1[i]] == score[i] and best[cf2[i]] == score[i]:
+            if best[cf1[i]] == i and best[cf2[i]] == i:
                 sel[ns] = i
                 ns += 1
         # The selected flips (each face in one at most); flip_round applies them.

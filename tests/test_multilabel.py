@@ -1281,6 +1281,54 @@ def _check_noisy_result(sm, s, lab, aff, seed, options, path):
         assert fix["thorough_rescue"]
 
 
+def test_a_flip_round_rewrites_each_face_once_when_two_scores_round_alike(monkeypatch):
+    """Fuzz seed 7132 (10 iterations, ``w_cross`` 0, no volume correction, region [3]):
+    in one flip round two candidates on one face had angle sums 1.7e-14 apart, their
+    tie-broken scores rounded to the same number, both won the face, it was rewritten
+    twice, and labels 2 and 3 were left with 4 open edges each. Each face's winner is now
+    kept by index (compiled) or rank (NumPy). Checked on every flip call of that run, with
+    both versions of the round, and on the result."""
+    import meshsmooth.multilabel_flips as mf
+    from meshsmooth.multilabel_kernels import flip_round
+
+    lab, aff = noisy_labels(7132)
+    s = extract_multilabel_surface(LabelVolume(lab, aff))
+    opts = {"iterations": 10, "w_cross": 0.0, "preserve_volume": False, "regions": [[3]], "fair_passes": 3}
+    calls = []
+    real = mf.flip_interface_edges
+
+    def spy(x, faces, face_labels, **kw):
+        calls.append((x.copy(), faces.copy(), face_labels.copy()))
+        return real(x, faces, face_labels, **kw)
+
+    monkeypatch.setattr(mf, "flip_interface_edges", spy)
+    sm = smooth_multilabel(s, **opts)
+    monkeypatch.undo()
+    assert len(calls) >= 2
+
+    def open_edges(faces, face_labels):
+        out = 0
+        for value in s.labels:
+            sel = (face_labels == value).any(axis=1)
+            f = faces[sel].copy()
+            flip = face_labels[sel, 0] != value
+            f[flip] = f[flip][:, ::-1]
+            out += topology_report(f, s.n_vertices)["boundary_edges"]
+        return out
+
+    for x, faces, fl in calls:
+        rounds = [mf._flip_once(x, faces, fl, len(x), 0.2)]
+        compiled = flip_round(x, faces, fl, 0.2)
+        if compiled is not None:
+            rounds.append(compiled)
+        for new, _ in rounds:
+            assert open_edges(new, fl) == 0
+        if compiled is not None:
+            assert np.array_equal(rounds[0][0], rounds[1][0])
+    for value in s.labels:
+        assert topology_report(sm.label_mesh(value).faces)["watertight"], value
+
+
 @pytest.mark.parametrize("seed, options", [(39, {}), (15, {"preserve_volume": False})])
 def test_repair_on_the_staircase_keeps_touching_copies_apart_for_stl(seed, options):
     """Where the repair puts a neighbourhood on the voxel boundary, the copies of a split
