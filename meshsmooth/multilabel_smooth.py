@@ -631,7 +631,9 @@ def region_sheets(faces: np.ndarray, face_labels: np.ndarray, kind: np.ndarray, 
         the volume correction's vertex weights; ``split_curves`` (int), curve vertices
         a region splits; ``corner_region`` (n,) int64, the region each corner moves on
         (-1: held); ``region_boundary`` (regions, m) bool, the faces bounding each
-        region; ``free_corners`` (int).
+        region; ``free_corners`` (int); ``split_region`` (n,) int64, the rank of the
+        region that splits each curve vertex (-1: none); ``face_pair`` (m,) int64, each
+        face's label-pair id (the ids of ``internal_pair``).
     """
     faces = np.asarray(faces, np.int64)
     fl = np.asarray(face_labels, np.int64)
@@ -643,7 +645,7 @@ def region_sheets(faces: np.ndarray, face_labels: np.ndarray, kind: np.ndarray, 
     weights = np.ones(n)
     if not regions:
         return {"vertex_pair": vertex_pair, "internal_pair": internal, "weights": weights, "split_curves": 0,
-                "split_region": np.full(n, -1, np.int64),
+                "split_region": np.full(n, -1, np.int64), "face_pair": pid,
                 "corner_region": np.full(n, -1, np.int64), "region_boundary": np.zeros((0, len(fl)), bool),
                 "free_corners": 0}
     # The three labels of every curve vertex, sorted.
@@ -683,7 +685,7 @@ def region_sheets(faces: np.ndarray, face_labels: np.ndarray, kind: np.ndarray, 
     corner_region = _corner_regions(faces, fl, kind, regions, boundary)
     return {"vertex_pair": vertex_pair, "internal_pair": internal, "weights": weights,
             "split_curves": int(np.count_nonzero(internal >= 0)),
-            "split_region": split_region,
+            "split_region": split_region, "face_pair": pid,
             "corner_region": corner_region, "region_boundary": boundary,
             "free_corners": int(np.count_nonzero(corner_region >= 0))}
 
@@ -1795,7 +1797,9 @@ def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions
     from scipy.sparse import csr_matrix, diags
     from scipy.sparse.linalg import splu
 
-    from .multilabel_kernels import normals_and_centroids
+    from .multilabel_kernels import component_volumes, normals_and_centroids
+    from .multilabel_volume import _component_points, _VolumeSystem
+    from .quality import compute_aspect_ratio
 
     n = len(x)
     internal, region_of = sheets["internal_pair"], sheets["split_region"]
@@ -1808,9 +1812,8 @@ def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions
     # sliding vertex change while they slide.
     touch = np.flatnonzero(_any_corner(slide, faces))
     sub, sub_labels = faces[touch], face_labels[touch]
-    base = int(face_labels.max()) + 1  # the pair ids' base of region_sheets
-    pid = sub_labels.min(axis=1) * base + sub_labels.max(axis=1)
-    member = np.zeros((len(regions), max(base, max(max(r) for r in regions) + 1)), bool)
+    pid = sheets["face_pair"][touch]  # flips keep each face's labels
+    member = np.zeros((len(regions), max(int(face_labels.max()), max(max(r) for r in regions)) + 1), bool)
     for r, region in enumerate(regions):
         member[r, list(region)] = True
     fv = sub.ravel()
@@ -1827,8 +1830,6 @@ def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions
     if len(idx) == 0:
         return x
     nu = nu[idx] / length[idx, None]
-    from .multilabel_volume import _VolumeSystem
-
     comp, targets = topo["components"], topo["targets"]
     fc, nc = comp["face_component"][touch], comp["n_components"]
     system = _VolumeSystem(sub, fc, n, nc, slide)
@@ -1838,9 +1839,6 @@ def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions
     start, y = x.copy(), x.copy()
     # The volumes change only through the faces at a sliding vertex. Those are no closed
     # surface, so their share is taken about points that stay put.
-    from .multilabel_kernels import component_volumes
-    from .multilabel_volume import _component_points
-
     fixed = x[_component_points(sub, fc, nc)]
     res0 = _volumes(x, faces, comp["face_component"], nc) - targets - component_volumes(x, sub, fc, nc,
                                                                                         origins=fixed)
@@ -1898,8 +1896,6 @@ def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions
     # Where the slides fold a triangle nearly flat, the vertices around it stay where they
     # were: no Taubin step follows to even it out. (Crossings are the correction's repair's:
     # on BraTS the slides made at most one pair, and a search for them took ~50 ms.)
-    from .quality import compute_aspect_ratio
-
     near = np.flatnonzero(_any_corner(moved, faces))
     ar0 = compute_aspect_ratio(start, faces[near])
     for _ in range(_SLIDE_UNDO_TRIES):
