@@ -365,6 +365,31 @@ pat0002's 163-voxel necrosis, the fragmented non-enhancing label).
   ratios 1.3-1.4; with a = 0.75 and slides at both points (0.569 / 0.471), no damping
   (Newton steps on the projected gradients alone) 0.615 / 0.483. A crossing search after
   the slides, undoing them around new crossings: the same figures for ~50 ms more.
+* Nineteenth session (same figures; 0.623 / 0.453, 0.323 at its start). Before the final
+  correction the three are 0.572 / 0.428, 0.287: the correction adds 0.051 / 0.025, 0.036.
+  Curve vertices moved in the core's tangent plane toward the umbrella of the enhancing
+  label's surface (3 steps of 0.5, at most a quarter voxel, in the box), before the slides:
+  0.602 / 0.458, 0.334 (whole tumour 0.360 -> 0.369); 10 steps of 1, half a voxel: 0.593 /
+  0.466. The following sheet's first ring moved along the enhancing label's normal to cancel
+  its crease at the curve: 0.606 / 0.468, non-enhancing Dice 0.9864 -> 0.9761. Every label's
+  and region's surface faired at once, implicitly (``(B^T B + a I) x = a x``, B the stacked
+  uniform umbrellas of each closed surface), after the slides: a = 1 0.625 / 0.470 (pat0002's
+  necrosis Dice 0.911), a = 10 0.618 / 0.460. Correction weights x 0.3 on the curves and x 0.6
+  one ring away: 0.627 / 0.451. One Newton step of the correction after every Taubin
+  iteration: 0.623 / 0.454, 0.314, lower mean aspect ratios (pat0002's necrosis 1.161 ->
+  1.113) but non-enhancing Dice 0.9864 -> 0.9735, near-flat faces not fewer (pat0001 at 25
+  iterations 56.5 -> 76.5) and pat0001 2.5 s instead of 0.9. Slides up to half a voxel in a
+  one-voxel box, half their edges, 4 steps: 0.604 / 0.450 with a face of 16.5 on pat0001.
+  The split curves' operator rows blended, a x the core's rule + (1 - a) x the enhancing
+  tumour's, with the slides: a = 0.7 0.597 / 0.478, 0.335; 0.5 0.579 / 0.504, 0.344; 0
+  0.552 / 0.575, 0.377 (the eighteenth session's 0.565 / 0.476 at a = 0.7, from a probe
+  not kept, is not reproduced by this blend of the rows); without the volume correction
+  (and so without the slides) 0.598 / 0.433, 0.563 / 0.459, 0.538 / 0.489, 0.504 / 0.568
+  for a = 1, 0.7, 0.5, 0. More
+  iterations saturate: tumour core / enhancing on pat0002 at 15 / 40 / 80 iterations
+  0.453 / 0.623, 0.429 / 0.624, 0.425 / 0.624; without the volume correction 0.433 / 0.598,
+  0.393 / 0.577, 0.381 / 0.580; marching cubes + Taubin 0.353 / 0.436, 0.299 / 0.413,
+  0.272 / 0.509. None kept.
 """
 
 from __future__ import annotations

@@ -143,3 +143,46 @@ def test_notes_say_when_flips_were_dropped_and_when_volumes_do_not_hold():
     bad = _smoothing_notes({"volume_correction": {"components": 3, "max_rel_residual": 0.2, "new_crossings": 2}})
     assert "did not converge" in bad[0] and "2.0e-01" in bad[0]
     assert "2 crossing face pairs are left" in bad[1]
+
+
+def test_many_labels_with_large_ids_through_the_pipeline():
+    """An atlas-like map (FreeSurfer-style label ids up to 2035, ~27 Voronoi cells in a ball,
+    anisotropic voxels): every label's mesh from ``run_pipeline(multilabel=True)`` is
+    watertight at its voxel volume, adjacent labels share their interface vertices, and the
+    conforming surface has no crossing face pair."""
+    from scipy.spatial import cKDTree
+
+    from meshsmooth.multilabel import extract_multilabel_surface
+    from meshsmooth.multilabel_smooth import smooth_multilabel
+    from meshsmooth.pipeline import run_pipeline
+    from meshsmooth.quality import count_self_intersections
+
+    n, k = 24, 30
+    rng = np.random.default_rng(5)
+    idx = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1)
+    cell = cKDTree(rng.uniform(0, n, (k, 3))).query(idx.reshape(-1, 3))[1].reshape(n, n, n)
+    ids = rng.choice(np.arange(1, 2036), k, replace=False)
+    lab = ids[cell].astype(np.int32)
+    lab[np.linalg.norm(idx - (n - 1) / 2, axis=-1) > n * 0.45] = 0
+    affine = np.diag([0.9, 0.9, 1.5, 1.0])
+    vol = LabelVolume(lab, affine)
+    present = [int(v) for v in np.unique(lab) if v]
+    assert len(present) >= 20 and max(present) > 1000
+    res = run_pipeline(vol, multilabel=True)
+    voxel = 0.9 * 0.9 * 1.5
+    seen = set()
+    for name, item in res.items.items():
+        m = item.smoothed
+        assert topology_report(m.faces)["watertight"], name
+        truth = np.isin(lab, item.labels).sum() * voxel
+        assert abs(compute_signed_volume(m.vertices, m.faces) - truth) <= 1e-8 * truth, name
+        seen.update(item.labels)
+    assert set(present) <= seen
+    surface = smooth_multilabel(extract_multilabel_surface(vol))
+    assert count_self_intersections(surface.vertices, surface.faces)["pairs"] == 0
+    # Shared interfaces: two adjacent labels' meshes meet in the very same vertex positions.
+    a, b = surface.face_labels[np.flatnonzero((surface.face_labels > 0).all(axis=1))[0]]
+    va, vb = (np.round(surface.label_mesh(int(x)).vertices, 9) for x in (a, b))
+    common = set(map(tuple, va)) & set(map(tuple, vb))
+    shared = surface.faces[((surface.face_labels == [a, b]) | (surface.face_labels == [b, a])).all(axis=1)]
+    assert {tuple(p) for p in np.round(surface.vertices[np.unique(shared)], 9)} <= common
