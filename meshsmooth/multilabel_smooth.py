@@ -122,10 +122,23 @@ neighbourhood is put on the staircase itself, and where flips folded it beyond
 that, the smoothing is done again with no flip or relaxation within
 ``_FREEZE_RINGS`` rings of the faces that still cross (``meta['smoothing']['flips_frozen']``;
 BraTS pat0001 with 3 % label noise: 74 vertices, mean aspect ratio 1.20 instead of
-1.27 without flips), and if crossings are still left, without flips at all
-(``meta['smoothing']['flips_dropped']``; 8 of 700 fuzz maps), where the sliver mending
-may still flip the edges of near-flat faces, each round checked for crossings
-(``volume_correction['sliver_flips']``, seventeenth session).
+1.27 without flips), and without flips at all (``meta['smoothing']['flips_dropped']``),
+where the sliver mending may still flip the edges of near-flat faces, each round
+checked for crossings (``volume_correction['sliver_flips']``, seventeenth session).
+Since the nineteenth session the frozen set grows around the crossings each try leaves,
+for up to ``_FREEZE_TRIES`` tries, and of all the results the one kept has the fewest
+crossings, then the fewest faces above ``_SELECT_AR`` (where the crossing repair put
+flipped faces back on the staircase, one can lie flat along a split edge), then the
+lowest mean aspect ratio; before, the first frozen try was kept wherever it left fewer
+crossings, else the result without flips. On pat0001 with another 3 % of label noise
+(seed 1) the third try leaves no crossing: mean aspect ratio 1.304 -> 1.157, faces above
+10 88 -> 2, 4.0 -> 8.0 s. Over the fuzz maps of seeds 0-399 that take this path (88 at the
+defaults, 168 at 30 iterations with ``w_cross`` 0, 176 at 40 without the hold): mean
+aspect ratio 1.612 -> 1.559, 2.276 -> 1.842, 1.817 -> 1.591; faces above 10 1,166 -> 938,
+3,444 -> 2,778, 2,924 -> 2,065; above 100 27 -> 15, 171 -> 47, 99 -> 26; the worst face
+5,080 -> 474, 10,640 -> 49,435 (seed 379: 8 faces above 100, the worst 1,453, before; 2,
+the worst 49,435, now), 9,276 -> 1,124. Clean maps (every BraTS case) never take it: their
+results are bit-identical.
 Specks inside another label that smoothing collapsed (with ``w_cross=0`` and many
 iterations) are pulled back by a second, thorough rescue where the Newton steps
 stall (:func:`meshsmooth.multilabel_volume._correct`). A fuzz campaign of 3,000
@@ -419,6 +432,13 @@ _PLACEMENT_HALF_WIDTH = 0.5  # voxels
 _FLIP_ROUNDS = 1
 # Where flips left crossings: rings around the crossing faces kept unflipped and unrelaxed.
 _FREEZE_RINGS = 3
+# Tries with flips frozen there, each freezing also the rings around the crossings the one
+# before left, before the flips are dropped (BraTS pat0001 with 3 % label noise: the first
+# try left crossings, the third none; mean aspect ratio 1.304 with the flips dropped, 1.157).
+_FREEZE_TRIES = 3
+# Of the results with and without flips the one kept has the fewest crossings, then the fewest
+# faces of aspect ratio above this, then the lowest mean aspect ratio (_result_key).
+_SELECT_AR = 100.0
 # Curvature fairing after the Taubin steps (fair_steps): step factor and largest move per
 # pass, in voxels. Measured on BraTS pat0001 / pat0002 with the regions (curvature sigma of
 # the tumour core, whole tumour, edema; the lowest Dice), 0 / 3 / 5 / 8 passes: tumour core
@@ -1081,23 +1101,40 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     # On noisy label maps flips and relaxation next to labels that touch at an edge or a
     # corner can fold the surface through a sheet it touches, beyond what blending back
     # toward the staircase undoes. Again with no flip or relaxation within a few rings of
-    # the faces that still cross, then (if crossings are left) with no flips at all; the
-    # result with the fewest crossings is kept.
-    frozen = _around_pairs(out.faces, pairs, out.n_vertices, rings=_FREEZE_RINGS)
-    local, pairs_local, _ = _smooth_once(surface, flip_edges=True, operator=None, frozen=frozen, **common)
-    left, left_local = len(pairs), len(pairs_local)
-    best, best_left = out, left
-    if left_local < best_left:
-        best, best_left = local, left_local
-        best.meta["smoothing"]["flips_frozen"] = {"crossings_with_flips": int(left),
-                                                  "frozen_vertices": int(frozen.sum())}
-    if best_left:
-        plain, pairs_plain, _ = _smooth_once(surface, flip_edges=False, operator=None, mend_flips=True, **common)
-        if len(pairs_plain) < best_left:
-            plain.meta["smoothing"]["flips_dropped"] = {"crossings_with_flips": int(left),
-                                                        "edge_flips": int(n_flips)}
-            return plain
+    # the faces that still cross, the frozen set growing around the crossings each try
+    # leaves (up to _FREEZE_TRIES tries), and with no flips at all; kept: the fewest
+    # crossings, then the fewest faces of aspect ratio above _SELECT_AR (where the crossing
+    # repair put flipped faces back on the staircase, a face can lie flat along a split
+    # edge), then the lowest mean aspect ratio (_result_key).
+    left = len(pairs)
+    best, best_key = out, _result_key(out, pairs)
+    frozen = np.zeros(out.n_vertices, bool)
+    for attempt in range(1, _FREEZE_TRIES + 1):
+        frozen |= _around_pairs(out.faces, pairs, out.n_vertices, rings=_FREEZE_RINGS)
+        out, pairs, _ = _smooth_once(surface, flip_edges=True, operator=None, frozen=frozen, **common)
+        key = _result_key(out, pairs)
+        if key < best_key:
+            best, best_key = out, key
+            best.meta["smoothing"]["flips_frozen"] = {"crossings_with_flips": int(left),
+                                                      "frozen_vertices": int(frozen.sum()), "tries": attempt}
+        if not pairs:
+            break
+    plain, pairs_plain, _ = _smooth_once(surface, flip_edges=False, operator=None, mend_flips=True, **common)
+    if _result_key(plain, pairs_plain) < best_key:
+        plain.meta["smoothing"]["flips_dropped"] = {"crossings_with_flips": int(left), "edge_flips": int(n_flips)}
+        return plain
     return best
+
+
+def _result_key(surface, pairs) -> tuple:
+    """How a smoothing result ranks against another (lower is better): its crossing face
+    pairs, then its faces of aspect ratio above ``_SELECT_AR`` (or of zero area), then its
+    mean aspect ratio over the others."""
+    from .quality import compute_aspect_ratio
+
+    ar = compute_aspect_ratio(surface.vertices, surface.faces)
+    ok = ar <= _SELECT_AR
+    return len(pairs), int(np.count_nonzero(~ok)), float(ar[ok].mean()) if ok.any() else np.inf
 
 
 def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newton_steps, relax_iterations,

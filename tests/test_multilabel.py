@@ -1939,15 +1939,17 @@ def test_brats_near_flat_triangles_mended_one_cluster_at_a_time(brats_case, brat
 def test_slivers_mended_where_the_flips_were_dropped(monkeypatch):
     """Where flips left crossings that freezing them near could not undo, the surface is
     smoothed again without flips; the sliver mending may still flip the edges of its
-    near-flat faces there, each round checked for crossings. A fuzz map at 30
-    iterations: worst aspect ratio 41 (12 faces above 8) without the mending, 8.6 (one)
-    with it; every label watertight at its volume, no crossing."""
+    near-flat faces there, each round checked for crossings. A fuzz map at the default
+    15 iterations: worst aspect ratio 30 (10 faces above 8) without the mending, 7.5
+    (none) with it; every label watertight at its volume, no crossing. (Until the
+    nineteenth session this map was checked at 30 iterations; there the frozen flips
+    now undo the crossings, after more tries.)"""
     import meshsmooth.multilabel_smooth as ms
     from meshsmooth.quality import count_self_intersections
 
     lab, aff = noisy_labels(39)
     s = extract_multilabel_surface(LabelVolume(lab, aff))
-    sm = smooth_multilabel(s, iterations=30)
+    sm = smooth_multilabel(s)
     info = sm.meta["smoothing"]
     vc = info["volume_correction"]
     assert "flips_dropped" in info and vc["sliver_flips"] > 0 and info["edge_flips"] == vc["sliver_flips"]
@@ -1955,8 +1957,56 @@ def test_slivers_mended_where_the_flips_were_dropped(monkeypatch):
     check_label_surfaces(sm, lab, abs(np.linalg.det(aff[:3, :3])), rel=1e-8)
     assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0
     monkeypatch.setattr(ms, "_SLIVER_ROUNDS", 0)
-    plain = smooth_multilabel(s, iterations=30)
+    plain = smooth_multilabel(s)
     assert compute_aspect_ratio(plain.vertices, plain.faces).max() > 20
+
+
+
+def _ar_stats(surface):
+    ar = compute_aspect_ratio(surface.vertices, surface.faces)
+    return float(np.max(ar)), float(np.mean(ar[np.isfinite(ar)]))
+
+
+def test_flips_frozen_again_around_the_crossings_a_try_leaves(monkeypatch):
+    """Where freezing the flips near the crossings leaves others, the frozen set grows
+    around those and the smoothing runs again (up to ``_FREEZE_TRIES``), before the
+    flips are dropped everywhere. Fuzz seed 51: the second try undoes every crossing and
+    keeps the flips elsewhere (mean aspect ratio 1.72; with one try the flips were
+    dropped, 2.11); every label watertight at its voxel volume, no crossing."""
+    import meshsmooth.multilabel_smooth as ms
+    from meshsmooth.quality import count_self_intersections
+
+    lab, aff = noisy_labels(51)
+    s = extract_multilabel_surface(LabelVolume(lab, aff))
+    sm = smooth_multilabel(s)
+    info = sm.meta["smoothing"]
+    assert info["flips_frozen"]["tries"] >= 2 and "flips_dropped" not in info
+    check_label_surfaces(sm, lab, abs(np.linalg.det(aff[:3, :3])), rel=1e-8)
+    assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0
+    monkeypatch.setattr(ms, "_FREEZE_TRIES", 1)
+    once = smooth_multilabel(s)
+    assert "flips_dropped" in once.meta["smoothing"]
+    assert _ar_stats(sm)[1] < _ar_stats(once)[1] - 0.2
+
+
+def test_of_the_crossing_free_results_the_one_without_flat_faces_is_kept(monkeypatch):
+    """Fuzz seed 243: with the flips frozen near the crossings the result has none left
+    but a face of aspect ratio 781 (the crossing repair put flipped faces back on the
+    staircase, where one lies flat along a split edge); without flips it has none above
+    8. Ranked by crossings, then faces above ``_SELECT_AR``, then mean aspect ratio, the
+    second is kept; ranked by crossings alone (before the nineteenth session) the first
+    was."""
+    import meshsmooth.multilabel_smooth as ms
+
+    lab, aff = noisy_labels(243)
+    s = extract_multilabel_surface(LabelVolume(lab, aff))
+    sm = smooth_multilabel(s)
+    assert "flips_dropped" in sm.meta["smoothing"]
+    assert _ar_stats(sm)[0] < 10
+    check_label_surfaces(sm, lab, abs(np.linalg.det(aff[:3, :3])), rel=1e-8)
+    monkeypatch.setattr(ms, "_result_key", lambda surface, pairs: (len(pairs),))
+    old = smooth_multilabel(s)
+    assert "flips_frozen" in old.meta["smoothing"] and _ar_stats(old)[0] > ms._SELECT_AR
 
 
 def test_brats_hold_keeps_the_labels_on_their_voxels(brats_case, brats_results, brats_region_aware):
