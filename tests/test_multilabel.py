@@ -1961,7 +1961,6 @@ def test_slivers_mended_where_the_flips_were_dropped(monkeypatch):
     assert compute_aspect_ratio(plain.vertices, plain.faces).max() > 20
 
 
-
 def _ar_stats(surface):
     ar = compute_aspect_ratio(surface.vertices, surface.faces)
     return float(np.max(ar)), float(np.mean(ar[np.isfinite(ar)]))

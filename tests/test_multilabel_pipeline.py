@@ -127,9 +127,8 @@ def test_notes_say_when_flips_were_dropped_and_when_volumes_do_not_hold():
     """A noisy map where flips folded the surface (fuzz seed 13; which maps end there
     changes with the smoothing: seed 72 until the nineteenth session, seeds 13 and 6
     until the fifteenth): the run's notes say it was smoothed again without flips, and
-    every volume held; a correction that did not converge is
-    never reported as held; where flips were only held back near the contacts (seed 66)
-    the notes say that."""
+    every volume held; a correction that did not converge is never reported as held;
+    where flips were only held back near the contacts (seed 66) the notes say that."""
     from meshsmooth.multilabel_pipeline import _smoothing_notes
     from test_multilabel import noisy_labels
 
