@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import streamlit as st
 
-from meshsmooth.errors import MeshsmoothError
+from meshsmooth.core.errors import MeshsmoothError
 
 ROOT = Path(__file__).resolve().parent
 SAMPLE_DIR = ROOT / "sample_data"
@@ -88,7 +88,7 @@ def sample_path() -> Path | None:
 
 @st.cache_resource(max_entries=1, ttl=TTL_S, show_spinner=False)
 def _load_sample(path: str, mtime: float, affine: str = "auto"):
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.io.nifti import load_labels
 
     return load_labels(path, affine=affine)
 
@@ -97,8 +97,8 @@ def _load_sample(path: str, mtime: float, affine: str = "auto"):
 def _load_upload(digest: str, name: str, _data: bytes, affine: str = "auto", threshold: float | None = None):
     # Keyed by digest (hashing hundreds of MB on every rerun would be slow);
     # _data is not hashed by Streamlit because of its leading underscore.
-    from meshsmooth.naming import case_name_from_filename
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.core.naming import case_name_from_filename
+    from meshsmooth.io.nifti import load_labels
 
     # load_labels caps the decompressed size (DEFAULT_MAX_BYTES), so a gzip bomb is refused
     # while decompressing, before it costs the server more than that.
@@ -169,15 +169,15 @@ def volume_digest(volume) -> str:
 # --------------------------------------------------------------------------- labels
 def detect(volume, override: str):
     """Schema detection with the user's override (``"auto"`` for none)."""
-    from meshsmooth.labels import detect_schema
+    from meshsmooth.core.labels import detect_schema
 
     return detect_schema(volume, override=None if override in (None, "auto") else override)
 
 
 @st.cache_data(max_entries=8, ttl=TTL_S, show_spinner=False)
 def label_rows(digest: str, schema_key: str, _volume) -> list:
-    """Rows of :func:`meshsmooth.labels.label_table` (voxels, mL, components per label and region)."""
-    from meshsmooth.labels import SCHEMAS, label_table
+    """Rows of :func:`meshsmooth.core.labels.label_table` (voxels, mL, components per label and region)."""
+    from meshsmooth.core.labels import SCHEMAS, label_table
 
     return label_table(_volume, schema=SCHEMAS[schema_key])
 
@@ -185,7 +185,7 @@ def label_rows(digest: str, schema_key: str, _volume) -> list:
 @st.cache_data(max_entries=8, ttl=TTL_S, show_spinner=False)
 def selection_options(digest: str, schema_key: str, _volume) -> dict:
     """``{name: [label values]}`` of every label and region the user can choose."""
-    from meshsmooth.labels import SCHEMAS, resolve_selection
+    from meshsmooth.core.labels import SCHEMAS, resolve_selection
 
     return resolve_selection(_volume, "all", schema=SCHEMAS[schema_key])
 
@@ -199,7 +199,7 @@ def default_selection(options: dict, volume) -> list:
 @st.cache_data(max_entries=8, ttl=TTL_S, show_spinner=False)
 def slice_image(digest: str, axis: int, schema_key: str, _volume) -> np.ndarray:
     """Colour image of the slice with most labelled voxels, normal to voxel ``axis``."""
-    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.core.labels import SCHEMAS
     from meshsmooth.viz import label_slice_rgb
 
     sch = SCHEMAS[schema_key]
@@ -219,14 +219,14 @@ def slice_edges(volume, axis: int) -> dict:
 # --------------------------------------------------------------------------- smoothing methods
 def method_specs() -> dict:
     """``{method: [ParamSpec, ...]}`` of every smoother, iterations left out (it has its own slider)."""
-    from meshsmooth.smoothing import SMOOTHING_METHODS
+    from meshsmooth.smoothing.methods import SMOOTHING_METHODS
 
     return {name: [p for p in spec.params if p.name != "iterations"] for name, spec in SMOOTHING_METHODS.items()}
 
 
 def method_help(method: str) -> str:
     """One-line description of a smoother and its reference."""
-    from meshsmooth.smoothing import SMOOTHING_METHODS
+    from meshsmooth.smoothing.methods import SMOOTHING_METHODS
 
     spec = SMOOTHING_METHODS[method]
     return f"{spec.help} ({spec.reference})" if spec.reference else spec.help
@@ -240,8 +240,8 @@ def _selection_items(selection: tuple) -> list:
 @st.cache_resource(max_entries=6, ttl=TTL_S, show_spinner=False)
 def surfaces(digest: str, schema_key: str, selection: tuple, _volume) -> dict:
     """Unsmoothed surfaces ``{name: Mesh}`` (world mm, RAS) of the selected labels / regions."""
-    from meshsmooth.labels import SCHEMAS
-    from meshsmooth.surface import extract_surfaces
+    from meshsmooth.core.labels import SCHEMAS
+    from meshsmooth.surface.extract import extract_surfaces
 
     return extract_surfaces(_volume, _selection_items(selection), schema=SCHEMAS[schema_key])
 
@@ -249,14 +249,14 @@ def surfaces(digest: str, schema_key: str, selection: tuple, _volume) -> dict:
 @st.cache_resource(max_entries=24, ttl=TTL_S, show_spinner=False)
 def _operator(mesh_key: tuple, _mesh):
     """Uniform-weight operator (connectivity only) of a mesh: built once, reused by every smoothing."""
-    from meshsmooth.operators import build_operator
+    from meshsmooth.smoothing.operators import build_operator
 
     return build_operator(_mesh.vertices, _mesh.faces, weights="uniform")
 
 
 @st.cache_resource(max_entries=8, ttl=TTL_S, show_spinner=False)
 def _vertex_labels(mesh_key: tuple, _mesh, _volume) -> np.ndarray:
-    from meshsmooth.smoothing import vertex_labels_from_volume
+    from meshsmooth.smoothing.methods import vertex_labels_from_volume
 
     return vertex_labels_from_volume(_mesh.vertices, _volume)
 
@@ -264,7 +264,7 @@ def _vertex_labels(mesh_key: tuple, _mesh, _volume) -> np.ndarray:
 @st.cache_resource(max_entries=48, ttl=TTL_S, show_spinner=False)
 def _smoothed_vertices(mesh_key: tuple, method: str, iterations: int, params: tuple, _mesh,
                        _volume=None) -> np.ndarray:
-    from meshsmooth.smoothing import SMOOTHING_METHODS, smooth
+    from meshsmooth.smoothing.methods import SMOOTHING_METHODS, smooth
 
     kwargs = dict(params)
     # Cotangent weights depend on the positions; smooth() builds that operator itself.
@@ -282,12 +282,12 @@ def _smoothed_vertices(mesh_key: tuple, method: str, iterations: int, params: tu
 def multilabel_regions(digest: str, schema_key: str, selection: tuple, min_component_voxels: int, _volume):
     """Stage 1 of the conforming surfaces, once per file, selection and ``min_component_voxels``.
 
-    :func:`meshsmooth.multilabel_pipeline.extract_multilabel_regions`: the
+    :func:`meshsmooth.multilabel.pipeline.extract_multilabel_regions`: the
     surface and the unsmoothed mesh of every name; no smoothing parameter is in
     the key, so a slider change reuses it.
     """
-    from meshsmooth.labels import SCHEMAS, resolve_selection
-    from meshsmooth.multilabel_pipeline import extract_multilabel_regions
+    from meshsmooth.core.labels import SCHEMAS, resolve_selection
+    from meshsmooth.multilabel.pipeline import extract_multilabel_regions
 
     sel = resolve_selection(_volume, _selection_items(selection), schema=SCHEMAS[schema_key])
     return extract_multilabel_regions(_volume, sel, min_component_voxels=int(min_component_voxels),
@@ -298,7 +298,7 @@ def multilabel_regions(digest: str, schema_key: str, selection: tuple, min_compo
 def _multilabel(digest: str, schema_key: str, selection: tuple, min_component_voxels: int, method: str,
                 iterations: int, params: tuple, _volume) -> dict:
     # Stage 2, keyed by the parameters (stage 1 comes from its own cache).
-    from meshsmooth.multilabel_pipeline import smooth_multilabel_regions
+    from meshsmooth.multilabel.pipeline import smooth_multilabel_regions
 
     regions = multilabel_regions(digest, schema_key, selection, min_component_voxels, _volume)
     pairs, notes = smooth_multilabel_regions(regions, method=method, iterations=int(iterations),
@@ -307,9 +307,9 @@ def _multilabel(digest: str, schema_key: str, selection: tuple, min_component_vo
 
 
 def multilabel_available() -> bool:
-    """Whether :mod:`meshsmooth.multilabel_pipeline` (conforming surfaces) is installed in this tree."""
+    """Whether :mod:`meshsmooth.multilabel.pipeline` (conforming surfaces) is installed in this tree."""
     try:
-        from meshsmooth.multilabel_pipeline import smooth_multilabel_regions  # noqa: F401
+        from meshsmooth.multilabel.pipeline import smooth_multilabel_regions  # noqa: F401
     except ImportError:
         return False
     return True
@@ -318,7 +318,7 @@ def multilabel_available() -> bool:
 def multilabel_methods() -> tuple:
     """Smoothers the conforming multi-label surface supports (junction-aware Taubin)."""
     try:
-        from meshsmooth.multilabel_pipeline import _TAUBIN_METHODS
+        from meshsmooth.multilabel.pipeline import _TAUBIN_METHODS
     except ImportError:
         return ()
     return tuple(_TAUBIN_METHODS)
@@ -348,7 +348,7 @@ def min_component_voxels(state, multilabel: bool) -> int:
 def multilabel_params(state, multilabel: bool) -> dict:
     """The Smooth page's conforming-surface options as smoothing parameters
     (``region_aware``, ``fair_passes``, ``hold_voxels``; see
-    :func:`meshsmooth.multilabel_pipeline.smooth_multilabel_regions`); ``{}`` for
+    :func:`meshsmooth.multilabel.pipeline.smooth_multilabel_regions`); ``{}`` for
     separate surfaces, which have neither."""
     import app_state as S
 
@@ -361,7 +361,7 @@ def multilabel_params(state, multilabel: bool) -> dict:
 
 def schema_has_regions(schema_key: str) -> bool:
     """Whether the schema names composite regions (BraTS: whole tumour, tumour core...)."""
-    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.core.labels import SCHEMAS
 
     return bool(SCHEMAS[schema_key].regions)
 
@@ -386,7 +386,7 @@ def smoothed_pairs(volume, schema_key: str, selection: tuple, method: str, itera
 
     Separate surfaces: one surface per name, smoothed independently (the operator
     of each mesh is built once). Multi-label: one conforming surface whose
-    shared interfaces move together (:mod:`meshsmooth.multilabel`), without the
+    shared interfaces move together (:mod:`meshsmooth.multilabel.surface`), without the
     label components under ``min_component_voxels`` voxels (0: keep all; the
     notes say what was dropped).
     """
@@ -438,12 +438,12 @@ def vertex_scalars(mesh_key: tuple, mode: str, settings: tuple, _original, _smoo
     if mode == "displacement":
         return viz.vertex_displacement(_original.vertices, v)
     if mode == "aspect_ratio":
-        from meshsmooth.quality import compute_aspect_ratio
+        from meshsmooth.metrics.quality import compute_aspect_ratio
 
         ar = compute_aspect_ratio(v, f)
         return viz.vertex_face_average(np.minimum(ar, 50.0), f, len(v))
     if mode == "mean_curvature":
-        from meshsmooth.curvature import compute_mean_curvature
+        from meshsmooth.metrics.curvature import compute_mean_curvature
 
         return np.asarray(compute_mean_curvature(v, f), dtype=np.float64)
     raise ValueError(f"unknown colour mode {mode!r}")
@@ -453,7 +453,7 @@ def vertex_scalars(mesh_key: tuple, mode: str, settings: tuple, _original, _smoo
 @st.cache_data(max_entries=16, ttl=TTL_S, show_spinner=False)
 def metrics(mesh_key: tuple, settings: tuple, _original, _smoothed) -> dict:
     """``{"before": measure(original), "after": measure(smoothed, reference=original)}``."""
-    from meshsmooth.metrics import measure
+    from meshsmooth.metrics.measurement import measure
 
     return {"before": measure(_original), "after": measure(_smoothed, reference=_original)}
 
@@ -465,8 +465,8 @@ def convergence(mesh_key: tuple, methods: tuple, max_iterations: int, step: int,
     Each point continues from the previous one (``step`` more iterations), which
     equals smoothing from scratch for the stateless Laplacian and Taubin filters.
     """
-    from meshsmooth.quality import compute_aspect_ratio, compute_signed_volume
-    from meshsmooth.smoothing import smooth
+    from meshsmooth.metrics.quality import compute_aspect_ratio, compute_signed_volume
+    from meshsmooth.smoothing.methods import smooth
 
     v0 = _mesh.vertices
     vol0 = compute_signed_volume(v0, _mesh.faces)
@@ -486,15 +486,15 @@ def convergence(mesh_key: tuple, methods: tuple, max_iterations: int, step: int,
 
 # --------------------------------------------------------------------------- export
 def mesh_bytes(mesh, fmt: str, frame: str) -> bytes:
-    """The mesh file (``meshsmooth.export``) in ``fmt`` and ``frame``."""
-    from meshsmooth.export import export
+    """The mesh file (``meshsmooth.io.mesh_writers``) in ``fmt`` and ``frame``."""
+    from meshsmooth.io.mesh_writers import export
 
     return export(mesh, fmt, frame=frame)
 
 
 def zip_bytes(case: str, meshes: dict, fmt: str, frame: str, record: dict) -> bytes:
     """A zip (in memory) of one file per mesh, named ``<case>_<label>.<fmt>``, plus ``metrics.json``."""
-    from meshsmooth.naming import output_filename
+    from meshsmooth.core.naming import output_filename
 
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
@@ -532,7 +532,7 @@ def view_figure(volume, schema_key: str, pairs: dict, *, selection: tuple, multi
     import hashlib
 
     from meshsmooth import viz
-    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.core.labels import SCHEMAS
 
     sch = SCHEMAS[schema_key]
     title, scale = viz.COLOR_MODES[color_mode]
@@ -597,7 +597,7 @@ def show_figure(fig, revision: str, *, key: str, renderer: str = "in-place", hei
 
 def quick_summary(pairs: dict) -> dict:
     """Columns of a small table: size, volume before / after and against the voxel count (mm^3, %)."""
-    from meshsmooth.quality import compute_signed_volume
+    from meshsmooth.metrics.quality import compute_signed_volume
 
     cols = {"mesh": [], "vertices": [], "triangles": [], "voxels (mm³)": [],
             "before (mm³)": [], "after (mm³)": [], "after vs voxels": []}
@@ -625,7 +625,7 @@ def current_pairs(state) -> tuple:
         Loading, meshing or smoothing failed (the page shows the message).
     """
     import app_state as S
-    from meshsmooth.errors import InputFileError
+    from meshsmooth.core.errors import InputFileError
 
     volume, error = load_current(state)
     if error:
@@ -747,8 +747,8 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 @st.cache_resource(max_entries=16, ttl=TTL_S, show_spinner=False)
 def distributions(mesh_key: tuple, settings: tuple, _original, _smoothed) -> dict:
     """Per-face aspect ratio and per-vertex mean curvature (1/mm), before and after."""
-    from meshsmooth.curvature import compute_mean_curvature
-    from meshsmooth.quality import compute_aspect_ratio
+    from meshsmooth.metrics.curvature import compute_mean_curvature
+    from meshsmooth.metrics.quality import compute_aspect_ratio
 
     out = {}
     for stage, mesh in (("before", _original), ("after", _smoothed)):

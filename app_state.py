@@ -24,7 +24,7 @@ UPLOAD_ERROR = "upload_error"          # message of the last failed load, or Non
 UPLOADER = "w_uploader"                # the st.file_uploader widget
 
 # --- Load page ---------------------------------------------------------------
-SCHEMA_OVERRIDE = "w_schema"           # "auto" or a key of meshsmooth.labels.SCHEMAS
+SCHEMA_OVERRIDE = "w_schema"           # "auto" or a key of meshsmooth.core.labels.SCHEMAS
 AFFINE = "w_affine"                    # which header transform places the voxels (nifti_transforms)
 USE_THRESHOLD = "w_use_threshold"      # read the upload as a probability map / soft mask
 THRESHOLD = "w_threshold"              # voxels >= this become label 1 (with USE_THRESHOLD)

@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     shape = tuple(int(x) for x in args.shape.split(","))
     workers = [int(w) for w in args.workers.split(",")]
 
-    from meshsmooth.batch import run_batch
+    from meshsmooth.batch.runner import run_batch
 
     with tempfile.TemporaryDirectory(prefix="bench_batch_") as tmp:
         tmp = Path(tmp)

@@ -14,15 +14,15 @@ References (VTK through pyvista, single-threaded in the PyPI wheel):
 
 - curvature: ``PolyData.curvature('mean')`` + ``curvature('gaussian')``
   (vtkCurvatures, twice: it computes one kind per call) against
-  :func:`meshsmooth.curvature.compute_curvature` (H and K together).
+  :func:`meshsmooth.metrics.curvature.compute_curvature` (H and K together).
 - quality: ``cell_quality(['radius_ratio', 'min_angle'])`` (vtkCellQuality)
-  against :func:`meshsmooth.quality.compute_triangle_quality` (both in one pass).
+  against :func:`meshsmooth.metrics.quality.compute_triangle_quality` (both in one pass).
 - self-intersections (of the smoothed mesh): our time only; VTK has no
   single-mesh equivalent at this size.
 - deviation: ``compute_implicit_distance`` (vtkImplicitPolyDataDistance, exact
   unsigned distance = |signed|, one direction, vertices of the smoothed mesh to
   the original surface) against
-  :func:`meshsmooth.deviation.compute_point_to_surface_distances` (same
+  :func:`meshsmooth.metrics.deviation.compute_point_to_surface_distances` (same
   direction). The symmetric :func:`compute_deviation` (both directions) is
   listed against two VTK calls.
 
@@ -89,13 +89,13 @@ def _brats_surface():
         print(f"note: {BRATS} not found; using a voxel ball of radius 40 instead")
         return "ball r=40 (no BraTS data)", *_marching_cubes(_ball_mask())
     try:
-        from meshsmooth.nifti import load_labels
-        from meshsmooth.surface import extract_surface
+        from meshsmooth.io.nifti import load_labels
+        from meshsmooth.surface.extract import extract_surface
 
         m = extract_surface(load_labels(BRATS), None)
         return "BraTS pat0001 labels!=0", m.vertices, m.faces
     except Exception as exc:  # the project's surface module is optional here
-        print(f"note: meshsmooth.surface unavailable ({exc}); using skimage directly")
+        print(f"note: meshsmooth.surface.extract unavailable ({exc}); using skimage directly")
         return "BraTS pat0001 labels!=0", *_marching_cubes(mask)
 
 
@@ -135,9 +135,9 @@ def _laplacian_smooth(v, f, iterations=5, lam=0.5):
 def _bench_mesh(name, v, f, runs):
     import pyvista as pv
 
-    from meshsmooth.curvature import compute_curvature
-    from meshsmooth.deviation import compute_deviation, compute_point_to_surface_distances
-    from meshsmooth.quality import compute_aspect_ratio, compute_triangle_quality
+    from meshsmooth.metrics.curvature import compute_curvature
+    from meshsmooth.metrics.deviation import compute_deviation, compute_point_to_surface_distances
+    from meshsmooth.metrics.quality import compute_aspect_ratio, compute_triangle_quality
 
     poly = pv.PolyData(v, np.hstack([np.full((len(f), 1), 3), f]).ravel())
     vs = _laplacian_smooth(v, f)
@@ -184,7 +184,7 @@ def _bench_mesh(name, v, f, runs):
         rows.append((name, len(v), label, t_ours, ref_name, t_ref, t_ours / t_ref))
     # Self-intersections: no VTK filter does this at this size (vtkIntersectionPolyDataFilter
     # intersects two meshes), so only our time, median of the same number of runs.
-    from meshsmooth.quality import count_self_intersections
+    from meshsmooth.metrics.quality import count_self_intersections
 
     count_self_intersections(vs, f)
     times = []

@@ -9,8 +9,8 @@ region, measured in the same run:
     per-component volume constraints, with the schema's composite regions kept
     smooth where their labels meet, tumour core first (``regions``, as the pipeline
     and the app run it); "ours -reg" is the same without regions;
-(b) skimage marching cubes per label/region (``meshsmooth.surface.extract_surface``)
-    + plain Taubin, 15 iterations (``meshsmooth.smoothing.smooth_taubin``); "VB+Taubin"
+(b) skimage marching cubes per label/region (``meshsmooth.surface.extract.extract_surface``)
+    + plain Taubin, 15 iterations (``meshsmooth.smoothing.methods.smooth_taubin``); "VB+Taubin"
     is plain Taubin (15 iterations) on each label's or region's own voxel-boundary
     mesh, separate meshes from the surface (a) starts from, so that the two differ
     only in the smoothing;
@@ -65,19 +65,19 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from meshsmooth.curvature import compute_curvature  # noqa: E402
-from meshsmooth.labels import detect_schema  # noqa: E402
-from meshsmooth.mesh import topology_report  # noqa: E402
-from meshsmooth.multilabel import drop_small_components, extract_multilabel_surface  # noqa: E402
-from meshsmooth.multilabel_measure import compute_staircase_distance  # noqa: E402
-from meshsmooth.multilabel_pipeline import smoothing_regions  # noqa: E402
-from meshsmooth.multilabel_smooth import smooth_multilabel  # noqa: E402
-from meshsmooth.nifti import load_labels  # noqa: E402
-from meshsmooth.quality import compute_aspect_ratio, compute_signed_volume, count_self_intersections  # noqa: E402
-from meshsmooth.revoxelize import compute_dice, voxelize_mesh  # noqa: E402
-from meshsmooth.smoothing import smooth_taubin  # noqa: E402
-from meshsmooth.surface import extract_surface  # noqa: E402
-from meshsmooth.volume import LabelVolume, crop_to_labels  # noqa: E402
+from meshsmooth.metrics.curvature import compute_curvature  # noqa: E402
+from meshsmooth.core.labels import detect_schema  # noqa: E402
+from meshsmooth.core.mesh import topology_report  # noqa: E402
+from meshsmooth.multilabel.surface import drop_small_components, extract_multilabel_surface  # noqa: E402
+from meshsmooth.multilabel.measure import compute_staircase_distance  # noqa: E402
+from meshsmooth.multilabel.pipeline import smoothing_regions  # noqa: E402
+from meshsmooth.multilabel.smooth import smooth_multilabel  # noqa: E402
+from meshsmooth.io.nifti import load_labels  # noqa: E402
+from meshsmooth.metrics.quality import compute_aspect_ratio, compute_signed_volume, count_self_intersections  # noqa: E402
+from meshsmooth.metrics.revoxelize import compute_dice, voxelize_mesh  # noqa: E402
+from meshsmooth.smoothing.methods import smooth_taubin  # noqa: E402
+from meshsmooth.surface.extract import extract_surface  # noqa: E402
+from meshsmooth.core.volume import LabelVolume, crop_to_labels  # noqa: E402
 
 CASES = ("brats_2013_pat0001_1", "brats_2013_pat0002_1")
 DATA = ROOT.parent / "shared" / "data" / "brats2015"
@@ -407,7 +407,7 @@ BALL_ITERATIONS = (15, 40)
 
 def ball_terraces():
     """Voxel terraces left on digitised balls: the curvature spread relative to the ball's."""
-    from meshsmooth.smoothing import smooth_windowed_sinc
+    from meshsmooth.smoothing.methods import smooth_windowed_sinc
 
     print("\n## Digitised balls: what smoothing leaves of the voxel terraces")
     print("sigma*R: area-weighted sigma of the mean curvature times the radius R of the voxels' volume "

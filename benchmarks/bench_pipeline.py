@@ -14,7 +14,7 @@ of the smoothing and metric kernels, once per process.
 Pipelines
 ---------
 ours, run_pipeline
-    :func:`meshsmooth.nifti.load_labels` (checked, rounded labels) ->
+    :func:`meshsmooth.io.nifti.load_labels` (checked, rounded labels) ->
     :func:`meshsmooth.pipeline.run_pipeline` with its defaults: label table,
     marching-cubes surfaces of the 4 labels and the 3 BraTS regions (7 meshes;
     watertight, outward, world mm), 15 Taubin iterations each, and every metric
@@ -27,8 +27,8 @@ ours, multilabel
     (shared interfaces), junction-aware smoothing with per-label volume
     fidelity, then the same metrics.
 ours, core 4 labels
-    ``load_labels`` -> :func:`meshsmooth.surface.extract_surfaces` of the 4 labels
-    -> 15 Taubin iterations each (:func:`meshsmooth.smoothing.smooth`). No metrics,
+    ``load_labels`` -> :func:`meshsmooth.surface.extract.extract_surfaces` of the 4 labels
+    -> 15 Taubin iterations each (:func:`meshsmooth.smoothing.methods.smooth`). No metrics,
     no regions: the same work as the Slicer-like pipeline.
 ours, core 7
     The same on all 7 labels and regions, still without metrics (the
@@ -93,7 +93,7 @@ def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
 
 
 def ours_run_pipeline(path, *, multilabel=False):
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.io.nifti import load_labels
     from meshsmooth.pipeline import run_pipeline
 
     vol = load_labels(path)
@@ -102,10 +102,10 @@ def ours_run_pipeline(path, *, multilabel=False):
 
 
 def ours_core(path, *, selection):
-    from meshsmooth.labels import label_table
-    from meshsmooth.nifti import load_labels
-    from meshsmooth.smoothing import smooth
-    from meshsmooth.surface import extract_surfaces
+    from meshsmooth.core.labels import label_table
+    from meshsmooth.io.nifti import load_labels
+    from meshsmooth.smoothing.methods import smooth
+    from meshsmooth.surface.extract import extract_surfaces
 
     vol = load_labels(path)
     label_table(vol)
@@ -250,7 +250,7 @@ def profile_run_pipeline(path) -> list:
     them). Serial, the shares are those of the CPU work; the wall time of the
     timed runs above is lower.
     """
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.io.nifti import load_labels
     from meshsmooth.pipeline import run_pipeline
 
     before = os.environ.get("MESHSMOOTH_THREADS")
@@ -294,8 +294,8 @@ _njit = numba.njit
 numba.njit = lambda *a, **k: _njit(*a, **{**k, "cache": sys.argv[1] == "cache"})
 import numpy as np
 t = time.perf_counter()
-from meshsmooth.smoothing import smooth
-from meshsmooth.surface import mask_surface_ijk
+from meshsmooth.smoothing.methods import smooth
+from meshsmooth.surface.extract import mask_surface_ijk
 g = np.mgrid[:40, :40, :40] - 19.5
 v, f = mask_surface_ijk((g ** 2).sum(0) <= 15 ** 2)
 t_import = time.perf_counter() - t
@@ -337,8 +337,8 @@ def jit_cost_rows() -> list:
 
 
 def _fidelity_rows(case_path, results):
-    from meshsmooth.labels import SCHEMAS
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.core.labels import SCHEMAS
+    from meshsmooth.io.nifti import load_labels
 
     vol = load_labels(case_path)
     names = SCHEMAS["brats2015"].labels

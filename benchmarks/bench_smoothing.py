@@ -23,8 +23,8 @@ fallback after, each in its own turns; see ``bench_mesh``):
 - ``paper``: the reference paper's Algorithm 1 in scipy: build the adjacency A
   (COO of the face edges -> CSR, duplicates set to 1) and the degree d, then 15 x (lam, mu) steps of
   ``C = A V / d; V += f (C - V)``.
-- ``ours``: :func:`meshsmooth.operators.build_operator` (numba CSR build) then
-  :func:`meshsmooth.smoothing.smooth_taubin` with that operator (numba kernel).
+- ``ours``: :func:`meshsmooth.smoothing.operators.build_operator` (numba CSR build) then
+  :func:`meshsmooth.smoothing.methods.smooth_taubin` with that operator (numba kernel).
 - ``ours-scipy``: the same with ``MESHSMOOTH_NO_NUMBA=1`` (up to 1M vertices).
 
 Memory: peak resident-set (RSS) increase during one ``ours`` build+smooth call
@@ -156,9 +156,9 @@ def bench_mesh(name, v, f, runs, with_scipy_fallback):
     slowdown did not reproduce, 2.2-3.0 s after VTK against 2.5-2.6 s before, so it
     was noise, and the block order only favoured ours.) The paper-style scipy build
     and iterations are timed before, in turns of their own."""
-    from meshsmooth import _kernels
-    from meshsmooth.operators import build_operator
-    from meshsmooth.smoothing import smooth_taubin
+    from meshsmooth.core import kernels as _kernels
+    from meshsmooth.smoothing.operators import build_operator
+    from meshsmooth.smoothing.methods import smooth_taubin
 
     row = {"mesh": name, "n": len(v), "m": len(f)}
     os.environ["MESHSMOOTH_NO_NUMBA"] = "0"
@@ -249,7 +249,7 @@ def main(argv=None):
     import numba
     import vtk
 
-    from meshsmooth import _kernels
+    from meshsmooth.core import kernels as _kernels
 
     print(f"numba {numba.__version__} threads={numba.get_num_threads()}, vtk "
           f"{vtk.vtkVersion.GetVTKVersion()}, cores={os.cpu_count()}, runs={a.runs}, "
@@ -284,8 +284,8 @@ def print_linearity(small, big, runs):
     """Ours in total (build + 15 iterations) on the 1M and the 10M mesh, timed in turns
     (1M, 10M, 1M, ...) with nothing else between them, so that both see the same
     background load; the table's rows time each mesh in its own block, minutes apart."""
-    from meshsmooth.operators import build_operator
-    from meshsmooth.smoothing import smooth_taubin
+    from meshsmooth.smoothing.operators import build_operator
+    from meshsmooth.smoothing.methods import smooth_taubin
 
     def total(v, f):
         return lambda: smooth_taubin(v, f, iterations=ITERS, operator=build_operator(v, f))

@@ -53,7 +53,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rev", default="e19832e", help="earlier revision (default e19832e)")
     ap.add_argument("--runs", type=int, default=7)
     args = ap.parse_args(argv)
-    from meshsmooth import labels, nifti, surface
+    from meshsmooth.core import labels as labels
+    from meshsmooth.io import nifti as nifti
+    from meshsmooth.surface.extract import extract as surface
 
     with tempfile.TemporaryDirectory() as tmp:
         old = {n: _old_module(args.rev, n, Path(tmp)) for n in ("volume", "nifti", "surface", "labels")}

@@ -14,57 +14,55 @@ and ``meshsmooth --help`` stay fast.
 """
 
 import logging
-import sys
-import types
 from importlib import import_module
 
-from .errors import *  # noqa: F401,F403
-from .errors import __all__ as _errors_all
-from .mesh import Mesh, topology_report
-from .volume import LabelVolume, coarsen, crop_to_labels
+from meshsmooth.core.errors import *  # noqa: F401,F403
+from meshsmooth.core.errors import __all__ as _errors_all
+from meshsmooth.core.mesh import Mesh, topology_report
+from meshsmooth.core.volume import LabelVolume, coarsen, crop_to_labels
 
 __version__ = "0.1.0"
 
 # A library's logger: silent unless the application configures logging (the first
-# numba compile is logged at INFO, see meshsmooth._numba_cache).
+# numba compile is logged at INFO, see meshsmooth.core.numba_cache).
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 _LAZY = {
-    "load_labels": "nifti",
-    "extract_surface": "surface",
-    "extract_surfaces": "surface",
-    "smooth": "smoothing",
-    "SMOOTHING_METHODS": "smoothing",
-    "build_operator": "operators",
-    "measure": "metrics",
-    "export": "export",
+    "load_labels": "io.nifti",
+    "extract_surface": "surface.extract",
+    "extract_surfaces": "surface.extract",
+    "smooth": "smoothing.methods",
+    "SMOOTHING_METHODS": "smoothing.methods",
+    "build_operator": "smoothing.operators",
+    "measure": "metrics.measurement",
+    "export": "io.mesh_writers",
     "run_pipeline": "pipeline",
     "write_outputs": "pipeline",
-    "detect_schema": "labels",
-    "label_table": "labels",
-    "resolve_selection": "labels",
+    "detect_schema": "core.labels",
+    "label_table": "core.labels",
+    "resolve_selection": "core.labels",
     "compare_methods": "compare",
     "load_sample": "sample",
-    "smooth_laplacian": "smoothing",
-    "smooth_taubin": "smoothing",
-    "smooth_label_aware_taubin": "smoothing",
-    "smooth_bilateral": "smoothing",
-    "smooth_curvature_adaptive": "smoothing",
-    "smooth_hc_laplacian": "smoothing",
-    "smooth_windowed_sinc": "smoothing",
-    "vertex_labels_from_volume": "smoothing",
-    "MeshOperator": "operators",
+    "smooth_laplacian": "smoothing.methods",
+    "smooth_taubin": "smoothing.methods",
+    "smooth_label_aware_taubin": "smoothing.methods",
+    "smooth_bilateral": "smoothing.methods",
+    "smooth_curvature_adaptive": "smoothing.methods",
+    "smooth_hc_laplacian": "smoothing.methods",
+    "smooth_windowed_sinc": "smoothing.methods",
+    "vertex_labels_from_volume": "smoothing.methods",
+    "MeshOperator": "smoothing.operators",
     "extract_multilabel_surface": "multilabel",
     "smooth_multilabel": "multilabel",
     "multilabel_pipeline": "multilabel",
     "MultiLabelSurface": "multilabel",
-    "compute_dice": "revoxelize",
-    "voxelize_mesh": "revoxelize",
-    "load_mesh": "meshio",
-    "repair_mesh": "meshio",
-    "run_batch": "batch",
-    "find_label_maps": "batch",
-    "write_report": "report",
+    "compute_dice": "metrics.revoxelize",
+    "voxelize_mesh": "metrics.revoxelize",
+    "load_mesh": "io.mesh_readers",
+    "repair_mesh": "io.mesh_readers",
+    "run_batch": "batch.runner",
+    "find_label_maps": "batch.runner",
+    "write_report": "batch.report",
 }
 
 __all__ = [
@@ -76,23 +74,6 @@ __all__ = [
     "crop_to_labels",
     *_LAZY,
 ]
-
-
-class _Package(types.ModuleType):
-    """The package's module type: two public functions share their name with a
-    submodule (``export``, ``multilabel_pipeline``), and importing a submodule sets
-    it as an attribute of its package. Refusing that one assignment keeps
-    ``meshsmooth.export`` the function whatever was imported first; the submodules
-    stay importable (``from meshsmooth.export import FORMATS``, ``importlib``)."""
-
-    def __setattr__(self, name, value):
-        if name in _SHADOWED and isinstance(value, types.ModuleType):
-            return
-        super().__setattr__(name, value)
-
-
-_SHADOWED = frozenset({"export", "multilabel_pipeline"})  # tests/test_api.py checks the list
-sys.modules[__name__].__class__ = _Package
 
 
 def __getattr__(name):

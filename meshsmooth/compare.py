@@ -2,7 +2,7 @@
 
 For each chosen label/region the unsmoothed marching-cubes surface is built
 once, its sparse operator once, and every method of
-:data:`meshsmooth.smoothing.SMOOTHING_METHODS` runs on it with its defaults
+:data:`meshsmooth.smoothing.methods.SMOOTHING_METHODS` runs on it with its defaults
 (15 iterations; bilateral its own 3). Each row reports, against the unsmoothed
 surface: volume change, aspect-ratio improvement, Pearson correlation of mean
 curvature, curvature sigma reduction, Hausdorff distance, time, and the volume
@@ -11,12 +11,14 @@ error against the voxel truth (voxel count x voxel volume).
 
 from __future__ import annotations
 
-import json
-import sys
 import time
-from pathlib import Path
+from meshsmooth.core.labels import detect_schema, resolve_selection
+from meshsmooth.metrics.measurement import measure
+from meshsmooth.smoothing.methods import smooth, SMOOTHING_METHODS, vertex_labels_from_volume
+from meshsmooth.smoothing.operators import build_operator
+from meshsmooth.surface.extract import extract_surfaces
 
-__all__ = ["compare_methods", "format_table", "add_compare_parser", "COLUMNS"]
+__all__ = ["compare_methods", "format_table", "COLUMNS"]
 
 COLUMNS = (
     ("label", "label/region", "{}"),
@@ -39,7 +41,7 @@ def compare_methods(volume, *, selection="labels", methods=None, iterations: int
     Parameters
     ----------
     volume : LabelVolume
-    selection : see :func:`meshsmooth.labels.resolve_selection`; default every label.
+    selection : see :func:`meshsmooth.core.labels.resolve_selection`; default every label.
     methods : sequence of str, optional
         Default every method. ``label_aware_taubin`` takes its vertex labels from the
         label map under the surface (it differs from Taubin only on surfaces that span
@@ -57,12 +59,6 @@ def compare_methods(volume, *, selection="labels", methods=None, iterations: int
         ``mean_curvature_std`` before/after.
     """
     import numpy as np
-
-    from .labels import detect_schema, resolve_selection
-    from .metrics import measure
-    from .operators import build_operator
-    from .smoothing import SMOOTHING_METHODS, smooth, vertex_labels_from_volume
-    from .surface import extract_surfaces
 
     sch = detect_schema(volume, override=schema).schema
     sel = resolve_selection(volume, selection, schema=sch)
@@ -116,54 +112,3 @@ def format_table(rows) -> str:
     return "\n".join([line(head), sep, *(line(b) for b in body)])
 
 
-def add_compare_parser(sub) -> None:
-    """Register ``meshsmooth compare`` on an argparse subparsers object."""
-    from .cli import METHOD_CHOICES
-    from .labels import SCHEMAS
-    from .nifti_transforms import AFFINE_CHOICES
-
-    p = sub.add_parser("compare", help="every smoothing method on every chosen label, as a table",
-                       description="Table 3 of the reference paper, plus the volume error against voxel "
-                                   "truth, for every method on every chosen label (or region).")
-    p.add_argument("input", nargs="?", default=None, help=".nii/.nii.gz label map (default: the built-in sample)")
-    p.add_argument("--labels", nargs="+", default=None,
-                   help="labels/regions (default: every label; add whole_tumor to see label-aware Taubin differ)")
-    p.add_argument("--methods", nargs="+", choices=METHOD_CHOICES, default=None, help="default: all")
-    p.add_argument("--iterations", type=int, default=15)
-    p.add_argument("--schema", choices=tuple(SCHEMAS), default=None)
-    p.add_argument("--repeats", type=int, default=3, help="timing repeats (median reported)")
-    p.add_argument("--threshold", type=float, default=None,
-                   help="read a probability map / soft mask: voxels >= THRESHOLD become label 1")
-    p.add_argument("--affine", choices=AFFINE_CHOICES, default="auto",
-                   help="which header transform places the voxels (see meshsmooth run --help)")
-    p.add_argument("--out", default=None, help="folder for compare.csv, compare.json and compare.md")
-    p.set_defaults(func=_cmd_compare)
-
-
-def _cmd_compare(args) -> int:
-    import csv
-
-    from .cli import load_input, print_warnings
-    from .export import write_atomic
-
-    volume = load_input(args.input, threshold=args.threshold, affine=args.affine)
-    print_warnings(volume)
-    rows = compare_methods(volume, selection=args.labels or "labels", methods=args.methods,
-                           iterations=args.iterations, schema=args.schema, repeats=args.repeats)
-    table = format_table(rows)
-    print(f"case {volume.name}: {len(rows)} runs")
-    print(table)
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        import io
-
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-        write_atomic(out / "compare.csv", buf.getvalue().encode())
-        write_atomic(out / "compare.json", json.dumps(rows, indent=2).encode())
-        write_atomic(out / "compare.md", (table + "\n").encode())
-        print(f"wrote compare.csv, compare.json, compare.md to {out}/", file=sys.stderr)
-    return 0

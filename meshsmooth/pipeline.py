@@ -13,9 +13,18 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import ParameterError
-from .mesh import Mesh
-from .volume import LabelVolume, coarsen, require_label_volume
+from meshsmooth.core.errors import ParameterError
+from meshsmooth.core.mesh import Mesh
+from meshsmooth.core.volume import LabelVolume, coarsen, require_label_volume
+from meshsmooth.core.labels import detect_schema, label_table, resolve_selection
+from meshsmooth.core.naming import output_filename
+from meshsmooth.io.mesh_writers import export, FORMATS
+from meshsmooth.io.mesh_writers import write_atomic
+from meshsmooth.metrics.measurement import measure_pair
+from meshsmooth.multilabel.pipeline import multilabel_pipeline
+from meshsmooth.smoothing.methods import smooth, vertex_labels_from_volume
+from meshsmooth.surface.extract import copy_mesh, extract_surfaces
+from meshsmooth.core.compiled import map_in_threads
 
 __all__ = ["PipelineItem", "PipelineResult", "run_pipeline", "write_outputs", "settings_dict"]
 
@@ -28,7 +37,7 @@ class PipelineItem:
     labels: list
     original: Mesh
     smoothed: Mesh
-    metrics: dict  # {"before": {...}, "after": {...}} (see meshsmooth.metrics.measure)
+    metrics: dict  # {"before": {...}, "after": {...}} (see meshsmooth.metrics.measurement.measure)
 
 
 @dataclass
@@ -67,7 +76,7 @@ class PipelineResult:
 
 
 def placement_record(volume) -> dict:
-    """Which header transform placed the voxels of ``volume`` (:mod:`meshsmooth.nifti_transforms`),
+    """Which header transform placed the voxels of ``volume`` (:mod:`meshsmooth.io.nifti_transforms`),
     for ``metrics.json``: the voxel-to-RAS affine (mm) and the choice and header field behind it."""
     return {
         "affine_ras": [[float(x) for x in row] for row in volume.affine],
@@ -110,19 +119,19 @@ def run_pipeline(
     Parameters
     ----------
     volume : LabelVolume
-    selection : see :func:`meshsmooth.labels.resolve_selection`; default every label and region.
+    selection : see :func:`meshsmooth.core.labels.resolve_selection`; default every label and region.
     method : str, default: "taubin"
-        Any key of :data:`meshsmooth.smoothing.SMOOTHING_METHODS`.
+        Any key of :data:`meshsmooth.smoothing.methods.SMOOTHING_METHODS`.
     iterations : int, default: 15
     params : dict, optional
         Method parameters (``lam``, ``mu``, ...); validated by the smoother.
     multilabel : bool, default: False
         Build one conforming multi-label surface (shared interfaces, per-label volume
-        fidelity; see :mod:`meshsmooth.multilabel`) instead of separate surfaces.
+        fidelity; see :mod:`meshsmooth.multilabel.surface`) instead of separate surfaces.
     coarsen_factor : int or (3,) int, default: 1
         Label-preserving majority pooling before meshing.
     schema : str, optional
-        Label schema override (see :func:`meshsmooth.labels.detect_schema`).
+        Label schema override (see :func:`meshsmooth.core.labels.detect_schema`).
     min_component_voxels : int, default: 0
         Multi-label only: drop connected components smaller than this (reported in notes).
     progress : callable(fraction: float, message: str), optional
@@ -132,8 +141,6 @@ def run_pipeline(
     PipelineResult
     """
     volume = require_label_volume(volume)
-    from .labels import detect_schema, label_table, resolve_selection
-    from .smoothing import smooth
 
     params = dict(params or {})
     report = progress or (lambda f, m: None)
@@ -146,7 +153,7 @@ def run_pipeline(
     table = label_table(volume, schema=sch)
     sel = resolve_selection(volume, selection, schema=sch)
     timings["labels"] = time.perf_counter() - t0
-    # Where tools place this file's voxels differently (meshsmooth.nifti_transforms).
+    # Where tools place this file's voxels differently (meshsmooth.io.nifti_transforms).
     notes = list(volume.meta.get("warnings", ()))
     if sch.key == "generic" and not detection.overridden:
         notes.append(detection.reason)
@@ -154,8 +161,6 @@ def run_pipeline(
     items = {}
     n = len(sel)
     if multilabel:
-        from .multilabel import multilabel_pipeline
-
         report(0.05, "building the conforming multi-label surface")
         t = time.perf_counter()
         pairs, ml_notes = multilabel_pipeline(
@@ -165,8 +170,6 @@ def run_pipeline(
         notes.extend(ml_notes)
         timings["surface_and_smoothing"] = time.perf_counter() - t
     else:
-        from .surface import copy_mesh, extract_surfaces
-
         report(0.05, "extracting surfaces")
         t = time.perf_counter()
         originals = extract_surfaces(volume, sel, schema=sch)
@@ -183,8 +186,6 @@ def run_pipeline(
                 continue
             extra = {}
             if method == "label_aware_taubin" and "vertex_labels" not in params:
-                from .smoothing import vertex_labels_from_volume
-
                 # Each vertex takes the label of the nearest voxel of this surface's labels.
                 extra["vertex_labels"] = vertex_labels_from_volume(mesh.vertices, volume, labels=sel[name])
             v = smooth(mesh.vertices, mesh.faces, method=method, iterations=iterations, **params, **extra)
@@ -226,7 +227,7 @@ def run_pipeline(
 
 def _measure_pairs(jobs: dict, report) -> dict:
     """``measure_pair`` of every job (key -> (name, original, smoothed, topology)), in
-    threads where free cores allow (:func:`meshsmooth._kernels.thread_count`).
+    threads where free cores allow (:func:`meshsmooth.core.kernels.thread_count`).
 
     The metric kernels release the GIL, so two surfaces are measured side by side
     (BraTS pat0001's six pairs: 193 -> 137 ms on two cores); where only one core is
@@ -234,9 +235,6 @@ def _measure_pairs(jobs: dict, report) -> dict:
     threading layer, one after another. Same results either way. ``report(i, name)``
     is called from this thread only, before each job's result is taken.
     """
-    from ._kernels import map_in_threads
-    from .metrics import measure_pair
-
     def run(job):
         _, orig, smoothed, topo = job
         return measure_pair(orig, smoothed, original_topology=topo)
@@ -262,8 +260,6 @@ def write_outputs(result: PipelineResult, out_dir, *, fmt: str = "stl", frame: s
     """
     if not isinstance(result, PipelineResult):
         raise ParameterError(f"result must be the PipelineResult of run_pipeline, got {type(result).__name__}")
-    from .export import FORMATS, export, write_atomic
-    from .naming import output_filename
 
     if fmt not in FORMATS:
         raise ParameterError(f"unknown mesh format {fmt!r}; expected one of {FORMATS}")

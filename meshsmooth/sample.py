@@ -13,6 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from meshsmooth.io.nifti import load_labels
 
 __all__ = ["SAMPLE_PATH", "SAMPLE_SHAPE", "make_phantom", "write_sample", "load_sample"]
 
@@ -82,11 +83,9 @@ def write_sample(path=SAMPLE_PATH, *, seed: int = 2023) -> Path:
 
 
 def load_sample(affine: str = "auto"):
-    """The built-in sample as a :class:`~meshsmooth.volume.LabelVolume` (regenerated if missing).
+    """The built-in sample as a :class:`~meshsmooth.core.volume.LabelVolume` (regenerated if missing).
 
-    ``affine``: as :func:`meshsmooth.nifti.load_labels` (the sample's sform and qform agree)."""
-    from .nifti import load_labels
-
+    ``affine``: as :func:`meshsmooth.io.nifti.load_labels` (the sample's sform and qform agree)."""
     if not SAMPLE_PATH.exists():
         write_sample()
     return load_labels(SAMPLE_PATH, name="sample_tumor", affine=affine)

@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import MeshError, ParameterError
+from meshsmooth.core.errors import MeshError, ParameterError
+from meshsmooth.smoothing.methods import smooth_taubin
 
 __all__ = [
     "DEFAULT_LIGHTING",
@@ -206,8 +207,6 @@ def decimate_for_display(vertices: np.ndarray, faces: np.ndarray, *, max_faces: 
     import fast_simplification
 
     if guide_iterations:
-        from .smoothing import smooth_taubin
-
         v = smooth_taubin(v, f, iterations=int(guide_iterations))
     # The C++ simplifier under fast_simplification keeps its mesh in global arrays:
     # two calls at once (two app sessions, each a thread of one server) corrupt the
@@ -562,7 +561,7 @@ def slice_edges(axcodes, axis: int) -> dict:
     ----------
     axcodes : sequence of 3 str
         Direction each voxel axis increases towards, e.g. ``("L", "P", "S")``
-        (:attr:`meshsmooth.volume.LabelVolume.axcodes`).
+        (:attr:`meshsmooth.core.volume.LabelVolume.axcodes`).
     axis : {0, 1, 2}
         Voxel axis normal to the slice.
 

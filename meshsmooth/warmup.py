@@ -6,7 +6,7 @@ long: measured on this project's 2-core machine with an empty ``NUMBA_CACHE_DIR`
 the first multi-label ``run_pipeline`` of the built-in sample takes 28-29 s,
 all but half a second of it compiling, on one core (numba compiles one function
 at a time). The kernels also come in two builds, serial and parallel
-(:func:`meshsmooth._kernels.thread_count` picks one per call from the load), so a
+(:func:`meshsmooth.core.kernels.thread_count` picks one per call from the load), so a
 later call on a quieter or busier machine could stall again while the other
 build compiles.
 
@@ -28,7 +28,7 @@ then: on a warm cache the child compiles nothing and ends after 2-5 s of loading
 Nothing is written but numba's own cache; the maps are made here, no user data
 is read. The child and the app compile the same kernels at the same time, which
 numba's cache alone does not survive for two signatures of one kernel (the index
-can come to name the wrong machine code); :mod:`meshsmooth._numba_cache` locks
+can come to name the wrong machine code); :mod:`meshsmooth.core.numba_cache` locks
 each kernel's saves across processes. Set ``MESHSMOOTH_NO_WARMUP=1`` to keep
 :func:`start_warm_up` from starting anything. ``python3 -m meshsmooth.warmup``
 runs the same in the foreground (a server image, a shared install). The command
@@ -42,6 +42,13 @@ import subprocess
 import sys
 
 import numpy as np
+from meshsmooth.core.numba_cache import locking_available, on_kernel_compile
+from meshsmooth.io.nifti import load_labels
+from meshsmooth.pipeline import run_pipeline
+from meshsmooth.smoothing.methods import SMOOTHING_METHODS
+from meshsmooth.viz import decimate_for_display
+from meshsmooth.core.compiled import threadsafe_layer
+from meshsmooth.core.kernels import numba_enabled
 
 __all__ = ["ENV_DISABLE", "COMPILING", "warm_up", "start_warm_up", "warm_up_threads", "warm_up_on_first_compile"]
 
@@ -53,9 +60,7 @@ def warm_up_threads() -> tuple:
     """The ``MESHSMOOTH_THREADS`` values whose kernel builds this machine can choose:
     ``(1,)`` (serial) and, with two or more cores and a thread-safe numba threading
     layer, ``2`` (parallel)."""
-    from ._kernels import _threadsafe_layer
-
-    if (os.cpu_count() or 1) >= 2 and _threadsafe_layer():
+    if (os.cpu_count() or 1) >= 2 and threadsafe_layer():
         return (1, 2)
     return (1,)
 
@@ -103,11 +108,6 @@ def _nifti_bytes(lab: np.ndarray, dtype) -> bytes:
 def _workload(check) -> None:
     """Every compiled path once, at the current ``MESHSMOOTH_THREADS``; ``check()``
     is called before each step."""
-    from .nifti import load_labels
-    from .pipeline import run_pipeline
-    from .smoothing import SMOOTHING_METHODS
-    from .viz import decimate_for_display
-
     # BraTS files store float32 labels (the streamed float path); uint8 as written by us.
     check()
     vol = load_labels(_nifti_bytes(_compact_map(), np.float32), name="warmup")
@@ -154,8 +154,6 @@ def warm_up(threads=None, *, check=_keep_going) -> bool:
         False where numba is off (``MESHSMOOTH_NO_NUMBA``) or not installed: there
         is nothing to compile.
     """
-    from ._kernels import numba_enabled
-
     if not numba_enabled():
         return False
     saved = os.environ.get(_THREADS_ENV)
@@ -187,16 +185,13 @@ def start_warm_up(*, report: bool = False):
     subprocess.Popen or None
         The child (its output discarded unless ``report``), or None where ``MESHSMOOTH_NO_WARMUP`` is
         set, numba is off, or cache saves cannot be locked across processes (no
-        ``fcntl``: see :mod:`meshsmooth._numba_cache`). The child is in the
+        ``fcntl``: see :mod:`meshsmooth.core.numba_cache`). The child is in the
         caller's process group, so stopping the caller from its terminal stops it
         too; stopped otherwise, the caller leaves a child that ends once the step
         it is in is done.
     """
-    from ._kernels import numba_enabled
-    from ._numba_cache import locking_available
-
     # Without flock, two processes saving one kernel could corrupt numba's cache
-    # (meshsmooth._numba_cache): no child there.
+    # (meshsmooth.core.numba_cache): no child there.
     if (os.environ.get(ENV_DISABLE, "").strip() not in ("", "0") or not numba_enabled()
             or not locking_available()):
         return None
@@ -240,13 +235,10 @@ def warm_up_on_first_compile(notify=None, *, start_child: bool = True) -> bool:
         Whether the listener is registered (False where numba is off or missing).
         Registering twice in one process does nothing more.
     """
-    from ._kernels import numba_enabled
-
     if not numba_enabled():
         return False
     if _FIRST_COMPILE["registered"]:
         return True
-    from ._numba_cache import on_kernel_compile
 
     def first_compile(_dispatcher):
         if _FIRST_COMPILE["child"] is not None:
@@ -273,7 +265,7 @@ def _cache_folder() -> str:
     """Where numba keeps the compiled code of one meshsmooth kernel (its cache locator's
     choice: ``NUMBA_CACHE_DIR``, the module's ``__pycache__``, or numba's user folder)."""
     try:
-        from ._metric_kernels import triangle_soup
+        from meshsmooth.metrics._kernels import triangle_soup
 
         return str(triangle_soup._cache.cache_path)
     except Exception:  # numba internals moved

@@ -1,6 +1,6 @@
 """Batch report page: a ``meshsmooth batch`` output folder -> verdicts, mean +- std, plots.
 
-A thin view over :mod:`meshsmooth.report` (the same tables and figures as the
+A thin view over :mod:`meshsmooth.batch.report` (the same tables and figures as the
 folder's ``report.html``); it reads ``results.csv`` and does no geometry.
 """
 
@@ -10,9 +10,10 @@ import streamlit as st
 
 import app_services as svc
 
-from meshsmooth.batch import REPORT_FILE, RESULTS_FILE, read_results
-from meshsmooth.errors import MeshsmoothError
-from meshsmooth import report as R
+from meshsmooth.batch.runner import REPORT_FILE
+from meshsmooth.batch.results import RESULTS_FILE, read_results
+from meshsmooth.core.errors import MeshsmoothError
+from meshsmooth.batch import report as R
 
 # Widget key of this page (kept here: no other page shares it).
 FOLDER_KEY = "batch_report_folder"

@@ -4,8 +4,8 @@ import streamlit as st
 
 import app_services as svc
 import app_state as S
-from meshsmooth.errors import MeshsmoothError
-from meshsmooth.naming import output_filename
+from meshsmooth.core.errors import MeshsmoothError
+from meshsmooth.core.naming import output_filename
 from meshsmooth.pipeline import placement_record
 
 S.init_state()

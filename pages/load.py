@@ -4,8 +4,8 @@ import streamlit as st
 
 import app_services as svc
 import app_state as S
-from meshsmooth.labels import SCHEMAS
-from meshsmooth.nifti_transforms import AFFINE_CHOICES
+from meshsmooth.core.labels import SCHEMAS
+from meshsmooth.io.nifti_transforms import AFFINE_CHOICES
 
 S.init_state()
 
@@ -35,7 +35,7 @@ with right:
               help="A deterministic BraTS-like phantom, 240 x 240 x 155 voxels, BraTS 2023 labels.")
 
 def _threshold_options():
-    """Reading an upload as a probability map / soft mask (meshsmooth.nifti's threshold)."""
+    """Reading an upload as a probability map / soft mask (meshsmooth.io.nifti's threshold)."""
     left, right = st.columns(2, vertical_alignment="center")
     left.checkbox("Read as a probability map", key=S.USE_THRESHOLD, persist_state=S.PERSIST,
                   help="For a probability map or soft mask: voxels at or above the threshold become label 1, "
@@ -46,7 +46,7 @@ def _threshold_options():
 
 
 def _affine_menu(choices, format_func=str):
-    """Which header transform places the voxels (meshsmooth.nifti_transforms)."""
+    """Which header transform places the voxels (meshsmooth.io.nifti_transforms)."""
     st.selectbox("Voxel placement (affine)", list(choices), key=S.AFFINE, persist_state=S.PERSIST,
                  format_func=format_func,
                  help="Which of the file's voxel-to-world transforms places the voxels, and so the meshes. "
@@ -57,7 +57,7 @@ volume, error = svc.load_current(st.session_state)
 uploaded = st.session_state[S.SOURCE] == S.UPLOAD
 if error:
     st.session_state[S.UPLOAD_ERROR] = error
-    from meshsmooth.naming import sanitize_name
+    from meshsmooth.core.naming import sanitize_name
 
     # The raw upload name could hold paths or markdown: show only its sanitised form.
     which = sanitize_name(st.session_state.get(S.UPLOAD_NAME) or "", default="the file")

@@ -4,7 +4,7 @@ import streamlit as st
 
 import app_services as svc
 import app_state as S
-from meshsmooth.errors import MeshsmoothError
+from meshsmooth.core.errors import MeshsmoothError
 
 S.init_state()
 st.title("Smooth")
@@ -39,7 +39,7 @@ with controls:
     svc.ensure_multilabel_default(st.session_state, volume)
     st.checkbox("Conforming multi-label surfaces", key=S.MULTILABEL, persist_state=S.PERSIST, disabled=not ml_ok,
                 help="One surface for all selected labels: shared interfaces move together, no gaps "
-                     "or overlaps between labels." if ml_ok else "meshsmooth.multilabel is not available.")
+                     "or overlaps between labels." if ml_ok else "meshsmooth.multilabel.surface is not available.")
     if st.session_state[S.MULTILABEL] and ml_ok:
         st.number_input("Drop components under (voxels)", min_value=0, step=1, key=S.MIN_COMPONENT_VOXELS,
                         persist_state=S.PERSIST,

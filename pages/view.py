@@ -5,7 +5,7 @@ import streamlit as st
 import app_services as svc
 import app_state as S
 from meshsmooth import viz
-from meshsmooth.errors import MeshsmoothError
+from meshsmooth.core.errors import MeshsmoothError
 
 S.init_state()
 st.title("View")

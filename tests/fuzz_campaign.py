@@ -44,16 +44,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from test_multilabel import noisy_labels  # noqa: E402
 
-from meshsmooth.errors import MeshsmoothError  # noqa: E402
-from meshsmooth.mesh import topology_report  # noqa: E402
-from meshsmooth.multilabel import extract_multilabel_surface  # noqa: E402
-from meshsmooth.labels import SCHEMAS  # noqa: E402
-from meshsmooth.multilabel_pipeline import smoothing_regions  # noqa: E402
-from meshsmooth.multilabel_smooth import smooth_multilabel  # noqa: E402
+from meshsmooth.core.errors import MeshsmoothError  # noqa: E402
+from meshsmooth.core.mesh import topology_report  # noqa: E402
+from meshsmooth.multilabel.surface import extract_multilabel_surface  # noqa: E402
+from meshsmooth.core.labels import SCHEMAS  # noqa: E402
+from meshsmooth.multilabel.pipeline import smoothing_regions  # noqa: E402
+from meshsmooth.multilabel.smooth import smooth_multilabel  # noqa: E402
 from meshsmooth.pipeline import run_pipeline  # noqa: E402
-from meshsmooth.quality import compute_signed_volume, count_self_intersections  # noqa: E402
-from meshsmooth.smoothing import SMOOTHING_METHODS  # noqa: E402
-from meshsmooth.volume import LabelVolume  # noqa: E402
+from meshsmooth.metrics.quality import compute_signed_volume, count_self_intersections  # noqa: E402
+from meshsmooth.smoothing.methods import SMOOTHING_METHODS  # noqa: E402
+from meshsmooth.core.volume import LabelVolume  # noqa: E402
 
 CHECKS = ("multilabel", "options", "methods", "regions", "export")
 
@@ -137,7 +137,7 @@ def check_regions(lab, aff, rng):
 def check_export(lab, aff, rng):
     import trimesh
 
-    from meshsmooth.export import mesh_to_bytes
+    from meshsmooth.io.mesh_writers import mesh_to_bytes
 
     ml = bool(rng.random() < 0.7)
     try:

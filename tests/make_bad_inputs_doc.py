@@ -50,7 +50,7 @@ class BadNifti:
     title: str
     filename: str
     make: object  # () -> bytes
-    error: str  # name of the meshsmooth.errors class expected
+    error: str  # name of the meshsmooth.core.errors class expected
     words: str  # a phrase the message must contain
     cap: int | None = None  # max_bytes for the loader (the bomb only)
 
@@ -151,8 +151,8 @@ NIFTI_CASES = [
 # ----------------------------------------------------------------------------- front doors
 def api_outcome(case: BadNifti) -> tuple[str, str]:
     """(error class name, message) of ``load_labels`` on the case's bytes (``("", "")`` if it loads)."""
-    from meshsmooth.errors import MeshsmoothError
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.core.errors import MeshsmoothError
+    from meshsmooth.io.nifti import load_labels
 
     kwargs = {"max_bytes": case.cap} if case.cap else {}
     try:
@@ -165,7 +165,7 @@ def api_outcome(case: BadNifti) -> tuple[str, str]:
 @contextlib.contextmanager
 def _loader_cap(cap: int | None):
     """Lower ``load_labels``' default ``max_bytes`` (for the bomb through the CLI and the app)."""
-    from meshsmooth import nifti
+    from meshsmooth.io import nifti as nifti
 
     if cap is None:
         yield
@@ -181,7 +181,7 @@ def _loader_cap(cap: int | None):
 
 def cli_outcome(case: BadNifti) -> dict:
     """Run ``meshsmooth run FILE --out DIR`` in this process; exit status, stderr lines, files in --out."""
-    from meshsmooth.cli import main
+    from meshsmooth.cli.commands import main
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / case.filename
@@ -245,8 +245,8 @@ def _quiet_streamlit():
 # ----------------------------------------------------------------------------- unusual but odd: schema
 def schema_fallback_note() -> str:
     """What the user is told when labels lie outside every BraTS convention (labels 1, 5, 7)."""
-    from meshsmooth.labels import detect_schema
-    from meshsmooth.volume import LabelVolume
+    from meshsmooth.core.labels import detect_schema
+    from meshsmooth.core.volume import LabelVolume
 
     lab = np.zeros((10, 10, 10), np.uint8)
     lab[2:4, 2:4, 2:4] = 1
@@ -260,8 +260,8 @@ def transform_outcomes() -> list:
     """``(title, outcome)`` of label maps whose header transforms tools read differently:
     the warnings of ``load_labels`` (``meta['warnings']``; the same text in the run's
     notes and on the Load page), or its error."""
-    from meshsmooth.errors import MeshsmoothError
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.core.errors import MeshsmoothError
+    from meshsmooth.io.nifti import load_labels
 
     base = np.diag([-1.0, -1.0, 1.0, 1.0])
     moved = base.copy()
@@ -306,8 +306,8 @@ def _obj(v, f) -> bytes:
 
 def mesh_cases() -> dict:
     """``{key: (title, bytes, fmt)}`` of broken or odd uploaded meshes."""
-    from meshsmooth.export import export
-    from meshsmooth.mesh import Mesh
+    from meshsmooth.io.mesh_writers import export
+    from meshsmooth.core.mesh import Mesh
 
     v, f = _sphere()
     nan_v = v.copy()
@@ -343,9 +343,9 @@ def mesh_cases() -> dict:
 
 @functools.lru_cache(maxsize=None)
 def mesh_outcomes() -> dict:
-    """``{key: (title, "refused"|"repaired"|"accepted", message)}`` of :func:`meshsmooth.meshio.load_mesh`."""
-    from meshsmooth.errors import MeshsmoothError
-    from meshsmooth.meshio import load_mesh
+    """``{key: (title, "refused"|"repaired"|"accepted", message)}`` of :func:`meshsmooth.io.mesh_readers.load_mesh`."""
+    from meshsmooth.core.errors import MeshsmoothError
+    from meshsmooth.io.mesh_readers import load_mesh
 
     out = {}
     for key, (title, data, fmt) in mesh_cases().items():
@@ -382,9 +382,9 @@ PARAM_CASES = [
 
 @functools.lru_cache(maxsize=None)
 def param_outcomes() -> dict:
-    """``{title: (error class, message)}`` of ``meshsmooth.smoothing.smooth`` on a small sphere."""
-    from meshsmooth.errors import MeshsmoothError
-    from meshsmooth.smoothing import smooth
+    """``{title: (error class, message)}`` of ``meshsmooth.smoothing.methods.smooth`` on a small sphere."""
+    from meshsmooth.core.errors import MeshsmoothError
+    from meshsmooth.smoothing.methods import smooth
 
     v, f = _sphere()
     out = {}
@@ -409,7 +409,7 @@ NAME_CASES = ["../../etc/passwd.nii.gz", "C:\\Users\\dr x\\scan 01.nii.gz", "ré
 
 def name_outcomes() -> list:
     """``[(upload name, case name, exported file name)]`` after sanitising."""
-    from meshsmooth.naming import case_name_from_filename, output_filename
+    from meshsmooth.core.naming import case_name_from_filename, output_filename
 
     return [(n, case_name_from_filename(n), output_filename(case_name_from_filename(n), "whole tumor/../x", "stl"))
             for n in NAME_CASES]
@@ -454,7 +454,7 @@ def render() -> str:
         "",
         "## Label maps (NIfTI)",
         "",
-        "API: `meshsmooth.nifti.load_labels(bytes)` raises the class shown (all subclass `MeshsmoothError` and "
+        "API: `meshsmooth.io.nifti.load_labels(bytes)` raises the class shown (all subclass `MeshsmoothError` and "
         "`ValueError` or `MemoryError`). CLI: `meshsmooth run FILE --out DIR` prints `meshsmooth: error: "
         "<message>` as its only stderr line (naming the file where the table says 'uploaded file'), exits with status 2 and writes nothing into DIR. "
         "App: the Load page shows `Could not load <name>: <message>` in an error box.",
@@ -481,22 +481,22 @@ def render() -> str:
               "Labels outside every BraTS convention (here 1, 5, 7) are meshed as generic labels; "
               "the run's notes (CLI `note:` line, `metrics.json` `notes`) and the app's schema caption say:", "",
               f"> {schema_fallback_note()}", "",
-              "Header transforms that tools read differently (`meshsmooth.nifti_transforms`): nibabel's rule "
+              "Header transforms that tools read differently (`meshsmooth.io.nifti_transforms`): nibabel's rule "
               "(meshsmooth's default) against ITK's (3D Slicer's). The warning is in `meta['warnings']`, the run's "
               "notes and on the Load page, which then offers the transform to use (`affine=`, `--affine`):", "",
               "| header | what the user is told |", "|---|---|"]
     for title, outcome in transform_outcomes():
         lines.append(f"| {_cell(title)} | {_cell(outcome)} |")
     lines += [""]
-    lines += ["## Uploaded meshes (`meshsmooth.meshio.load_mesh`)", "",
+    lines += ["## Uploaded meshes (`meshsmooth.io.mesh_readers.load_mesh`)", "",
               "| input | outcome | message or repair report |", "|---|---|---|"]
     for key, (title, status, text) in mesh_outcomes().items():
         lines.append(f"| {_cell(title)} | {status} | {_cell(text)} |")
-    lines += ["", "## Smoothing parameters (`meshsmooth.smoothing.smooth`)", "",
+    lines += ["", "## Smoothing parameters (`meshsmooth.smoothing.methods.smooth`)", "",
               "| parameters | error | message |", "|---|---|---|"]
     for title, (cls, msg) in param_outcomes().items():
         lines.append(f"| {_cell(title)} | `{cls or '-'}` | {_cell(msg)} |")
-    lines += ["", "## Upload names (`meshsmooth.naming`)", "",
+    lines += ["", "## Upload names (`meshsmooth.core.naming`)", "",
               "| upload name | case name | exported mesh file (label `whole tumor/../x`) |", "|---|---|---|"]
     for raw, case, fname in name_outcomes():
         lines.append(f"| `{_cell(ascii(raw)[1:-1])}` | `{case}` | `{fname}` |")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import meshsmooth
-from meshsmooth.cli import METHOD_CHOICES
+from meshsmooth.cli.commands import METHOD_CHOICES
 
 
 def test_public_names_resolve():
@@ -17,17 +17,17 @@ def test_public_names_resolve():
 
 
 def test_cli_method_choices_equal_the_registry():
-    from meshsmooth.smoothing import SMOOTHING_METHODS
+    from meshsmooth.smoothing.methods import SMOOTHING_METHODS
 
     assert tuple(METHOD_CHOICES) == tuple(SMOOTHING_METHODS)
 
 
 def test_help_lists_every_method_and_does_not_import_the_stack():
-    code = ("import sys; from meshsmooth.cli import build_parser; "
+    code = ("import sys; from meshsmooth.cli.commands import build_parser; "
             "p = build_parser(); print('skimage' in sys.modules, 'numba' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]
-    helptext = subprocess.run([sys.executable, "-m", "meshsmooth.cli", "run", "--help"],
+    helptext = subprocess.run([sys.executable, "-m", "meshsmooth.cli.commands", "run", "--help"],
                               capture_output=True, text=True, check=True).stdout
     for m in METHOD_CHOICES:
         assert m in helptext
@@ -57,7 +57,7 @@ _WRONG_ARGUMENTS = [
 @pytest.mark.parametrize("name, args, expected", _WRONG_ARGUMENTS,
                          ids=[f"{n}-{type(a[0]).__name__}" for n, a, _ in _WRONG_ARGUMENTS])
 def test_wrong_argument_types_say_what_was_expected(name, args, expected):
-    from meshsmooth.errors import MeshsmoothError
+    from meshsmooth.core.errors import MeshsmoothError
 
     with pytest.raises(MeshsmoothError) as info:
         getattr(meshsmooth, name)(*args)
@@ -65,16 +65,16 @@ def test_wrong_argument_types_say_what_was_expected(name, args, expected):
 
 
 def test_smooth_multilabel_refuses_a_label_volume():
-    from meshsmooth.errors import ParameterError
+    from meshsmooth.core.errors import ParameterError
 
     with pytest.raises(ParameterError, match="must be a MultiLabelSurface"):
         meshsmooth.smooth_multilabel(meshsmooth.load_sample())
 
 
 def test_functions_named_like_submodules_stay_functions_after_the_submodule_is_imported():
-    code = ("import meshsmooth.export, meshsmooth.multilabel_pipeline, meshsmooth; "
-            "from meshsmooth.export import FORMATS; "
-            "print(callable(meshsmooth.export), callable(meshsmooth.multilabel_pipeline), len(FORMATS) > 0)")
+    code = ("import meshsmooth.io.mesh_writers, meshsmooth.multilabel.pipeline, meshsmooth; "
+            "from meshsmooth.io.mesh_writers import FORMATS; "
+            "print(callable(meshsmooth.io.mesh_writers), callable(meshsmooth.multilabel.pipeline), len(FORMATS) > 0)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["True", "True", "True"]
     # Every public name that is also a submodule's name is guarded.

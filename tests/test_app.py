@@ -248,7 +248,7 @@ def test_export_page_repeats_the_placement_warning():
 
 def test_the_same_file_placed_two_ways_is_cached_apart():
     import app_services as svc
-    from meshsmooth.volume import LabelVolume
+    from meshsmooth.core.volume import LabelVolume
 
     lab = np.ones((2, 2, 2), np.uint8)
     auto = LabelVolume(lab, np.eye(4), name="x", meta={"digest": "abc", "affine_choice": "auto"})
@@ -268,7 +268,7 @@ def _after_volumes(at: AppTest) -> dict:
 
 
 def test_smooth_page_widgets_and_defaults():
-    from meshsmooth.smoothing import SMOOTHING_METHODS
+    from meshsmooth.smoothing.methods import SMOOTHING_METHODS
 
     at = _smooth_app()
     algo = at.selectbox(key=S.METHOD)
@@ -291,10 +291,10 @@ def test_smooth_page_widgets_and_defaults():
     faces = json.loads(args["faces"])
     assert list(faces) == [tr["meta"]["faces_ref"]] and "i" not in tr
     xyz = np.stack([np.frombuffer(__import__("base64").b64decode(tr[c]["bdata"]), "<f4") for c in "xyz"], 1)
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.io.nifti import load_labels
     from meshsmooth.sample import SAMPLE_PATH
-    from meshsmooth.smoothing import smooth
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.smoothing.methods import smooth
+    from meshsmooth.surface.extract import extract_surface
 
     mesh = extract_surface(load_labels(SAMPLE_PATH), [1], name="necrotic")
     full = smooth(mesh.vertices, mesh.faces, "taubin", 15, lam=0.5, mu=-0.53).astype(np.float32)
@@ -347,9 +347,9 @@ def test_multilabel_is_the_default_for_several_labels():
 def test_multilabel_parameter_change_reuses_the_extraction():
     """A slider change smooths again but does not extract again: the unsmoothed meshes are the same objects."""
     import app_services as svc
-    from meshsmooth.labels import detect_schema
-    from meshsmooth.multilabel_pipeline import multilabel_pipeline
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.core.labels import detect_schema
+    from meshsmooth.multilabel.pipeline import multilabel_pipeline
+    from meshsmooth.io.nifti import load_labels
     from meshsmooth.sample import SAMPLE_PATH
 
     vol = load_labels(SAMPLE_PATH)
@@ -387,7 +387,7 @@ def test_parameter_change_changes_reported_volume():
 
 
 def test_every_method_runs_or_explains():
-    from meshsmooth.smoothing import SMOOTHING_METHODS
+    from meshsmooth.smoothing.methods import SMOOTHING_METHODS
 
     at = _smooth_app()
     for method in SMOOTHING_METHODS:
@@ -630,10 +630,10 @@ def test_zip_holds_meshes_and_metrics(tmp_path):
     import trimesh
 
     import app_services as svc
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.io.nifti import load_labels
     from meshsmooth.sample import SAMPLE_PATH
-    from meshsmooth.smoothing import smooth
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.smoothing.methods import smooth
+    from meshsmooth.surface.extract import extract_surface
 
     vol = load_labels(SAMPLE_PATH)
     mesh = extract_surface(vol, [1], name="necrotic")

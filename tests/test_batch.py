@@ -23,21 +23,10 @@ import numpy as np
 import pytest
 
 from conftest import BRATS_CASES, BRATS_DIR, BRATS_VOXELS
-from meshsmooth.batch import (
-    ID_COLUMNS,
-    METRICS_FILE,
-    ERROR_FILE,
-    BatchSettings,
-    find_label_maps,
-    flatten_record,
-    read_results,
-    run_batch,
-    run_batch_command,
-    write_atomic,
-    write_results,
-)
-from meshsmooth.errors import InputFileError, ParameterError
-from meshsmooth.naming import output_filename
+from meshsmooth.batch.runner import METRICS_FILE, ERROR_FILE, BatchSettings, find_label_maps, run_batch, run_batch_command
+from meshsmooth.batch.results import ID_COLUMNS, flatten_record, read_results, write_atomic, write_results
+from meshsmooth.core.errors import InputFileError, ParameterError
+from meshsmooth.core.naming import output_filename
 
 # Small settings keep the cohort fast: labels only (no composite regions), 10 iterations.
 FAST = BatchSettings(selection=("labels",), iterations=10, fmt="stl")
@@ -367,7 +356,7 @@ def test_rerun_redoes_changed_settings_changed_input_and_incomplete_cases(tmp_pa
 
 
 def test_report_is_self_contained_and_states_verdicts(cohort, local_run):
-    from meshsmooth.report import CRITERIA, evaluate_cases
+    from meshsmooth.batch.report import CRITERIA, evaluate_cases
 
     root, truth = cohort
     out, _ = local_run
@@ -400,7 +389,7 @@ def test_report_is_self_contained_and_states_verdicts(cohort, local_run):
 def test_cli_batch_command(tmp_path, capsys):
     root = tmp_path / "in"
     make_cohort(root, real=False, corrupt=True)
-    from meshsmooth.cli import build_parser, main
+    from meshsmooth.cli.commands import build_parser, main
 
     parser = build_parser()  # `meshsmooth batch` as the console script wires it
     args = parser.parse_args(["batch", str(root), "--out", str(tmp_path / "out"), "--workers", "0",
@@ -477,7 +466,7 @@ def test_report_renders_offline_in_chromium(local_run, output_dir):
 
 
 def test_report_criteria_and_summaries_on_hand_made_rows():
-    from meshsmooth.report import evaluate_cases, evaluate_rows, render_report, summarize_metrics
+    from meshsmooth.batch.report import evaluate_cases, evaluate_rows, render_report, summarize_metrics
 
     rows = [
         {"case": "a", "label": "edema", "status": "ok", "after.volume_error_pct": 0.5,
@@ -518,7 +507,7 @@ def test_worker_init_lets_numba_compile_after_its_threads_started():
     different results than the other workers). Fails without the re-read in
     ``_init_worker``."""
     script = ("import numba\n"
-              "from meshsmooth.batch import _init_worker\n"
+              "from meshsmooth.batch.runner import _init_worker\n"
               "_init_worker()\n"
               "numba.get_num_threads()  # launches the threads, as a cached parallel kernel would\n"
               "f = numba.njit(lambda x: x + 1)\n"

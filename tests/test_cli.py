@@ -1,7 +1,7 @@
 """The ``meshsmooth`` command line as a user runs it: a real subprocess, exit status, stderr, files.
 
 The in-process checks of every bad input are in ``tests/test_reliability.py``;
-here a few go through ``python3 -m meshsmooth.cli`` for real (no traceback, one
+here a few go through ``python3 -m meshsmooth.cli.commands`` for real (no traceback, one
 stderr line, nothing in ``--out``), and good runs are checked end to end.
 """
 
@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def run_cli(*args, cwd=None, timeout=300):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "meshsmooth.cli", *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "meshsmooth.cli.commands", *map(str, args)], capture_output=True,
                           text=True, timeout=timeout, cwd=cwd, env=env)
 
 
@@ -84,7 +84,7 @@ def test_unknown_method_is_an_argparse_error(tmp_path):
 
 
 def test_good_run_writes_meshes_and_metrics_last(tmp_path):
-    from meshsmooth.meshio import load_mesh
+    from meshsmooth.io.mesh_readers import load_mesh
 
     src, lab = two_label_file(tmp_path, "Case 01 (test).nii.gz")
     out = tmp_path / "out"
@@ -119,7 +119,7 @@ def test_progress_bar_is_drawn_on_a_terminal_only(tmp_path):
     # A new pseudo-terminal is 0 columns wide, where tqdm draws nothing: give it 100.
     fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "meshsmooth.cli", "run", str(src), "--out",
+    proc = subprocess.Popen([sys.executable, "-m", "meshsmooth.cli.commands", "run", str(src), "--out",
                              str(tmp_path / "tty"), "--iterations", "2"], stdout=subprocess.DEVNULL,
                             stderr=follower, env=env)
     os.close(follower)
@@ -168,7 +168,7 @@ def test_real_brats_case_small_label(tmp_path):
 
 
 def test_help_answers_without_the_scientific_stack():
-    code = ("import sys, meshsmooth.cli as c\n"
+    code = ("import sys, meshsmooth.cli.commands as c\n"
             "try:\n    c.main(['--help'])\nexcept SystemExit:\n    pass\n"
             "print(sorted(m for m in ('numpy', 'scipy', 'skimage', 'trimesh', 'streamlit') if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth import curvature as cv
-from meshsmooth.quality import compute_face_geometry
+from meshsmooth.metrics.measurement import curvature as cv
+from meshsmooth.metrics.quality import compute_face_geometry
 
 BACKENDS = ["numba", "numpy"]
 RADII = [0.5, 1.0, 7.3, 40.0]
@@ -199,7 +199,7 @@ def test_mixed_area_of_obtuse_triangle():
 
 
 def test_invalid_inputs():
-    from meshsmooth.errors import MeshError, ParameterError
+    from meshsmooth.core.errors import MeshError, ParameterError
 
     s = trimesh.creation.icosphere(1)
     with pytest.raises(MeshError, match="shape"):
@@ -230,7 +230,7 @@ def test_given_boundary_flags_equal_computed_ones():
 
 
 def test_curvature_and_quality_in_one_pass_equal_the_separate_calls():
-    from meshsmooth.quality import compute_triangle_quality
+    from meshsmooth.metrics.quality import compute_triangle_quality
 
     rng = np.random.default_rng(7)
     m = trimesh.creation.icosphere(3)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth import deviation as dv
-from meshsmooth.errors import MeshError, ParameterError
+from meshsmooth.metrics.measurement import deviation as dv
+from meshsmooth.core.errors import MeshError, ParameterError
 
 BACKENDS = ["numba", "numpy"]
 
@@ -122,8 +122,8 @@ def test_plane_and_self_distance():
 def test_backends_agree_and_match_vtk_on_brats_surface():
     pv = pytest.importorskip("pyvista")
     from conftest import brats_path
-    from meshsmooth.nifti import load_labels
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.io.nifti import load_labels
+    from meshsmooth.surface.extract import extract_surface
 
     m = extract_surface(load_labels(brats_path("brats_2013_pat0002_1")), [1])
     rng = np.random.default_rng(5)
@@ -155,9 +155,9 @@ def test_invalid_inputs():
 
 
 def test_serial_and_parallel_grid_searches_agree_and_are_cached_apart(small_case):
-    if not dv._use_numba("auto"):
+    if not dv.numba_selected("auto"):
         pytest.skip("numba is disabled (MESHSMOOTH_NO_NUMBA) or not importable")
-    from meshsmooth import _metric_kernels as mk
+    from meshsmooth.metrics.measurement import _kernels as mk
 
     # numba's disk cache keys on the qualified name and line, not on ``parallel``.
     assert mk.grid_nearest_serial.py_func.__qualname__ != mk.grid_nearest_parallel.py_func.__qualname__
@@ -209,7 +209,7 @@ def test_bilateral_pipeline_on_a_few_voxel_blob_measures_without_error():
     from test_multilabel import noisy_labels
 
     from meshsmooth.pipeline import run_pipeline
-    from meshsmooth.volume import LabelVolume
+    from meshsmooth.core.volume import LabelVolume
 
     lab, aff = noisy_labels(3)
     r = run_pipeline(LabelVolume(lab, aff, name="blob"), method="bilateral", iterations=11)

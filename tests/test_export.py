@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth.errors import ParameterError
-from meshsmooth.export import export, mesh_to_bytes, write_atomic
-from meshsmooth.mesh import Mesh
-from meshsmooth.naming import case_name_from_filename, output_filename, sanitize_name
+from meshsmooth.core.errors import ParameterError
+from meshsmooth.io.mesh_writers import export, mesh_to_bytes
+from meshsmooth.io.mesh_writers import write_atomic
+from meshsmooth.core.mesh import Mesh
+from meshsmooth.core.naming import case_name_from_filename, output_filename, sanitize_name
 
 
 def sample_mesh():
@@ -98,7 +99,7 @@ def test_files_name_their_frame_where_vtk_and_slicer_read_it(tmp_path, fmt, fram
 @pytest.mark.parametrize("fmt", ["stl", "obj", "ply"])
 @pytest.mark.parametrize("frame", ["RAS", "LPS"])
 def test_load_mesh_takes_the_frame_the_file_names(fmt, frame):
-    from meshsmooth.meshio import file_frame, load_mesh
+    from meshsmooth.io.mesh_readers import file_frame, load_mesh
 
     m = sample_mesh()
     data = mesh_to_bytes(m, fmt, frame=frame)
@@ -114,7 +115,7 @@ def test_load_mesh_takes_the_frame_the_file_names(fmt, frame):
 
 def test_slicer_written_and_untagged_files():
     """A header as 3D Slicer writes it is read; an untagged file is RAS unless told."""
-    from meshsmooth.meshio import file_frame, load_mesh
+    from meshsmooth.io.mesh_readers import file_frame, load_mesh
 
     m = sample_mesh()
     lps = mesh_to_bytes(m, "stl", frame="LPS")
@@ -144,7 +145,7 @@ def test_files_written_as_3d_slicer_writes_them_load_in_their_frame(tmp_path, ki
     vtk = pytest.importorskip("vtk")
     from vtk.util.numpy_support import vtk_to_numpy
 
-    from meshsmooth.meshio import load_mesh
+    from meshsmooth.io.mesh_readers import load_mesh
 
     src = vtk.vtkSphereSource()
     src.SetCenter(10.0, -20.0, 30.0)

@@ -14,19 +14,19 @@ import pytest
 from scipy import ndimage
 from skimage.measure import marching_cubes
 
-from meshsmooth import nifti
-from meshsmooth.errors import LabelMapError
-from meshsmooth.labels import label_table
-from meshsmooth.mesh import topology_report
-from meshsmooth.mesh import _topology_report_rows
-from meshsmooth.nifti import load_labels
-from meshsmooth.quality import _numba_available
-from meshsmooth.surface import mask_surface_ijk, remove_cancelling_faces, split_nonmanifold
-from meshsmooth.volume import LabelVolume, crop_to_labels, select_labels
+from meshsmooth.io import nifti as nifti
+from meshsmooth.core.errors import LabelMapError
+from meshsmooth.core.labels import label_table
+from meshsmooth.core.mesh import topology_report
+from meshsmooth.core.mesh import _topology_report_rows
+from meshsmooth.io.nifti import load_labels
+from meshsmooth.core.compiled import numba_available
+from meshsmooth.surface.extract import mask_surface_ijk, remove_cancelling_faces, split_nonmanifold
+from meshsmooth.core.volume import LabelVolume, crop_to_labels, select_labels
 from tests.helpers_nifti import nifti_bytes
 
 RNG = np.random.default_rng(20231213)
-BACKENDS = ("numba", "numpy") if _numba_available() else ("numpy",)
+BACKENDS = ("numba", "numpy") if numba_available() else ("numpy",)
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.int16, np.int32, np.int64])
@@ -246,7 +246,7 @@ def test_capped_inflate_equals_zlib_on_every_member():
     multi = gzip.compress(raw[:1000], compresslevel=1) + gzip.compress(raw[1000:], compresslevel=1) + b"\0" * 8
     assert nifti._gunzip_capped(multi, len(raw), "x") == raw
     assert nifti._gunzip_capped(one, len(raw), "x") == zlib.decompress(one, 31) == raw
-    from meshsmooth.errors import ResourceLimitError
+    from meshsmooth.core.errors import ResourceLimitError
 
     with pytest.raises(ResourceLimitError, match="decompresses to more than"):
         nifti._gunzip_capped(one, len(raw) - 1, "x")
@@ -256,11 +256,11 @@ def test_self_intersections_backends_agree_on_smoothed_brats(brats_case):
     """The compiled crossing search (an x-sweep per grid cell) finds exactly the pairs
     of the NumPy search on a real smoothed multi-label surface, clean and jittered
     (thousands of crossings)."""
-    from meshsmooth.multilabel import extract_multilabel_surface
-    from meshsmooth.multilabel_smooth import smooth_multilabel
-    from meshsmooth.quality import find_self_intersections
+    from meshsmooth.multilabel.surface import extract_multilabel_surface
+    from meshsmooth.multilabel.smooth import smooth_multilabel
+    from meshsmooth.metrics.quality import find_self_intersections
 
-    if not _numba_available():
+    if not numba_available():
         pytest.skip("numba is not installed")
     _, path = brats_case
     sm = smooth_multilabel(extract_multilabel_surface(load_labels(path)))
@@ -278,8 +278,8 @@ def test_self_intersections_backends_agree_on_smoothed_brats(brats_case):
 def _check_boxes_and_grid(v, f):
     """The crossing search's compiled boxes, box grid and both builds of its cell
     kernel against ``_face_boxes``, ``build_triangle_grid`` and each other."""
-    from meshsmooth import _metric_kernels as mk
-    from meshsmooth.quality import _face_boxes
+    from meshsmooth.metrics.measurement import _kernels as mk
+    from meshsmooth.metrics.quality import _face_boxes
 
     v, f = np.ascontiguousarray(v, np.float64), np.ascontiguousarray(f, np.int64)
     bmin, bmax = mk.face_boxes(v, f)
@@ -307,7 +307,7 @@ def test_crossing_search_kernels_on_synthetic_meshes():
     """Boxes, grid and both kernel builds on a jittered sphere and a folded sheet."""
     import trimesh
 
-    if not _numba_available():
+    if not numba_available():
         pytest.skip("numba is not installed")
     s = trimesh.creation.icosphere(subdivisions=4)
     rng = np.random.default_rng(9)

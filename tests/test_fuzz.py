@@ -28,9 +28,9 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from meshsmooth.errors import MeshsmoothError
-from meshsmooth.mesh import topology_report
-from meshsmooth.volume import LabelVolume
+from meshsmooth.core.errors import MeshsmoothError
+from meshsmooth.core.mesh import topology_report
+from meshsmooth.core.volume import LabelVolume
 from tests.helpers_nifti import nifti_bytes
 
 FUZZ = settings(deadline=None, max_examples=12, suppress_health_check=[HealthCheck.too_slow,
@@ -91,9 +91,9 @@ def affines(draw):
 @FUZZ
 @given(labels=label_volumes(), affine=affines(), iterations=st.integers(0, 20))
 def test_pipeline_on_random_volumes_gives_finite_watertight_outward_meshes(labels, affine, iterations):
-    from meshsmooth.metrics import measure
-    from meshsmooth.smoothing import smooth
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.metrics.measurement import measure
+    from meshsmooth.smoothing.methods import smooth
+    from meshsmooth.surface.extract import extract_surface
 
     vol = LabelVolume(labels, affine, name="fuzz")
     ident = LabelVolume(labels, np.eye(4), name="fuzz")
@@ -155,15 +155,15 @@ def test_multilabel_smoothing_on_random_volumes_is_watertight_exact_and_crossing
     boxes: contacts at split edges and corners everywhere), smoothed: every label
     watertight and outward at its voxel volume to 1e-8, no crossing face pair (a
     3,000-map campaign of the same kind, default and random options, found none)."""
-    from meshsmooth.multilabel import extract_multilabel_surface
-    from meshsmooth.multilabel_smooth import smooth_multilabel
-    from meshsmooth.quality import count_self_intersections
+    from meshsmooth.multilabel.surface import extract_multilabel_surface
+    from meshsmooth.multilabel.smooth import smooth_multilabel
+    from meshsmooth.metrics.quality import count_self_intersections
 
     vol = LabelVolume(labels, affine, name="fuzz")
     s = extract_multilabel_surface(vol)
     # regions: the BraTS 2015 regions, tumour core first, as the pipeline smooths them.
-    from meshsmooth.labels import SCHEMAS
-    from meshsmooth.multilabel_pipeline import smoothing_regions
+    from meshsmooth.core.labels import SCHEMAS
+    from meshsmooth.multilabel.pipeline import smoothing_regions
 
     sm = smooth_multilabel(s, w_cross=w_cross, flip_edges=flips,
                            regions=smoothing_regions(SCHEMAS["brats2015"], s.labels) if regions else None)
@@ -181,7 +181,7 @@ def test_multilabel_smoothing_on_random_volumes_is_watertight_exact_and_crossing
 @settings(deadline=None, max_examples=60)
 @given(st.binary(max_size=2048), st.sampled_from([b"", b"\x1f\x8b", b"\x5c\x01\x00\x00"]))
 def test_loader_on_random_bytes_raises_only_meshsmooth_errors(data, prefix):
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.io.nifti import load_labels
 
     try:
         load_labels(prefix + data, max_bytes=1 << 20)
@@ -209,7 +209,7 @@ def _check_loaded(vol):
 @given(st.lists(st.tuples(st.integers(0, 351), st.integers(1, 255)), min_size=1, max_size=6),
        st.booleans())
 def test_loader_on_mutated_headers_raises_only_meshsmooth_errors(flips, gz):
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.io.nifti import load_labels
 
     raw = bytearray(SMALL)
     for pos, xor in flips:
@@ -232,7 +232,7 @@ def real_raw():
 @settings(deadline=None, max_examples=20, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(flips=st.lists(st.tuples(st.integers(0, 351), st.integers(1, 255)), min_size=1, max_size=4))
 def test_loader_on_mutated_real_brats_header(real_raw, flips):
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.io.nifti import load_labels
 
     raw = bytearray(real_raw)
     for pos, xor in flips:
@@ -247,7 +247,7 @@ def test_loader_on_mutated_real_brats_header(real_raw, flips):
 @settings(deadline=None, max_examples=80)
 @given(st.binary(max_size=4096), st.sampled_from(["stl", "obj", "ply", None]))
 def test_mesh_loader_on_random_bytes_raises_only_meshsmooth_errors(data, fmt):
-    from meshsmooth.meshio import load_mesh
+    from meshsmooth.io.mesh_readers import load_mesh
 
     for prefix in (b"", b"ply\nformat ascii 1.0\n", b"solid x\n"):
         try:
@@ -262,7 +262,7 @@ def test_mesh_loader_on_random_bytes_raises_only_meshsmooth_errors(data, fmt):
 def test_mesh_repair_on_random_triangle_sets(n, faces, seed):
     """Random triangles on a few random vertices: refused, or repaired into an edge-manifold,
     consistently wound mesh whose closed parts face outward; inputs untouched."""
-    from meshsmooth.meshio import repair_mesh
+    from meshsmooth.io.mesh_readers import repair_mesh
 
     rng = np.random.default_rng(seed)
     v = rng.normal(size=(n, 3))
@@ -290,7 +290,7 @@ def test_mesh_repair_on_random_triangle_sets(n, faces, seed):
 def test_sanitised_names_are_safe_and_idempotent(name):
     import re
 
-    from meshsmooth.naming import case_name_from_filename, output_filename, sanitize_name
+    from meshsmooth.core.naming import case_name_from_filename, output_filename, sanitize_name
 
     s = sanitize_name(name)
     assert re.fullmatch(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,79}", s), s

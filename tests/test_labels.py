@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from meshsmooth.errors import EmptyLabelError, ParameterError
-from meshsmooth.labels import detect_schema, label_table, resolve_selection
-from meshsmooth.nifti import load_labels
-from meshsmooth.volume import LabelVolume
+from meshsmooth.core.errors import EmptyLabelError, ParameterError
+from meshsmooth.core.labels import detect_schema, label_table, resolve_selection
+from meshsmooth.io.nifti import load_labels
+from meshsmooth.core.volume import LabelVolume
 from tests.conftest import BRATS_VOXELS
 
 
@@ -61,8 +61,8 @@ def test_regions_of_brats2024_leave_the_resection_cavity_out():
 
 
 def test_cli_schema_choices_are_the_schemas():
-    from meshsmooth.cli import build_parser
-    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.cli.commands import build_parser
+    from meshsmooth.core.labels import SCHEMAS
 
     for cmd in (["run"], ["compare"]):
         action = next(a for a in build_parser()._subparsers._group_actions[0].choices[cmd[0]]._actions
@@ -136,8 +136,8 @@ def test_table_refuses_an_unknown_connectivity():
 def test_component_kernel_gives_the_same_with_either_work_array():
     # int32 work space below 2**31 voxels, int64 above: both builds agree.
     pytest.importorskip("numba")
-    from meshsmooth._voxel_kernels import label_components
-    from meshsmooth.labels import _back_offsets
+    from meshsmooth.core._voxel_kernels import label_components
+    from meshsmooth.core.labels import _back_offsets
 
     rng = np.random.default_rng(3)
     lab = ((rng.random((9, 11, 7)) < 0.4) * rng.integers(1, 4, (9, 11, 7))).astype(np.uint8)

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth import curvature as cv
-from meshsmooth import quality as q
-from meshsmooth.errors import MeshError, ParameterError
-from meshsmooth.mesh import Mesh
-from meshsmooth.metrics import compare_metrics, measure, measure_pair
+from meshsmooth.metrics.measurement import curvature as cv
+from meshsmooth.metrics.measurement import quality as q
+from meshsmooth.core.errors import MeshError, ParameterError
+from meshsmooth.core.mesh import Mesh
+from meshsmooth.metrics.measurement import compare_metrics, measure, measure_pair
 
 
 def sphere_mesh(sub=3, radius=5.0, sigma=0.0, seed=0, **meta):
@@ -160,8 +160,8 @@ def test_self_intersections_option():
 
 def test_brats_surfaces_volume_against_voxel_truth(brats_case):
     from conftest import BRATS_VOXELS
-    from meshsmooth.nifti import load_labels
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.io.nifti import load_labels
+    from meshsmooth.surface.extract import extract_surface
 
     case, path = brats_case
     vol = load_labels(path)
@@ -203,12 +203,12 @@ def test_invalid_inputs_and_inputs_untouched():
 
 def test_without_numba_results_match(monkeypatch):
     """With numba absent, every metric falls back to NumPy and agrees to 1e-5 relative."""
-    import meshsmooth.quality as quality
+    import meshsmooth.metrics.quality as quality
 
     ref = sphere_mesh(sub=3, sigma=0.1, seed=4)
     m = sphere_mesh(sub=3, sigma=0.03, seed=5)
     with_numba = measure(m, reference=ref, self_intersections=True)
-    monkeypatch.setattr(quality, "_numba_available", lambda: False)
+    monkeypatch.setattr(quality, "numba_available", lambda: False)
     with pytest.raises(ParameterError, match="numba is not installed"):
         quality.compute_face_geometry(m.vertices, m.faces, backend="numba")
     without = measure(m, reference=ref, self_intersections=True)
@@ -222,7 +222,7 @@ def test_without_numba_results_match(monkeypatch):
 
 
 def test_measure_pair_equals_the_two_calls():
-    from meshsmooth.mesh import topology_report
+    from meshsmooth.core.mesh import topology_report
 
     ref = sphere_mesh(sigma=0.15, seed=3)
     smooth = sphere_mesh()

@@ -10,18 +10,18 @@ import numpy as np
 import pytest
 
 from conftest import BRATS_VOXELS
-from meshsmooth.curvature import compute_curvature
-from meshsmooth.errors import EmptyLabelError, LabelMapError, MeshError, ParameterError
-from meshsmooth.mesh import Mesh, topology_report
-from meshsmooth.multilabel import (
+from meshsmooth.metrics.curvature import compute_curvature
+from meshsmooth.core.errors import EmptyLabelError, LabelMapError, MeshError, ParameterError
+from meshsmooth.core.mesh import Mesh, topology_report
+from meshsmooth.multilabel.surface import (
     MultiLabelSurface,
     compute_component_volumes,
     drop_small_components,
     extract_multilabel_surface,
     multilabel_pipeline,
 )
-from meshsmooth.multilabel_measure import compute_staircase_distance
-from meshsmooth.multilabel_smooth import (
+from meshsmooth.multilabel.measure import compute_staircase_distance
+from meshsmooth.multilabel.smooth import (
     CORNER,
     CURVE,
     INTERFACE,
@@ -29,10 +29,10 @@ from meshsmooth.multilabel_smooth import (
     classify_vertices,
     smooth_multilabel,
 )
-from meshsmooth.multilabel_volume import correct_volumes, label_components, volume_jacobian
-from meshsmooth.quality import compute_signed_volume
-from meshsmooth.revoxelize import compute_dice, compute_winding_grid, voxelize_mesh
-from meshsmooth.volume import LabelVolume
+from meshsmooth.multilabel.volume import correct_volumes, label_components, volume_jacobian
+from meshsmooth.metrics.quality import compute_signed_volume
+from meshsmooth.metrics.revoxelize import compute_dice, compute_winding_grid, voxelize_mesh
+from meshsmooth.core.volume import LabelVolume
 
 
 # ---------------------------------------------------------------------------
@@ -408,7 +408,7 @@ def test_volume_jacobian_matches_finite_differences():
     comp = label_components(s.faces, s.face_labels, s.n_vertices)
     j = volume_jacobian(s.vertices, s.faces, comp["face_component"], comp["n_components"]).toarray()
     rng = np.random.default_rng(0)
-    from meshsmooth.multilabel_volume import signed_volumes
+    from meshsmooth.multilabel.volume import signed_volumes
 
     for _ in range(5):
         v, k = int(rng.integers(s.n_vertices)), int(rng.integers(3))
@@ -424,8 +424,8 @@ def test_volume_jacobian_matches_finite_differences():
 @pytest.mark.parametrize("kernel", ["component_volumes", "component_volumes_about", "normals_and_centroids",
                                     "slot_gradients", "umbrella_rows", "umbrella_rows_regions", "pair_dots"])
 def test_compiled_kernels_match_numpy(kernel):
-    from meshsmooth import multilabel_kernels as mk
-    from meshsmooth.multilabel_volume import _VolumeSystem
+    from meshsmooth.multilabel.surface import _kernels as mk
+    from meshsmooth.multilabel.volume import _VolumeSystem
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -443,8 +443,8 @@ def test_compiled_kernels_match_numpy(kernel):
     elif kernel == "normals_and_centroids":
         args = (v, s.faces)
     elif kernel.startswith("umbrella_rows"):
-        from meshsmooth._kernels import build_adjacency
-        from meshsmooth.multilabel_smooth import _corner_keys, region_sheets
+        from meshsmooth.core.kernels import build_adjacency
+        from meshsmooth.multilabel.smooth import _corner_keys, region_sheets
 
         cls = classify_vertices(s.faces, s.face_labels, s.n_vertices)
         assert np.any(cls["kind"] == CURVE) and np.any(cls["kind"] == CORNER)
@@ -472,7 +472,7 @@ def test_compiled_kernels_match_numpy(kernel):
 
 
 def test_component_volumes_do_not_depend_on_the_reference_points():
-    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel.surface import _kernels as mk
 
     lab = random_labels(4)
     s = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, AFFINES["oblique"])),
@@ -488,8 +488,8 @@ def test_component_volumes_do_not_depend_on_the_reference_points():
 @pytest.mark.parametrize("case", ["three_sectors", "random0", "random2"])
 def test_compiled_flip_round_matches_numpy(case):
     """Same flips, same faces, on the staircase and on smoothed and jittered positions."""
-    from meshsmooth import multilabel_kernels as mk
-    from meshsmooth.multilabel_flips import _flip_once, orient_by_label
+    from meshsmooth.multilabel.surface import _kernels as mk
+    from meshsmooth.multilabel.flips import _flip_once, orient_by_label
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -518,9 +518,9 @@ def _same_surface_cases():
 
 
 def _check_taubin_steps(s):
-    from meshsmooth import multilabel_kernels as mk
-    from meshsmooth.multilabel_flips import orient_by_label
-    from meshsmooth.multilabel_smooth import _taubin_steps
+    from meshsmooth.multilabel.surface import _kernels as mk
+    from meshsmooth.multilabel.flips import orient_by_label
+    from meshsmooth.multilabel.smooth import _taubin_steps
 
     f, fl = orient_by_label(s.faces, s.face_labels)
     for w in (0.0, 0.3):
@@ -542,10 +542,10 @@ def _check_taubin_steps(s):
 
 def _check_adjacency_after_flips(s):
     """Three flip passes on smoothed positions: the updated adjacency is the rebuilt one."""
-    from meshsmooth import multilabel_kernels as mk
-    from meshsmooth._kernels import build_adjacency
-    from meshsmooth.multilabel_flips import flip_interface_edges, orient_by_label
-    from meshsmooth.multilabel_smooth import _operator_after_flips, _topology
+    from meshsmooth.multilabel.surface import _kernels as mk
+    from meshsmooth.core.kernels import build_adjacency
+    from meshsmooth.multilabel.flips import flip_interface_edges, orient_by_label
+    from meshsmooth.multilabel.smooth import _operator_after_flips, _topology
 
     f, fl = orient_by_label(s.faces, s.face_labels)
     x = smooth_multilabel(s, flip_edges=False, preserve_volume=False).vertices
@@ -566,7 +566,7 @@ def _check_adjacency_after_flips(s):
 
 
 def _check_component_points(s):
-    from meshsmooth.multilabel_volume import _component_points
+    from meshsmooth.multilabel.volume import _component_points
 
     comp = label_components(s.faces, s.face_labels, s.n_vertices)
     for fc in (comp["face_component"], comp["face_component"][:, ::-1]):
@@ -577,8 +577,8 @@ def _check_component_points(s):
 
 def _check_volume_slots(s):
     """The compiled slots of the volume system are the sorted ones, array for array."""
-    from meshsmooth.multilabel_smooth import _topology
-    from meshsmooth.multilabel_volume import _VolumeSystem
+    from meshsmooth.multilabel.smooth import _topology
+    from meshsmooth.multilabel.volume import _VolumeSystem
 
     topo = _topology(s)
     comp = topo["components"]
@@ -594,7 +594,7 @@ def _check_volume_slots(s):
             assert a.dtype == b.dtype and np.array_equal(a, b), name
     # After edge flips, the rows of the changed faces looked up again, both ways, and a
     # face that no flip makes (a vertex of another component) refused both ways.
-    from meshsmooth.multilabel_flips import flip_interface_edges
+    from meshsmooth.multilabel.flips import flip_interface_edges
 
     f = topo["faces"]
     x = smooth_multilabel(s, flip_edges=False, preserve_volume=False).vertices
@@ -619,7 +619,7 @@ def _check_volume_slots(s):
 @pytest.mark.parametrize("check", [_check_taubin_steps, _check_adjacency_after_flips, _check_component_points,
                                    _check_volume_slots])
 def test_same_surface_fast_paths_match_numpy_on_synthetic(check):
-    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel.surface import _kernels as mk
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -630,7 +630,7 @@ def test_same_surface_fast_paths_match_numpy_on_synthetic(check):
 @pytest.mark.parametrize("check", [_check_taubin_steps, _check_adjacency_after_flips, _check_component_points,
                                    _check_volume_slots])
 def test_same_surface_fast_paths_match_numpy_on_brats(check, brats_case, brats_results):
-    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel.surface import _kernels as mk
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -640,7 +640,7 @@ def test_same_surface_fast_paths_match_numpy_on_brats(check, brats_case, brats_r
 
 
 def _all_rows_region(s, region):
-    from meshsmooth.multilabel import _in_region
+    from meshsmooth.multilabel.surface import _in_region
 
     inside = _in_region(s.face_labels, region)
     return np.flatnonzero(inside[:, 0] ^ inside[:, 1])
@@ -668,8 +668,8 @@ def test_region_rows_from_the_label_index_are_the_full_scan():
 def test_compiled_flip_round_matches_numpy_on_brats(brats_case, brats_results):
     """The compiled round's shortcut (no atan2 where both opposite angles are at most
     90 degrees) keeps every flip of the NumPy rule on real smoothed positions."""
-    from meshsmooth import multilabel_kernels as mk
-    from meshsmooth.multilabel_flips import _flip_once, orient_by_label
+    from meshsmooth.multilabel.surface import _kernels as mk
+    from meshsmooth.multilabel.flips import _flip_once, orient_by_label
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -726,9 +726,9 @@ def test_smoothing_does_not_depend_on_how_each_face_row_is_written(flip_edges):
 
 
 def test_compiled_relaxation_matches_numpy():
-    from meshsmooth import multilabel_kernels as mk
-    from meshsmooth.multilabel_flips import orient_by_label
-    from meshsmooth.multilabel_smooth import _relax_tangentially
+    from meshsmooth.multilabel.surface import _kernels as mk
+    from meshsmooth.multilabel.flips import orient_by_label
+    from meshsmooth.multilabel.smooth import _relax_tangentially
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -783,7 +783,7 @@ def test_slivers_the_volume_correction_folds_are_mended(seed, iterations, hold, 
     them locally and corrects the volumes there again: every face at most _SLIVER_AR
     (8), every label watertight at its voxel volume, no crossing, the count in the
     volume correction's record."""
-    from meshsmooth import multilabel_smooth as ms
+    from meshsmooth.multilabel.surface import smooth as ms
 
     lab = blurred_blobs(seed)
     s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
@@ -811,8 +811,8 @@ def test_hold_voxels_out_of_range_is_refused_by_name(bad):
 def test_compiled_faces_near_matches_numpy_and_covers_every_overlap():
     from scipy.spatial import cKDTree
 
-    from meshsmooth import multilabel_kernels as mk
-    from meshsmooth.multilabel_smooth import _faces_near
+    from meshsmooth.multilabel.surface import _kernels as mk
+    from meshsmooth.multilabel.smooth import _faces_near
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -857,7 +857,7 @@ def test_topology_cache_follows_in_place_edits():
 
 @pytest.mark.parametrize("case", sorted(SYNTHETIC))
 def test_compiled_label_components_match_scipy(case, monkeypatch):
-    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel.surface import _kernels as mk
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -874,8 +874,8 @@ def test_compiled_label_components_match_scipy(case, monkeypatch):
 
 @pytest.mark.parametrize("case", sorted(SYNTHETIC))
 def test_compiled_vertex_classes_match_classify_vertices(case):
-    from meshsmooth import multilabel_kernels as mk
-    from meshsmooth.multilabel_smooth import _pair_ids
+    from meshsmooth.multilabel.surface import _kernels as mk
+    from meshsmooth.multilabel.smooth import _pair_ids
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -890,7 +890,7 @@ def test_compiled_vertex_classes_match_classify_vertices(case):
 def test_operator_after_flips_matches_a_fresh_classification():
     """Flips keep vertex classes and junction edges: reusing the first classification
     gives the operator of the flipped faces."""
-    from meshsmooth.multilabel_flips import flip_interface_edges, orient_by_label
+    from meshsmooth.multilabel.flips import flip_interface_edges, orient_by_label
 
     s = extract_multilabel_surface(LabelVolume(three_sectors(), AFFINES["oblique"]))
     f, fl = orient_by_label(s.faces, s.face_labels)
@@ -908,8 +908,8 @@ def test_operator_after_flips_matches_a_fresh_classification():
 def test_local_crossing_check_finds_what_the_global_one_finds():
     """Moving a few faces through the surface: the check restricted to the moved faces and
     their neighbourhood reports the same new pairs as the test of every face."""
-    from meshsmooth.multilabel_smooth import _crossings_at
-    from meshsmooth.quality import find_self_intersections
+    from meshsmooth.multilabel.smooth import _crossings_at
+    from meshsmooth.metrics.quality import find_self_intersections
 
     s = extract_multilabel_surface(LabelVolume(nested_balls(), np.eye(4)))
     x = smooth_multilabel(s, preserve_volume=False).vertices
@@ -951,8 +951,8 @@ def test_correct_volumes_moves_along_normals_not_about_the_origin():
 
 
 def test_smoothing_improves_a_ball_like_taubin_does_on_marching_cubes(ball_labels):
-    from meshsmooth.smoothing import smooth_taubin
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.smoothing.methods import smooth_taubin
+    from meshsmooth.surface.extract import extract_surface
 
     mask, radius = ball_labels
     lab = mask.astype(np.int16)
@@ -990,8 +990,8 @@ def test_more_iterations_remove_the_terraces_of_a_large_ball():
     the hold off. Truth: the sphere (its curvature spread is 0). Measured
     (bench_multilabel.py --balls, R = 20): spread x R 1.69 at 15 iterations, 1.11 at 40,
     0.90 at 40 with hold_voxels=0; marching cubes + Taubin 15 / 40: 1.89 / 1.06."""
-    from meshsmooth.smoothing import smooth_taubin
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.smoothing.methods import smooth_taubin
+    from meshsmooth.surface.extract import extract_surface
 
     r, n = 20, 46
     centre = np.full(3, (n - 1) / 2 + 0.3)  # off the lattice
@@ -1020,7 +1020,7 @@ def test_more_iterations_remove_the_terraces_of_a_large_ball():
 
 
 def test_flip_turns_a_bad_diagonal_of_one_quad():
-    from meshsmooth.multilabel_flips import flip_interface_edges
+    from meshsmooth.multilabel.flips import flip_interface_edges
 
     # A kite a(0,0) c(1,-.2) b(2,0) d(1,.2): the long diagonal a-b has opposite angles
     # of 2*atan(1/0.2) = 157 degrees each, so it is flipped to the short c-d.
@@ -1074,7 +1074,7 @@ def delaunay_violations(v, f, fl):
 
 @pytest.mark.parametrize("case", ["nested_balls", "three_sectors", "random"])
 def test_flips_leave_a_delaunay_watertight_conforming_surface(case):
-    from meshsmooth.multilabel_flips import flip_interface_edges, orient_by_label
+    from meshsmooth.multilabel.flips import flip_interface_edges, orient_by_label
 
     lab = random_labels(2) if case == "random" else SYNTHETIC[case]()
     s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
@@ -1154,9 +1154,9 @@ def test_volume_correction_that_pushes_a_speck_through_a_sheet_is_undone(seed):
     """The plain correction makes crossings here (specks re-inflated next to a sheet);
     the blend back toward the voxel boundary removes all of them, every volume stays
     exact, and the crossing count (brute force, written here) is 0 for every label."""
-    from meshsmooth.multilabel_smooth import _crossings_at, _topology
-    from meshsmooth.multilabel_volume import _correct
-    from meshsmooth.quality import find_self_intersections
+    from meshsmooth.multilabel.smooth import _crossings_at, _topology
+    from meshsmooth.multilabel.volume import _correct
+    from meshsmooth.metrics.quality import find_self_intersections
 
     lab = speckled_blobs(seed)
     s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
@@ -1215,7 +1215,7 @@ def noisy_labels(seed):
 def test_voxel_boundary_has_no_crossings_under_rotated_affines(seed):
     """Coplanar staircase faces and split contact vertices touch; a rotated affine's
     rounding used to tip near-zero orientations and count 1-18 crossings here."""
-    from meshsmooth.quality import find_self_intersections
+    from meshsmooth.metrics.quality import find_self_intersections
 
     lab, aff = noisy_labels(seed)
     s = extract_multilabel_surface(LabelVolume(lab, aff))
@@ -1254,7 +1254,7 @@ def test_noisy_label_maps_smooth_without_crossings_and_with_exact_volumes(seed, 
 
 
 def _check_noisy_result(sm, s, lab, aff, seed, options, path):
-    from meshsmooth.quality import count_self_intersections
+    from meshsmooth.metrics.quality import count_self_intersections
 
     info = sm.meta["smoothing"]
     fix = info["volume_correction" if options.get("preserve_volume", True) else "crossing_repair"]
@@ -1288,8 +1288,8 @@ def test_a_flip_round_rewrites_each_face_once_when_two_scores_round_alike(monkey
     twice, and labels 2 and 3 were left with 4 open edges each. Each face's winner is now
     kept by index (compiled) or rank (NumPy). Checked on every flip call of that run, with
     both versions of the round, and on the result."""
-    import meshsmooth.multilabel_flips as mf
-    from meshsmooth.multilabel_kernels import flip_round
+    import meshsmooth.multilabel.flips as mf
+    from meshsmooth.multilabel._kernels import flip_round
 
     lab, aff = noisy_labels(7132)
     s = extract_multilabel_surface(LabelVolume(lab, aff))
@@ -1338,7 +1338,7 @@ def test_repair_on_the_staircase_keeps_touching_copies_apart_for_stl(seed, optio
 
     import trimesh
 
-    from meshsmooth.export import mesh_to_bytes
+    from meshsmooth.io.mesh_writers import mesh_to_bytes
 
     lab, aff = noisy_labels(seed)
     # Without the curvature fairing, as found (with it these maps need no staircase repair).
@@ -1496,7 +1496,7 @@ def test_specks_are_counted_and_pointed_at_in_the_notes():
     whose target is negative), and the notes say how to drop them."""
     from scipy import ndimage
 
-    from meshsmooth.multilabel_pipeline import _smoothing_notes
+    from meshsmooth.multilabel.pipeline import _smoothing_notes
 
     lab = specks()
     s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
@@ -1555,7 +1555,7 @@ def test_invalid_inputs_raise_with_the_wrong_value():
 
 
 def test_wrappers_in_multilabel_module_are_the_real_functions():
-    import meshsmooth.multilabel as ml
+    import meshsmooth.multilabel.surface as ml
 
     lab = adjacent_boxes()
     s = ml.extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
@@ -1593,7 +1593,7 @@ def brats_results():
 
     def get(case, path):
         if case not in cache:
-            from meshsmooth.nifti import load_labels
+            from meshsmooth.io.nifti import load_labels
 
             vol = load_labels(path)
             s = extract_multilabel_surface(vol)
@@ -1610,7 +1610,7 @@ def check_brats_items(sm, vol, case, *, rel, dice_above=None):
     """Every label and BraTS region of ``sm``: watertight, within ``rel`` of its voxel
     volume and (``dice_above``) re-voxelised with a Dice above it. Returns
     ``{name: (labels, mesh)}`` for further checks."""
-    from meshsmooth.volume import crop_to_labels
+    from meshsmooth.core.volume import crop_to_labels
 
     box = crop_to_labels(vol, margin=2)  # every voxel outside it is background
     out = {}
@@ -1647,8 +1647,8 @@ def test_brats_volume_topology_and_dice(brats_case, brats_results):
 def test_brats_fragmented_label_beats_marching_cubes_taubin(brats_case, brats_results):
     """On the fragmented non-enhancing label, ours keeps the volume where MC+Taubin loses it,
     with better triangles and a lower curvature spread."""
-    from meshsmooth.smoothing import smooth_taubin
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.smoothing.methods import smooth_taubin
+    from meshsmooth.surface.extract import extract_surface
 
     case, path = brats_case
     vol, s, sm = brats_results(case, path)
@@ -1671,8 +1671,8 @@ def test_brats_fragmented_label_beats_marching_cubes_taubin(brats_case, brats_re
 @pytest.fixture(scope="module")
 def brats_mc_taubin():
     """Plain Taubin reference: skimage marching cubes per label/region + 15 Taubin iterations."""
-    from meshsmooth.smoothing import smooth_taubin
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.smoothing.methods import smooth_taubin
+    from meshsmooth.surface.extract import extract_surface
 
     cache = {}
 
@@ -1743,7 +1743,7 @@ def test_brats_self_intersections(brats_case, brats_results):
     and where the volume correction pushes a re-inflated speck through a nearby sheet
     (19 face pairs on pat0001, 9 on pat0002 before the fix) the neighbourhood is
     blended back toward the voxel boundary and corrected again."""
-    from meshsmooth.quality import count_self_intersections
+    from meshsmooth.metrics.quality import count_self_intersections
 
     case, path = brats_case
     vol, s, sm = brats_results(case, path)
@@ -1769,7 +1769,7 @@ def _crossings_off_contacts(m, *, apart_mm=0.01):
     vertices 1/1000 of an edge apart, and the faces there can cross each other by that
     much (pat0002's tumour core: 2 such pairs, vertices 0.0023 mm apart). Any other pair
     has no two vertices within ``apart_mm``."""
-    from meshsmooth.quality import find_self_intersections
+    from meshsmooth.metrics.quality import find_self_intersections
 
     n = 0
     for a, b in find_self_intersections(m.vertices, m.faces):
@@ -1782,8 +1782,8 @@ def _crossings_off_contacts(m, *, apart_mm=0.01):
 @pytest.fixture(scope="module")
 def brats_region_aware():
     """The BraTS cases smoothed as the pipeline does it: the schema's regions, tumour core first."""
-    from meshsmooth.multilabel_pipeline import smoothing_regions
-    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.multilabel.pipeline import smoothing_regions
+    from meshsmooth.core.labels import SCHEMAS
 
     cache = {}
 
@@ -1802,7 +1802,7 @@ def test_brats_region_aware_smoothing_smooths_the_tumour_core_and_keeps_every_vo
     the enhancing label 0.485 -> 0.482 and 0.634 -> 0.667. Every label and region still
     watertight at its voxel volume, Dice > 0.94 (pat0002's 163-voxel necrosis 0.946), no
     crossing, every vertex within a voxel of the voxel boundary (max 0.95 / 0.89 mm)."""
-    from meshsmooth.quality import count_self_intersections
+    from meshsmooth.metrics.quality import count_self_intersections
 
     case, path = brats_case
     vol, s, plain = brats_results(case, path)
@@ -1842,7 +1842,7 @@ def test_brats_smoother_than_plain_taubin_on_the_same_voxel_boundary_meshes(
     meets the tumour core's smooth surface at creases (0.597 without the regions,
     0.543 without regions or volume correction; 0.651 before the split curves slid,
     eighteenth session)."""
-    from meshsmooth.smoothing import smooth_taubin
+    from meshsmooth.smoothing.methods import smooth_taubin
 
     case, path = brats_case
     vol, s, _ = brats_results(case, path)
@@ -1869,9 +1869,9 @@ def test_brats_sliding_the_split_curves_lowers_the_core_and_its_labels_spread(
     pat0002: tumour core 0.338 / 0.467 -> 0.323 / 0.453, enhancing 0.440 / 0.651 ->
     0.431 / 0.623, non-enhancing 0.620 / 0.600 -> 0.597 / 0.579, edema 0.404 / 0.406 ->
     0.397 / 0.402; the non-enhancing label's Dice 0.9843 / 0.9781 -> 0.9861 / 0.9864."""
-    import meshsmooth.multilabel_smooth as ms
-    from meshsmooth.labels import SCHEMAS
-    from meshsmooth.multilabel_pipeline import smoothing_regions
+    import meshsmooth.multilabel.smooth as ms
+    from meshsmooth.core.labels import SCHEMAS
+    from meshsmooth.multilabel.pipeline import smoothing_regions
 
     case, path = brats_case
     vol, s, _ = brats_results(case, path)
@@ -1884,7 +1884,7 @@ def test_brats_sliding_the_split_curves_lowers_the_core_and_its_labels_spread(
         # Lower on each; by 2.5 % and more on the core and pat0002's enhancing rim (measured 3-4.5 %).
         assert h[1] < (0.975 if vals == [1, 3, 4] or (vals == [4] and "0002" in case) else 0.995) * h[0], \
             (vals, h)
-    from meshsmooth.volume import crop_to_labels
+    from meshsmooth.core.volume import crop_to_labels
 
     box = crop_to_labels(vol, margin=2)
     dice = [compute_dice(voxelize_mesh(*_vf(m.region_mesh([3])), box.shape, box.affine), box.labels == 3)
@@ -1898,9 +1898,9 @@ def test_brats_no_near_flat_triangle_at_20_iterations(brats_case, brats_results)
     on pat0002's necrosis, made from faces of 1.03. The sliver mending takes them to
     20.0 (one face above 10) and 7.1 (none); volumes, watertightness and crossings as
     at the default."""
-    from meshsmooth.labels import SCHEMAS
-    from meshsmooth.multilabel_pipeline import smoothing_regions
-    from meshsmooth.quality import count_self_intersections
+    from meshsmooth.core.labels import SCHEMAS
+    from meshsmooth.multilabel.pipeline import smoothing_regions
+    from meshsmooth.metrics.quality import count_self_intersections
 
     case, path = brats_case
     vol, s, _ = brats_results(case, path)
@@ -1917,10 +1917,10 @@ def test_brats_near_flat_triangles_mended_one_cluster_at_a_time(brats_case, brat
     the mending cannot take all the near-flat faces together: one fold it cannot mend
     held back the others (pat0001 28 faces above 10, pat0002 6). Cluster by cluster,
     the worst first, measured 9 and 0; with no one-by-one tries 29 and 6."""
-    import meshsmooth.multilabel_smooth as ms
-    from meshsmooth.labels import SCHEMAS
-    from meshsmooth.multilabel_pipeline import smoothing_regions
-    from meshsmooth.quality import count_self_intersections
+    import meshsmooth.multilabel.smooth as ms
+    from meshsmooth.core.labels import SCHEMAS
+    from meshsmooth.multilabel.pipeline import smoothing_regions
+    from meshsmooth.metrics.quality import count_self_intersections
 
     case, path = brats_case
     vol, s, _ = brats_results(case, path)
@@ -1944,8 +1944,8 @@ def test_slivers_mended_where_the_flips_were_dropped(monkeypatch):
     (none) with it; every label watertight at its volume, no crossing. (Until the
     nineteenth session this map was checked at 30 iterations; there the frozen flips
     now undo the crossings, after more tries.)"""
-    import meshsmooth.multilabel_smooth as ms
-    from meshsmooth.quality import count_self_intersections
+    import meshsmooth.multilabel.smooth as ms
+    from meshsmooth.metrics.quality import count_self_intersections
 
     lab, aff = noisy_labels(39)
     s = extract_multilabel_surface(LabelVolume(lab, aff))
@@ -1972,8 +1972,8 @@ def test_flips_frozen_again_around_the_crossings_a_try_leaves(monkeypatch):
     flips are dropped everywhere. Fuzz seed 51: the second try undoes every crossing and
     keeps the flips elsewhere (mean aspect ratio 1.72; with one try the flips were
     dropped, 2.11); every label watertight at its voxel volume, no crossing."""
-    import meshsmooth.multilabel_smooth as ms
-    from meshsmooth.quality import count_self_intersections
+    import meshsmooth.multilabel.smooth as ms
+    from meshsmooth.metrics.quality import count_self_intersections
 
     lab, aff = noisy_labels(51)
     s = extract_multilabel_surface(LabelVolume(lab, aff))
@@ -1995,7 +1995,7 @@ def test_of_the_crossing_free_results_the_one_without_flat_faces_is_kept(monkeyp
     8. Ranked by crossings, then faces above ``_SELECT_AR``, then mean aspect ratio, the
     second is kept; ranked by crossings alone (before the nineteenth session) the first
     was."""
-    import meshsmooth.multilabel_smooth as ms
+    import meshsmooth.multilabel.smooth as ms
 
     lab, aff = noisy_labels(243)
     s = extract_multilabel_surface(LabelVolume(lab, aff))
@@ -2014,10 +2014,10 @@ def test_brats_hold_keeps_the_labels_on_their_voxels(brats_case, brats_results, 
     non-enhancing 0.966 -> 0.978, every label and region higher; the curvature spread
     -1 to +6 % (tumour core 0.334 / 0.456 -> 0.338 / 0.467, pat0002's whole tumour
     0.360 -> 0.381)."""
-    from meshsmooth.labels import SCHEMAS
-    from meshsmooth.multilabel_pipeline import smoothing_regions
-    from meshsmooth.revoxelize import compute_dice, voxelize_mesh
-    from meshsmooth.volume import crop_to_labels
+    from meshsmooth.core.labels import SCHEMAS
+    from meshsmooth.multilabel.pipeline import smoothing_regions
+    from meshsmooth.metrics.revoxelize import compute_dice, voxelize_mesh
+    from meshsmooth.core.volume import crop_to_labels
 
     case, path = brats_case
     vol, s, _ = brats_results(case, path)
@@ -2043,9 +2043,9 @@ def test_brats_corners_free_on_the_tumour_core_smooth_it(brats_case, brats_resul
     """Corners where the core's labels end on its surface move on that surface: measured,
     the core's curvature sigma 0.372 -> 0.357 (pat0001, 383 corners) and 0.494 -> 0.486
     (pat0002, 103), every other label and region within 1 %."""
-    import meshsmooth.multilabel_smooth as ms
-    from meshsmooth.labels import SCHEMAS
-    from meshsmooth.multilabel_pipeline import smoothing_regions
+    import meshsmooth.multilabel.smooth as ms
+    from meshsmooth.core.labels import SCHEMAS
+    from meshsmooth.multilabel.pipeline import smoothing_regions
 
     case, path = brats_case
     vol, s, _ = brats_results(case, path)
@@ -2076,7 +2076,7 @@ def _to_ijk(surface, x):
 @pytest.mark.parametrize("case", ["nested_balls", "three_sectors", "random0", "random2"])
 @pytest.mark.parametrize("aff", ["identity", "oblique", "mirrored"])
 def test_placement_stays_in_the_voxel_cube_of_its_corner(case, aff):
-    from meshsmooth.multilabel_smooth import place_vertices
+    from meshsmooth.multilabel.smooth import place_vertices
 
     lab = SYNTHETIC[case]()
     s = extract_multilabel_surface(LabelVolume(lab, AFFINES[aff]))
@@ -2095,7 +2095,7 @@ def test_placement_stays_in_the_voxel_cube_of_its_corner(case, aff):
 
 
 def test_placement_moves_axis_curve_vertices_along_the_curve_only():
-    from meshsmooth.multilabel_smooth import place_vertices
+    from meshsmooth.multilabel.smooth import place_vertices
 
     lab = three_sectors()
     s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
@@ -2111,7 +2111,7 @@ def test_placement_brings_a_voxel_ball_closer_to_its_sphere():
     """Truth: the analytic sphere the ball was voxelised from. The staircase's corners lie
     up to ~0.87 voxel off it; the placed vertices must be closer on average and at worst.
     Measured: RMS 0.44 -> 0.25 voxel, max 0.81 -> 0.50, curvature sigma 0.59 -> 0.17 1/mm."""
-    from meshsmooth.multilabel_smooth import place_vertices
+    from meshsmooth.multilabel.smooth import place_vertices
 
     n, radius = 24, 8.3
     g = _grid(n)
@@ -2151,7 +2151,7 @@ def test_surface_nets_placement_dice_on_nested_balls():
 
 
 def test_placement_option_is_validated_and_reaches_the_pipeline():
-    from meshsmooth.multilabel_smooth import place_vertices
+    from meshsmooth.multilabel.smooth import place_vertices
 
     lab = adjacent_boxes()
     vol = LabelVolume(lab, np.eye(4))
@@ -2182,8 +2182,8 @@ def test_brats_surface_nets_placement(brats_case):
     """Opt-in placement on the real cases: watertight, exact volumes; Dice of the whole
     tumour >= 0.97 (measured 0.984 / 0.977); thin labels lose Dice (non-enhancing 0.87 / 0.81),
     which is why it is not the default (see benchmarks/bench_multilabel.py --compare-placement)."""
-    from meshsmooth.nifti import load_labels
-    from meshsmooth.volume import crop_to_labels
+    from meshsmooth.io.nifti import load_labels
+    from meshsmooth.core.volume import crop_to_labels
 
     case, path = brats_case
     vol = load_labels(path)
@@ -2233,7 +2233,7 @@ def test_bench_curvature_scales_against_a_loop_over_rings():
 def test_no_numba_switch_reaches_the_multilabel_kernels(monkeypatch):
     """MESHSMOOTH_NO_NUMBA turns the compiled multi-label loops off too, and their NumPy
     paths give the compiled result."""
-    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel.surface import _kernels as mk
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -2250,7 +2250,7 @@ def _welded(mesh, tmp_path, name):
     """The mesh as an STL reader sees it: written, read back, vertices welded by position."""
     import trimesh
 
-    from meshsmooth.export import export
+    from meshsmooth.io.mesh_writers import export
 
     path = tmp_path / f"{name}.stl"
     export(mesh, path)
@@ -2286,8 +2286,8 @@ def test_brats_label_and_region_meshes_stay_watertight_through_stl(brats_case, b
 
 def _cuberille_both_ways(lab):
     """``_cuberille(lab)`` with the compiled corner/edge kernels and with their NumPy twins."""
-    from meshsmooth import multilabel_kernels as mk
-    from meshsmooth.multilabel import _cuberille
+    from meshsmooth.multilabel.surface import _kernels as mk
+    from meshsmooth.multilabel.surface import _cuberille
 
     compiled = _cuberille(lab)
     orig = mk._compiled
@@ -2309,7 +2309,7 @@ def test_compiled_cuberille_matches_numpy_on_random_grids():
     """The compiled quad corners, edge keys, wedge splits and corner-vertex components
     give the very arrays of the NumPy/scipy twins (vertex numbering included), on grids
     dense with diagonal contacts, split edges and split corners."""
-    from meshsmooth import multilabel_kernels as mk
+    from meshsmooth.multilabel.surface import _kernels as mk
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -2328,9 +2328,9 @@ def test_compiled_cuberille_matches_numpy_on_random_grids():
 
 
 def test_compiled_cuberille_matches_numpy_on_brats(brats_case):
-    from meshsmooth import multilabel_kernels as mk
-    from meshsmooth.nifti import load_labels
-    from meshsmooth.volume import crop_to_labels
+    from meshsmooth.multilabel.surface import _kernels as mk
+    from meshsmooth.io.nifti import load_labels
+    from meshsmooth.core.volume import crop_to_labels
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")

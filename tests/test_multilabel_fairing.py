@@ -11,13 +11,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshsmooth._kernels import build_adjacency
-from meshsmooth.curvature import compute_curvature
-from meshsmooth.errors import ParameterError
-from meshsmooth.multilabel import extract_multilabel_surface
-from meshsmooth.multilabel_kernels import _compiled, fair_steps
-from meshsmooth.multilabel_smooth import INTERFACE, _topology, smooth_multilabel
-from meshsmooth.volume import LabelVolume
+from meshsmooth.core.kernels import build_adjacency
+from meshsmooth.metrics.curvature import compute_curvature
+from meshsmooth.core.errors import ParameterError
+from meshsmooth.multilabel.surface import extract_multilabel_surface
+from meshsmooth.multilabel._kernels import _compiled, fair_steps
+from meshsmooth.multilabel.smooth import INTERFACE, _topology, smooth_multilabel
+from meshsmooth.core.volume import LabelVolume
 from tests.test_multilabel import (
     AFFINES,
     area_weighted_h_sigma,
@@ -89,14 +89,14 @@ def test_fairing_evens_out_a_voxel_balls_curvature_and_keeps_its_volume(ball_lab
 
 
 def test_fair_passes_is_checked_and_reaches_the_pipeline():
-    from meshsmooth.multilabel_pipeline import multilabel_pipeline
+    from meshsmooth.multilabel.pipeline import multilabel_pipeline
 
     lab = random_labels(2, shape=(6, 6, 6), n_labels=3)
     s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
     for bad in (-1, 1.5, True, "3", None, "three", float("nan")):
         with pytest.raises(ParameterError, match="fair_passes"):
             smooth_multilabel(s, iterations=1, fair_passes=bad)
-    from meshsmooth.labels import SCHEMAS
+    from meshsmooth.core.labels import SCHEMAS
 
     # Generic labels (no regions): the pipeline's result is smooth_multilabel's own.
     pairs, _ = multilabel_pipeline(LabelVolume(lab, np.eye(4)), iterations=2, params={"fair_passes": 0},
@@ -113,11 +113,11 @@ def test_brats_fairing_lowers_every_labels_curvature_at_a_small_dice_cost(brats_
     0.370, 0.428 -> 0.381); the largest Dice drop pat0002's 163-voxel necrosis, 0.961 ->
     0.946 (about three voxel centres; 0.967 -> 0.956 with the umbrella relaxation), every
     other label and region within 0.0045."""
-    from meshsmooth.labels import SCHEMAS
-    from meshsmooth.multilabel_pipeline import smoothing_regions
-    from meshsmooth.nifti import load_labels
-    from meshsmooth.revoxelize import compute_dice, voxelize_mesh
-    from meshsmooth.volume import crop_to_labels
+    from meshsmooth.core.labels import SCHEMAS
+    from meshsmooth.multilabel.pipeline import smoothing_regions
+    from meshsmooth.io.nifti import load_labels
+    from meshsmooth.metrics.revoxelize import compute_dice, voxelize_mesh
+    from meshsmooth.core.volume import crop_to_labels
     from tests.test_multilabel import REGIONS_2015
 
     case, path = brats_case

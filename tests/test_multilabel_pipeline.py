@@ -11,16 +11,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshsmooth.errors import ParameterError
-from meshsmooth.mesh import topology_report
-from meshsmooth.multilabel_pipeline import (
+from meshsmooth.core.errors import ParameterError
+from meshsmooth.core.mesh import topology_report
+from meshsmooth.multilabel.pipeline import (
     MultiLabelRegions,
     extract_multilabel_regions,
     multilabel_pipeline,
     smooth_multilabel_regions,
 )
-from meshsmooth.quality import compute_signed_volume
-from meshsmooth.volume import LabelVolume
+from meshsmooth.metrics.quality import compute_signed_volume
+from meshsmooth.core.volume import LabelVolume
 from test_multilabel import three_sectors
 
 AFFINE = np.diag([-1.0, -1.0, 1.0, 1.0])
@@ -112,7 +112,7 @@ def test_stage_two_rejects_bad_methods_and_parameters():
 def test_pipeline_checks_parameters_before_extracting(monkeypatch):
     import importlib
 
-    mp = importlib.import_module("meshsmooth.multilabel_pipeline")
+    mp = importlib.import_module("meshsmooth.multilabel.pipeline")
 
     def boom(*a, **k):
         raise AssertionError("extracted before the parameters were checked")
@@ -129,7 +129,7 @@ def test_notes_say_when_flips_were_dropped_and_when_volumes_do_not_hold():
     until the fifteenth): the run's notes say it was smoothed again without flips, and
     every volume held; a correction that did not converge is never reported as held;
     where flips were only held back near the contacts (seed 66) the notes say that."""
-    from meshsmooth.multilabel_pipeline import _smoothing_notes
+    from meshsmooth.multilabel.pipeline import _smoothing_notes
     from test_multilabel import noisy_labels
 
     lab, aff = noisy_labels(13)
@@ -152,10 +152,10 @@ def test_many_labels_with_large_ids_through_the_pipeline():
     conforming surface has no crossing face pair."""
     from scipy.spatial import cKDTree
 
-    from meshsmooth.multilabel import extract_multilabel_surface
-    from meshsmooth.multilabel_smooth import smooth_multilabel
+    from meshsmooth.multilabel.surface import extract_multilabel_surface
+    from meshsmooth.multilabel.smooth import smooth_multilabel
     from meshsmooth.pipeline import run_pipeline
-    from meshsmooth.quality import count_self_intersections
+    from meshsmooth.metrics.quality import count_self_intersections
 
     n, k = 24, 30
     rng = np.random.default_rng(5)

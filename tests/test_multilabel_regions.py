@@ -12,18 +12,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshsmooth.curvature import compute_curvature
-from meshsmooth.errors import ParameterError
-from meshsmooth.labels import SCHEMAS
-from meshsmooth.mesh import topology_report
-from meshsmooth.multilabel import extract_multilabel_surface
-from meshsmooth.multilabel_pipeline import (
+from meshsmooth.metrics.curvature import compute_curvature
+from meshsmooth.core.errors import ParameterError
+from meshsmooth.core.labels import SCHEMAS
+from meshsmooth.core.mesh import topology_report
+from meshsmooth.multilabel.surface import extract_multilabel_surface
+from meshsmooth.multilabel.pipeline import (
     REGION_PRIORITY,
     extract_multilabel_regions,
     smooth_multilabel_regions,
     smoothing_regions,
 )
-from meshsmooth.multilabel_smooth import (
+from meshsmooth.multilabel.smooth import (
     CORNER,
     CURVE,
     INTERFACE,
@@ -33,9 +33,9 @@ from meshsmooth.multilabel_smooth import (
     region_sheets,
     smooth_multilabel,
 )
-from meshsmooth.multilabel_volume import correct_volumes, label_components
-from meshsmooth.quality import compute_aspect_ratio, count_self_intersections
-from meshsmooth.volume import LabelVolume
+from meshsmooth.multilabel.volume import correct_volumes, label_components
+from meshsmooth.metrics.quality import compute_aspect_ratio, count_self_intersections
+from meshsmooth.core.volume import LabelVolume
 from tests.test_multilabel import area_weighted_h_sigma, check_label_surfaces, signed_volume
 
 CORE = (1, 3)
@@ -251,7 +251,7 @@ def test_corners_move_on_the_first_region_whose_surface_is_a_disk_there(three_co
 
 
 def test_free_corners_make_the_region_smoother_and_keep_every_volume(three_core, monkeypatch):
-    import meshsmooth.multilabel_smooth as ms
+    import meshsmooth.multilabel.smooth as ms
 
     lab, s = three_core
     aware = smooth_multilabel(s, regions=THREE_CORE)
@@ -423,7 +423,7 @@ def test_sliding_the_split_curves_lowers_every_spread_and_keeps_every_volume(rim
     that surface (``_slide_split_curves``). Measured sigma (1/mm) without -> with: the
     rim (label 4) 0.506 -> 0.469, the core 0.582 -> 0.552, the shell 0.397 -> 0.372,
     the specks 0.496 -> 0.447."""
-    import meshsmooth.multilabel_smooth as ms
+    import meshsmooth.multilabel.smooth as ms
 
     lab, s = rim
     slid = smooth_multilabel(s, regions=RIM_REGIONS)
@@ -445,9 +445,9 @@ def test_the_curves_slide_within_the_region_surface_and_give_volume_back(rim, mo
     on the core's two sheets), by at most a quarter voxel; the components' volume
     residuals fall; no triangle is folded past aspect ratio 8 that was not (and, on this
     surface, no faces cross that did not before)."""
-    import meshsmooth.multilabel_smooth as ms
-    from meshsmooth.multilabel_volume import signed_volumes
-    from meshsmooth.quality import find_self_intersections
+    import meshsmooth.multilabel.smooth as ms
+    from meshsmooth.multilabel.volume import signed_volumes
+    from meshsmooth.metrics.quality import find_self_intersections
 
     lab, s = rim
     seen = []

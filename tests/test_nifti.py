@@ -5,9 +5,9 @@ import gzip
 import numpy as np
 import pytest
 
-from meshsmooth.errors import (AffineError, EmptyLabelError, InputFileError, LabelMapError,
+from meshsmooth.core.errors import (AffineError, EmptyLabelError, InputFileError, LabelMapError,
                                MeshsmoothError, ResourceLimitError)
-from meshsmooth.nifti import load_labels
+from meshsmooth.io.nifti import load_labels
 from tests.conftest import BRATS_VOXELS, brats_path
 from tests.helpers_nifti import nifti_bytes, set_header_field
 
@@ -211,7 +211,7 @@ def test_streamed_load_equals_the_general_path(monkeypatch, name, piece, feed):
     # The streamed load (numba in use) against the general one (numba off): the same
     # labels, layout, affine and metadata, or the same error and message; tiny
     # pieces put voxel and header boundaries across pieces.
-    import meshsmooth.nifti as nifti
+    import meshsmooth.io.nifti as nifti
 
     data = STREAMING[name]
     kwargs = {"max_bytes": 16 << 20} if "bomb" in name else {}
@@ -224,7 +224,7 @@ def test_streamed_load_equals_the_general_path(monkeypatch, name, piece, feed):
 
 
 def test_the_common_case_is_streamed():
-    import meshsmooth.nifti as nifti
+    import meshsmooth.io.nifti as nifti
 
     def streamed(name):
         return nifti._inflate_small_labels(STREAMING[name], 1 << 29, "x") is not None

@@ -17,9 +17,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from conftest import ROOT, brats_path
-from meshsmooth.errors import AffineError, ParameterError
-from meshsmooth.nifti import load_labels
-from meshsmooth.nifti_transforms import AFFINE_CHOICES, DISAGREE_MM, max_apart
+from meshsmooth.core.errors import AffineError, ParameterError
+from meshsmooth.io.nifti import load_labels
+from meshsmooth.io.nifti_transforms import AFFINE_CHOICES, DISAGREE_MM, max_apart
 from tests.helpers_nifti import nifti_with_transforms
 
 sitk = pytest.importorskip("SimpleITK", reason="SimpleITK (the reference for ITK's rule) is not installed")
@@ -232,7 +232,7 @@ def test_real_brats_and_the_sample_have_nothing_to_warn(case):
 
 
 def test_choices_match_the_cli():
-    from meshsmooth.cli import build_parser
+    from meshsmooth.cli.commands import build_parser
 
     args = build_parser().parse_args(["run", "--affine", "itk"])
     assert args.affine == "itk" and AFFINE_CHOICES == ("auto", "sform", "qform", "itk")
@@ -251,7 +251,7 @@ def test_pipeline_notes_carry_the_warning(tmp_path):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "meshsmooth.cli", *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "meshsmooth.cli.commands", *map(str, args)], capture_output=True,
                           text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
@@ -297,8 +297,8 @@ def test_cli_refuses_an_unavailable_choice_cleanly(tmp_path):
 
 
 def test_batch_settings_check_and_record_the_choice(tmp_path):
-    from meshsmooth.batch import BatchSettings, settings_from_args
-    from meshsmooth.cli import build_parser
+    from meshsmooth.batch.runner import BatchSettings, settings_from_args
+    from meshsmooth.cli.commands import build_parser
 
     args = build_parser().parse_args(["batch", str(tmp_path), "--out", str(tmp_path / "o"), "--affine", "itk"])
     assert settings_from_args(args).affine == "itk"
@@ -310,7 +310,8 @@ def test_batch_settings_check_and_record_the_choice(tmp_path):
 
 
 def test_batch_rows_carry_the_warning_and_the_transform_used(tmp_path):
-    from meshsmooth.batch import BatchSettings, read_results, run_batch
+    from meshsmooth.batch.runner import BatchSettings, run_batch
+    from meshsmooth.batch.results import read_results
 
     root = tmp_path / "in"
     root.mkdir()
@@ -385,8 +386,8 @@ def _report_lists_the_note(out):
     """The batch report (HTML) and the app's batch page list the case and its warning."""
     from streamlit.testing.v1 import AppTest
 
-    from meshsmooth.batch import read_results
-    from meshsmooth.report import case_notes, render_report
+    from meshsmooth.batch.results import read_results
+    from meshsmooth.batch.report import case_notes, render_report
 
     rows = read_results(out / "results.csv", parse=False)
     (noted,) = case_notes(rows)

@@ -1,11 +1,11 @@
-"""Cross-process safety of numba's on-disk cache (meshsmooth._numba_cache).
+"""Cross-process safety of numba's on-disk cache (meshsmooth.core.numba_cache).
 
 Two processes saving different signatures of one kernel at once can both pick
 the same data-file name; the index then names, for one signature, the other's
 machine code. The test forces that interleaving (numba's own cache methods
 slowed down in both processes): unguarded, a third process calling the
 float64 signature got the int8 code (measured: ``TypeError: can't unbox array``);
-with :func:`meshsmooth._numba_cache.guard_saves` both signatures are cached and
+with :func:`meshsmooth.core.numba_cache.guard_saves` both signatures are cached and
 right.
 """
 
@@ -19,8 +19,8 @@ import time
 import pytest
 
 from conftest import ROOT
-from meshsmooth import _numba_cache
-from meshsmooth._kernels import numba_enabled
+from meshsmooth.core import _numba_cache as _numba_cache
+from meshsmooth.core.kernels import numba_enabled
 
 pytestmark = pytest.mark.skipif(not (numba_enabled() and _numba_cache.locking_available()),
                                 reason="needs numba and POSIX flock")
@@ -39,7 +39,7 @@ sys.path.insert(0, sys.argv[3])
 import numpy as np
 from numba.core import caching
 import kern
-from meshsmooth._numba_cache import guard_saves
+from meshsmooth.core.numba_cache import guard_saves
 assert guard_saves(kern.first_times_two)
 load, save_data = caching.IndexDataCacheFile._load_index, caching.IndexDataCacheFile._save_data
 

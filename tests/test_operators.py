@@ -1,13 +1,13 @@
-"""Tests of meshsmooth.operators and the adjacency kernels, against references written here."""
+"""Tests of meshsmooth.smoothing.operators and the adjacency kernels, against references written here."""
 
 import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth import _kernels
-from meshsmooth.errors import MeshError, ParameterError
-from meshsmooth.mesh import edge_face_counts
-from meshsmooth.operators import (
+from meshsmooth.core import kernels as _kernels
+from meshsmooth.core.errors import MeshError, ParameterError
+from meshsmooth.core.mesh import edge_face_counts
+from meshsmooth.smoothing.operators import (
     COT_MAX,
     adjacency_matrix,
     build_operator,
@@ -89,7 +89,7 @@ def test_isolated_vertex_gets_zero_row_not_nan(kernel_path):
 
 def test_boundary_vertices_match_edge_face_counts(kernel_path):
     v, f = grid_sheet(6)
-    edges, counts = edge_face_counts(f)  # independent implementation in meshsmooth.mesh
+    edges, counts = edge_face_counts(f)  # independent implementation in meshsmooth.core.mesh
     ref = np.zeros(len(v), bool)
     ref[edges[counts == 1].ravel()] = True
     np.testing.assert_array_equal(find_boundary_vertices(f, len(v)), ref)
@@ -216,7 +216,7 @@ def test_build_operator_does_not_modify_inputs():
 def _closed_meshes():
     """Closed, consistently oriented meshes: an icosphere, a torus, a two-triangle
     pillow and a marching-cubes surface of two balls (two components)."""
-    from meshsmooth.surface import mask_surface_ijk
+    from meshsmooth.surface.extract import mask_surface_ijk
 
     yield np.asarray(trimesh.creation.icosphere(3).faces, np.int64)
     yield np.asarray(trimesh.creation.torus(1.0, 0.4).faces, np.int64)

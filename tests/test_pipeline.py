@@ -7,12 +7,12 @@ import pytest
 import trimesh
 
 from meshsmooth.compare import compare_methods, format_table
-from meshsmooth.nifti import load_labels
+from meshsmooth.io.nifti import load_labels
 from meshsmooth.pipeline import run_pipeline, write_outputs
 from meshsmooth.sample import load_sample
-from meshsmooth.surface import extract_surface
-from meshsmooth.smoothing import smooth
-from meshsmooth.volume import LabelVolume
+from meshsmooth.surface.extract import extract_surface
+from meshsmooth.smoothing.methods import smooth
+from meshsmooth.core.volume import LabelVolume
 
 
 def ball_volume(n=64, r=25.0):
@@ -90,7 +90,7 @@ def test_real_case_pipeline_reports_voxel_truth(brats_case):
 
 
 def test_compare_table_has_every_method():
-    from meshsmooth.smoothing import SMOOTHING_METHODS
+    from meshsmooth.smoothing.methods import SMOOTHING_METHODS
 
     vol, _ = ball_volume(24, 8.0)  # small: every method runs; volume bounds are looser here
     rows = compare_methods(vol, repeats=1)
@@ -124,10 +124,10 @@ def test_real_case_metrics_equal_without_numba(monkeypatch):
     # Every compiled path of the pipeline (fan split, duplicate faces, topology, curvature
     # and quality in one pass, area/volume, grid distance search, smoothing) against the
     # NumPy/scipy fallbacks on a real case: the same metrics to 1e-6 relative.
-    from meshsmooth import _kernels
-    from meshsmooth.quality import _numba_available
+    from meshsmooth.core import kernels as _kernels
+    from meshsmooth.core.compiled import numba_available
 
-    if not (_numba_available() and _kernels.numba_enabled()):
+    if not (numba_available() and _kernels.numba_enabled()):
         pytest.skip("numba is disabled (MESHSMOOTH_NO_NUMBA) or not importable")
     from conftest import brats_path
 
@@ -159,17 +159,17 @@ def test_surfaces_measured_side_by_side_give_the_numbers_measured_one_after_anot
     vol = load_sample()
     caller = threading.get_ident()
     seen = []
-    monkeypatch.setattr("meshsmooth._kernels.thread_count", lambda: 2)
+    monkeypatch.setattr("meshsmooth.core.kernels.thread_count", lambda: 2)
     side_by_side = run_pipeline(vol, progress=lambda f, m: seen.append(threading.get_ident()))
     assert seen and set(seen) == {caller}
-    monkeypatch.setattr("meshsmooth._kernels.thread_count", lambda: 1)
+    monkeypatch.setattr("meshsmooth.core.kernels.thread_count", lambda: 1)
     one_by_one = run_pipeline(vol)
     assert len(side_by_side.items) >= 2
     for name, item in side_by_side.items.items():
         assert item.metrics == one_by_one.items[name].metrics, name
 
     # The threaded path really ran on other threads.
-    from meshsmooth import metrics
+    from meshsmooth.metrics.measurement import measurement as metrics
 
     threads = set()
     real = metrics.measure_pair
@@ -179,6 +179,6 @@ def test_surfaces_measured_side_by_side_give_the_numbers_measured_one_after_anot
         return real(*a, **k)
 
     monkeypatch.setattr(metrics, "measure_pair", recording)
-    monkeypatch.setattr("meshsmooth._kernels.thread_count", lambda: 2)
+    monkeypatch.setattr("meshsmooth.core.kernels.thread_count", lambda: 2)
     run_pipeline(vol)
     assert threads and caller not in threads

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth import quality as q
-from meshsmooth.errors import MeshError, ParameterError
+from meshsmooth.metrics.measurement import quality as q
+from meshsmooth.core.errors import MeshError, ParameterError
 
 BACKENDS = ["numba", "numpy"]
 EQUILATERAL = (np.array([[0.0, 0, 0], [1, 0, 0], [0.5, np.sqrt(3) / 2, 0]]), np.array([[0, 1, 2]]))
@@ -108,8 +108,8 @@ def test_volume_sign_translation_and_trimesh():
 
 
 def test_volume_and_area_of_brats_surfaces_match_trimesh(brats_case):
-    from meshsmooth.nifti import load_labels
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.io.nifti import load_labels
+    from meshsmooth.surface.extract import extract_surface
 
     case, path = brats_case
     m = extract_surface(load_labels(path), None)
@@ -286,11 +286,11 @@ def test_area_and_volume_backends_agree_and_env_selects_numpy(monkeypatch):
     m = trimesh.creation.icosphere(3)
     v = np.asarray(m.vertices) * 7.0 + [100.0, -50.0, 20.0]
     f = np.asarray(m.faces)
-    backends = ("numba", "numpy") if q._numba_available() else ("numpy",)
+    backends = ("numba", "numpy") if q.numba_available() else ("numpy",)
     for backend in backends:
         assert q.compute_area(v, f, backend=backend) == pytest.approx(m.area * 49.0, rel=1e-12)
         assert q.compute_signed_volume(v, f, backend=backend) == pytest.approx(m.volume * 343.0, rel=1e-12)
     monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "1")
-    assert not q._use_numba("auto")
+    assert not q.numba_selected("auto")
     monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "0")
-    assert q._use_numba("auto") == q._numba_available()
+    assert q.numba_selected("auto") == q.numba_available()

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import meshsmooth.errors as E
-from meshsmooth.mesh import Mesh, topology_report
-from meshsmooth.nifti import load_labels
+import meshsmooth.core.errors as E
+from meshsmooth.core.mesh import Mesh, topology_report
+from meshsmooth.io.nifti import load_labels
 from tests import make_bad_inputs_doc as doc
 from tests.helpers_nifti import nifti_bytes
 
@@ -101,7 +101,7 @@ def test_enormous_header_is_refused_without_allocating():
 
 def test_labels_outside_the_schema_fall_back_to_generic_and_say_so():
     from meshsmooth.pipeline import run_pipeline
-    from meshsmooth.volume import LabelVolume
+    from meshsmooth.core.volume import LabelVolume
 
     lab = np.zeros((12, 12, 12), np.uint8)
     lab[2:5, 2:5, 2:5] = 1
@@ -157,7 +157,7 @@ AFFINES = {
 
 @pytest.mark.parametrize("name", sorted(AFFINES))
 def test_unusual_affines_give_watertight_outward_volume_faithful_meshes(name):
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.surface.extract import extract_surface
 
     aff = AFFINES[name]
     mask = ellipsoid_mask()
@@ -178,7 +178,7 @@ def test_unusual_affines_give_watertight_outward_volume_faithful_meshes(name):
 
 
 def test_single_voxel_is_an_octahedron_of_one_sixth_voxel():
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.surface.extract import extract_surface
 
     lab = np.zeros((5, 5, 5), np.uint8)
     lab[2, 2, 2] = 1
@@ -191,7 +191,7 @@ def test_single_voxel_is_an_octahedron_of_one_sixth_voxel():
 
 
 def test_1x1x1_volume_with_one_foreground_voxel():
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.surface.extract import extract_surface
 
     vol = load_labels(nifti_bytes(np.ones((1, 1, 1), np.uint8)))
     mesh = extract_surface(vol, [1])
@@ -200,7 +200,7 @@ def test_1x1x1_volume_with_one_foreground_voxel():
 
 
 def test_labels_touching_every_border_give_closed_surfaces():
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.surface.extract import extract_surface
 
     lab = np.zeros((9, 8, 7), np.uint8)
     lab[:4, :, :3] = 1  # touches 5 of the 6 faces of the volume
@@ -218,7 +218,7 @@ def test_labels_touching_every_border_give_closed_surfaces():
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64, np.int8, np.uint16, np.int32, np.uint8, np.int16])
 def test_label_dtypes_give_identical_meshes(dtype):
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.surface.extract import extract_surface
 
     lab = ellipsoid_mask() * 3
     lab[7:, :, :] *= 0
@@ -247,7 +247,7 @@ REFUSED = {"mesh_empty": E.MeshError, "mesh_no_faces": E.MeshError, "mesh_bad_in
 
 @pytest.mark.parametrize("key", sorted(REFUSED))
 def test_broken_meshes_are_refused(key):
-    from meshsmooth.meshio import load_mesh
+    from meshsmooth.io.mesh_readers import load_mesh
 
     title, data, fmt = doc.mesh_cases()[key]
     with pytest.raises(REFUSED[key]):
@@ -270,7 +270,7 @@ def _sphere_mesh():
 @pytest.mark.parametrize("key", ["mesh_degenerate", "mesh_duplicate", "mesh_two_sided", "mesh_inward",
                                  "mesh_mixed_winding"])
 def test_repaired_meshes_equal_the_clean_sphere(key):
-    from meshsmooth.meshio import load_mesh
+    from meshsmooth.io.mesh_readers import load_mesh
 
     v, f, vol = _sphere_mesh()
     title, data, fmt = doc.mesh_cases()[key]
@@ -287,7 +287,7 @@ def test_repaired_meshes_equal_the_clean_sphere(key):
 
 
 def test_repair_report_diagnoses_without_changing_anything():
-    from meshsmooth.meshio import repair_report
+    from meshsmooth.io.mesh_readers import repair_report
 
     v, f, _ = _sphere_mesh()
     bad_f = np.r_[f, f[:5], [[0, 0, 1]]]
@@ -300,7 +300,7 @@ def test_repair_report_diagnoses_without_changing_anything():
 
 
 def test_nonmanifold_edge_is_split_into_two_closed_spheres():
-    from meshsmooth.meshio import load_mesh
+    from meshsmooth.io.mesh_readers import load_mesh
 
     title, data, fmt = doc.mesh_cases()["mesh_nonmanifold"]
     m = load_mesh(data, fmt=fmt)
@@ -312,7 +312,7 @@ def test_nonmanifold_edge_is_split_into_two_closed_spheres():
 
 
 def test_open_mesh_is_kept_with_a_warning_or_refused_on_request():
-    from meshsmooth.meshio import load_mesh
+    from meshsmooth.io.mesh_readers import load_mesh
 
     title, data, fmt = doc.mesh_cases()["mesh_open"]
     m = load_mesh(data, fmt=fmt)
@@ -324,9 +324,9 @@ def test_open_mesh_is_kept_with_a_warning_or_refused_on_request():
 
 @pytest.mark.parametrize("fmt", ["stl", "obj", "ply"])
 def test_exported_meshes_load_back_exactly(fmt, tmp_path):
-    from meshsmooth.export import export
-    from meshsmooth.meshio import load_mesh
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.io.mesh_writers import export
+    from meshsmooth.io.mesh_readers import load_mesh
+    from meshsmooth.surface.extract import extract_surface
 
     mesh = extract_surface(load_labels(nifti_bytes(ellipsoid_mask(), AFFINES["oblique (rotated 37 deg about (1,2,3), sheared)"])), [1])
     path = export(mesh, tmp_path / f"../{tmp_path.name}/case 1.{fmt}")
@@ -341,8 +341,8 @@ def test_exported_meshes_load_back_exactly(fmt, tmp_path):
 
 
 def test_uploaded_mesh_goes_through_smoothing():
-    from meshsmooth.meshio import load_mesh
-    from meshsmooth.smoothing import smooth
+    from meshsmooth.io.mesh_readers import load_mesh
+    from meshsmooth.smoothing.methods import smooth
 
     title, data, fmt = doc.mesh_cases()["mesh_stl_soup"]
     m = load_mesh(data, fmt=fmt)
@@ -351,7 +351,7 @@ def test_uploaded_mesh_goes_through_smoothing():
 
 
 def test_mesh_size_limits():
-    from meshsmooth.meshio import load_mesh
+    from meshsmooth.io.mesh_readers import load_mesh
 
     data = doc.mesh_cases()["mesh_stl_soup"][1]
     with pytest.raises(E.ResourceLimitError, match="limit"):
@@ -377,7 +377,7 @@ def test_out_of_range_smoothing_parameters_name_the_valid_range(title):
 
 
 def test_boundary_parameter_values_are_accepted_and_inputs_untouched():
-    from meshsmooth.smoothing import smooth
+    from meshsmooth.smoothing.methods import smooth
 
     v, f = doc._sphere()
     v0, f0 = v.copy(), f.copy()
@@ -399,7 +399,7 @@ def test_upload_names_are_sanitised_before_naming_anything():
 
 
 def test_cli_output_files_stay_inside_out(tmp_path):
-    from meshsmooth.cli import main
+    from meshsmooth.cli.commands import main
 
     lab = np.zeros((8, 8, 8), np.uint8)
     lab[2:6, 2:6, 2:6] = 1
@@ -422,7 +422,7 @@ def test_app_zip_entries_are_sanitised():
     import zipfile
 
     import app_services
-    from meshsmooth.surface import extract_surface
+    from meshsmooth.surface.extract import extract_surface
 
     mesh = extract_surface(load_labels(nifti_bytes(ellipsoid_mask())), [1])
     data = app_services.zip_bytes("../../x/evil case", {"whole tumor/../../y": mesh, "a\\b:c": mesh}, "stl", "RAS", {})
@@ -454,7 +454,7 @@ def test_cli_writes_nothing_outside_out_and_logs_no_names(tmp_path):
     code = textwrap.dedent(f"""
         import logging, sys
         logging.basicConfig(level=logging.DEBUG, stream=sys.stderr)
-        from meshsmooth.cli import main
+        from meshsmooth.cli.commands import main
         sys.exit(main(["run", {str(src)!r}, "--out", {str(out)!r}, "--iterations", "3"]))
     """)
     proc = subprocess.run([sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
@@ -565,7 +565,7 @@ def test_streamlit_config_serves_locally_with_xsrf_and_a_bounded_upload():
         import tomllib
     except ImportError:  # Python 3.10
         tomllib = pytest.importorskip("tomli", reason="reading TOML on Python 3.10 needs tomli")
-    from meshsmooth.nifti import DEFAULT_MAX_BYTES
+    from meshsmooth.io.nifti import DEFAULT_MAX_BYTES
 
     cfg = tomllib.loads(path.read_text())
     server = cfg["server"]
@@ -583,7 +583,7 @@ def test_streamlit_config_serves_locally_with_xsrf_and_a_bounded_upload():
 KILLABLE = textwrap.dedent("""
     import os, sys, time
     import importlib
-    ex = importlib.import_module("meshsmooth.export")
+    ex = importlib.import_module("meshsmooth.io.mesh_writers")
     real_fsync = os.fsync
     count = [0]
     def slow_fsync(fd):
@@ -594,7 +594,7 @@ KILLABLE = textwrap.dedent("""
             time.sleep(120)
         real_fsync(fd)
     ex.os.fsync = slow_fsync
-    from meshsmooth.cli import main
+    from meshsmooth.cli.commands import main
     sys.exit(main(sys.argv[1:]))
 """)
 
@@ -632,12 +632,12 @@ def test_sigkill_mid_write_leaves_no_trusted_half_output_and_a_rerun_completes(t
     finals = [n for n in names if not n.endswith(".part")]
     parts = [n for n in names if n.endswith(".part")]
     assert len(finals) == 1 and len(parts) == 1, names
-    from meshsmooth.meshio import load_mesh
+    from meshsmooth.io.mesh_readers import load_mesh
 
     first = load_mesh(out / finals[0])
     assert first.meta["repair"]["topology"]["watertight"] and not first.meta["repair"]["actions"]
 
-    from meshsmooth.cli import main
+    from meshsmooth.cli.commands import main
 
     assert main(args) == 0
     rec = json.loads((out / "metrics.json").read_text())
@@ -684,7 +684,7 @@ def test_labels_beyond_int32_are_refused():
 def test_write_atomic_leaves_the_process_umask_alone(tmp_path, monkeypatch):
     """``os.umask`` is process-wide: setting and restoring it from one thread gives files that
     other threads create meanwhile (the app server's, a thread-pool batch) mode 0666."""
-    from meshsmooth.export import write_atomic
+    from meshsmooth.io.mesh_writers import write_atomic
 
     real = os.umask
     current = real(0o022)

@@ -1,4 +1,4 @@
-"""Re-voxelisation (meshsmooth.revoxelize) against an independent inside test: VTK's
+"""Re-voxelisation (meshsmooth.metrics.revoxelize) against an independent inside test: VTK's
 vtkSelectEnclosedPoints, at voxel centres of smoothed surfaces, the sample's and the real
 BraTS cases' (single-label and the conforming multi-label surface)."""
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import meshsmooth as ms
-from meshsmooth.revoxelize import voxelize_mesh
+from meshsmooth.metrics.revoxelize import voxelize_mesh
 
 vtk = pytest.importorskip("vtk")
 

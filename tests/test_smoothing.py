@@ -1,4 +1,4 @@
-"""Tests of meshsmooth.smoothing against truth: analytic spheres, dense reference
+"""Tests of meshsmooth.smoothing.methods against truth: analytic spheres, dense reference
 implementations written here, PyVista/VTK's windowed sinc, voxel geometry."""
 
 import os
@@ -10,10 +10,10 @@ import pytest
 import trimesh
 from skimage.measure import marching_cubes
 
-from meshsmooth import _kernels
-from meshsmooth.errors import MeshError, ParameterError
-from meshsmooth.operators import build_operator
-from meshsmooth.smoothing import (
+from meshsmooth.core import kernels as _kernels
+from meshsmooth.core.errors import MeshError, ParameterError
+from meshsmooth.smoothing.operators import build_operator
+from meshsmooth.smoothing.methods import (
     SMOOTHING_METHODS,
     ParamSpec,
     smooth,
@@ -24,7 +24,7 @@ from meshsmooth.smoothing import (
     vertex_labels_from_volume,
     windowed_sinc_coefficients,
 )
-from meshsmooth.volume import LabelVolume
+from meshsmooth.core.volume import LabelVolume
 
 R = 10.0
 CENTRE = np.array([5.0, -3.0, 2.0])
@@ -216,7 +216,7 @@ def test_numba_and_scipy_paths_agree_for_every_method(noisy_sphere, monkeypatch)
 def test_env_var_forces_fallback_and_numba_is_imported_lazily():
     code = (
         "import sys, numpy as np, trimesh\n"
-        "import meshsmooth.smoothing as S, meshsmooth._kernels as K\n"
+        "import meshsmooth.smoothing.methods as S, meshsmooth.core.kernels as K\n"
         "assert 'numba' not in sys.modules, 'numba imported at import time'\n"
         "m = trimesh.creation.icosphere(2)\n"
         "S.smooth(m.vertices, m.faces, 'taubin', 3)\n"
@@ -269,8 +269,8 @@ def test_thread_count_honours_env(monkeypatch):
 
 _CONCURRENT_SMOOTHING = """
 import os, threading, numpy as np, trimesh
-from meshsmooth.smoothing import smooth_taubin
-from meshsmooth import _kernels
+from meshsmooth.smoothing.methods import smooth_taubin
+from meshsmooth.core import kernels as _kernels
 m = trimesh.creation.icosphere(subdivisions=6, radius=10.0)
 v = np.asarray(m.vertices) + np.random.default_rng(0).normal(0, 0.05, (len(m.vertices), 3))
 f = np.asarray(m.faces)

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth.mesh import topology_report
-from meshsmooth.nifti import load_labels
-from meshsmooth.surface import extract_surface, extract_surfaces, remove_cancelling_faces, split_nonmanifold
-from meshsmooth.volume import LabelVolume
+from meshsmooth.core.mesh import topology_report
+from meshsmooth.io.nifti import load_labels
+from meshsmooth.surface.extract import extract_surface, extract_surfaces, remove_cancelling_faces, split_nonmanifold
+from meshsmooth.core.volume import LabelVolume
 from tests.conftest import BRATS_VOXELS
 
 
@@ -171,11 +171,11 @@ def _skimage_triangles(mask):
 
 
 def _compiled_marching():
-    from meshsmooth.quality import _use_numba
+    from meshsmooth.core.compiled import numba_selected
 
-    if not _use_numba("auto"):
+    if not numba_selected("auto"):
         pytest.skip("numba is not in use here")
-    from meshsmooth._marching import marching_cubes_mask
+    from meshsmooth.surface._marching import marching_cubes_mask
 
     return marching_cubes_mask
 
@@ -197,7 +197,7 @@ def test_compiled_marching_cubes_gives_skimages_triangles_on_random_masks():
 
 
 def test_compiled_marching_cubes_gives_skimages_triangles_on_brats(brats_case):
-    from meshsmooth.volume import crop_to_labels, select_labels
+    from meshsmooth.core.volume import crop_to_labels, select_labels
 
     mc = _compiled_marching()
     vol = load_labels(brats_case[1])
@@ -211,7 +211,7 @@ def test_compiled_marching_cubes_gives_skimages_triangles_on_brats(brats_case):
 
 
 def test_mask_surface_is_the_same_with_and_without_the_compiled_marching_cubes(monkeypatch):
-    from meshsmooth.surface import mask_surface_ijk
+    from meshsmooth.surface.extract import mask_surface_ijk
 
     _compiled_marching()
     rng = np.random.default_rng(5)

@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from meshsmooth import viz
-from meshsmooth.errors import MeshError, ParameterError
+from meshsmooth.core.errors import MeshError, ParameterError
 
 
 @pytest.fixture(scope="module")
@@ -211,7 +211,7 @@ def test_decimation_guided_by_the_smooth_shape_shows_smoothed_positions_better()
     smoothed surface more closely than collapses chosen on the staircase."""
     from skimage.measure import marching_cubes
 
-    from meshsmooth.smoothing import smooth_taubin
+    from meshsmooth.smoothing.methods import smooth_taubin
 
     r, n = 20, 46
     z, y, x = np.mgrid[:n, :n, :n] - n / 2 + 0.5
@@ -238,9 +238,9 @@ def test_display_decimation_never_joins_separate_components():
     from scipy.sparse.csgraph import connected_components
 
     from conftest import brats_path
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.io.nifti import load_labels
     from meshsmooth.pipeline import run_pipeline
-    from meshsmooth.volume import LabelVolume, crop_to_labels
+    from meshsmooth.core.volume import LabelVolume, crop_to_labels
 
     crop = crop_to_labels(load_labels(brats_path("brats_2013_pat0001_1")), margin=2)
     rng = np.random.default_rng(1)

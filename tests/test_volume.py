@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from meshsmooth.errors import AffineError, EmptyLabelError, ParameterError
-from meshsmooth.volume import LabelVolume, coarsen, crop_to_labels
+from meshsmooth.core.errors import AffineError, EmptyLabelError, ParameterError
+from meshsmooth.core.volume import LabelVolume, coarsen, crop_to_labels
 
 
 def test_crop_keeps_world_positions_and_pads_at_the_border():

@@ -19,7 +19,7 @@ import pytest
 
 from conftest import BRATS_CASES, BRATS_DIR, ROOT
 from meshsmooth import warmup
-from meshsmooth._kernels import numba_enabled
+from meshsmooth.core.kernels import numba_enabled
 
 needs_numba = pytest.mark.skipif(not numba_enabled(), reason="numba is not installed or is switched off")
 
@@ -87,8 +87,8 @@ def test_the_warm_up_noisy_maps_go_through_the_crossing_repair(monkeypatch):
     the slow test above then named the two kernels it compiled); this says so directly."""
     import numpy as np
 
-    from meshsmooth import multilabel_kernels
-    from meshsmooth.nifti import load_labels
+    from meshsmooth.multilabel.surface import _kernels as multilabel_kernels
+    from meshsmooth.io.nifti import load_labels
     from meshsmooth.pipeline import run_pipeline
 
     calls = []
@@ -136,7 +136,7 @@ def test_an_empty_cache_does_compile(tmp_path):
     out = subprocess.run([sys.executable, "-c", _COMPILED_BY_RUN, "label-table", "sample"], cwd=ROOT,
                          env=env, check=True, timeout=600, capture_output=True, text=True)
     compiled = json.loads(out.stdout.strip().splitlines()[-1])
-    assert "meshsmooth._voxel_kernels.label_stats" in compiled
+    assert "meshsmooth.core._voxel_kernels.label_stats" in compiled
 
 
 @needs_numba
@@ -208,11 +208,12 @@ def test_the_background_child_stops_once_its_parent_has_gone(tmp_path):
 _FIRST_COMPILE_PROBE = r"""
 import sys
 import numpy as np
-from meshsmooth import cli, warmup
-from meshsmooth._kernels import index_range
+from meshsmooth import warmup
+from meshsmooth.cli.commands import commands as cli
+from meshsmooth.core.kernels import index_range
 
 if sys.argv[1] == "batch-worker":
-    from meshsmooth.batch import _init_worker
+    from meshsmooth.batch.runner import _init_worker
 
     _init_worker(True)
 else:

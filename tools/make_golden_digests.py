@@ -134,7 +134,7 @@ def _export_digests() -> dict:
 
     result = ms.run_pipeline(ms.load_sample(), selection=["whole_tumor"], iterations=5)
     mesh = result.items["whole_tumor"].smoothed
-    from meshsmooth.export import FORMATS, FRAMES, mesh_to_bytes
+    from meshsmooth.io.mesh_writers import FORMATS, FRAMES, mesh_to_bytes
 
     return {f"{fmt}/{frame}": _sha(mesh_to_bytes(mesh, fmt, frame=frame)) for fmt in FORMATS for frame in FRAMES}
 

@@ -1,0 +1,12 @@
+"""Dataset-scale runs: every label map of a folder, on a local pool or Dask, and their report.
+
+:func:`run_batch` writes one folder per case, ``results.csv`` (:mod:`.results`) and
+``report.html`` (:mod:`.report`).
+"""
+
+
+from meshsmooth.batch.runner import BatchCase, BatchSettings, BatchSummary, find_label_maps, hash_file, process_case, run_batch, METRICS_FILE, ERROR_FILE, REPORT_FILE
+from meshsmooth.batch.results import ID_COLUMNS, TIMING_PREFIX, RESULTS_FILE, flatten_record, write_results, read_results, is_timing_column
+from meshsmooth.batch.report import write_report
+
+__all__ = ['BatchCase', 'BatchSettings', 'BatchSummary', 'find_label_maps', 'hash_file', 'process_case', 'run_batch', 'METRICS_FILE', 'ERROR_FILE', 'REPORT_FILE', 'ID_COLUMNS', 'TIMING_PREFIX', 'RESULTS_FILE', 'flatten_record', 'write_results', 'read_results', 'is_timing_column', 'write_report']
