@@ -1,6 +1,7 @@
 """The public API: documented names exist, the CLI's method list matches the registry,
 wrong kinds of argument are refused with a message naming what was expected."""
 
+import importlib
 import subprocess
 import sys
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 import meshsmooth
-from meshsmooth.cli.commands import METHOD_CHOICES
+from meshsmooth.cli.options import METHOD_CHOICES
 
 
 def test_public_names_resolve():
@@ -27,7 +28,7 @@ def test_help_lists_every_method_and_does_not_import_the_stack():
             "p = build_parser(); print('skimage' in sys.modules, 'numba' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]
-    helptext = subprocess.run([sys.executable, "-m", "meshsmooth.cli.commands", "run", "--help"],
+    helptext = subprocess.run([sys.executable, "-m", "meshsmooth", "run", "--help"],
                               capture_output=True, text=True, check=True).stdout
     for m in METHOD_CHOICES:
         assert m in helptext
@@ -71,14 +72,25 @@ def test_smooth_multilabel_refuses_a_label_volume():
         meshsmooth.smooth_multilabel(meshsmooth.load_sample())
 
 
-def test_functions_named_like_submodules_stay_functions_after_the_submodule_is_imported():
-    code = ("import meshsmooth.io.mesh_writers, meshsmooth.multilabel.pipeline, meshsmooth; "
-            "from meshsmooth.io.mesh_writers import FORMATS; "
-            "print(callable(meshsmooth.io.mesh_writers), callable(meshsmooth.multilabel.pipeline), len(FORMATS) > 0)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.split() == ["True", "True", "True"]
-    # Every public name that is also a submodule's name is guarded.
-    from pathlib import Path
+def test_no_public_name_is_also_a_submodule_name():
+    # A submodule imported later would replace a function of the same name on its package.
+    import pkgutil
 
-    modules = {p.stem for p in Path(meshsmooth.__file__).parent.glob("*.py")}
-    assert {n for n in meshsmooth._LAZY if n in modules} == set(meshsmooth._SHADOWED)
+    assert not {m.name for m in pkgutil.iter_modules(meshsmooth.__path__)} & set(meshsmooth.__all__)
+    for pkg in ("core", "io", "smoothing", "metrics", "surface", "multilabel", "batch"):
+        sub = importlib.import_module(f"meshsmooth.{pkg}")
+        assert not {m.name for m in pkgutil.iter_modules(sub.__path__)} & set(sub.__all__), pkg
+
+
+def test_public_functions_stay_functions_after_every_submodule_is_imported():
+    code = ("import pkgutil, importlib, meshsmooth; "
+            "[importlib.import_module(m.name) for m in pkgutil.walk_packages(meshsmooth.__path__, 'meshsmooth.') "
+            "if m.name != 'meshsmooth.__main__']; "
+            "print(all(callable(getattr(meshsmooth, n)) for n in ('export', 'multilabel_pipeline', 'measure', 'smooth')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["True"]
+
+
+def test_python_dash_m_runs_the_command_line():
+    proc = subprocess.run([sys.executable, "-m", "meshsmooth", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "usage: meshsmooth" in proc.stdout

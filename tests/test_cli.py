@@ -1,7 +1,7 @@
 """The ``meshsmooth`` command line as a user runs it: a real subprocess, exit status, stderr, files.
 
 The in-process checks of every bad input are in ``tests/test_reliability.py``;
-here a few go through ``python3 -m meshsmooth.cli.commands`` for real (no traceback, one
+here a few go through ``python3 -m meshsmooth`` for real (no traceback, one
 stderr line, nothing in ``--out``), and good runs are checked end to end.
 """
 
@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def run_cli(*args, cwd=None, timeout=300):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "meshsmooth.cli.commands", *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "meshsmooth", *map(str, args)], capture_output=True,
                           text=True, timeout=timeout, cwd=cwd, env=env)
 
 
@@ -119,7 +119,7 @@ def test_progress_bar_is_drawn_on_a_terminal_only(tmp_path):
     # A new pseudo-terminal is 0 columns wide, where tqdm draws nothing: give it 100.
     fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "meshsmooth.cli.commands", "run", str(src), "--out",
+    proc = subprocess.Popen([sys.executable, "-m", "meshsmooth", "run", str(src), "--out",
                              str(tmp_path / "tty"), "--iterations", "2"], stdout=subprocess.DEVNULL,
                             stderr=follower, env=env)
     os.close(follower)

@@ -251,7 +251,7 @@ def test_pipeline_notes_carry_the_warning(tmp_path):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "meshsmooth.cli.commands", *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "meshsmooth", *map(str, args)], capture_output=True,
                           text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 

@@ -209,7 +209,7 @@ _FIRST_COMPILE_PROBE = r"""
 import sys
 import numpy as np
 from meshsmooth import warmup
-from meshsmooth.cli.commands import commands as cli
+from meshsmooth.cli import commands as cli
 from meshsmooth.core.kernels import index_range
 
 if sys.argv[1] == "batch-worker":
