@@ -3,7 +3,7 @@
 Usage::
 
     python3 benchmarks/bench_load.py            # writes benchmarks/results/bench_load.json
-    python3 tests/make_bad_inputs_doc.py        # puts the figures into docs/bad_inputs.md
+    python3 tools/make_bad_inputs_doc.py        # puts the figures into docs/bad_inputs.md
 
 One server (``streamlit run app.py`` on 127.0.0.1), headless Chromium contexts
 (one session each). Measured:

@@ -50,7 +50,7 @@ _LAZY = {
     "smooth_curvature_adaptive": "smoothing.methods",
     "smooth_hc_laplacian": "smoothing.methods",
     "smooth_windowed_sinc": "smoothing.methods",
-    "vertex_labels_from_volume": "smoothing.methods",
+    "vertex_labels_from_volume": "smoothing.vertex_labels",
     "MeshOperator": "smoothing.operators",
     "extract_multilabel_surface": "multilabel",
     "smooth_multilabel": "multilabel",

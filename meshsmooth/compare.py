@@ -14,8 +14,9 @@ from __future__ import annotations
 import time
 from meshsmooth.core.labels import detect_schema, resolve_selection
 from meshsmooth.metrics.measurement import measure
-from meshsmooth.smoothing.methods import smooth, SMOOTHING_METHODS, vertex_labels_from_volume
+from meshsmooth.smoothing.methods import smooth, SMOOTHING_METHODS
 from meshsmooth.smoothing.operators import build_operator
+from meshsmooth.smoothing.vertex_labels import vertex_labels_from_volume
 from meshsmooth.surface.extract import extract_surfaces
 
 __all__ = ["compare_methods", "format_table", "COLUMNS"]

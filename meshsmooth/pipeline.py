@@ -22,7 +22,8 @@ from meshsmooth.io.mesh_writers import export, FORMATS
 from meshsmooth.io.mesh_writers import write_atomic
 from meshsmooth.metrics.measurement import measure_pair
 from meshsmooth.multilabel.pipeline import multilabel_pipeline
-from meshsmooth.smoothing.methods import smooth, vertex_labels_from_volume
+from meshsmooth.smoothing.methods import smooth
+from meshsmooth.smoothing.vertex_labels import vertex_labels_from_volume
 from meshsmooth.surface.extract import copy_mesh, extract_surfaces
 from meshsmooth.core.compiled import map_in_threads
 
@@ -227,7 +228,7 @@ def run_pipeline(
 
 def _measure_pairs(jobs: dict, report) -> dict:
     """``measure_pair`` of every job (key -> (name, original, smoothed, topology)), in
-    threads where free cores allow (:func:`meshsmooth.core.kernels.thread_count`).
+    threads where free cores allow (:func:`meshsmooth.core.compiled.thread_count`).
 
     The metric kernels release the GIL, so two surfaces are measured side by side
     (BraTS pat0001's six pairs: 193 -> 137 ms on two cores); where only one core is

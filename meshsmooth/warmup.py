@@ -6,7 +6,7 @@ long: measured on this project's 2-core machine with an empty ``NUMBA_CACHE_DIR`
 the first multi-label ``run_pipeline`` of the built-in sample takes 28-29 s,
 all but half a second of it compiling, on one core (numba compiles one function
 at a time). The kernels also come in two builds, serial and parallel
-(:func:`meshsmooth.core.kernels.thread_count` picks one per call from the load), so a
+(:func:`meshsmooth.core.compiled.thread_count` picks one per call from the load), so a
 later call on a quieter or busier machine could stall again while the other
 build compiles.
 
@@ -80,8 +80,8 @@ def _compact_map() -> np.ndarray:
 
 
 # Seeds of the noisy maps: both send the multi-label smoothing through its crossing repair
-# and its local re-test (``tests/test_warmup.py`` checks that they still do; the fifteenth
-# session's relaxation and hold left the earlier seeds 5 and 0 without a crossing to repair).
+# and its local re-test (``tests/test_warmup.py`` checks that they do; with the relaxation
+# and hold of the multi-label smoothing, seeds 5 and 0 leave no crossing to repair).
 _NOISY_SEEDS = (2, 6)
 
 
@@ -265,7 +265,7 @@ def _cache_folder() -> str:
     """Where numba keeps the compiled code of one meshsmooth kernel (its cache locator's
     choice: ``NUMBA_CACHE_DIR``, the module's ``__pycache__``, or numba's user folder)."""
     try:
-        from meshsmooth.metrics._kernels import triangle_soup
+        from meshsmooth.metrics._kernels_distance import triangle_soup
 
         return str(triangle_soup._cache.cache_path)
     except Exception:  # numba internals moved

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests import make_bad_inputs_doc as doc
+from tools import make_bad_inputs_doc as doc
 from tests.conftest import BRATS_VOXELS, brats_path
 from tests.helpers_nifti import nifti_bytes
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth.metrics.measurement import curvature as cv
+from meshsmooth.metrics import curvature as cv
 from meshsmooth.metrics.quality import compute_face_geometry
 
 BACKENDS = ["numba", "numpy"]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth.metrics.measurement import deviation as dv
+from meshsmooth.metrics import deviation as dv
 from meshsmooth.core.errors import MeshError, ParameterError
 
 BACKENDS = ["numba", "numpy"]
@@ -157,7 +157,7 @@ def test_invalid_inputs():
 def test_serial_and_parallel_grid_searches_agree_and_are_cached_apart(small_case):
     if not dv.numba_selected("auto"):
         pytest.skip("numba is disabled (MESHSMOOTH_NO_NUMBA) or not importable")
-    from meshsmooth.metrics.measurement import _kernels as mk
+    from meshsmooth.metrics import _kernels_distance as mk
 
     # numba's disk cache keys on the qualified name and line, not on ``parallel``.
     assert mk.grid_nearest_serial.py_func.__qualname__ != mk.grid_nearest_parallel.py_func.__qualname__
@@ -206,7 +206,7 @@ def test_triangles_with_a_zero_length_edge_are_measured_as_their_edges():
 
 def test_bilateral_pipeline_on_a_few_voxel_blob_measures_without_error():
     """The fuzz map where bilateral smoothing made coincident corners (see above)."""
-    from test_multilabel import noisy_labels
+    from helpers_labels import noisy_labels
 
     from meshsmooth.pipeline import run_pipeline
     from meshsmooth.core.volume import LabelVolume

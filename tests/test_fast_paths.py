@@ -278,7 +278,8 @@ def test_self_intersections_backends_agree_on_smoothed_brats(brats_case):
 def _check_boxes_and_grid(v, f):
     """The crossing search's compiled boxes, box grid and both builds of its cell
     kernel against ``_face_boxes``, ``build_triangle_grid`` and each other."""
-    from meshsmooth.metrics.measurement import _kernels as mk
+    from meshsmooth.metrics import _kernels as mk
+    from meshsmooth.metrics._kernels_distance import build_triangle_grid
     from meshsmooth.metrics.quality import _face_boxes
 
     v, f = np.ascontiguousarray(v, np.float64), np.ascontiguousarray(f, np.int64)
@@ -289,7 +290,7 @@ def _check_boxes_and_grid(v, f):
     h = 2.0 * float(np.median((bmax - bmin).max(axis=1)))
     dims = np.floor((bmax.max(axis=0) - origin) / h).astype(np.int64) + 1
     got = mk.box_grid(bmin, bmax, origin, h, dims)
-    ref = mk.build_triangle_grid(np.ascontiguousarray(v[f]), origin, h, dims)
+    ref = build_triangle_grid(np.ascontiguousarray(v[f]), origin, h, dims)
     assert all(np.array_equal(a, b) for a, b in zip(got, ref))
     indptr, items, lo = got
     it_s, it_p = items.copy(), items.copy()

@@ -17,6 +17,7 @@ golden = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(golden)
 
 STORED = json.loads(golden.DIGESTS_PATH.read_text())
+RECORDED_IN = STORED.pop(golden.ENVIRONMENT_KEY)
 CASES = {entry[0]: entry for entry in golden.cases()}
 
 
@@ -28,6 +29,11 @@ def test_every_stored_case_is_still_generated():
 @pytest.mark.parametrize("key", sorted(CASES))
 def test_outputs_match_golden_digests(key):
     _, fn, *needs = CASES[key]
+    here = golden.environment()
+    if here != RECORDED_IN:
+        changed = ", ".join(f"{k} {RECORDED_IN.get(k)} -> {v}" for k, v in here.items() if RECORDED_IN.get(k) != v)
+        pytest.skip(f"digests were recorded with other numerical libraries or processor ({changed}); "
+                    "floating-point outputs may differ in the last bits")
     if needs and not needs[0].exists():
         pytest.skip(f"input {needs[0]} is absent (the shared data folder is not beside the project)")
     got = fn()
@@ -40,3 +46,7 @@ def test_differences_name_the_changed_path():
     b = {"x": {"smoothed": {"vertices": "11"}}, "y": 1}
     assert golden.differences(a, b) == ["x/smoothed/vertices: expected '00', got '11'"]
     assert golden.differences(a, a) == []
+
+
+def test_the_digests_record_their_environment():
+    assert set(RECORDED_IN) == set(golden.environment())

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth.metrics.measurement import curvature as cv
-from meshsmooth.metrics.measurement import quality as q
+from meshsmooth.metrics import curvature as cv
+from meshsmooth.metrics import quality as q
 from meshsmooth.core.errors import MeshError, ParameterError
 from meshsmooth.core.mesh import Mesh
 from meshsmooth.metrics.measurement import compare_metrics, measure, measure_pair

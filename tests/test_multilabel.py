@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import BRATS_VOXELS
+from helpers_labels import noisy_labels
 from meshsmooth.metrics.curvature import compute_curvature
 from meshsmooth.core.errors import EmptyLabelError, LabelMapError, MeshError, ParameterError
 from meshsmooth.core.mesh import Mesh, topology_report
@@ -706,9 +707,9 @@ def test_smoothing_unchanged_by_cached_operator_and_topology(brats_case, brats_r
 def test_smoothing_does_not_depend_on_how_each_face_row_is_written(flip_edges):
     """A face separating labels a and b may be written (a, b) wound out of a, or (b, a)
     wound out of b: the same surface. Smoothing must give the same positions either way.
-    Until the seventeenth session the smoothing without flips used the rows as given, so
-    the relaxation and the fairing summed oppositely wound faces into vertex normals
-    (on BraTS pat0001 at 28,844 of 51,553 interface vertices)."""
+    Used as given, without flips, the rows would make the relaxation and the fairing sum
+    oppositely wound faces into vertex normals (on BraTS pat0001 at 28,844 of 51,553
+    interface vertices)."""
     from dataclasses import replace
 
     s = extract_multilabel_surface(LabelVolume(three_sectors(), AFFINES["oblique"]))
@@ -1179,42 +1180,11 @@ def test_volume_correction_that_pushes_a_speck_through_a_sheet_is_undone(seed):
     assert compute_staircase_distance(sm).max() < 1.0
 
 
-def noisy_labels(seed):
-    """The multi-label fuzz campaign's maps (seed-reproducible): uniform label noise,
-    blurred-field argmax with 5 % specks, or overlapping boxes, 2-13 voxels a side and
-    1-5 labels; odd seeds get a random rotation, scaling, mirroring and shift."""
-    from scipy.ndimage import gaussian_filter
-
-    rng = np.random.default_rng(seed)
-    kind = seed % 3
-    shape = tuple(int(v) for v in rng.integers(2, 14, 3))
-    nl = int(rng.integers(1, 6))
-    if kind == 0:
-        lab = rng.integers(0, nl + 1, size=shape)
-        lab[rng.random(shape) < rng.random()] = 0
-    elif kind == 1:
-        f = [gaussian_filter(rng.normal(size=shape), rng.uniform(0.5, 2)) for _ in range(nl + 1)]
-        lab = np.argmax(f, axis=0)
-        sp = rng.random(shape) < 0.05
-        lab[sp] = rng.integers(0, nl + 1, size=int(sp.sum()))
-    else:
-        lab = np.zeros(shape, int)
-        for _ in range(int(rng.integers(1, 6))):
-            lo = [int(rng.integers(0, v)) for v in shape]
-            hi = [int(rng.integers(a + 1, v + 1)) for a, v in zip(lo, shape)]
-            lab[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = rng.integers(0, nl + 1)
-    aff = np.eye(4)
-    if seed % 2:
-        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-        aff[:3, :3] = (q * np.sign(np.diag(r))) @ np.diag(rng.uniform(0.3, 3, 3) * rng.choice([-1, 1], 3))
-        aff[:3, 3] = rng.uniform(-200, 200, 3)
-    return lab.astype(np.int16), aff
-
-
 @pytest.mark.parametrize("seed", [7, 15, 69, 93, 135])
 def test_voxel_boundary_has_no_crossings_under_rotated_affines(seed):
-    """Coplanar staircase faces and split contact vertices touch; a rotated affine's
-    rounding used to tip near-zero orientations and count 1-18 crossings here."""
+    """Coplanar staircase faces and split contact vertices touch, which is not a crossing,
+    even where a rotated affine's rounding tips their near-zero orientations (a test not
+    robust to that counts 1-18 crossings on these seeds)."""
     from meshsmooth.metrics.quality import find_self_intersections
 
     lab, aff = noisy_labels(seed)
@@ -1224,27 +1194,27 @@ def test_voxel_boundary_has_no_crossings_under_rotated_affines(seed):
 
 
 @pytest.mark.parametrize("seed, options, path", [
-    (66, {}, "flips_frozen"),          # flips folded the surface beyond blending back
-    (135, {}, None),                   # flips_frozen with the umbrella relaxation (before the 15th session)
-    (13, {}, "flips_dropped"),         # ... and freezing the flips near it was not enough
-    (39, {}, "on_staircase"),          # fixed by putting the neighbourhood on the staircase
-    (27, {}, None),                    # on_staircase until the hold (fifteenth session)
-    (153, {"preserve_volume": False}, None),  # on_staircase with the umbrella relaxation
-    (21, {"preserve_volume": False}, None),   # on_staircase until the hold
+    (66, {}, "flips_frozen"),          # flips fold the surface beyond blending back
+    (135, {}, None),                   # near the flips_frozen path (which path depends on the relaxation)
+    (13, {}, "flips_dropped"),         # ... and freezing the flips near it is not enough
+    (39, {}, "on_staircase"),          # repaired by putting the neighbourhood on the staircase
+    (27, {}, None),                    # near the on_staircase path (the hold keeps it from needing it)
+    (153, {"preserve_volume": False}, None),  # near the on_staircase path (depends on the relaxation)
+    (21, {"preserve_volume": False}, None),   # near the on_staircase path (the hold keeps it off)
     (15, {"preserve_volume": False}, "on_staircase"),
     (105, {}, None),
     (70, {"iterations": 30, "w_cross": 0.0}, "thorough_rescue"),  # collapsed specks in a label
-    (217, {"iterations": 27, "w_cross": 0.0}, None),  # thorough_rescue until the hold
+    (217, {"iterations": 27, "w_cross": 0.0}, None),  # near thorough_rescue (the hold keeps it off)
     (253, {"iterations": 30, "w_cross": 0.0}, "thorough_rescue"),
     (438, {"iterations": 4, "w_cross": 0.5, "flip_edges": False}, None),
     (480, {"iterations": 2, "preserve_volume": False, "flip_edges": False}, "on_staircase"),
 ])
 def test_noisy_label_maps_smooth_without_crossings_and_with_exact_volumes(seed, options, path):
-    """Label maps from the fuzz campaign where smoothing used to leave 1-19 crossing
-    pairs or, with collapsed specks inside another label, volumes 12-21 % off: now 0
-    crossings, every label watertight and (volume preserved) at its voxel volume.
+    """Label maps from the fuzz campaign where smoothing without its repairs leaves 1-19
+    crossing pairs or, with collapsed specks inside another label, volumes 12-21 % off:
+    0 crossings, every label watertight and (volume preserved) at its voxel volume.
 
-    The repair paths named were found without the curvature fairing (``fair_passes=0``),
+    The repair paths named are those taken without the curvature fairing (``fair_passes=0``),
     which is how they are checked; with it (the default) the same maps are checked for
     crossings and volumes only (seed 27, for one, then needs no repair)."""
     lab, aff = noisy_labels(seed)
@@ -1283,13 +1253,13 @@ def _check_noisy_result(sm, s, lab, aff, seed, options, path):
 
 def test_a_flip_round_rewrites_each_face_once_when_two_scores_round_alike(monkeypatch):
     """Fuzz seed 7132 (10 iterations, ``w_cross`` 0, no volume correction, region [3]):
-    in one flip round two candidates on one face had angle sums 1.7e-14 apart, their
-    tie-broken scores rounded to the same number, both won the face, it was rewritten
-    twice, and labels 2 and 3 were left with 4 open edges each. Each face's winner is now
+    in one flip round two candidates on one face have angle sums 1.7e-14 apart and their
+    tie-broken scores round to the same number. Were both to win the face, it would be
+    rewritten twice and labels 2 and 3 left with 4 open edges each: each face's winner is
     kept by index (compiled) or rank (NumPy). Checked on every flip call of that run, with
     both versions of the round, and on the result."""
     import meshsmooth.multilabel.flips as mf
-    from meshsmooth.multilabel._kernels import flip_round
+    from meshsmooth.multilabel._kernels.flips import flip_round
 
     lab, aff = noisy_labels(7132)
     s = extract_multilabel_surface(LabelVolume(lab, aff))
@@ -1459,8 +1429,7 @@ def test_min_component_voxels_drops_and_reports_small_components():
 def test_dropping_repeats_until_no_small_component_is_left():
     """A 26-voxel shell of label 3 around one voxel of label 2, inside label 2. Relabelled
     in one pass from the same labels, the shell would take 2 and its one-voxel hole 3,
-    a new speck (what the first version did, leaving it). Now the hole takes the shell's
-    label first; the shell, next to it, waits for the next pass, where the whole
+    a new speck. The hole takes the shell's label first; the shell, next to it, waits for the next pass, where the whole
     27-voxel block takes its surroundings' label. And noisy maps end with none left."""
     from scipy import ndimage
 
@@ -1633,8 +1602,7 @@ def test_brats_volume_topology_and_dice(brats_case, brats_results):
     vol, s, sm = brats_results(case, path)
     assert s.voxel_counts == BRATS_VOXELS[case]
     # The lowest Dice is pat0002's 163-voxel necrosis, 0.946: 18 voxel centres on the wrong
-    # side (15 with the umbrella relaxation before the fifteenth session, 0.953); every other
-    # label and region is above 0.98.
+    # side; every other label and region is above 0.98.
     check_brats_items(sm, vol, case, rel=0.005, dice_above=0.94)
     # Interfaces are shared: every face of label 3 that borders label 2 is a face of both.
     both = np.all(np.sort(s.face_labels, axis=1) == [2, 3], axis=1)
@@ -1694,9 +1662,7 @@ def test_brats_aspect_ratio_at_least_as_good_as_plain_taubin(brats_case, brats_r
     Measured (ours without regions, with the curvature fairing and the hold, vs
     MC+Taubin): pat0001 1.089/1.219, 1.086/1.291, 1.176/2.378, 1.092/1.165, WT
     1.087/1.148, TC 1.106/1.146; pat0002 1.159/1.236, 1.095/1.167, 1.161/2.350,
-    1.136/1.166, WT 1.081/1.164, TC 1.133/1.156. With the umbrella relaxation before
-    (fourteenth session) pat0002's enhancing label and tumour core were above (1.18 /
-    1.17, 1.18 / 1.16).
+    1.136/1.166, WT 1.081/1.164, TC 1.133/1.156.
     """
     case, path = brats_case
     vol, s, sm = brats_results(case, path)
@@ -1741,7 +1707,7 @@ def test_brats_self_intersections(brats_case, brats_results):
     """No crossing introduced, on the whole conforming surface and on every label's
     closed surface: the staircase has none, smoothing, relaxation and flips add none,
     and where the volume correction pushes a re-inflated speck through a nearby sheet
-    (19 face pairs on pat0001, 9 on pat0002 before the fix) the neighbourhood is
+    (19 face pairs on pat0001, 9 on pat0002 left as they are) the neighbourhood is
     blended back toward the voxel boundary and corrected again."""
     from meshsmooth.metrics.quality import count_self_intersections
 
@@ -1941,9 +1907,8 @@ def test_slivers_mended_where_the_flips_were_dropped(monkeypatch):
     smoothed again without flips; the sliver mending may still flip the edges of its
     near-flat faces there, each round checked for crossings. A fuzz map at the default
     15 iterations: worst aspect ratio 30 (10 faces above 8) without the mending, 7.5
-    (none) with it; every label watertight at its volume, no crossing. (Until the
-    nineteenth session this map was checked at 30 iterations; there the frozen flips
-    now undo the crossings, after more tries.)"""
+    (none) with it; every label watertight at its volume, no crossing. (At 30 iterations
+    the frozen flips undo the crossings on this map, after more tries.)"""
     import meshsmooth.multilabel.smooth as ms
     from meshsmooth.metrics.quality import count_self_intersections
 
@@ -1970,7 +1935,7 @@ def test_flips_frozen_again_around_the_crossings_a_try_leaves(monkeypatch):
     """Where freezing the flips near the crossings leaves others, the frozen set grows
     around those and the smoothing runs again (up to ``_FREEZE_TRIES``), before the
     flips are dropped everywhere. Fuzz seed 51: the second try undoes every crossing and
-    keeps the flips elsewhere (mean aspect ratio 1.72; with one try the flips were
+    keeps the flips elsewhere (mean aspect ratio 1.72; with one try the flips are
     dropped, 2.11); every label watertight at its voxel volume, no crossing."""
     import meshsmooth.multilabel.smooth as ms
     from meshsmooth.metrics.quality import count_self_intersections
@@ -1993,8 +1958,7 @@ def test_of_the_crossing_free_results_the_one_without_flat_faces_is_kept(monkeyp
     but a face of aspect ratio 781 (the crossing repair put flipped faces back on the
     staircase, where one lies flat along a split edge); without flips it has none above
     8. Ranked by crossings, then faces above ``_SELECT_AR``, then mean aspect ratio, the
-    second is kept; ranked by crossings alone (before the nineteenth session) the first
-    was."""
+    second is kept; ranked by crossings alone, the first would be."""
     import meshsmooth.multilabel.smooth as ms
 
     lab, aff = noisy_labels(243)
@@ -2004,8 +1968,8 @@ def test_of_the_crossing_free_results_the_one_without_flat_faces_is_kept(monkeyp
     assert _ar_stats(sm)[0] < 10
     check_label_surfaces(sm, lab, abs(np.linalg.det(aff[:3, :3])), rel=1e-8)
     monkeypatch.setattr(ms, "_result_key", lambda surface, pairs: (len(pairs),))
-    old = smooth_multilabel(s)
-    assert "flips_frozen" in old.meta["smoothing"] and _ar_stats(old)[0] > ms._SELECT_AR
+    by_crossings = smooth_multilabel(s)
+    assert "flips_frozen" in by_crossings.meta["smoothing"] and _ar_stats(by_crossings)[0] > ms._SELECT_AR
 
 
 def test_brats_hold_keeps_the_labels_on_their_voxels(brats_case, brats_results, brats_region_aware):

@@ -15,7 +15,8 @@ from meshsmooth.core.kernels import build_adjacency
 from meshsmooth.metrics.curvature import compute_curvature
 from meshsmooth.core.errors import ParameterError
 from meshsmooth.multilabel.surface import extract_multilabel_surface
-from meshsmooth.multilabel._kernels import _compiled, fair_steps
+from meshsmooth.multilabel._kernels._shared import compiled as _compiled
+from meshsmooth.multilabel._kernels.steps import fair_steps
 from meshsmooth.multilabel.smooth import INTERFACE, _topology, smooth_multilabel
 from meshsmooth.core.volume import LabelVolume
 from tests.test_multilabel import (
@@ -108,11 +109,10 @@ def test_fair_passes_is_checked_and_reaches_the_pipeline():
 
 
 def test_brats_fairing_lowers_every_labels_curvature_at_a_small_dice_cost(brats_case):
-    """Measured (regions on, 0 -> 3 passes, with the centroid relaxation and the hold of
-    the fifteenth session): every label and region lower, 2-11 % (whole tumour 0.393 ->
-    0.370, 0.428 -> 0.381); the largest Dice drop pat0002's 163-voxel necrosis, 0.961 ->
-    0.946 (about three voxel centres; 0.967 -> 0.956 with the umbrella relaxation), every
-    other label and region within 0.0045."""
+    """Measured (regions on, 0 -> 3 passes, with the centroid relaxation and the hold):
+    every label and region lower, 2-11 % (whole tumour 0.393 -> 0.370, 0.428 -> 0.381);
+    the largest Dice drop pat0002's 163-voxel necrosis, 0.961 -> 0.946 (about three voxel
+    centres), every other label and region within 0.0045."""
     from meshsmooth.core.labels import SCHEMAS
     from meshsmooth.multilabel.pipeline import smoothing_regions
     from meshsmooth.io.nifti import load_labels

@@ -124,13 +124,12 @@ def test_pipeline_checks_parameters_before_extracting(monkeypatch):
 
 
 def test_notes_say_when_flips_were_dropped_and_when_volumes_do_not_hold():
-    """A noisy map where flips folded the surface (fuzz seed 13; which maps end there
-    changes with the smoothing: seed 72 until the nineteenth session, seeds 13 and 6
-    until the fifteenth): the run's notes say it was smoothed again without flips, and
+    """A noisy map where flips fold the surface (fuzz seed 13; which maps end there
+    changes with any change to the smoothing): the run's notes say it was smoothed again without flips, and
     every volume held; a correction that did not converge is never reported as held;
     where flips were only held back near the contacts (seed 66) the notes say that."""
     from meshsmooth.multilabel.pipeline import _smoothing_notes
-    from test_multilabel import noisy_labels
+    from helpers_labels import noisy_labels
 
     lab, aff = noisy_labels(13)
     pairs, notes = multilabel_pipeline(LabelVolume(lab, aff), None)

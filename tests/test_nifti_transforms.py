@@ -190,8 +190,8 @@ def test_itk_choice_refuses_zero_voxel_sizes(tmp_path):
 
 def test_a_zero_voxel_axis_in_both_transforms_is_refused_without_numpy_warnings(tmp_path):
     """sform and qform with a zero column (pixdim 0): every choice is refused by name, and
-    working out ITK's transform and the distances between them warns of nothing (a fuzzed
-    header used to print numpy's 'invalid value' warnings from here)."""
+    working out ITK's transform and the distances between them warns of nothing (no numpy
+    'invalid value' warning on such a fuzzed header)."""
     import warnings
 
     flat = np.diag([1.0, 1.0, 0.0, 1.0])

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth.metrics.measurement import quality as q
+from meshsmooth.metrics import quality as q
 from meshsmooth.core.errors import MeshError, ParameterError
 
 BACKENDS = ["numba", "numpy"]

@@ -2,7 +2,7 @@
 meshed correctly; uploaded meshes refused or repaired; parameter ranges; names; privacy;
 bounded caches; server settings; atomic outputs under SIGKILL.
 
-The bad-input cases live in ``tests/make_bad_inputs_doc.py``, which also writes
+The bad-input cases live in ``tools/make_bad_inputs_doc.py``, which also writes
 ``docs/bad_inputs.md``; a test here checks that file is up to date.
 """
 
@@ -24,7 +24,7 @@ import pytest
 import meshsmooth.core.errors as E
 from meshsmooth.core.mesh import Mesh, topology_report
 from meshsmooth.io.nifti import load_labels
-from tests import make_bad_inputs_doc as doc
+from tools import make_bad_inputs_doc as doc
 from tests.helpers_nifti import nifti_bytes
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,9 +69,9 @@ def test_app_shows_the_message_without_a_traceback(key):
 
 
 def test_bad_inputs_doc_is_up_to_date():
-    assert doc.DOC_PATH.exists(), "docs/bad_inputs.md is missing: run python3 tests/make_bad_inputs_doc.py"
+    assert doc.DOC_PATH.exists(), "docs/bad_inputs.md is missing: run python3 tools/make_bad_inputs_doc.py"
     assert doc.DOC_PATH.read_text() == doc.render(), (
-        "docs/bad_inputs.md is out of date: run python3 tests/make_bad_inputs_doc.py")
+        "docs/bad_inputs.md is out of date: run python3 tools/make_bad_inputs_doc.py")
 
 
 def test_gzip_bomb_is_refused_before_the_cap_is_exceeded_in_memory():

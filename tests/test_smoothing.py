@@ -15,15 +15,15 @@ from meshsmooth.core.errors import MeshError, ParameterError
 from meshsmooth.smoothing.operators import build_operator
 from meshsmooth.smoothing.methods import (
     SMOOTHING_METHODS,
-    ParamSpec,
     smooth,
     smooth_label_aware_taubin,
     smooth_taubin,
     smooth_windowed_sinc,
     validate_params,
-    vertex_labels_from_volume,
     windowed_sinc_coefficients,
 )
+from meshsmooth.smoothing.params import ParamSpec
+from meshsmooth.smoothing.vertex_labels import vertex_labels_from_volume
 from meshsmooth.core.volume import LabelVolume
 
 R = 10.0

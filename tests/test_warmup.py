@@ -83,11 +83,11 @@ def test_after_the_warm_up_a_real_run_compiles_nothing(tmp_path):
 def test_the_warm_up_noisy_maps_go_through_the_crossing_repair(monkeypatch):
     """The noisy maps are the warm-up's only way into the crossing repair and its local
     re-test (``_faces_near``), which real BraTS runs reach. A change to the smoothing can
-    leave a seed without crossings (the fifteenth session's relaxation did so to seed 5:
-    the slow test above then named the two kernels it compiled); this says so directly."""
+    leave a seed without crossings (the slow test above then names the kernels it
+    compiled); this test says so directly."""
     import numpy as np
 
-    from meshsmooth.multilabel.surface import _kernels as multilabel_kernels
+    from meshsmooth.multilabel._kernels import operator as multilabel_kernels
     from meshsmooth.io.nifti import load_labels
     from meshsmooth.pipeline import run_pipeline
 

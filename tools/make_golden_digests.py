@@ -12,6 +12,12 @@ Usage::
 
 Regenerate in the same commit as a change that alters outputs on purpose, and say so
 in ``CHANGELOG.md``. ``tests/test_golden.py`` runs the check.
+
+Floating-point results depend on the numerical libraries (NumPy, SciPy, numba, scikit-image)
+and the processor, so the file also records the environment it was made in (key
+``ENVIRONMENT_KEY``); the test compares digests only in that environment. To move the digests
+to a new environment, regenerate them there from a commit whose outputs are known good, then
+check the change against them.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ import argparse
 import hashlib
 import json
 import math
+import platform
 import sys
 from pathlib import Path
 
@@ -28,6 +35,21 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 DIGESTS_PATH = ROOT / "tests" / "golden" / "digests.json"
 SHARED_DATA = ROOT.parent / "shared" / "data"
+ENVIRONMENT_KEY = "_environment"
+_LIBRARIES = ("numpy", "scipy", "numba", "skimage", "trimesh", "nibabel")
+
+
+def environment() -> dict:
+    """What the digests depend on besides meshsmooth's code: library versions and processor."""
+    import importlib
+
+    env = {"python": platform.python_version(), "machine": platform.machine()}
+    for name in _LIBRARIES:
+        try:
+            env[name] = importlib.import_module(name).__version__
+        except ImportError:
+            env[name] = None
+    return env
 
 
 def _canonical(obj):
@@ -175,13 +197,16 @@ def main(argv=None) -> int:
         print(f"skipped {key}: its input is absent", file=sys.stderr)
     if args.check:
         stored = json.loads(DIGESTS_PATH.read_text())
+        recorded = stored.pop(ENVIRONMENT_KEY, None)
+        if recorded != environment():
+            print(f"note: digests recorded in {recorded}, this is {environment()}", file=sys.stderr)
         diff = differences({k: stored[k] for k in got}, got)
         print("\n".join(diff) or f"{len(got)} cases match")
         return 1 if diff else 0
     if skipped:
         print("refusing to write: every input must be present", file=sys.stderr)
         return 2
-    DIGESTS_PATH.write_text(json.dumps(got, indent=1, sort_keys=True) + "\n")
+    DIGESTS_PATH.write_text(json.dumps({**got, ENVIRONMENT_KEY: environment()}, indent=1, sort_keys=True) + "\n")
     print(f"wrote {len(got)} cases to {DIGESTS_PATH.relative_to(ROOT)}")
     return 0
 

@@ -1,6 +1,6 @@
 """Batch report: pass/fail per case, mean +- std per metric, plots, one offline HTML file.
 
-Works on the rows of a batch's ``results.csv`` (:func:`meshsmooth.batch.runner.read_results`),
+Works on the rows of a batch's ``results.csv`` (:func:`meshsmooth.batch.results.read_results`),
 one dict per case and label. Nothing here does geometry; the app's batch page
 (``pages/batch_report.py``) shows the same tables and figures.
 
@@ -18,7 +18,7 @@ Criteria (per label; a case passes when every label passes every criterion)
         The smoothed mesh is closed and consistently oriented (``after.watertight``).
 
     Column names are those of :func:`meshsmooth.metrics.measurement.measure` flattened by
-    :func:`meshsmooth.batch.runner.flatten_record` (``before.*``, ``after.*``); the batch's
+    :func:`meshsmooth.batch.results.flatten_record` (``before.*``, ``after.*``); the batch's
     own ``mesh.*`` columns are the fallback.
 
 A criterion whose metric is absent from the results is reported as ``n/a`` and
@@ -444,7 +444,7 @@ def render_report(rows, *, title: str = "meshsmooth batch report", settings: dic
     Parameters
     ----------
     rows : list of dict
-        Rows of ``results.csv`` (:func:`meshsmooth.batch.runner.read_results`).
+        Rows of ``results.csv`` (:func:`meshsmooth.batch.results.read_results`).
     title : str
     settings : dict, optional
         Pipeline settings, listed under the title.

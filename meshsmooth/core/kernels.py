@@ -12,10 +12,16 @@ Numba is imported lazily, on the first call that needs a kernel, so
 disk by numba (``cache=True``: in the package's ``__pycache__``, or numba's
 user cache folder where that is not writable; set ``NUMBA_CACHE_DIR`` to move
 it). The cache holds only compiled code of these functions, never data; it
-turns a 9-13 s first call per process (CLI runs, batch workers) into ~0.1 s. Setting the environment variable ``MESHSMOOTH_NO_NUMBA=1`` forces the
+turns a 9-13 s first call per process (CLI runs, batch workers) into ~0.1 s.
+Setting the environment variable ``MESHSMOOTH_NO_NUMBA=1`` forces the
 fallback; so does a numba that is missing or fails to import or compile.
 Each kernel exists in a serial and a parallel (``prange`` over rows) build;
-:func:`thread_count` picks one per call (``MESHSMOOTH_THREADS`` overrides).
+:func:`meshsmooth.core.compiled.choose_build` picks one per call by
+:func:`meshsmooth.core.compiled.thread_count` (``MESHSMOOTH_THREADS`` overrides).
+The environment switch, the thread count and the JIT options live in
+:mod:`meshsmooth.core.compiled`; this module holds the smoothing kernels, their
+NumPy twins and :func:`numba_enabled` (the switch, and whether these kernels
+compiled).
 
 All arrays are row-major: ``vertices (n, 3) float64``, ``indptr (n + 1,) int64``,
 ``indices (nnz,) int32`` (neighbour ids of each row, sorted, unique).

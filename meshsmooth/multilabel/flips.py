@@ -149,7 +149,7 @@ def flip_interface_edges(vertices: np.ndarray, faces: np.ndarray, face_labels: n
     x = np.asarray(vertices, np.float64)
     f = np.array(faces, dtype=np.int64, copy=True)
     fl = np.asarray(face_labels, np.int64)
-    from meshsmooth.multilabel._kernels import flip_round
+    from meshsmooth.multilabel._kernels.flips import flip_round
 
     total = 0
     for _ in range(int(rounds)):

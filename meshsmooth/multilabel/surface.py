@@ -648,7 +648,7 @@ def _cuberille(lab: np.ndarray):
     info : dict
         ``split_edges``, ``split_corners`` counts.
     """
-    from meshsmooth.multilabel._kernels import corner_vertices, cuberille_edges
+    from meshsmooth.multilabel._kernels.surface import corner_vertices, cuberille_edges
 
     shape_c = np.array(lab.shape) + 1
     axis, low, la, lb = _quads(lab)

@@ -58,7 +58,7 @@ def label_components(faces: np.ndarray, face_labels: np.ndarray, n_vertices: int
     out = np.full(fl.shape, -1, np.int64)
     if len(labs) == 0:
         return {"face_component": out, "component_label": np.zeros(0, np.int64), "n_components": 0}
-    from meshsmooth.multilabel._kernels import label_component_roots
+    from meshsmooth.multilabel._kernels.operator import label_component_roots
 
     done = label_component_roots(faces, fl, n_vertices, labs)
     if done is not None:
@@ -113,7 +113,7 @@ def signed_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.n
     -------
     (c,) float
     """
-    from meshsmooth.multilabel._kernels import component_volumes
+    from meshsmooth.multilabel._kernels.volume import component_volumes
 
     v = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
@@ -128,7 +128,7 @@ def _component_points(faces, face_component, n_components, *, backend="auto"):
     The first vertex of the last face with the component on side 0, else on side 1
     (``backend`` "numpy" skips the compiled loop, which gives the same vertices)."""
     if backend != "numpy":
-        from meshsmooth.multilabel._kernels import component_points
+        from meshsmooth.multilabel._kernels.volume import component_points
 
         done = component_points(faces, face_component, n_components)
         if done is not None:
@@ -157,7 +157,7 @@ class _VolumeSystem:
         self.movable = None if movable is None else np.asarray(movable, bool)
         built = None
         if backend != "numpy":
-            from meshsmooth.multilabel._kernels import volume_slots
+            from meshsmooth.multilabel._kernels.volume import volume_slots
 
             built = volume_slots(faces, face_component, self.n, self.nc,
                                  np.ones(self.n, bool) if self.movable is None else self.movable)
@@ -217,7 +217,7 @@ class _VolumeSystem:
         rows = np.flatnonzero(ne[:, 0] | ne[:, 1] | ne[:, 2])
         found = None
         if backend != "numpy":
-            from meshsmooth.multilabel._kernels import slots_of_rows
+            from meshsmooth.multilabel._kernels.volume import slots_of_rows
 
             movable = np.ones(self.n, bool) if self.movable is None else self.movable
             found = slots_of_rows(faces, self.face_component, movable, rows, self.slot_c, self.slot_v, self.n)
@@ -242,7 +242,7 @@ class _VolumeSystem:
 
         ``centred``: ``x`` is already in a local frame near the origin (see ``_centre``).
         """
-        from meshsmooth.multilabel._kernels import slot_gradients
+        from meshsmooth.multilabel._kernels.volume import slot_gradients
 
         return slot_gradients(x if centred else _centre(x), self.faces, self.slot_fsc, len(self.slot_c))
 
@@ -250,7 +250,7 @@ class _VolumeSystem:
         """``J J^T`` as a sparse (c, c) CSC matrix, mm^4."""
         from scipy.sparse import coo_matrix
 
-        from meshsmooth.multilabel._kernels import pair_dots
+        from meshsmooth.multilabel._kernels.volume import pair_dots
 
         data = pair_dots(grads, self.pair_a, self.pair_b, self.pair_out, len(self.pat_r))
         return coo_matrix((data, (self.pat_r, self.pat_c)), shape=(self.nc, self.nc)).tocsc()
@@ -340,7 +340,7 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
 
 def _volumes_about(points):
     """Component volumes relative to fixed per-component ``points`` (c, 3)."""
-    from meshsmooth.multilabel._kernels import component_volumes
+    from meshsmooth.multilabel._kernels.volume import component_volumes
 
     def volumes(x, faces, face_component, n_components):
         return component_volumes(x, faces, face_component, n_components, origins=points)

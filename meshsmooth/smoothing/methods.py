@@ -3,9 +3,10 @@
 Every smoother takes ``vertices (n, 3) float`` (world mm) and ``faces (m, 3) int``
 and returns a **new** ``(n, 3) float64`` array; the inputs are never modified.
 :func:`smooth` dispatches by name through :data:`SMOOTHING_METHODS`, whose
-:class:`MethodSpec` entries list each parameter as a :class:`ParamSpec` (default,
-valid range, one-line help) so the app can build sliders and the CLI can
-validate from the same table.
+:class:`~meshsmooth.smoothing.params.MethodSpec` entries list each parameter as a
+:class:`~meshsmooth.smoothing.params.ParamSpec` (default, valid range, one-line
+help; :mod:`meshsmooth.smoothing.params`) so the app can build sliders and the
+CLI can validate from the same table.
 
 Conventions shared by all methods
 ---------------------------------
@@ -43,19 +44,19 @@ ACM TOG 22(3). https://doi.org/10.1145/882262.882368
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any, Callable
 
 import numpy as np
 
 from meshsmooth.core import kernels as _kernels
-from meshsmooth.core.errors import EmptyLabelError, MeshError, ParameterError
-from meshsmooth.smoothing.operators import BOUNDARY_POLICIES, MeshOperator, build_operator, compute_cotangent_weights
+from meshsmooth.core.errors import MeshError, ParameterError
 from meshsmooth.core.mesh import as_vertices
+from meshsmooth.smoothing.operators import BOUNDARY_POLICIES, MeshOperator, build_operator, compute_cotangent_weights
+from meshsmooth.smoothing.params import (ALPHA, BETA, BILATERAL_ITERATIONS, FEATURE_PERCENTILE, ITERATIONS, LAM, MODE,
+                                         MU, NORMALIZE, PASS_BAND, SIGMA_C, SIGMA_S, STRENGTH, W_CROSS, WEIGHTS, WINDOW,
+                                         WINDOW_FUNCTIONS, MethodSpec, check_taubin_pair, taubin_pair)
+from meshsmooth.smoothing.vertex_labels import label_aware_step_scale, label_aware_weights
 
 __all__ = [
-    "ParamSpec",
-    "MethodSpec",
     "SMOOTHING_METHODS",
     "smooth",
     "smooth_laplacian",
@@ -66,184 +67,12 @@ __all__ = [
     "smooth_hc_laplacian",
     "smooth_windowed_sinc",
     "validate_params",
-    "vertex_labels_from_volume",
-    "label_aware_weights",
-    "label_aware_step_scale",
     "curvature_step_scale",
     "windowed_sinc_coefficients",
-    "WINDOW_FUNCTIONS",
-    "MAX_ITERATIONS",
 ]
-
-MAX_ITERATIONS = 10000
-WINDOW_FUNCTIONS = ("nuttall", "hamming", "blackman", "hanning")
-
-
-# ============================================================================ registry
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One smoothing parameter: its default, valid range and a one-line help.
-
-    ``kind`` is ``"int"``, ``"float"``, ``"choice"`` (one of ``choices``) or
-    ``"bool"``. ``low``/``high`` bound numeric values; ``low_open``/``high_open``
-    make a bound exclusive. A default of None means "derived from the mesh"
-    (stated in ``help``).
-    """
-
-    name: str
-    default: Any
-    low: float | None
-    high: float | None
-    help: str
-    kind: str = "float"
-    choices: tuple = ()
-    low_open: bool = False
-    high_open: bool = False
-
-    def range_text(self) -> str:
-        if self.kind == "choice":
-            return f"one of {list(self.choices)}"
-        if self.kind == "bool":
-            return "True or False"
-        lo = "-inf" if self.low is None else f"{self.low:g}"
-        hi = "inf" if self.high is None else f"{self.high:g}"
-        lb = "(" if (self.low_open or self.low is None) else "["
-        hb = ")" if (self.high_open or self.high is None) else "]"
-        what = "an integer" if self.kind == "int" else "a number"
-        return f"{what} in {lb}{lo}, {hi}{hb}"
-
-    def validate(self, value, *, method: str = ""):
-        """Return ``value`` converted to the parameter's type, or raise ParameterError."""
-        where = f"{method}: " if method else ""
-        if value is None and self.default is None:
-            return None
-        if self.kind == "choice":
-            if value not in self.choices:
-                raise ParameterError(f"{where}{self.name} must be {self.range_text()}, got {value!r}")
-            return value
-        if self.kind == "bool":
-            if not isinstance(value, (bool, np.bool_)):
-                raise ParameterError(f"{where}{self.name} must be True or False, got {value!r}")
-            return bool(value)
-        try:
-            x = float(value)
-        except (TypeError, ValueError):
-            raise ParameterError(
-                f"{where}{self.name} must be {self.range_text()}, got {value!r}") from None
-        if not math.isfinite(x):
-            raise ParameterError(f"{where}{self.name} must be {self.range_text()}, got {value!r}")
-        if self.kind == "int":
-            if isinstance(value, (bool, np.bool_)) or x != round(x):
-                raise ParameterError(f"{where}{self.name} must be {self.range_text()}, got {value!r}")
-            x = int(round(x))
-        bad = False
-        if self.low is not None:
-            bad |= x <= self.low if self.low_open else x < self.low
-        if self.high is not None:
-            bad |= x >= self.high if self.high_open else x > self.high
-        if bad:
-            raise ParameterError(f"{where}{self.name} must be {self.range_text()}, got {value!r}")
-        return x
-
-
-@dataclass(frozen=True)
-class MethodSpec:
-    """A smoothing method: its function, parameters, and what else it needs.
-
-    ``requires`` names keyword data arguments that have no default (for
-    example ``vertex_labels`` of the label-aware smoother).
-    """
-
-    name: str
-    function: Callable
-    params: tuple
-    help: str
-    reference: str = ""
-    requires: tuple = ()
-
-    def param(self, name: str) -> ParamSpec:
-        for p in self.params:
-            if p.name == name:
-                return p
-        raise KeyError(name)
-
-    @property
-    def defaults(self) -> dict:
-        return {p.name: p.default for p in self.params}
-
-
-_ITER = ParamSpec("iterations", 15, 0, MAX_ITERATIONS,
-                  "number of iterations (Taubin-type: shrink + inflate pairs)", kind="int")
-_LAM = ParamSpec("lam", 0.5, 0.0, 1.0, "shrink step factor (0 < lam <= 1)", low_open=True)
-_MU = ParamSpec("mu", -0.53, -1.5, 0.0, "inflate step factor (-1.5 <= mu < -lam)", high_open=True)
-
-
-def _taubin_pair(lam, mu, method: str) -> tuple:
-    """``(lam, mu)`` validated against their ranges and the Taubin condition ``mu < -lam``."""
-    lam = _LAM.validate(lam, method=method)
-    mu = _MU.validate(mu, method=method)
-    _check_taubin_pair(lam, mu, method)
-    return lam, mu
-
-
-def _check_taubin_pair(lam: float, mu: float, method: str) -> None:
-    if not mu < -lam:
-        raise ParameterError(
-            f"{method}: mu must satisfy -1.5 <= mu < -lam = {-lam:g} (so the filter does not "
-            f"shrink), got mu = {mu:g} with lam = {lam:g}")
-
-
-def validate_params(method: str, params: dict | None = None, *, iterations=None) -> dict:
-    """Check a method's parameters against its registry entry.
-
-    Parameters
-    ----------
-    method : str
-        A key of :data:`SMOOTHING_METHODS`.
-    params : dict, optional
-        Parameter values; missing ones take their defaults.
-    iterations : int, optional
-        Overrides ``params['iterations']``.
-
-    Returns
-    -------
-    dict
-        Every registered parameter, converted and range-checked.
-
-    Raises
-    ------
-    ParameterError
-        Unknown method or parameter name, or a value outside its range
-        (the message names the valid range).
-    """
-    if method not in SMOOTHING_METHODS:
-        raise ParameterError(f"unknown smoothing method {method!r}; expected one of "
-                             f"{sorted(SMOOTHING_METHODS)}")
-    spec = SMOOTHING_METHODS[method]
-    params = dict(params or {})
-    if iterations is not None:
-        params["iterations"] = iterations
-    names = {p.name for p in spec.params}
-    unknown = sorted(set(params) - names - set(spec.requires))
-    if unknown:
-        raise ParameterError(f"{method}: unknown parameter(s) {unknown}; valid: {sorted(names)}")
-    out = {}
-    for p in spec.params:
-        out[p.name] = p.validate(params.get(p.name, p.default), method=method)
-    if "lam" in out and "mu" in out:
-        _check_taubin_pair(out["lam"], out["mu"], method)
-    for r in spec.requires:
-        if r in params:
-            out[r] = params[r]
-    return out
 
 
 # ============================================================================ helpers
-
-def _as_vertices(vertices) -> np.ndarray:
-    return as_vertices(vertices)
-
 
 def _resolve_operator(vertices, faces, operator, *, weights="uniform", boundary="curve",
                       method="") -> MeshOperator:
@@ -291,8 +120,8 @@ def _frozen(op: MeshOperator, pinned_mask: np.ndarray) -> np.ndarray:
 
 def _prepare(vertices, faces, iterations, operator, pinned, method, *, weights="uniform",
              boundary="curve"):
-    v = _as_vertices(vertices)
-    it = _ITER.validate(iterations, method=method)
+    v = as_vertices(vertices)
+    it = ITERATIONS.validate(iterations, method=method)
     f = np.asarray(faces)
     op = _resolve_operator(v, f, operator, weights=weights, boundary=boundary, method=method)
     pm = _pinned_mask(pinned, len(v), method)
@@ -333,7 +162,7 @@ def smooth_laplacian(vertices, faces, *, iterations=15, lam=0.5, weights="unifor
         New positions in world mm. Laplacian smoothing shrinks the surface.
     """
     name = "laplacian"
-    lam = _LAM.validate(lam, method=name)
+    lam = LAM.validate(lam, method=name)
     if weights not in ("uniform", "cotangent"):
         raise ParameterError(f"{name}: weights must be one of ['uniform', 'cotangent'], "
                              f"got {weights!r}")
@@ -374,54 +203,12 @@ def smooth_taubin(vertices, faces, *, iterations=15, lam=0.5, mu=-0.53, operator
     (n, 3) float64
     """
     name = "taubin"
-    lam, mu = _taubin_pair(lam, mu, name)
+    lam, mu = taubin_pair(lam, mu, name)
     v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
                              boundary=boundary)
     scale = (~pm).astype(np.float64)
     return _kernels.run_laplacian_steps(v, op.indptr, op.indices, op.weights, scale,
                                         _taubin_factors(lam, mu, it))
-
-
-def label_aware_weights(op: MeshOperator, vertex_labels, w_cross: float) -> np.ndarray:
-    """Row-normalised weights: 1 between vertices of one label, ``w_cross`` across labels.
-
-    Parameters
-    ----------
-    op : MeshOperator
-    vertex_labels : (n,) int
-    w_cross : float
-        In [0, 1].
-
-    Returns
-    -------
-    (nnz,) float64
-        Aligned with ``op.indices`` (multiplied into the operator's own
-        weights, then each row normalised); a row whose weights are all 0
-        (every neighbour of another label with ``w_cross = 0``) is all 0 and
-        its vertex stays.
-    """
-    lab = np.asarray(vertex_labels)
-    same = lab[op.rows] == lab[op.indices]
-    raw = np.where(same, 1.0, float(w_cross))
-    return op.with_row_weights(raw)
-
-
-def label_aware_step_scale(op: MeshOperator, vertex_labels, w_cross: float) -> np.ndarray:
-    """(n,) per-vertex step factor of the ``"damped"`` label-aware mode, in [w_cross, 1].
-
-    The operator-weighted mean, over a vertex's neighbours, of 1 (same label)
-    or ``w_cross`` (other label): 1 inside a region, less on a label border.
-    """
-    lab = np.asarray(vertex_labels)
-    same = lab[op.rows] == lab[op.indices]
-    raw = np.where(same, 1.0, float(w_cross))
-    w = op.weights if op.weights is not None else np.repeat(1.0 / np.maximum(op.degree, 1),
-                                                             op.degree)
-    s = np.bincount(op.rows, weights=raw * w, minlength=op.n_vertices)
-    return np.where(op.degree > 0, s, 1.0)
-
-
-LABEL_AWARE_MODES = ("damped", "weighted")
 
 
 def smooth_label_aware_taubin(vertices, faces, *, vertex_labels, iterations=15, lam=0.5,
@@ -453,7 +240,7 @@ def smooth_label_aware_taubin(vertices, faces, *, vertex_labels, iterations=15, 
         World mm.
     faces : (m, 3) int
     vertex_labels : (n,) int
-        Label of every vertex, e.g. from :func:`vertex_labels_from_volume`.
+        Label of every vertex, e.g. from :func:`~meshsmooth.smoothing.vertex_labels.vertex_labels_from_volume`.
     iterations, lam, mu, operator, pinned, boundary
         As in :func:`smooth_taubin`.
     w_cross : float, default: 0.3
@@ -465,10 +252,9 @@ def smooth_label_aware_taubin(vertices, faces, *, vertex_labels, iterations=15, 
     (n, 3) float64
     """
     name = "label_aware_taubin"
-    spec = SMOOTHING_METHODS[name]
-    lam, mu = _taubin_pair(lam, mu, name)
-    w_cross = spec.param("w_cross").validate(w_cross, method=name)
-    mode = spec.param("mode").validate(mode, method=name)
+    lam, mu = taubin_pair(lam, mu, name)
+    w_cross = W_CROSS.validate(w_cross, method=name)
+    mode = MODE.validate(mode, method=name)
     v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
                              boundary=boundary)
     if vertex_labels is None:
@@ -545,9 +331,8 @@ def smooth_bilateral(vertices, faces, *, iterations=3, sigma_c=None, sigma_s=Non
     (n, 3) float64
     """
     name = "bilateral"
-    spec = SMOOTHING_METHODS[name]
-    sigma_c = spec.param("sigma_c").validate(sigma_c, method=name)
-    sigma_s = spec.param("sigma_s").validate(sigma_s, method=name)
+    sigma_c = SIGMA_C.validate(sigma_c, method=name)
+    sigma_s = SIGMA_S.validate(sigma_s, method=name)
     v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
                              boundary=boundary)
     f = np.asarray(faces, dtype=np.int64)
@@ -615,7 +400,7 @@ def curvature_step_scale(vertices, faces, *, operator=None, feature_percentile=9
     ``feature_percentile``-th percentile; the multiplier is 1 where
     ``|H| <= H_ref`` and ``(H_ref / |H|) ** strength`` above.
     """
-    v = _as_vertices(vertices)
+    v = as_vertices(vertices)
     f = np.asarray(faces, dtype=np.int64)
     op = _resolve_operator(v, f, operator, method="curvature_adaptive")
     pre = _kernels.run_laplacian_steps(v, op.indptr, op.indices, op.weights,
@@ -659,10 +444,9 @@ def smooth_curvature_adaptive(vertices, faces, *, iterations=15, lam=0.5, mu=-0.
     (n, 3) float64
     """
     name = "curvature_adaptive"
-    spec = SMOOTHING_METHODS[name]
-    lam, mu = _taubin_pair(lam, mu, name)
-    feature_percentile = spec.param("feature_percentile").validate(feature_percentile, method=name)
-    strength = spec.param("strength").validate(strength, method=name)
+    lam, mu = taubin_pair(lam, mu, name)
+    feature_percentile = FEATURE_PERCENTILE.validate(feature_percentile, method=name)
+    strength = STRENGTH.validate(strength, method=name)
     v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
                              boundary=boundary)
     if it == 0:
@@ -702,9 +486,8 @@ def smooth_hc_laplacian(vertices, faces, *, iterations=15, alpha=0.1, beta=0.5, 
     (n, 3) float64
     """
     name = "hc_laplacian"
-    spec = SMOOTHING_METHODS[name]
-    alpha = spec.param("alpha").validate(alpha, method=name)
-    beta = spec.param("beta").validate(beta, method=name)
+    alpha = ALPHA.validate(alpha, method=name)
+    beta = BETA.validate(beta, method=name)
     v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
                              boundary=boundary)
     frozen = _frozen(op, pm)
@@ -817,10 +600,9 @@ def smooth_windowed_sinc(vertices, faces, *, iterations=15, pass_band=0.1, windo
     (n, 3) float64
     """
     name = "windowed_sinc"
-    spec = SMOOTHING_METHODS[name]
-    pass_band = spec.param("pass_band").validate(pass_band, method=name)
-    window = spec.param("window").validate(window, method=name)
-    normalize = spec.param("normalize").validate(normalize, method=name)
+    pass_band = PASS_BAND.validate(pass_band, method=name)
+    window = WINDOW.validate(window, method=name)
+    normalize = NORMALIZE.validate(normalize, method=name)
     v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
                              boundary=boundary)
     if it == 0 or len(v) == 0:
@@ -850,126 +632,79 @@ def smooth_windowed_sinc(vertices, faces, *, iterations=15, pass_band=0.1, windo
     return res
 
 
-# ============================================================================ labels on vertices
-
-def vertex_labels_from_volume(vertices_world_mm, volume, labels=None) -> np.ndarray:
-    """Label of the nearest foreground voxel under each surface vertex.
-
-    Vertices are mapped to voxel coordinates (ijk) with the inverse affine.
-    Among the 8 voxels around each vertex, the nearest one (in world mm) whose
-    label is foreground gives the label; a vertex with no foreground voxel
-    around it (it moved away, or lies outside the grid) takes the label of
-    the nearest foreground voxel anywhere (Euclidean distance transform with
-    the voxel spacing).
-
-    Parameters
-    ----------
-    vertices_world_mm : (n, 3) float
-        Positions in world mm (RAS).
-    volume : LabelVolume
-    labels : sequence of int, optional
-        Label values that count as foreground; default every non-zero label.
-
-    Returns
-    -------
-    (n,) int64
-        The label value of each vertex.
-
-    Raises
-    ------
-    EmptyLabelError
-        If no voxel is foreground.
-    """
-    x = _as_vertices(vertices_world_mm)
-    lab = np.asarray(volume.labels)
-    fg = lab != 0 if labels is None else np.isin(lab, np.asarray(list(labels)))
-    if not fg.any():
-        raise EmptyLabelError(f"no foreground voxels for labels "
-                              f"{list(labels) if labels is not None else 'non-zero'}; labels "
-                              f"present: {volume.present_labels}")
-    A = np.asarray(volume.affine, dtype=np.float64)
-    M = A[:3, :3]
-    ijk = np.linalg.solve(M, (x - A[:3, 3]).T).T
-    shape = np.array(lab.shape)
-    base = np.floor(ijk).astype(np.int64)
-    best = np.full(len(x), np.inf)
-    out = np.zeros(len(x), np.int64)
-    for corner in np.ndindex(2, 2, 2):
-        c = base + np.array(corner)
-        inside = np.all((c >= 0) & (c < shape), axis=1)
-        cc = np.clip(c, 0, shape - 1)
-        is_fg = inside & fg[cc[:, 0], cc[:, 1], cc[:, 2]]
-        d = np.linalg.norm((c - ijk) @ M.T, axis=1)
-        take = is_fg & (d < best)
-        best[take] = d[take]
-        out[take] = lab[cc[take, 0], cc[take, 1], cc[take, 2]]
-    miss = ~np.isfinite(best)
-    if miss.any():
-        from scipy import ndimage
-
-        _, idx = ndimage.distance_transform_edt(~fg, sampling=volume.spacing, return_indices=True)
-        r = np.clip(np.rint(ijk[miss]).astype(np.int64), 0, shape - 1)
-        near = idx[:, r[:, 0], r[:, 1], r[:, 2]]
-        out[miss] = lab[near[0], near[1], near[2]]
-    return out
-
-
 # ============================================================================ dispatcher
-
-_WEIGHTS = ParamSpec("weights", "uniform", None, None, "neighbour weights of the Laplacian",
-                     kind="choice", choices=("uniform", "cotangent"))
 
 SMOOTHING_METHODS: dict = {
     "laplacian": MethodSpec(
-        "laplacian", smooth_laplacian, (_ITER, _LAM, _WEIGHTS),
+        "laplacian", smooth_laplacian, (ITERATIONS, LAM, WEIGHTS),
         "Laplacian smoothing (shrinks the surface)", "Laplacian umbrella operator"),
     "taubin": MethodSpec(
-        "taubin", smooth_taubin, (_ITER, _LAM, _MU),
+        "taubin", smooth_taubin, (ITERATIONS, LAM, MU),
         "Taubin lambda|mu smoothing: low-pass without shrinkage", "Taubin 1995"),
     "label_aware_taubin": MethodSpec(
-        "label_aware_taubin", smooth_label_aware_taubin,
-        (_ITER, _LAM, _MU,
-         ParamSpec("w_cross", 0.3, 0.0, 1.0, "weight of a neighbour across a label border"),
-         ParamSpec("mode", "damped", None, None,
-                   "damped: border vertices take shorter steps; weighted: weights in the average",
-                   kind="choice", choices=LABEL_AWARE_MODES)),
+        "label_aware_taubin", smooth_label_aware_taubin, (ITERATIONS, LAM, MU, W_CROSS, MODE),
         "Taubin smoothing that smooths along label borders, not across them",
         "semantic (label-aware) Taubin", requires=("vertex_labels",)),
     "bilateral": MethodSpec(
-        "bilateral", smooth_bilateral,
-        (ParamSpec("iterations", 3, 0, MAX_ITERATIONS,
-                   "number of iterations (few: each also shrinks by ~edge^2 / (2 R))", kind="int"),
-         ParamSpec("sigma_c", None, 0.0, None, "spatial scale in mm (default: mean edge length)",
-                   low_open=True),
-         ParamSpec("sigma_s", None, 0.0, None,
-                   "range scale in mm (default: std of neighbour heights)", low_open=True)),
+        "bilateral", smooth_bilateral, (BILATERAL_ITERATIONS, SIGMA_C, SIGMA_S),
         "bilateral denoising along vertex normals (feature preserving)",
         "Fleishman, Drori & Cohen-Or 2003"),
     "curvature_adaptive": MethodSpec(
-        "curvature_adaptive", smooth_curvature_adaptive,
-        (_ITER, _LAM, _MU,
-         ParamSpec("feature_percentile", 90.0, 50.0, 100.0,
-                   "percentile of |mean curvature| above which a vertex is a feature"),
-         ParamSpec("strength", 2.0, 0.0, 10.0, "how much less feature vertices move (0: Taubin)")),
+        "curvature_adaptive", smooth_curvature_adaptive, (ITERATIONS, LAM, MU, FEATURE_PERCENTILE, STRENGTH),
         "Taubin smoothing that spares high-curvature features", "curvature-weighted Taubin"),
     "hc_laplacian": MethodSpec(
-        "hc_laplacian", smooth_hc_laplacian,
-        (_ITER,
-         ParamSpec("alpha", 0.1, 0.0, 1.0, "pull towards the original positions"),
-         ParamSpec("beta", 0.5, 0.0, 1.0, "own vs neighbours' correction")),
+        "hc_laplacian", smooth_hc_laplacian, (ITERATIONS, ALPHA, BETA),
         "HC-Laplacian: Laplacian with a push back that stops shrinkage",
         "Vollmer, Mencl & Mueller 1999"),
     "windowed_sinc": MethodSpec(
-        "windowed_sinc", smooth_windowed_sinc,
-        (_ITER,
-         ParamSpec("pass_band", 0.1, 0.0, 2.0, "pass band (smaller: smoother)", low_open=True),
-         ParamSpec("window", "nuttall", None, None, "window function of the sinc (VTK's default: nuttall)",
-                   kind="choice", choices=WINDOW_FUNCTIONS),
-         ParamSpec("normalize", True, None, None,
-                   "filter in the unit bounding-box frame (as VTK NormalizeCoordinates)",
-                   kind="bool")),
+        "windowed_sinc", smooth_windowed_sinc, (ITERATIONS, PASS_BAND, WINDOW, NORMALIZE),
         "windowed-sinc low-pass filter (VTK / 3D Slicer)", "Taubin, Zhang & Golub 1996"),
 }
+
+
+def validate_params(method: str, params: dict | None = None, *, iterations=None) -> dict:
+    """Check a method's parameters against its registry entry.
+
+    Parameters
+    ----------
+    method : str
+        A key of :data:`SMOOTHING_METHODS`.
+    params : dict, optional
+        Parameter values; missing ones take their defaults.
+    iterations : int, optional
+        Overrides ``params['iterations']``.
+
+    Returns
+    -------
+    dict
+        Every registered parameter, converted and range-checked.
+
+    Raises
+    ------
+    ParameterError
+        Unknown method or parameter name, or a value outside its range
+        (the message names the valid range).
+    """
+    if method not in SMOOTHING_METHODS:
+        raise ParameterError(f"unknown smoothing method {method!r}; expected one of "
+                             f"{sorted(SMOOTHING_METHODS)}")
+    spec = SMOOTHING_METHODS[method]
+    params = dict(params or {})
+    if iterations is not None:
+        params["iterations"] = iterations
+    names = {p.name for p in spec.params}
+    unknown = sorted(set(params) - names - set(spec.requires))
+    if unknown:
+        raise ParameterError(f"{method}: unknown parameter(s) {unknown}; valid: {sorted(names)}")
+    out = {}
+    for p in spec.params:
+        out[p.name] = p.validate(params.get(p.name, p.default), method=method)
+    if "lam" in out and "mu" in out:
+        check_taubin_pair(out["lam"], out["mu"], method)
+    for r in spec.requires:
+        if r in params:
+            out[r] = params[r]
+    return out
 
 
 def smooth(vertices, faces, method: str = "taubin", iterations: int | None = 15, *, operator=None,

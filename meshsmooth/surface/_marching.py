@@ -10,7 +10,7 @@ applies it to every cube of the mask. The triangles are scikit-image's, the same
 multiset with the same windings (tested on random masks and the BraTS labels);
 only the order of vertices and faces differs. The kernel releases the GIL.
 
-Imported only where numba is in use (see :func:`meshsmooth.metrics.quality.numba_selected`).
+Imported only where numba is in use (see :func:`meshsmooth.core.compiled.numba_selected`).
 """
 
 from __future__ import annotations

@@ -2,9 +2,9 @@
 
 Usage::
 
-    python3 tests/fuzz_campaign.py [--maps 1000] [--start 0] [--checks multilabel,options,methods,regions,export]
+    python3 tools/fuzz_campaign.py [--maps 1000] [--start 0] [--checks multilabel,options,methods,regions,export]
 
-The maps are :func:`test_multilabel.noisy_labels` (seed-reproducible: voxel noise,
+The maps are ``noisy_labels`` of ``tests/helpers_labels.py`` (seed-reproducible: voxel noise,
 blurred blobs with specks, overlapping boxes; 2-13 voxels a side, 1-5 labels; odd
 seeds with a random rotation, scaling, mirroring and shift). Checks, per map:
 
@@ -22,9 +22,9 @@ seeds with a random rotation, scaling, mirroring and shift). Checks, per map:
 - ``export``: :func:`run_pipeline` (multi-label or not) written as STL, OBJ and PLY
   and read back by trimesh (which welds vertices by position): watertight, same volume.
 
-Not a unit test (pytest does not collect it): the unit tests keep the maps that
-failed once (``tests/test_multilabel.py``, ``tests/test_deviation.py``) and a few
-property tests (``tests/test_fuzz.py``). Exit status 1 when anything failed.
+A tool, not a unit test: the unit tests hold the maps it found failing as regression
+cases (``tests/test_multilabel.py``, ``tests/test_deviation.py``) and a few property
+tests (``tests/test_fuzz.py``). Exit status 1 when anything failed.
 """
 
 from __future__ import annotations
@@ -39,10 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
-from test_multilabel import noisy_labels  # noqa: E402
+from tests.helpers_labels import noisy_labels  # noqa: E402
 
 from meshsmooth.core.errors import MeshsmoothError  # noqa: E402
 from meshsmooth.core.mesh import topology_report  # noqa: E402

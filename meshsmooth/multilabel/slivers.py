@@ -1,0 +1,191 @@
+"""Mending of the near-flat triangles the volume correction folds.
+
+Where the correction pushes neighbouring vertices unequally (next to a junction
+curve, where the region weights change, or around a re-inflated speck), an obtuse
+corner can be pushed onto the opposite edge. Each such face's neighbourhood is
+relaxed within the surface, its edges flipped within their interface, and the
+volumes there corrected again locally; a round is kept only if it holds every volume,
+makes no crossing and leaves fewer such faces.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from meshsmooth.core.errors import MeshError
+from meshsmooth.metrics.quality import compute_aspect_ratio, find_self_intersections
+from meshsmooth.multilabel.classes import CORNER
+from meshsmooth.multilabel.crossings import _ACCEPT_RESIDUAL, _correct_near, _crossings_at, _max_residual
+from meshsmooth.multilabel.flips import flip_interface_edges
+from meshsmooth.multilabel.steps import _relax_tangentially
+from meshsmooth.multilabel.topology import _any_corner, _grow
+
+# Faces of aspect ratio R / (2 r) above this after the volume correction are mended, in up to
+# _SLIVER_ROUNDS rounds (see _mend_slivers).
+_SLIVER_AR = 8.0
+_SLIVER_ROUNDS = 3
+# Where a round cannot mend them all together, they are tried cluster by cluster, the
+# worst first, in at most this many tries in all (a try: one variant of a round).
+_MEND_TRIES = 16
+
+
+def _mend_slivers(x, faces, face_labels, flip_labels, kinds, lap, ends, comp, targets, movable, *, staircase,
+                  steps, weights, relax_iterations):
+    """Mend the near-flat triangles the volume correction left; ``(x, faces, mended, flips)``.
+
+    The correction moves each vertex along its component's volume gradient, and where
+    neighbouring vertices are pushed unequally (next to a junction curve, where the
+    region weights change, or around a re-inflated speck) a triangle can fold nearly
+    flat: an obtuse corner pushed onto the opposite edge (BraTS pat0002 at 20
+    iterations: one face of aspect ratio 223 made from one of 1.03). For up to
+    ``_SLIVER_ROUNDS`` rounds, while faces of aspect ratio above ``_SLIVER_AR`` are
+    left: their vertices and one ring around them are relaxed within the surface
+    (:func:`_relax_tangentially`, the others held), the edges of those faces are
+    Delaunay-flipped within their interface, and the volumes of the components there
+    are corrected again by moving only vertices within two rings (as the crossing
+    repair does). A round is kept only if every component stays within
+    ``_ACCEPT_RESIDUAL`` of its volume, no crossing appears near it, it leaves fewer
+    such faces and no worse a face there (:func:`_mend_round`); else it is tried again
+    without the relaxation. Where neither is kept for all the faces together, each
+    cluster of them (faces sharing a vertex) is tried on its own, the worst first, one
+    after another, with the relaxation's full, half, one and no steps, in at most
+    ``_MEND_TRIES`` tries in all (seventeenth session: one fold that cannot be mended,
+    such as a one-voxel tube collapsed to a thread, no longer holds back the others).
+    ``mended`` counts the faces above ``_SLIVER_AR`` that the kept rounds removed (0:
+    nothing changed).
+    """
+    fc, nc = comp["face_component"], comp["n_components"]
+    if not nc:
+        return x, faces, 0, 0
+    relax = int(relax_iterations)
+    together = sorted({relax, 0}, reverse=True)
+    alone = sorted({relax, relax // 2, min(1, relax), 0}, reverse=True)
+
+    tries = 0  # one-by-one tries made, at most _MEND_TRIES
+
+    def attempt(x, faces, bad, variants, *, count=False):
+        nonlocal tries
+        for k in variants:
+            if count:
+                if tries >= _MEND_TRIES:
+                    return None
+                tries += 1
+            got = _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, nc, targets,
+                              movable, staircase=staircase, steps=steps, weights=weights, relax_iterations=k)
+            if got is not None:
+                return got
+        return None
+
+    mended = flips = 0
+    bad = compute_aspect_ratio(x, faces) > _SLIVER_AR
+    # Once a round fails on all the faces together, the rest go cluster by cluster; faces of
+    # clusters that no variant mended are not tried again (the same faces in the same
+    # neighbourhood give the same verdict) and are still counted as left.
+    one_by_one = False
+    given_up = np.zeros(len(faces), bool)
+    for _ in range(_SLIVER_ROUNDS):
+        todo = bad & ~given_up
+        if not todo.any():
+            break
+        got = None if one_by_one else attempt(x, faces, todo, together)
+        if got is None:
+            clusters = _face_clusters(faces, todo)
+            variants = alone if one_by_one or len(clusters) > 1 else [k for k in alone if k not in together]
+            one_by_one = True
+            # The worst first, at most _MEND_TRIES tries in all (each costs a local volume
+            # correction, ~30 ms on BraTS: a noisy map can have hundreds of such faces).
+            ar = np.zeros(len(faces))
+            ar[todo] = compute_aspect_ratio(x, faces[todo])
+            worst = [float(ar[c].max()) for c in clusters]
+            order = sorted(range(len(clusters)), key=lambda i: (-worst[i], i))
+            y, new_faces, done = x, faces, 0
+            for i in order:
+                if tries >= _MEND_TRIES:
+                    break
+                one = attempt(y, new_faces, clusters[i], variants, count=True)
+                if one is None:
+                    given_up |= clusters[i]
+                else:
+                    y, new_faces, d, _ = one
+                    done += d
+            if y is x:
+                break
+            got = y, new_faces, done, None
+        y, new_faces, done, still = got
+        if still is None:  # cluster by cluster: each try reported only its own neighbourhood
+            still = compute_aspect_ratio(y, new_faces) > _SLIVER_AR
+        mended += int(bad.sum() - still.sum())
+        flips += done
+        x, faces, bad = y, new_faces, still
+    return x, faces, mended, flips
+
+
+def _face_clusters(faces, sel):
+    """The faces ``sel`` (m,) bool split into groups joined by shared vertices: a list of
+    (m,) bool masks, ordered by each group's first face."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    idx = np.flatnonzero(sel)
+    if not len(idx):
+        return []
+    verts, inv = np.unique(faces[idx].ravel(), return_inverse=True)
+    k = len(idx)
+    rows = np.repeat(np.arange(k), 3)
+    graph = coo_matrix((np.ones(3 * k), (rows, k + inv)), shape=(k + len(verts), k + len(verts)))
+    _, lab = connected_components(graph, directed=False)
+    lab = lab[:k]
+    out = []
+    for c in lab[np.sort(np.unique(lab, return_index=True)[1])]:
+        mask = np.zeros(len(faces), bool)
+        mask[idx[lab == c]] = True
+        out.append(mask)
+    return out
+
+
+def _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, nc, targets, movable, *,
+                staircase, steps, weights, relax_iterations):
+    """One round of :func:`_mend_slivers` on the faces ``bad``: ``(x, faces, flips, still bad)``,
+    or None where it is not kept."""
+    n = len(x)
+    at = np.zeros(n, bool)
+    at[faces[bad].ravel()] = True
+    ring = _grow(faces, at, rings=1)
+    # Every face of a vertex in the ring: all that relaxing the ring reads, and every face
+    # at the ends of a new edge (so a flip cannot make an edge that exists outside).
+    sub = np.flatnonzero(_any_corner(ring, faces))
+    y = x
+    if relax_iterations:
+        held_kinds = np.where(ring, kinds, CORNER).astype(kinds.dtype)
+        y = _relax_tangentially(x, lap, faces[sub], face_labels[sub], held_kinds, None,
+                                iterations=relax_iterations, ends=ends)
+    # Flip only the edges of the slivers (a face keeps its labels where two of its
+    # vertices are theirs; every other face gets a label of its own, below every label
+    # in use: faces next to frozen vertices already carry negative labels of their own).
+    labels = flip_labels[sub].copy()
+    other = np.flatnonzero(at[faces[sub]].sum(axis=1) < 2)
+    below = min(int(labels.min()), 0) if len(labels) else 0
+    labels[other] = below - 1 - np.arange(len(other))[:, None]
+    new_faces = faces.copy()
+    new_faces[sub], done = flip_interface_edges(y, faces[sub], labels, rounds=1)
+    local = _grow(new_faces, ring, rings=2)
+    near = _any_corner(local, new_faces) | _any_corner(local, faces)
+    try:
+        y, _ = _correct_near(y, new_faces, fc, nc, targets, movable & local, near, steps=steps,
+                             staircase=staircase, weights=weights)
+    except MeshError:  # a component there has no movable vertex near
+        return None
+    if _max_residual(y, new_faces, fc, nc, targets) > _ACCEPT_RESIDUAL:
+        return None
+    if _crossings_at(y, new_faces, find_self_intersections, changed=near):
+        return None
+    # Faces with no vertex in `local` neither moved nor changed. Kept only with fewer faces
+    # above _SLIVER_AR there (counting any of them, not only those of `bad`: near a
+    # cluster mended on its own lie faces of others) and no worse a face than before.
+    before = compute_aspect_ratio(x, faces[near])
+    after = compute_aspect_ratio(y, new_faces[near])
+    if np.count_nonzero(after > _SLIVER_AR) >= np.count_nonzero(before > _SLIVER_AR) or after.max() > before.max():
+        return None
+    still = bad.copy()
+    still[near] = after > _SLIVER_AR
+    return y, new_faces, done, still
