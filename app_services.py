@@ -256,7 +256,7 @@ def _operator(mesh_key: tuple, _mesh):
 
 @st.cache_resource(max_entries=8, ttl=TTL_S, show_spinner=False)
 def _vertex_labels(mesh_key: tuple, _mesh, _volume) -> np.ndarray:
-    from meshsmooth.smoothing.methods import vertex_labels_from_volume
+    from meshsmooth.smoothing.vertex_labels import vertex_labels_from_volume
 
     return vertex_labels_from_volume(_mesh.vertices, _volume)
 
