@@ -24,8 +24,10 @@ svc.kernel_warm_up()
 # the WebGL chart: measured in headless Chromium on a slider change of a BraTS case,
 # the browser then took about a core of this 2-core machine from the server that is
 # smoothing. The same dimming, applied in one step after the same 0.5 s, costs one frame.
-st.html("<style>div[data-testid='stElementContainer'][data-stale='true'] "
-        "{ transition: opacity 0s linear 0.5s !important; }</style>")
+st.html(
+    "<style>div[data-testid='stElementContainer'][data-stale='true'] "
+    "{ transition: opacity 0s linear 0.5s !important; }</style>"
+)
 
 pages = [
     st.Page("pages/load.py", title="Load", icon=":material/upload_file:", default=True),

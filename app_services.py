@@ -65,8 +65,9 @@ def kernel_warm_up():
 
             proc = start_warm_up(report=True)
             if proc is not None:  # followed and reaped, whether or not a page asks
-                threading.Thread(target=_follow_warm_up, args=(proc,), name="meshsmooth-warmup-wait",
-                                 daemon=True).start()
+                threading.Thread(
+                    target=_follow_warm_up, args=(proc,), name="meshsmooth-warmup-wait", daemon=True
+                ).start()
             _WARM_UP.append(proc)
         return _WARM_UP[0]
 
@@ -117,13 +118,19 @@ def load_current(state) -> tuple:
     threshold = float(state[S.THRESHOLD]) if state.get(S.USE_THRESHOLD) else None
     try:
         if state.get(S.SOURCE) == S.UPLOAD and state.get(S.UPLOAD_BYTES) is not None:
-            vol = _load_upload(state[S.UPLOAD_DIGEST], state[S.UPLOAD_NAME] or "upload.nii.gz",
-                               state[S.UPLOAD_BYTES], affine, threshold)
+            vol = _load_upload(
+                state[S.UPLOAD_DIGEST],
+                state[S.UPLOAD_NAME] or "upload.nii.gz",
+                state[S.UPLOAD_BYTES],
+                affine,
+                threshold,
+            )
         else:
             path = sample_path()
             if path is None:
-                return None, ("the built-in sample is missing (sample_data/ has no .nii.gz); "
-                              "upload a label map instead")
+                return None, (
+                    "the built-in sample is missing (sample_data/ has no .nii.gz); upload a label map instead"
+                )
             vol = _load_sample(str(path), path.stat().st_mtime, affine)
     except MeshsmoothError as exc:
         return None, str(exc)
@@ -150,8 +157,9 @@ def placement_caption(volume) -> str | None:
         return f"Voxels placed as 3D Slicer places them (by the file's {source})."
     if choice != "auto" or meta.get("warnings") or source not in ("sform", "qform"):
         return None
-    return (f"Voxels placed by the file's {source} (code {meta.get(source + '_code')}); "
-            "3D Slicer places them the same way.")
+    return (
+        f"Voxels placed by the file's {source} (code {meta.get(source + '_code')}); 3D Slicer places them the same way."
+    )
 
 
 def volume_digest(volume) -> str:
@@ -262,8 +270,7 @@ def _vertex_labels(mesh_key: tuple, _mesh, _volume) -> np.ndarray:
 
 
 @st.cache_resource(max_entries=48, ttl=TTL_S, show_spinner=False)
-def _smoothed_vertices(mesh_key: tuple, method: str, iterations: int, params: tuple, _mesh,
-                       _volume=None) -> np.ndarray:
+def _smoothed_vertices(mesh_key: tuple, method: str, iterations: int, params: tuple, _mesh, _volume=None) -> np.ndarray:
     from meshsmooth.smoothing.methods import SMOOTHING_METHODS, smooth
 
     kwargs = dict(params)
@@ -290,19 +297,27 @@ def multilabel_regions(digest: str, schema_key: str, selection: tuple, min_compo
     from meshsmooth.multilabel.pipeline import extract_multilabel_regions
 
     sel = resolve_selection(_volume, _selection_items(selection), schema=SCHEMAS[schema_key])
-    return extract_multilabel_regions(_volume, sel, min_component_voxels=int(min_component_voxels),
-                                      schema=SCHEMAS[schema_key])
+    return extract_multilabel_regions(
+        _volume, sel, min_component_voxels=int(min_component_voxels), schema=SCHEMAS[schema_key]
+    )
 
 
 @st.cache_resource(max_entries=12, ttl=TTL_S, show_spinner=False)
-def _multilabel(digest: str, schema_key: str, selection: tuple, min_component_voxels: int, method: str,
-                iterations: int, params: tuple, _volume) -> dict:
+def _multilabel(
+    digest: str,
+    schema_key: str,
+    selection: tuple,
+    min_component_voxels: int,
+    method: str,
+    iterations: int,
+    params: tuple,
+    _volume,
+) -> dict:
     # Stage 2, keyed by the parameters (stage 1 comes from its own cache).
     from meshsmooth.multilabel.pipeline import smooth_multilabel_regions
 
     regions = multilabel_regions(digest, schema_key, selection, min_component_voxels, _volume)
-    pairs, notes = smooth_multilabel_regions(regions, method=method, iterations=int(iterations),
-                                             params=dict(params))
+    pairs, notes = smooth_multilabel_regions(regions, method=method, iterations=int(iterations), params=dict(params))
     return {"pairs": pairs, "notes": list(notes)}
 
 
@@ -354,9 +369,11 @@ def multilabel_params(state, multilabel: bool) -> dict:
 
     if not multilabel:
         return {}
-    return {"region_aware": bool(state.get(S.REGION_AWARE, True)),
-            "fair_passes": max(int(state.get(S.FAIR_PASSES) or 0), 0),
-            "hold_voxels": float(state.get(S.HOLD_VOXELS, 0.5))}
+    return {
+        "region_aware": bool(state.get(S.REGION_AWARE, True)),
+        "fair_passes": max(int(state.get(S.FAIR_PASSES) or 0), 0),
+        "hold_voxels": float(state.get(S.HOLD_VOXELS, 0.5)),
+    }
 
 
 def schema_has_regions(schema_key: str) -> bool:
@@ -366,8 +383,9 @@ def schema_has_regions(schema_key: str) -> bool:
     return bool(SCHEMAS[schema_key].regions)
 
 
-def prepare_surfaces(volume, schema_key: str, selection: tuple, *, multilabel: bool,
-                     min_component_voxels: int = 0) -> None:
+def prepare_surfaces(
+    volume, schema_key: str, selection: tuple, *, multilabel: bool, min_component_voxels: int = 0
+) -> None:
     """Extract (or find cached) the unsmoothed surfaces :func:`smoothed_pairs` will smooth.
 
     The slow first step of a new file or selection, separate so a page can show
@@ -380,8 +398,17 @@ def prepare_surfaces(volume, schema_key: str, selection: tuple, *, multilabel: b
         surfaces(digest, schema_key, tuple(selection), volume)
 
 
-def smoothed_pairs(volume, schema_key: str, selection: tuple, method: str, iterations: int, params: dict,
-                   *, multilabel: bool, min_component_voxels: int = 0) -> tuple:
+def smoothed_pairs(
+    volume,
+    schema_key: str,
+    selection: tuple,
+    method: str,
+    iterations: int,
+    params: dict,
+    *,
+    multilabel: bool,
+    min_component_voxels: int = 0,
+) -> tuple:
     """``({name: (original Mesh, smoothed Mesh)}, notes)`` for the current settings, cached.
 
     Separate surfaces: one surface per name, smoothed independently (the operator
@@ -393,16 +420,19 @@ def smoothed_pairs(volume, schema_key: str, selection: tuple, method: str, itera
     digest = volume_digest(volume)
     ptuple = tuple(sorted(params.items()))
     if multilabel:
-        res = _multilabel(digest, schema_key, tuple(selection), int(min_component_voxels), method,
-                          int(iterations), ptuple, volume)
+        res = _multilabel(
+            digest, schema_key, tuple(selection), int(min_component_voxels), method, int(iterations), ptuple, volume
+        )
         return res["pairs"], res["notes"]
     meshes = surfaces(digest, schema_key, tuple(selection), volume)
     out = {}
     for name, mesh in meshes.items():
         key = (digest, schema_key, name, False)
         v = _smoothed_vertices(key, method, int(iterations), ptuple, mesh, volume)
-        out[name] = (mesh, mesh.with_vertices(v, smoothing={"method": method, "iterations": int(iterations),
-                                                           **dict(ptuple)}))
+        out[name] = (
+            mesh,
+            mesh.with_vertices(v, smoothing={"method": method, "iterations": int(iterations), **dict(ptuple)}),
+        )
     return out, []
 
 
@@ -415,8 +445,9 @@ def display_mesh(mesh_key: tuple, max_faces: int, _mesh):
     return decimate_for_display(_mesh.vertices, _mesh.faces, max_faces=int(max_faces))
 
 
-def mesh_key(volume, schema_key: str, name: str, multilabel: bool, selection: tuple,
-             min_component_voxels: int = 0) -> tuple:
+def mesh_key(
+    volume, schema_key: str, name: str, multilabel: bool, selection: tuple, min_component_voxels: int = 0
+) -> tuple:
     """Cache key of the unsmoothed mesh ``name`` (its display decimation is shared by every smoothing).
 
     A conforming surface depends on the whole selection and on the components dropped."""
@@ -503,8 +534,9 @@ def zip_bytes(case: str, meshes: dict, fmt: str, frame: str, record: dict) -> by
             fname = output_filename(case, name, fmt)
             zf.writestr(fname, mesh_bytes(mesh, fmt, frame))
             files[name] = fname
-        zf.writestr("metrics.json", json.dumps({**record, "files": files, "frame": frame}, indent=2,
-                                               default=_json_default))
+        zf.writestr(
+            "metrics.json", json.dumps({**record, "files": files, "frame": frame}, indent=2, default=_json_default)
+        )
     return buf.getvalue()
 
 
@@ -519,10 +551,22 @@ def _json_default(o):
 
 
 # --------------------------------------------------------------------------- 3D figure
-def view_figure(volume, schema_key: str, pairs: dict, *, selection: tuple, multilabel: bool,
-                color_mode: str = "label", show_before: bool = False, lighting: dict | None = None,
-                light_position: dict | None = None, max_faces: int = 60_000, settings: tuple = (),
-                height: int = 560, min_component_voxels: int = 0) -> tuple:
+def view_figure(
+    volume,
+    schema_key: str,
+    pairs: dict,
+    *,
+    selection: tuple,
+    multilabel: bool,
+    color_mode: str = "label",
+    show_before: bool = False,
+    lighting: dict | None = None,
+    light_position: dict | None = None,
+    max_faces: int = 60_000,
+    settings: tuple = (),
+    height: int = 560,
+    min_component_voxels: int = 0,
+) -> tuple:
     """The 3D figure of the current meshes: ``(figure, revision, notes)``.
 
     Each mesh is decimated once for display (cached per mesh); smoothed positions
@@ -568,14 +612,34 @@ def view_figure(volume, schema_key: str, pairs: dict, *, selection: tuple, multi
                 tr = viz.build_mesh_trace(pos, disp.faces, color=color, **common)
             else:
                 vals = values[name if which == "after" else name + "\0before"]
-                tr = viz.build_mesh_trace(pos, disp.faces, intensity=viz.display_values(disp, vals),
-                                          colorscale=scale, cmin=cmin, cmax=cmax, colorbar_title=title,
-                                          showscale=(idx == 0 and which == "after"), **common)
+                tr = viz.build_mesh_trace(
+                    pos,
+                    disp.faces,
+                    intensity=viz.display_values(disp, vals),
+                    colorscale=scale,
+                    cmin=cmin,
+                    cmax=cmax,
+                    colorbar_title=title,
+                    showscale=(idx == 0 and which == "after"),
+                    **common,
+                )
             bucket.append(tr)
-    revision = hashlib.sha1(repr((volume_digest(volume), schema_key, tuple(selection), multilabel, color_mode,
-                                  show_before, sorted((lighting or {}).items()),
-                                  sorted((light_position or {}).items()), int(max_faces),
-                                  settings)).encode()).hexdigest()[:16]
+    revision = hashlib.sha1(
+        repr(
+            (
+                volume_digest(volume),
+                schema_key,
+                tuple(selection),
+                multilabel,
+                color_mode,
+                show_before,
+                sorted((lighting or {}).items()),
+                sorted((light_position or {}).items()),
+                int(max_faces),
+                settings,
+            )
+        ).encode()
+    ).hexdigest()[:16]
     panels = [before_traces, after_traces] if show_before else [after_traces]
     before_title = "Before (voxel-boundary surface)" if multilabel else "Before (marching cubes)"
     titles = [before_title, "After smoothing"] if show_before else None
@@ -599,8 +663,15 @@ def quick_summary(pairs: dict) -> dict:
     """Columns of a small table: size, volume before / after and against the voxel count (mm^3, %)."""
     from meshsmooth.metrics.quality import compute_signed_volume
 
-    cols = {"mesh": [], "vertices": [], "triangles": [], "voxels (mm³)": [],
-            "before (mm³)": [], "after (mm³)": [], "after vs voxels": []}
+    cols = {
+        "mesh": [],
+        "vertices": [],
+        "triangles": [],
+        "voxels (mm³)": [],
+        "before (mm³)": [],
+        "after (mm³)": [],
+        "after vs voxels": [],
+    }
     for name, (orig, smoothed) in pairs.items():
         truth = orig.meta.get("voxel_truth_mm3")
         before = compute_signed_volume(orig.vertices, orig.faces)
@@ -611,8 +682,9 @@ def quick_summary(pairs: dict) -> dict:
         cols["voxels (mm³)"].append(round(float(truth), 1) if truth else None)
         cols["before (mm³)"].append(round(before, 1))
         cols["after (mm³)"].append(round(after, 1))
-        cols["after vs voxels"].append(format_value(100.0 * (after - truth) / truth, "{:+.2f}") + " %"
-                                       if truth else None)
+        cols["after vs voxels"].append(
+            format_value(100.0 * (after - truth) / truth, "{:+.2f}") + " %" if truth else None
+        )
     return cols
 
 
@@ -633,7 +705,8 @@ def current_pairs(state) -> tuple:
     schema_key = detect(volume, state[S.SCHEMA_OVERRIDE]).schema.key
     options = selection_options(volume_digest(volume), schema_key, volume)
     selection = tuple(n for n in (state.get(S.SELECTION) or []) if n in options) or tuple(
-        default_selection(options, volume))
+        default_selection(options, volume)
+    )
     specs = method_specs()
     method = state[S.METHOD] if state[S.METHOD] in specs else "taubin"
     params = {}
@@ -646,8 +719,16 @@ def current_pairs(state) -> tuple:
     multilabel = use_multilabel(state[S.MULTILABEL], method, selection, options)
     min_voxels = min_component_voxels(state, multilabel)
     params.update(multilabel_params(state, multilabel))
-    pairs, notes = smoothed_pairs(volume, schema_key, selection, method, iterations, params, multilabel=multilabel,
-                                  min_component_voxels=min_voxels)
+    pairs, notes = smoothed_pairs(
+        volume,
+        schema_key,
+        selection,
+        method,
+        iterations,
+        params,
+        multilabel=multilabel,
+        min_component_voxels=min_voxels,
+    )
     settings = (method, iterations, tuple(sorted(params.items())), multilabel, min_voxels)
     return volume, schema_key, selection, pairs, notes, settings
 

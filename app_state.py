@@ -16,48 +16,48 @@ import hashlib
 import streamlit as st
 
 # --- Source of the label map -------------------------------------------------
-SOURCE = "source"                      # "sample" or "upload"
-UPLOAD_NAME = "upload_name"            # original file name (sanitised before use)
-UPLOAD_BYTES = "upload_bytes"          # file content, in memory only
-UPLOAD_DIGEST = "upload_digest"        # SHA-256 of UPLOAD_BYTES: the cache key
-UPLOAD_ERROR = "upload_error"          # message of the last failed load, or None
-UPLOADER = "w_uploader"                # the st.file_uploader widget
+SOURCE = "source"  # "sample" or "upload"
+UPLOAD_NAME = "upload_name"  # original file name (sanitised before use)
+UPLOAD_BYTES = "upload_bytes"  # file content, in memory only
+UPLOAD_DIGEST = "upload_digest"  # SHA-256 of UPLOAD_BYTES: the cache key
+UPLOAD_ERROR = "upload_error"  # message of the last failed load, or None
+UPLOADER = "w_uploader"  # the st.file_uploader widget
 
 # --- Load page ---------------------------------------------------------------
-SCHEMA_OVERRIDE = "w_schema"           # "auto" or a key of meshsmooth.core.labels.SCHEMAS
-AFFINE = "w_affine"                    # which header transform places the voxels (nifti_transforms)
-USE_THRESHOLD = "w_use_threshold"      # read the upload as a probability map / soft mask
-THRESHOLD = "w_threshold"              # voxels >= this become label 1 (with USE_THRESHOLD)
-SLICE_AXIS = "w_slice_axis"            # voxel axis normal to the preview slice
+SCHEMA_OVERRIDE = "w_schema"  # "auto" or a key of meshsmooth.core.labels.SCHEMAS
+AFFINE = "w_affine"  # which header transform places the voxels (nifti_transforms)
+USE_THRESHOLD = "w_use_threshold"  # read the upload as a probability map / soft mask
+THRESHOLD = "w_threshold"  # voxels >= this become label 1 (with USE_THRESHOLD)
+SLICE_AXIS = "w_slice_axis"  # voxel axis normal to the preview slice
 
 # --- Smooth page -------------------------------------------------------------
-SELECTION = "w_selection"              # list of label / region names
-METHOD = "w_method"                    # key of SMOOTHING_METHODS
-ITERATIONS = "w_iterations"            # int
-MULTILABEL = "w_multilabel"            # conforming multi-label surfaces (default: on for multi-label maps)
+SELECTION = "w_selection"  # list of label / region names
+METHOD = "w_method"  # key of SMOOTHING_METHODS
+ITERATIONS = "w_iterations"  # int
+MULTILABEL = "w_multilabel"  # conforming multi-label surfaces (default: on for multi-label maps)
 MIN_COMPONENT_VOXELS = "w_min_component_voxels"  # conforming surfaces: drop components under this (0: keep)
-REGION_AWARE = "w_region_aware"        # conforming surfaces: keep the schema's composite regions smooth
-FAIR_PASSES = "w_fair_passes"          # conforming surfaces: curvature-fairing passes (0: off)
-HOLD_VOXELS = "w_hold_voxels"          # conforming surfaces: hold each vertex within this many voxels (0: off)
-PARAM_PREFIX = "w_param:"              # w_param:<method>:<name> -> float
+REGION_AWARE = "w_region_aware"  # conforming surfaces: keep the schema's composite regions smooth
+FAIR_PASSES = "w_fair_passes"  # conforming surfaces: curvature-fairing passes (0: off)
+HOLD_VOXELS = "w_hold_voxels"  # conforming surfaces: hold each vertex within this many voxels (0: off)
+PARAM_PREFIX = "w_param:"  # w_param:<method>:<name> -> float
 
 # --- View page ---------------------------------------------------------------
-COLOR_MODE = "w_color_mode"            # key of meshsmooth.viz.COLOR_MODES
-SHOW_BEFORE = "w_show_before"          # before/after side by side
-LIGHT_PREFIX = "w_light:"              # w_light:<coefficient> -> float
-LIGHT_POS_PREFIX = "w_lightpos:"       # w_lightpos:<x|y|z> -> float
-MAX_DISPLAY_FACES = "w_max_faces"      # display decimation budget, triangles per mesh
-RENDERER = "w_renderer"                # "in-place" or "st.plotly_chart" (reference)
+COLOR_MODE = "w_color_mode"  # key of meshsmooth.viz.COLOR_MODES
+SHOW_BEFORE = "w_show_before"  # before/after side by side
+LIGHT_PREFIX = "w_light:"  # w_light:<coefficient> -> float
+LIGHT_POS_PREFIX = "w_lightpos:"  # w_lightpos:<x|y|z> -> float
+MAX_DISPLAY_FACES = "w_max_faces"  # display decimation budget, triangles per mesh
+RENDERER = "w_renderer"  # "in-place" or "st.plotly_chart" (reference)
 
 # --- Metrics page ------------------------------------------------------------
-METRICS_MESH = "w_metrics_mesh"        # mesh whose distributions are plotted
-CONVERGENCE = "w_convergence"          # compute the convergence curves
+METRICS_MESH = "w_metrics_mesh"  # mesh whose distributions are plotted
+CONVERGENCE = "w_convergence"  # compute the convergence curves
 
 # --- Export page -------------------------------------------------------------
-EXPORT_FORMAT = "w_export_format"      # "stl", "obj" or "ply"
-EXPORT_FRAME = "w_export_frame"        # "RAS" or "LPS"
-EXPORT_METRICS = "w_export_metrics"    # put metrics.json in the zip
-DOWNLOAD_PREFIX = "dl_"                # dl_<mesh name>, dl_zip: download buttons
+EXPORT_FORMAT = "w_export_format"  # "stl", "obj" or "ply"
+EXPORT_FRAME = "w_export_frame"  # "RAS" or "LPS"
+EXPORT_METRICS = "w_export_metrics"  # put metrics.json in the zip
+DOWNLOAD_PREFIX = "dl_"  # dl_<mesh name>, dl_zip: download buttons
 
 #: Widget values live for the whole session (kept across page switches).
 PERSIST = "session"
@@ -92,6 +92,7 @@ DEFAULTS = {
     EXPORT_FRAME: "RAS",
     EXPORT_METRICS: True,
 }
+
 
 def init_state() -> None:
     """Set every key that is missing to its default (safe to call on every run)."""

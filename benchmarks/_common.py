@@ -269,15 +269,13 @@ def format_table(rows: list, columns: list, *, title: str | None = None, floatfm
     numeric = [all(_looks_numeric(row[i]) for row in cells) and cells for i in range(len(cols))]
 
     def line(vals):
-        return "| " + " | ".join(v.rjust(w) if num else v.ljust(w)
-                                 for v, w, num in zip(vals, widths, numeric)) + " |"
+        return "| " + " | ".join(v.rjust(w) if num else v.ljust(w) for v, w, num in zip(vals, widths, numeric)) + " |"
 
     out = []
     if title:
         out += [f"**{title}**", ""]
     out.append(line(heads))
-    out.append("| " + " | ".join(("-" * (w - 1) + ":") if num else "-" * w
-                                 for w, num in zip(widths, numeric)) + " |")
+    out.append("| " + " | ".join(("-" * (w - 1) + ":") if num else "-" * w for w, num in zip(widths, numeric)) + " |")
     out += [line(r) for r in cells]
     return "\n".join(out)
 
@@ -328,7 +326,9 @@ def describe_machine() -> str:
 
 def add_common_arguments(parser) -> None:
     """``--quick`` and ``--runs`` (the options every script takes)."""
-    parser.add_argument("--quick", action="store_true",
-                        help="smaller inputs and 3 timed runs (a smoke run, minutes at most)")
-    parser.add_argument("--runs", type=int, default=None,
-                        help="timed runs per measurement (median reported); default 5, 3 with --quick")
+    parser.add_argument(
+        "--quick", action="store_true", help="smaller inputs and 3 timed runs (a smoke run, minutes at most)"
+    )
+    parser.add_argument(
+        "--runs", type=int, default=None, help="timed runs per measurement (median reported); default 5, 3 with --quick"
+    )

@@ -111,10 +111,8 @@ def main(argv=None) -> int:
             from dask.distributed import LocalCluster
 
             for w in workers:
-                with LocalCluster(n_workers=w, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
-                    run_batch(tmp / "in", tmp / f"dask_warm_w{w}", scheduler=cluster.scheduler_address,
-                              progress=False)
+                with LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+                    run_batch(tmp / "in", tmp / f"dask_warm_w{w}", scheduler=cluster.scheduler_address, progress=False)
                     walls, warm = [], []
                     for k in range(args.runs):
                         out = tmp / f"dask_w{w}_r{k}"
@@ -126,11 +124,15 @@ def main(argv=None) -> int:
                         print(f"  dask workers={w} run {k + 1}/{args.runs}: {walls[-1]:.1f} s", file=sys.stderr)
                 results[("dask", w)] = (statistics.median(walls), statistics.median(warm))
     base = args.cases * 60.0 / results[("local", workers[0])][0]
-    print(f"\ncohort: {args.cases} generated cases of {shape[0]}x{shape[1]}x{shape[2]} voxels "
-          f"(3 nested labels, 6 meshes each), defaults (taubin x15, stl); {os.cpu_count()} cores; "
-          f"median of {args.runs} runs")
-    print(f"{'engine':>8}{'workers':>8}{'wall s':>9}{'wall cases/min':>16}{'warm s/case':>13}{'warm cases/min':>16}"
-          f"{'speed-up':>10}")
+    print(
+        f"\ncohort: {args.cases} generated cases of {shape[0]}x{shape[1]}x{shape[2]} voxels "
+        f"(3 nested labels, 6 meshes each), defaults (taubin x15, stl); {os.cpu_count()} cores; "
+        f"median of {args.runs} runs"
+    )
+    print(
+        f"{'engine':>8}{'workers':>8}{'wall s':>9}{'wall cases/min':>16}{'warm s/case':>13}{'warm cases/min':>16}"
+        f"{'speed-up':>10}"
+    )
     for (engine, w), (wall, warm) in results.items():
         cpm = args.cases * 60.0 / wall
         print(f"{engine:>8}{w:>8}{wall:>9.1f}{cpm:>16.2f}{warm:>13.2f}{w * 60.0 / warm:>16.2f}{cpm / base:>10.2f}")

@@ -35,11 +35,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 from conftest import free_port, stop_process, wait_for_streamlit  # noqa: E402  (test-server helpers)
+
 BRATS_DIR = ROOT.parent / "shared" / "data" / "brats2015"
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 "--enable-unsafe-swiftshader"]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-unsafe-swiftshader",
+]
 
 # In-page probes: the drawn revision of each chart (null while none is drawn).
 _INPLACE = """() => { const f = document.querySelector("iframe[title*='plotly_view']");
@@ -75,9 +83,24 @@ _CAMERA = {
 
 def _start_app():
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "streamlit", "run", "app.py", "--server.port", str(port),
-                             "--server.address", "127.0.0.1", "--server.headless", "true"],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "streamlit",
+            "run",
+            "app.py",
+            "--server.port",
+            str(port),
+            "--server.address",
+            "127.0.0.1",
+            "--server.headless",
+            "true",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     url = f"http://127.0.0.1:{port}"
     try:
         wait_for_streamlit(proc, url, timeout_s=60)
@@ -177,8 +200,9 @@ def measure_case(browser, url, case, renderer, repeats, conforming=True, slider_
             redraws.append(len(changes))
             now = page.evaluate(_CAMERA[renderer])
             kept.append(all(abs(now[k] - eye[k]) < 1e-6 for k in "xyz"))
-        extra = [f"redraws per change: {redraws}"] + ([f"first chart after opening Smooth: {first:.2f} s"]
-                                                        if first is not None else [])
+        extra = [f"redraws per change: {redraws}"] + (
+            [f"first chart after opening Smooth: {first:.2f} s"] if first is not None else []
+        )
         return times, all(kept), info + extra
     finally:
         ctx.close()
@@ -193,8 +217,12 @@ def main(argv=None):
 
     cases = [c for c in args.cases.split(",") if c == "sample" or (BRATS_DIR / c).exists()]
     # Timings on a shared machine mean little without its load: printed at the start and the end.
-    print("# load average (1, 5, 15 min) at start: %.2f %.2f %.2f on %d cores"
-          % (*os.getloadavg(), os.cpu_count() or 0), flush=True)
+    print(
+        "# load average (1, 5, 15 min) at start: {:.2f} {:.2f} {:.2f} on {} cores".format(
+            *os.getloadavg(), os.cpu_count() or 0
+        ),
+        flush=True,
+    )
     proc, url = _start_app()
     rows = []
     try:
@@ -209,21 +237,26 @@ def main(argv=None):
                     for renderer in ("in-place", "st.plotly_chart"):
                         times, kept, info = measure_case(browser, url, case, renderer, args.repeats, conforming)
                         res[renderer] = (times, kept)
-                        print(f"# {label} {renderer}: {['%.2f' % t for t in times]} s; camera kept: {kept}; "
-                              f"{' '.join(info)}", flush=True)
+                        print(
+                            f"# {label} {renderer}: {[f'{t:.2f}' for t in times]} s; camera kept: {kept}; "
+                            f"{' '.join(info)}",
+                            flush=True,
+                        )
                     rows.append((label, res))
             browser.close()
     finally:
         stop_process(proc)
-    print("# load average (1, 5, 15 min) at the end: %.2f %.2f %.2f" % os.getloadavg())
+    print("# load average (1, 5, 15 min) at the end: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     print()
     print(f"{'case (surfaces)':38} {'chart':16} {'median s':>9} {'min-max s':>13} {'camera kept':>12} {'ratio':>7}")
     for case, res in rows:
         ref = statistics.median(res["st.plotly_chart"][0])
         for renderer, (times, kept) in res.items():
             med = statistics.median(times)
-            print(f"{case:38} {renderer:16} {med:9.2f} {min(times):6.2f}-{max(times):5.2f} "
-                  f"{str(kept):>12} {ref / med:7.2f}")
+            print(
+                f"{case:38} {renderer:16} {med:9.2f} {min(times):6.2f}-{max(times):5.2f} "
+                f"{str(kept):>12} {ref / med:7.2f}"
+            )
 
 
 if __name__ == "__main__":

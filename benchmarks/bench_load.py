@@ -36,9 +36,20 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))  # test_sessions imports its helpers from conftest
 
-from tests.test_sessions import (CASE_FILES, RssSampler, app_server, case_bytes, chromium,  # noqa: E402
-                                 open_metrics, open_session, page_text, rss_mib, start_upload,
-                                 wait_loaded, wait_metrics)
+from tests.app.test_sessions import (  # noqa: E402
+    CASE_FILES,
+    RssSampler,
+    app_server,
+    case_bytes,
+    chromium,
+    open_metrics,
+    open_session,
+    page_text,
+    rss_mib,
+    start_upload,
+    wait_loaded,
+    wait_metrics,
+)
 
 OUT = ROOT / "benchmarks" / "results" / "bench_load.json"
 
@@ -78,12 +89,12 @@ def main() -> int:
         # Playwright's sync API is not thread-safe: start all uploads, then poll each page in turn.
         with RssSampler(pid) as rss:
             t0 = time.time()
-            for (name, case, variant), (c, p) in zip(jobs, sessions):
+            for (name, case, variant), (_c, p) in zip(jobs, sessions):
                 start_upload(p, name, case_bytes(case, variant))
-            for (name, case, variant), (c, p) in zip(jobs, sessions):
+            for (name, _case, _variant), (_c, p) in zip(jobs, sessions):
                 wait_loaded(p, name, timeout_s=300)
                 open_metrics(p)
-            for (name, case, variant), (c, p) in zip(jobs, sessions):
+            for (name, _case, _variant), (_c, p) in zip(jobs, sessions):
                 wait_metrics(p, name, timeout_s=900)
                 times[name] = time.time() - t0
                 text = page_text(p)
@@ -106,10 +117,12 @@ def main() -> int:
             wait_loaded(page, name)
             series.append(round(rss_mib(pid)))
         ctx.close()
-        fig["30 sequential uploads: RSS after uploads 1, 10, 20, 30 (MiB)"] = \
+        fig["30 sequential uploads: RSS after uploads 1, 10, 20, 30 (MiB)"] = (
             f"{series[0]}, {series[9]}, {series[19]}, {series[29]}"
-        fig["30 sequential uploads: max RSS over uploads 11-30 minus max over 1-10 (MiB)"] = \
-            max(series[10:]) - max(series[:10])
+        )
+        fig["30 sequential uploads: max RSS over uploads 11-30 minus max over 1-10 (MiB)"] = max(series[10:]) - max(
+            series[:10]
+        )
         fig["30 sequential uploads: median RSS (MiB)"] = round(statistics.median(series))
     res = {
         "command": "python3 benchmarks/bench_load.py",

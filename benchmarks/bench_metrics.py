@@ -109,7 +109,7 @@ def _synthetic_surface(target=1_000_000):
         mask = _ball_mask()
     idx = np.argwhere(mask)
     lo, hi = idx.min(0) - 2, idx.max(0) + 3
-    crop = mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]].astype(np.float32)
+    crop = mask[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]].astype(np.float32)
     v0, _ = _marching_cubes(crop)
     factor = float(np.sqrt(target / len(v0)))
     up = zoom(crop, factor, order=1) >= 0.5
@@ -192,15 +192,23 @@ def _bench_mesh(name, v, f, runs):
         t = time.perf_counter()
         si = count_self_intersections(vs, f)
         times.append(time.perf_counter() - t)
-    rows.append((name, len(v), f"self-intersections ({si['pairs']})", statistics.median(times),
-                 "(no VTK equivalent)", float("nan"), float("nan")))
+    rows.append(
+        (
+            name,
+            len(v),
+            f"self-intersections ({si['pairs']})",
+            statistics.median(times),
+            "(no VTK equivalent)",
+            float("nan"),
+            float("nan"),
+        )
+    )
     # Agreement (not timed).
     d_ours = compute_point_to_surface_distances(vs, v, f)
     d_vtk = np.abs(vtk_dist().point_data["implicit_distance"])
     ar_vtk = vtk_quality().cell_data["radius_ratio"]
     ar = compute_aspect_ratio(v, f)
-    agree = (float(np.max(np.abs(d_ours - d_vtk))),
-             float(np.max(np.abs(ar - ar_vtk) / ar_vtk)))
+    agree = (float(np.max(np.abs(d_ours - d_vtk))), float(np.max(np.abs(ar - ar_vtk) / ar_vtk)))
     return rows, agree
 
 
@@ -219,14 +227,19 @@ def main(argv=None) -> int:
         kernels = "NumPy only (numba not installed)"
     import vtk
 
-    print(f"meshsmooth metrics benchmark: VTK {vtk.vtkVersion.GetVTKVersion()}, {kernels}, "
-          f"median of {args.runs} runs after a warm-up")
+    print(
+        f"meshsmooth metrics benchmark: VTK {vtk.vtkVersion.GetVTKVersion()}, {kernels}, "
+        f"median of {args.runs} runs after a warm-up"
+    )
     meshes = [_brats_surface()]
     if not args.quick:
         t = time.perf_counter()
         meshes.append(_synthetic_surface())
-        print(f"  ... synthetic mesh built in {time.perf_counter() - t:.1f} s "
-              f"({len(meshes[-1][1])} vertices)", file=sys.stderr, flush=True)
+        print(
+            f"  ... synthetic mesh built in {time.perf_counter() - t:.1f} s ({len(meshes[-1][1])} vertices)",
+            file=sys.stderr,
+            flush=True,
+        )
     head = f"{'mesh':<28}{'verts':>9}  {'metric':<28}{'ours s':>8}  {'reference':<36}{'ref s':>8}{'ratio':>7}"
     print(head)
     print("-" * len(head))
@@ -234,8 +247,10 @@ def main(argv=None) -> int:
         rows, agree = _bench_mesh(name, v, f, args.runs)
         for r in rows:
             print(f"{r[0]:<28}{r[1]:>9}  {r[2]:<28}{r[3]:>8.3f}  {r[4]:<36}{r[5]:>8.3f}{r[6]:>7.2f}")
-        print(f"{'':<39}agreement: max |distance - VTK| = {agree[0]:.2e} mm, "
-              f"max rel |AR - VTK radius ratio| = {agree[1]:.2e}")
+        print(
+            f"{'':<39}agreement: max |distance - VTK| = {agree[0]:.2e} mm, "
+            f"max rel |AR - VTK radius ratio| = {agree[1]:.2e}"
+        )
     return 0
 
 

@@ -65,19 +65,19 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from meshsmooth.metrics.curvature import compute_curvature  # noqa: E402
 from meshsmooth.core.labels import detect_schema  # noqa: E402
 from meshsmooth.core.mesh import topology_report  # noqa: E402
-from meshsmooth.multilabel.surface import drop_small_components, extract_multilabel_surface  # noqa: E402
+from meshsmooth.core.volume import LabelVolume, crop_to_labels  # noqa: E402
+from meshsmooth.io.nifti import load_labels  # noqa: E402
+from meshsmooth.metrics.curvature import compute_curvature  # noqa: E402
+from meshsmooth.metrics.quality import compute_aspect_ratio, compute_signed_volume, count_self_intersections  # noqa: E402
+from meshsmooth.metrics.revoxelize import compute_dice, voxelize_mesh  # noqa: E402
 from meshsmooth.multilabel.measure import compute_staircase_distance  # noqa: E402
 from meshsmooth.multilabel.pipeline import smoothing_regions  # noqa: E402
 from meshsmooth.multilabel.smooth import smooth_multilabel  # noqa: E402
-from meshsmooth.io.nifti import load_labels  # noqa: E402
-from meshsmooth.metrics.quality import compute_aspect_ratio, compute_signed_volume, count_self_intersections  # noqa: E402
-from meshsmooth.metrics.revoxelize import compute_dice, voxelize_mesh  # noqa: E402
+from meshsmooth.multilabel.surface import drop_small_components, extract_multilabel_surface  # noqa: E402
 from meshsmooth.smoothing.methods import smooth_taubin  # noqa: E402
 from meshsmooth.surface.extract import extract_surface  # noqa: E402
-from meshsmooth.core.volume import LabelVolume, crop_to_labels  # noqa: E402
 
 CASES = ("brats_2013_pat0001_1", "brats_2013_pat0002_1")
 DATA = ROOT.parent / "shared" / "data" / "brats2015"
@@ -231,21 +231,31 @@ def bench_case(case, placement="corners"):
     t_again, _ = median_time(lambda: smooth_multilabel(orig, placement=placement, regions=reg))
     t_b, mc = median_time(lambda: run_mc_taubin(vol, regions))
     t_c, sn = median_time(lambda: run_surface_nets(crop))
-    print(f"\n## {case}  placement {placement}  (schema {schema.key}; {orig.n_faces} faces in our conforming surface; "
-          f"split edges {orig.meta['split_edges']}, split corners {orig.meta['split_corners']})")
-    print(f"wall time, median of {REPEATS} (ours: one surface for all labels; MC+Taubin: one per "
-          f"label/region; SurfaceNets: unsmoothed + smoothed): ours {t_a[0]:.2f} s, "
-          f"MC+Taubin {t_b[0]:.2f} s (x{t_b[0] / t_a[0]:.2f}), SurfaceNets {t_c[0]:.2f} s "
-          f"(x{t_c[0] / t_a[0]:.2f}); CPU: {t_a[1]:.2f} / {t_b[1]:.2f} / {t_c[1]:.2f} s")
-    print(f"smooth_multilabel alone, median of {REPEATS}: new surface {t_first[0]:.2f} s "
-          f"(CPU {t_first[1]:.2f} s), same surface again {t_again[0]:.2f} s (CPU {t_again[1]:.2f} s)")
+    print(
+        f"\n## {case}  placement {placement}  (schema {schema.key}; {orig.n_faces} faces in our conforming surface; "
+        f"split edges {orig.meta['split_edges']}, split corners {orig.meta['split_corners']})"
+    )
+    print(
+        f"wall time, median of {REPEATS} (ours: one surface for all labels; MC+Taubin: one per "
+        f"label/region; SurfaceNets: unsmoothed + smoothed): ours {t_a[0]:.2f} s, "
+        f"MC+Taubin {t_b[0]:.2f} s (x{t_b[0] / t_a[0]:.2f}), SurfaceNets {t_c[0]:.2f} s "
+        f"(x{t_c[0] / t_a[0]:.2f}); CPU: {t_a[1]:.2f} / {t_b[1]:.2f} / {t_c[1]:.2f} s"
+    )
+    print(
+        f"smooth_multilabel alone, median of {REPEATS}: new surface {t_first[0]:.2f} s "
+        f"(CPU {t_first[1]:.2f} s), same surface again {t_again[0]:.2f} s (CPU {t_again[1]:.2f} s)"
+    )
     vc = ours.meta["smoothing"]["volume_correction"]
-    print(f"ours: {vc['components']} label components volume-constrained, Newton steps {vc['steps']}, "
-          f"max relative residual {vc['max_rel_residual']:.1e}; {vc.get('reverted_vertices', 0)} vertices "
-          f"blended back toward the voxel boundary where the correction made crossings, "
-          f"{vc['new_crossings']} new crossing pairs left")
-    hdr = (f"{'region':16s} {'method':10s} {'vol err %':>10s} {'Dice':>7s} {'AR before->after':>18s}"
-           f" {'H sigma before->after':>22s} {'watertight':>10s} {'max dist mm':>11s}")
+    print(
+        f"ours: {vc['components']} label components volume-constrained, Newton steps {vc['steps']}, "
+        f"max relative residual {vc['max_rel_residual']:.1e}; {vc.get('reverted_vertices', 0)} vertices "
+        f"blended back toward the voxel boundary where the correction made crossings, "
+        f"{vc['new_crossings']} new crossing pairs left"
+    )
+    hdr = (
+        f"{'region':16s} {'method':10s} {'vol err %':>10s} {'Dice':>7s} {'AR before->after':>18s}"
+        f" {'H sigma before->after':>22s} {'watertight':>10s} {'max dist mm':>11s}"
+    )
     print(hdr)
     print("-" * len(hdr))
     above = {(ref, key): [] for ref in ("MC+Taubin", "VB+Taubin") for key in ("ar", "h")}
@@ -261,19 +271,24 @@ def bench_case(case, placement="corners"):
         # Plain Taubin on this label's or region's own voxel-boundary mesh: a separate
         # mesh from the very surface ours starts from, so the two differ only in the
         # smoothing (junction rules, volume constraints, relaxation and flips).
-        rows["VB+Taubin"] = measure_row(m0.vertices, m0.faces,
-                                        smooth_taubin(m0.vertices, m0.faces, iterations=15), m0.faces,
-                                        truth_mask, vv, crop)
+        rows["VB+Taubin"] = measure_row(
+            m0.vertices, m0.faces, smooth_taubin(m0.vertices, m0.faces, iterations=15), m0.faces, truth_mask, vv, crop
+        )
         (sv0, sf0, sb0), (sv1, sf1, sb1) = sn[False], sn[True]
-        rows["SurfNets"] = measure_row(sv0, region_faces(sf0, sb0, vals), sv1,
-                                       region_faces(sf1, sb1, vals), truth_mask, vv, crop)
-        dist = {"ours": float(compute_staircase_distance(ours, vals).max()),
-                "ours -reg": float(compute_staircase_distance(plain, vals).max())}
+        rows["SurfNets"] = measure_row(
+            sv0, region_faces(sf0, sb0, vals), sv1, region_faces(sf1, sb1, vals), truth_mask, vv, crop
+        )
+        dist = {
+            "ours": float(compute_staircase_distance(ours, vals).max()),
+            "ours -reg": float(compute_staircase_distance(plain, vals).max()),
+        }
         for method, r in rows.items():
             d = f"{dist[method]:11.2f}" if method in dist else f"{'':11s}"
-            print(f"{name:16s} {method:10s} {r['err']:10.3f} {r['dice']:7.4f} "
-                  f"{r['ar'][0]:8.3f}->{r['ar'][1]:6.3f}   {r['h'][0]:10.3f}->{r['h'][1]:7.3f}  "
-                  f"{str(r['wt']):>10s} {d}")
+            print(
+                f"{name:16s} {method:10s} {r['err']:10.3f} {r['dice']:7.4f} "
+                f"{r['ar'][0]:8.3f}->{r['ar'][1]:6.3f}   {r['h'][0]:10.3f}->{r['h'][1]:7.3f}  "
+                f"{str(r['wt']):>10s} {d}"
+            )
         for ref in ("MC+Taubin", "VB+Taubin"):
             for key in ("ar", "h"):
                 if rows["ours"][key][1] > rows[ref][key][1]:
@@ -281,9 +296,14 @@ def bench_case(case, placement="corners"):
     for ref in ("MC+Taubin", "VB+Taubin"):
         for key, what in (("ar", "mean aspect ratio"), ("h", "curvature sigma")):
             worse = above[(ref, key)]
-            print(f"ours' {what} after smoothing vs {ref}: "
-                  + (f"above on {len(worse)} of {len(regions)}: {'; '.join(worse)}" if worse
-                     else f"at or below on all {len(regions)} labels and regions"))
+            print(
+                f"ours' {what} after smoothing vs {ref}: "
+                + (
+                    f"above on {len(worse)} of {len(regions)}: {'; '.join(worse)}"
+                    if worse
+                    else f"at or below on all {len(regions)} labels and regions"
+                )
+            )
     present = vol.present_labels
     pairs = {"ours": [], "MC+Taubin": []}
     for v in present:
@@ -293,13 +313,17 @@ def bench_case(case, placement="corners"):
         pairs["MC+Taubin"].append(count_self_intersections(v1, f0)["pairs"])
     whole = count_self_intersections(ours.vertices, ours.faces)["pairs"]
     stair = count_self_intersections(orig.vertices, orig.faces)["pairs"]
-    print(f"self-intersecting face pairs per label {present}: ours {pairs['ours']}, "
-          f"MC+Taubin {pairs['MC+Taubin']}; our whole conforming surface {stair} before, "
-          f"{whole} after smoothing")
+    print(
+        f"self-intersecting face pairs per label {present}: ours {pairs['ours']}, "
+        f"MC+Taubin {pairs['MC+Taubin']}; our whole conforming surface {stair} before, "
+        f"{whole} after smoothing"
+    )
     d_all = compute_staircase_distance(ours)
     p50, p99 = np.percentile(d_all, [50, 99])
-    print(f"ours: vertex distance from the voxel-boundary surface: median {p50:.2f} mm, "
-          f"99th percentile {p99:.2f} mm, max {d_all.max():.2f} mm (voxel {vol.spacing.min():.2f} mm)")
+    print(
+        f"ours: vertex distance from the voxel-boundary surface: median {p50:.2f} mm, "
+        f"99th percentile {p99:.2f} mm, max {d_all.max():.2f} mm (voxel {vol.spacing.min():.2f} mm)"
+    )
 
 
 def compare_placement(case):
@@ -314,17 +338,20 @@ def compare_placement(case):
         runs[pl] = (t, orig, sm)
     t_b, mc = median_time(lambda: run_mc_taubin(vol, regions))
     print(f"\n## {case}: placement corners vs surface_nets (median of {REPEATS} runs)")
-    print("wall s: " + ", ".join(f"{pl} {runs[pl][0][0]:.2f}" for pl in runs)
-          + f", MC+Taubin {t_b[0]:.2f}")
+    print("wall s: " + ", ".join(f"{pl} {runs[pl][0][0]:.2f}" for pl in runs) + f", MC+Taubin {t_b[0]:.2f}")
     for pl, (_, _, sm) in runs.items():
         vc = sm.meta["smoothing"]["volume_correction"]
         whole = count_self_intersections(sm.vertices, sm.faces)["pairs"]
         d_all = compute_staircase_distance(sm)
-        print(f"{pl}: max rel volume residual {vc['max_rel_residual']:.1e}; crossing pairs on "
-              f"the whole surface {whole}; staircase distance max {d_all.max():.2f} mm, "
-              f"99th pct {np.percentile(d_all, 99):.2f} mm")
-    hdr = (f"{'region':16s} {'method':12s} {'vol err %':>10s} {'Dice':>7s} {'AR after':>8s}"
-           f" {'H sigma':>8s} {'/MC':>6s} {'wt':>5s} {'max dist':>8s} {'cross':>5s}")
+        print(
+            f"{pl}: max rel volume residual {vc['max_rel_residual']:.1e}; crossing pairs on "
+            f"the whole surface {whole}; staircase distance max {d_all.max():.2f} mm, "
+            f"99th pct {np.percentile(d_all, 99):.2f} mm"
+        )
+    hdr = (
+        f"{'region':16s} {'method':12s} {'vol err %':>10s} {'Dice':>7s} {'AR after':>8s}"
+        f" {'H sigma':>8s} {'/MC':>6s} {'wt':>5s} {'max dist':>8s} {'cross':>5s}"
+    )
     print(hdr)
     print("-" * len(hdr))
     for name, vals in regions.items():
@@ -341,9 +368,11 @@ def compare_placement(case):
             rows.append((pl, r))
         rows.append(("MC+Taubin", {**ref, "dist": float("nan"), "x": ref_x}))
         for method, r in rows:
-            print(f"{name:16s} {method:12s} {r['err']:10.3f} {r['dice']:7.4f} {r['ar'][1]:8.3f} "
-                  f"{r['h'][1]:8.3f} {r['h'][1] / ref['h'][1]:6.2f} {str(r['wt']):>5s} "
-                  f"{r['dist']:8.2f} {r['x']:5d}")
+            print(
+                f"{name:16s} {method:12s} {r['err']:10.3f} {r['dice']:7.4f} {r['ar'][1]:8.3f} "
+                f"{r['h'][1]:8.3f} {r['h'][1] / ref['h'][1]:6.2f} {str(r['wt']):>5s} "
+                f"{r['dist']:8.2f} {r['x']:5d}"
+            )
 
 
 COMPACT = ("tumor_core", "enhancing", "whole_tumor", "edema")
@@ -368,8 +397,11 @@ def curvature_breakdown(case):
     for below in DROP_BELOW:
         dropped_lab = drop_small_components(np.asarray(vol.labels), below)[0]
         sd = extract_multilabel_surface(vol, min_component_voxels=below)
-        dropped[below] = (LabelVolume(dropped_lab, vol.affine), sd,
-                          smooth_multilabel(sd, regions=smoothing_regions(schema, sd.labels)))
+        dropped[below] = (
+            LabelVolume(dropped_lab, vol.affine),
+            sd,
+            smooth_multilabel(sd, regions=smoothing_regions(schema, sd.labels)),
+        )
     print(f"\n## {case}: curvature sigma (1/mm) of the mean curvature averaged over 0 / 1 / 3 rings")
     hdr = f"{'region':12s} {'surface':36s} {'0 rings':>8s} {'1 ring':>8s} {'3 rings':>8s} {'Dice':>7s}"
     print(hdr)
@@ -381,8 +413,10 @@ def curvature_breakdown(case):
         mask = np.isin(crop.labels, vals)
         m = extract_surface(vol, list(vals))
         st = s.region_mesh(vals, staircase=True)
-        rows = {"MC + Taubin 15": (smooth_taubin(m.vertices, m.faces, iterations=15), m.faces),
-                "voxel boundary + Taubin 15": (smooth_taubin(st.vertices, st.faces, iterations=15), st.faces)}
+        rows = {
+            "MC + Taubin 15": (smooth_taubin(m.vertices, m.faces, iterations=15), m.faces),
+            "voxel boundary + Taubin 15": (smooth_taubin(st.vertices, st.faces, iterations=15), st.faces),
+        }
         for tag, r in (("ours -reg, no volume correction", novol), ("ours -reg", plain), ("ours", ours)):
             rm = r.region_mesh(vals)
             rows[tag] = (rm.vertices, rm.faces)
@@ -391,7 +425,9 @@ def curvature_breakdown(case):
             if kept:
                 md = extract_surface(dropped_vol, kept)
                 rows[f"MC + Taubin 15, under {below} vox dropped"] = (
-                    smooth_taubin(md.vertices, md.faces, iterations=15), md.faces)
+                    smooth_taubin(md.vertices, md.faces, iterations=15),
+                    md.faces,
+                )
                 rm = ours_dropped.region_mesh(kept)
                 rows[f"ours, under {below} vox dropped"] = (rm.vertices, rm.faces)
         for tag, (v, f) in rows.items():
@@ -410,12 +446,16 @@ def ball_terraces():
     from meshsmooth.smoothing.methods import smooth_windowed_sinc
 
     print("\n## Digitised balls: what smoothing leaves of the voxel terraces")
-    print("sigma*R: area-weighted sigma of the mean curvature times the radius R of the voxels' volume "
-          "(0 on a true sphere); H*R: its area-weighted mean times R (1 on a sphere); radial rms: "
-          "vertex distance from the centre minus R, mm; volume error against the voxel count; mean "
-          "aspect ratio R/(2r); Dice of the re-voxelised surface")
-    hdr = (f"{'R mm':>4s} {'voxel mm':>12s} {'surface':38s} {'sigma*R':>8s} {'H*R':>6s} {'radial rms':>10s}"
-           f" {'vol err %':>9s} {'AR':>6s} {'Dice':>7s}")
+    print(
+        "sigma*R: area-weighted sigma of the mean curvature times the radius R of the voxels' volume "
+        "(0 on a true sphere); H*R: its area-weighted mean times R (1 on a sphere); radial rms: "
+        "vertex distance from the centre minus R, mm; volume error against the voxel count; mean "
+        "aspect ratio R/(2r); Dice of the re-voxelised surface"
+    )
+    hdr = (
+        f"{'R mm':>4s} {'voxel mm':>12s} {'surface':38s} {'sigma*R':>8s} {'H*R':>6s} {'radial rms':>10s}"
+        f" {'vol err %':>9s} {'AR':>6s} {'Dice':>7s}"
+    )
     print(hdr)
     print("-" * len(hdr))
     for r, spacing in BALLS:
@@ -438,15 +478,19 @@ def ball_terraces():
         for it in BALL_ITERATIONS:
             rows[f"MC + Taubin {it}"] = (smooth_taubin(mc.vertices, mc.faces, iterations=it), mc.faces)
         rows["MC + windowed sinc 20, pass band 0.01"] = (
-            smooth_windowed_sinc(mc.vertices, mc.faces, iterations=20, pass_band=0.01), mc.faces)
+            smooth_windowed_sinc(mc.vertices, mc.faces, iterations=20, pass_band=0.01),
+            mc.faces,
+        )
         for tag, (v, f) in rows.items():
             mean, sigma = mean_curvature_stats(v, f)
             rad = np.linalg.norm(v - centre, axis=1) - radius
             err = 100 * (compute_signed_volume(v, f) - truth) / truth
             dice = compute_dice(voxelize_mesh(v, f, lab.shape, aff), lab.astype(bool))
-            print(f"{r:4d} {'x'.join(f'{h:g}' for h in sp):>12s} {tag:38s} {sigma * radius:8.3f} "
-                  f"{mean * radius:6.3f} {np.sqrt(np.mean(rad ** 2)):10.3f} {err:9.3f} "
-                  f"{mean_aspect_ratio(v, f):6.3f} {dice:7.4f}")
+            print(
+                f"{r:4d} {'x'.join(f'{h:g}' for h in sp):>12s} {tag:38s} {sigma * radius:8.3f} "
+                f"{mean * radius:6.3f} {np.sqrt(np.mean(rad**2)):10.3f} {err:9.3f} "
+                f"{mean_aspect_ratio(v, f):6.3f} {dice:7.4f}"
+            )
 
 
 def main(argv=None):
@@ -458,8 +502,9 @@ def main(argv=None):
     ap.add_argument("--compare-placement", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--curvature-breakdown", action="store_true")
-    ap.add_argument("--balls", action="store_true",
-                    help="only the digitised balls (voxel terraces against the analytic sphere)")
+    ap.add_argument(
+        "--balls", action="store_true", help="only the digitised balls (voxel terraces against the analytic sphere)"
+    )
     args = ap.parse_args(argv)
     REPEATS = max(1, args.repeats)
     if args.balls:

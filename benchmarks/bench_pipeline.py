@@ -74,8 +74,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # This checkout's meshsmooth, as the other scripts do (not whatever an editable install points at).
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import (add_common_arguments, describe_machine, measure_peak_rss,  # noqa: E402
-                     print_table, time_interleaved)
+from _common import add_common_arguments, describe_machine, measure_peak_rss, print_table, time_interleaved  # noqa: E402
 
 BRATS_DIR = ROOT.parent / "shared" / "data" / "brats2015"
 CASES = ("brats_2013_pat0001_1", "brats_2013_pat0002_1")
@@ -130,8 +129,9 @@ def _load_cropped_nibabel(path):
     hi = np.array([n[-1] for n in nz]) + 2
     crop = np.zeros(tuple(hi - lo), np.uint8)
     src_lo, src_hi = np.maximum(lo, 0), np.minimum(hi, lab.shape)
-    crop[tuple(slice(a - l, b - l) for a, b, l in zip(src_lo, src_hi, lo))] = \
-        lab[tuple(slice(a, b) for a, b in zip(src_lo, src_hi))]
+    crop[tuple(slice(a - low, b - low) for a, b, low in zip(src_lo, src_hi, lo))] = lab[
+        tuple(slice(a, b) for a, b in zip(src_lo, src_hi))
+    ]
     aff = img.affine.copy()
     aff[:3, 3] = img.affine[:3, :3] @ lo + img.affine[:3, 3]
     return crop, aff
@@ -272,13 +272,14 @@ def profile_run_pipeline(path) -> list:
     rows = []
     for file_end, func, label in _PROFILED:
         calls, cum = 0, 0.0
-        for (fname, _, name), (cc, nc, tt, ct, _) in stats.items():
+        for (fname, _, name), (_cc, nc, _tt, ct, _) in stats.items():
             if name == func and fname.replace("\\", "/").endswith(file_end):
                 calls += nc
                 cum += ct
         if calls:
-            rows.append({"stage": label, "calls": calls, "cum_s": cum,
-                         "share": f"{100 * cum / max(total, 1e-12):.0f}%"})
+            rows.append(
+                {"stage": label, "calls": calls, "cum_s": cum, "share": f"{100 * cum / max(total, 1e-12):.0f}%"}
+            )
     rows.append({"stage": "total (profiled)", "calls": 1, "cum_s": total, "share": "100%"})
     del top
     return rows
@@ -319,17 +320,19 @@ def jit_cost_rows() -> list:
     rows = []
     with tempfile.TemporaryDirectory(prefix="meshsmooth-numba-") as cache_dir:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
-        for label, mode in (("cache=False (compile every process)", "nocache"),
-                            ("cache=True, first process (compile, write cache)", "cache"),
-                            ("cache=True, later process (load cache)", "cache")):
-            out = subprocess.run([sys.executable, "-c", _JIT_PROBE, mode], cwd=ROOT, env=env,
-                                 capture_output=True, text=True, timeout=600)
+        for label, mode in (
+            ("cache=False (compile every process)", "nocache"),
+            ("cache=True, first process (compile, write cache)", "cache"),
+            ("cache=True, later process (load cache)", "cache"),
+        ):
+            out = subprocess.run(
+                [sys.executable, "-c", _JIT_PROBE, mode], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600
+            )
             if out.returncode != 0:
                 rows.append({"variant": f"{label} (FAILED: {out.stderr.strip().splitlines()[-1:]})"})
                 continue
             t_import, first, second = (float(x) for x in out.stdout.split()[-3:])
-            rows.append({"variant": label, "first_s": first, "second_s": second,
-                         "compile_s": first - second})
+            rows.append({"variant": label, "first_s": first, "second_s": second, "compile_s": first - second})
     return rows
 
 
@@ -366,8 +369,11 @@ def main(argv=None) -> int:
         cases = cases[:1]
     print("# Whole pipeline: meshsmooth vs a 3D-Slicer-like VTK pipeline\n")
     print(f"Machine: {describe_machine()}")
-    print(f"Median of {runs} timed runs after one warm-up, interleaved; ratios = pipeline / Slicer-like "
-          "(below 1 is faster); peak RSS above the start of the call (kernel VmHWM).\n", flush=True)
+    print(
+        f"Median of {runs} timed runs after one warm-up, interleaved; ratios = pipeline / Slicer-like "
+        "(below 1 is faster); peak RSS above the start of the call (kernel VmHWM).\n",
+        flush=True,
+    )
     if not cases:
         print(f"SKIPPED: no BraTS cases found under {BRATS_DIR} (the shared data folder is absent)")
         return 0
@@ -400,44 +406,80 @@ def main(argv=None) -> int:
         rows = []
         for name, t in timings.items():
             peak, how = measure_peak_rss(fns[name])
-            rows.append({"pipeline": name, "median_s": t.median_s, "min_s": t.min_s,
-                         "first_s": once[name] if case == cases[0] else None,
-                         "ratio": f"{t.median_s / ref.median_s:.2f}x",
-                         "cpu_s": t.cpu_median_s, "cpu_ratio": f"{t.cpu_median_s / ref.cpu_median_s:.2f}x",
-                         "spread": f"{100 * t.spread:.0f}%", "peak_mib": peak})
+            rows.append(
+                {
+                    "pipeline": name,
+                    "median_s": t.median_s,
+                    "min_s": t.min_s,
+                    "first_s": once[name] if case == cases[0] else None,
+                    "ratio": f"{t.median_s / ref.median_s:.2f}x",
+                    "cpu_s": t.cpu_median_s,
+                    "cpu_ratio": f"{t.cpu_median_s / ref.cpu_median_s:.2f}x",
+                    "spread": f"{100 * t.spread:.0f}%",
+                    "peak_mib": peak,
+                }
+            )
         for name, why in failed.items():
             rows.append({"pipeline": f"{name} (FAILED: {why[:80]})"})
-        print_table(rows, [("pipeline", "pipeline"), ("median_s", "median (s)", ".3f"),
-                           ("min_s", "min (s)", ".3f"), ("ratio", "vs Slicer-like"),
-                           ("cpu_s", "CPU median (s)", ".3f"), ("cpu_ratio", "CPU vs Slicer-like"),
-                           ("first_s", "first call (s)", ".2f"), ("spread", "spread"),
-                           ("peak_mib", "peak RSS (MiB)", ".0f")],
-                    title=f"{case}: time from the .nii.gz to smoothed surfaces")
-        print("median/min: wall clock of the timed runs; CPU: process CPU time, all threads (numba's "
-              "kernels use several, VTK's wheel one); first call: the process's first call (numba JIT "
-              "compile included), first case only; spread: (max - min) / median, the machine's noise.\n",
-              flush=True)
+        print_table(
+            rows,
+            [
+                ("pipeline", "pipeline"),
+                ("median_s", "median (s)", ".3f"),
+                ("min_s", "min (s)", ".3f"),
+                ("ratio", "vs Slicer-like"),
+                ("cpu_s", "CPU median (s)", ".3f"),
+                ("cpu_ratio", "CPU vs Slicer-like"),
+                ("first_s", "first call (s)", ".2f"),
+                ("spread", "spread"),
+                ("peak_mib", "peak RSS (MiB)", ".0f"),
+            ],
+            title=f"{case}: time from the .nii.gz to smoothed surfaces",
+        )
+        print(
+            "median/min: wall clock of the timed runs; CPU: process CPU time, all threads (numba's "
+            "kernels use several, VTK's wheel one); first call: the process's first call (numba JIT "
+            "compile included), first case only; spread: (max - min) / median, the machine's noise.\n",
+            flush=True,
+        )
         core = timings.get("ours, core 4 labels")
         if core is not None:
             r, rc = core.median_s / ref.median_s, core.cpu_median_s / ref.cpu_median_s
-            print(f"Target ours <= 0.5x Slicer-like on the same work (4 labels, no metrics): wall "
-                  f"{r:.2f}x, CPU {rc:.2f}x -> {'met' if r <= 0.5 else 'NOT met'} (wall).\n", flush=True)
-        print_table(_fidelity_rows(path, {k: results.get(k) for k in
-                                          ("ours, run_pipeline", "ours, multilabel",
-                                           "Slicer-like VTK", "VTK SurfaceNets")}),
-                    ["label", "voxels", "ours, run_pipeline", "ours, multilabel", "Slicer-like VTK",
-                     "VTK SurfaceNets"],
-                    title=f"{case}: volume error of the smoothed surfaces against the voxel count")
+            print(
+                f"Target ours <= 0.5x Slicer-like on the same work (4 labels, no metrics): wall "
+                f"{r:.2f}x, CPU {rc:.2f}x -> {'met' if r <= 0.5 else 'NOT met'} (wall).\n",
+                flush=True,
+            )
+        print_table(
+            _fidelity_rows(
+                path,
+                {
+                    k: results.get(k)
+                    for k in ("ours, run_pipeline", "ours, multilabel", "Slicer-like VTK", "VTK SurfaceNets")
+                },
+            ),
+            ["label", "voxels", "ours, run_pipeline", "ours, multilabel", "Slicer-like VTK", "VTK SurfaceNets"],
+            title=f"{case}: volume error of the smoothed surfaces against the voxel count",
+        )
 
-    print_table(jit_cost_rows(), ["variant", ("first_s", "first smooth() (s)", ".2f"),
-                                  ("second_s", "second (s)", ".3f"),
-                                  ("compile_s", "first - second (s)", ".2f")],
-                title="numba JIT: the first smooth() of a fresh process (a 40^3 ball, Taubin 15)")
+    print_table(
+        jit_cost_rows(),
+        [
+            "variant",
+            ("first_s", "first smooth() (s)", ".2f"),
+            ("second_s", "second (s)", ".3f"),
+            ("compile_s", "first - second (s)", ".2f"),
+        ],
+        title="numba JIT: the first smooth() of a fresh process (a 40^3 ball, Taubin 15)",
+    )
     prof_rows = profile_run_pipeline(BRATS_DIR / cases[0] / "OTMultiClass.nii.gz")
-    print_table(prof_rows, ["stage", "calls", ("cum_s", "cumulative (s)", ".3f"), "share"],
-                title=f"Where the time of load_labels + run_pipeline goes ({cases[0]}, warm, cProfile, "
-                      "serial kernels and measurement (MESHSMOOTH_THREADS=1); indented rows are part of "
-                      "the row above; profiling adds overhead)")
+    print_table(
+        prof_rows,
+        ["stage", "calls", ("cum_s", "cumulative (s)", ".3f"), "share"],
+        title=f"Where the time of load_labels + run_pipeline goes ({cases[0]}, warm, cProfile, "
+        "serial kernels and measurement (MESHSMOOTH_THREADS=1); indented rows are part of "
+        "the row above; profiling adds overhead)",
+    )
     return 0
 
 

@@ -60,6 +60,7 @@ LAM, MU, ITERS = 0.5, -0.53, 15
 
 # ----------------------------------------------------------------------------- meshes
 
+
 def _load(path: Path) -> tuple[np.ndarray, np.ndarray]:
     import nibabel as nib
 
@@ -82,7 +83,7 @@ def _surface(mask: np.ndarray, affine: np.ndarray, step_mm=None):
 def _crop(mask):
     idx = np.argwhere(mask)
     lo, hi = idx.min(0), idx.max(0) + 1
-    return mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+    return mask[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
 
 
 def build_meshes(sizes):
@@ -112,6 +113,7 @@ def build_meshes(sizes):
 
 
 # ----------------------------------------------------------------------------- contenders
+
 
 def paper_build(v, f):
     import scipy.sparse as sp
@@ -157,17 +159,20 @@ def bench_mesh(name, v, f, runs, with_scipy_fallback):
     was noise, and the block order only favoured ours.) The paper-style scipy build
     and iterations are timed before, in turns of their own."""
     from meshsmooth.core import kernels as _kernels
-    from meshsmooth.smoothing.operators import build_operator
     from meshsmooth.smoothing.methods import smooth_taubin
+    from meshsmooth.smoothing.operators import build_operator
 
     row = {"mesh": name, "n": len(v), "m": len(f)}
     os.environ["MESHSMOOTH_NO_NUMBA"] = "0"
     assert _kernels.numba_enabled(), "numba kernels unavailable: timing would be the fallback"
     A, d = paper_build(v, f)
-    timings = time_interleaved({
-        "paper_build": lambda: paper_build(v, f),
-        "paper_iter": lambda: paper_iterate(v, A, d),
-    }, runs=runs)
+    timings = time_interleaved(
+        {
+            "paper_build": lambda: paper_build(v, f),
+            "paper_iter": lambda: paper_iterate(v, A, d),
+        },
+        runs=runs,
+    )
     gc.collect()
     op = build_operator(v, f)
     ours = {
@@ -182,17 +187,21 @@ def bench_mesh(name, v, f, runs, with_scipy_fallback):
     got = smooth_taubin(v, f, iterations=ITERS, operator=op)
     diag = float(np.linalg.norm(v.max(0) - v.min(0)))
     row["max_diff_rel"] = float(np.abs(got - ref).max() / diag)
-    del pd, A, d, op, ref, got
+    del op, ref, got  # the lambdas above still hold pd, A and d
     gc.collect()
     row["ours_peak_mb"], _ = measure_peak_rss(
-        lambda: smooth_taubin(v, f, iterations=ITERS, operator=build_operator(v, f)))
+        lambda: smooth_taubin(v, f, iterations=ITERS, operator=build_operator(v, f))
+    )
     if with_scipy_fallback:
         os.environ["MESHSMOOTH_NO_NUMBA"] = "1"
         op = build_operator(v, f)
-        timings = time_interleaved({
-            "ours-scipy_build": lambda: build_operator(v, f),
-            "ours-scipy_iter": lambda: smooth_taubin(v, f, iterations=ITERS, operator=op),
-        }, runs=runs)
+        timings = time_interleaved(
+            {
+                "ours-scipy_build": lambda: build_operator(v, f),
+                "ours-scipy_iter": lambda: smooth_taubin(v, f, iterations=ITERS, operator=op),
+            },
+            runs=runs,
+        )
         row.update({k: t.median_s for k, t in timings.items()})
         del op
         gc.collect()
@@ -200,9 +209,11 @@ def bench_mesh(name, v, f, runs, with_scipy_fallback):
     return row
 
 
-HEADER = (f"{'mesh':9} {'verts':>10} {'vtk s':>8} {'paper b+i s':>12} {'ours build':>10} "
-          f"{'ours iter':>9} {'ours tot':>8} {'tot/vtk':>7} {'iter/vtk':>8} {'tot/paper':>9} "
-          f"{'peak MB':>8} {'scipy tot/vtk':>13} {'|d|/diag':>9}")
+HEADER = (
+    f"{'mesh':9} {'verts':>10} {'vtk s':>8} {'paper b+i s':>12} {'ours build':>10} "
+    f"{'ours iter':>9} {'ours tot':>8} {'tot/vtk':>7} {'iter/vtk':>8} {'tot/paper':>9} "
+    f"{'peak MB':>8} {'scipy tot/vtk':>13} {'|d|/diag':>9}"
+)
 
 
 def format_row(r) -> str:
@@ -211,10 +222,12 @@ def format_row(r) -> str:
     sc = ""
     if "ours-scipy_build" in r:
         sc = f"{(r['ours-scipy_build'] + r['ours-scipy_iter']) / r['vtk']:.3f}"
-    return (f"{r['mesh']:9} {r['n']:>10,} {r['vtk']:8.3f} {paper:12.3f} {r['ours_build']:10.3f} "
-            f"{r['ours_iter']:9.3f} {tot:8.3f} {tot / r['vtk']:7.3f} "
-            f"{r['ours_iter'] / r['vtk']:8.3f} {tot / paper:9.3f} {r['ours_peak_mb']:8.0f} "
-            f"{sc:>13} {r['max_diff_rel']:9.1e}")
+    return (
+        f"{r['mesh']:9} {r['n']:>10,} {r['vtk']:8.3f} {paper:12.3f} {r['ours_build']:10.3f} "
+        f"{r['ours_iter']:9.3f} {tot:8.3f} {tot / r['vtk']:7.3f} "
+        f"{r['ours_iter'] / r['vtk']:8.3f} {tot / paper:9.3f} {r['ours_peak_mb']:8.0f} "
+        f"{sc:>13} {r['max_diff_rel']:9.1e}"
+    )
 
 
 def print_summary(rows):
@@ -224,22 +237,25 @@ def print_summary(rows):
         t10 = big["10m"]["ours_build"] + big["10m"]["ours_iter"]
         print(f"\n10M total / (10 x 1M total) = {t10 / (10 * t1):.3f}")
     for r in rows:
-        print(f"{r['mesh']}: paper build / paper (build + iter) = "
-              f"{r['paper_build'] / (r['paper_build'] + r['paper_iter']):.2f}; "
-              f"ours build / paper build = {r['ours_build'] / r['paper_build']:.3f}; "
-              f"load average after = {r['load']:.1f}")
-    print("\nTimes: medians of runs after one warm-up; VTK and ours timed in turns;"
-          "\n'paper b+i' = scipy build + iterations;"
-          "\npeak MB: peak RSS increase of one ours build+smooth call; |d|/diag: max difference"
-          "\nours vs paper-style Taubin, relative to the bounding-box diagonal.")
+        print(
+            f"{r['mesh']}: paper build / paper (build + iter) = "
+            f"{r['paper_build'] / (r['paper_build'] + r['paper_iter']):.2f}; "
+            f"ours build / paper build = {r['ours_build'] / r['paper_build']:.3f}; "
+            f"load average after = {r['load']:.1f}"
+        )
+    print(
+        "\nTimes: medians of runs after one warm-up; VTK and ours timed in turns;"
+        "\n'paper b+i' = scipy build + iterations;"
+        "\npeak MB: peak RSS increase of one ours build+smooth call; |d|/diag: max difference"
+        "\nours vs paper-style Taubin, relative to the bounding-box diagonal."
+    )
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="skip the 10M-vertex mesh")
     ap.add_argument("--runs", type=int, default=5, help="timed runs per measurement (>= 5)")
-    ap.add_argument("--sizes", default="40k,100k,1m,10m",
-                    help="comma-separated subset of 40k,100k,1m,10m")
+    ap.add_argument("--sizes", default="40k,100k,1m,10m", help="comma-separated subset of 40k,100k,1m,10m")
     a = ap.parse_args(argv)
     sizes = set(a.sizes.split(","))
     if a.quick:
@@ -251,14 +267,18 @@ def main(argv=None):
 
     from meshsmooth.core import kernels as _kernels
 
-    print(f"numba {numba.__version__} threads={numba.get_num_threads()}, vtk "
-          f"{vtk.vtkVersion.GetVTKVersion()}, cores={os.cpu_count()}, runs={a.runs}, "
-          f"load average {os.getloadavg()[0]:.1f}, meshsmooth kernel threads now "
-          f"{_kernels.thread_count()} (MESHSMOOTH_THREADS={os.environ.get('MESHSMOOTH_THREADS')})")
+    print(
+        f"numba {numba.__version__} threads={numba.get_num_threads()}, vtk "
+        f"{vtk.vtkVersion.GetVTKVersion()}, cores={os.cpu_count()}, runs={a.runs}, "
+        f"load average {os.getloadavg()[0]:.1f}, meshsmooth kernel threads now "
+        f"{_kernels.thread_count()} (MESHSMOOTH_THREADS={os.environ.get('MESHSMOOTH_THREADS')})"
+    )
     t = time.perf_counter()
     meshes = build_meshes(sizes)
-    print(f"meshes built in {time.perf_counter() - t:.1f} s: "
-          + ", ".join(f"{k} {len(v[0]):,} verts" for k, v in meshes.items()))
+    print(
+        f"meshes built in {time.perf_counter() - t:.1f} s: "
+        + ", ".join(f"{k} {len(v[0]):,} verts" for k, v in meshes.items())
+    )
     rows = []
     print()
     print(HEADER)
@@ -284,8 +304,8 @@ def print_linearity(small, big, runs):
     """Ours in total (build + 15 iterations) on the 1M and the 10M mesh, timed in turns
     (1M, 10M, 1M, ...) with nothing else between them, so that both see the same
     background load; the table's rows time each mesh in its own block, minutes apart."""
-    from meshsmooth.smoothing.operators import build_operator
     from meshsmooth.smoothing.methods import smooth_taubin
+    from meshsmooth.smoothing.operators import build_operator
 
     def total(v, f):
         return lambda: smooth_taubin(v, f, iterations=ITERS, operator=build_operator(v, f))
@@ -294,9 +314,12 @@ def print_linearity(small, big, runs):
     t = time_interleaved({"1m": total(*small), "10m": total(*big)}, runs=runs)
     r = t["10m"].median_s / (10 * t["1m"].median_s)
     per = [b / (10 * s) for s, b in zip(t["1m"].times_s, t["10m"].times_s)]
-    print(f"linearity, ours total in turns (median of {runs}): 1M {t['1m'].median_s:.3f} s, "
-          f"10M {t['10m'].median_s:.3f} s, 10M / (10 x 1M) = {r:.3f} "
-          f"(per round {min(per):.2f}-{max(per):.2f})", flush=True)
+    print(
+        f"linearity, ours total in turns (median of {runs}): 1M {t['1m'].median_s:.3f} s, "
+        f"10M {t['10m'].median_s:.3f} s, 10M / (10 x 1M) = {r:.3f} "
+        f"(per round {min(per):.2f}-{max(per):.2f})",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

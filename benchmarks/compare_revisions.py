@@ -36,8 +36,9 @@ BRATS_DIR = ROOT.parent / "shared" / "data" / "brats2015"
 
 
 def _old_module(rev: str, name: str, folder: Path):
-    src = subprocess.run(["git", "show", f"{rev}:meshsmooth/{name}.py"], cwd=ROOT, check=True,
-                         capture_output=True, text=True).stdout
+    src = subprocess.run(
+        ["git", "show", f"{rev}:meshsmooth/{name}.py"], cwd=ROOT, check=True, capture_output=True, text=True
+    ).stdout
     src = re.sub(r"^(\s*)from \.(\w+) import", r"\1from meshsmooth.\2 import", src, flags=re.M)
     path = folder / f"old_{name}.py"
     path.write_text(src)
@@ -74,25 +75,50 @@ def main(argv=None) -> int:
                 assert np.array_equal(a[k].vertices, b[k].vertices) and np.array_equal(a[k].faces, b[k].faces)
                 assert a[k].meta == b[k].meta, k
             assert old["labels"].label_table(vol_old) == labels.label_table(vol)
-            t = time_interleaved({
-                "load old": lambda: old["nifti"].load_labels(p), "load new": lambda: nifti.load_labels(p),
-                "surf old": lambda: old["surface"].extract_surfaces(vol_old),
-                "surf new": lambda: surface.extract_surfaces(vol),
-                "table old": lambda: old["labels"].label_table(vol_old),
-                "table new": lambda: labels.label_table(vol)}, runs=args.runs)
-            for key, label in (("load", "load_labels"), ("surf", "extract_surfaces (7 meshes)"),
-                               ("table", "label_table")):
+            t = time_interleaved(
+                {
+                    "load old": lambda: old["nifti"].load_labels(p),
+                    "load new": lambda: nifti.load_labels(p),
+                    "surf old": lambda: old["surface"].extract_surfaces(vol_old),
+                    "surf new": lambda: surface.extract_surfaces(vol),
+                    "table old": lambda: old["labels"].label_table(vol_old),
+                    "table new": lambda: labels.label_table(vol),
+                },
+                runs=args.runs,
+            )
+            for key, label in (
+                ("load", "load_labels"),
+                ("surf", "extract_surfaces (7 meshes)"),
+                ("table", "label_table"),
+            ):
                 o, n = t[f"{key} old"], t[f"{key} new"]
-                rows.append({"case": case, "function": label, "before_s": o.median_s, "after_s": n.median_s,
-                             "speedup": f"{o.median_s / n.median_s:.1f}x", "before_cpu": o.cpu_median_s,
-                             "after_cpu": n.cpu_median_s,
-                             "cpu_speedup": f"{o.cpu_median_s / n.cpu_median_s:.1f}x"})
+                rows.append(
+                    {
+                        "case": case,
+                        "function": label,
+                        "before_s": o.median_s,
+                        "after_s": n.median_s,
+                        "speedup": f"{o.median_s / n.median_s:.1f}x",
+                        "before_cpu": o.cpu_median_s,
+                        "after_cpu": n.cpu_median_s,
+                        "cpu_speedup": f"{o.cpu_median_s / n.cpu_median_s:.1f}x",
+                    }
+                )
     print(f"Machine: {describe_machine()}\n")
-    print_table(rows, ["case", "function", ("before_s", f"{args.rev} (s)", ".3f"), ("after_s", "now (s)", ".3f"),
-                       "speedup", ("before_cpu", f"CPU {args.rev} (s)", ".3f"), ("after_cpu", "CPU now (s)", ".3f"),
-                       ("cpu_speedup", "CPU speedup")],
-                title=f"{args.rev} vs this checkout, identical outputs asserted; median of {args.runs} "
-                      "interleaved runs")
+    print_table(
+        rows,
+        [
+            "case",
+            "function",
+            ("before_s", f"{args.rev} (s)", ".3f"),
+            ("after_s", "now (s)", ".3f"),
+            "speedup",
+            ("before_cpu", f"CPU {args.rev} (s)", ".3f"),
+            ("after_cpu", "CPU now (s)", ".3f"),
+            ("cpu_speedup", "CPU speedup"),
+        ],
+        title=f"{args.rev} vs this checkout, identical outputs asserted; median of {args.runs} interleaved runs",
+    )
     return 0
 
 

@@ -8,7 +8,8 @@ Run from the project root::
 Each ``benchmarks/bench_*.py`` runs in its own Python process (so one script's
 JIT compilation, caches and memory do not colour the next one's figures), with
 ``--quick`` passed on when given (a script that does not accept it is rerun
-with the smaller settings of ``QUICK_FALLBACK``, or its defaults). Output streams to the terminal as it comes and is collected,
+with the smaller settings of ``QUICK_FALLBACK``, or its defaults). Output streams to the terminal as
+it comes and is collected,
 with each script's exit status and duration, into ``RESULTS.md`` (written
 atomically at the end; ``--output`` to write elsewhere). A failing script is
 reported and the others still run; the exit status is 1 if any failed.
@@ -47,8 +48,9 @@ def _stream(cmd: list, timeout_s: float | None) -> tuple:
     """Run ``cmd``, echoing its combined output live; return (exit status, output, seconds)."""
     t0 = time.perf_counter()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=env, bufsize=1)
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, bufsize=1
+    )
     lines = []
     try:
         for line in proc.stdout:
@@ -75,15 +77,17 @@ def run_script(script: Path, *, quick: bool, timeout_s: float | None = None) -> 
     if quick and rc == 2 and "unrecognized arguments: --quick" in out:
         fallback = QUICK_FALLBACK.get(script.name, [])
         cmd = cmd[:-1] + fallback
-        print(f"[run_all: {script.name} takes no --quick; running it with "
-              f"{' '.join(fallback) if fallback else 'its defaults'}]\n", flush=True)
+        print(
+            f"[run_all: {script.name} takes no --quick; running it with "
+            f"{' '.join(fallback) if fallback else 'its defaults'}]\n",
+            flush=True,
+        )
         rc, out, secs = _stream(cmd, timeout_s)
         if rc == 2 and fallback and "unrecognized arguments" in out:
             cmd = cmd[: len(cmd) - len(fallback)]
             print(f"[run_all: {script.name} rejects those too; running it with its defaults]\n", flush=True)
             rc, out, secs = _stream(cmd, timeout_s)
-    return {"name": script.name, "command": " ".join(["python3"] + cmd[1:]), "rc": rc,
-            "seconds": secs, "output": out}
+    return {"name": script.name, "command": " ".join(["python3"] + cmd[1:]), "rc": rc, "seconds": secs, "output": out}
 
 
 def format_results(results: list, *, quick: bool, started: str, machine: str) -> str:
@@ -92,8 +96,7 @@ def format_results(results: list, *, quick: bool, started: str, machine: str) ->
     lines = [
         "# Benchmark results",
         "",
-        f"Produced by `python3 benchmarks/run_all.py{' --quick' if quick else ''}` "
-        f"on {started} ({mode}).",
+        f"Produced by `python3 benchmarks/run_all.py{' --quick' if quick else ''}` on {started} ({mode}).",
         f"Machine: {machine}.",
         "Each script's own header says what it measures and how; times are medians of "
         "repeated runs, ratios are against a reference measured in the same run.",
@@ -128,12 +131,22 @@ def _machine() -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="pass --quick to every script (smoke run)")
-    ap.add_argument("--only", nargs="+", metavar="NAME",
-                    help="run only these scripts (e.g. bench_pipeline or bench_pipeline.py)")
-    ap.add_argument("--timeout", type=float, default=None, metavar="S",
-                    help="stop a script that runs longer than S seconds (reported as failed)")
-    ap.add_argument("--output", type=Path, default=HERE / "RESULTS.md",
-                    help="where to write the combined results (default benchmarks/RESULTS.md)")
+    ap.add_argument(
+        "--only", nargs="+", metavar="NAME", help="run only these scripts (e.g. bench_pipeline or bench_pipeline.py)"
+    )
+    ap.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop a script that runs longer than S seconds (reported as failed)",
+    )
+    ap.add_argument(
+        "--output",
+        type=Path,
+        default=HERE / "RESULTS.md",
+        help="where to write the combined results (default benchmarks/RESULTS.md)",
+    )
     args = ap.parse_args(argv)
     scripts = find_scripts()
     if args.only:
@@ -155,7 +168,8 @@ def main(argv=None) -> int:
     os.replace(tmp, args.output)
     print("\n===== summary =====")
     for r in results:
-        print(f"{r['name']:24s} {'ok' if r['rc'] == 0 else 'FAILED (exit %d)' % r['rc']:18s} {r['seconds']:7.0f} s")
+        status = "ok" if r["rc"] == 0 else f"FAILED (exit {r['rc']})"
+        print(f"{r['name']:24s} {status:18s} {r['seconds']:7.0f} s")
     print(f"written: {args.output}")
     return 0 if all(r["rc"] == 0 for r in results) else 1
 

@@ -12,9 +12,10 @@ error against the voxel truth (voxel count x voxel volume).
 from __future__ import annotations
 
 import time
+
 from meshsmooth.core.labels import detect_schema, resolve_selection
 from meshsmooth.metrics.measurement import measure
-from meshsmooth.smoothing.methods import smooth, SMOOTHING_METHODS
+from meshsmooth.smoothing.methods import SMOOTHING_METHODS, smooth
 from meshsmooth.smoothing.operators import build_operator
 from meshsmooth.smoothing.vertex_labels import vertex_labels_from_volume
 from meshsmooth.surface.extract import extract_surfaces
@@ -35,8 +36,9 @@ COLUMNS = (
 )
 
 
-def compare_methods(volume, *, selection="labels", methods=None, iterations: int = 15, schema=None,
-                    repeats: int = 3) -> list:
+def compare_methods(
+    volume, *, selection="labels", methods=None, iterations: int = 15, schema=None, repeats: int = 3
+) -> list:
     """Run every smoothing method on every selected surface; one row per (label, method).
 
     Parameters
@@ -81,19 +83,21 @@ def compare_methods(volume, *, selection="labels", methods=None, iterations: int
                 v = smooth(mesh.vertices, mesh.faces, method=method, iterations=its, operator=op, **params)
                 times.append(time.perf_counter() - t)
             after = measure(mesh.with_vertices(v), reference=mesh)
-            rows.append({
-                "label": name,
-                "method": method,
-                "iterations": its if its is not None else SMOOTHING_METHODS[method].defaults.get("iterations"),
-                "n_vertices": mesh.n_vertices,
-                "time_s": float(np.median(times)),
-                "operator_time_s": op_time,
-                "aspect_ratio_before": before["aspect_ratio_mean"],
-                "aspect_ratio_after": after["aspect_ratio_mean"],
-                "curvature_std_before": before["mean_curvature_std"],
-                "curvature_std_after": after["mean_curvature_std"],
-                **{k: after.get(k) for k, _, _ in COLUMNS if k not in ("label", "method", "n_vertices", "time_s")},
-            })
+            rows.append(
+                {
+                    "label": name,
+                    "method": method,
+                    "iterations": its if its is not None else SMOOTHING_METHODS[method].defaults.get("iterations"),
+                    "n_vertices": mesh.n_vertices,
+                    "time_s": float(np.median(times)),
+                    "operator_time_s": op_time,
+                    "aspect_ratio_before": before["aspect_ratio_mean"],
+                    "aspect_ratio_after": after["aspect_ratio_mean"],
+                    "curvature_std_before": before["mean_curvature_std"],
+                    "curvature_std_after": after["mean_curvature_std"],
+                    **{k: after.get(k) for k, _, _ in COLUMNS if k not in ("label", "method", "n_vertices", "time_s")},
+                }
+            )
     return rows
 
 
@@ -108,8 +112,9 @@ def format_table(rows) -> str:
             cells.append("n/a" if v is None else fmt.format(v))
         body.append(cells)
     widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(head)]
-    line = lambda cells: "| " + " | ".join(c.rjust(w) for c, w in zip(cells, widths)) + " |"
+
+    def line(cells):
+        return "| " + " | ".join(c.rjust(w) for c, w in zip(cells, widths)) + " |"
+
     sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
     return "\n".join([line(head), sep, *(line(b) for b in body)])
-
-

@@ -13,19 +13,18 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from meshsmooth.core.compiled import map_in_threads
 from meshsmooth.core.errors import ParameterError
-from meshsmooth.core.mesh import Mesh
-from meshsmooth.core.volume import LabelVolume, coarsen, require_label_volume
 from meshsmooth.core.labels import detect_schema, label_table, resolve_selection
+from meshsmooth.core.mesh import Mesh
 from meshsmooth.core.naming import output_filename
-from meshsmooth.io.mesh_writers import export, FORMATS
-from meshsmooth.io.mesh_writers import write_atomic
+from meshsmooth.core.volume import LabelVolume, coarsen, require_label_volume
+from meshsmooth.io.mesh_writers import FORMATS, export, write_atomic
 from meshsmooth.metrics.measurement import measure_pair
 from meshsmooth.multilabel.pipeline import multilabel_pipeline
 from meshsmooth.smoothing.methods import smooth
 from meshsmooth.smoothing.vertex_labels import vertex_labels_from_volume
 from meshsmooth.surface.extract import copy_mesh, extract_surfaces
-from meshsmooth.core.compiled import map_in_threads
 
 __all__ = ["PipelineItem", "PipelineResult", "run_pipeline", "write_outputs", "settings_dict"]
 
@@ -86,8 +85,17 @@ def placement_record(volume) -> dict:
     }
 
 
-def settings_dict(*, selection=None, method="taubin", iterations=15, params=None, multilabel=False,
-                  coarsen_factor=1, schema=None, min_component_voxels=0) -> dict:
+def settings_dict(
+    *,
+    selection=None,
+    method="taubin",
+    iterations=15,
+    params=None,
+    multilabel=False,
+    coarsen_factor=1,
+    schema=None,
+    min_component_voxels=0,
+) -> dict:
     """Canonical, JSON-serialisable settings of a run (used to name and to skip finished work)."""
     sel = selection if selection is None or isinstance(selection, str) else [str(s) for s in selection]
     return {
@@ -165,8 +173,13 @@ def run_pipeline(
         report(0.05, "building the conforming multi-label surface")
         t = time.perf_counter()
         pairs, ml_notes = multilabel_pipeline(
-            volume, sel, method=method, iterations=iterations, params=params,
-            min_component_voxels=min_component_voxels, schema=sch,
+            volume,
+            sel,
+            method=method,
+            iterations=iterations,
+            params=params,
+            min_component_voxels=min_component_voxels,
+            schema=sch,
         )
         notes.extend(ml_notes)
         timings["surface_and_smoothing"] = time.perf_counter() - t
@@ -190,7 +203,10 @@ def run_pipeline(
                 # Each vertex takes the label of the nearest voxel of this surface's labels.
                 extra["vertex_labels"] = vertex_labels_from_volume(mesh.vertices, volume, labels=sel[name])
             v = smooth(mesh.vertices, mesh.faces, method=method, iterations=iterations, **params, **extra)
-            pairs[name] = (mesh, mesh.with_vertices(v, smoothing={"method": method, "iterations": iterations, **params}))
+            pairs[name] = (
+                mesh,
+                mesh.with_vertices(v, smoothing={"method": method, "iterations": iterations, **params}),
+            )
             smoothed_by_labels[key] = pairs[name][1]
         timings["smoothing"] = time.perf_counter() - t
 
@@ -203,8 +219,7 @@ def run_pipeline(
         if key not in jobs:
             # extract_surfaces computed the topology of these very faces a moment ago.
             jobs[key] = (name, orig, smoothed, orig.meta.get("topology") if not multilabel else None)
-    measured = _measure_pairs(jobs, lambda i, name: report(0.6 + 0.4 * i / max(len(jobs), 1),
-                                                           f"measuring {name}"))
+    measured = _measure_pairs(jobs, lambda i, name: report(0.6 + 0.4 * i / max(len(jobs), 1), f"measuring {name}"))
     for name, (orig, smoothed) in pairs.items():
         before, after = (dict(m) for m in measured[frozenset(labels_of[name])])
         items[name] = PipelineItem(name, labels_of[name], orig, smoothed, {"before": before, "after": after})
@@ -218,9 +233,16 @@ def run_pipeline(
         schema_reason=detection.reason,
         label_table=table,
         items=items,
-        settings=settings_dict(selection=selection, method=method, iterations=iterations, params=params,
-                               multilabel=multilabel, coarsen_factor=coarsen_factor, schema=schema,
-                               min_component_voxels=min_component_voxels),
+        settings=settings_dict(
+            selection=selection,
+            method=method,
+            iterations=iterations,
+            params=params,
+            multilabel=multilabel,
+            coarsen_factor=coarsen_factor,
+            schema=schema,
+            min_component_voxels=min_component_voxels,
+        ),
         timings=timings,
         notes=notes,
     )
@@ -236,6 +258,7 @@ def _measure_pairs(jobs: dict, report) -> dict:
     threading layer, one after another. Same results either way. ``report(i, name)``
     is called from this thread only, before each job's result is taken.
     """
+
     def run(job):
         _, orig, smoothed, topo = job
         return measure_pair(orig, smoothed, original_topology=topo)

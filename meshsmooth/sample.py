@@ -13,6 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
 from meshsmooth.io.nifti import load_labels
 
 __all__ = ["SAMPLE_PATH", "SAMPLE_SHAPE", "make_phantom", "write_sample", "load_sample"]
@@ -40,7 +41,7 @@ def make_phantom(seed: int = 2023) -> np.ndarray:
     rng = np.random.default_rng(seed)
     # Work on a 96^3 box around the tumour; the rest of the head is background.
     n = 96
-    g = (np.mgrid[:n, :n, :n].astype(np.float64) - (n - 1) / 2.0)
+    g = np.mgrid[:n, :n, :n].astype(np.float64) - (n - 1) / 2.0
     r = np.sqrt((g**2).sum(axis=0))
     field_a = _smooth_field(rng, (n, n, n), 6.0)
     field_b = _smooth_field(rng, (n, n, n), 3.0)
@@ -60,7 +61,7 @@ def make_phantom(seed: int = 2023) -> np.ndarray:
     # from the midline (i = 120) by 45 voxels, in the anterior half (y = 239 - j).
     c = np.array([75, 80, 85])
     lo = c - n // 2
-    labels[lo[0]:lo[0] + n, lo[1]:lo[1] + n, lo[2]:lo[2] + n] = box
+    labels[lo[0] : lo[0] + n, lo[1] : lo[1] + n, lo[2] : lo[2] + n] = box
     return labels
 
 

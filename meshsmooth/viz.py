@@ -149,8 +149,9 @@ class DisplayMesh:
 _SIMPLIFY_LOCK = threading.Lock()
 
 
-def decimate_for_display(vertices: np.ndarray, faces: np.ndarray, *, max_faces: int = 60_000,
-                         guide_iterations: int = 5) -> DisplayMesh:
+def decimate_for_display(
+    vertices: np.ndarray, faces: np.ndarray, *, max_faces: int = 60_000, guide_iterations: int = 5
+) -> DisplayMesh:
     """Decimate a mesh for display only, keeping a map to the full mesh's vertices.
 
     The edge collapses are chosen on a copy smoothed by ``guide_iterations``
@@ -255,8 +256,7 @@ def display_positions(display: DisplayMesh, vertices: np.ndarray) -> np.ndarray:
     v = np.asarray(vertices)
     if v.shape[0] != display.n_full_vertices:
         raise MeshError(
-            f"vertices has {v.shape[0]} rows but the display mesh was built for "
-            f"{display.n_full_vertices} vertices"
+            f"vertices has {v.shape[0]} rows but the display mesh was built for {display.n_full_vertices} vertices"
         )
     return np.ascontiguousarray(v[display.vertex_index], dtype=np.float32)
 
@@ -351,8 +351,12 @@ def build_mesh_trace(
             raise ParameterError(f"light position {key}={value}: expected x, y or z in [-1e5, 1e5]")
         lp[key] = float(value)
     kwargs = dict(
-        x=p[:, 0], y=p[:, 1], z=p[:, 2],
-        i=f[:, 0], j=f[:, 1], k=f[:, 2],
+        x=p[:, 0],
+        y=p[:, 1],
+        z=p[:, 2],
+        i=f[:, 0],
+        j=f[:, 1],
+        k=f[:, 2],
         name=str(name),
         showlegend=True,
         opacity=float(opacity),
@@ -382,8 +386,9 @@ def build_mesh_trace(
 
 
 def _scene_layout() -> dict:
-    axis = dict(showbackground=True, backgroundcolor="#f4f5f7", gridcolor="#d9dce1",
-                zerolinecolor="#c0c4cc", showspikes=False)
+    axis = dict(
+        showbackground=True, backgroundcolor="#f4f5f7", gridcolor="#d9dce1", zerolinecolor="#c0c4cc", showspikes=False
+    )
     return dict(
         aspectmode="data",
         xaxis=dict(title=dict(text="x (R, mm)"), **axis),
@@ -432,18 +437,17 @@ def build_mesh_figure(
         margin=dict(l=0, r=0, t=30 if titles else 4, b=0),
         paper_bgcolor="white",
         uirevision=uirevision,
-        legend=dict(orientation="h", yanchor="bottom", y=0.0, xanchor="left", x=0.0,
-                    bgcolor="rgba(255,255,255,0.7)"),
+        legend=dict(orientation="h", yanchor="bottom", y=0.0, xanchor="left", x=0.0, bgcolor="rgba(255,255,255,0.7)"),
         annotations=[],
     )
-    default_camera = camera or dict(eye=dict(x=1.6, y=1.6, z=0.9), up=dict(x=0, y=0, z=1),
-                                    center=dict(x=0, y=0, z=-0.12))
+    default_camera = camera or dict(
+        eye=dict(x=1.6, y=1.6, z=0.9), up=dict(x=0, y=0, z=1), center=dict(x=0, y=0, z=-0.12)
+    )
     for idx, traces in enumerate(panels):
         sid = "scene" if idx == 0 else f"scene{idx + 1}"
         x0 = idx * (width + gap)
         scene = _scene_layout()
-        scene.update(domain=dict(x=[x0, x0 + width], y=[0.0, 1.0]), camera=default_camera,
-                     uirevision=uirevision)
+        scene.update(domain=dict(x=[x0, x0 + width], y=[0.0, 1.0]), camera=default_camera, uirevision=uirevision)
         layout[sid] = scene
         for tr in traces:
             tr.scene = sid
@@ -451,9 +455,19 @@ def build_mesh_figure(
                 tr.showlegend = False
             data.append(tr)
         if titles and idx < len(titles):
-            layout["annotations"].append(dict(
-                text=f"<b>{titles[idx]}</b>", x=x0 + width / 2, y=1.0, xref="paper", yref="paper",
-                xanchor="center", yanchor="bottom", showarrow=False, font=dict(size=14)))
+            layout["annotations"].append(
+                dict(
+                    text=f"<b>{titles[idx]}</b>",
+                    x=x0 + width / 2,
+                    y=1.0,
+                    xref="paper",
+                    yref="paper",
+                    xanchor="center",
+                    yanchor="bottom",
+                    showarrow=False,
+                    font=dict(size=14),
+                )
+            )
     if meta is not None:
         layout["meta"] = str(meta)
     # One construction: updating the layout of a figure that already holds the traces
@@ -462,8 +476,9 @@ def build_mesh_figure(
     return fig
 
 
-def build_histogram_figure(series: dict, *, title: str, x_title: str, bins: int = 60,
-                           range_: tuple | None = None, height: int = 300):
+def build_histogram_figure(
+    series: dict, *, title: str, x_title: str, bins: int = 60, range_: tuple | None = None, height: int = 300
+):
     """Overlaid histograms (probability density) of several value arrays, e.g. before / after.
 
     Parameters
@@ -486,13 +501,25 @@ def build_histogram_figure(series: dict, *, title: str, x_title: str, bins: int 
     fig = go.Figure()
     for idx, (name, v) in enumerate(clean.items()):
         counts, _ = np.histogram(np.clip(v, lo, hi), bins=edges, density=True)
-        fig.add_trace(go.Bar(x=((edges[:-1] + edges[1:]) / 2).astype(np.float32), y=counts.astype(np.float32),
-                             width=float(edges[1] - edges[0]), name=name, opacity=0.6,
-                             marker_color=_PALETTE[idx % len(_PALETTE)]))
-    fig.update_layout(barmode="overlay", title=dict(text=title), height=int(height),
-                      margin=dict(l=50, r=10, t=40, b=40),
-                      xaxis_title=x_title, yaxis_title="density",
-                      legend=dict(orientation="h", y=1.02, x=1, xanchor="right", yanchor="bottom"))
+        fig.add_trace(
+            go.Bar(
+                x=((edges[:-1] + edges[1:]) / 2).astype(np.float32),
+                y=counts.astype(np.float32),
+                width=float(edges[1] - edges[0]),
+                name=name,
+                opacity=0.6,
+                marker_color=_PALETTE[idx % len(_PALETTE)],
+            )
+        )
+    fig.update_layout(
+        barmode="overlay",
+        title=dict(text=title),
+        height=int(height),
+        margin=dict(l=50, r=10, t=40, b=40),
+        xaxis_title=x_title,
+        yaxis_title="density",
+        legend=dict(orientation="h", y=1.02, x=1, xanchor="right", yanchor="bottom"),
+    )
     return fig
 
 
@@ -508,18 +535,37 @@ def build_convergence_figure(curves: dict, *, height: int = 340):
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
-    fig = make_subplots(rows=1, cols=2, subplot_titles=("Volume change (%)", "Mean aspect ratio"),
-                        horizontal_spacing=0.12)
+    fig = make_subplots(
+        rows=1, cols=2, subplot_titles=("Volume change (%)", "Mean aspect ratio"), horizontal_spacing=0.12
+    )
     for idx, (name, c) in enumerate(curves.items()):
         color = _PALETTE[idx % len(_PALETTE)]
         it = np.asarray(c["iterations"], dtype=np.int32)
-        fig.add_trace(go.Scatter(x=it, y=np.asarray(c["volume_change_pct"], dtype=np.float32), name=name,
-                                 mode="lines+markers", line=dict(color=color)), row=1, col=1)
-        fig.add_trace(go.Scatter(x=it, y=np.asarray(c["aspect_ratio"], dtype=np.float32), name=name,
-                                 mode="lines+markers", line=dict(color=color), showlegend=False), row=1, col=2)
+        fig.add_trace(
+            go.Scatter(
+                x=it,
+                y=np.asarray(c["volume_change_pct"], dtype=np.float32),
+                name=name,
+                mode="lines+markers",
+                line=dict(color=color),
+            ),
+            row=1,
+            col=1,
+        )
+        fig.add_trace(
+            go.Scatter(
+                x=it,
+                y=np.asarray(c["aspect_ratio"], dtype=np.float32),
+                name=name,
+                mode="lines+markers",
+                line=dict(color=color),
+                showlegend=False,
+            ),
+            row=1,
+            col=2,
+        )
     fig.update_xaxes(title_text="iterations")
-    fig.update_layout(height=int(height), margin=dict(l=50, r=10, t=40, b=40),
-                      legend=dict(orientation="h", y=-0.25))
+    fig.update_layout(height=int(height), margin=dict(l=50, r=10, t=40, b=40), legend=dict(orientation="h", y=-0.25))
     return fig
 
 
@@ -548,8 +594,14 @@ def _radiological_layout(codes, axis):
     top = "S" if cv in "SI" else "A"
     # Index increasing along `hor` runs towards ch: left to right unless ch is the left edge.
     # Index increasing along `ver` runs bottom to top unless cv is the bottom edge.
-    edges = {"left": left, "right": _OPPOSITE[left], "bottom": _OPPOSITE[top], "top": top,
-             "horizontal": hor, "vertical": ver}
+    edges = {
+        "left": left,
+        "right": _OPPOSITE[left],
+        "bottom": _OPPOSITE[top],
+        "top": top,
+        "horizontal": hor,
+        "vertical": ver,
+    }
     return ch == left, cv != top, edges
 
 
@@ -575,8 +627,9 @@ def slice_edges(axcodes, axis: int) -> dict:
     return _radiological_layout(_check_axcodes(axcodes, axis), axis)[2]
 
 
-def label_slice_rgb(labels: np.ndarray, *, axis: int = 2, index: int | None = None,
-                    colors: dict | None = None, axcodes=None) -> np.ndarray:
+def label_slice_rgb(
+    labels: np.ndarray, *, axis: int = 2, index: int | None = None, colors: dict | None = None, axcodes=None
+) -> np.ndarray:
     """A colour image of one slice of a label map, ``(h, w, 3) uint8``.
 
     Parameters
@@ -615,7 +668,7 @@ def label_slice_rgb(labels: np.ndarray, *, axis: int = 2, index: int | None = No
     img = np.full(sl.shape + (3,), 40, dtype=np.uint8)
     for n, value in enumerate(values):
         hexcol = (colors or {}).get(value, _PALETTE[n % len(_PALETTE)])
-        rgb = [int(hexcol[i:i + 2], 16) for i in (1, 3, 5)]
+        rgb = [int(hexcol[i : i + 2], 16) for i in (1, 3, 5)]
         img[sl == value] = rgb
     if axcodes is None:
         # Array axis 0 -> horizontal, axis 1 -> vertical with the origin at the bottom.

@@ -42,13 +42,14 @@ import subprocess
 import sys
 
 import numpy as np
+
+from meshsmooth.core.compiled import threadsafe_layer
+from meshsmooth.core.kernels import numba_enabled
 from meshsmooth.core.numba_cache import locking_available, on_kernel_compile
 from meshsmooth.io.nifti import load_labels
 from meshsmooth.pipeline import run_pipeline
 from meshsmooth.smoothing.methods import SMOOTHING_METHODS
 from meshsmooth.viz import decimate_for_display
-from meshsmooth.core.compiled import threadsafe_layer
-from meshsmooth.core.kernels import numba_enabled
 
 __all__ = ["ENV_DISABLE", "COMPILING", "warm_up", "start_warm_up", "warm_up_threads", "warm_up_on_first_compile"]
 
@@ -68,13 +69,13 @@ def warm_up_threads() -> tuple:
 def _compact_map() -> np.ndarray:
     """A BraTS-like 22^3 map (labels 1, 2, 3, 4 nested, a few one-voxel specks)."""
     g = np.indices((22, 22, 22)).astype(np.float64) - 10.5
-    r = np.sqrt((g ** 2).sum(0))
+    r = np.sqrt((g**2).sum(0))
     lab = np.zeros((22, 22, 22), np.uint8)
     lab[r < 9.5] = 2
     lab[r < 6.5] = 4
     lab[r < 3.5] = 1
     lab[(g[0] > 2) & (g[1] > 0) & (r < 8.0) & (lab == 2)] = 3
-    lab[3, 11, 11] = 1   # specks: one inside edema, one in the background
+    lab[3, 11, 11] = 1  # specks: one inside edema, one in the background
     lab[11, 11, 20] = 4
     return lab
 
@@ -158,7 +159,7 @@ def warm_up(threads=None, *, check=_keep_going) -> bool:
         return False
     saved = os.environ.get(_THREADS_ENV)
     try:
-        for t in (warm_up_threads() if threads is None else threads):
+        for t in warm_up_threads() if threads is None else threads:
             os.environ[_THREADS_ENV] = str(int(t))
             _workload(check)
     finally:
@@ -192,17 +193,21 @@ def start_warm_up(*, report: bool = False):
     """
     # Without flock, two processes saving one kernel could corrupt numba's cache
     # (meshsmooth.core.numba_cache): no child there.
-    if (os.environ.get(ENV_DISABLE, "").strip() not in ("", "0") or not numba_enabled()
-            or not locking_available()):
+    if os.environ.get(ENV_DISABLE, "").strip() not in ("", "0") or not numba_enabled() or not locking_available():
         return None
     # Run from the folder that holds this package, so the child imports this same
     # meshsmooth whether it is installed or only on the caller's path (`streamlit run`
     # adds the app's folder).
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    return subprocess.Popen([sys.executable, "-m", "meshsmooth.warmup", str(os.getpid())],
-                            cwd=here, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.PIPE if report else subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, close_fds=True, text=report or None)
+    return subprocess.Popen(
+        [sys.executable, "-m", "meshsmooth.warmup", str(os.getpid())],
+        cwd=here,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE if report else subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        close_fds=True,
+        text=report or None,
+    )
 
 
 #: The line the background child writes to its standard output at its first compile.
@@ -281,15 +286,24 @@ def _main(argv=None) -> int:
     if not argv:
         import time
 
-        print("meshsmooth.warmup: compiling every numba kernel, serial and parallel builds "
-              "(about a minute on 2 cores; once per install)", file=sys.stderr, flush=True)
+        print(
+            "meshsmooth.warmup: compiling every numba kernel, serial and parallel builds "
+            "(about a minute on 2 cores; once per install)",
+            file=sys.stderr,
+            flush=True,
+        )
         t0 = time.perf_counter()
         if not warm_up():
-            print("meshsmooth.warmup: numba is switched off (MESHSMOOTH_NO_NUMBA) or not installed: "
-                  "nothing to compile", file=sys.stderr)
+            print(
+                "meshsmooth.warmup: numba is switched off (MESHSMOOTH_NO_NUMBA) or not installed: nothing to compile",
+                file=sys.stderr,
+            )
             return 0
-        print(f"meshsmooth.warmup: done in {time.perf_counter() - t0:.0f} s; numba's cache of the "
-              f"compiled code is in {_cache_folder()}", file=sys.stderr)
+        print(
+            f"meshsmooth.warmup: done in {time.perf_counter() - t0:.0f} s; numba's cache of the "
+            f"compiled code is in {_cache_folder()}",
+            file=sys.stderr,
+        )
         return 0
     try:
         os.nice(19)

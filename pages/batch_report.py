@@ -9,11 +9,10 @@ from pathlib import Path
 import streamlit as st
 
 import app_services as svc
-
-from meshsmooth.batch.runner import REPORT_FILE
-from meshsmooth.batch.results import RESULTS_FILE, read_results
-from meshsmooth.core.errors import MeshsmoothError
 from meshsmooth.batch import report as R
+from meshsmooth.batch.results import RESULTS_FILE, read_results
+from meshsmooth.batch.runner import REPORT_FILE
+from meshsmooth.core.errors import MeshsmoothError
 
 # Widget key of this page (kept here: no other page shares it).
 FOLDER_KEY = "batch_report_folder"
@@ -26,14 +25,17 @@ def _load_rows(csv_path: str, mtime_ns: int) -> list:
 
 
 def _criterion_cells(case: dict) -> dict:
-    return {c.key: ("pass" if case[f"pass.{c.key}"] else ("n/a" if case[f"pass.{c.key}"] is None else "FAIL"))
-            for c in R.CRITERIA}
+    return {
+        c.key: ("pass" if case[f"pass.{c.key}"] else ("n/a" if case[f"pass.{c.key}"] is None else "FAIL"))
+        for c in R.CRITERIA
+    }
 
 
 st.title("Batch report")
-st.caption("Results of `meshsmooth batch INPUT_DIR --out OUT_DIR`: enter OUT_DIR (the folder that holds "
-           f"`{RESULTS_FILE}`). Criteria per label: "
-           + "; ".join(f"**{c.key}**: {c.description}" for c in R.CRITERIA) + ".")
+st.caption(
+    "Results of `meshsmooth batch INPUT_DIR --out OUT_DIR`: enter OUT_DIR (the folder that holds "
+    f"`{RESULTS_FILE}`). Criteria per label: " + "; ".join(f"**{c.key}**: {c.description}" for c in R.CRITERIA) + "."
+)
 folder = st.text_input("Batch output folder", key=FOLDER_KEY, placeholder="/path/to/batch-out")
 if not folder.strip():
     st.info(f"Enter the output folder of a batch run to see its `{RESULTS_FILE}`.")
@@ -42,8 +44,10 @@ if not folder.strip():
 out = Path(folder.strip()).expanduser()
 csv_path = out / RESULTS_FILE
 if not csv_path.is_file():
-    st.error(f"No {RESULTS_FILE} in {out}: expected the --out folder of `meshsmooth batch` "
-             "(it is written when the batch ends).")
+    st.error(
+        f"No {RESULTS_FILE} in {out}: expected the --out folder of `meshsmooth batch` "
+        "(it is written when the batch ends)."
+    )
     st.stop()
 try:
     rows = _load_rows(str(csv_path), csv_path.stat().st_mtime_ns)
@@ -61,28 +65,49 @@ c4.metric("Pass every criterion", sum(1 for c in cases if c["pass"]))
 
 st.subheader("Cases")
 st.dataframe(
-    [{"case": c["case"], "status": c["status"], "labels": c["labels"], **_criterion_cells(c),
-      "verdict": "pass" if c["pass"] else "FAIL", "failed (label: criterion)": ", ".join(c["failed_labels"]),
-      "error": c["error"]} for c in cases],
-    hide_index=True, width="stretch",
+    [
+        {
+            "case": c["case"],
+            "status": c["status"],
+            "labels": c["labels"],
+            **_criterion_cells(c),
+            "verdict": "pass" if c["pass"] else "FAIL",
+            "failed (label: criterion)": ", ".join(c["failed_labels"]),
+            "error": c["error"],
+        }
+        for c in cases
+    ],
+    hide_index=True,
+    width="stretch",
 )
 
 noted = R.case_notes(rows)
 if noted:
     st.subheader("Notes")
-    st.caption("What the runs of these cases say (where 3D Slicer would place the voxels elsewhere, "
-               "dropped components...).")
-    st.dataframe([{"case": c["case"], "notes": " / ".join(c["notes"])} for c in noted],
-                 hide_index=True, width="stretch")
+    st.caption(
+        "What the runs of these cases say (where 3D Slicer would place the voxels elsewhere, dropped components...)."
+    )
+    st.dataframe(
+        [{"case": c["case"], "notes": " / ".join(c["notes"])} for c in noted], hide_index=True, width="stretch"
+    )
 
 key = R.summarize_key_metrics(rows)
 if key:
     st.subheader("Key metrics (mean ± std)")
     st.dataframe(
-        [{"metric": k["metric"] + (f" ({k['unit']})" if k["unit"] else ""), "label": k["label"], "n": k["n"],
-          "mean ± std": f"{k['mean']:.4g} ± {k['std']:.3g}", "min": svc.format_value(k["min"], "{:.4g}"),
-          "max": svc.format_value(k["max"], "{:.4g}")} for k in key],
-        hide_index=True, width="stretch",
+        [
+            {
+                "metric": k["metric"] + (f" ({k['unit']})" if k["unit"] else ""),
+                "label": k["label"],
+                "n": k["n"],
+                "mean ± std": f"{k['mean']:.4g} ± {k['std']:.3g}",
+                "min": svc.format_value(k["min"], "{:.4g}"),
+                "max": svc.format_value(k["max"], "{:.4g}"),
+            }
+            for k in key
+        ],
+        hide_index=True,
+        width="stretch",
     )
 with st.expander("Every metric, all labels (mean ± std)"):
     st.dataframe(R.summarize_metrics(rows), hide_index=True, width="stretch")
@@ -102,5 +127,9 @@ if figures:
 
 report_path = out / REPORT_FILE
 if report_path.is_file():
-    st.download_button(f"Download {REPORT_FILE} (self-contained, opens offline)", report_path.read_bytes(),
-                       file_name=f"{out.name}_{REPORT_FILE}", mime="text/html")
+    st.download_button(
+        f"Download {REPORT_FILE} (self-contained, opens offline)",
+        report_path.read_bytes(),
+        file_name=f"{out.name}_{REPORT_FILE}",
+        mime="text/html",
+    )

@@ -26,31 +26,50 @@ with left:
         key=S.UPLOADER,
         on_change=_on_upload,
         help="BraTS segmentations (labels 1, 2, 3/4) or any integer label map. "
-             "The file stays in this session's memory; nothing is written to disk.",
+        "The file stays in this session's memory; nothing is written to disk.",
     )
 with right:
     st.write("")
-    st.button("Use the built-in sample", on_click=S.use_sample,
-              disabled=st.session_state[S.SOURCE] == S.SAMPLE,
-              help="A deterministic BraTS-like phantom, 240 x 240 x 155 voxels, BraTS 2023 labels.")
+    st.button(
+        "Use the built-in sample",
+        on_click=S.use_sample,
+        disabled=st.session_state[S.SOURCE] == S.SAMPLE,
+        help="A deterministic BraTS-like phantom, 240 x 240 x 155 voxels, BraTS 2023 labels.",
+    )
+
 
 def _threshold_options():
     """Reading an upload as a probability map / soft mask (meshsmooth.io.nifti's threshold)."""
     left, right = st.columns(2, vertical_alignment="center")
-    left.checkbox("Read as a probability map", key=S.USE_THRESHOLD, persist_state=S.PERSIST,
-                  help="For a probability map or soft mask: voxels at or above the threshold become label 1, "
-                       "the rest background.")
+    left.checkbox(
+        "Read as a probability map",
+        key=S.USE_THRESHOLD,
+        persist_state=S.PERSIST,
+        help="For a probability map or soft mask: voxels at or above the threshold become label 1, "
+        "the rest background.",
+    )
     if st.session_state[S.USE_THRESHOLD]:
-        right.number_input("Threshold", step=0.05, format="%.3g", key=S.THRESHOLD, persist_state=S.PERSIST,
-                           help="Voxels >= this value become label 1 (0.5 for probabilities in [0, 1]).")
+        right.number_input(
+            "Threshold",
+            step=0.05,
+            format="%.3g",
+            key=S.THRESHOLD,
+            persist_state=S.PERSIST,
+            help="Voxels >= this value become label 1 (0.5 for probabilities in [0, 1]).",
+        )
 
 
 def _affine_menu(choices, format_func=str):
     """Which header transform places the voxels (meshsmooth.io.nifti_transforms)."""
-    st.selectbox("Voxel placement (affine)", list(choices), key=S.AFFINE, persist_state=S.PERSIST,
-                 format_func=format_func,
-                 help="Which of the file's voxel-to-world transforms places the voxels, and so the meshes. "
-                      "Choose the one 3D Slicer uses to overlay the meshes on the image there.")
+    st.selectbox(
+        "Voxel placement (affine)",
+        list(choices),
+        key=S.AFFINE,
+        persist_state=S.PERSIST,
+        format_func=format_func,
+        help="Which of the file's voxel-to-world transforms places the voxels, and so the meshes. "
+        "Choose the one 3D Slicer uses to overlay the meshes on the image there.",
+    )
 
 
 volume, error = svc.load_current(st.session_state)
@@ -91,9 +110,14 @@ if volume.meta.get("warnings") or st.session_state[S.AFFINE] != "auto":
     _affine_menu(volume.meta.get("affine_choices", ["auto"]), lambda c: svc.affine_label(volume, c))
 
 options = ["auto"] + list(SCHEMAS)
-st.selectbox("Label schema", options, key=S.SCHEMA_OVERRIDE, persist_state=S.PERSIST,
-             format_func=lambda k: "detect automatically" if k == "auto" else SCHEMAS[k].title,
-             help="How label values are named, and which composite regions exist.")
+st.selectbox(
+    "Label schema",
+    options,
+    key=S.SCHEMA_OVERRIDE,
+    persist_state=S.PERSIST,
+    format_func=lambda k: "detect automatically" if k == "auto" else SCHEMAS[k].title,
+    help="How label values are named, and which composite regions exist.",
+)
 detection = svc.detect(volume, st.session_state[S.SCHEMA_OVERRIDE])
 st.caption(f"Schema: **{detection.schema.title}** ({detection.reason}).")
 
@@ -112,13 +136,23 @@ with tcol:
     st.markdown("**Labels and composite regions**")
     st.dataframe(table, hide_index=True, width="stretch")
 with icol:
-    st.radio("Slice normal to voxel axis", [0, 1, 2], key=S.SLICE_AXIS, persist_state=S.PERSIST, horizontal=True,
-             format_func=lambda a: "ijk"[a])
+    st.radio(
+        "Slice normal to voxel axis",
+        [0, 1, 2],
+        key=S.SLICE_AXIS,
+        persist_state=S.PERSIST,
+        horizontal=True,
+        format_func=lambda a: "ijk"[a],
+    )
     axis = int(st.session_state[S.SLICE_AXIS])
     img = svc.slice_image(digest, axis, detection.schema.key, volume)
     edge = svc.slice_edges(volume, axis)
-    st.image(img, caption=f"Slice with most labelled voxels, normal to voxel axis {'ijk'[axis]} "
-                          f"(horizontal: {'ijk'[edge['horizontal']]}, vertical: {'ijk'[edge['vertical']]}). "
-                          "Patient directions: "
-                          f"{edge['left']} left, {edge['right']} right, {edge['bottom']} bottom, {edge['top']} top",
-             width="stretch", clamp=True)
+    st.image(
+        img,
+        caption=f"Slice with most labelled voxels, normal to voxel axis {'ijk'[axis]} "
+        f"(horizontal: {'ijk'[edge['horizontal']]}, vertical: {'ijk'[edge['vertical']]}). "
+        "Patient directions: "
+        f"{edge['left']} left, {edge['right']} right, {edge['bottom']} bottom, {edge['top']} top",
+        width="stretch",
+        clamp=True,
+    )

@@ -26,11 +26,13 @@ except MeshsmoothError as exc:
     st.stop()
 
 method, iterations, params, multilabel, _ = settings
-st.caption(f"{volume.name} · {method}, {iterations} iterations"
-           + (", " + ", ".join(f"{k}={v}" for k, v in params) if params else "")
-           + ". Each cell: before → after smoothing. Volume errors are against the voxel count; "
-           "distances (Hausdorff, HD95, mean deviation) between the smoothed and the unsmoothed surface, "
-           "vertex to surface both ways.")
+st.caption(
+    f"{volume.name} · {method}, {iterations} iterations"
+    + (", " + ", ".join(f"{k}={v}" for k, v in params) if params else "")
+    + ". Each cell: before → after smoothing. Volume errors are against the voxel count; "
+    "distances (Hausdorff, HD95, mean deviation) between the smoothed and the unsmoothed surface, "
+    "vertex to surface both ways."
+)
 # Metrics as rows, meshes as columns: fits the page without sideways scrolling.
 key_table = svc.key_metrics_table(all_metrics)
 st.dataframe(key_table, hide_index=True, width="stretch", height=38 + 35 * len(key_table["metric"]))
@@ -42,32 +44,48 @@ if st.session_state.get(S.METRICS_MESH) not in pairs:
     st.session_state[S.METRICS_MESH] = next(iter(pairs))
 name = st.selectbox("Mesh", list(pairs), key=S.METRICS_MESH, persist_state=S.PERSIST)
 orig, smoothed = pairs[name]
-dist = svc.distributions(svc.mesh_key(volume, schema_key, name, multilabel, selection, settings[4]), settings, orig, smoothed)
+dist = svc.distributions(
+    svc.mesh_key(volume, schema_key, name, multilabel, selection, settings[4]), settings, orig, smoothed
+)
 c1, c2 = st.columns(2)
 with c1:
     ar_fig = viz.build_histogram_figure(
         {"before": dist["before"]["aspect_ratio"], "after": dist["after"]["aspect_ratio"]},
-        title="Triangle aspect ratio (1 = equilateral)", x_title="aspect ratio",
-        range_=(1.0, float(np.nanpercentile(np.concatenate([dist["before"]["aspect_ratio"],
-                                                            dist["after"]["aspect_ratio"]]), 99.5))))
+        title="Triangle aspect ratio (1 = equilateral)",
+        x_title="aspect ratio",
+        range_=(
+            1.0,
+            float(
+                np.nanpercentile(np.concatenate([dist["before"]["aspect_ratio"], dist["after"]["aspect_ratio"]]), 99.5)
+            ),
+        ),
+    )
     # Log density: a voxel-boundary surface has one aspect ratio (a single spike) that would flatten
     # the smoothed distribution on a linear axis.
     ar_fig.update_yaxes(type="log", title_text="density (log)")
     st.plotly_chart(ar_fig, key="hist_ar")
 with c2:
-    st.plotly_chart(viz.build_histogram_figure(
-        {"before": dist["before"]["mean_curvature"], "after": dist["after"]["mean_curvature"]},
-        title="Mean curvature", x_title="mean curvature (1/mm)"), key="hist_h")
+    st.plotly_chart(
+        viz.build_histogram_figure(
+            {"before": dist["before"]["mean_curvature"], "after": dist["after"]["mean_curvature"]},
+            title="Mean curvature",
+            x_title="mean curvature (1/mm)",
+        ),
+        key="hist_h",
+    )
 
 st.subheader("Convergence: Laplacian vs Taubin")
 specs = svc.method_specs()
 methods = tuple(m for m in ("laplacian", "taubin") if m in specs)
 if st.toggle("Compute convergence curves (default parameters)", key=S.CONVERGENCE, persist_state=S.PERSIST):
     with st.spinner("Smoothing step by step..."):
-        curves = svc.convergence(svc.mesh_key(volume, schema_key, name, multilabel, selection, settings[4]), methods,
-                                 60, 5, orig)
+        curves = svc.convergence(
+            svc.mesh_key(volume, schema_key, name, multilabel, selection, settings[4]), methods, 60, 5, orig
+        )
     st.plotly_chart(viz.build_convergence_figure(curves), key="convergence")
     surface = "voxel-boundary (conforming) surface" if multilabel else "marching-cubes surface"
-    st.caption(f"{name}: each method on its own from the unsmoothed {surface}, default parameters. "
-               "Laplacian smoothing shrinks the surface at every step; Taubin's inflating step keeps "
-               "its volume.")
+    st.caption(
+        f"{name}: each method on its own from the unsmoothed {surface}, default parameters. "
+        "Laplacian smoothing shrinks the surface at every step; Taubin's inflating step keeps "
+        "its volume."
+    )

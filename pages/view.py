@@ -17,16 +17,35 @@ except MeshsmoothError as exc:
     st.stop()
 multilabel = settings[3]
 
-mode_names = {"label": "label", "mean_curvature": "mean curvature", "aspect_ratio": "aspect ratio",
-              "displacement": "displacement from the unsmoothed surface"}
+mode_names = {
+    "label": "label",
+    "mean_curvature": "mean curvature",
+    "aspect_ratio": "aspect ratio",
+    "displacement": "displacement from the unsmoothed surface",
+}
 top = st.columns([2, 1, 1])
-top[0].radio("Colour by", list(viz.COLOR_MODES), key=S.COLOR_MODE, persist_state=S.PERSIST, horizontal=True,
-             format_func=lambda m: mode_names.get(m, m))
-top[1].toggle("Before / after side by side", key=S.SHOW_BEFORE, persist_state=S.PERSIST,
-              help="Both views share one camera: rotate either.")
-top[2].selectbox("Chart", S.RENDERERS, key=S.RENDERER, persist_state=S.PERSIST,
-                 help="in-place keeps your camera and updates fast; st.plotly_chart is the plain "
-                      "Streamlit chart, kept as a reference.")
+top[0].radio(
+    "Colour by",
+    list(viz.COLOR_MODES),
+    key=S.COLOR_MODE,
+    persist_state=S.PERSIST,
+    horizontal=True,
+    format_func=lambda m: mode_names.get(m, m),
+)
+top[1].toggle(
+    "Before / after side by side",
+    key=S.SHOW_BEFORE,
+    persist_state=S.PERSIST,
+    help="Both views share one camera: rotate either.",
+)
+top[2].selectbox(
+    "Chart",
+    S.RENDERERS,
+    key=S.RENDERER,
+    persist_state=S.PERSIST,
+    help="in-place keeps your camera and updates fast; st.plotly_chart is the plain "
+    "Streamlit chart, kept as a reference.",
+)
 
 with st.expander("Lighting and display"):
     cols = st.columns(5)
@@ -42,29 +61,53 @@ with st.expander("Lighting and display"):
     for col, (axis, value) in zip(pcols, viz.DEFAULT_LIGHT_POSITION.items()):
         key = S.light_pos_key(axis)
         S.ensure_default(key, float(value))
-        col.slider(f"light {axis}", -1e5, 1e5, key=key, persist_state=S.PERSIST, step=1000.0,
-                   help="Plotly's light position; plotly.js defines it loosely (its issue #2477), "
-                        "so its effect is small.")
+        col.slider(
+            f"light {axis}",
+            -1e5,
+            1e5,
+            key=key,
+            persist_state=S.PERSIST,
+            step=1000.0,
+            help="Plotly's light position; plotly.js defines it loosely (its issue #2477), so its effect is small.",
+        )
         light_position[axis] = float(st.session_state[key])
-    pcols[3].number_input("Most triangles drawn per mesh", 2_000, 500_000, key=S.MAX_DISPLAY_FACES,
-                          persist_state=S.PERSIST, step=10_000,
-                          help="Larger meshes are decimated for display only.")
+    pcols[3].number_input(
+        "Most triangles drawn per mesh",
+        2_000,
+        500_000,
+        key=S.MAX_DISPLAY_FACES,
+        persist_state=S.PERSIST,
+        step=10_000,
+        help="Larger meshes are decimated for display only.",
+    )
 
 mode = st.session_state[S.COLOR_MODE]
 try:
     fig, revision, dnotes = svc.view_figure(
-        volume, schema_key, pairs, selection=selection, multilabel=multilabel,
-        color_mode=mode, show_before=bool(st.session_state[S.SHOW_BEFORE]), lighting=lighting,
-        light_position=light_position, max_faces=int(st.session_state[S.MAX_DISPLAY_FACES]),
-        settings=settings, height=600, min_component_voxels=settings[4])
+        volume,
+        schema_key,
+        pairs,
+        selection=selection,
+        multilabel=multilabel,
+        color_mode=mode,
+        show_before=bool(st.session_state[S.SHOW_BEFORE]),
+        lighting=lighting,
+        light_position=light_position,
+        max_faces=int(st.session_state[S.MAX_DISPLAY_FACES]),
+        settings=settings,
+        height=600,
+        min_component_voxels=settings[4],
+    )
 except MeshsmoothError as exc:
     st.error(str(exc))
     st.stop()
 svc.show_figure(fig, revision, key="view_view", renderer=st.session_state[S.RENDERER], height=600)
 method, iterations, params, _, _ = settings
-st.caption(f"{volume.name} · {method}, {iterations} iterations"
-           + (", " + ", ".join(f"{k}={v}" for k, v in params) if params else "")
-           + " · world mm, RAS (+x right, +y anterior, +z superior)")
+st.caption(
+    f"{volume.name} · {method}, {iterations} iterations"
+    + (", " + ", ".join(f"{k}={v}" for k, v in params) if params else "")
+    + " · world mm, RAS (+x right, +y anterior, +z superior)"
+)
 if dnotes:
     st.caption("Shown decimated for display only (exports and metrics use the full mesh): " + "; ".join(dnotes))
 for note in notes:

@@ -26,7 +26,7 @@ def noisy_labels(seed):
         for _ in range(int(rng.integers(1, 6))):
             lo = [int(rng.integers(0, v)) for v in shape]
             hi = [int(rng.integers(a + 1, v + 1)) for a, v in zip(lo, shape)]
-            lab[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = rng.integers(0, nl + 1)
+            lab[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = rng.integers(0, nl + 1)
     aff = np.eye(4)
     if seed % 2:
         q, r = np.linalg.qr(rng.normal(size=(3, 3)))

@@ -24,12 +24,15 @@ def test_cli_method_choices_equal_the_registry():
 
 
 def test_help_lists_every_method_and_does_not_import_the_stack():
-    code = ("import sys; from meshsmooth.cli.commands import build_parser; "
-            "p = build_parser(); print('skimage' in sys.modules, 'numba' in sys.modules)")
+    code = (
+        "import sys; from meshsmooth.cli.commands import build_parser; "
+        "p = build_parser(); print('skimage' in sys.modules, 'numba' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]
-    helptext = subprocess.run([sys.executable, "-m", "meshsmooth", "run", "--help"],
-                              capture_output=True, text=True, check=True).stdout
+    helptext = subprocess.run(
+        [sys.executable, "-m", "meshsmooth", "run", "--help"], capture_output=True, text=True, check=True
+    ).stdout
     for m in METHOD_CHOICES:
         assert m in helptext
 
@@ -55,8 +58,9 @@ _WRONG_ARGUMENTS = [
 ]
 
 
-@pytest.mark.parametrize("name, args, expected", _WRONG_ARGUMENTS,
-                         ids=[f"{n}-{type(a[0]).__name__}" for n, a, _ in _WRONG_ARGUMENTS])
+@pytest.mark.parametrize(
+    "name, args, expected", _WRONG_ARGUMENTS, ids=[f"{n}-{type(a[0]).__name__}" for n, a, _ in _WRONG_ARGUMENTS]
+)
 def test_wrong_argument_types_say_what_was_expected(name, args, expected):
     from meshsmooth.core.errors import MeshsmoothError
 
@@ -83,10 +87,12 @@ def test_no_public_name_is_also_a_submodule_name():
 
 
 def test_public_functions_stay_functions_after_every_submodule_is_imported():
-    code = ("import pkgutil, importlib, meshsmooth; "
-            "[importlib.import_module(m.name) for m in pkgutil.walk_packages(meshsmooth.__path__, 'meshsmooth.') "
-            "if m.name != 'meshsmooth.__main__']; "
-            "print(all(callable(getattr(meshsmooth, n)) for n in ('export', 'multilabel_pipeline', 'measure', 'smooth')))")
+    code = (
+        "import pkgutil, importlib, meshsmooth; "
+        "[importlib.import_module(m.name) for m in pkgutil.walk_packages(meshsmooth.__path__, 'meshsmooth.') "
+        "if m.name != 'meshsmooth.__main__']; "
+        "print(all(callable(getattr(meshsmooth, n)) for n in ('export', 'multilabel_pipeline', 'measure', 'smooth')))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["True"]
 

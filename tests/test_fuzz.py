@@ -33,8 +33,9 @@ from meshsmooth.core.mesh import topology_report
 from meshsmooth.core.volume import LabelVolume
 from tests.helpers_nifti import nifti_bytes
 
-FUZZ = settings(deadline=None, max_examples=12, suppress_health_check=[HealthCheck.too_slow,
-                                                                       HealthCheck.data_too_large])
+FUZZ = settings(
+    deadline=None, max_examples=12, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large]
+)
 MC_FACE_BOUND = 1.0 / 6.0
 TAUBIN_MAX_GROWTH = 1.10
 
@@ -56,9 +57,13 @@ def rotation_from(q) -> np.ndarray:
     q = np.asarray(q, float)
     q = q / np.linalg.norm(q)
     w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 @st.composite
@@ -69,8 +74,8 @@ def label_volumes(draw):
     # Blocky shapes too: random boxes of each label on top of the noise.
     for _ in range(draw(st.integers(0, 3))):
         lo = [draw(st.integers(0, s - 1)) for s in shape]
-        hi = [draw(st.integers(l + 1, s)) for l, s in zip(lo, shape)]
-        labels[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = draw(st.integers(0, n_labels))
+        hi = [draw(st.integers(low + 1, s)) for low, s in zip(lo, shape)]
+        labels[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = draw(st.integers(0, n_labels))
     assume(labels.any())
     return labels
 
@@ -126,9 +131,22 @@ def test_pipeline_on_random_volumes_gives_finite_watertight_outward_meshes(label
 
 
 @FUZZ
-@given(labels=label_volumes(), affine=affines(), iterations=st.integers(0, 25),
-       method=st.sampled_from(["laplacian", "taubin", "label_aware_taubin", "bilateral",
-                               "curvature_adaptive", "hc_laplacian", "windowed_sinc"]))
+@given(
+    labels=label_volumes(),
+    affine=affines(),
+    iterations=st.integers(0, 25),
+    method=st.sampled_from(
+        [
+            "laplacian",
+            "taubin",
+            "label_aware_taubin",
+            "bilateral",
+            "curvature_adaptive",
+            "hc_laplacian",
+            "windowed_sinc",
+        ]
+    ),
+)
 def test_every_method_through_the_pipeline_gives_finite_metrics(labels, affine, iterations, method):
     """Any smoother on any small label map, measured as the app and the CLI do: no
     exception, finite vertices, watertight meshes, every float metric finite
@@ -147,17 +165,23 @@ def test_every_method_through_the_pipeline_gives_finite_metrics(labels, affine, 
 
 
 @FUZZ
-@given(labels=label_volumes(), affine=affines(), w_cross=st.sampled_from([0.0, 0.3]),
-       flips=st.booleans(), regions=st.booleans())
+@given(
+    labels=label_volumes(),
+    affine=affines(),
+    w_cross=st.sampled_from([0.0, 0.3]),
+    flips=st.booleans(),
+    regions=st.booleans(),
+)
 def test_multilabel_smoothing_on_random_volumes_is_watertight_exact_and_crossing_free(
-        labels, affine, w_cross, flips, regions):
+    labels, affine, w_cross, flips, regions
+):
     """The conforming multi-label surface of a random label map (voxel noise with
     boxes: contacts at split edges and corners everywhere), smoothed: every label
     watertight and outward at its voxel volume to 1e-8, no crossing face pair (a
     3,000-map campaign of the same kind, default and random options, found none)."""
-    from meshsmooth.multilabel.surface import extract_multilabel_surface
-    from meshsmooth.multilabel.smooth import smooth_multilabel
     from meshsmooth.metrics.quality import count_self_intersections
+    from meshsmooth.multilabel.smooth import smooth_multilabel
+    from meshsmooth.multilabel.surface import extract_multilabel_surface
 
     vol = LabelVolume(labels, affine, name="fuzz")
     s = extract_multilabel_surface(vol)
@@ -165,8 +189,12 @@ def test_multilabel_smoothing_on_random_volumes_is_watertight_exact_and_crossing
     from meshsmooth.core.labels import SCHEMAS
     from meshsmooth.multilabel.pipeline import smoothing_regions
 
-    sm = smooth_multilabel(s, w_cross=w_cross, flip_edges=flips,
-                           regions=smoothing_regions(SCHEMAS["brats2015"], s.labels) if regions else None)
+    sm = smooth_multilabel(
+        s,
+        w_cross=w_cross,
+        flip_edges=flips,
+        regions=smoothing_regions(SCHEMAS["brats2015"], s.labels) if regions else None,
+    )
     assert np.isfinite(sm.vertices).all()
     assert count_self_intersections(s.vertices, s.faces)["pairs"] == 0
     assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0
@@ -206,8 +234,7 @@ def _check_loaded(vol):
 
 
 @settings(deadline=None, max_examples=150)
-@given(st.lists(st.tuples(st.integers(0, 351), st.integers(1, 255)), min_size=1, max_size=6),
-       st.booleans())
+@given(st.lists(st.tuples(st.integers(0, 351), st.integers(1, 255)), min_size=1, max_size=6), st.booleans())
 def test_loader_on_mutated_headers_raises_only_meshsmooth_errors(flips, gz):
     from meshsmooth.io.nifti import load_labels
 
@@ -257,8 +284,11 @@ def test_mesh_loader_on_random_bytes_raises_only_meshsmooth_errors(data, fmt):
 
 
 @settings(deadline=None, max_examples=80)
-@given(n=st.integers(3, 12), faces=st.lists(st.tuples(st.integers(0, 13), st.integers(0, 13), st.integers(0, 13)),
-                                          min_size=1, max_size=30), seed=st.integers(0, 2**16))
+@given(
+    n=st.integers(3, 12),
+    faces=st.lists(st.tuples(st.integers(0, 13), st.integers(0, 13), st.integers(0, 13)), min_size=1, max_size=30),
+    seed=st.integers(0, 2**16),
+)
 def test_mesh_repair_on_random_triangle_sets(n, faces, seed):
     """Random triangles on a few random vertices: refused, or repaired into an edge-manifold,
     consistently wound mesh whose closed parts face outward; inputs untouched."""

@@ -32,8 +32,10 @@ def test_outputs_match_golden_digests(key):
     here = golden.environment()
     if here != RECORDED_IN:
         changed = ", ".join(f"{k} {RECORDED_IN.get(k)} -> {v}" for k, v in here.items() if RECORDED_IN.get(k) != v)
-        pytest.skip(f"digests were recorded with other numerical libraries or processor ({changed}); "
-                    "floating-point outputs may differ in the last bits")
+        pytest.skip(
+            f"digests were recorded with other numerical libraries or processor ({changed}); "
+            "floating-point outputs may differ in the last bits"
+        )
     if needs and not needs[0].exists():
         pytest.skip(f"input {needs[0]} is absent (the shared data folder is not beside the project)")
     got = fn()

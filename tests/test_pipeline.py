@@ -7,12 +7,12 @@ import pytest
 import trimesh
 
 from meshsmooth.compare import compare_methods, format_table
+from meshsmooth.core.volume import LabelVolume
 from meshsmooth.io.nifti import load_labels
 from meshsmooth.pipeline import run_pipeline, write_outputs
 from meshsmooth.sample import load_sample
-from meshsmooth.surface.extract import extract_surface
 from meshsmooth.smoothing.methods import smooth
-from meshsmooth.core.volume import LabelVolume
+from meshsmooth.surface.extract import extract_surface
 
 
 def ball_volume(n=64, r=25.0):
@@ -68,8 +68,11 @@ def test_label_aware_taubin_differs_from_taubin_on_a_surface_spanning_labels():
     lab[12:22, 2:12, 2:12] = 2  # two boxes side by side: the whole-tumour surface spans both
     vol = LabelVolume(lab, np.eye(4))
     t = run_pipeline(vol, selection=["whole_tumor"], method="taubin").items["whole_tumor"].smoothed
-    la = run_pipeline(vol, selection=["whole_tumor"], method="label_aware_taubin",
-                      params={"w_cross": 0.0}).items["whole_tumor"].smoothed
+    la = (
+        run_pipeline(vol, selection=["whole_tumor"], method="label_aware_taubin", params={"w_cross": 0.0})
+        .items["whole_tumor"]
+        .smoothed
+    )
     assert np.abs(t.vertices - la.vertices).max() > 1e-2
     # Same label everywhere (w_cross irrelevant) reduces exactly to Taubin.
     one = run_pipeline(vol, selection=["necrotic"], method="label_aware_taubin").items["necrotic"].smoothed

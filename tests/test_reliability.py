@@ -22,10 +22,10 @@ import numpy as np
 import pytest
 
 import meshsmooth.core.errors as E
-from meshsmooth.core.mesh import Mesh, topology_report
+from meshsmooth.core.mesh import topology_report
 from meshsmooth.io.nifti import load_labels
-from tools import make_bad_inputs_doc as doc
 from tests.helpers_nifti import nifti_bytes
+from tools import make_bad_inputs_doc as doc
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE_KEYS = [c.key for c in doc.NIFTI_CASES]
@@ -71,7 +71,8 @@ def test_app_shows_the_message_without_a_traceback(key):
 def test_bad_inputs_doc_is_up_to_date():
     assert doc.DOC_PATH.exists(), "docs/bad_inputs.md is missing: run python3 tools/make_bad_inputs_doc.py"
     assert doc.DOC_PATH.read_text() == doc.render(), (
-        "docs/bad_inputs.md is out of date: run python3 tools/make_bad_inputs_doc.py")
+        "docs/bad_inputs.md is out of date: run python3 tools/make_bad_inputs_doc.py"
+    )
 
 
 def test_gzip_bomb_is_refused_before_the_cap_is_exceeded_in_memory():
@@ -100,8 +101,8 @@ def test_enormous_header_is_refused_without_allocating():
 
 
 def test_labels_outside_the_schema_fall_back_to_generic_and_say_so():
-    from meshsmooth.pipeline import run_pipeline
     from meshsmooth.core.volume import LabelVolume
+    from meshsmooth.pipeline import run_pipeline
 
     lab = np.zeros((12, 12, 12), np.uint8)
     lab[2:5, 2:5, 2:5] = 1
@@ -149,7 +150,8 @@ def vtk_mc_volume(mask):
 AFFINES = {
     "anisotropic 0.2 x 0.2 x 6 mm": affine_of(np.diag([0.2, 0.2, 6.0]), (-3, 5, 40)),
     "oblique (rotated 37 deg about (1,2,3), sheared)": affine_of(
-        rotation((1, 2, 3), np.radians(37)) @ np.array([[1.1, 0.2, 0], [0, 0.9, 0.1], [0, 0, 1.4]]), (10, -20, 5)),
+        rotation((1, 2, 3), np.radians(37)) @ np.array([[1.1, 0.2, 0], [0, 0.9, 0.1], [0, 0, 1.4]]), (10, -20, 5)
+    ),
     "negative determinant (LPS-like, x flipped)": affine_of(np.diag([-1.0, 0.8, 1.2]), (50, 0, 0)),
     "BraTS diag(-1, -1, 1)": affine_of(np.diag([-1.0, -1.0, 1.0])),
 }
@@ -241,8 +243,13 @@ def test_uint16_labels_above_255_are_kept():
 
 
 # ============================================================================= uploaded meshes
-REFUSED = {"mesh_empty": E.MeshError, "mesh_no_faces": E.MeshError, "mesh_bad_index": E.MeshError,
-           "mesh_nan": E.MeshError, "mesh_garbage_stl": E.InputFileError}
+REFUSED = {
+    "mesh_empty": E.MeshError,
+    "mesh_no_faces": E.MeshError,
+    "mesh_bad_index": E.MeshError,
+    "mesh_nan": E.MeshError,
+    "mesh_garbage_stl": E.InputFileError,
+}
 
 
 @pytest.mark.parametrize("key", sorted(REFUSED))
@@ -267,8 +274,9 @@ def _sphere_mesh():
     return v, f, signed_volume(v, f)
 
 
-@pytest.mark.parametrize("key", ["mesh_degenerate", "mesh_duplicate", "mesh_two_sided", "mesh_inward",
-                                 "mesh_mixed_winding"])
+@pytest.mark.parametrize(
+    "key", ["mesh_degenerate", "mesh_duplicate", "mesh_two_sided", "mesh_inward", "mesh_mixed_winding"]
+)
 def test_repaired_meshes_equal_the_clean_sphere(key):
     from meshsmooth.io.mesh_readers import load_mesh
 
@@ -280,9 +288,11 @@ def test_repaired_meshes_equal_the_clean_sphere(key):
     assert rep["topology"]["watertight"] and not rep["warnings"]
     assert m.n_vertices == len(v) and m.n_faces == len(f)
     assert signed_volume(m.vertices, m.faces) == pytest.approx(vol, rel=1e-6)
+
     # Same triangles as the clean sphere (as vertex sets), each wound outward.
     def tri_set(vv, ff):
         return {tuple(sorted(map(tuple, np.round(vv[t], 3) + 0.0))) for t in ff}
+
     assert tri_set(m.vertices, m.faces) == tri_set(v, f)
 
 
@@ -324,11 +334,13 @@ def test_open_mesh_is_kept_with_a_warning_or_refused_on_request():
 
 @pytest.mark.parametrize("fmt", ["stl", "obj", "ply"])
 def test_exported_meshes_load_back_exactly(fmt, tmp_path):
-    from meshsmooth.io.mesh_writers import export
     from meshsmooth.io.mesh_readers import load_mesh
+    from meshsmooth.io.mesh_writers import export
     from meshsmooth.surface.extract import extract_surface
 
-    mesh = extract_surface(load_labels(nifti_bytes(ellipsoid_mask(), AFFINES["oblique (rotated 37 deg about (1,2,3), sheared)"])), [1])
+    mesh = extract_surface(
+        load_labels(nifti_bytes(ellipsoid_mask(), AFFINES["oblique (rotated 37 deg about (1,2,3), sheared)"])), [1]
+    )
     path = export(mesh, tmp_path / f"../{tmp_path.name}/case 1.{fmt}")
     back = load_mesh(path)
     assert back.name == "case_1" and back.meta["source_format"] == fmt
@@ -362,10 +374,20 @@ def test_mesh_size_limits():
 
 # ============================================================================= smoothing parameters
 RANGE_WORDS = {
-    "iterations -1": "[0, 10000]", "iterations 10^6": "[0, 10000]", "iterations 2.5": "integer",
-    "lam 0": "(0, 1]", "lam -0.2": "(0, 1]", "lam NaN": "(0, 1]", "mu -0.4 with lam 0.5 (mu >= -lam)": "mu < -lam",
-    "mu = -lam": "mu < -lam", "mu positive": "[-1.5, 0)", "w_cross 1.5": "[0, 1]", "w_cross -0.1": "[0, 1]",
-    "pass_band 0": "(0, 2]", "unknown method": "expected one of", "unknown parameter": "valid:",
+    "iterations -1": "[0, 10000]",
+    "iterations 10^6": "[0, 10000]",
+    "iterations 2.5": "integer",
+    "lam 0": "(0, 1]",
+    "lam -0.2": "(0, 1]",
+    "lam NaN": "(0, 1]",
+    "mu -0.4 with lam 0.5 (mu >= -lam)": "mu < -lam",
+    "mu = -lam": "mu < -lam",
+    "mu positive": "[-1.5, 0)",
+    "w_cross 1.5": "[0, 1]",
+    "w_cross -0.1": "[0, 1]",
+    "pass_band 0": "(0, 2]",
+    "unknown method": "expected one of",
+    "unknown parameter": "valid:",
 }
 
 
@@ -449,8 +471,13 @@ def test_cli_writes_nothing_outside_out_and_logs_no_names(tmp_path):
     for d in (home, tmp, cwd):
         d.mkdir()
     env = {k: v for k, v in os.environ.items() if not k.startswith(("XDG_", "TMP", "TEMP"))}
-    env.update(HOME=str(home), TMPDIR=str(tmp), XDG_CACHE_HOME=str(home / ".cache"), PYTHONPATH=str(ROOT),
-               MPLCONFIGDIR=str(home / ".mpl"))
+    env.update(
+        HOME=str(home),
+        TMPDIR=str(tmp),
+        XDG_CACHE_HOME=str(home / ".cache"),
+        PYTHONPATH=str(ROOT),
+        MPLCONFIGDIR=str(home / ".mpl"),
+    )
     code = textwrap.dedent(f"""
         import logging, sys
         logging.basicConfig(level=logging.DEBUG, stream=sys.stderr)
@@ -463,7 +490,11 @@ def test_cli_writes_nothing_outside_out_and_logs_no_names(tmp_path):
     assert _files_under(case_dir) == {src.name}
     written = _files_under(out)
     assert "metrics.json" in written and all(SAFE.match(n) for n in written)
-    text = proc.stdout + proc.stderr + "".join((out / n).read_text(errors="ignore") for n in written if n.endswith(".json"))
+    text = (
+        proc.stdout
+        + proc.stderr
+        + "".join((out / n).read_text(errors="ignore") for n in written if n.endswith(".json"))
+    )
     for leak in (secret, "PatientSecretFolder", str(case_dir)):
         assert leak not in text, f"{leak!r} appears in the output or logs"
     assert "John_Doe_DOB_1970-01-01_" in text  # the sanitised case name is what names things
@@ -534,21 +565,33 @@ def test_app_error_shows_the_sanitised_upload_name():
 
 
 # ============================================================================= app caches and config
-APP_FILES = ["app.py", "app_services.py", "app_state.py", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "pages").glob("*.py"))] \
-    if (ROOT / "pages").exists() else []
+APP_FILES = (
+    [
+        "app.py",
+        "app_services.py",
+        "app_state.py",
+        *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "pages").glob("*.py")),
+    ]
+    if (ROOT / "pages").exists()
+    else []
+)
 
 
 def test_every_app_cache_has_max_entries_and_ttl():
     if not doc.app_available():
         pytest.skip("the app is not in this tree")
-    import app_services
     from streamlit.runtime.caching.cache_utils import CachedFunc
+
+    import app_services
 
     cached = {n: f for n, f in vars(app_services).items() if isinstance(f, CachedFunc)}
     assert len(cached) >= 5
     for name, f in cached.items():
         assert f._info.max_entries is not None and f._info.max_entries <= 64, name
-        assert f._info.ttl is not None and 0 < float(getattr(f._info.ttl, "total_seconds", lambda: f._info.ttl)()) <= 24 * 3600, name
+        assert (
+            f._info.ttl is not None
+            and 0 < float(getattr(f._info.ttl, "total_seconds", lambda: f._info.ttl)()) <= 24 * 3600  # noqa: B023 (called at once)
+        ), name
     # Backstop: every cache decorator in every app file names both bounds.
     for rel in APP_FILES:
         src = (ROOT / rel).read_text()
@@ -736,7 +779,7 @@ def test_upload_cache_evicts_beyond_max_entries():
     n_max = f._info.max_entries
     for i in range(n_max + 3):
         lab = np.zeros((6, 6, 8), np.uint8)
-        lab[1:3, 1:3, 1:2 + i] = 1
+        lab[1:3, 1:3, 1 : 2 + i] = 1
         data = nifti_bytes(lab)
         vol = f(hashlib.sha256(data).hexdigest(), f"u{i}.nii.gz", data)
         assert vol.label_counts == {1: 4 * (1 + i)}

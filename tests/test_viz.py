@@ -54,8 +54,7 @@ def test_the_same_index_map_shows_moved_vertices(sphere):
     v, f = sphere
     d = viz.decimate_for_display(v, f, max_faces=2000)
     moved = v * 1.5 + np.array([3.0, -2.0, 1.0])
-    assert np.allclose(viz.display_positions(d, moved), (viz.display_positions(d, v) * 1.5 + [3, -2, 1]),
-                       atol=1e-4)
+    assert np.allclose(viz.display_positions(d, moved), (viz.display_positions(d, v) * 1.5 + [3, -2, 1]), atol=1e-4)
     vals = np.arange(len(v), dtype=float)
     assert np.array_equal(viz.display_values(d, vals), d.vertex_index.astype(np.float32))
     with pytest.raises(MeshError, match="built for"):
@@ -85,8 +84,9 @@ def test_vertex_displacement():
 
 def test_mesh_trace_sends_binary_arrays_with_lighting(sphere):
     v, f = sphere
-    tr = viz.build_mesh_trace(v, f, name="edema", color="#f2c84b", opacity=0.3,
-                              lighting={"ambient": 0.7}, light_position={"x": -100.0})
+    tr = viz.build_mesh_trace(
+        v, f, name="edema", color="#f2c84b", opacity=0.3, lighting={"ambient": 0.7}, light_position={"x": -100.0}
+    )
     fig = viz.build_mesh_figure([[tr]], meta="rev1")
     spec = json.loads(fig.to_json())
     t = spec["data"][0]
@@ -102,8 +102,9 @@ def test_mesh_trace_sends_binary_arrays_with_lighting(sphere):
 
 def test_intensity_trace_and_side_by_side_scenes(sphere):
     v, f = sphere
-    a = viz.build_mesh_trace(v, f, intensity=v[:, 2], colorscale="Viridis", cmin=-10, cmax=10,
-                             colorbar_title="z (mm)", showscale=True)
+    a = viz.build_mesh_trace(
+        v, f, intensity=v[:, 2], colorscale="Viridis", cmin=-10, cmax=10, colorbar_title="z (mm)", showscale=True
+    )
     b = viz.build_mesh_trace(v, f, color="#ff0000")
     fig = viz.build_mesh_figure([[a], [b]], titles=["before", "after"], uirevision="case1")
     spec = json.loads(fig.to_json())
@@ -148,12 +149,18 @@ def test_label_slice_rgb_orientation():
 
 
 def test_histogram_and_convergence_figures():
-    fig = viz.build_histogram_figure({"before": np.array([1.0, 1.2, np.nan, 3.0]), "after": np.ones(4)},
-                                     title="t", x_title="x", bins=10, range_=(1.0, 3.0))
+    fig = viz.build_histogram_figure(
+        {"before": np.array([1.0, 1.2, np.nan, 3.0]), "after": np.ones(4)},
+        title="t",
+        x_title="x",
+        bins=10,
+        range_=(1.0, 3.0),
+    )
     spec = json.loads(fig.to_json())
     assert [t["name"] for t in spec["data"]] == ["before", "after"]
-    fig = viz.build_convergence_figure({"taubin": {"iterations": [0, 5], "volume_change_pct": [0, -0.1],
-                                                   "aspect_ratio": [1.5, 1.3]}})
+    fig = viz.build_convergence_figure(
+        {"taubin": {"iterations": [0, 5], "volume_change_pct": [0, -0.1], "aspect_ratio": [1.5, 1.3]}}
+    )
     assert len(fig.data) == 2
 
 
@@ -184,8 +191,7 @@ def test_decimation_from_several_threads_at_once():
     import subprocess
     import sys
 
-    res = subprocess.run([sys.executable, "-c", _CONCURRENT_DECIMATION], capture_output=True, text=True,
-                         timeout=300)
+    res = subprocess.run([sys.executable, "-c", _CONCURRENT_DECIMATION], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0 and res.stdout.strip() == "ok", (res.returncode, res.stderr[-2000:])
 
 
@@ -215,7 +221,7 @@ def test_decimation_guided_by_the_smooth_shape_shows_smoothed_positions_better()
 
     r, n = 20, 46
     z, y, x = np.mgrid[:n, :n, :n] - n / 2 + 0.5
-    ball = (x ** 2 + 1.3 * y ** 2 + 0.8 * z ** 2 <= r * r).astype(float)
+    ball = (x**2 + 1.3 * y**2 + 0.8 * z**2 <= r * r).astype(float)
     v, f, _, _ = marching_cubes(ball, 0.5)
     f = f[:, ::-1].astype(np.int64)
     smoothed = smooth_taubin(v, f, iterations=15)
@@ -234,13 +240,13 @@ def test_display_decimation_never_joins_separate_components():
     the simplifier deletes whole keeps a survivor that mapped onto another display
     vertex's index, and taking it drew 20-50 mm triangles across the holes (250 edges
     over 8 mm). Every display edge must join two vertices of one full-mesh component."""
+    from conftest import brats_path
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from conftest import brats_path
+    from meshsmooth.core.volume import LabelVolume, crop_to_labels
     from meshsmooth.io.nifti import load_labels
     from meshsmooth.pipeline import run_pipeline
-    from meshsmooth.core.volume import LabelVolume, crop_to_labels
 
     crop = crop_to_labels(load_labels(brats_path("brats_2013_pat0001_1")), margin=2)
     rng = np.random.default_rng(1)
@@ -261,8 +267,9 @@ def test_display_decimation_never_joins_separate_components():
     assert np.all(comp[vi[de[:, 0]]] == comp[vi[de[:, 1]]])
 
 
-@pytest.mark.parametrize("axcodes", [("L", "P", "S"), ("R", "A", "S"), ("L", "A", "I"),
-                                     ("A", "S", "R"), ("S", "R", "P"), ("P", "I", "L")])
+@pytest.mark.parametrize(
+    "axcodes", [("L", "P", "S"), ("R", "A", "S"), ("L", "A", "I"), ("A", "S", "R"), ("S", "R", "P"), ("P", "I", "L")]
+)
 @pytest.mark.parametrize("axis", [0, 1, 2])
 def test_label_slice_is_shown_as_radiologists_view_it(axcodes, axis):
     """With the volume's orientation, a voxel at the far end of each in-plane axis (the side
@@ -290,7 +297,7 @@ def test_label_slice_is_shown_as_radiologists_view_it(axcodes, axis):
     if {axcodes[a], axcodes[b]} <= {"R", "L", "A", "P"}:  # an axial slice
         assert (edges["left"], edges["top"]) == ("R", "A")
     # The voxel axes named as horizontal and vertical are the ones laid out so.
-    for value, k, rgb in ((1, a, [255, 0, 0]), (2, b, [0, 255, 0])):
+    for _value, k, rgb in ((1, a, [255, 0, 0]), (2, b, [0, 255, 0])):
         row, col = np.argwhere((img == rgb).all(-1))[0]
         assert (col in (0, w - 1)) == (k == edges["horizontal"]), (axcodes, axis, k)
         assert (row in (0, h - 1)) == (k == edges["vertical"]), (axcodes, axis, k)

@@ -16,8 +16,8 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import BRATS_CASES, BRATS_DIR, ROOT
+
 from meshsmooth import warmup
 from meshsmooth.core.kernels import numba_enabled
 
@@ -63,18 +63,36 @@ def test_after_the_warm_up_a_real_run_compiles_nothing(tmp_path):
     env = _env(cache, MESHSMOOTH_THREADS="1")
     # Both builds (as `python3 -m meshsmooth.warmup` does), so the background child below finds
     # everything it runs cached.
-    subprocess.run([sys.executable, "-c", "from meshsmooth.warmup import warm_up; "
-                    "assert warm_up()"], cwd=ROOT, env=env, check=True, timeout=600)
+    subprocess.run(
+        [sys.executable, "-c", "from meshsmooth.warmup import warm_up; assert warm_up()"],
+        cwd=ROOT,
+        env=env,
+        check=True,
+        timeout=600,
+    )
     assert any(cache.rglob("*.nbi")), "the warm-up wrote nothing to numba's cache"
     # On this warm cache the app's reporting child compiles nothing, so says nothing, and ends.
-    out = subprocess.run([sys.executable, "-c", _REPORTING_CHILD], cwd=ROOT, env=env, check=True,
-                         timeout=600, capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, "-c", _REPORTING_CHILD],
+        cwd=ROOT,
+        env=env,
+        check=True,
+        timeout=600,
+        capture_output=True,
+        text=True,
+    )
     assert out.stdout.split("\n")[-2] == "child said '' and exited 0", out.stdout
     # The real cases where present (they reach paths the sample does not); the sample always.
-    cases = ["sample"] + [str(p) for p in (BRATS_DIR / c / "OTMultiClass.nii.gz" for c in BRATS_CASES)
-                          if p.exists()]
-    out = subprocess.run([sys.executable, "-c", _COMPILED_BY_RUN, "pipelines", *cases], cwd=ROOT, env=env,
-                         check=True, timeout=600, capture_output=True, text=True)
+    cases = ["sample"] + [str(p) for p in (BRATS_DIR / c / "OTMultiClass.nii.gz" for c in BRATS_CASES) if p.exists()]
+    out = subprocess.run(
+        [sys.executable, "-c", _COMPILED_BY_RUN, "pipelines", *cases],
+        cwd=ROOT,
+        env=env,
+        check=True,
+        timeout=600,
+        capture_output=True,
+        text=True,
+    )
     compiled = json.loads(out.stdout.strip().splitlines()[-1])
     assert compiled == [], f"compiled on first use although the warm-up ran: {compiled}"
 
@@ -87,8 +105,8 @@ def test_the_warm_up_noisy_maps_go_through_the_crossing_repair(monkeypatch):
     compiled); this test says so directly."""
     import numpy as np
 
-    from meshsmooth.multilabel._kernels import operator as multilabel_kernels
     from meshsmooth.io.nifti import load_labels
+    from meshsmooth.multilabel._kernels import operator as multilabel_kernels
     from meshsmooth.pipeline import run_pipeline
 
     calls = []
@@ -119,11 +137,20 @@ print(f"child said {said!r} and exited {p.returncode}")
 def test_the_reporting_child_says_when_it_compiles(tmp_path):
     """The app shows its first-run note only once its warm-up child says it compiles: on an
     empty cache it says so within seconds (the warm case is in the slow test above)."""
-    script = ("import time; from meshsmooth.warmup import start_warm_up; p = start_warm_up(report=True); "
-              "t = time.time(); line = p.stdout.readline(); print(repr(line), round(time.time() - t, 1)); "
-              "p.kill(); p.wait()")
-    out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=_env(tmp_path / "numba-cache"),
-                         check=True, capture_output=True, text=True, timeout=120)
+    script = (
+        "import time; from meshsmooth.warmup import start_warm_up; p = start_warm_up(report=True); "
+        "t = time.time(); line = p.stdout.readline(); print(repr(line), round(time.time() - t, 1)); "
+        "p.kill(); p.wait()"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=ROOT,
+        env=_env(tmp_path / "numba-cache"),
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.stdout.startswith("'compiling\\n'"), out.stdout
 
 
@@ -133,8 +160,15 @@ def test_an_empty_cache_does_compile(tmp_path):
     """The check above can fail: with an empty cache, loading the sample and counting its
     labels compiles kernels, and the listener sees them."""
     env = _env(tmp_path / "numba-cache", MESHSMOOTH_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", _COMPILED_BY_RUN, "label-table", "sample"], cwd=ROOT,
-                         env=env, check=True, timeout=600, capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, "-c", _COMPILED_BY_RUN, "label-table", "sample"],
+        cwd=ROOT,
+        env=env,
+        check=True,
+        timeout=600,
+        capture_output=True,
+        text=True,
+    )
     compiled = json.loads(out.stdout.strip().splitlines()[-1])
     assert "meshsmooth.core._voxel_kernels.label_stats" in compiled
 
@@ -179,11 +213,11 @@ def test_warm_up_threads_are_builds_this_machine_can_choose():
 def test_the_background_child_stops_once_its_parent_has_gone(tmp_path):
     """The child started by a process that then exits stops after its current step
     instead of compiling on for a minute with nobody waiting."""
-    script = ("import sys; from meshsmooth.warmup import start_warm_up; p = start_warm_up(); "
-              "print(p.pid, flush=True)")
+    script = "import sys; from meshsmooth.warmup import start_warm_up; p = start_warm_up(); print(p.pid, flush=True)"
     env = _env(tmp_path / "numba-cache")
-    out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=env, check=True,
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-c", script], cwd=ROOT, env=env, check=True, capture_output=True, text=True, timeout=60
+    )
     pid = int(out.stdout.split()[0])
     import time
 
@@ -234,8 +268,15 @@ def test_a_command_line_run_that_compiles_says_so_and_compiles_the_rest_alongsid
     env = _env(tmp_path / "numba-cache")
 
     def probe(mode):
-        out = subprocess.run([sys.executable, "-c", _FIRST_COMPILE_PROBE, mode], cwd=ROOT, env=env,
-                             check=True, capture_output=True, text=True, timeout=120)
+        out = subprocess.run(
+            [sys.executable, "-c", _FIRST_COMPILE_PROBE, mode],
+            cwd=ROOT,
+            env=env,
+            check=True,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         return out.stdout.split()[-1], out.stderr
 
     child, err = probe("loud")
@@ -255,8 +296,15 @@ def test_a_command_line_run_that_compiles_says_so_and_compiles_the_rest_alongsid
 @needs_numba
 def test_a_batch_worker_that_compiles_says_so_and_starts_no_child(tmp_path):
     env = _env(tmp_path / "numba-cache")
-    out = subprocess.run([sys.executable, "-c", _FIRST_COMPILE_PROBE, "batch-worker"], cwd=ROOT, env=env,
-                         check=True, capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", _FIRST_COMPILE_PROBE, "batch-worker"],
+        cwd=ROOT,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.stdout.split()[-1] == "None"
     assert "meshsmooth batch: worker" in out.stderr and "compiling the numba kernels" in out.stderr
 

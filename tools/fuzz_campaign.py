@@ -23,7 +23,7 @@ seeds with a random rotation, scaling, mirroring and shift). Checks, per map:
   and read back by trimesh (which welds vertices by position): watertight, same volume.
 
 A tool, not a unit test: the unit tests hold the maps it found failing as regression
-cases (``tests/test_multilabel.py``, ``tests/test_deviation.py``) and a few property
+cases (``tests/multilabel/test_multilabel.py``, ``tests/metrics/test_deviation.py``) and a few property
 tests (``tests/test_fuzz.py``). Exit status 1 when anything failed.
 """
 
@@ -42,18 +42,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.helpers_labels import noisy_labels  # noqa: E402
-
 from meshsmooth.core.errors import MeshsmoothError  # noqa: E402
-from meshsmooth.core.mesh import topology_report  # noqa: E402
-from meshsmooth.multilabel.surface import extract_multilabel_surface  # noqa: E402
 from meshsmooth.core.labels import SCHEMAS  # noqa: E402
+from meshsmooth.core.mesh import topology_report  # noqa: E402
+from meshsmooth.core.volume import LabelVolume  # noqa: E402
+from meshsmooth.metrics.quality import compute_signed_volume, count_self_intersections  # noqa: E402
 from meshsmooth.multilabel.pipeline import smoothing_regions  # noqa: E402
 from meshsmooth.multilabel.smooth import smooth_multilabel  # noqa: E402
+from meshsmooth.multilabel.surface import extract_multilabel_surface  # noqa: E402
 from meshsmooth.pipeline import run_pipeline  # noqa: E402
-from meshsmooth.metrics.quality import compute_signed_volume, count_self_intersections  # noqa: E402
 from meshsmooth.smoothing.methods import SMOOTHING_METHODS  # noqa: E402
-from meshsmooth.core.volume import LabelVolume  # noqa: E402
+from tests.helpers_labels import noisy_labels  # noqa: E402
 
 CHECKS = ("multilabel", "options", "methods", "regions", "export")
 
@@ -84,10 +83,14 @@ def check_multilabel(lab, aff, rng, *, options=False):
     # The defaults as the pipeline runs them on a BraTS map: its regions, tumour core first.
     opts = {"regions": [list(r) for r in smoothing_regions(SCHEMAS["brats2015"], s.labels)]}
     if options:
-        opts = dict(iterations=int(rng.integers(0, 31)), w_cross=float(rng.choice([0.0, 0.1, 0.3, 0.5])),
-                    preserve_volume=bool(rng.random() < 0.8), flip_edges=bool(rng.random() < 0.8),
-                    regions=_random_regions(s.labels, rng) if rng.random() < 0.5 and s.labels else None,
-                    fair_passes=int(rng.integers(0, 9)))
+        opts = dict(
+            iterations=int(rng.integers(0, 31)),
+            w_cross=float(rng.choice([0.0, 0.1, 0.3, 0.5])),
+            preserve_volume=bool(rng.random() < 0.8),
+            flip_edges=bool(rng.random() < 0.8),
+            regions=_random_regions(s.labels, rng) if rng.random() < 0.5 and s.labels else None,
+            fair_passes=int(rng.integers(0, 9)),
+        )
     sm = smooth_multilabel(s, **opts)
     if not np.isfinite(sm.vertices).all():
         return f"{opts}: non-finite vertices"
@@ -187,8 +190,10 @@ def main(argv=None) -> int:
             if msg:
                 failures.append((seed, check, msg))
                 print(f"FAIL seed {seed} {check}: {msg}", flush=True)
-    print(f"{maps} maps x {len(checks)} checks ({', '.join(checks)}) in {time.perf_counter() - t0:.0f} s: "
-          f"{len(failures)} failures")
+    print(
+        f"{maps} maps x {len(checks)} checks ({', '.join(checks)}) in {time.perf_counter() - t0:.0f} s: "
+        f"{len(failures)} failures"
+    )
     return 1 if failures else 0
 
 

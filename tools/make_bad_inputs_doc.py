@@ -18,7 +18,7 @@ import io
 import json
 import sys
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -100,51 +100,163 @@ def _bomb() -> bytes:
 
 NIFTI_CASES = [
     BadNifti("empty", "zero bytes", "empty.nii.gz", lambda: b"", "InputFileError", "empty"),
-    BadNifti("random", "random bytes named .nii.gz", "random.nii.gz",
-             lambda: np.random.default_rng(0).bytes(5000), "InputFileError", "not a NIfTI"),
-    BadNifti("random_gzip_magic", "random bytes after the gzip magic", "noise.nii.gz",
-             lambda: b"\x1f\x8b" + np.random.default_rng(1).bytes(3000), "InputFileError", "gzip"),
-    BadNifti("truncated_gz", "truncated .nii.gz (first half)", "cut.nii.gz",
-             lambda: _gz(_raw())[: len(_gz(_raw())) // 2], "InputFileError", "truncated"),
-    BadNifti("truncated_nii", "truncated .nii (last 100 bytes missing)", "cut.nii",
-             lambda: _raw()[:-100], "InputFileError", "truncated"),
-    BadNifti("gzip_not_nifti", "a valid gzip that is not NIfTI (text)", "notes.nii.gz",
-             lambda: gzip.compress(b"patient notes " * 100, mtime=0), "InputFileError", "not a NIfTI"),
-    BadNifti("analyze", "an ANALYZE/.hdr header (magic ni1)", "pair.nii",
-             lambda: set_header_field(_raw(), "magic", b"ni1"), "InputFileError", ".hdr/.img"),
-    BadNifti("inner_offset", "vox_offset inside the header (200)", "offset.nii.gz",
-             lambda: _gz(set_header_field(_raw(), "vox_offset", 200)), "InputFileError", "inside its 352-byte header"),
-    BadNifti("enormous", "header declaring 4000 x 4000 x 4000 voxels", "huge.nii.gz",
-             lambda: _gz(set_header_field(_raw(), "dim", [3, 4000, 4000, 4000, 1, 1, 1, 1])),
-             "ResourceLimitError", "before reading the data"),
-    BadNifti("bomb", "gzip bomb (40 MiB of zeros in 40 KiB; cap lowered to 16 MiB)", "bomb.nii.gz",
-             _bomb, "ResourceLimitError", "while decompressing", cap=BOMB_CAP),
-    BadNifti("2d", "2D image", "slice.nii.gz", lambda: _with_data(small_labels()[:, :, 0]),
-             "LabelMapError", "2D"),
-    BadNifti("4d", "4D image with 3 volumes", "series.nii.gz",
-             lambda: _with_data(np.stack([small_labels()] * 3, -1)), "LabelMapError", "3 volumes"),
-    BadNifti("complex", "complex-valued data", "complex.nii.gz",
-             lambda: _with_data(small_labels().astype(np.complex64)), "LabelMapError", "complex64"),
+    BadNifti(
+        "random",
+        "random bytes named .nii.gz",
+        "random.nii.gz",
+        lambda: np.random.default_rng(0).bytes(5000),
+        "InputFileError",
+        "not a NIfTI",
+    ),
+    BadNifti(
+        "random_gzip_magic",
+        "random bytes after the gzip magic",
+        "noise.nii.gz",
+        lambda: b"\x1f\x8b" + np.random.default_rng(1).bytes(3000),
+        "InputFileError",
+        "gzip",
+    ),
+    BadNifti(
+        "truncated_gz",
+        "truncated .nii.gz (first half)",
+        "cut.nii.gz",
+        lambda: _gz(_raw())[: len(_gz(_raw())) // 2],
+        "InputFileError",
+        "truncated",
+    ),
+    BadNifti(
+        "truncated_nii",
+        "truncated .nii (last 100 bytes missing)",
+        "cut.nii",
+        lambda: _raw()[:-100],
+        "InputFileError",
+        "truncated",
+    ),
+    BadNifti(
+        "gzip_not_nifti",
+        "a valid gzip that is not NIfTI (text)",
+        "notes.nii.gz",
+        lambda: gzip.compress(b"patient notes " * 100, mtime=0),
+        "InputFileError",
+        "not a NIfTI",
+    ),
+    BadNifti(
+        "analyze",
+        "an ANALYZE/.hdr header (magic ni1)",
+        "pair.nii",
+        lambda: set_header_field(_raw(), "magic", b"ni1"),
+        "InputFileError",
+        ".hdr/.img",
+    ),
+    BadNifti(
+        "inner_offset",
+        "vox_offset inside the header (200)",
+        "offset.nii.gz",
+        lambda: _gz(set_header_field(_raw(), "vox_offset", 200)),
+        "InputFileError",
+        "inside its 352-byte header",
+    ),
+    BadNifti(
+        "enormous",
+        "header declaring 4000 x 4000 x 4000 voxels",
+        "huge.nii.gz",
+        lambda: _gz(set_header_field(_raw(), "dim", [3, 4000, 4000, 4000, 1, 1, 1, 1])),
+        "ResourceLimitError",
+        "before reading the data",
+    ),
+    BadNifti(
+        "bomb",
+        "gzip bomb (40 MiB of zeros in 40 KiB; cap lowered to 16 MiB)",
+        "bomb.nii.gz",
+        _bomb,
+        "ResourceLimitError",
+        "while decompressing",
+        cap=BOMB_CAP,
+    ),
+    BadNifti("2d", "2D image", "slice.nii.gz", lambda: _with_data(small_labels()[:, :, 0]), "LabelMapError", "2D"),
+    BadNifti(
+        "4d",
+        "4D image with 3 volumes",
+        "series.nii.gz",
+        lambda: _with_data(np.stack([small_labels()] * 3, -1)),
+        "LabelMapError",
+        "3 volumes",
+    ),
+    BadNifti(
+        "complex",
+        "complex-valued data",
+        "complex.nii.gz",
+        lambda: _with_data(small_labels().astype(np.complex64)),
+        "LabelMapError",
+        "complex64",
+    ),
     BadNifti("nan", "NaN voxels", "nan.nii.gz", _nan, "LabelMapError", "NaN"),
     BadNifti("inf", "infinite voxels", "inf.nii.gz", _inf, "LabelMapError", "infinite"),
-    BadNifti("probability", "non-integer labels (a probability map)", "prob.nii.gz", _prob,
-             "LabelMapError", "threshold"),
-    BadNifti("negative", "negative labels", "neg.nii.gz",
-             lambda: _with_data(small_labels().astype(np.int16) - 1), "LabelMapError", "negative"),
-    BadNifti("background", "all background", "blank.nii.gz",
-             lambda: _with_data(np.zeros((8, 9, 10), np.uint8)), "EmptyLabelError", "no foreground"),
-    BadNifti("singular", "singular affine (a zero row)", "flat.nii.gz",
-             lambda: _affine_header(srow_z=[0, 0, 0, 0]), "AffineError", "singular"),
-    BadNifti("rank2", "non-invertible affine (two equal rows)", "rank2.nii.gz",
-             lambda: _affine_header(srow_y=[1, 0, 0, 0], srow_x=[1, 0, 0, 0]), "AffineError", "singular"),
-    BadNifti("nan_affine", "NaN in the affine", "nanaff.nii.gz",
-             lambda: _affine_header(srow_x=[1, 0, 0, np.nan]), "AffineError", "NaN"),
-    BadNifti("zero_pixdim", "a voxel size of 0 and no sform", "pixdim.nii.gz",
-             lambda: _gz(set_header_field(set_header_field(set_header_field(
-                 _raw(), "pixdim", [1, 0, 1, 1, 1, 1, 1, 1]), "sform_code", 0), "qform_code", 0)),
-             "AffineError", "voxel sizes (pixdim) 0 x 1 x 1"),
-    BadNifti("inf_affine", "infinite affine entry", "infaff.nii.gz",
-             lambda: _affine_header(srow_y=[0, np.inf, 0, 0]), "AffineError", "infinite"),
+    BadNifti(
+        "probability", "non-integer labels (a probability map)", "prob.nii.gz", _prob, "LabelMapError", "threshold"
+    ),
+    BadNifti(
+        "negative",
+        "negative labels",
+        "neg.nii.gz",
+        lambda: _with_data(small_labels().astype(np.int16) - 1),
+        "LabelMapError",
+        "negative",
+    ),
+    BadNifti(
+        "background",
+        "all background",
+        "blank.nii.gz",
+        lambda: _with_data(np.zeros((8, 9, 10), np.uint8)),
+        "EmptyLabelError",
+        "no foreground",
+    ),
+    BadNifti(
+        "singular",
+        "singular affine (a zero row)",
+        "flat.nii.gz",
+        lambda: _affine_header(srow_z=[0, 0, 0, 0]),
+        "AffineError",
+        "singular",
+    ),
+    BadNifti(
+        "rank2",
+        "non-invertible affine (two equal rows)",
+        "rank2.nii.gz",
+        lambda: _affine_header(srow_y=[1, 0, 0, 0], srow_x=[1, 0, 0, 0]),
+        "AffineError",
+        "singular",
+    ),
+    BadNifti(
+        "nan_affine",
+        "NaN in the affine",
+        "nanaff.nii.gz",
+        lambda: _affine_header(srow_x=[1, 0, 0, np.nan]),
+        "AffineError",
+        "NaN",
+    ),
+    BadNifti(
+        "zero_pixdim",
+        "a voxel size of 0 and no sform",
+        "pixdim.nii.gz",
+        lambda: _gz(
+            set_header_field(
+                set_header_field(set_header_field(_raw(), "pixdim", [1, 0, 1, 1, 1, 1, 1, 1]), "sform_code", 0),
+                "qform_code",
+                0,
+            )
+        ),
+        "AffineError",
+        "voxel sizes (pixdim) 0 x 1 x 1",
+    ),
+    BadNifti(
+        "inf_affine",
+        "infinite affine entry",
+        "infaff.nii.gz",
+        lambda: _affine_header(srow_y=[0, np.inf, 0, 0]),
+        "AffineError",
+        "infinite",
+    ),
 ]
 
 
@@ -218,14 +330,17 @@ def app_available() -> bool:
     return (ROOT / "pages" / "load.py").exists() and (ROOT / "app_state.py").exists()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def nifti_outcomes() -> dict:
     """``{key: {"api": (cls, msg), "cli": {...}, "app": [...] or None}}`` for every case (computed once)."""
     out = {}
     with _quiet_streamlit():
         for case in NIFTI_CASES:
-            out[case.key] = {"api": api_outcome(case), "cli": cli_outcome(case),
-                             "app": app_outcome(case) if app_available() else None}
+            out[case.key] = {
+                "api": api_outcome(case),
+                "cli": cli_outcome(case),
+                "app": app_outcome(case) if app_available() else None,
+            }
     return out
 
 
@@ -300,14 +415,16 @@ def _sphere():
 
 
 def _obj(v, f) -> bytes:
-    lines = [f"v {float(x)!r} {float(y)!r} {float(z)!r}" for x, y, z in v] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f]
+    lines = [f"v {float(x)!r} {float(y)!r} {float(z)!r}" for x, y, z in v] + [
+        f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f
+    ]
     return ("\n".join(lines) + "\n").encode()
 
 
 def mesh_cases() -> dict:
     """``{key: (title, bytes, fmt)}`` of broken or odd uploaded meshes."""
-    from meshsmooth.io.mesh_writers import export
     from meshsmooth.core.mesh import Mesh
+    from meshsmooth.io.mesh_writers import export
 
     v, f = _sphere()
     nan_v = v.copy()
@@ -327,21 +444,30 @@ def mesh_cases() -> dict:
         "mesh_bad_index": ("face index past the last vertex", _obj(v, f)[:-1] + b"\nf 1 2 999\n", "obj"),
         "mesh_nan": ("a NaN vertex", _obj(nan_v, f), "obj"),
         "mesh_garbage_stl": ("random bytes named .stl", np.random.default_rng(4).bytes(1000), "stl"),
-        "mesh_degenerate": ("degenerate faces (repeated vertex, zero area)",
-                            _obj(np.r_[v, [(v[0] + v[1]) / 2]], np.r_[f, [[0, 0, 1], [0, 1, len(v)]]]), "obj"),
+        "mesh_degenerate": (
+            "degenerate faces (repeated vertex, zero area)",
+            _obj(np.r_[v, [(v[0] + v[1]) / 2]], np.r_[f, [[0, 0, 1], [0, 1, len(v)]]]),
+            "obj",
+        ),
         "mesh_duplicate": ("every face twice", _obj(v, np.r_[f, f]), "obj"),
         "mesh_two_sided": ("a triangle present with both windings", _obj(v, np.r_[f, f[:1, ::-1]]), "obj"),
         "mesh_inward": ("all faces wound inward", export(Mesh(v, f[:, ::-1]), "ply"), "ply"),
-        "mesh_mixed_winding": ("a third of the faces flipped", _obj(v, np.where(np.arange(len(f))[:, None] % 3 == 0,
-                                                                           f[:, ::-1], f)), "obj"),
-        "mesh_nonmanifold": ("two spheres sharing one edge (4 faces on it)",
-                             export(Mesh(glued_v, glued_f), "stl"), "stl"),
+        "mesh_mixed_winding": (
+            "a third of the faces flipped",
+            _obj(v, np.where(np.arange(len(f))[:, None] % 3 == 0, f[:, ::-1], f)),
+            "obj",
+        ),
+        "mesh_nonmanifold": (
+            "two spheres sharing one edge (4 faces on it)",
+            export(Mesh(glued_v, glued_f), "stl"),
+            "stl",
+        ),
         "mesh_open": ("open boundary (a sphere with 10 faces cut away)", _obj(v, f[10:]), "obj"),
         "mesh_stl_soup": ("binary STL (triangle soup, two spheres)", export(Mesh(two, two_f), "stl"), "stl"),
     }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def mesh_outcomes() -> dict:
     """``{key: (title, "refused"|"repaired"|"accepted", message)}`` of :func:`meshsmooth.io.mesh_readers.load_mesh`."""
     from meshsmooth.core.errors import MeshsmoothError
@@ -380,7 +506,7 @@ PARAM_CASES = [
 ]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def param_outcomes() -> dict:
     """``{title: (error class, message)}`` of ``meshsmooth.smoothing.methods.smooth`` on a small sphere."""
     from meshsmooth.core.errors import MeshsmoothError
@@ -403,16 +529,25 @@ def param_outcomes() -> dict:
 
 
 # ----------------------------------------------------------------------------- names
-NAME_CASES = ["../../etc/passwd.nii.gz", "C:\\Users\\dr x\\scan 01.nii.gz", "résumé (copy).nii.gz",
-              "..nii.gz", "<script>alert(1)</script>.nii.gz", "a" * 300 + ".nii.gz", "\x00\x1b[31m.nii.gz"]
+NAME_CASES = [
+    "../../etc/passwd.nii.gz",
+    "C:\\Users\\dr x\\scan 01.nii.gz",
+    "résumé (copy).nii.gz",
+    "..nii.gz",
+    "<script>alert(1)</script>.nii.gz",
+    "a" * 300 + ".nii.gz",
+    "\x00\x1b[31m.nii.gz",
+]
 
 
 def name_outcomes() -> list:
     """``[(upload name, case name, exported file name)]`` after sanitising."""
     from meshsmooth.core.naming import case_name_from_filename, output_filename
 
-    return [(n, case_name_from_filename(n), output_filename(case_name_from_filename(n), "whole tumor/../x", "stl"))
-            for n in NAME_CASES]
+    return [
+        (n, case_name_from_filename(n), output_filename(case_name_from_filename(n), "whole tumor/../x", "stl"))
+        for n in NAME_CASES
+    ]
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -422,8 +557,12 @@ def _cell(text: str) -> str:
 
 def _load_section() -> list:
     if not LOAD_RESULTS.exists():
-        return ["", "## Server load", "",
-                f"No figures yet: run `python3 benchmarks/bench_load.py` (writes {LOAD_RESULTS.relative_to(ROOT)})."]
+        return [
+            "",
+            "## Server load",
+            "",
+            f"No figures yet: run `python3 benchmarks/bench_load.py` (writes {LOAD_RESULTS.relative_to(ROOT)}).",
+        ]
     res = json.loads(LOAD_RESULTS.read_text())
     lines = ["", "## Server load", "", f"Measured by `{res['command']}` on {res['machine']} ({res['date']}).", ""]
     lines += ["| measurement | value |", "|---|---|"]
@@ -456,7 +595,8 @@ def render() -> str:
         "",
         "API: `meshsmooth.io.nifti.load_labels(bytes)` raises the class shown (all subclass `MeshsmoothError` and "
         "`ValueError` or `MemoryError`). CLI: `meshsmooth run FILE --out DIR` prints `meshsmooth: error: "
-        "<message>` as its only stderr line (naming the file where the table says 'uploaded file'), exits with status 2 and writes nothing into DIR. "
+        "<message>` as its only stderr line (naming the file where the table says 'uploaded file'), "
+        "exits with status 2 and writes nothing into DIR. "
         "App: the Load page shows `Could not load <name>: <message>` in an error box.",
         "",
         "| input | error | message (API, CLI and app) |",
@@ -465,39 +605,67 @@ def render() -> str:
     for case in NIFTI_CASES:
         cls, msg = nifti[case.key]["api"]
         lines.append(f"| {_cell(case.title)} (`{case.filename}`) | `{cls}` | {_cell(msg)} |")
-    lines += ["", "Where the CLI or app text differs from `meshsmooth: error: <API message>` / "
-              "`Could not load <file>: <API message>`, it is listed here:", ""]
+    lines += [
+        "",
+        "Where the CLI or app text differs from `meshsmooth: error: <API message>` / "
+        "`Could not load <file>: <API message>`, it is listed here:",
+        "",
+    ]
     diffs = []
     for case in NIFTI_CASES:
         o = nifti[case.key]
         msg = o["api"][1]
         if o["cli"]["stderr"] != [expected_cli_line(case, msg)] or o["cli"]["rc"] != 2 or o["cli"]["written"]:
-            diffs.append(f"- {case.title}: CLI exit {o['cli']['rc']}, stderr {o['cli']['stderr']!r}, "
-                         f"wrote {o['cli']['written']!r}")
+            diffs.append(
+                f"- {case.title}: CLI exit {o['cli']['rc']}, stderr {o['cli']['stderr']!r}, "
+                f"wrote {o['cli']['written']!r}"
+            )
         if o["app"] is not None and o["app"] != [expected_app_error(case, msg)]:
             diffs.append(f"- {case.title}: app shows {o['app']!r}")
     lines += diffs or ["- none: every CLI and app message is the API message."]
-    lines += ["", "## Valid but unusual label maps", "",
-              "Labels outside every BraTS convention (here 1, 5, 7) are meshed as generic labels; "
-              "the run's notes (CLI `note:` line, `metrics.json` `notes`) and the app's schema caption say:", "",
-              f"> {schema_fallback_note()}", "",
-              "Header transforms that tools read differently (`meshsmooth.io.nifti_transforms`): nibabel's rule "
-              "(meshsmooth's default) against ITK's (3D Slicer's). The warning is in `meta['warnings']`, the run's "
-              "notes and on the Load page, which then offers the transform to use (`affine=`, `--affine`):", "",
-              "| header | what the user is told |", "|---|---|"]
+    lines += [
+        "",
+        "## Valid but unusual label maps",
+        "",
+        "Labels outside every BraTS convention (here 1, 5, 7) are meshed as generic labels; "
+        "the run's notes (CLI `note:` line, `metrics.json` `notes`) and the app's schema caption say:",
+        "",
+        f"> {schema_fallback_note()}",
+        "",
+        "Header transforms that tools read differently (`meshsmooth.io.nifti_transforms`): nibabel's rule "
+        "(meshsmooth's default) against ITK's (3D Slicer's). The warning is in `meta['warnings']`, the run's "
+        "notes and on the Load page, which then offers the transform to use (`affine=`, `--affine`):",
+        "",
+        "| header | what the user is told |",
+        "|---|---|",
+    ]
     for title, outcome in transform_outcomes():
         lines.append(f"| {_cell(title)} | {_cell(outcome)} |")
     lines += [""]
-    lines += ["## Uploaded meshes (`meshsmooth.io.mesh_readers.load_mesh`)", "",
-              "| input | outcome | message or repair report |", "|---|---|---|"]
-    for key, (title, status, text) in mesh_outcomes().items():
+    lines += [
+        "## Uploaded meshes (`meshsmooth.io.mesh_readers.load_mesh`)",
+        "",
+        "| input | outcome | message or repair report |",
+        "|---|---|---|",
+    ]
+    for _key, (title, status, text) in mesh_outcomes().items():
         lines.append(f"| {_cell(title)} | {status} | {_cell(text)} |")
-    lines += ["", "## Smoothing parameters (`meshsmooth.smoothing.methods.smooth`)", "",
-              "| parameters | error | message |", "|---|---|---|"]
+    lines += [
+        "",
+        "## Smoothing parameters (`meshsmooth.smoothing.methods.smooth`)",
+        "",
+        "| parameters | error | message |",
+        "|---|---|---|",
+    ]
     for title, (cls, msg) in param_outcomes().items():
         lines.append(f"| {_cell(title)} | `{cls or '-'}` | {_cell(msg)} |")
-    lines += ["", "## Upload names (`meshsmooth.core.naming`)", "",
-              "| upload name | case name | exported mesh file (label `whole tumor/../x`) |", "|---|---|---|"]
+    lines += [
+        "",
+        "## Upload names (`meshsmooth.core.naming`)",
+        "",
+        "| upload name | case name | exported mesh file (label `whole tumor/../x`) |",
+        "|---|---|---|",
+    ]
     for raw, case, fname in name_outcomes():
         lines.append(f"| `{_cell(ascii(raw)[1:-1])}` | `{case}` | `{fname}` |")
     lines += _load_section()

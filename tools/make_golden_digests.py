@@ -55,8 +55,11 @@ def environment() -> dict:
 def _canonical(obj):
     """JSON-ready, with floats written exactly (hex) and timing fields dropped."""
     if isinstance(obj, dict):
-        return {str(k): _canonical(v) for k, v in sorted(obj.items(), key=lambda kv: str(kv[0]))
-                if "time" not in str(k) and not str(k).endswith("_s")}
+        return {
+            str(k): _canonical(v)
+            for k, v in sorted(obj.items(), key=lambda kv: str(kv[0]))
+            if "time" not in str(k) and not str(k).endswith("_s")
+        }
     if isinstance(obj, (list, tuple)):
         return [_canonical(v) for v in obj]
     if isinstance(obj, np.ndarray):
@@ -80,14 +83,21 @@ def _sha(data: bytes) -> str:
 def mesh_digest(mesh) -> dict:
     v = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
     f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
-    return {"vertices": _sha(v.tobytes()), "faces": _sha(f.tobytes()), "n_vertices": int(len(v)),
-            "n_faces": int(len(f))}
+    return {
+        "vertices": _sha(v.tobytes()),
+        "faces": _sha(f.tobytes()),
+        "n_vertices": int(len(v)),
+        "n_faces": int(len(f)),
+    }
 
 
 def result_digest(result) -> dict:
     """Digests of one PipelineResult: each item's meshes and metrics, the label table, notes."""
-    out = {"label_table": _sha(json.dumps(_canonical(result.label_table), sort_keys=True).encode()),
-           "schema": result.schema, "items": {}}
+    out = {
+        "label_table": _sha(json.dumps(_canonical(result.label_table), sort_keys=True).encode()),
+        "schema": result.schema,
+        "items": {},
+    }
     for name, item in result.items.items():
         out["items"][name] = {
             "original": mesh_digest(item.original),
@@ -135,14 +145,20 @@ def cases():
     yield "sample/export", _export_digests
     yield "sample/multilabel", pipeline(ms.load_sample, multilabel=True)
     for name, arr in synthetic_maps().items():
-        load = (lambda a=arr, n=name: _volume(a, n))
+
+        def load(a=arr, n=name):
+            return _volume(a, n)
+
         for method in ms.SMOOTHING_METHODS:
             yield f"synthetic/{name}/{method}", pipeline(load, method=method, iterations=8)
         yield f"synthetic/{name}/multilabel", pipeline(load, multilabel=True)
         yield f"synthetic/{name}/multilabel_min3", pipeline(load, multilabel=True, min_component_voxels=3)
     for case in ("brats_2013_pat0001_1", "brats_2013_pat0002_1"):
         path = SHARED_DATA / "brats2015" / case / "OTMultiClass.nii.gz"
-        load = (lambda p=path: ms.load_labels(p))
+
+        def load(p=path):
+            return ms.load_labels(p)
+
         yield f"brats2015/{case}/taubin", pipeline(load), path
         yield f"brats2015/{case}/multilabel", pipeline(load, multilabel=True), path
     tseg = SHARED_DATA / "more" / "totalsegmentator_example_seg.nii.gz"

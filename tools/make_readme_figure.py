@@ -68,13 +68,11 @@ def render(out: Path, *, width: int = 1400, height: int = 620) -> Path:
     # Cut along the anterior-posterior and superior axes: the plane faces the viewer.
     normal = np.array([0.0, -1.0, -0.35])
 
-    plotter = pv.Plotter(
-        shape=(1, 2), off_screen=True, window_size=(width, height), border=False
-    )
+    plotter = pv.Plotter(shape=(1, 2), off_screen=True, window_size=(width, height), border=False)
     plotter.set_background("white")
     for column, (title, attribute) in enumerate(zip(TITLES, ("original", "smoothed"))):
         plotter.subplot(0, column)
-        for name, legend, colour in SURFACES:
+        for name, _legend, colour in SURFACES:
             mesh = getattr(result.items[name], attribute)
             part = _cut(_polydata(mesh), centre, normal)
             plotter.add_mesh(
@@ -92,9 +90,7 @@ def render(out: Path, *, width: int = 1400, height: int = 620) -> Path:
         if column == 0:
             # A legend of coloured words: VTK's legend box clips its text at this size.
             for row, (_, legend, colour) in enumerate(reversed(SURFACES)):
-                plotter.add_text(
-                    legend, position=(16, 14 + 28 * row), font_size=12, color=colour
-                )
+                plotter.add_text(legend, position=(16, 14 + 28 * row), font_size=12, color=colour)
         distance = 1.35 * float(np.linalg.norm(whole.max(axis=0) - whole.min(axis=0)))
         direction = VIEW_DIRECTION / np.linalg.norm(VIEW_DIRECTION)
         plotter.camera.focal_point = tuple(centre)
@@ -114,9 +110,9 @@ def _write_png(image: np.ndarray, out: Path) -> None:
     """Write an (h, w, 3) uint8 image as a palette PNG (a fraction of the RGB file's size)."""
     from PIL import Image
 
-    Image.fromarray(image).quantize(
-        colors=192, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE
-    ).save(out, optimize=True)
+    Image.fromarray(image).quantize(colors=192, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(
+        out, optimize=True
+    )
 
 
 def main(argv=None) -> int:
@@ -127,12 +123,8 @@ def main(argv=None) -> int:
         default=DEFAULT_OUT,
         help=f"PNG to write (default {DEFAULT_OUT})",
     )
-    parser.add_argument(
-        "--width", type=int, default=1400, help="image width in pixels (default 1400)"
-    )
-    parser.add_argument(
-        "--height", type=int, default=620, help="image height in pixels (default 620)"
-    )
+    parser.add_argument("--width", type=int, default=1400, help="image width in pixels (default 1400)")
+    parser.add_argument("--height", type=int, default=620, help="image height in pixels (default 620)")
     args = parser.parse_args(argv)
     path = render(args.out, width=args.width, height=args.height)
     print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KiB)")

@@ -137,5 +137,12 @@ def plotly_view(figure, *, key: str, revision: str, height: int = 560, link_came
     spec, faces = _split_faces(figure.to_plotly_json(), known)
     # Declared on each call: registration is per runtime (AppTest makes a new one).
     component = components.declare_component("plotly_view", path=str(served_dir()))
-    return component(figure=to_json_plotly(spec), faces=to_json_plotly(faces), revision=str(revision),
-                     height=int(height), link_cameras=bool(link_cameras), key=key, default=None)
+    return component(
+        figure=to_json_plotly(spec),
+        faces=to_json_plotly(faces),
+        revision=str(revision),
+        height=int(height),
+        link_cameras=bool(link_cameras),
+        key=key,
+        default=None,
+    )

@@ -4,9 +4,46 @@
 ``report.html`` (:mod:`.report`).
 """
 
-
-from meshsmooth.batch.runner import BatchCase, BatchSettings, BatchSummary, find_label_maps, hash_file, process_case, run_batch, METRICS_FILE, ERROR_FILE, REPORT_FILE
-from meshsmooth.batch.results import ID_COLUMNS, TIMING_PREFIX, RESULTS_FILE, flatten_record, write_results, read_results, is_timing_column
 from meshsmooth.batch.report import write_report
+from meshsmooth.batch.results import (
+    ID_COLUMNS,
+    RESULTS_FILE,
+    TIMING_PREFIX,
+    flatten_record,
+    is_timing_column,
+    read_results,
+    write_results,
+)
+from meshsmooth.batch.runner import (
+    ERROR_FILE,
+    METRICS_FILE,
+    REPORT_FILE,
+    BatchCase,
+    BatchSettings,
+    BatchSummary,
+    find_label_maps,
+    hash_file,
+    process_case,
+    run_batch,
+)
 
-__all__ = ['BatchCase', 'BatchSettings', 'BatchSummary', 'find_label_maps', 'hash_file', 'process_case', 'run_batch', 'METRICS_FILE', 'ERROR_FILE', 'REPORT_FILE', 'ID_COLUMNS', 'TIMING_PREFIX', 'RESULTS_FILE', 'flatten_record', 'write_results', 'read_results', 'is_timing_column', 'write_report']
+__all__ = [
+    "BatchCase",
+    "BatchSettings",
+    "BatchSummary",
+    "find_label_maps",
+    "hash_file",
+    "process_case",
+    "run_batch",
+    "METRICS_FILE",
+    "ERROR_FILE",
+    "REPORT_FILE",
+    "ID_COLUMNS",
+    "TIMING_PREFIX",
+    "RESULTS_FILE",
+    "flatten_record",
+    "write_results",
+    "read_results",
+    "is_timing_column",
+    "write_report",
+]

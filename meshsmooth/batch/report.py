@@ -35,6 +35,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+
 from meshsmooth.batch.results import ID_COLUMNS, is_timing_column, write_atomic
 from meshsmooth.core.labels import SCHEMAS
 
@@ -137,25 +138,34 @@ def _pair(metric: str, stats=("mean",)) -> tuple:
 
 CRITERIA = (
     Criterion(
-        "volume", "volume error of the smoothed mesh vs voxel truth under 1 % (|after.volume_error_pct| < 1)",
+        "volume",
+        "volume error of the smoothed mesh vs voxel truth under 1 % (|after.volume_error_pct| < 1)",
         value_columns=("after.volume_error_pct", "mesh.smoothed_volume_error_pct"),
-        test="abs_lt", threshold=1.0, unit="%",
+        test="abs_lt",
+        threshold=1.0,
+        unit="%",
     ),
     Criterion(
-        "aspect_ratio", "mean aspect-ratio improvement > 0 (after.aspect_ratio_improvement_pct: "
-        "share of the excess over 1 removed)",
+        "aspect_ratio",
+        "mean aspect-ratio improvement > 0 (after.aspect_ratio_improvement_pct: share of the excess over 1 removed)",
         value_columns=("after.aspect_ratio_improvement_pct",),
         diff_columns=_pair("aspect_ratio", ("mean",)),
-        test="gt", threshold=0.0, unit="%",
+        test="gt",
+        threshold=0.0,
+        unit="%",
     ),
     Criterion(
-        "curvature", "mean-curvature sigma reduction > 0 (after.curvature_sigma_reduction_pct)",
+        "curvature",
+        "mean-curvature sigma reduction > 0 (after.curvature_sigma_reduction_pct)",
         value_columns=("after.curvature_sigma_reduction_pct",),
         diff_columns=_pair("mean_curvature", ("std",)),
-        test="gt", threshold=0.0, unit="%",
+        test="gt",
+        threshold=0.0,
+        unit="%",
     ),
     Criterion(
-        "watertight", "smoothed mesh watertight (closed, consistently oriented; after.watertight)",
+        "watertight",
+        "smoothed mesh watertight (closed, consistently oriented; after.watertight)",
         value_columns=("after.watertight",),
         test="true",
     ),
@@ -164,8 +174,11 @@ CRITERIA = (
 #: Metrics plotted and listed first: (title, unit, candidate columns or a Criterion key).
 KEY_METRICS = (
     ("volume error, smoothed vs voxels", "%", ("after.volume_error_pct", "mesh.smoothed_volume_error_pct")),
-    ("volume error, unsmoothed surface (marching cubes or multi-label) vs voxels", "%",
-     ("before.volume_error_pct", "mesh.original_volume_error_pct")),
+    (
+        "volume error, unsmoothed surface (marching cubes or multi-label) vs voxels",
+        "%",
+        ("before.volume_error_pct", "mesh.original_volume_error_pct"),
+    ),
     ("aspect-ratio improvement", "%", "aspect_ratio"),
     ("curvature sigma reduction", "%", "curvature"),
     ("Hausdorff distance, smoothed vs original", "mm", ("after.hausdorff_mm",)),
@@ -324,7 +337,7 @@ def _key_metric_values(rows):
             col = resolve_column(cols, spec)
             if col is None:
                 continue
-            getter = (lambda c: (lambda r: _num(r.get(c))))(col)
+            getter = (lambda c: lambda r: _num(r.get(c)))(col)
         vals = [(str(r["case"]), str(r["label"]), getter(r)) for r in ok]
         vals = [v for v in vals if v[2] is not None]
         if vals:
@@ -347,8 +360,18 @@ def summarize_key_metrics(rows) -> list[dict]:
             xs = [v[2] for v in vals if lab == "all" or v[1] == lab]
             m = sum(xs) / len(xs)
             sd = math.sqrt(sum((x - m) ** 2 for x in xs) / len(xs))
-            out.append({"metric": title, "unit": unit, "label": lab, "n": len(xs), "mean": m, "std": sd,
-                        "min": min(xs), "max": max(xs)})
+            out.append(
+                {
+                    "metric": title,
+                    "unit": unit,
+                    "label": lab,
+                    "n": len(xs),
+                    "mean": m,
+                    "std": sd,
+                    "min": min(xs),
+                    "max": max(xs),
+                }
+            )
     return out
 
 
@@ -378,11 +401,26 @@ def build_figures(rows) -> list:
         for lab in labels:
             ys = np.array([v[2] for v in vals if v[1] == lab], dtype=np.float64)
             cs = [v[0] for v in vals if v[1] == lab]
-            fig.add_trace(go.Box(y=ys, name=lab, boxpoints="all", jitter=0.4, pointpos=0, text=cs,
-                                 marker_color=colors.get(lab), line_color=colors.get(lab),
-                                 hovertemplate="%{text}: %{y:.4g}<extra>" + html.escape(lab) + "</extra>"))
-        fig.update_layout(title=f"{title} per label", yaxis_title=f"{title}" + (f" ({unit})" if unit else ""),
-                          showlegend=False, height=380, margin=dict(l=60, r=20, t=50, b=40))
+            fig.add_trace(
+                go.Box(
+                    y=ys,
+                    name=lab,
+                    boxpoints="all",
+                    jitter=0.4,
+                    pointpos=0,
+                    text=cs,
+                    marker_color=colors.get(lab),
+                    line_color=colors.get(lab),
+                    hovertemplate="%{text}: %{y:.4g}<extra>" + html.escape(lab) + "</extra>",
+                )
+            )
+        fig.update_layout(
+            title=f"{title} per label",
+            yaxis_title=f"{title}" + (f" ({unit})" if unit else ""),
+            showlegend=False,
+            height=380,
+            margin=dict(l=60, r=20, t=50, b=40),
+        )
         figs.append((f"distribution: {title}", fig))
     for title, unit, vals in metrics:
         labels = sorted({v[1] for v in vals})
@@ -390,11 +428,22 @@ def build_figures(rows) -> list:
         fig = go.Figure()
         for lab in labels:
             d = {v[0]: v[2] for v in vals if v[1] == lab}
-            fig.add_trace(go.Bar(x=cases, y=np.array([d.get(c, np.nan) for c in cases], dtype=np.float64),
-                                 name=lab, marker_color=colors.get(lab)))
-        fig.update_layout(title=f"{title} per case", barmode="group",
-                          yaxis_title=f"{title}" + (f" ({unit})" if unit else ""), height=380,
-                          margin=dict(l=60, r=20, t=50, b=80), legend_title_text="label")
+            fig.add_trace(
+                go.Bar(
+                    x=cases,
+                    y=np.array([d.get(c, np.nan) for c in cases], dtype=np.float64),
+                    name=lab,
+                    marker_color=colors.get(lab),
+                )
+            )
+        fig.update_layout(
+            title=f"{title} per case",
+            barmode="group",
+            yaxis_title=f"{title}" + (f" ({unit})" if unit else ""),
+            height=380,
+            margin=dict(l=60, r=20, t=50, b=80),
+            legend_title_text="label",
+        )
         figs.append((f"per case: {title}", fig))
     return figs
 
@@ -437,8 +486,9 @@ td.na{color:#888}td.text{text-align:left;max-width:480px}.small{color:#555;font-
 """
 
 
-def render_report(rows, *, title: str = "meshsmooth batch report", settings: dict | None = None,
-                  criteria=CRITERIA) -> str:
+def render_report(
+    rows, *, title: str = "meshsmooth batch report", settings: dict | None = None, criteria=CRITERIA
+) -> str:
     """The batch report as one self-contained HTML document (opens offline).
 
     Parameters
@@ -459,57 +509,95 @@ def render_report(rows, *, title: str = "meshsmooth batch report", settings: dic
     cases = evaluate_cases(rows, criteria=criteria)
     n_ok = sum(1 for c in cases if c["status"] == "ok")
     n_pass = sum(1 for c in cases if c["pass"])
-    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-             f"<style>{_CSS}</style></head><body>", f"<h1>{html.escape(title)}</h1>"]
-    parts.append(f"<p><b>{len(cases)}</b> cases: <b>{n_ok}</b> processed, <b>{len(cases) - n_ok}</b> failed "
-                 f"with an error; <b>{n_pass}</b> pass every criterion.</p>")
+    parts = [
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<style>{_CSS}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+    ]
+    parts.append(
+        f"<p><b>{len(cases)}</b> cases: <b>{n_ok}</b> processed, <b>{len(cases) - n_ok}</b> failed "
+        f"with an error; <b>{n_pass}</b> pass every criterion.</p>"
+    )
     if settings:
         s = ", ".join(f"{html.escape(str(k))} = {html.escape(str(v))}" for k, v in sorted(settings.items()))
         parts.append(f"<p class='small'>Settings: {s}</p>")
-    parts.append("<h2>Criteria</h2><ul>" + "".join(
-        f"<li><b>{html.escape(c.key)}</b>: {html.escape(c.description)}</li>" for c in criteria)
+    parts.append(
+        "<h2>Criteria</h2><ul>"
+        + "".join(f"<li><b>{html.escape(c.key)}</b>: {html.escape(c.description)}</li>" for c in criteria)
         + "<li>a case passes when every one of its labels passes every criterion; "
-          "n/a = the metric is not in the results</li></ul>")
+        "n/a = the metric is not in the results</li></ul>"
+    )
     parts.append("<h2>Cases</h2>")
-    parts.append(_table(
-        ["case", "status", "labels"] + [c.key for c in criteria] + ["verdict", "failed (label: criterion)"],
-        [[c["case"], c["status"], c["labels"]] + [c[f"pass.{k.key}"] for k in criteria]
-         + [c["pass"], ", ".join(c["failed_labels"])] for c in cases]))
+    parts.append(
+        _table(
+            ["case", "status", "labels"] + [c.key for c in criteria] + ["verdict", "failed (label: criterion)"],
+            [
+                [c["case"], c["status"], c["labels"]]
+                + [c[f"pass.{k.key}"] for k in criteria]
+                + [c["pass"], ", ".join(c["failed_labels"])]
+                for c in cases
+            ],
+        )
+    )
     errors = [c for c in cases if c["status"] != "ok"]
     if errors:
         parts.append("<h2>Errors</h2>")
         parts.append(_table(["case", "error"], [[c["case"], c["error"]] for c in errors]))
     noted = case_notes(rows)
     if noted:
-        parts.append("<h2>Notes</h2><p class='small'>What the runs of these cases say (where 3D Slicer would "
-                     "place the voxels elsewhere, dropped components...).</p>")
+        parts.append(
+            "<h2>Notes</h2><p class='small'>What the runs of these cases say (where 3D Slicer would "
+            "place the voxels elsewhere, dropped components...).</p>"
+        )
         parts.append(_table(["case", "notes"], [[c["case"], " / ".join(c["notes"])] for c in noted]))
     per_row = evaluate_rows(rows, criteria=criteria)
     if per_row:
         parts.append("<details><summary>Per label verdicts</summary>")
-        parts.append(_table(["case", "label"] + [f"{c.key} value" for c in criteria] + ["verdict"],
-                            [[e["case"], e["label"]] + [e[f"value.{c.key}"] for c in criteria] + [e["pass"]]
-                             for e in per_row]))
+        parts.append(
+            _table(
+                ["case", "label"] + [f"{c.key} value" for c in criteria] + ["verdict"],
+                [[e["case"], e["label"]] + [e[f"value.{c.key}"] for c in criteria] + [e["pass"]] for e in per_row],
+            )
+        )
         parts.append("</details>")
     key = summarize_key_metrics(rows)
     if key:
         parts.append("<h2>Key metrics (mean &plusmn; std)</h2>")
-        parts.append(_table(["metric", "label", "n", "mean ± std", "min", "max"],
-                            [[k["metric"] + (f" ({k['unit']})" if k["unit"] else ""), k["label"], k["n"],
-                              f"{k['mean']:.4g} ± {k['std']:.3g}", k["min"], k["max"]] for k in key]))
+        parts.append(
+            _table(
+                ["metric", "label", "n", "mean ± std", "min", "max"],
+                [
+                    [
+                        k["metric"] + (f" ({k['unit']})" if k["unit"] else ""),
+                        k["label"],
+                        k["n"],
+                        f"{k['mean']:.4g} ± {k['std']:.3g}",
+                        k["min"],
+                        k["max"],
+                    ]
+                    for k in key
+                ],
+            )
+        )
     summary = summarize_metrics(rows)
     if summary:
         parts.append("<details><summary>Every metric, all labels (mean &plusmn; std)</summary>")
-        parts.append(_table(["metric", "n", "mean ± std", "min", "max"],
-                            [[s["metric"], s["n"], f"{s['mean']:.4g} ± {s['std']:.3g}", s["min"], s["max"]]
-                             for s in summary]))
+        parts.append(
+            _table(
+                ["metric", "n", "mean ± std", "min", "max"],
+                [[s["metric"], s["n"], f"{s['mean']:.4g} ± {s['std']:.3g}", s["min"], s["max"]] for s in summary],
+            )
+        )
         parts.append("</details>")
     figs = build_figures(rows)
     if figs:
         parts.append("<h2>Figures</h2>")
-        for i, (name, fig) in enumerate(figs):
-            parts.append(fig.to_html(full_html=False, include_plotlyjs=(i == 0),
-                                     config={"displaylogo": False}, default_height="380px"))
+        for i, (_name, fig) in enumerate(figs):
+            parts.append(
+                fig.to_html(
+                    full_html=False, include_plotlyjs=(i == 0), config={"displaylogo": False}, default_height="380px"
+                )
+            )
     parts.append("</body></html>")
     return "\n".join(parts)
 

@@ -20,8 +20,18 @@ import numpy as np
 from meshsmooth.core.errors import InputFileError
 from meshsmooth.io.mesh_writers import write_atomic as _write_bytes_atomic
 
-__all__ = ["ID_COLUMNS", "TIMING_PREFIX", "RESULTS_FILE", "write_atomic", "is_timing_column", "flatten_record",
-           "write_results", "read_results", "dump_json", "read_json"]
+__all__ = [
+    "ID_COLUMNS",
+    "TIMING_PREFIX",
+    "RESULTS_FILE",
+    "write_atomic",
+    "is_timing_column",
+    "flatten_record",
+    "write_results",
+    "read_results",
+    "dump_json",
+    "read_json",
+]
 
 
 #: Leading columns of ``results.csv``, in this order; metrics follow, sorted.
@@ -36,7 +46,8 @@ RESULTS_FILE = "results.csv"
 
 
 def write_atomic(path, data) -> Path:
-    """Write ``data`` (bytes or str, UTF-8) to ``path`` atomically (temp file in the same folder, then ``os.replace``)."""
+    """Write ``data`` (bytes or str, UTF-8) to ``path`` atomically (a temporary file in the same
+    folder, then ``os.replace``)."""
     return _write_bytes_atomic(Path(path), data.encode("utf-8") if isinstance(data, str) else bytes(data))
 
 
@@ -108,11 +119,16 @@ def flatten_record(metrics: dict) -> dict:
 def _rows_of(record: dict) -> list[dict]:
     if record.get("status") == "ok" and record.get("rows"):
         return [dict(r) for r in record["rows"]]
-    return [{
-        "case": record["case"], "label": "", "status": "error",
-        "error_type": record.get("error_type", ""), "error_message": record.get("error_message", ""),
-        "input": record.get("input", ""),
-    }]
+    return [
+        {
+            "case": record["case"],
+            "label": "",
+            "status": "error",
+            "error_type": record.get("error_type", ""),
+            "error_message": record.get("error_message", ""),
+            "input": record.get("input", ""),
+        }
+    ]
 
 
 def _cell(v) -> str:
@@ -182,7 +198,10 @@ def read_results(path, *, timing: bool = True, parse: bool = True) -> list[dict]
         rows = list(csv.DictReader(fh))
     out = []
     for r in rows:
-        d = {k: (_parse_cell(v) if parse and k not in ID_COLUMNS[:2] else v) for k, v in r.items()
-             if timing or not is_timing_column(k)}
+        d = {
+            k: (_parse_cell(v) if parse and k not in ID_COLUMNS[:2] else v)
+            for k, v in r.items()
+            if timing or not is_timing_column(k)
+        }
         out.append(d)
     return out

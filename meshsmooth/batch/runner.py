@@ -48,15 +48,23 @@ import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from meshsmooth.batch.results import RESULTS_FILE, TIMING_PREFIX, dump_json, flatten_record, read_json, read_results, \
-    write_atomic, write_results
-from meshsmooth.core.errors import InputFileError, ParameterError
-from meshsmooth.io.nifti_transforms import AFFINE_CHOICES
-from meshsmooth.core.naming import case_name_from_filename, sanitize_name
 from meshsmooth import __version__
 from meshsmooth.batch.report import write_report
-from meshsmooth.metrics.quality import compute_signed_volume
+from meshsmooth.batch.results import (
+    RESULTS_FILE,
+    TIMING_PREFIX,
+    dump_json,
+    flatten_record,
+    read_json,
+    read_results,
+    write_atomic,
+    write_results,
+)
+from meshsmooth.core.errors import InputFileError, ParameterError
+from meshsmooth.core.naming import case_name_from_filename, sanitize_name
 from meshsmooth.io.nifti import load_labels
+from meshsmooth.io.nifti_transforms import AFFINE_CHOICES
+from meshsmooth.metrics.quality import compute_signed_volume
 from meshsmooth.pipeline import run_pipeline, write_outputs
 from meshsmooth.warmup import warm_up_on_first_compile
 
@@ -95,8 +103,23 @@ _NIFTI_RE = re.compile(r"\.nii(\.gz)?$", re.IGNORECASE)
 # Last token of a file stem (after '-', '_' or '.') or the whole stem.
 _SEG_TOKENS = {"seg", "segmentation", "otmulticlass", "labels", "label", "aseg", "gt", "ot"}
 _IMAGE_TOKENS = {
-    "t1", "t1ce", "t1c", "t1n", "t1gd", "t1w", "t2", "t2w", "t2f", "flair", "pd", "dwi",
-    "adc", "bold", "brainmask", "mask", "brain",
+    "t1",
+    "t1ce",
+    "t1c",
+    "t1n",
+    "t1gd",
+    "t1w",
+    "t2",
+    "t2w",
+    "t2f",
+    "flair",
+    "pd",
+    "dwi",
+    "adc",
+    "bold",
+    "brainmask",
+    "mask",
+    "brain",
 }
 
 
@@ -323,8 +346,7 @@ class BatchSettings:
 
     def digest(self) -> str:
         """SHA-256 of the settings and the meshsmooth version (JSON, sorted keys)."""
-        blob = json.dumps({"settings": self.to_dict(), "meshsmooth": __version__},
-                          sort_keys=True, default=str)
+        blob = json.dumps({"settings": self.to_dict(), "meshsmooth": __version__}, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()
 
     def pipeline_selection(self):
@@ -371,8 +393,7 @@ def _mesh_columns(item) -> dict:
     return cols
 
 
-def _error_record(case: BatchCase, settings_hash: str, input_sha: str | None, exc: BaseException,
-                  tb: str) -> dict:
+def _error_record(case: BatchCase, settings_hash: str, input_sha: str | None, exc: BaseException, tb: str) -> dict:
     return {
         "case": case.name,
         "input": case.relpath,
@@ -456,8 +477,14 @@ def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha
         t3 = time.perf_counter()
         rows = []
         for label, item in sorted(result.items.items()):
-            row = {"case": case.name, "label": str(label), "status": "ok", "error_type": "",
-                   "error_message": "", "input": case.relpath}
+            row = {
+                "case": case.name,
+                "label": str(label),
+                "status": "ok",
+                "error_type": "",
+                "error_message": "",
+                "input": case.relpath,
+            }
             row.update(_mesh_columns(item))
             row.update(flatten_record(dict(item.metrics or {})))
             # What the run's notes say (where 3D Slicer would place the voxels elsewhere,
@@ -465,11 +492,11 @@ def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha
             row["case.notes"] = json.dumps(list(result.notes))
             row["case.affine_source"] = volume.meta.get("affine_source")
             rows.append(row)
-        timing = {"load_s": t1 - t0, "pipeline_s": t2 - t1, "write_s": t3 - t2,
-                  "total_s": time.perf_counter() - t0}
+        timing = {"load_s": t1 - t0, "pipeline_s": t2 - t1, "write_s": t3 - t2, "total_s": time.perf_counter() - t0}
         step_times = {TIMING_PREFIX + "case_" + k: v for k, v in timing.items()}
-        step_times.update({TIMING_PREFIX + "pipeline_" + str(k) + "_s": float(v)
-                           for k, v in (result.timings or {}).items()})
+        step_times.update(
+            {TIMING_PREFIX + "pipeline_" + str(k) + "_s": float(v) for k, v in (result.timings or {}).items()}
+        )
         for row in rows:
             row.update(step_times)
         record = {
@@ -506,8 +533,12 @@ def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha
 
 def _finished_record(case: BatchCase, out_dir: Path, settings_hash: str, sha: str) -> dict | None:
     rec = read_json(out_dir / case.name / METRICS_FILE)
-    if (isinstance(rec, dict) and rec.get("status") == "ok" and rec.get("settings_hash") == settings_hash
-            and rec.get("input_sha256") == sha):
+    if (
+        isinstance(rec, dict)
+        and rec.get("status") == "ok"
+        and rec.get("settings_hash") == settings_hash
+        and rec.get("input_sha256") == sha
+    ):
         return rec
     return None
 
@@ -549,8 +580,13 @@ def default_workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
-               "VECLIB_MAXIMUM_THREADS")
+_THREAD_ENV = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "NUMBA_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+)
 
 
 def _init_worker(notice: bool = False) -> None:
@@ -577,8 +613,12 @@ def _init_worker(notice: bool = False) -> None:
 
         def notify(_):
             lead = "\n" if is_terminal(sys.stderr) else ""  # off the parent's progress bar line
-            print(f"{lead}meshsmooth batch: worker {os.getpid()} is compiling the numba kernels on their first "
-                  "use; its first case takes up to a minute, later ones seconds", file=sys.stderr, flush=True)
+            print(
+                f"{lead}meshsmooth batch: worker {os.getpid()} is compiling the numba kernels on their first "
+                "use; its first case takes up to a minute, later ones seconds",
+                file=sys.stderr,
+                flush=True,
+            )
 
         warm_up_on_first_compile(notify, start_child=False)
 
@@ -592,10 +632,10 @@ def _run_local(todo, out_dir, settings, workers, on_done, notice=False):
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = mp.get_context("spawn")  # fork after numba/BLAS/dask threads can deadlock
-    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                             initializer=_init_worker, initargs=(notice,)) as pool:
-        futs = {pool.submit(process_case, case, str(out_dir), settings, input_sha256=sha): case
-                for case, sha in todo}
+    with ProcessPoolExecutor(
+        max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_init_worker, initargs=(notice,)
+    ) as pool:
+        futs = {pool.submit(process_case, case, str(out_dir), settings, input_sha256=sha): case for case, sha in todo}
         try:
             for fut in as_completed(futs):
                 case = futs[fut]
@@ -619,8 +659,15 @@ def _run_dask(todo, out_dir, settings, scheduler, on_done):
     try:
         futs = {}
         for case, sha in todo:
-            f = client.submit(process_case, case, str(out_dir), settings, input_sha256=sha,
-                              pure=False, key=f"meshsmooth-case-{case.name}-{os.urandom(4).hex()}")
+            f = client.submit(
+                process_case,
+                case,
+                str(out_dir),
+                settings,
+                input_sha256=sha,
+                pure=False,
+                key=f"meshsmooth-case-{case.name}-{os.urandom(4).hex()}",
+            )
             futs[f] = case
         try:
             for fut in as_completed(list(futs)):
@@ -639,8 +686,16 @@ def _run_dask(todo, out_dir, settings, scheduler, on_done):
             client.close()
 
 
-def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, workers: int | None = None,
-              scheduler=None, progress: bool = True, report: bool = True) -> BatchSummary:
+def run_batch(
+    input_dir,
+    out_dir,
+    *,
+    settings: BatchSettings | None = None,
+    workers: int | None = None,
+    scheduler=None,
+    progress: bool = True,
+    report: bool = True,
+) -> BatchSummary:
     """Process every label map under ``input_dir`` into ``out_dir``; restartable.
 
     Parameters
@@ -705,8 +760,15 @@ def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, work
     from tqdm.auto import tqdm
 
     terminal = is_terminal(sys.stderr)
-    bar = tqdm(total=len(cases), initial=len(done), desc="meshsmooth batch", unit="case",
-               file=sys.stderr, disable=not (progress and terminal), dynamic_ncols=True)
+    bar = tqdm(
+        total=len(cases),
+        initial=len(done),
+        desc="meshsmooth batch",
+        unit="case",
+        file=sys.stderr,
+        disable=not (progress and terminal),
+        dynamic_ncols=True,
+    )
 
     def on_done(case, rec):
         done[case.name] = rec
@@ -717,8 +779,12 @@ def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, work
         bar.set_postfix(failed=summary.failed, refresh=False)
         bar.update(1)
         if progress and not terminal:
-            print(f"meshsmooth batch: {len(done)}/{len(cases)} cases done ({summary.failed} failed), "
-                  f"last {case.name}: {rec.get('status')}", file=sys.stderr, flush=True)
+            print(
+                f"meshsmooth batch: {len(done)}/{len(cases)} cases done ({summary.failed} failed), "
+                f"last {case.name}: {rec.get('status')}",
+                file=sys.stderr,
+                flush=True,
+            )
 
     try:
         if todo:
@@ -732,13 +798,14 @@ def run_batch(input_dir, out_dir, *, settings: BatchSettings | None = None, work
     summary.records = [done[c.name] for c in cases if c.name in done]
     summary.results_csv = write_results(summary.records, out / RESULTS_FILE)
     if report:
-        summary.report_html = write_report(read_results(summary.results_csv), out / REPORT_FILE,
-                                           title=f"meshsmooth batch: {inp.name}",
-                                           settings=settings.to_dict())
+        summary.report_html = write_report(
+            read_results(summary.results_csv),
+            out / REPORT_FILE,
+            title=f"meshsmooth batch: {inp.name}",
+            settings=settings.to_dict(),
+        )
     summary.wall_s = time.perf_counter() - t_start
     return summary
 
 
 # --------------------------------------------------------------------------- CLI
-
-

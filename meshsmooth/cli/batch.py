@@ -29,16 +29,28 @@ def add_batch_parser(subparsers):
     )
     p.add_argument("input_dir", metavar="INPUT_DIR", help="folder of label maps (searched recursively)")
     p.add_argument("--out", "-o", required=True, metavar="OUT_DIR", help="output folder")
-    p.add_argument("--workers", "-j", type=int, default=None,
-                   help=f"local worker processes (default min(2, cores) = {default_workers()}; "
-                        "0 = in this process)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="address of a running Dask scheduler (e.g. tcp://host:8786); its workers must see "
-                        "INPUT_DIR and OUT_DIR at the same paths. Default: the local pool")
+    p.add_argument(
+        "--workers",
+        "-j",
+        type=int,
+        default=None,
+        help=f"local worker processes (default min(2, cores) = {default_workers()}; 0 = in this process)",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="address of a running Dask scheduler (e.g. tcp://host:8786); its workers must see "
+        "INPUT_DIR and OUT_DIR at the same paths. Default: the local pool",
+    )
     add_pipeline_options(p)
     p.add_argument("--format", choices=MESH_FORMATS, default="stl", help="mesh format (default stl)")
-    p.add_argument("--frame", choices=("RAS", "LPS"), default="RAS",
-                   help="world frame of the written coordinates (default RAS; LPS for DICOM tools)")
+    p.add_argument(
+        "--frame",
+        choices=("RAS", "LPS"),
+        default="RAS",
+        help="world frame of the written coordinates (default RAS; LPS for DICOM tools)",
+    )
     p.add_argument("--no-report", action="store_true", help="write results.csv only, no report.html")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_batch_command)
@@ -50,10 +62,17 @@ def settings_from_args(args) -> BatchSettings:
     kw = pipeline_kwargs(args)
     return BatchSettings(
         selection=tuple(kw["selection"]) if kw["selection"] else None,
-        method=kw["method"], iterations=kw["iterations"], params=kw["params"],
-        multilabel=kw["multilabel"], coarsen_factor=kw["coarsen_factor"], schema=kw["schema"],
-        min_component_voxels=kw["min_component_voxels"], threshold=getattr(args, "threshold", None),
-        affine=getattr(args, "affine", "auto"), fmt=args.format, frame=args.frame,
+        method=kw["method"],
+        iterations=kw["iterations"],
+        params=kw["params"],
+        multilabel=kw["multilabel"],
+        coarsen_factor=kw["coarsen_factor"],
+        schema=kw["schema"],
+        min_component_voxels=kw["min_component_voxels"],
+        threshold=getattr(args, "threshold", None),
+        affine=getattr(args, "affine", "auto"),
+        fmt=args.format,
+        frame=args.frame,
     )
 
 
@@ -65,8 +84,15 @@ def run_batch_command(args) -> int:
     """
     try:
         settings = settings_from_args(args)
-        summary = run_batch(args.input_dir, args.out, settings=settings, workers=args.workers,
-                            scheduler=args.scheduler, progress=not args.quiet, report=not args.no_report)
+        summary = run_batch(
+            args.input_dir,
+            args.out,
+            settings=settings,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            progress=not args.quiet,
+            report=not args.no_report,
+        )
     except MeshsmoothError as exc:
         print(f"meshsmooth batch: error: {exc}", file=sys.stderr)
         return 2
@@ -79,6 +105,7 @@ def run_batch_command(args) -> int:
         file=sys.stdout,
     )
     for r in failed:
-        print(f"  failed {r['case']} ({r.get('input')}): {r.get('error_type')}: {r.get('error_message')}",
-              file=sys.stderr)
+        print(
+            f"  failed {r['case']} ({r.get('input')}): {r.get('error_type')}: {r.get('error_message')}", file=sys.stderr
+        )
     return 1 if failed else 0

@@ -48,8 +48,11 @@ def _cmd_app(args) -> int:
 
     app = Path(__file__).resolve().parents[2] / "app.py"
     if not app.exists():
-        print(f"meshsmooth: error: the app is not installed next to the package ({app} is missing); "
-              "run it from a source checkout", file=sys.stderr)
+        print(
+            f"meshsmooth: error: the app is not installed next to the package ({app} is missing); "
+            "run it from a source checkout",
+            file=sys.stderr,
+        )
         return 2
     return subprocess.call([sys.executable, "-m", "streamlit", "run", str(app), *args.streamlit_args])
 
@@ -57,12 +60,15 @@ def _cmd_app(args) -> int:
 def _compile_in_background(*, quiet: bool) -> None:
     """On a fresh install, say why the first run waits, and compile the rest alongside it
     (:func:`meshsmooth.warmup.warm_up_on_first_compile`)."""
+
     def notify(child_started):
         if quiet:
             return
         helper = "; a background process compiles the rest meanwhile" if child_started else ""
-        text = ("meshsmooth: compiling the numba kernels on their first use: this run takes up to a "
-                f"minute, later runs seconds{helper} (`python3 -m meshsmooth.warmup` compiles them ahead)")
+        text = (
+            "meshsmooth: compiling the numba kernels on their first use: this run takes up to a "
+            f"minute, later runs seconds{helper} (`python3 -m meshsmooth.warmup` compiles them ahead)"
+        )
         try:
             from tqdm import tqdm
         except ImportError:  # pragma: no cover

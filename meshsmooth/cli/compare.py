@@ -20,20 +20,35 @@ __all__ = ["add_compare_parser"]
 
 def add_compare_parser(sub) -> None:
     """Register ``meshsmooth compare`` on an argparse subparsers object."""
-    p = sub.add_parser("compare", help="every smoothing method on every chosen label, as a table",
-                       description="Table 3 of the reference paper, plus the volume error against voxel "
-                                   "truth, for every method on every chosen label (or region).")
+    p = sub.add_parser(
+        "compare",
+        help="every smoothing method on every chosen label, as a table",
+        description="Table 3 of the reference paper, plus the volume error against voxel "
+        "truth, for every method on every chosen label (or region).",
+    )
     p.add_argument("input", nargs="?", default=None, help=".nii/.nii.gz label map (default: the built-in sample)")
-    p.add_argument("--labels", nargs="+", default=None,
-                   help="labels/regions (default: every label; add whole_tumor to see label-aware Taubin differ)")
+    p.add_argument(
+        "--labels",
+        nargs="+",
+        default=None,
+        help="labels/regions (default: every label; add whole_tumor to see label-aware Taubin differ)",
+    )
     p.add_argument("--methods", nargs="+", choices=METHOD_CHOICES, default=None, help="default: all")
     p.add_argument("--iterations", type=int, default=15)
     p.add_argument("--schema", choices=tuple(SCHEMAS), default=None)
     p.add_argument("--repeats", type=int, default=3, help="timing repeats (median reported)")
-    p.add_argument("--threshold", type=float, default=None,
-                   help="read a probability map / soft mask: voxels >= THRESHOLD become label 1")
-    p.add_argument("--affine", choices=AFFINE_CHOICES, default="auto",
-                   help="which header transform places the voxels (see meshsmooth run --help)")
+    p.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="read a probability map / soft mask: voxels >= THRESHOLD become label 1",
+    )
+    p.add_argument(
+        "--affine",
+        choices=AFFINE_CHOICES,
+        default="auto",
+        help="which header transform places the voxels (see meshsmooth run --help)",
+    )
     p.add_argument("--out", default=None, help="folder for compare.csv, compare.json and compare.md")
     p.set_defaults(func=_cmd_compare)
 
@@ -41,8 +56,14 @@ def add_compare_parser(sub) -> None:
 def _cmd_compare(args) -> int:
     volume = load_input(args.input, threshold=args.threshold, affine=args.affine)
     print_warnings(volume)
-    rows = ms.compare_methods(volume, selection=args.labels or "labels", methods=args.methods,
-                           iterations=args.iterations, schema=args.schema, repeats=args.repeats)
+    rows = ms.compare_methods(
+        volume,
+        selection=args.labels or "labels",
+        methods=args.methods,
+        iterations=args.iterations,
+        schema=args.schema,
+        repeats=args.repeats,
+    )
     table = ms.compare.format_table(rows)
     print(f"case {volume.name}: {len(rows)} runs")
     print(table)

@@ -12,9 +12,14 @@ from meshsmooth.core.errors import ParameterError
 from meshsmooth.core.labels import SCHEMAS
 from meshsmooth.io.nifti_transforms import AFFINE_CHOICES
 
-__all__ = ["METHOD_CHOICES", "add_pipeline_options", "pipeline_kwargs", "load_input", "check_output_folder",
-           "print_warnings"]
-
+__all__ = [
+    "METHOD_CHOICES",
+    "add_pipeline_options",
+    "pipeline_kwargs",
+    "load_input",
+    "check_output_folder",
+    "print_warnings",
+]
 
 
 # Listed here (not imported) so that --help needs no numpy/scipy import; a test
@@ -43,30 +48,67 @@ def _parse_param(text: str):
 
 def add_pipeline_options(p: argparse.ArgumentParser) -> None:
     """Options shared by ``run``, ``compare`` and ``batch``."""
-    p.add_argument("--labels", nargs="+", default=None, metavar="LABEL",
-                   help="label values, label names (edema) or regions (whole_tumor, tumor_core, "
-                        "enhancing_tumor); default: every label present and every region")
-    p.add_argument("--schema", choices=tuple(SCHEMAS), default=None,
-                   help="label convention; default: detected (a 4 present means pre-2023 BraTS, or BraTS 2024 "
-                        "post-treatment in a file named BraTS-GLI-00001-000...)")
+    p.add_argument(
+        "--labels",
+        nargs="+",
+        default=None,
+        metavar="LABEL",
+        help="label values, label names (edema) or regions (whole_tumor, tumor_core, "
+        "enhancing_tumor); default: every label present and every region",
+    )
+    p.add_argument(
+        "--schema",
+        choices=tuple(SCHEMAS),
+        default=None,
+        help="label convention; default: detected (a 4 present means pre-2023 BraTS, or BraTS 2024 "
+        "post-treatment in a file named BraTS-GLI-00001-000...)",
+    )
     p.add_argument("--method", choices=METHOD_CHOICES, default="taubin", help="smoothing method (default: taubin)")
-    p.add_argument("--iterations", type=int, default=15,
-                   help="smoothing iterations (Taubin: one = shrink + inflate); default 15")
+    p.add_argument(
+        "--iterations", type=int, default=15, help="smoothing iterations (Taubin: one = shrink + inflate); default 15"
+    )
     p.add_argument("--lam", type=float, default=None, help="shrink factor lambda > 0 (default 0.5)")
     p.add_argument("--mu", type=float, default=None, help="inflate factor mu < -lambda (Taubin; default -0.53)")
-    p.add_argument("--param", type=_parse_param, action="append", default=[], metavar="NAME=VALUE",
-                   help="any other method parameter, e.g. --param w_cross=0.3 --param pass_band=0.1")
-    p.add_argument("--multilabel", action="store_true",
-                   help="one conforming multi-label surface: shared interfaces, per-label voxel volume kept")
-    p.add_argument("--min-component-voxels", type=int, default=0,
-                   help="with --multilabel: drop components smaller than this many voxels (default 0: keep all)")
-    p.add_argument("--coarsen", type=int, nargs="+", default=[1], metavar="F",
-                   help="coarsen by an integer factor (one, or one per axis) with majority pooling")
-    p.add_argument("--threshold", type=float, default=None,
-                   help="read a probability map / soft mask: voxels >= THRESHOLD become label 1")
-    p.add_argument("--affine", choices=AFFINE_CHOICES, default="auto",
-                   help="which header transform places the voxels: auto (nibabel's: the sform, else the "
-                        "qform), sform, qform, or itk (as 3D Slicer does); default auto")
+    p.add_argument(
+        "--param",
+        type=_parse_param,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="any other method parameter, e.g. --param w_cross=0.3 --param pass_band=0.1",
+    )
+    p.add_argument(
+        "--multilabel",
+        action="store_true",
+        help="one conforming multi-label surface: shared interfaces, per-label voxel volume kept",
+    )
+    p.add_argument(
+        "--min-component-voxels",
+        type=int,
+        default=0,
+        help="with --multilabel: drop components smaller than this many voxels (default 0: keep all)",
+    )
+    p.add_argument(
+        "--coarsen",
+        type=int,
+        nargs="+",
+        default=[1],
+        metavar="F",
+        help="coarsen by an integer factor (one, or one per axis) with majority pooling",
+    )
+    p.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="read a probability map / soft mask: voxels >= THRESHOLD become label 1",
+    )
+    p.add_argument(
+        "--affine",
+        choices=AFFINE_CHOICES,
+        default="auto",
+        help="which header transform places the voxels: auto (nibabel's: the sform, else the "
+        "qform), sform, qform, or itk (as 3D Slicer does); default auto",
+    )
 
 
 def pipeline_kwargs(args) -> dict:

@@ -6,23 +6,34 @@ import sys
 
 import meshsmooth as ms
 from meshsmooth.batch.runner import is_terminal
-from meshsmooth.cli.options import add_pipeline_options, check_output_folder, load_input, pipeline_kwargs, \
-    print_warnings
+from meshsmooth.cli.options import (
+    add_pipeline_options,
+    check_output_folder,
+    load_input,
+    pipeline_kwargs,
+    print_warnings,
+)
 
 __all__ = ["add_run_parser", "format_summary"]
 
 
 def add_run_parser(sub) -> None:
     """Register ``meshsmooth run`` on an argparse subparsers object."""
-    run = sub.add_parser("run", help="mesh, smooth, measure and export one label map",
-                         description="Mesh every selected label/region, smooth, measure, and write one "
-                                     "mesh per label plus metrics.json into --out.")
-    run.add_argument("input", nargs="?", default=None,
-                     help=".nii or .nii.gz label map (default: the built-in sample)")
+    run = sub.add_parser(
+        "run",
+        help="mesh, smooth, measure and export one label map",
+        description="Mesh every selected label/region, smooth, measure, and write one "
+        "mesh per label plus metrics.json into --out.",
+    )
+    run.add_argument("input", nargs="?", default=None, help=".nii or .nii.gz label map (default: the built-in sample)")
     add_pipeline_options(run)
     run.add_argument("--format", choices=("stl", "obj", "ply"), default="stl", help="mesh format (default stl)")
-    run.add_argument("--frame", choices=("RAS", "LPS"), default="RAS",
-                     help="world frame of the written coordinates (default RAS; LPS for DICOM tools)")
+    run.add_argument(
+        "--frame",
+        choices=("RAS", "LPS"),
+        default="RAS",
+        help="world frame of the written coordinates (default RAS; LPS for DICOM tools)",
+    )
     run.add_argument("--out", default="meshsmooth-out", help="output folder (default ./meshsmooth-out)")
     run.add_argument("--quiet", action="store_true", help="no progress or summary on the terminal")
     run.set_defaults(func=_cmd_run)
@@ -67,8 +78,11 @@ def _cmd_run(args) -> int:
 def format_summary(result) -> str:
     """A plain-text table: per label/region volume vs voxel truth and quality change."""
     head = f"{'label/region':<18}{'verts':>8}{'voxel mL':>10}{'mesh mL':>10}{'err %':>8}{'dV %':>8}{'AR':>12}{'H':>6}"
-    lines = [f"case {result.case} ({result.schema}), {result.settings['method']} x{result.settings['iterations']}",
-             head, "-" * len(head)]
+    lines = [
+        f"case {result.case} ({result.schema}), {result.settings['method']} x{result.settings['iterations']}",
+        head,
+        "-" * len(head),
+    ]
     for name, it in result.items.items():
         a, b = it.metrics["after"], it.metrics["before"]
         truth = it.original.meta.get("voxel_truth_mm3", float("nan")) / 1000.0
@@ -76,8 +90,10 @@ def format_summary(result) -> str:
         dv = a.get("volume_change_pct")
         ar = f"{b.get('aspect_ratio_mean', float('nan')):.3f}>{a.get('aspect_ratio_mean', float('nan')):.3f}"
         wt = "ok" if a.get("watertight") else "OPEN"
-        lines.append(f"{name:<18}{it.smoothed.n_vertices:>8}{truth:>10.3f}{a.get('volume_ml', float('nan')):>10.3f}"
-                     f"{_fmt(err):>8}{_fmt(dv):>8}{ar:>12}{wt:>6}")
+        lines.append(
+            f"{name:<18}{it.smoothed.n_vertices:>8}{truth:>10.3f}{a.get('volume_ml', float('nan')):>10.3f}"
+            f"{_fmt(err):>8}{_fmt(dv):>8}{ar:>12}{wt:>6}"
+        )
     return "\n".join(lines)
 
 

@@ -18,8 +18,18 @@ import types
 from meshsmooth.core.errors import ParameterError
 from meshsmooth.core.numba_cache import install as install_cache_guard
 
-__all__ = ["JIT_OPTIONS", "numba_disabled_by_env", "numba_available", "numba_selected", "thread_count",
-           "threadsafe_layer", "map_in_threads", "choose_build", "jit_serial_and_parallel", "install_cache_guard"]
+__all__ = [
+    "JIT_OPTIONS",
+    "numba_disabled_by_env",
+    "numba_available",
+    "numba_selected",
+    "thread_count",
+    "threadsafe_layer",
+    "map_in_threads",
+    "choose_build",
+    "jit_serial_and_parallel",
+    "install_cache_guard",
+]
 
 #: Options of every kernel: compiled once and cached on disk, running without the GIL.
 JIT_OPTIONS = dict(cache=True, nogil=True)
@@ -195,8 +205,7 @@ def numba_selected(backend: str) -> bool:
     if backend not in ("auto", "numba", "numpy"):
         raise ParameterError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
     if backend == "numba" and not numba_available():
-        raise ParameterError("backend='numba' was asked for but numba is not installed; "
-                             "use 'auto' or 'numpy'")
+        raise ParameterError("backend='numba' was asked for but numba is not installed; use 'auto' or 'numpy'")
     if backend == "auto":
         return not numba_disabled_by_env() and numba_available()
     return backend == "numba"
@@ -210,8 +219,7 @@ def jit_serial_and_parallel(fn):
 
     out = []
     for suffix, parallel in (("_serial", False), ("_parallel", True)):
-        g = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix,
-                               fn.__defaults__, fn.__closure__)
+        g = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix, fn.__defaults__, fn.__closure__)
         g.__qualname__ = fn.__qualname__ + suffix
         g.__doc__ = fn.__doc__
         out.append(numba.njit(parallel=parallel, **JIT_OPTIONS)(g))

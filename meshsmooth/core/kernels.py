@@ -33,8 +33,7 @@ import warnings
 
 import numpy as np
 
-from meshsmooth.core.compiled import choose_build, install_cache_guard, jit_serial_and_parallel, \
-    numba_disabled_by_env
+from meshsmooth.core.compiled import choose_build, install_cache_guard, jit_serial_and_parallel, numba_disabled_by_env
 
 __all__ = [
     "numba_enabled",
@@ -300,8 +299,17 @@ def _compile():
     k = K()
     k.serial = K()
     k.parallel = K()
-    for fn in (index_range, exact_uint8, directed_edges, sort_rows_count_repeats, count_missing_twins,
-               dedupe_rows, compact, laplacian_step, average):
+    for fn in (
+        index_range,
+        exact_uint8,
+        directed_edges,
+        sort_rows_count_repeats,
+        count_missing_twins,
+        dedupe_rows,
+        compact,
+        laplacian_step,
+        average,
+    ):
         serial, parallel = jit_serial_and_parallel(fn)
         setattr(k.serial, fn.__name__, serial)
         setattr(k.parallel, fn.__name__, parallel)
@@ -316,8 +324,9 @@ def _kernels():
         try:
             _KERNELS = _compile()
         except Exception as exc:  # numba missing, broken or incompatible: use the fallback
-            warnings.warn(f"numba unavailable ({exc!r}); meshsmooth uses its scipy fallback",
-                          RuntimeWarning, stacklevel=3)
+            warnings.warn(
+                f"numba unavailable ({exc!r}); meshsmooth uses its scipy fallback", RuntimeWarning, stacklevel=3
+            )
             _KERNELS = False
     return _KERNELS or None
 
@@ -341,13 +350,15 @@ def call_or_fallback(name, numba_fn, numpy_fn, *args):
         try:
             return numba_fn(_kernels(), *args)
         except Exception as exc:  # typing/compilation errors: never leave the user without a result
-            warnings.warn(f"numba kernel {name} failed ({exc!r}); using the scipy fallback",
-                          RuntimeWarning, stacklevel=3)
+            warnings.warn(
+                f"numba kernel {name} failed ({exc!r}); using the scipy fallback", RuntimeWarning, stacklevel=3
+            )
             _KERNELS = False
     return numpy_fn(*args)
 
 
 # ----------------------------------------------------------------------------- adjacency
+
 
 def _adjacency_numpy(faces: np.ndarray, n: int):
     f = faces
@@ -379,8 +390,7 @@ def _adjacency_numba(k, faces: np.ndarray, n: int, closed_counts: bool = True):
     flat = faces.reshape(-1).view(np.uint64)
     proto = np.zeros(0, np.int32 if len(faces) < 2**30 else np.int64)  # row cursors' type
     counts, raw = kv.directed_edges(flat, n, chunks, False, proto)
-    if (kv.sort_rows_count_repeats(counts, raw, n) == 0
-            and kv.count_missing_twins(counts, raw, n) == 0):
+    if kv.sort_rows_count_repeats(counts, raw, n) == 0 and kv.count_missing_twins(counts, raw, n) == 0:
         return counts, raw, np.full(len(raw), 2, np.uint8) if closed_counts else None
     del counts, raw
     counts, raw = kv.directed_edges(flat, n, chunks, True, proto)
@@ -422,16 +432,20 @@ def build_adjacency(faces: np.ndarray, n_vertices: int, *, closed_counts: bool =
         raise ValueError(f"at most 2**31 - 2 vertices are supported, got {n}")
     if len(faces) == 0:
         return np.zeros(n + 1, np.int64), np.zeros(0, np.int32), np.zeros(0, np.uint8)
-    return call_or_fallback("build_adjacency",
-                             lambda k, f, nv: _adjacency_numba(k, f, nv, closed_counts),
-                             _adjacency_numpy, faces, n)
+    return call_or_fallback(
+        "build_adjacency", lambda k, f, nv: _adjacency_numba(k, f, nv, closed_counts), _adjacency_numpy, faces, n
+    )
 
 
 def index_range(values: np.ndarray) -> tuple[int, int]:
     """``(min, max)`` of a non-empty int64 array in one pass (numba; NumPy's two passes without)."""
     a = np.ascontiguousarray(values, dtype=np.int64).reshape(-1)
-    return call_or_fallback("index_range", lambda k, x: tuple(int(t) for t in _variant(k).index_range(x)),
-                             lambda x: (int(x.min()), int(x.max())), a)
+    return call_or_fallback(
+        "index_range",
+        lambda k, x: tuple(int(t) for t in _variant(k).index_range(x)),
+        lambda x: (int(x.min()), int(x.max())),
+        a,
+    )
 
 
 def exact_uint8(values: np.ndarray):
@@ -440,8 +454,13 @@ def exact_uint8(values: np.ndarray):
     for callers that have checked :func:`numba_enabled` (None, too, if the kernel fails)."""
     order = "C" if values.flags.c_contiguous else "F"
     out = np.empty(values.shape, np.uint8, order=order)
-    bad = call_or_fallback("exact_uint8", lambda k, a, b: _variant(k).exact_uint8(a, b),
-                            lambda a, b: -1, values.ravel(order="K"), out.ravel(order="K"))
+    bad = call_or_fallback(
+        "exact_uint8",
+        lambda k, a, b: _variant(k).exact_uint8(a, b),
+        lambda a, b: -1,
+        values.ravel(order="K"),
+        out.ravel(order="K"),
+    )
     return out if bad == 0 else None
 
 
@@ -450,11 +469,13 @@ def exact_uint8_into(src: np.ndarray, dst: np.ndarray) -> bool:
     if every entry is an integer in [0, 255]; False if one is not (``dst`` is then
     partly written) or the kernel fails. Serial: for pieces of a volume that are in
     cache, as :func:`meshsmooth.io.nifti.load_labels` inflates them."""
-    return call_or_fallback("exact_uint8", lambda k, a, b: k.serial.exact_uint8(a, b) == 0,
-                             lambda a, b: False, src, dst)
+    return call_or_fallback(
+        "exact_uint8", lambda k, a, b: k.serial.exact_uint8(a, b) == 0, lambda a, b: False, src, dst
+    )
 
 
 # ----------------------------------------------------------------------------- iterations
+
 
 def _scipy_matrix(indptr, indices, weights, n):
     import scipy.sparse as sp
@@ -482,8 +503,10 @@ def _steps_numpy(x0, indptr, indices, weights, scale, factors):
 
 def unsigned_csr(indptr, indices):
     """uint64 / uint32 views of a CSR structure (int64 / int32, never negative) for the kernels."""
-    return (np.ascontiguousarray(indptr, dtype=np.int64).view(np.uint64),
-            np.ascontiguousarray(indices, dtype=np.int32).view(np.uint32))
+    return (
+        np.ascontiguousarray(indptr, dtype=np.int64).view(np.uint64),
+        np.ascontiguousarray(indices, dtype=np.int32).view(np.uint32),
+    )
 
 
 def _steps_numba(k, x0, indptr, indices, weights, scale, factors):
@@ -535,8 +558,9 @@ def run_laplacian_steps(vertices, indptr, indices, weights, scale, factors):
         weights = np.ascontiguousarray(weights, dtype=np.float64)
     if len(factors) == 0:
         return x0.copy()
-    return call_or_fallback("run_laplacian_steps", _steps_numba, _steps_numpy,
-                             x0, indptr, indices, weights, scale, factors)
+    return call_or_fallback(
+        "run_laplacian_steps", _steps_numba, _steps_numpy, x0, indptr, indices, weights, scale, factors
+    )
 
 
 def _average_numpy(x, indptr, indices, weights):
@@ -573,5 +597,4 @@ def average_neighbours(values, indptr, indices, weights=None):
     x = np.ascontiguousarray(values, dtype=np.float64)
     if weights is not None:
         weights = np.ascontiguousarray(weights, dtype=np.float64)
-    return call_or_fallback("average_neighbours", _average_numba, _average_numpy,
-                             x, indptr, indices, weights)
+    return call_or_fallback("average_neighbours", _average_numba, _average_numpy, x, indptr, indices, weights)

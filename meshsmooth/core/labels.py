@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from meshsmooth.core.errors import EmptyLabelError, ParameterError
-from meshsmooth.core.volume import crop_to_labels, LabelVolume, require_label_volume, select_labels
 from meshsmooth.core.kernels import call_or_fallback, numba_enabled
+from meshsmooth.core.volume import LabelVolume, crop_to_labels, require_label_volume, select_labels
 
 __all__ = [
     "Schema",
@@ -145,13 +145,19 @@ def detect_schema(volume: LabelVolume, *, override: str | None = None) -> Schema
     pset = set(present)
     if 4 in pset and pset <= {1, 2, 3, 4}:
         if _named_like_brats_2023_on(volume):
-            return SchemaDetection(SCHEMAS["brats2024"], f"labels {present} include 4 in a file named as BraTS "
-                                   "glioma data from 2023 on (BraTS-GLI-...): the 2024 post-treatment convention, "
-                                   "where 4 is the resection cavity")
+            return SchemaDetection(
+                SCHEMAS["brats2024"],
+                f"labels {present} include 4 in a file named as BraTS "
+                "glioma data from 2023 on (BraTS-GLI-...): the 2024 post-treatment convention, "
+                "where 4 is the resection cavity",
+            )
         key = "brats2015" if 3 in pset else "brats2021"
-        return SchemaDetection(SCHEMAS[key], f"labels {present} include 4: the pre-2023 BraTS convention; "
-                               "BraTS 2024 post-treatment maps use the same values, with 4 the resection cavity: "
-                               "choose that schema for them")
+        return SchemaDetection(
+            SCHEMAS[key],
+            f"labels {present} include 4: the pre-2023 BraTS convention; "
+            "BraTS 2024 post-treatment maps use the same values, with 4 the resection cavity: "
+            "choose that schema for them",
+        )
     if pset and pset <= {1, 2, 3} and len(pset) >= 2:
         return SchemaDetection(SCHEMAS["brats2023"], f"labels {present} lie within 1-3: the BraTS 2023 convention")
     why = (
@@ -207,7 +213,10 @@ def resolve_selection(volume: LabelVolume, selection=None, *, schema: Schema | N
     if isinstance(selection, (str, int, np.integer)):
         selection = [selection]
     by_name = {**labels, **regions}
-    known_names = {**{schema.label_name(v): [v] for v in schema.labels}, **{k: list(v) for k, v in schema.regions.items()}}
+    known_names = {
+        **{schema.label_name(v): [v] for v in schema.labels},
+        **{k: list(v) for k, v in schema.regions.items()},
+    }
     out = {}
     for item in selection:
         key = str(item).strip()
@@ -224,8 +233,7 @@ def resolve_selection(volume: LabelVolume, selection=None, *, schema: Schema | N
             )
         else:
             raise ParameterError(
-                f"unknown label or region {key!r}; expected a label value, one of "
-                f"{sorted(by_name)}, or 'all'"
+                f"unknown label or region {key!r}; expected a label value, one of {sorted(by_name)}, or 'all'"
             )
     return out
 
@@ -255,12 +263,12 @@ def _component_counts(lab: np.ndarray, volume: LabelVolume, selection: dict, con
     if connectivity not in (1, 2, 3):
         raise ParameterError(f"connectivity must be 1, 2 or 3, got {connectivity!r}")
     if numba_enabled() and lab.dtype.kind == "u" and lab.dtype.itemsize <= 2:
+
         def run(_, lab):
             from meshsmooth.core._voxel_kernels import count_joined, label_components
 
             parent = np.empty(lab.size, np.int32 if lab.size < 2**31 - 2 else np.int64)
-            comp_label, contacts = label_components(np.ascontiguousarray(lab), _back_offsets(connectivity),
-                                                    parent)
+            comp_label, contacts = label_components(np.ascontiguousarray(lab), _back_offsets(connectivity), parent)
             out = {}
             for name, vals in selection.items():
                 member = np.zeros(int(np.iinfo(lab.dtype).max) + 1, bool)

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from meshsmooth.core.errors import MeshError
 from meshsmooth.core.compiled import numba_selected
+from meshsmooth.core.errors import MeshError
 
 __all__ = ["Mesh", "as_vertices", "validate_mesh_arrays", "edge_face_counts", "topology_report", "unique_rows"]
 
@@ -54,10 +54,9 @@ class Mesh:
     def n_faces(self) -> int:
         return int(self.faces.shape[0])
 
-    def with_vertices(self, vertices: np.ndarray, **meta) -> "Mesh":
+    def with_vertices(self, vertices: np.ndarray, **meta) -> Mesh:
         """Return a new mesh with the same faces and new vertex positions."""
-        return replace(self, vertices=np.asarray(vertices, dtype=np.float64),
-                       meta={**self.meta, **meta})
+        return replace(self, vertices=np.asarray(vertices, dtype=np.float64), meta={**self.meta, **meta})
 
     def to_trimesh(self):
         """Return a ``trimesh.Trimesh`` (no processing, no merging)."""
@@ -71,8 +70,9 @@ def as_vertices(vertices) -> np.ndarray:
     try:
         v = np.asarray(vertices, dtype=np.float64)
     except (TypeError, ValueError):
-        raise MeshError(f"vertices must be an (n, 3) array of coordinates in mm, got "
-                        f"{type(vertices).__name__} that is not numeric") from None
+        raise MeshError(
+            f"vertices must be an (n, 3) array of coordinates in mm, got {type(vertices).__name__} that is not numeric"
+        ) from None
     if v.ndim != 2 or v.shape[1] != 3:
         raise MeshError(f"vertices must have shape (n, 3), got {v.shape}")
     if not np.all(np.isfinite(v)):
@@ -92,9 +92,7 @@ def validate_mesh_arrays(vertices: np.ndarray, faces: np.ndarray) -> None:
     if faces.size:
         lo, hi = int(faces.min()), int(faces.max())
         if lo < 0 or hi >= len(vertices):
-            raise MeshError(
-                f"face indices must lie in [0, {len(vertices) - 1}], got range [{lo}, {hi}]"
-            )
+            raise MeshError(f"face indices must lie in [0, {len(vertices) - 1}], got range [{lo}, {hi}]")
 
 
 def _sorted_edges(faces: np.ndarray) -> np.ndarray:
@@ -111,7 +109,7 @@ def unique_rows(rows: np.ndarray, *, return_inverse: bool = False, return_counts
     rows = np.asarray(rows, dtype=np.int64)
     k = rows.shape[1]
     base = int(rows.max()) + 1 if rows.size else 1
-    if rows.size and base ** k < 2**62:
+    if rows.size and base**k < 2**62:
         key = np.zeros(len(rows), dtype=np.int64)
         for j in range(k):
             key = key * base + rows[:, j]
@@ -165,9 +163,16 @@ def topology_report(faces: np.ndarray, n_vertices: int | None = None, *, backend
     faces = np.asarray(faces, dtype=np.int64)
     nv = int(n_vertices) if n_vertices is not None else (int(faces.max()) + 1 if faces.size else 0)
     if len(faces) == 0:
-        return {"watertight": False, "closed": False, "edge_manifold": True, "oriented": True,
-                "boundary_edges": 0, "nonmanifold_edges": 0, "unused_vertices": nv,
-                "euler_characteristic": 0}
+        return {
+            "watertight": False,
+            "closed": False,
+            "edge_manifold": True,
+            "oriented": True,
+            "boundary_edges": 0,
+            "nonmanifold_edges": 0,
+            "unused_vertices": nv,
+            "euler_characteristic": 0,
+        }
     nv = max(nv, int(faces.max()) + 1)
     if faces.min() >= 0 and _numba_topology_ok(faces, backend):
         from meshsmooth.core._mesh_kernels import topology_counts
@@ -184,20 +189,23 @@ def topology_report(faces: np.ndarray, n_vertices: int | None = None, *, backend
     undirected = np.sort(np.minimum(a, b) * nv + np.maximum(a, b))
     starts = np.flatnonzero(np.r_[True, undirected[1:] != undirected[:-1]])
     counts = np.diff(np.r_[starts, len(undirected)])
-    return _topology_dict(counts, oriented, int(np.count_nonzero(np.bincount(a, minlength=nv))),
-                          nv, len(starts), len(faces))
+    return _topology_dict(
+        counts, oriented, int(np.count_nonzero(np.bincount(a, minlength=nv))), nv, len(starts), len(faces)
+    )
 
 
 def _numba_topology_ok(faces, backend) -> bool:
     """Whether the compiled count applies: numba in use and no face repeats a vertex
     (such faces count their edges differently, as the sorted keys do)."""
-    return numba_selected(backend) and not np.any((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2])
-                                             | (faces[:, 0] == faces[:, 2]))
+    return numba_selected(backend) and not np.any(
+        (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    )
 
 
 def _topology_dict(counts, oriented, used, nv, n_edges, n_faces) -> dict:
-    return _topology_dict_counts(int(np.count_nonzero(counts == 1)), int(np.count_nonzero(counts > 2)),
-                                 oriented, used, nv, n_edges, n_faces)
+    return _topology_dict_counts(
+        int(np.count_nonzero(counts == 1)), int(np.count_nonzero(counts > 2)), oriented, used, nv, n_edges, n_faces
+    )
 
 
 def _topology_dict_counts(boundary, nonmanifold, oriented, used, nv, n_edges, n_faces) -> dict:

@@ -63,8 +63,12 @@ def guard_saves(dispatcher) -> bool:
     ``flock`` is missing.
     """
     cache = getattr(dispatcher, "_cache", None)
-    if (fcntl is None or cache is None or getattr(cache, "cache_path", None) is None
-            or not callable(getattr(cache, "save_overload", None))):
+    if (
+        fcntl is None
+        or cache is None
+        or getattr(cache, "cache_path", None) is None
+        or not callable(getattr(cache, "save_overload", None))
+    ):
         return False
     if getattr(cache, _WRAPPED_ATTR, False):
         return True
@@ -119,9 +123,12 @@ def _log_compile(dispatcher) -> None:
     name = getattr(getattr(dispatcher, "py_func", None), "__qualname__", "?")
     if not _FIRST_COMPILE_LOGGED:
         _FIRST_COMPILE_LOGGED = True
-        _LOG.info("compiling meshsmooth's numba kernels (first: %s): once after installing, 15-30 s in all; "
-                  "later processes load them from numba's cache (python3 -m meshsmooth.warmup compiles "
-                  "them ahead)", name)
+        _LOG.info(
+            "compiling meshsmooth's numba kernels (first: %s): once after installing, 15-30 s in all; "
+            "later processes load them from numba's cache (python3 -m meshsmooth.warmup compiles "
+            "them ahead)",
+            name,
+        )
     _LOG.debug("compiling numba kernel %s", name)
 
 

@@ -142,8 +142,9 @@ class LabelVolume:
         lab, bounds = self._foreground_view()
         if lab is None:
             return {}
-        return {v: [(a + lo, b + lo) for (a, b), (lo, _) in zip(_mask_bounds(lab == v), bounds)]
-                for v in self.label_counts}
+        return {
+            v: [(a + lo, b + lo) for (a, b), (lo, _) in zip(_mask_bounds(lab == v), bounds)] for v in self.label_counts
+        }
 
     @property
     def present_labels(self) -> list:
@@ -155,13 +156,13 @@ class LabelVolume:
         ijk = np.asarray(ijk, dtype=np.float64)
         return ijk @ self.affine[:3, :3].T + self.affine[:3, 3]
 
-    def with_labels(self, labels: np.ndarray, affine: np.ndarray | None = None, **meta) -> "LabelVolume":
-        return replace(self, labels=labels,
-                       affine=self.affine if affine is None else affine,
-                       meta={**self.meta, **meta})
+    def with_labels(self, labels: np.ndarray, affine: np.ndarray | None = None, **meta) -> LabelVolume:
+        return replace(
+            self, labels=labels, affine=self.affine if affine is None else affine, meta={**self.meta, **meta}
+        )
 
 
-def require_label_volume(volume, name: str = "volume") -> "LabelVolume":
+def require_label_volume(volume, name: str = "volume") -> LabelVolume:
     """``volume`` itself if it is a :class:`LabelVolume`; else a ParameterError that says
     how to make one (API functions that take a label map call this first)."""
     if isinstance(volume, LabelVolume):
@@ -247,8 +248,7 @@ def _compiled_label_stats(labels: np.ndarray):
         per_word = 8 // flat.itemsize
         words = flat[: len(flat) // per_word * per_word].view(np.uint64)
         shape = labels.shape
-        return label_stats(flat, words, per_word, int(np.iinfo(flat.dtype).max) + 1,
-                           shape[axes[0]], shape[axes[1]])
+        return label_stats(flat, words, per_word, int(np.iinfo(flat.dtype).max) + 1, shape[axes[0]], shape[axes[1]])
 
     out = call_or_fallback("label_stats", run, lambda _: None, flat)
     if out is None:
@@ -316,10 +316,10 @@ def crop_to_labels(volume: LabelVolume, labels=None, *, margin: int = 1) -> Labe
         )
     lo = [b[0] - margin for b in bounds]
     hi = [b[1] + margin for b in bounds]
-    out_shape = tuple(h - l for l, h in zip(lo, hi))
+    out_shape = tuple(h - low for low, h in zip(lo, hi))
     out = np.zeros(out_shape, dtype=lab.dtype)
-    src = tuple(slice(max(l, 0), min(h, s)) for l, h, s in zip(lo, hi, lab.shape))
-    dst = tuple(slice(max(l, 0) - l, max(l, 0) - l + (sl.stop - sl.start)) for l, sl in zip(lo, src))
+    src = tuple(slice(max(low, 0), min(h, s)) for low, h, s in zip(lo, hi, lab.shape))
+    dst = tuple(slice(max(low, 0) - low, max(low, 0) - low + (sl.stop - sl.start)) for low, sl in zip(lo, src))
     out[dst] = lab[src]
     aff = volume.affine.copy()
     aff[:3, 3] = volume.voxel_to_world(np.array([lo], dtype=np.float64))[0]
@@ -344,11 +344,15 @@ def coarsen(volume: LabelVolume, factor) -> LabelVolume:
     """
     volume = require_label_volume(volume)
     raw = np.asarray(factor)
-    if raw.ndim > 1 or raw.size not in (1, 3) or raw.dtype.kind not in "iuf" \
-            or np.any(raw < 1) or not np.all(raw == np.round(raw)):
+    if (
+        raw.ndim > 1
+        or raw.size not in (1, 3)
+        or raw.dtype.kind not in "iuf"
+        or np.any(raw < 1)
+        or not np.all(raw == np.round(raw))
+    ):
         raise ParameterError(
-            f"coarsening factor must be an integer >= 1, one for all axes or one per axis (3 values), "
-            f"got {factor!r}"
+            f"coarsening factor must be an integer >= 1, one for all axes or one per axis (3 values), got {factor!r}"
         )
     f = np.broadcast_to(raw, (3,)).astype(np.int64)
     if np.all(f == 1):

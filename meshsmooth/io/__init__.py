@@ -4,10 +4,22 @@ Label maps load into a :class:`meshsmooth.core.volume.LabelVolume` in world RAS 
 meshes are written as STL, OBJ or PLY in RAS or LPS, and uploaded meshes read back.
 """
 
-
+from meshsmooth.io.mesh_readers import load_mesh, parse_mesh, repair_mesh
+from meshsmooth.io.mesh_writers import FORMATS, FRAMES, export, mesh_to_bytes, to_frame, write_atomic
 from meshsmooth.io.nifti import load_labels
 from meshsmooth.io.nifti_transforms import AFFINE_CHOICES, transform_choices
-from meshsmooth.io.mesh_writers import FORMATS, FRAMES, export, mesh_to_bytes, write_atomic, to_frame
-from meshsmooth.io.mesh_readers import load_mesh, repair_mesh, parse_mesh
 
-__all__ = ['load_labels', 'AFFINE_CHOICES', 'transform_choices', 'FORMATS', 'FRAMES', 'export', 'mesh_to_bytes', 'write_atomic', 'to_frame', 'load_mesh', 'repair_mesh', 'parse_mesh']
+__all__ = [
+    "load_labels",
+    "AFFINE_CHOICES",
+    "transform_choices",
+    "FORMATS",
+    "FRAMES",
+    "export",
+    "mesh_to_bytes",
+    "write_atomic",
+    "to_frame",
+    "load_mesh",
+    "repair_mesh",
+    "parse_mesh",
+]

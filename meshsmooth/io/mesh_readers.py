@@ -44,8 +44,16 @@ from meshsmooth.core.naming import sanitize_name
 from meshsmooth.io.mesh_writers import FRAMES, space_tag, to_frame
 from meshsmooth.surface.extract import split_nonmanifold
 
-__all__ = ["MESH_FORMATS", "DEFAULT_MAX_MESH_BYTES", "DEFAULT_MAX_FACES", "file_frame", "load_mesh", "parse_mesh",
-           "repair_mesh", "repair_report"]
+__all__ = [
+    "MESH_FORMATS",
+    "DEFAULT_MAX_MESH_BYTES",
+    "DEFAULT_MAX_FACES",
+    "file_frame",
+    "load_mesh",
+    "parse_mesh",
+    "repair_mesh",
+    "repair_report",
+]
 
 MESH_FORMATS = ("stl", "obj", "ply")
 #: Largest accepted mesh file (256 MiB, about 5 million binary-STL triangles).
@@ -69,8 +77,10 @@ def _read_source(source, max_bytes: int) -> tuple[bytes, str]:
         if not path.is_file():
             raise InputFileError(f"no such file: {path} (expected an .stl, .obj or .ply mesh)")
         if path.stat().st_size > max_bytes:
-            raise ResourceLimitError(f"{path.name} is {path.stat().st_size / 2**20:,.1f} MiB, over the "
-                                     f"{max_bytes / 2**20:,.1f} MiB limit of one mesh")
+            raise ResourceLimitError(
+                f"{path.name} is {path.stat().st_size / 2**20:,.1f} MiB, over the "
+                f"{max_bytes / 2**20:,.1f} MiB limit of one mesh"
+            )
         data, display = path.read_bytes(), path.name
     if len(data) > max_bytes:
         raise ResourceLimitError(f"{display} is over the {max_bytes / 2**20:,.1f} MiB limit of one mesh")
@@ -90,23 +100,24 @@ def _guess_format(data: bytes, display: str) -> str:
     head = data[:4096].decode("latin-1")
     if any(line.startswith(("v ", "f ")) for line in head.splitlines()):
         return "obj"
-    raise InputFileError(f"cannot tell the format of {display}; expected an .stl, .obj or .ply mesh "
-                         "(or pass fmt=)")
+    raise InputFileError(f"cannot tell the format of {display}; expected an .stl, .obj or .ply mesh (or pass fmt=)")
 
 
 def _parse_stl(data: bytes, display: str):
     if len(data) >= 84:
         (n,) = struct.unpack("<I", data[80:84])
         if len(data) == 84 + 50 * n:
-            rec = np.frombuffer(data, dtype=np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)),
-                                                      ("attr", "<u2")]), count=n, offset=84)
+            rec = np.frombuffer(
+                data, dtype=np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")]), count=n, offset=84
+            )
             verts = rec["v"].reshape(-1, 3).astype(np.float64)
             return verts, np.arange(3 * n, dtype=np.int64).reshape(-1, 3)
     text = data.decode("latin-1")
     if not text.lstrip().lower().startswith("solid"):
         raise InputFileError(
             f"{display} is not an STL file: a binary STL of {len(data):,} bytes would need "
-            f"84 + 50 x (triangle count) bytes, and it does not start with 'solid' (ASCII STL)")
+            f"84 + 50 x (triangle count) bytes, and it does not start with 'solid' (ASCII STL)"
+        )
     coords = []
     for line in text.splitlines():
         parts = line.split()
@@ -118,8 +129,9 @@ def _parse_stl(data: bytes, display: str):
             except ValueError:
                 raise InputFileError(f"{display}: malformed STL vertex line {line.strip()!r}") from None
     if len(coords) % 3:
-        raise InputFileError(f"{display}: ASCII STL holds {len(coords)} vertices, not a multiple of 3 "
-                             "(a facet is truncated)")
+        raise InputFileError(
+            f"{display}: ASCII STL holds {len(coords)} vertices, not a multiple of 3 (a facet is truncated)"
+        )
     verts = np.asarray(coords, dtype=np.float64).reshape(-1, 3)
     return verts, np.arange(len(verts), dtype=np.int64).reshape(-1, 3)
 
@@ -203,19 +215,24 @@ def _parse_bytes(data: bytes, display: str, fmt: str | None):
 # ----------------------------------------------------------------------------- checks and repair
 def _check_refusals(vertices: np.ndarray, faces: np.ndarray, display: str, max_faces: int) -> None:
     if len(faces) == 0 or len(vertices) == 0:
-        raise MeshError(f"{display} holds no triangles ({len(vertices)} vertices, {len(faces)} faces); "
-                        "expected a triangle mesh")
+        raise MeshError(
+            f"{display} holds no triangles ({len(vertices)} vertices, {len(faces)} faces); expected a triangle mesh"
+        )
     if len(faces) > max_faces:
         raise ResourceLimitError(f"{display} holds {len(faces):,} triangles, over the limit of {max_faces:,}")
     lo, hi = int(faces.min()), int(faces.max())
     if lo < 0 or hi >= len(vertices):
         bad = int(np.count_nonzero(((faces < 0) | (faces >= len(vertices))).any(axis=1)))
-        raise MeshError(f"{display}: {bad} faces index missing vertices (indices in [{lo}, {hi}], "
-                        f"valid [0, {len(vertices) - 1}]); refused, the file is inconsistent")
+        raise MeshError(
+            f"{display}: {bad} faces index missing vertices (indices in [{lo}, {hi}], "
+            f"valid [0, {len(vertices) - 1}]); refused, the file is inconsistent"
+        )
     finite = np.isfinite(vertices).all(axis=1)
     if not finite.all():
-        raise MeshError(f"{display}: {int((~finite).sum())} of {len(vertices)} vertices have NaN or infinite "
-                        "coordinates; refused (their positions are unknown)")
+        raise MeshError(
+            f"{display}: {int((~finite).sum())} of {len(vertices)} vertices have NaN or infinite "
+            "coordinates; refused (their positions are unknown)"
+        )
 
 
 def _merge_coincident(vertices: np.ndarray):
@@ -256,8 +273,7 @@ def _orientation_flips(faces: np.ndarray):
     h1, h2 = order[0::2], order[1::2]
     same = he[h1, 0] == he[h2, 0]  # both traverse the edge the same way: one must flip
     f1, f2 = hface[h1], hface[h2]
-    n_comp, comp = connected_components(
-        coo_matrix((np.ones(len(f1), np.int8), (f1, f2)), shape=(m, m)), directed=False)
+    n_comp, comp = connected_components(coo_matrix((np.ones(len(f1), np.int8), (f1, f2)), shape=(m, m)), directed=False)
     # One BFS from a virtual root (node m) joined to the first face of every part.
     roots = np.unique(comp, return_index=True)[1]
     rows = np.r_[f1, f2, np.full(len(roots), m), roots]
@@ -380,8 +396,7 @@ def repair_mesh(vertices, faces, *, display: str = "mesh", max_faces: int = DEFA
     degenerate = repeated | zero_area
     rep["degenerate_faces_removed"] = int(degenerate.sum())
     if rep["degenerate_faces_removed"]:
-        actions.append(f"removed {rep['degenerate_faces_removed']:,} degenerate faces "
-                       "(a repeated vertex or zero area)")
+        actions.append(f"removed {rep['degenerate_faces_removed']:,} degenerate faces (a repeated vertex or zero area)")
     f = f[~degenerate]
 
     # Duplicates keep their first copy; the orientation pass below then fixes its winding.
@@ -397,8 +412,11 @@ def repair_mesh(vertices, faces, *, display: str = "mesh", max_faces: int = DEFA
             opposite = int(np.count_nonzero(~keep & (even != even[first][inv.ravel()])))
             removed = int(len(f) - len(first))
             rep["duplicate_faces_removed"] = removed
-            actions.append(f"removed {removed:,} duplicate faces (same three vertices"
-                           + (f"; {opposite:,} of them with the opposite winding" if opposite else "") + ")")
+            actions.append(
+                f"removed {removed:,} duplicate faces (same three vertices"
+                + (f"; {opposite:,} of them with the opposite winding" if opposite else "")
+                + ")"
+            )
             f = f[np.sort(first)]
     if len(f) == 0:
         raise MeshError(f"{display}: no triangles are left after removing degenerate and duplicate faces")
@@ -415,8 +433,10 @@ def repair_mesh(vertices, faces, *, display: str = "mesh", max_faces: int = DEFA
         f[flip] = f[flip][:, ::-1]
         actions.append(f"flipped {rep['faces_flipped']:,} faces to make the winding consistent")
     if conflicts:
-        warnings.append(f"{conflicts:,} edges cannot be oriented consistently (a non-orientable part, "
-                        "e.g. a Moebius strip); normals there are arbitrary")
+        warnings.append(
+            f"{conflicts:,} edges cannot be oriented consistently (a non-orientable part, "
+            "e.g. a Moebius strip); normals there are arbitrary"
+        )
 
     _, counts = edge_face_counts(f)
     n_nonmanifold = int(np.count_nonzero(counts > 2))
@@ -424,8 +444,10 @@ def repair_mesh(vertices, faces, *, display: str = "mesh", max_faces: int = DEFA
     nv_before = len(np.unique(f))
     v, f, _ = split_nonmanifold(v, f)
     if n_nonmanifold:
-        actions.append(f"split {n_nonmanifold:,} non-manifold edges (more than two faces) by duplicating "
-                       f"vertices ({len(v) - nv_before:,} added); the sheets that met there are now separate")
+        actions.append(
+            f"split {n_nonmanifold:,} non-manifold edges (more than two faces) by duplicating "
+            f"vertices ({len(v) - nv_before:,} added); the sheets that met there are now separate"
+        )
     rep["unused_vertices_removed"] = int(len(uniq) - nv_before)
     if rep["unused_vertices_removed"]:
         actions.append(f"removed {rep['unused_vertices_removed']:,} unused vertices")
@@ -438,8 +460,11 @@ def repair_mesh(vertices, faces, *, display: str = "mesh", max_faces: int = DEFA
     g = coo_matrix((np.ones(len(rows), np.int8), (rows, f.ravel())), shape=(len(f), len(v))).tocsr()
     n_parts, part_of_vertex = connected_components(g.T @ g, directed=False)
     part = part_of_vertex[f[:, 0]]
-    edges, inv_e, ecount = unique_rows(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1),
-                                       return_inverse=True, return_counts=True)
+    edges, inv_e, ecount = unique_rows(
+        np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1),
+        return_inverse=True,
+        return_counts=True,
+    )
     edge_part = np.tile(part, 3)
     open_part = np.zeros(n_parts, dtype=bool)
     open_part[edge_part[ecount[inv_e] != 2]] = True
@@ -458,8 +483,10 @@ def repair_mesh(vertices, faces, *, display: str = "mesh", max_faces: int = DEFA
     rep["parts"] = int(n_parts)
     rep["open_parts"] = int(open_parts)
     if topo["boundary_edges"]:
-        warnings.append(f"open surface: {topo['boundary_edges']:,} boundary edges in {open_parts} of {n_parts} "
-                        "parts; its volume is not defined and smoothing moves the boundary as a curve")
+        warnings.append(
+            f"open surface: {topo['boundary_edges']:,} boundary edges in {open_parts} of {n_parts} "
+            "parts; its volume is not defined and smoothing moves the boundary as a curve"
+        )
     rep["topology"] = topo
     rep["actions"] = actions
     rep["warnings"] = warnings
@@ -477,7 +504,7 @@ def file_frame(data: bytes, fmt: str) -> str | None:
         if len(data) >= 84 and len(data) == 84 + 50 * struct.unpack("<I", data[80:84])[0]:
             text = data[:80]
         else:
-            text = data[:data.find(b"\n")] if b"\n" in data[:4096] else data[:4096]
+            text = data[: data.find(b"\n")] if b"\n" in data[:4096] else data[:4096]
     elif fmt == "obj":
         lines = []
         for line in data[:65536].splitlines():
@@ -488,7 +515,7 @@ def file_frame(data: bytes, fmt: str) -> str | None:
         text = b"\n".join(lines)
     elif fmt == "ply":
         end = data.find(b"end_header")
-        head = data[:end if end >= 0 else 65536]
+        head = data[: end if end >= 0 else 65536]
         text = b"\n".join(ln for ln in head.splitlines() if ln.strip().startswith(b"comment"))
     else:
         return None
@@ -498,9 +525,16 @@ def file_frame(data: bytes, fmt: str) -> str | None:
     return min(found)[1] if found else None
 
 
-def load_mesh(source, *, fmt: str | None = None, name: str | None = None, frame: str | None = None,
-              require_watertight: bool = False, max_bytes: int = DEFAULT_MAX_MESH_BYTES,
-              max_faces: int = DEFAULT_MAX_FACES) -> Mesh:
+def load_mesh(
+    source,
+    *,
+    fmt: str | None = None,
+    name: str | None = None,
+    frame: str | None = None,
+    require_watertight: bool = False,
+    max_bytes: int = DEFAULT_MAX_MESH_BYTES,
+    max_faces: int = DEFAULT_MAX_FACES,
+) -> Mesh:
     """Load an uploaded STL, OBJ or PLY mesh, refusing or repairing what is wrong.
 
     Parameters
@@ -545,8 +579,9 @@ def load_mesh(source, *, fmt: str | None = None, name: str | None = None, frame:
     if frame is not None:
         frame = str(frame).upper()
         if frame not in ("RAS", "LPS"):
-            raise ParameterError(f"unknown coordinate frame {frame!r}; expected 'RAS', 'LPS' or None "
-                                 "(the frame the file names)")
+            raise ParameterError(
+                f"unknown coordinate frame {frame!r}; expected 'RAS', 'LPS' or None (the frame the file names)"
+            )
     data, display = _read_source(source, max_bytes)
     vertices, faces, fmt, display = _parse_bytes(data, display, fmt)
     safe_display = display if display == "uploaded mesh" else sanitize_name(display, default="mesh")
@@ -554,15 +589,19 @@ def load_mesh(source, *, fmt: str | None = None, name: str | None = None, frame:
     if frame is None:
         frame, frame_source = (tagged, "file") if tagged else ("RAS", "default")
     elif tagged is not None and tagged != frame:
-        raise ParameterError(f"{safe_display} names its frame SPACE={tagged}, but frame={frame!r} was given; "
-                             "leave frame out to use the file's, or give the one the file names")
+        raise ParameterError(
+            f"{safe_display} names its frame SPACE={tagged}, but frame={frame!r} was given; "
+            "leave frame out to use the file's, or give the one the file names"
+        )
     else:
         frame_source = "argument"
     diagnosis = repair_report(vertices, faces)
     v, f, rep = repair_mesh(vertices, faces, display=safe_display, max_faces=max_faces)
     if require_watertight and not rep["topology"]["watertight"]:
-        raise MeshError(f"{safe_display} is not watertight after repair "
-                        f"({rep['topology']['boundary_edges']} boundary edges); a closed surface is required")
+        raise MeshError(
+            f"{safe_display} is not watertight after repair "
+            f"({rep['topology']['boundary_edges']} boundary edges); a closed surface is required"
+        )
     if frame == "LPS":
         v = to_frame(v, "LPS")  # the LPS<->RAS map is its own inverse
     if name is None:
@@ -571,7 +610,16 @@ def load_mesh(source, *, fmt: str | None = None, name: str | None = None, frame:
             if stem.lower().endswith(suf):
                 stem = stem[: -len(suf)]
         name = stem if display != "uploaded mesh" else "mesh"
-    return Mesh(v, f, name=sanitize_name(name, default="mesh"),
-                meta={"source_format": fmt, "filename": safe_display, "frame_in": frame,
-                      "frame_source": frame_source,
-                      "repair": rep, "diagnosis": diagnosis})
+    return Mesh(
+        v,
+        f,
+        name=sanitize_name(name, default="mesh"),
+        meta={
+            "source_format": fmt,
+            "filename": safe_display,
+            "frame_in": frame,
+            "frame_source": frame_source,
+            "repair": rep,
+            "diagnosis": diagnosis,
+        },
+    )

@@ -78,8 +78,7 @@ def mesh_to_bytes(mesh: Mesh, fmt: str = "stl", *, frame: str = "RAS") -> bytes:
         comment = f"comment {label}\n".encode("ascii", errors="replace")
         data = data[:first] + comment + data[first:]
     else:
-        text = trimesh.exchange.obj.export_obj(tm, include_normals=False, include_texture=False,
-                                               header=label)
+        text = trimesh.exchange.obj.export_obj(tm, include_normals=False, include_texture=False, header=label)
         data = text.encode("utf-8")
     return bytes(data)
 
@@ -139,7 +138,11 @@ def export(mesh: Mesh, path_or_format, *, frame: str = "RAS"):
     -------
     bytes or pathlib.Path
     """
-    if isinstance(path_or_format, str) and path_or_format.lower().lstrip(".") in FORMATS and not os.sep in path_or_format:
+    if (
+        isinstance(path_or_format, str)
+        and path_or_format.lower().lstrip(".") in FORMATS
+        and os.sep not in path_or_format
+    ):
         return mesh_to_bytes(mesh, path_or_format, frame=frame)
     path = Path(path_or_format)
     fmt = path.suffix.lower().lstrip(".")

@@ -31,10 +31,10 @@ from meshsmooth.core.errors import (
     ParameterError,
     ResourceLimitError,
 )
-from meshsmooth.core.naming import case_name_from_filename, sanitize_name
-from meshsmooth.io.nifti_transforms import AFFINE_CHOICES, check_affine_choice, transform_choices
-from meshsmooth.core.volume import LabelVolume, validate_affine
 from meshsmooth.core.kernels import exact_uint8, exact_uint8_into, numba_enabled
+from meshsmooth.core.naming import case_name_from_filename, sanitize_name
+from meshsmooth.core.volume import LabelVolume, validate_affine
+from meshsmooth.io.nifti_transforms import AFFINE_CHOICES, check_affine_choice, transform_choices
 
 __all__ = ["load_labels", "DEFAULT_MAX_BYTES", "LABEL_TOLERANCE"]
 
@@ -76,9 +76,7 @@ def _read_source(source, max_bytes: int) -> tuple[bytes, str]:
         raise InputFileError(f"not a file: {path} (expected a .nii or .nii.gz label map)")
     size = path.stat().st_size
     if size > max_bytes:
-        raise ResourceLimitError(
-            f"{path.name} is {_mib(size)} on disk, over the {_mib(max_bytes)} limit of one image"
-        )
+        raise ResourceLimitError(f"{path.name} is {_mib(size)} on disk, over the {_mib(max_bytes)} limit of one image")
     return path.read_bytes(), path.name
 
 
@@ -146,7 +144,7 @@ class _Inflater:
             if not self._tail:
                 if self._pos >= len(self._view):
                     break
-                self._tail = self._view[self._pos:self._pos + _STREAM_INPUT]
+                self._tail = self._view[self._pos : self._pos + _STREAM_INPUT]
                 self._pos += _STREAM_INPUT
             piece = self._d.decompress(self._tail, k - got)
             self._tail = self._d.unconsumed_tail
@@ -161,7 +159,7 @@ class _Inflater:
 
     def next_member_follows(self) -> bool:
         """After the end of the member: whether the bytes after it start another one."""
-        after = self._d.unused_data + bytes(self._view[self._pos:self._pos + 2])
+        after = self._d.unused_data + bytes(self._view[self._pos : self._pos + 2])
         return after.startswith(_GZIP_MAGIC)
 
 
@@ -217,9 +215,13 @@ def _inflate_small_labels(data: bytes, max_bytes: int, display: str):
         offset = int(header["vox_offset"])
         dtype = np.dtype(header.get_data_dtype())
         slope, inter = header.get_slope_inter()
-        if (slope not in (None, 1.0) or inter not in (None, 0.0) or not dtype.isnative
-                or not (dtype.kind == "f" or (dtype.kind in "iu" and dtype.itemsize == 1))
-                or offset < klass.header_class.sizeof_hdr):
+        if (
+            slope not in (None, 1.0)
+            or inter not in (None, 0.0)
+            or not dtype.isnative
+            or not (dtype.kind == "f" or (dtype.kind in "iu" and dtype.itemsize == 1))
+            or offset < klass.header_class.sizeof_hdr
+        ):
             return None
         shape = _check_dims(header, display, max_bytes, 1 << 62)  # the data's length is checked below
         img = klass.from_bytes(head)
@@ -240,9 +242,9 @@ def _inflate_small_labels(data: bytes, max_bytes: int, display: str):
             count = len(piece) // size
             if count == 0:
                 return None  # the stream ended before the data did
-            if not exact_uint8_into(np.frombuffer(piece, dtype, count), out[done:done + count]):
+            if not exact_uint8_into(np.frombuffer(piece, dtype, count), out[done : done + count]):
                 return None
-            carry = piece[count * size:]
+            carry = piece[count * size :]
             done += count
         # The rest of the member (normally nothing) must inflate, within the budget.
         total += extra
@@ -263,9 +265,7 @@ def _parse_header(raw: bytes, display: str):
     import nibabel as nib
 
     if len(raw) < 348:
-        raise InputFileError(
-            f"{display} is too short to be NIfTI ({len(raw)} bytes; a NIfTI-1 header alone is 348)"
-        )
+        raise InputFileError(f"{display} is too short to be NIfTI ({len(raw)} bytes; a NIfTI-1 header alone is 348)")
     kind = _header_size(raw)
     if kind is not None and kind[1] == 348:
         magic = raw[344:348]
@@ -275,9 +275,7 @@ def _parse_header(raw: bytes, display: str):
                 "ANALYZE 7.5 and other formats are not supported, expected NIfTI-1/2"
             )
         if magic == b"ni1\x00":
-            raise InputFileError(
-                f"{display} is a two-file NIfTI (.hdr/.img) header; upload a single .nii or .nii.gz"
-            )
+            raise InputFileError(f"{display} is a two-file NIfTI (.hdr/.img) header; upload a single .nii or .nii.gz")
         klass = nib.Nifti1Image
     elif kind is not None:
         if len(raw) < 540:
@@ -342,9 +340,7 @@ def _check_dims(header, display: str, max_bytes: int, raw_len: int) -> tuple:
     if any(s < 1 for s in shape):
         raise InputFileError(f"{display} header declares a non-positive size {shape}")
     if ndim < 3:
-        raise LabelMapError(
-            f"{display} is a {ndim}D image of shape {shape}; expected a 3D label map (i, j, k)"
-        )
+        raise LabelMapError(f"{display} is a {ndim}D image of shape {shape}; expected a 3D label map (i, j, k)")
     extra = shape[3:]
     if any(s != 1 for s in extra):
         raise LabelMapError(
@@ -436,8 +432,9 @@ def load_labels(
     if len(data) == 0:
         raise InputFileError(f"{display} is empty (0 bytes); expected a .nii or .nii.gz label map")
     digest = hashlib.sha256(data).hexdigest()
-    streamed = (_inflate_small_labels(data, max_bytes, display)
-                if data[:2] == _GZIP_MAGIC and threshold is None else None)
+    streamed = (
+        _inflate_small_labels(data, max_bytes, display) if data[:2] == _GZIP_MAGIC and threshold is None else None
+    )
     if streamed is not None:
         klass, header, shape, img, labels = streamed
         del data
@@ -477,8 +474,11 @@ def load_labels(
         if not (np.all(np.isfinite(sizes)) and np.all(sizes != 0)):
             raise AffineError(
                 f"{display} declares voxel sizes (pixdim) {' x '.join(f'{x:g}' for x in sizes)} mm and "
-                + ("no sform, so its affine would be built from them" if affine == "auto" else
-                   f"affine={affine!r} builds its affine from them")
+                + (
+                    "no sform, so its affine would be built from them"
+                    if affine == "auto"
+                    else f"affine={affine!r} builds its affine from them"
+                )
                 + "; expected three non-zero sizes in mm"
             )
     chosen = validate_affine(chosen, name=f"{display} affine")
@@ -566,8 +566,7 @@ def _to_integer_labels(arr: np.ndarray, display: str, threshold: float | None) -
             n_nan = int(np.isnan(arr).sum())
             n_inf = int((~finite).sum()) - n_nan
             raise LabelMapError(
-                f"{display} holds {n_nan:,} NaN and {n_inf:,} infinite voxels; "
-                "expected finite integer labels"
+                f"{display} holds {n_nan:,} NaN and {n_inf:,} infinite voxels; expected finite integer labels"
             )
         rounded = np.rint(arr)
         dev = np.abs(arr - rounded)
@@ -584,8 +583,7 @@ def _to_integer_labels(arr: np.ndarray, display: str, threshold: float | None) -
             )
             raise LabelMapError(
                 f"{display} is not an integer label map: {n_bad:,} voxels are further than "
-                f"{LABEL_TOLERANCE} from an integer (worst {worst:.3g}, values in [{lo:.4g}, {hi:.4g}])."
-                + hint
+                f"{LABEL_TOLERANCE} from an integer (worst {worst:.3g}, values in [{lo:.4g}, {hi:.4g}])." + hint
             )
         arr = rounded
     lo = arr.min()

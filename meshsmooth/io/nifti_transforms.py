@@ -14,8 +14,8 @@ the voxel sizes and an offset), or neither. Tools pick differently:
   (scanner), or the two agree to 1e-4; otherwise the qform. They then keep only
   the chosen matrix's directions and read the voxel sizes from ``pixdim``
   (reversing an axis whose ``pixdim`` is negative), and with neither transform
-  they put the first voxel at the origin with identity directions in LPS. Where neither rule gives a transform without shear, ITK
-  refuses the file.
+  they put the first voxel at the origin with identity directions in LPS. Where neither rule gives
+  a transform without shear, ITK refuses the file.
 
 So one file can be placed in two places: an sform of code 2 (aligned, what SPM
 and FSL registration write) that differs from a code-1 qform is used by
@@ -34,8 +34,15 @@ import numpy as np
 
 from meshsmooth.core.errors import AffineError, ParameterError
 
-__all__ = ["AFFINE_CHOICES", "DISAGREE_MM", "TransformChoices", "check_affine_choice", "transform_choices",
-           "itk_transform", "max_apart"]
+__all__ = [
+    "AFFINE_CHOICES",
+    "DISAGREE_MM",
+    "TransformChoices",
+    "check_affine_choice",
+    "transform_choices",
+    "itk_transform",
+    "max_apart",
+]
 
 #: Values of ``load_labels(affine=...)`` and of the CLI's ``--affine``.
 AFFINE_CHOICES = ("auto", "sform", "qform", "itk")
@@ -73,8 +80,11 @@ def _orthonormal_without_skew(m: np.ndarray) -> bool:
 def _elementwise_similar(a: np.ndarray, b: np.ndarray) -> bool:
     """ITK's first test of "sform and qform agree": 1e-5 per element of the 3 x 3 part,
     1e-7 in all on the offsets and on the bottom rows."""
-    return bool(np.all(np.abs(a[:3, :3] - b[:3, :3]) <= 1e-5) and np.abs(a[:3, 3] - b[:3, 3]).sum() <= 1e-7
-                and np.abs(a[3] - b[3]).sum() <= 1e-7)
+    return bool(
+        np.all(np.abs(a[:3, :3] - b[:3, :3]) <= 1e-5)
+        and np.abs(a[:3, 3] - b[:3, 3]).sum() <= 1e-7
+        and np.abs(a[3] - b[3]).sum() <= 1e-7
+    )
 
 
 def _svd_similar(a: np.ndarray, b: np.ndarray) -> bool:
@@ -83,8 +93,12 @@ def _svd_similar(a: np.ndarray, b: np.ndarray) -> bool:
     ua, sa, _ = np.linalg.svd(a[:3, :3])
     ub, sb, _ = np.linalg.svd(b[:3, :3])
     rot = ua @ np.linalg.inv(ub)
-    return bool(np.all(np.abs(rot - np.eye(3)) <= 1e-4) and np.all(np.abs(sa - sb) <= 1e-4)
-                and np.all(np.abs(a[:3, 3] - b[:3, 3]) <= 1e-4) and np.all(np.abs(a[3] - b[3]) <= 1e-4))
+    return bool(
+        np.all(np.abs(rot - np.eye(3)) <= 1e-4)
+        and np.all(np.abs(sa - sb) <= 1e-4)
+        and np.all(np.abs(a[:3, 3] - b[:3, 3]) <= 1e-4)
+        and np.all(np.abs(a[3] - b[3]) <= 1e-4)
+    )
 
 
 def itk_transform(sform, sform_code: int, qform, qform_code: int, pixdim) -> tuple:
@@ -137,8 +151,9 @@ def itk_transform(sform, sform_code: int, qform, qform_code: int, pixdim) -> tup
 
 def max_apart(a: np.ndarray, b: np.ndarray, shape) -> float:
     """Largest distance (mm) between where ``a`` and ``b`` put a voxel centre of the grid."""
-    corners = np.array([[i, j, k, 1.0] for i in (0, shape[0] - 1) for j in (0, shape[1] - 1)
-                        for k in (0, shape[2] - 1)])
+    corners = np.array(
+        [[i, j, k, 1.0] for i in (0, shape[0] - 1) for j in (0, shape[1] - 1) for k in (0, shape[2] - 1)]
+    )
     with np.errstate(invalid="ignore", over="ignore"):  # a nan transform (above): nan, no warning
         return float(np.max(np.linalg.norm((corners @ (a - b).T)[:, :3], axis=1)))
 
@@ -168,9 +183,12 @@ class TransformChoices:
         """``(affine, source)`` for ``choice`` in :data:`AFFINE_CHOICES`, or raise."""
         check_affine_choice(choice)
         if choice not in self.affines:
-            why = {"auto": self.sources["auto"],
-                   "sform": "it has no sform (sform_code 0)", "qform": "it has no qform (qform_code 0)",
-                   "itk": f"ITK-based tools cannot read its transform: {self.sources['itk']}"}[choice]
+            why = {
+                "auto": self.sources["auto"],
+                "sform": "it has no sform (sform_code 0)",
+                "qform": "it has no qform (qform_code 0)",
+                "itk": f"ITK-based tools cannot read its transform: {self.sources['itk']}",
+            }[choice]
             others = ", ".join(repr(c) for c in AFFINE_CHOICES if c in self.affines)
             raise AffineError(f"{display}: affine={choice!r} is not available, {why}; expected one of {others}")
         source = self.sources.get(choice, choice)
@@ -188,12 +206,16 @@ class TransformChoices:
         if "auto" not in self.affines:
             notes.append(f"{display}: {placed}; nibabel's default cannot place them: {self.sources['auto']}")
         elif (d := max_apart(chosen, self.affines["auto"], shape)) > DISAGREE_MM:
-            notes.append(f"{display}: {placed}, up to {d:.3g} mm from where nibabel's default "
-                         f"(its {self.sources['auto']}) puts them")
+            notes.append(
+                f"{display}: {placed}, up to {d:.3g} mm from where nibabel's default "
+                f"(its {self.sources['auto']}) puts them"
+            )
         if choice != "itk" and "itk" in self.affines:
             if (d := max_apart(chosen, self.affines["itk"], shape)) > DISAGREE_MM:
-                notes.append(f"{display}: 3D Slicer and other ITK-based tools place the voxels up to {d:.3g} mm "
-                             f"from there (by its {self.sources['itk']}; choose affine 'itk' to match them)")
+                notes.append(
+                    f"{display}: 3D Slicer and other ITK-based tools place the voxels up to {d:.3g} mm "
+                    f"from there (by its {self.sources['itk']}; choose affine 'itk' to match them)"
+                )
         return notes
 
 
@@ -256,18 +278,25 @@ def transform_choices(header, shape, display: str = "the file") -> TransformChoi
             f"{display} has no voxel-to-world transform (sform and qform codes 0): meshsmooth places its "
             "voxels by their sizes, centred, as nibabel does; 3D Slicer and other ITK-based tools put the "
             f"first voxel at the origin {axes}, so meshes will not overlay the image "
-            "there (choose affine 'itk' to match them). Which side is the patient's left is not known.")
+            "there (choose affine 'itk' to match them). Which side is the patient's left is not known."
+        )
     elif sform is not None and qform is not None and (d := max_apart(sform, qform, shape)) > DISAGREE_MM:
-        users = ("3D Slicer and other ITK-based tools use the sform too; tools that read the qform "
-                 "(ITK before 5.2, for one) place the image elsewhere" if itk_source == "sform" else
-                 "3D Slicer and other ITK-based tools use the qform for this file, so meshes will not "
-                 "overlay the image there (choose affine 'qform' to match them)")
+        users = (
+            "3D Slicer and other ITK-based tools use the sform too; tools that read the qform "
+            "(ITK before 5.2, for one) place the image elsewhere"
+            if itk_source == "sform"
+            else "3D Slicer and other ITK-based tools use the qform for this file, so meshes will not "
+            "overlay the image there (choose affine 'qform' to match them)"
+        )
         warnings.append(
             f"{display}: its sform ({_code_name(s_code)}) and qform ({_code_name(q_code)}) place voxels up "
-            f"to {d:.3g} mm apart. meshsmooth uses the sform, as nibabel and FSL do; {users}.")
+            f"to {d:.3g} mm apart. meshsmooth uses the sform, as nibabel and FSL do; {users}."
+        )
     if broken_qform is not None:
-        warnings.append(f"{display}: its qform cannot be read ({broken_qform}), so it is ignored; tools that "
-                        "read it may place the image elsewhere.")
+        warnings.append(
+            f"{display}: its qform cannot be read ({broken_qform}), so it is ignored; tools that "
+            "read it may place the image elsewhere."
+        )
     if itk is None:
         warnings.append(f"{display}: 3D Slicer and other ITK-based tools cannot read this file: {itk_source}.")
     elif "auto" in affines and auto_source != "none" and not (warnings and itk_source != auto_source):
@@ -279,7 +308,8 @@ def transform_choices(header, shape, display: str = "the file") -> TransformChoi
                 f"{display}: its {auto_source} gives voxels of {sizes} mm, but ITK-based tools such as 3D "
                 f"Slicer take its directions only, read the voxel sizes "
                 f"{' x '.join(f'{x:g}' for x in pixdim)} mm from pixdim{flips}, placing voxels up to "
-                f"{d:.3g} mm from where meshsmooth does (choose affine 'itk' to match them).")
+                f"{d:.3g} mm from where meshsmooth does (choose affine 'itk' to match them)."
+            )
     if "auto" not in affines:
         warnings.append(f"{display}: {auto_source}; affine 'itk' reads it as 3D Slicer does.")
     return TransformChoices(affines=affines, sources=sources, warnings=warnings)

@@ -54,8 +54,11 @@ def _orient(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
     vx, vy, vz = cx - ax, cy - ay, cz - az
     wx, wy, wz = dx - ax, dy - ay, dz - az
     det = (uy * vz - uz * vy) * wx + (uz * vx - ux * vz) * wy + (ux * vy - uy * vx) * wz
-    perm = ((abs(uy * vz) + abs(uz * vy)) * abs(wx) + (abs(uz * vx) + abs(ux * vz)) * abs(wy)
-            + (abs(ux * vy) + abs(uy * vx)) * abs(wz))
+    perm = (
+        (abs(uy * vz) + abs(uz * vy)) * abs(wx)
+        + (abs(uz * vx) + abs(ux * vz)) * abs(wy)
+        + (abs(ux * vy) + abs(uy * vx)) * abs(wz)
+    )
     if det > ORIENT_ERRBOUND * perm:
         return sign
     if -det > ORIENT_ERRBOUND * perm:
@@ -65,18 +68,23 @@ def _orient(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
 
 @numba.njit(**_JIT)
 def _segment_crosses(v, p, q, a, b, c):
-    s1 = _orient(v[a, 0], v[a, 1], v[a, 2], v[b, 0], v[b, 1], v[b, 2],
-                 v[c, 0], v[c, 1], v[c, 2], v[p, 0], v[p, 1], v[p, 2])
-    s2 = _orient(v[a, 0], v[a, 1], v[a, 2], v[b, 0], v[b, 1], v[b, 2],
-                 v[c, 0], v[c, 1], v[c, 2], v[q, 0], v[q, 1], v[q, 2])
+    s1 = _orient(
+        v[a, 0], v[a, 1], v[a, 2], v[b, 0], v[b, 1], v[b, 2], v[c, 0], v[c, 1], v[c, 2], v[p, 0], v[p, 1], v[p, 2]
+    )
+    s2 = _orient(
+        v[a, 0], v[a, 1], v[a, 2], v[b, 0], v[b, 1], v[b, 2], v[c, 0], v[c, 1], v[c, 2], v[q, 0], v[q, 1], v[q, 2]
+    )
     if not s1 * s2 < 0:
         return False
-    o1 = _orient(v[p, 0], v[p, 1], v[p, 2], v[q, 0], v[q, 1], v[q, 2],
-                 v[a, 0], v[a, 1], v[a, 2], v[b, 0], v[b, 1], v[b, 2])
-    o2 = _orient(v[p, 0], v[p, 1], v[p, 2], v[q, 0], v[q, 1], v[q, 2],
-                 v[b, 0], v[b, 1], v[b, 2], v[c, 0], v[c, 1], v[c, 2])
-    o3 = _orient(v[p, 0], v[p, 1], v[p, 2], v[q, 0], v[q, 1], v[q, 2],
-                 v[c, 0], v[c, 1], v[c, 2], v[a, 0], v[a, 1], v[a, 2])
+    o1 = _orient(
+        v[p, 0], v[p, 1], v[p, 2], v[q, 0], v[q, 1], v[q, 2], v[a, 0], v[a, 1], v[a, 2], v[b, 0], v[b, 1], v[b, 2]
+    )
+    o2 = _orient(
+        v[p, 0], v[p, 1], v[p, 2], v[q, 0], v[q, 1], v[q, 2], v[b, 0], v[b, 1], v[b, 2], v[c, 0], v[c, 1], v[c, 2]
+    )
+    o3 = _orient(
+        v[p, 0], v[p, 1], v[p, 2], v[q, 0], v[q, 1], v[q, 2], v[c, 0], v[c, 1], v[c, 2], v[a, 0], v[a, 1], v[a, 2]
+    )
     return (o1 > 0 and o2 > 0 and o3 > 0) or (o1 < 0 and o2 < 0 and o3 < 0)
 
 
@@ -208,8 +216,7 @@ def _self_intersection_count(v, f, bmin, bmax, lo, indptr, items, dims):
                     break
                 if (mask[i] | mask[j]) != 7:
                     continue
-                if box[i, 1] > box[j, 4] or box[j, 1] > box[i, 4] or box[i, 2] > box[j, 5] \
-                        or box[j, 2] > box[i, 5]:
+                if box[i, 1] > box[j, 4] or box[j, 1] > box[i, 4] or box[i, 2] > box[j, 5] or box[j, 2] > box[i, 5]:
                     continue
                 shared = False
                 for a in range(3):
@@ -231,8 +238,7 @@ def _self_intersection_count(v, f, bmin, bmax, lo, indptr, items, dims):
     return counts, box, mask, fv
 
 
-self_intersection_count_serial, self_intersection_count_parallel = \
-    jit_serial_and_parallel(_self_intersection_count)
+self_intersection_count_serial, self_intersection_count_parallel = jit_serial_and_parallel(_self_intersection_count)
 
 
 @numba.njit(**_JIT)
@@ -417,8 +423,9 @@ def curvature_finish(area, angle_sum, nsum, lap, boundary):
             normals[i, 1] = nsum[i, 1] / nn
             normals[i, 2] = nsum[i, 2] / nn
         if area[i] > 0 and not boundary[i]:
-            mean[i] = (lap[i, 0] * normals[i, 0] + lap[i, 1] * normals[i, 1]
-                       + lap[i, 2] * normals[i, 2]) / (4.0 * area[i])
+            mean[i] = (lap[i, 0] * normals[i, 0] + lap[i, 1] * normals[i, 1] + lap[i, 2] * normals[i, 2]) / (
+                4.0 * area[i]
+            )
             gauss[i] = defect[i] / area[i]
         else:
             mean[i] = np.nan

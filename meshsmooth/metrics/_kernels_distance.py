@@ -207,15 +207,18 @@ def _grid_nearest(points, tris, boxes, indptr, items, origin, h, dims):
                 for y in range(y0, y1 + 1):
                     if abs(x - cx) == r or abs(y - cy) == r:
                         for z in range(z0, z1 + 1):
-                            best, arg = _visit_cell(px, py, pz, tris, boxes, indptr, items,
-                                                    (x * ny + y) * nz + z, best, arg)
+                            best, arg = _visit_cell(
+                                px, py, pz, tris, boxes, indptr, items, (x * ny + y) * nz + z, best, arg
+                            )
                     else:
                         if cz - r >= 0:
-                            best, arg = _visit_cell(px, py, pz, tris, boxes, indptr, items,
-                                                    (x * ny + y) * nz + cz - r, best, arg)
+                            best, arg = _visit_cell(
+                                px, py, pz, tris, boxes, indptr, items, (x * ny + y) * nz + cz - r, best, arg
+                            )
                         if r > 0 and cz + r <= nz - 1:
-                            best, arg = _visit_cell(px, py, pz, tris, boxes, indptr, items,
-                                                    (x * ny + y) * nz + cz + r, best, arg)
+                            best, arg = _visit_cell(
+                                px, py, pz, tris, boxes, indptr, items, (x * ny + y) * nz + cz + r, best, arg
+                            )
             if best == np.inf:
                 r += 1
                 if r > r0 + nx + ny + nz:
@@ -233,8 +236,7 @@ def _grid_nearest(points, tris, boxes, indptr, items, origin, h, dims):
                 for z in range(bz0, bz1 + 1):
                     if abs(x - cx) <= r and abs(y - cy) <= r and abs(z - cz) <= r:
                         continue
-                    best, arg = _visit_cell(px, py, pz, tris, boxes, indptr, items,
-                                            (x * ny + y) * nz + z, best, arg)
+                    best, arg = _visit_cell(px, py, pz, tris, boxes, indptr, items, (x * ny + y) * nz + z, best, arg)
         out_d[i] = best
         out_t[i] = arg
     return out_d, out_t

@@ -42,8 +42,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshsmooth.metrics.quality import _as_arrays, compute_face_geometry, compute_triangle_quality, DEGENERATE_RTOL, FaceGeometry
 from meshsmooth.core.compiled import numba_selected
+from meshsmooth.metrics.quality import (
+    DEGENERATE_RTOL,
+    FaceGeometry,
+    _as_arrays,
+    compute_face_geometry,
+    compute_triangle_quality,
+)
 
 __all__ = [
     "Curvature",
@@ -96,9 +102,7 @@ def _geometry(vertices, faces, geometry, backend="auto"):
     v, f = _as_arrays(vertices, faces)
     g = geometry if geometry is not None else compute_face_geometry(v, f, backend=backend)
     if len(g.double_areas) != len(f):
-        raise ValueError(
-            f"geometry was computed for {len(g.double_areas)} faces, but faces has {len(f)}"
-        )
+        raise ValueError(f"geometry was computed for {len(g.double_areas)} faces, but faces has {len(f)}")
     return v, f, g
 
 
@@ -107,8 +111,7 @@ def _scatter(f, values, n):
     return np.bincount(f.ravel(), weights=np.asarray(values, np.float64).ravel(), minlength=n)
 
 
-def compute_mixed_areas(vertices: np.ndarray, faces: np.ndarray, *,
-                        geometry: FaceGeometry | None = None) -> np.ndarray:
+def compute_mixed_areas(vertices: np.ndarray, faces: np.ndarray, *, geometry: FaceGeometry | None = None) -> np.ndarray:
     """Meyer's mixed Voronoi area of every vertex.
 
     Returns
@@ -117,7 +120,7 @@ def compute_mixed_areas(vertices: np.ndarray, faces: np.ndarray, *,
         mm^2; sums to the total surface area; 0 for unused vertices.
     """
     v, f, g = _geometry(vertices, faces, geometry)
-    sq = g.edge_lengths ** 2
+    sq = g.edge_lengths**2
     cot = g.cotangents
     area = g.areas
     # Voronoi share of corner k: edges k-(k+1) (opposite k+2) and k-(k+2) (opposite k+1).
@@ -129,8 +132,9 @@ def compute_mixed_areas(vertices: np.ndarray, faces: np.ndarray, *,
     return _scatter(f, corner_area, len(v))
 
 
-def compute_angle_defects(vertices: np.ndarray, faces: np.ndarray, *,
-                          geometry: FaceGeometry | None = None) -> np.ndarray:
+def compute_angle_defects(
+    vertices: np.ndarray, faces: np.ndarray, *, geometry: FaceGeometry | None = None
+) -> np.ndarray:
     """Angle defect ``2 pi - sum of corner angles`` at every vertex, radians.
 
     On a closed mesh the defects sum to ``2 pi chi`` (discrete Gauss-Bonnet) to
@@ -140,8 +144,9 @@ def compute_angle_defects(vertices: np.ndarray, faces: np.ndarray, *,
     return 2.0 * np.pi - _scatter(f, g.angles, len(v))
 
 
-def compute_vertex_normals(vertices: np.ndarray, faces: np.ndarray, *,
-                           geometry: FaceGeometry | None = None) -> np.ndarray:
+def compute_vertex_normals(
+    vertices: np.ndarray, faces: np.ndarray, *, geometry: FaceGeometry | None = None
+) -> np.ndarray:
     """Unit area-weighted vertex normals.
 
     Returns
@@ -152,8 +157,9 @@ def compute_vertex_normals(vertices: np.ndarray, faces: np.ndarray, *,
     """
     v, f, g = _geometry(vertices, faces, geometry)
     weighted = g.normals * g.double_areas[:, None]
-    acc = np.stack([np.bincount(f.ravel(), weights=np.repeat(weighted[:, d], 3),
-                                minlength=len(v)) for d in range(3)], axis=1)
+    acc = np.stack(
+        [np.bincount(f.ravel(), weights=np.repeat(weighted[:, d], 3), minlength=len(v)) for d in range(3)], axis=1
+    )
     norm = np.sqrt(np.einsum("ij,ij->i", acc, acc))
     out = np.zeros_like(acc)
     ok = norm > 0
@@ -197,10 +203,14 @@ def find_boundary_vertices(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     return flags
 
 
-def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
-                      geometry: FaceGeometry | None = None,
-                      boundary: np.ndarray | None = None,
-                      backend: str = "auto") -> Curvature:
+def compute_curvature(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    geometry: FaceGeometry | None = None,
+    boundary: np.ndarray | None = None,
+    backend: str = "auto",
+) -> Curvature:
     """Mean and Gaussian curvature at every vertex (Meyer et al. 2003).
 
     Parameters
@@ -245,8 +255,9 @@ def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
         flat_b = f[:, [2, 0, 1]]
         for d in range(3):
             diff = (v[flat_a, d] - v[flat_b, d]) * g.cotangents
-            lap[:, d] = (np.bincount(flat_a.ravel(), weights=diff.ravel(), minlength=n)
-                         - np.bincount(flat_b.ravel(), weights=diff.ravel(), minlength=n))
+            lap[:, d] = np.bincount(flat_a.ravel(), weights=diff.ravel(), minlength=n) - np.bincount(
+                flat_b.ravel(), weights=diff.ravel(), minlength=n
+            )
         if boundary is None:
             boundary = find_boundary_vertices(f, n)
     ok = (area > 0) & ~boundary
@@ -254,8 +265,9 @@ def compute_curvature(vertices: np.ndarray, faces: np.ndarray, *,
     gauss = np.full(n, np.nan)
     mean[ok] = np.einsum("ij,ij->i", lap[ok], normals[ok]) / (4.0 * area[ok])
     gauss[ok] = defect[ok] / area[ok]
-    return Curvature(mean=mean, gaussian=gauss, mixed_area=area, angle_defect=defect,
-                     normals=normals, boundary=boundary)
+    return Curvature(
+        mean=mean, gaussian=gauss, mixed_area=area, angle_defect=defect, normals=normals, boundary=boundary
+    )
 
 
 def _checked_boundary(boundary, n):
@@ -279,13 +291,15 @@ def _curvature_numba(vertices, faces, boundary, with_quality):
     if boundary is None:
         boundary = open_fan_vertices(fc, len(v))
     mean, gauss, defect, normals = curvature_finish(area, angle_sum, nsum, lap, boundary)
-    curv = Curvature(mean=mean, gaussian=gauss, mixed_area=area, angle_defect=defect,
-                     normals=normals, boundary=boundary)
+    curv = Curvature(
+        mean=mean, gaussian=gauss, mixed_area=area, angle_defect=defect, normals=normals, boundary=boundary
+    )
     return (curv, ar, amin) if with_quality else (curv, None, None)
 
 
-def compute_curvature_and_quality(vertices: np.ndarray, faces: np.ndarray, *,
-                          boundary: np.ndarray | None = None, backend: str = "auto"):
+def compute_curvature_and_quality(
+    vertices: np.ndarray, faces: np.ndarray, *, boundary: np.ndarray | None = None, backend: str = "auto"
+):
     """:func:`compute_curvature` and :func:`meshsmooth.metrics.quality.compute_triangle_quality` together.
 
     The compiled path computes both in one pass over the faces (the per-face
@@ -305,9 +319,9 @@ def compute_curvature_and_quality(vertices: np.ndarray, faces: np.ndarray, *,
     return compute_curvature(vertices, faces, boundary=boundary, backend=backend), ar, amin
 
 
-def compute_mean_curvature(vertices: np.ndarray, faces: np.ndarray, *,
-                           geometry: FaceGeometry | None = None,
-                           backend: str = "auto") -> np.ndarray:
+def compute_mean_curvature(
+    vertices: np.ndarray, faces: np.ndarray, *, geometry: FaceGeometry | None = None, backend: str = "auto"
+) -> np.ndarray:
     """Mean curvature H at every vertex, 1/mm (NaN at boundary vertices).
 
     See :func:`compute_curvature`.
@@ -315,9 +329,9 @@ def compute_mean_curvature(vertices: np.ndarray, faces: np.ndarray, *,
     return compute_curvature(vertices, faces, geometry=geometry, backend=backend).mean
 
 
-def compute_gaussian_curvature(vertices: np.ndarray, faces: np.ndarray, *,
-                               geometry: FaceGeometry | None = None,
-                               backend: str = "auto") -> np.ndarray:
+def compute_gaussian_curvature(
+    vertices: np.ndarray, faces: np.ndarray, *, geometry: FaceGeometry | None = None, backend: str = "auto"
+) -> np.ndarray:
     """Gaussian curvature K at every vertex, 1/mm^2 (NaN at boundary vertices).
 
     ``K_i = angle defect / mixed area``; see :func:`compute_curvature`.
@@ -325,8 +339,9 @@ def compute_gaussian_curvature(vertices: np.ndarray, faces: np.ndarray, *,
     return compute_curvature(vertices, faces, geometry=geometry, backend=backend).gaussian
 
 
-def compute_total_gaussian_curvature(vertices: np.ndarray, faces: np.ndarray, *,
-                                     geometry: FaceGeometry | None = None) -> float:
+def compute_total_gaussian_curvature(
+    vertices: np.ndarray, faces: np.ndarray, *, geometry: FaceGeometry | None = None
+) -> float:
     """Total Gaussian curvature by the discrete Gauss-Bonnet sum, radians.
 
     The sum of the angle defects over the vertices used by faces. On a closed

@@ -47,9 +47,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from meshsmooth.core.compiled import choose_build, numba_selected
 from meshsmooth.core.errors import MeshError, ParameterError
 from meshsmooth.metrics.quality import _as_arrays
-from meshsmooth.core.compiled import choose_build, numba_selected
 
 __all__ = [
     "SurfaceDeviation",
@@ -89,9 +89,7 @@ def compute_point_triangle_distances(points: np.ndarray, triangles: np.ndarray) 
     p = np.asarray(points, dtype=np.float64)
     t = np.asarray(triangles, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or t.shape != (len(p), 3, 3):
-        raise MeshError(
-            f"points must be (k, 3) and triangles (k, 3, 3); got {p.shape} and {t.shape}"
-        )
+        raise MeshError(f"points must be (k, 3) and triangles (k, 3, 3); got {p.shape} and {t.shape}")
     return np.sqrt(_point_triangle_dist2(p, t))
 
 
@@ -108,9 +106,10 @@ def _point_triangle_dist2(p, t):
     # The plane distance from each corner is the same number up to rounding; the
     # smallest is exact where the point is a corner (0, as the grid search finds
     # through the face whose first corner it is; the k-d tree may not list that face).
-    h = np.minimum(np.minimum(np.abs(np.einsum("ij,ij->i", w, n)),
-                              np.abs(np.einsum("ij,ij->i", p - b, n))),
-                   np.abs(np.einsum("ij,ij->i", p - c, n)))
+    h = np.minimum(
+        np.minimum(np.abs(np.einsum("ij,ij->i", w, n)), np.abs(np.einsum("ij,ij->i", p - b, n))),
+        np.abs(np.einsum("ij,ij->i", p - c, n)),
+    )
     plane = h * h / safe
     edge = np.minimum(np.minimum(_seg_dist2(p, a, b), _seg_dist2(p, b, c)), _seg_dist2(p, c, a))
     return np.where(inside, plane, edge)
@@ -122,7 +121,7 @@ def _nearest_numpy(points, tris, cand, chunk=1_000_000):
     arg = np.full(n, -1, np.int64)
     rows_per = max(1, chunk // max(k, 1))
     for s in range(0, n, rows_per):
-        c = cand[s:s + rows_per]
+        c = cand[s : s + rows_per]
         valid = c >= 0
         r, j = np.nonzero(valid)
         ti = c[r, j]
@@ -130,15 +129,20 @@ def _nearest_numpy(points, tris, cand, chunk=1_000_000):
         d[r, j] = _point_triangle_dist2(points[s + r], tris[ti])
         jj = np.argmin(d, axis=1)
         rows = np.arange(len(c))
-        best[s:s + len(c)] = d[rows, jj]
-        arg[s:s + len(c)] = np.where(np.isfinite(d[rows, jj]), c[rows, jj], -1)
+        best[s : s + len(c)] = d[rows, jj]
+        arg[s : s + len(c)] = np.where(np.isfinite(d[rows, jj]), c[rows, jj], -1)
     return best, arg
 
 
-def compute_point_to_surface_distances(points: np.ndarray, vertices: np.ndarray,
-                                       faces: np.ndarray, *, k: int = 8,
-                                       backend: str = "auto",
-                                       return_faces: bool = False):
+def compute_point_to_surface_distances(
+    points: np.ndarray,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    k: int = 8,
+    backend: str = "auto",
+    return_faces: bool = False,
+):
     """Exact unsigned distance from each point to a triangle surface.
 
     Parameters
@@ -275,7 +279,7 @@ def _resolve_by_ball(p, todo, tree, tris, r_max, best, arg, nearest):
     width = max(len(x) for x in lists)
     cand = np.full((len(todo), width), -1, np.int64)
     for row, x in enumerate(lists):
-        cand[row, :len(x)] = x
+        cand[row, : len(x)] = x
     d2, a = nearest(p[todo], tris, cand)
     better = d2 < best[todo]
     best[todo[better]] = d2[better]
@@ -309,8 +313,7 @@ class SurfaceDeviation:
         return {
             "hausdorff_mm": float(pooled.max()),
             "hd95_mm": float(np.percentile(pooled, 95)),
-            "hd95_directed_max_mm": float(max(np.percentile(self.a_to_b, 95),
-                                              np.percentile(self.b_to_a, 95))),
+            "hd95_directed_max_mm": float(max(np.percentile(self.a_to_b, 95), np.percentile(self.b_to_a, 95))),
             "mean_mm": float(pooled.mean()),
             "rms_mm": float(np.sqrt(np.mean(pooled**2))),
             "max_a_to_b_mm": float(self.a_to_b.max()),
@@ -320,9 +323,9 @@ class SurfaceDeviation:
         }
 
 
-def compute_deviation(vertices_a: np.ndarray, faces_a: np.ndarray,
-                      vertices_b: np.ndarray, faces_b: np.ndarray, *,
-                      backend: str = "auto") -> SurfaceDeviation:
+def compute_deviation(
+    vertices_a: np.ndarray, faces_a: np.ndarray, vertices_b: np.ndarray, faces_b: np.ndarray, *, backend: str = "auto"
+) -> SurfaceDeviation:
     """Exact vertex-to-surface distances from A to B and from B to A.
 
     Parameters
@@ -342,8 +345,7 @@ def compute_deviation(vertices_a: np.ndarray, faces_a: np.ndarray,
     vb, fb = _as_arrays(vertices_b, faces_b)
     for name, v, f in (("A", va, fa), ("B", vb, fb)):
         if len(f) == 0 or len(v) == 0:
-            raise MeshError(f"mesh {name} has {len(v)} vertices and {len(f)} faces; "
-                            "both meshes need at least one face")
+            raise MeshError(f"mesh {name} has {len(v)} vertices and {len(f)} faces; both meshes need at least one face")
     ab = compute_point_to_surface_distances(va, vb, fb, backend=backend)
     ba = compute_point_to_surface_distances(vb, va, fa, backend=backend)
     return SurfaceDeviation(a_to_b=ab, b_to_a=ba)

@@ -64,17 +64,30 @@ import math
 
 import numpy as np
 
-from meshsmooth.metrics.curvature import compute_curvature_and_quality
-from meshsmooth.metrics.deviation import compute_deviation
+from meshsmooth.core.compiled import numba_selected
 from meshsmooth.core.errors import MeshError, ParameterError
 from meshsmooth.core.mesh import topology_report
-from meshsmooth.metrics.quality import _area_and_volume, compute_area, compute_signed_volume, count_self_intersections, summarize_values
-from meshsmooth.core.compiled import numba_selected
+from meshsmooth.metrics.curvature import compute_curvature_and_quality
+from meshsmooth.metrics.deviation import compute_deviation
+from meshsmooth.metrics.quality import (
+    _area_and_volume,
+    compute_area,
+    compute_signed_volume,
+    count_self_intersections,
+    summarize_values,
+)
 
 __all__ = ["measure", "measure_pair", "measure_reference", "compare_metrics"]
 
-_TOPOLOGY_KEYS = ("watertight", "closed", "edge_manifold", "oriented", "boundary_edges",
-                  "nonmanifold_edges", "euler_characteristic")
+_TOPOLOGY_KEYS = (
+    "watertight",
+    "closed",
+    "edge_manifold",
+    "oriented",
+    "boundary_edges",
+    "nonmanifold_edges",
+    "euler_characteristic",
+)
 
 
 def _arrays(mesh, what="mesh"):
@@ -82,11 +95,11 @@ def _arrays(mesh, what="mesh"):
         v = np.asarray(mesh.vertices, dtype=np.float64)
         f = np.asarray(mesh.faces, dtype=np.int64)
     except AttributeError:
-        raise MeshError(f"{what} must have .vertices and .faces (a meshsmooth Mesh), "
-                        f"got {type(mesh).__name__}") from None
+        raise MeshError(
+            f"{what} must have .vertices and .faces (a meshsmooth Mesh), got {type(mesh).__name__}"
+        ) from None
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-        raise MeshError(f"{what} needs vertices (n, 3) and at least one face (m, 3); "
-                        f"got {v.shape} and {f.shape}")
+        raise MeshError(f"{what} needs vertices (n, 3) and at least one face (m, 3); got {v.shape} and {f.shape}")
     return v, f
 
 
@@ -195,8 +208,14 @@ def _area_weighted_std(values: np.ndarray, weights: np.ndarray):
     return float(np.sqrt(np.sum(w * (x - mean) ** 2) / np.sum(w)))
 
 
-def measure(mesh, *, reference=None, voxel_volume_mm3: float | None = None,
-            voxel_count: int | None = None, self_intersections: bool = False) -> dict:
+def measure(
+    mesh,
+    *,
+    reference=None,
+    voxel_volume_mm3: float | None = None,
+    voxel_count: int | None = None,
+    self_intersections: bool = False,
+) -> dict:
     """Every quality metric of ``mesh`` as a dict of plain Python values.
 
     Parameters
@@ -235,9 +254,15 @@ def measure(mesh, *, reference=None, voxel_volume_mm3: float | None = None,
     return {k: _clean(x) for k, x in out.items()}
 
 
-def measure_pair(original, smoothed, *, voxel_volume_mm3: float | None = None,
-                 voxel_count: int | None = None, self_intersections: bool = False,
-                 original_topology: dict | None = None):
+def measure_pair(
+    original,
+    smoothed,
+    *,
+    voxel_volume_mm3: float | None = None,
+    voxel_count: int | None = None,
+    self_intersections: bool = False,
+    original_topology: dict | None = None,
+):
     """``(measure(original), measure(smoothed, reference=original))``, each metric computed once.
 
     The same dicts as the two calls, but the original's geometry and curvature
@@ -255,10 +280,10 @@ def measure_pair(original, smoothed, *, voxel_volume_mm3: float | None = None,
     conn = _connectivity(f0, len(v0), original_topology)
     before, h0 = _measure_one(original, voxel_volume_mm3, voxel_count, self_intersections, conn)
     same = len(v1) == len(v0) and (f1 is f0 or np.array_equal(f1, f0))
-    after, h1 = _measure_one(smoothed, voxel_volume_mm3, voxel_count, self_intersections,
-                             conn if same else None)
-    after.update(measure_reference(after, before, h=h1, reference_h=h0,
-                                   deviation=compute_deviation(v1, f1, v0, f0).summary()))
+    after, h1 = _measure_one(smoothed, voxel_volume_mm3, voxel_count, self_intersections, conn if same else None)
+    after.update(
+        measure_reference(after, before, h=h1, reference_h=h0, deviation=compute_deviation(v1, f1, v0, f0).summary())
+    )
     return ({k: _clean(x) for k, x in before.items()}, {k: _clean(x) for k, x in after.items()})
 
 
@@ -268,8 +293,7 @@ def _measure_one(mesh, voxel_volume_mm3, voxel_count, self_intersections, connec
     out, h = _surface_measures(v, f, connectivity)
     truth = _voxel_truth(mesh, voxel_volume_mm3, voxel_count)
     out["voxel_truth_mm3"] = truth
-    out["volume_error_pct"] = (100.0 * (out["volume_mm3"] - truth) / truth
-                               if truth is not None and truth > 0 else None)
+    out["volume_error_pct"] = 100.0 * (out["volume_mm3"] - truth) / truth if truth is not None and truth > 0 else None
     if self_intersections:
         si = count_self_intersections(v, f)
         out["self_intersecting_pairs"] = si["pairs"]
@@ -283,13 +307,17 @@ def _measure_one(mesh, voxel_volume_mm3, voxel_count, self_intersections, connec
 def _reference_measures(v, f, h, cur, reference):
     rv, rf = _arrays(reference, "reference")
     ref, rh = _surface_measures(rv, rf)
-    return measure_reference(cur, ref, h=h, reference_h=rh,
-                             deviation=compute_deviation(v, f, rv, rf).summary())
+    return measure_reference(cur, ref, h=h, reference_h=rh, deviation=compute_deviation(v, f, rv, rf).summary())
 
 
-def measure_reference(current: dict, reference: dict, *, h: np.ndarray | None = None,
-                      reference_h: np.ndarray | None = None,
-                      deviation: dict | None = None) -> dict:
+def measure_reference(
+    current: dict,
+    reference: dict,
+    *,
+    h: np.ndarray | None = None,
+    reference_h: np.ndarray | None = None,
+    deviation: dict | None = None,
+) -> dict:
     """Change keys of :func:`measure` from two metric dicts (and optional arrays).
 
     Parameters
@@ -312,15 +340,15 @@ def measure_reference(current: dict, reference: dict, *, h: np.ndarray | None = 
     """
     out = {}
     vr, vc = reference.get("volume_mm3"), current.get("volume_mm3")
-    out["volume_change_pct"] = (100.0 * (vc - vr) / abs(vr)
-                                if vr not in (None, 0) and vc is not None else None)
+    out["volume_change_pct"] = 100.0 * (vc - vr) / abs(vr) if vr not in (None, 0) and vc is not None else None
     ar_r, ar_c = reference.get("aspect_ratio_mean"), current.get("aspect_ratio_mean")
     both = ar_r is not None and ar_c is not None
     out["aspect_ratio_improvement_pct"] = 100.0 * (ar_r - ar_c) / ar_r if both and ar_r > 0 else None
-    out["aspect_ratio_excess_reduction_pct"] = (100.0 * (ar_r - ar_c) / (ar_r - 1.0)
-                                                if both and ar_r > 1.0 else None)
-    for key, std_key in (("curvature_sigma_reduction_pct", "mean_curvature_std_area"),
-                         ("curvature_sigma_reduction_vertex_pct", "mean_curvature_std")):
+    out["aspect_ratio_excess_reduction_pct"] = 100.0 * (ar_r - ar_c) / (ar_r - 1.0) if both and ar_r > 1.0 else None
+    for key, std_key in (
+        ("curvature_sigma_reduction_pct", "mean_curvature_std_area"),
+        ("curvature_sigma_reduction_vertex_pct", "mean_curvature_std"),
+    ):
         s_r, s_c = reference.get(std_key), current.get(std_key)
         out[key] = 100.0 * (s_r - s_c) / s_r if s_r not in (None, 0) and s_c is not None else None
     out["mean_curvature_correlation"] = None
@@ -330,12 +358,14 @@ def measure_reference(current: dict, reference: dict, *, h: np.ndarray | None = 
     elif len(h) != len(reference_h):
         out["mean_curvature_correlation_note"] = (
             f"vertex counts differ ({len(h)} vs {len(reference_h)} in the reference); "
-            "a per-vertex correlation needs the same vertices")
+            "a per-vertex correlation needs the same vertices"
+        )
     else:
         ok = np.isfinite(h) & np.isfinite(reference_h)
         if np.count_nonzero(ok) < 3 or np.std(h[ok]) == 0 or np.std(reference_h[ok]) == 0:
             out["mean_curvature_correlation_note"] = (
-                f"fewer than 3 vertices with defined, varying curvature ({int(ok.sum())})")
+                f"fewer than 3 vertices with defined, varying curvature ({int(ok.sum())})"
+            )
         else:
             out["mean_curvature_correlation"] = float(np.corrcoef(h[ok], reference_h[ok])[0, 1])
     if deviation is not None:
@@ -364,6 +394,10 @@ def compare_metrics(before: dict, after: dict) -> dict:
             continue
         if not isinstance(a, (int, float)) or not isinstance(b, (int, float)):
             continue
-        out[key] = {"before": b, "after": a, "delta": _clean(a - b),
-                    "delta_pct": _clean(100.0 * (a - b) / abs(b)) if b != 0 else None}
+        out[key] = {
+            "before": b,
+            "after": a,
+            "delta": _clean(a - b),
+            "delta_pct": _clean(100.0 * (a - b) / abs(b)) if b != 0 else None,
+        }
     return out

@@ -6,4 +6,4 @@ __all__ = ["ORIENT_ERRBOUND"]
 #: permanent: ``(7 + 56 eps) eps`` with ``eps = 2**-53`` ("Adaptive precision
 #: floating-point arithmetic and fast robust geometric predicates", 1997). A sign
 #: within it is taken as 0 (coplanar) by both crossing tests.
-ORIENT_ERRBOUND = (7.0 + 56.0 * 2.0 ** -53) * 2.0 ** -53
+ORIENT_ERRBOUND = (7.0 + 56.0 * 2.0**-53) * 2.0**-53

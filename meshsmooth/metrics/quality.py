@@ -72,9 +72,7 @@ def _as_arrays(vertices, faces):
     if f.ndim != 2 or f.shape[1] != 3:
         raise MeshError(f"faces must have shape (m, 3) (triangles), got {f.shape}")
     if f.size and (f.min() < 0 or f.max() >= len(v)):
-        raise MeshError(
-            f"face indices must lie in [0, {len(v) - 1}], got range [{f.min()}, {f.max()}]"
-        )
+        raise MeshError(f"face indices must lie in [0, {len(v) - 1}], got range [{f.min()}, {f.max()}]")
     return v, f
 
 
@@ -120,8 +118,7 @@ class FaceGeometry:
         return _degenerate(self)
 
 
-def compute_face_geometry(vertices: np.ndarray, faces: np.ndarray, *,
-                          backend: str = "auto") -> FaceGeometry:
+def compute_face_geometry(vertices: np.ndarray, faces: np.ndarray, *, backend: str = "auto") -> FaceGeometry:
     """Edge lengths, areas, unit normals, corner angles and cotangents of every face.
 
     Parameters
@@ -143,8 +140,7 @@ def compute_face_geometry(vertices: np.ndarray, faces: np.ndarray, *,
     if numba_selected(backend):
         from meshsmooth.metrics._kernels import face_geometry
 
-        return FaceGeometry(*face_geometry(np.ascontiguousarray(v), np.ascontiguousarray(f),
-                                           DEGENERATE_RTOL))
+        return FaceGeometry(*face_geometry(np.ascontiguousarray(v), np.ascontiguousarray(f), DEGENERATE_RTOL))
     p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     e0 = p2 - p1  # opposite corner 0
     e1 = p0 - p2  # opposite corner 1
@@ -238,9 +234,9 @@ def compute_signed_volume(vertices: np.ndarray, faces: np.ndarray, *, backend: s
     return float(np.einsum("ij,ij->i", p0, np.cross(p1, p2)).sum() / 6.0)
 
 
-def compute_triangle_quality(vertices: np.ndarray, faces: np.ndarray, *,
-                             geometry: FaceGeometry | None = None,
-                             backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+def compute_triangle_quality(
+    vertices: np.ndarray, faces: np.ndarray, *, geometry: FaceGeometry | None = None, backend: str = "auto"
+) -> tuple[np.ndarray, np.ndarray]:
     """Aspect ratio and minimum angle of every face, in one pass.
 
     Parameters
@@ -265,14 +261,13 @@ def compute_triangle_quality(vertices: np.ndarray, faces: np.ndarray, *,
 
         v, f = _as_arrays(vertices, faces)
         return triangle_quality(np.ascontiguousarray(v), np.ascontiguousarray(f), DEGENERATE_RTOL)
-    g = geometry if geometry is not None else compute_face_geometry(vertices, faces,
-                                                                    backend=backend)
-    l = g.edge_lengths
-    s = 0.5 * l.sum(axis=1)
+    g = geometry if geometry is not None else compute_face_geometry(vertices, faces, backend=backend)
+    lengths = g.edge_lengths
+    s = 0.5 * lengths.sum(axis=1)
     dd = g.double_areas**2
     bad = _degenerate(g)
     with np.errstate(divide="ignore", invalid="ignore"):
-        ar = l[:, 0] * l[:, 1] * l[:, 2] * s / (2.0 * dd)
+        ar = lengths[:, 0] * lengths[:, 1] * lengths[:, 2] * s / (2.0 * dd)
     ar[bad] = np.inf
     ang = np.degrees(g.angles.min(axis=1))
     ang[bad] = 0.0
@@ -280,9 +275,9 @@ def compute_triangle_quality(vertices: np.ndarray, faces: np.ndarray, *,
     return np.maximum(ar, 1.0), ang
 
 
-def compute_aspect_ratio(vertices: np.ndarray, faces: np.ndarray, *,
-                         geometry: FaceGeometry | None = None,
-                         backend: str = "auto") -> np.ndarray:
+def compute_aspect_ratio(
+    vertices: np.ndarray, faces: np.ndarray, *, geometry: FaceGeometry | None = None, backend: str = "auto"
+) -> np.ndarray:
     """Triangle aspect ratio ``R / (2 r)`` (circumradius over twice the inradius).
 
     ``R / (2 r) = a b c s / (8 A^2)`` with edge lengths ``a, b, c``, semi-perimeter
@@ -306,9 +301,9 @@ def compute_aspect_ratio(vertices: np.ndarray, faces: np.ndarray, *,
     return compute_triangle_quality(vertices, faces, geometry=geometry, backend=backend)[0]
 
 
-def compute_min_angle(vertices: np.ndarray, faces: np.ndarray, *,
-                      geometry: FaceGeometry | None = None,
-                      backend: str = "auto") -> np.ndarray:
+def compute_min_angle(
+    vertices: np.ndarray, faces: np.ndarray, *, geometry: FaceGeometry | None = None, backend: str = "auto"
+) -> np.ndarray:
     """Smallest interior angle of each face, degrees.
 
     Returns
@@ -338,13 +333,19 @@ def summarize_values(values: np.ndarray) -> dict:
         out.update({k: None for k in keys})
         return out
     p5, med, p95 = np.percentile(fin, [5, 50, 95])
-    out.update(mean=float(fin.mean()), std=float(fin.std()), min=float(fin.min()),
-               p5=float(p5), median=float(med), p95=float(p95), max=float(fin.max()))
+    out.update(
+        mean=float(fin.mean()),
+        std=float(fin.std()),
+        min=float(fin.min()),
+        p5=float(p5),
+        median=float(med),
+        p95=float(p95),
+        max=float(fin.max()),
+    )
     return out
 
 
-def histogram_values(values: np.ndarray, *, bins: int = 50,
-                     value_range: tuple[float, float] | None = None) -> dict:
+def histogram_values(values: np.ndarray, *, bins: int = 50, value_range: tuple[float, float] | None = None) -> dict:
     """Histogram of the finite entries of ``values``.
 
     Parameters
@@ -388,6 +389,7 @@ def histogram_values(values: np.ndarray, *, bins: int = 50,
 # Self-intersections: a uniform grid over the face bounding boxes gives the
 # candidate pairs; exact segment-triangle crossing tests decide them.
 # ---------------------------------------------------------------------------
+
 
 def _grid_buckets(v, f, cell):
     """Bucket faces into the grid cells their bounding boxes overlap.
@@ -440,8 +442,9 @@ def _orient(a, b, c, d):
     for i in range(1, 4):  # insertion sort per row, counting transpositions
         for j in range(i, 0, -1):
             p, q = pts[:, j], pts[:, j - 1]
-            swap = (p[:, 0] < q[:, 0]) | ((p[:, 0] == q[:, 0]) & ((p[:, 1] < q[:, 1])
-                                                                  | ((p[:, 1] == q[:, 1]) & (p[:, 2] < q[:, 2]))))
+            swap = (p[:, 0] < q[:, 0]) | (
+                (p[:, 0] == q[:, 0]) & ((p[:, 1] < q[:, 1]) | ((p[:, 1] == q[:, 1]) & (p[:, 2] < q[:, 2])))
+            )
             if swap.any():
                 tmp = pts[swap, j].copy()
                 pts[swap, j] = pts[swap, j - 1]
@@ -449,11 +452,16 @@ def _orient(a, b, c, d):
                 sign[swap] = -sign[swap]
     a, b, c, d = pts[:, 0], pts[:, 1], pts[:, 2], pts[:, 3]
     u, w, d = b - a, c - a, d - a
-    det = (u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]) * d[:, 0] + (u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]) * d[:, 1] \
+    det = (
+        (u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]) * d[:, 0]
+        + (u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]) * d[:, 1]
         + (u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]) * d[:, 2]
-    perm = ((np.abs(u[:, 1] * w[:, 2]) + np.abs(u[:, 2] * w[:, 1])) * np.abs(d[:, 0])
-            + (np.abs(u[:, 2] * w[:, 0]) + np.abs(u[:, 0] * w[:, 2])) * np.abs(d[:, 1])
-            + (np.abs(u[:, 0] * w[:, 1]) + np.abs(u[:, 1] * w[:, 0])) * np.abs(d[:, 2]))
+    )
+    perm = (
+        (np.abs(u[:, 1] * w[:, 2]) + np.abs(u[:, 2] * w[:, 1])) * np.abs(d[:, 0])
+        + (np.abs(u[:, 2] * w[:, 0]) + np.abs(u[:, 0] * w[:, 2])) * np.abs(d[:, 1])
+        + (np.abs(u[:, 0] * w[:, 1]) + np.abs(u[:, 1] * w[:, 0])) * np.abs(d[:, 2])
+    )
     bound = ORIENT_ERRBOUND * perm
     return sign * np.where(det > bound, 1, np.where(-det > bound, -1, 0))
 
@@ -477,12 +485,12 @@ def _triangles_cross_numpy(t1, t2):
             if todo.size == 0:
                 return hit
             hit[todo] = _segments_cross_triangles(
-                ta[todo, i], ta[todo, (i + 1) % 3], tb[todo, 0], tb[todo, 1], tb[todo, 2])
+                ta[todo, i], ta[todo, (i + 1) % 3], tb[todo, 0], tb[todo, 1], tb[todo, 2]
+            )
     return hit
 
 
-def _self_intersections_numpy(v, f, bmin, bmax, lo, face_of, ecell, starts, ends,
-                              chunk=2_000_000):
+def _self_intersections_numpy(v, f, bmin, bmax, lo, face_of, ecell, starts, ends, chunk=2_000_000):
     sizes = ends - starts
     cum = np.cumsum(sizes * (sizes - 1) // 2)
     out = []
@@ -520,8 +528,12 @@ def _face_boxes(v, f):
 
 def _self_intersections_numba(v, f, cell, bmin, bmax):
     """Crossing pairs by the compiled grid kernels; ``bmin``, ``bmax`` from :func:`_face_boxes`."""
-    from meshsmooth.metrics._kernels import (box_grid, self_intersection_count_parallel, self_intersection_count_serial,
-                                  self_intersection_fill)
+    from meshsmooth.metrics._kernels import (
+        box_grid,
+        self_intersection_count_parallel,
+        self_intersection_count_serial,
+        self_intersection_fill,
+    )
 
     lo_all, hi_all = bmin.min(axis=0), bmax.max(axis=0)
     size = np.maximum(hi_all - lo_all, 1e-9)
@@ -547,8 +559,7 @@ def _self_intersections_numba(v, f, cell, bmin, bmax):
 _MAX_GRID_CELLS = 8_000_000
 
 
-def find_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
-                            backend: str = "auto") -> np.ndarray:
+def find_self_intersections(vertices: np.ndarray, faces: np.ndarray, *, backend: str = "auto") -> np.ndarray:
     """Pairs of faces that share no vertex and cross each other.
 
     Faces are bucketed in a uniform grid (cell = twice the median face bounding-box
@@ -598,8 +609,7 @@ def find_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
 
 
-def count_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
-                             backend: str = "auto") -> dict:
+def count_self_intersections(vertices: np.ndarray, faces: np.ndarray, *, backend: str = "auto") -> dict:
     """Number of self-intersecting face pairs and of faces involved.
 
     Returns
@@ -610,5 +620,3 @@ def count_self_intersections(vertices: np.ndarray, faces: np.ndarray, *,
     """
     pairs = find_self_intersections(vertices, faces, backend=backend)
     return {"pairs": int(len(pairs)), "faces": int(np.unique(pairs).size)}
-
-

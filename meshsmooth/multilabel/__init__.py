@@ -7,12 +7,22 @@ junction-aware smoothing (:mod:`.smooth`), per-component volume constraints
 (:mod:`.measure`) and the per-label and per-region meshes (:mod:`.pipeline`).
 """
 
-from meshsmooth.multilabel.pipeline import (MultiLabelRegions, extract_multilabel_regions,
-                                            multilabel_pipeline)
+from meshsmooth.multilabel.pipeline import MultiLabelRegions, extract_multilabel_regions, multilabel_pipeline
 from meshsmooth.multilabel.smooth import smooth_multilabel
-from meshsmooth.multilabel.surface import (MultiLabelSurface, compute_component_volumes,
-                                           drop_small_components, extract_multilabel_surface)
+from meshsmooth.multilabel.surface import (
+    MultiLabelSurface,
+    compute_component_volumes,
+    drop_small_components,
+    extract_multilabel_surface,
+)
 
-__all__ = ["MultiLabelSurface", "extract_multilabel_surface", "smooth_multilabel", "multilabel_pipeline",
-           "MultiLabelRegions", "extract_multilabel_regions", "compute_component_volumes",
-           "drop_small_components"]
+__all__ = [
+    "MultiLabelSurface",
+    "extract_multilabel_surface",
+    "smooth_multilabel",
+    "multilabel_pipeline",
+    "MultiLabelRegions",
+    "extract_multilabel_regions",
+    "compute_component_volumes",
+    "drop_small_components",
+]

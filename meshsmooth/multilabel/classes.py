@@ -81,8 +81,14 @@ def classify_vertices(faces: np.ndarray, face_labels: np.ndarray, n_vertices: in
     corner_v = faces[fm].ravel()
     keep = multi[corner_v]
     base = int(fl.max()) + 1
-    vl = np.unique(np.concatenate([corner_v[keep] * base + np.repeat(fl[fm, 0], 3)[keep],
-                                   corner_v[keep] * base + np.repeat(fl[fm, 1], 3)[keep]]))
+    vl = np.unique(
+        np.concatenate(
+            [
+                corner_v[keep] * base + np.repeat(fl[fm, 0], 3)[keep],
+                corner_v[keep] * base + np.repeat(fl[fm, 1], 3)[keep],
+            ]
+        )
+    )
     n_labels[multi] = np.bincount(vl // base, minlength=n)[multi]
     kind = np.full(n, INTERFACE, np.int8)
     kind[multi] = CURVE
@@ -105,8 +111,12 @@ def _classify_for_smoothing(faces, face_labels, n):
     else:
         cls = classify_vertices(faces, face_labels, n)
         kind, n_labels, je = cls["kind"], cls["n_labels"], cls["edges"][cls["junction_edge"]]
-    return {"kind": kind, "n_labels": n_labels, "junction_edges": je,
-            "junction_keys": je[:, 0].astype(np.int64) * n + je[:, 1]}
+    return {
+        "kind": kind,
+        "n_labels": n_labels,
+        "junction_edges": je,
+        "junction_keys": je[:, 0].astype(np.int64) * n + je[:, 1],
+    }
 
 
 def _curve_ends(kinds, junction_edges, n):

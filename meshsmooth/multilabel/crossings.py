@@ -29,8 +29,9 @@ _REVERT_BLEND = 0.5
 _ACCEPT_RESIDUAL = 1e-9
 
 
-def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, contacts, steps,
-                               system=None, correct=True, weights=None):
+def _correct_without_crossings(
+    x, faces, comp, targets, movable, *, staircase, contacts, steps, system=None, correct=True, weights=None
+):
     """Volume correction that leaves no self-intersections where it can; ``(y, info, pairs)``.
 
     The correction inflates each component along its normals. Where a collapsed
@@ -68,8 +69,18 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, c
     if system is None and nc:
         system = _VolumeSystem(faces, fc, len(x), nc, movable)
     if nc:
-        y, vinfo = _correct(x, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
-                            staircase=staircase, system=system, weights=weights)
+        y, vinfo = _correct(
+            x,
+            faces,
+            fc,
+            targets,
+            steps=steps,
+            movable=movable,
+            rtol=1e-10,
+            staircase=staircase,
+            system=system,
+            weights=weights,
+        )
     else:
         y, vinfo = x, {}
     thorough = bool(vinfo.get("thorough_rescue"))
@@ -93,8 +104,18 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, c
         near = _any_corner(local, faces)
         if nc:
             try:
-                y, vinfo = _correct_near(start, faces, fc, nc, targets, movable & local, near, steps=steps,
-                                         staircase=staircase, weights=weights)
+                y, vinfo = _correct_near(
+                    start,
+                    faces,
+                    fc,
+                    nc,
+                    targets,
+                    movable & local,
+                    near,
+                    steps=steps,
+                    staircase=staircase,
+                    weights=weights,
+                )
                 local_ok = residual(y) <= _ACCEPT_RESIDUAL
             except MeshError:  # a held component with no movable vertex near
                 y, local_ok = start, False
@@ -103,15 +124,28 @@ def _correct_without_crossings(x, faces, comp, targets, movable, *, staircase, c
         if local_ok:
             pairs = _crossings_at(y, faces, find_self_intersections, changed=near)
         else:  # the local correction cannot hold the volumes: correct everywhere from there
-            y, vinfo = _correct(y, faces, fc, targets, steps=steps, movable=movable, rtol=1e-10,
-                                staircase=staircase, system=system, weights=weights)
+            y, vinfo = _correct(
+                y,
+                faces,
+                fc,
+                targets,
+                steps=steps,
+                movable=movable,
+                rtol=1e-10,
+                staircase=staircase,
+                system=system,
+                weights=weights,
+            )
             pairs = _crossings_at(y, faces, find_self_intersections)
         thorough |= bool(vinfo.get("thorough_rescue"))
         if residual(y) > _ACCEPT_RESIDUAL:
             break  # the volumes no longer hold: keep the best so far
         reverted |= region
-        state = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": int(reverted.sum()),
-                     "attempt": attempt}, pairs)
+        state = (
+            y,
+            {**vinfo, "new_crossings": len(pairs), "reverted_vertices": int(reverted.sum()), "attempt": attempt},
+            pairs,
+        )
         if len(pairs) < best[1]["new_crossings"]:
             best = state
     info = dict(best[1])
@@ -146,8 +180,17 @@ def _correct_near(y, faces, fc, nc, targets, movable, near, *, steps, staircase,
     # else, and the faces keep their order (the same sums, the same numbers).
     sub_fc = remap[fc]
     keep = (sub_fc[:, 0] >= 0) | (sub_fc[:, 1] >= 0)
-    return _correct(y, faces[keep], sub_fc[keep], targets[held], steps=steps, movable=movable, rtol=1e-10,
-                    staircase=staircase, weights=weights)
+    return _correct(
+        y,
+        faces[keep],
+        sub_fc[keep],
+        targets[held],
+        steps=steps,
+        movable=movable,
+        rtol=1e-10,
+        staircase=staircase,
+        weights=weights,
+    )
 
 
 def _contacts_apart(staircase, faces, shared):

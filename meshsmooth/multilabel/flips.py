@@ -121,8 +121,9 @@ def _flip_once(x, faces, face_labels, n_vertices, min_cos):
     return out, int(len(idx))
 
 
-def flip_interface_edges(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray, *,
-                         rounds: int = 20, min_cos: float = 0.2) -> tuple:
+def flip_interface_edges(
+    vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray, *, rounds: int = 20, min_cos: float = 0.2
+) -> tuple:
     """Delaunay-flip the edges inside each interface of a multi-label surface.
 
     Parameters

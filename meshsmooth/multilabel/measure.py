@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from meshsmooth.multilabel.surface import MultiLabelSurface
+from meshsmooth.core.mesh import topology_report
 from meshsmooth.metrics.quality import compute_signed_volume
 from meshsmooth.metrics.revoxelize import compute_dice, voxelize_mesh
-from meshsmooth.core.mesh import topology_report
+from meshsmooth.multilabel.surface import MultiLabelSurface
 
 __all__ = ["compute_staircase_distance", "measure_multilabel_fidelity"]
 
@@ -64,8 +64,9 @@ def compute_staircase_distance(surface: MultiLabelSurface, labels=None, *, k: in
     return d.min(axis=1)
 
 
-def measure_multilabel_fidelity(surface: MultiLabelSurface, regions: dict, *, shape, affine,
-                                labels_grid: np.ndarray) -> list:
+def measure_multilabel_fidelity(
+    surface: MultiLabelSurface, regions: dict, *, shape, affine, labels_grid: np.ndarray
+) -> list:
     """Volume error, Dice and staircase distance per label or region.
 
     Parameters
@@ -93,15 +94,17 @@ def measure_multilabel_fidelity(surface: MultiLabelSurface, regions: dict, *, sh
         vol = compute_signed_volume(mesh.vertices, mesh.faces)
         mask = voxelize_mesh(mesh.vertices, mesh.faces, shape, affine)
         dist = compute_staircase_distance(surface, vals)
-        rows.append({
-            "name": name,
-            "labels": list(vals),
-            "voxels": int(truth_mask.sum()),
-            "volume_mm3": vol,
-            "truth_mm3": truth,
-            "volume_error_pct": 100.0 * (vol - truth) / truth if truth else float("nan"),
-            "dice": compute_dice(mask, truth_mask),
-            "max_distance_mm": float(dist.max()),
-            "watertight": topology_report(mesh.faces)["watertight"],
-        })
+        rows.append(
+            {
+                "name": name,
+                "labels": list(vals),
+                "voxels": int(truth_mask.sum()),
+                "volume_mm3": vol,
+                "truth_mm3": truth,
+                "volume_error_pct": 100.0 * (vol - truth) / truth if truth else float("nan"),
+                "dice": compute_dice(mask, truth_mask),
+                "max_distance_mm": float(dist.max()),
+                "watertight": topology_report(mesh.faces)["watertight"],
+            }
+        )
     return rows

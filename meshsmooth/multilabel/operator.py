@@ -31,9 +31,16 @@ _PLACEMENT_STEP = 0.5
 _PLACEMENT_HALF_WIDTH = 0.5  # voxels
 
 
-def build_multilabel_operator(faces: np.ndarray, face_labels: np.ndarray, n_vertices: int, *,
-                              w_cross: float = 0.3, classes: dict | None = None, adjacency=None,
-                              sheets: dict | None = None):
+def build_multilabel_operator(
+    faces: np.ndarray,
+    face_labels: np.ndarray,
+    n_vertices: int,
+    *,
+    w_cross: float = 0.3,
+    classes: dict | None = None,
+    adjacency=None,
+    sheets: dict | None = None,
+):
     """Sparse umbrella operator ``L = D^-1 W - I`` restricted by vertex class.
 
     Rows of corner vertices are zero (they stay fixed), except those of corners that
@@ -84,16 +91,20 @@ def _umbrella_matrix(indptr, indices, classes, w_cross, sheets, faces):
     from meshsmooth.multilabel._kernels.operator import umbrella_rows
 
     n = len(indptr) - 1
-    ptr, cols, vals = umbrella_rows(indptr, indices, classes["kind"], classes["junction_keys"], w_cross,
-                                    **_sheet_arrays(sheets, faces))
+    ptr, cols, vals = umbrella_rows(
+        indptr, indices, classes["kind"], classes["junction_keys"], w_cross, **_sheet_arrays(sheets, faces)
+    )
     return csr_matrix((vals, cols.astype(np.int32), ptr), shape=(n, n))
 
 
 def _sheet_arrays(sheets, faces):
     if sheets is None:
         return {}
-    return {"vertex_pair": sheets["vertex_pair"], "internal_pair": sheets["internal_pair"],
-            "corner_keys": _corner_keys(faces, sheets)}
+    return {
+        "vertex_pair": sheets["vertex_pair"],
+        "internal_pair": sheets["internal_pair"],
+        "corner_keys": _corner_keys(faces, sheets),
+    }
 
 
 def _operator_after_flips(adjacency, old_faces, faces, n, *, w_cross, classes, sheets=None):
@@ -109,9 +120,14 @@ def _operator_after_flips(adjacency, old_faces, faces, n, *, w_cross, classes, s
     return _umbrella_matrix(*adj, classes, w_cross, sheets, faces), adj
 
 
-def place_vertices(surface: MultiLabelSurface, *, iterations: int = _PLACEMENT_ITERATIONS,
-                   step: float = _PLACEMENT_STEP, half_width: float = _PLACEMENT_HALF_WIDTH,
-                   classes: dict | None = None) -> np.ndarray:
+def place_vertices(
+    surface: MultiLabelSurface,
+    *,
+    iterations: int = _PLACEMENT_ITERATIONS,
+    step: float = _PLACEMENT_STEP,
+    half_width: float = _PLACEMENT_HALF_WIDTH,
+    classes: dict | None = None,
+) -> np.ndarray:
     """Surface-nets vertex placement: constrained smoothing of the voxel staircase.
 
     Each of ``iterations`` steps moves every vertex ``step`` of the way to the
@@ -152,11 +168,13 @@ def place_vertices(surface: MultiLabelSurface, *, iterations: int = _PLACEMENT_I
         raise ParameterError(f"placement half_width must be >= 0 voxels, got {half_width!r}")
     aff = surface.meta.get("affine")
     if aff is None:
-        raise ParameterError("surface-nets placement needs the grid affine in surface.meta['affine']; "
-                             "got a surface without one")
+        raise ParameterError(
+            "surface-nets placement needs the grid affine in surface.meta['affine']; got a surface without one"
+        )
     aff = np.asarray(aff, np.float64)
-    lap, _ = build_multilabel_operator(surface.faces, surface.face_labels, surface.n_vertices,
-                                       w_cross=0.0, classes=classes)
+    lap, _ = build_multilabel_operator(
+        surface.faces, surface.face_labels, surface.n_vertices, w_cross=0.0, classes=classes
+    )
     a_inv = np.linalg.inv(aff)
     start = surface.staircase_vertices @ a_inv[:3, :3].T + a_inv[:3, 3]
     lo, hi = start - half_width, start + half_width

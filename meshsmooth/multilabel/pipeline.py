@@ -20,21 +20,40 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from meshsmooth.core.errors import ParameterError
-from meshsmooth.core.mesh import Mesh
-from meshsmooth.multilabel.surface import MultiLabelSurface, extract_multilabel_surface
-from meshsmooth.multilabel.smooth import smooth_multilabel
-from meshsmooth.core.volume import LabelVolume, require_label_volume
 from meshsmooth.core.labels import detect_schema, resolve_selection
+from meshsmooth.core.mesh import Mesh
+from meshsmooth.core.volume import LabelVolume, require_label_volume
+from meshsmooth.multilabel.smooth import smooth_multilabel
+from meshsmooth.multilabel.surface import MultiLabelSurface, extract_multilabel_surface
 
-__all__ = ["MultiLabelRegions", "REGION_PRIORITY", "extract_multilabel_regions", "multilabel_pipeline",
-           "multilabel_surfaces", "smooth_multilabel_regions", "smoothing_regions"]
+__all__ = [
+    "MultiLabelRegions",
+    "REGION_PRIORITY",
+    "extract_multilabel_regions",
+    "multilabel_pipeline",
+    "multilabel_surfaces",
+    "smooth_multilabel_regions",
+    "smoothing_regions",
+]
 
 
-def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 15, lam: float = 0.5,
-                        mu: float = -0.53, w_cross: float = 0.3, min_component_voxels: int = 0,
-                        relax_iterations: int = 4, flip_edges: bool = True, passes: int = 3,
-                        placement: str = "corners", regions=None, fair_passes: int = 3,
-                        hold_voxels: float = 0.5) -> tuple:
+def multilabel_surfaces(
+    volume: LabelVolume,
+    labels=None,
+    *,
+    iterations: int = 15,
+    lam: float = 0.5,
+    mu: float = -0.53,
+    w_cross: float = 0.3,
+    min_component_voxels: int = 0,
+    relax_iterations: int = 4,
+    flip_edges: bool = True,
+    passes: int = 3,
+    placement: str = "corners",
+    regions=None,
+    fair_passes: int = 3,
+    hold_voxels: float = 0.5,
+) -> tuple:
     """Extract and smooth the conforming surface of ``labels``.
 
     ``regions``: composite regions to keep smooth where their labels meet, first
@@ -50,16 +69,36 @@ def multilabel_surfaces(volume: LabelVolume, labels=None, *, iterations: int = 1
         ``flip_edges`` its faces are Delaunay-flipped within interfaces.
     """
     original = extract_multilabel_surface(volume, labels, min_component_voxels=min_component_voxels)
-    smoothed = smooth_multilabel(original, iterations=iterations, lam=lam, mu=mu, w_cross=w_cross,
-                                 relax_iterations=relax_iterations, flip_edges=flip_edges,
-                                 passes=passes, placement=placement, regions=regions,
-                                 fair_passes=fair_passes, hold_voxels=hold_voxels)
+    smoothed = smooth_multilabel(
+        original,
+        iterations=iterations,
+        lam=lam,
+        mu=mu,
+        w_cross=w_cross,
+        relax_iterations=relax_iterations,
+        flip_edges=flip_edges,
+        passes=passes,
+        placement=placement,
+        regions=regions,
+        fair_passes=fair_passes,
+        hold_voxels=hold_voxels,
+    )
     return original, smoothed
 
 
 _TAUBIN_METHODS = ("taubin", "label_aware_taubin")
-_PARAMS = ("lam", "mu", "w_cross", "relax_iterations", "flip_edges", "passes", "placement", "region_aware",
-           "fair_passes", "hold_voxels")
+_PARAMS = (
+    "lam",
+    "mu",
+    "w_cross",
+    "relax_iterations",
+    "flip_edges",
+    "passes",
+    "placement",
+    "region_aware",
+    "fair_passes",
+    "hold_voxels",
+)
 
 #: The order in which a schema's composite regions are kept smooth where their
 #: labels meet (see :func:`meshsmooth.multilabel.smooth.region_sheets`): the tumour
@@ -132,20 +171,17 @@ class MultiLabelRegions:
 
 def _check_method(method: str, params: dict | None) -> dict:
     if method not in _TAUBIN_METHODS:
-        raise ParameterError(
-            f"multi-label smoothing supports methods {list(_TAUBIN_METHODS)}, got {method!r}"
-        )
+        raise ParameterError(f"multi-label smoothing supports methods {list(_TAUBIN_METHODS)}, got {method!r}")
     params = dict(params or {})
     unknown = sorted(set(params) - set(_PARAMS))
     if unknown:
-        raise ParameterError(
-            f"unknown multi-label smoothing parameters {unknown}; expected any of {list(_PARAMS)}"
-        )
+        raise ParameterError(f"unknown multi-label smoothing parameters {unknown}; expected any of {list(_PARAMS)}")
     return params
 
 
-def extract_multilabel_regions(volume: LabelVolume, selection=None, *, min_component_voxels: int = 0,
-                               schema=None) -> MultiLabelRegions:
+def extract_multilabel_regions(
+    volume: LabelVolume, selection=None, *, min_component_voxels: int = 0, schema=None
+) -> MultiLabelRegions:
     """Stage 1: the conforming surface of ``selection`` and each name's unsmoothed mesh.
 
     Independent of every smoothing parameter: compute it once per volume and
@@ -185,19 +221,28 @@ def extract_multilabel_regions(volume: LabelVolume, selection=None, *, min_compo
     dropped = surface.meta.get("dropped_components", [])
     if dropped:
         vox = sum(d["voxels"] for d in dropped)
-        notes.append(f"multi-label: dropped {len(dropped)} components under {min_component_voxels} "
-                     f"voxels ({vox} voxels relabelled to their surrounding label)")
+        notes.append(
+            f"multi-label: dropped {len(dropped)} components under {min_component_voxels} "
+            f"voxels ({vox} voxels relabelled to their surrounding label)"
+        )
     gone = [name for name in selection if name not in originals]
     if gone:
         notes.append(f"multi-label: {gone} have no voxels left after dropping small components")
     regions, region_names = smoothing_regions(schema, meshed, names=True)
-    return MultiLabelRegions(surface=surface, selection=selection, originals=originals,
-                             min_component_voxels=int(min_component_voxels), notes=tuple(notes),
-                             regions=regions, region_names=region_names)
+    return MultiLabelRegions(
+        surface=surface,
+        selection=selection,
+        originals=originals,
+        min_component_voxels=int(min_component_voxels),
+        notes=tuple(notes),
+        regions=regions,
+        region_names=region_names,
+    )
 
 
-def smooth_multilabel_regions(regions: MultiLabelRegions, *, method: str = "taubin", iterations: int = 15,
-                              params: dict | None = None) -> tuple:
+def smooth_multilabel_regions(
+    regions: MultiLabelRegions, *, method: str = "taubin", iterations: int = 15, params: dict | None = None
+) -> tuple:
     """Stage 2: smooth the conforming surface of ``regions`` and cut each name from it.
 
     Parameters
@@ -226,14 +271,24 @@ def smooth_multilabel_regions(regions: MultiLabelRegions, *, method: str = "taub
     if not isinstance(region_aware, (bool, np.bool_)):
         raise ParameterError(f"region_aware must be true or false, got {region_aware!r}")
     smoothed = smooth_multilabel(
-        original, iterations=iterations, lam=params.get("lam", 0.5), mu=params.get("mu", -0.53),
-        w_cross=params.get("w_cross", 0.3), relax_iterations=params.get("relax_iterations", 4),
-        flip_edges=params.get("flip_edges", True), passes=params.get("passes", 3),
-        placement=params.get("placement", "corners"), regions=regions.regions if region_aware else None,
-        fair_passes=params.get("fair_passes", 3), hold_voxels=params.get("hold_voxels", 0.5))
-    extra = {"smoothing": smoothed.meta.get("smoothing", {}),
-             "dropped_components": original.meta.get("dropped_components", []),
-             "multilabel": True}
+        original,
+        iterations=iterations,
+        lam=params.get("lam", 0.5),
+        mu=params.get("mu", -0.53),
+        w_cross=params.get("w_cross", 0.3),
+        relax_iterations=params.get("relax_iterations", 4),
+        flip_edges=params.get("flip_edges", True),
+        passes=params.get("passes", 3),
+        placement=params.get("placement", "corners"),
+        regions=regions.regions if region_aware else None,
+        fair_passes=params.get("fair_passes", 3),
+        hold_voxels=params.get("hold_voxels", 0.5),
+    )
+    extra = {
+        "smoothing": smoothed.meta.get("smoothing", {}),
+        "dropped_components": original.meta.get("dropped_components", []),
+        "multilabel": True,
+    }
     meshed = original.labels
     pairs = {}
     for name, orig in regions.originals.items():
@@ -241,10 +296,12 @@ def smooth_multilabel_regions(regions: MultiLabelRegions, *, method: str = "taub
         pairs[name] = (orig, Mesh(b.vertices, b.faces, name=name, meta={**b.meta, **extra}))
     notes = list(regions.notes) + _smoothing_notes(smoothed.meta.get("smoothing", {}))
     if region_aware and regions.regions:
-        listed = ", ".join(f"{name} ({', '.join(map(str, vals))})"
-                           for name, vals in zip(regions.region_names, regions.regions))
-        notes.append(f"multi-label: composite regions kept smooth where their labels meet, the first "
-                     f"smoothest: {listed}")
+        listed = ", ".join(
+            f"{name} ({', '.join(map(str, vals))})" for name, vals in zip(regions.region_names, regions.regions)
+        )
+        notes.append(
+            f"multi-label: composite regions kept smooth where their labels meet, the first smoothest: {listed}"
+        )
     return pairs, notes
 
 
@@ -259,38 +316,60 @@ def _smoothing_notes(info: dict) -> list:
     vc = info.get("volume_correction")
     if vc:
         if vc["max_rel_residual"] <= _HELD_RESIDUAL:
-            notes.append(f"multi-label: {vc['components']} components held at their voxel volume "
-                         f"(largest relative residual {vc['max_rel_residual']:.1e})")
+            notes.append(
+                f"multi-label: {vc['components']} components held at their voxel volume "
+                f"(largest relative residual {vc['max_rel_residual']:.1e})"
+            )
             if vc.get("specks"):
-                notes.append(f"multi-label: {vc['specks']} of these components have fewer than "
-                             f"{vc['speck_voxels']} voxels; held at their volume they show as small bumps "
-                             f"or pits. Dropping components under {vc['speck_voxels']} voxels ('Drop "
-                             f"components under' in the app, --min-component-voxels in the CLI) relabels "
-                             f"them to their surroundings")
+                notes.append(
+                    f"multi-label: {vc['specks']} of these components have fewer than "
+                    f"{vc['speck_voxels']} voxels; held at their volume they show as small bumps "
+                    f"or pits. Dropping components under {vc['speck_voxels']} voxels ('Drop "
+                    f"components under' in the app, --min-component-voxels in the CLI) relabels "
+                    f"them to their surroundings"
+                )
         else:
-            notes.append(f"multi-label: the volume correction did not converge: largest relative residual "
-                         f"{vc['max_rel_residual']:.1e} over {vc['components']} components (see the volume "
-                         f"error per label)")
+            notes.append(
+                f"multi-label: the volume correction did not converge: largest relative residual "
+                f"{vc['max_rel_residual']:.1e} over {vc['components']} components (see the volume "
+                f"error per label)"
+            )
     fix = vc or info.get("crossing_repair") or {}
     if "flips_frozen" in info:
-        notes.append(f"multi-label: edge flips left {info['flips_frozen']['crossings_with_flips']} crossing "
-                     f"face pairs next to labels that touch at an edge or a corner; smoothed again with no "
-                     f"flips or relaxation near them ({info['flips_frozen']['frozen_vertices']} vertices)")
+        notes.append(
+            f"multi-label: edge flips left {info['flips_frozen']['crossings_with_flips']} crossing "
+            f"face pairs next to labels that touch at an edge or a corner; smoothed again with no "
+            f"flips or relaxation near them ({info['flips_frozen']['frozen_vertices']} vertices)"
+        )
     if "flips_dropped" in info:
-        mend = (f"; {vc['sliver_flips']} edges of near-flat triangles flipped where that made no crossing"
-                if (vc or {}).get("sliver_flips") else "")
-        notes.append(f"multi-label: edge flips left {info['flips_dropped']['crossings_with_flips']} crossing "
-                     f"face pairs next to labels that touch at an edge or a corner; smoothed again without "
-                     f"flips (the extracted triangles){mend}")
+        mend = (
+            f"; {vc['sliver_flips']} edges of near-flat triangles flipped where that made no crossing"
+            if (vc or {}).get("sliver_flips")
+            else ""
+        )
+        notes.append(
+            f"multi-label: edge flips left {info['flips_dropped']['crossings_with_flips']} crossing "
+            f"face pairs next to labels that touch at an edge or a corner; smoothed again without "
+            f"flips (the extracted triangles){mend}"
+        )
     if fix.get("new_crossings"):
-        notes.append(f"multi-label: {fix['new_crossings']} crossing face pairs are left where labels touch "
-                     f"at an edge or a corner")
+        notes.append(
+            f"multi-label: {fix['new_crossings']} crossing face pairs are left where labels touch "
+            f"at an edge or a corner"
+        )
     return notes
 
 
-def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "taubin",
-                        iterations: int = 15, params: dict | None = None,
-                        min_component_voxels: int = 0, schema=None) -> tuple:
+def multilabel_pipeline(
+    volume: LabelVolume,
+    selection=None,
+    *,
+    method: str = "taubin",
+    iterations: int = 15,
+    params: dict | None = None,
+    min_component_voxels: int = 0,
+    schema=None,
+) -> tuple:
     """Per label and region, the voxel-boundary mesh and the smoothed mesh.
 
     :func:`extract_multilabel_regions` then :func:`smooth_multilabel_regions`.
@@ -340,6 +419,5 @@ def multilabel_pipeline(volume: LabelVolume, selection=None, *, method: str = "t
     volume = require_label_volume(volume)
     # Checked before extracting, so a wrong name costs nothing.
     params = _check_method(method, params)
-    regions = extract_multilabel_regions(volume, selection, min_component_voxels=min_component_voxels,
-                                         schema=schema)
+    regions = extract_multilabel_regions(volume, selection, min_component_voxels=min_component_voxels, schema=schema)
     return smooth_multilabel_regions(regions, method=method, iterations=iterations, params=params)

@@ -78,10 +78,17 @@ def region_sheets(faces: np.ndarray, face_labels: np.ndarray, kind: np.ndarray, 
     internal = np.full(n, -1, np.int64)
     weights = np.ones(n)
     if not regions:
-        return {"vertex_pair": vertex_pair, "internal_pair": internal, "weights": weights, "split_curves": 0,
-                "split_region": np.full(n, -1, np.int64), "face_pair": pid,
-                "corner_region": np.full(n, -1, np.int64), "region_boundary": np.zeros((0, len(fl)), bool),
-                "free_corners": 0}
+        return {
+            "vertex_pair": vertex_pair,
+            "internal_pair": internal,
+            "weights": weights,
+            "split_curves": 0,
+            "split_region": np.full(n, -1, np.int64),
+            "face_pair": pid,
+            "corner_region": np.full(n, -1, np.int64),
+            "region_boundary": np.zeros((0, len(fl)), bool),
+            "free_corners": 0,
+        }
     # The three labels of every curve vertex, sorted.
     curve = np.flatnonzero(kind == CURVE)
     is_curve = np.zeros(n, bool)
@@ -115,13 +122,19 @@ def region_sheets(faces: np.ndarray, face_labels: np.ndarray, kind: np.ndarray, 
         cost = np.maximum(cost, np.where(boundary[rank], len(regions) - rank, 0))
     vcost = np.zeros(n)
     np.maximum.at(vcost, faces.ravel(), np.repeat(cost, 3))
-    weights = _CORRECTION_BASE ** vcost
+    weights = _CORRECTION_BASE**vcost
     corner_region = _corner_regions(faces, fl, kind, regions, boundary)
-    return {"vertex_pair": vertex_pair, "internal_pair": internal, "weights": weights,
-            "split_curves": int(np.count_nonzero(internal >= 0)),
-            "split_region": split_region, "face_pair": pid,
-            "corner_region": corner_region, "region_boundary": boundary,
-            "free_corners": int(np.count_nonzero(corner_region >= 0))}
+    return {
+        "vertex_pair": vertex_pair,
+        "internal_pair": internal,
+        "weights": weights,
+        "split_curves": int(np.count_nonzero(internal >= 0)),
+        "split_region": split_region,
+        "face_pair": pid,
+        "corner_region": corner_region,
+        "region_boundary": boundary,
+        "free_corners": int(np.count_nonzero(corner_region >= 0)),
+    }
 
 
 def _corner_regions(faces, face_labels, kind, regions, boundary):

@@ -34,8 +34,9 @@ _SLIDE_UNDO_TRIES = 3
 _SLIDE_RINGS = (0.7, 0.4, 0.15)
 
 
-def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions, topo, voxel, *,
-                        anchor, to_voxels, frozen=None):
+def _slide_split_curves(
+    x, faces, face_labels, kinds, adjacency, sheets, regions, topo, voxel, *, anchor, to_voxels, frozen=None
+):
     """Give the components back the volume they lost along the curves a region splits,
     by sliding those curves within the region's surface.
 
@@ -90,8 +91,11 @@ def _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions
     # The volumes change only through the faces at a sliding vertex. Those are no closed
     # surface, so their share is taken about points that stay put.
     fixed = x[_component_points(sub, fc, nc)]
-    res0 = signed_volumes(x, faces, comp["face_component"], nc) - targets - component_volumes(x, sub, fc, nc,
-                                                                                             origins=fixed)
+    res0 = (
+        signed_volumes(x, faces, comp["face_component"], nc)
+        - targets
+        - component_volumes(x, sub, fc, nc, origins=fixed)
+    )
     follow = (kinds == INTERFACE) & topo["movable"]
     if frozen is not None:
         follow &= ~frozen

@@ -29,8 +29,23 @@ _SLIVER_ROUNDS = 3
 _MEND_TRIES = 16
 
 
-def _mend_slivers(x, faces, face_labels, flip_labels, kinds, lap, ends, comp, targets, movable, *, staircase,
-                  steps, weights, relax_iterations):
+def _mend_slivers(
+    x,
+    faces,
+    face_labels,
+    flip_labels,
+    kinds,
+    lap,
+    ends,
+    comp,
+    targets,
+    movable,
+    *,
+    staircase,
+    steps,
+    weights,
+    relax_iterations,
+):
     """Mend the near-flat triangles the volume correction left; ``(x, faces, mended, flips)``.
 
     The correction moves each vertex along its component's volume gradient, and where
@@ -70,8 +85,24 @@ def _mend_slivers(x, faces, face_labels, flip_labels, kinds, lap, ends, comp, ta
                 if tries >= _MEND_TRIES:
                     return None
                 tries += 1
-            got = _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, nc, targets,
-                              movable, staircase=staircase, steps=steps, weights=weights, relax_iterations=k)
+            got = _mend_round(
+                x,
+                faces,
+                bad,
+                face_labels,
+                flip_labels,
+                kinds,
+                lap,
+                ends,
+                fc,
+                nc,
+                targets,
+                movable,
+                staircase=staircase,
+                steps=steps,
+                weights=weights,
+                relax_iterations=k,
+            )
             if got is not None:
                 return got
         return None
@@ -143,8 +174,25 @@ def _face_clusters(faces, sel):
     return out
 
 
-def _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, nc, targets, movable, *,
-                staircase, steps, weights, relax_iterations):
+def _mend_round(
+    x,
+    faces,
+    bad,
+    face_labels,
+    flip_labels,
+    kinds,
+    lap,
+    ends,
+    fc,
+    nc,
+    targets,
+    movable,
+    *,
+    staircase,
+    steps,
+    weights,
+    relax_iterations,
+):
     """One round of :func:`_mend_slivers` on the faces ``bad``: ``(x, faces, flips, still bad)``,
     or None where it is not kept."""
     n = len(x)
@@ -157,8 +205,9 @@ def _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, n
     y = x
     if relax_iterations:
         held_kinds = np.where(ring, kinds, CORNER).astype(kinds.dtype)
-        y = _relax_tangentially(x, lap, faces[sub], face_labels[sub], held_kinds, None,
-                                iterations=relax_iterations, ends=ends)
+        y = _relax_tangentially(
+            x, lap, faces[sub], face_labels[sub], held_kinds, None, iterations=relax_iterations, ends=ends
+        )
     # Flip only the edges of the slivers (a face keeps its labels where two of its
     # vertices are theirs; every other face gets a label of its own, below every label
     # in use: faces next to frozen vertices already carry negative labels of their own).
@@ -171,8 +220,9 @@ def _mend_round(x, faces, bad, face_labels, flip_labels, kinds, lap, ends, fc, n
     local = _grow(new_faces, ring, rings=2)
     near = _any_corner(local, new_faces) | _any_corner(local, faces)
     try:
-        y, _ = _correct_near(y, new_faces, fc, nc, targets, movable & local, near, steps=steps,
-                             staircase=staircase, weights=weights)
+        y, _ = _correct_near(
+            y, new_faces, fc, nc, targets, movable & local, near, steps=steps, staircase=staircase, weights=weights
+        )
     except MeshError:  # a component there has no movable vertex near
         return None
     if _max_residual(y, new_faces, fc, nc, targets) > _ACCEPT_RESIDUAL:

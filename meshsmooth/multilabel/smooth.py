@@ -117,8 +117,9 @@ def _check_regions(regions):
     if regions is None:
         return ()
     if isinstance(regions, (str, bytes)) or not hasattr(regions, "__iter__"):
-        raise ParameterError(f"regions must be a sequence of label sets (e.g. [[1, 3, 4], [1, 2, 3, 4]]), "
-                             f"got {regions!r}")
+        raise ParameterError(
+            f"regions must be a sequence of label sets (e.g. [[1, 3, 4], [1, 2, 3, 4]]), got {regions!r}"
+        )
     out = []
     for r in regions:
         if isinstance(r, (str, bytes)) or not hasattr(r, "__iter__"):
@@ -147,12 +148,24 @@ def _check_params(iterations, lam, mu, w_cross, newton_steps):
         raise ParameterError(f"newton_steps must be an integer >= 0, got {newton_steps!r}")
 
 
-def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: float = 0.5,
-                      mu: float = -0.53, w_cross: float = 0.3, preserve_volume: bool = True,
-                      newton_steps: int = 6, relax_iterations: int = 4, flip_edges: bool = True,
-                      passes: int = 3, placement: str = "corners",
-                      operator=None, regions=None, fair_passes: int = 3,
-                      hold_voxels: float = 0.5) -> MultiLabelSurface:
+def smooth_multilabel(
+    surface: MultiLabelSurface,
+    *,
+    iterations: int = 15,
+    lam: float = 0.5,
+    mu: float = -0.53,
+    w_cross: float = 0.3,
+    preserve_volume: bool = True,
+    newton_steps: int = 6,
+    relax_iterations: int = 4,
+    flip_edges: bool = True,
+    passes: int = 3,
+    placement: str = "corners",
+    operator=None,
+    regions=None,
+    fair_passes: int = 3,
+    hold_voxels: float = 0.5,
+) -> MultiLabelSurface:
     """Smooth a conforming multi-label surface, keeping every component's voxel volume.
 
     Steps: ``iterations`` Taubin iterations on the cuberille's own triangles (of
@@ -236,10 +249,22 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         vertex-class counts, the number of flips and the volume-correction record
         (residual, crossing repair, ``slivers_mended`` where near-flat faces were).
     """
-    common = _checked(surface, iterations=iterations, lam=lam, mu=mu, w_cross=w_cross,
-                      preserve_volume=preserve_volume, newton_steps=newton_steps,
-                      relax_iterations=relax_iterations, flip_edges=flip_edges, passes=passes,
-                      placement=placement, regions=regions, fair_passes=fair_passes, hold_voxels=hold_voxels)
+    common = _checked(
+        surface,
+        iterations=iterations,
+        lam=lam,
+        mu=mu,
+        w_cross=w_cross,
+        preserve_volume=preserve_volume,
+        newton_steps=newton_steps,
+        relax_iterations=relax_iterations,
+        flip_edges=flip_edges,
+        passes=passes,
+        placement=placement,
+        regions=regions,
+        fair_passes=fair_passes,
+        hold_voxels=hold_voxels,
+    )
     out, pairs, n_flips = _smooth_once(surface, flip_edges=flip_edges, operator=operator, **common)
     if not (pairs and n_flips):
         return out
@@ -260,8 +285,11 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
         key = _result_key(out, pairs)
         if key < best_key:
             best, best_key = out, key
-            best.meta["smoothing"]["flips_frozen"] = {"crossings_with_flips": int(left),
-                                                      "frozen_vertices": int(frozen.sum()), "tries": attempt}
+            best.meta["smoothing"]["flips_frozen"] = {
+                "crossings_with_flips": int(left),
+                "frozen_vertices": int(frozen.sum()),
+                "tries": attempt,
+            }
         if not pairs:
             break
     plain, pairs_plain, _ = _smooth_once(surface, flip_edges=False, operator=None, mend_flips=True, **common)
@@ -271,13 +299,29 @@ def smooth_multilabel(surface: MultiLabelSurface, *, iterations: int = 15, lam: 
     return best
 
 
-def _checked(surface, *, iterations, lam, mu, w_cross, preserve_volume, newton_steps, relax_iterations,
-             flip_edges, passes, placement, regions, fair_passes, hold_voxels) -> dict:
+def _checked(
+    surface,
+    *,
+    iterations,
+    lam,
+    mu,
+    w_cross,
+    preserve_volume,
+    newton_steps,
+    relax_iterations,
+    flip_edges,
+    passes,
+    placement,
+    regions,
+    fair_passes,
+    hold_voxels,
+) -> dict:
     """:func:`smooth_multilabel`'s parameters, validated (ParameterError), as the keywords
     of :func:`_smooth_once` (all but ``flip_edges``)."""
     if not isinstance(surface, MultiLabelSurface):
-        raise ParameterError(f"surface must be a MultiLabelSurface (from extract_multilabel_surface), "
-                             f"got {type(surface).__name__}")
+        raise ParameterError(
+            f"surface must be a MultiLabelSurface (from extract_multilabel_surface), got {type(surface).__name__}"
+        )
     _check_params(iterations, lam, mu, w_cross, newton_steps)
     if int(passes) != passes or passes < 1:
         raise ParameterError(f"passes must be an integer >= 1, got {passes!r}")
@@ -291,13 +335,24 @@ def _checked(surface, *, iterations, lam, mu, w_cross, preserve_volume, newton_s
         raise ParameterError(f"fair_passes must be an integer >= 0, got {fair_passes!r}")
     numeric = isinstance(hold_voxels, (int, float, np.integer, np.floating))
     if isinstance(hold_voxels, (bool, np.bool_)) or not numeric or not 0 <= float(hold_voxels) <= 10:
-        raise ParameterError(f"hold_voxels must be a number in [0, 10] (voxels; 0 turns the hold off), "
-                             f"got {hold_voxels!r}")
+        raise ParameterError(
+            f"hold_voxels must be a number in [0, 10] (voxels; 0 turns the hold off), got {hold_voxels!r}"
+        )
     regions = _check_regions(regions)
-    return dict(iterations=iterations, lam=lam, mu=mu, w_cross=w_cross, preserve_volume=preserve_volume,
-                newton_steps=newton_steps, relax_iterations=relax_iterations, passes=passes,
-                placement=placement, regions=regions, fair_passes=int(fair_passes),
-                hold_voxels=float(hold_voxels))
+    return dict(
+        iterations=iterations,
+        lam=lam,
+        mu=mu,
+        w_cross=w_cross,
+        preserve_volume=preserve_volume,
+        newton_steps=newton_steps,
+        relax_iterations=relax_iterations,
+        passes=passes,
+        placement=placement,
+        regions=regions,
+        fair_passes=int(fair_passes),
+        hold_voxels=float(hold_voxels),
+    )
 
 
 def _result_key(surface, pairs) -> tuple:
@@ -309,9 +364,26 @@ def _result_key(surface, pairs) -> tuple:
     return len(pairs), int(np.count_nonzero(~ok)), float(ar[ok].mean()) if ok.any() else np.inf
 
 
-def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newton_steps, relax_iterations,
-                 flip_edges, passes, placement, operator, regions=(), fair_passes=0, hold_voxels=0.0,
-                 frozen=None, mend_flips=False):
+def _smooth_once(
+    surface,
+    *,
+    iterations,
+    lam,
+    mu,
+    w_cross,
+    preserve_volume,
+    newton_steps,
+    relax_iterations,
+    flip_edges,
+    passes,
+    placement,
+    operator,
+    regions=(),
+    fair_passes=0,
+    hold_voxels=0.0,
+    frozen=None,
+    mend_flips=False,
+):
     """One run of :func:`smooth_multilabel`'s steps on validated parameters: ``(result,
     the crossing face pairs left, edge flips made)``. ``frozen`` (n,) bool, optional: vertices
     whose faces are not flipped and which relaxation does not move."""
@@ -320,8 +392,7 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
     if flip_edges:
         operator = None
     n = surface.n_vertices
-    x = (place_vertices(surface, classes=topo["classes"]) if placement == "surface_nets"
-         else surface.vertices.copy())
+    x = place_vertices(surface, classes=topo["classes"]) if placement == "surface_nets" else surface.vertices.copy()
     n_flips = 0
     sheets = _sheets_for(topo, regions)
     if operator is None:
@@ -334,21 +405,31 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
 
     def relax(x):
         if relax_iterations and kinds is not None:
-            x = _relax_tangentially(x, lap, faces, face_labels, kinds if relax_kinds is None else relax_kinds,
-                                    None, iterations=relax_iterations, ends=topo["curve_ends"])
+            x = _relax_tangentially(
+                x,
+                lap,
+                faces,
+                face_labels,
+                kinds if relax_kinds is None else relax_kinds,
+                None,
+                iterations=relax_iterations,
+                ends=topo["curve_ends"],
+            )
         return x
 
     def flip(x):
         nonlocal faces, lap, adjacency, n_flips
         old_faces = faces
-        faces, done = flip_interface_edges(x, faces, face_labels if flip_labels is None else flip_labels,
-                                           rounds=_FLIP_ROUNDS)
+        faces, done = flip_interface_edges(
+            x, faces, face_labels if flip_labels is None else flip_labels, rounds=_FLIP_ROUNDS
+        )
         n_flips += done
         # Flips keep every vertex's class and junction edge; the operator follows the new edges,
         # updated where they changed (none flipped: the operator of the pass before).
         if done:
-            lap, adjacency = _operator_after_flips(adjacency, old_faces, faces, n, w_cross=w_cross,
-                                                   classes=cls, sheets=sheets)
+            lap, adjacency = _operator_after_flips(
+                adjacency, old_faces, faces, n, w_cross=w_cross, classes=cls, sheets=sheets
+            )
 
     # Every vertex is held within hold_voxels of where it started during the Taubin steps;
     # after the first _FLIP_AFTER of them the triangles are relaxed and flipped once, so the
@@ -366,29 +447,70 @@ def _smooth_once(surface, *, iterations, lam, mu, w_cross, preserve_volume, newt
         from meshsmooth.multilabel._kernels.steps import fair_steps
 
         interface = kinds == INTERFACE
-        x = fair_steps(x, faces, *adjacency, interface, interface if frozen is None else interface & ~frozen,
-                       passes=fair_passes, beta=_FAIR_STEP, cap=_FAIR_CAP * _voxel_size(surface, topo))
+        x = fair_steps(
+            x,
+            faces,
+            *adjacency,
+            interface,
+            interface if frozen is None else interface & ~frozen,
+            passes=fair_passes,
+            beta=_FAIR_STEP,
+            cap=_FAIR_CAP * _voxel_size(surface, topo),
+        )
     if preserve_volume and sheets is not None and kinds is not None and sheets["split_curves"]:
         # The curves a region splits slide within its surface to give back the volume the
         # smoothing moved across them, before relaxation and flips even out the triangles.
-        x = _slide_split_curves(x, faces, face_labels, kinds, adjacency, sheets, regions, topo,
-                                _voxel_size(surface, topo), anchor=hold["anchor"], to_voxels=hold["to_voxels"],
-                                frozen=frozen)
+        x = _slide_split_curves(
+            x,
+            faces,
+            face_labels,
+            kinds,
+            adjacency,
+            sheets,
+            regions,
+            topo,
+            _voxel_size(surface, topo),
+            anchor=hold["anchor"],
+            to_voxels=hold["to_voxels"],
+            frozen=frozen,
+        )
     n_pass = int(passes) if flip_edges else 0
     for i in range(n_pass + 1):
         x = relax(x)
         if i == n_pass:
             break
         flip(x)
-    info = _smoothing_info(iterations=iterations, lam=lam, mu=mu, w_cross=w_cross, fair_passes=fair_passes,
-                           relax_iterations=relax_iterations, hold_voxels=hold_voxels, flip_edges=flip_edges,
-                           passes=n_pass, edge_flips=n_flips, placement=placement, regions=regions,
-                           sheets=sheets, kinds=kinds)
+    info = _smoothing_info(
+        iterations=iterations,
+        lam=lam,
+        mu=mu,
+        w_cross=w_cross,
+        fair_passes=fair_passes,
+        relax_iterations=relax_iterations,
+        hold_voxels=hold_voxels,
+        flip_edges=flip_edges,
+        passes=n_pass,
+        edge_flips=n_flips,
+        placement=placement,
+        regions=regions,
+        sheets=sheets,
+        kinds=kinds,
+    )
     mend = (flip_edges or mend_flips) and kinds is not None
     x, faces, record, pairs, sliver_flips = _restore_volumes(
-        x, faces, surface, topo, sheets, preserve_volume=preserve_volume, newton_steps=newton_steps,
-        mend=mend, flip_labels=face_labels if flip_labels is None else flip_labels,
-        kinds=kinds if relax_kinds is None else relax_kinds, lap=lap, relax_iterations=relax_iterations)
+        x,
+        faces,
+        surface,
+        topo,
+        sheets,
+        preserve_volume=preserve_volume,
+        newton_steps=newton_steps,
+        mend=mend,
+        flip_labels=face_labels if flip_labels is None else flip_labels,
+        kinds=kinds if relax_kinds is None else relax_kinds,
+        lap=lap,
+        relax_iterations=relax_iterations,
+    )
     if sliver_flips is not None:
         n_flips += sliver_flips
         info["edge_flips"] = int(n_flips)
@@ -420,8 +542,9 @@ def _operator_for(topo, n, w_cross, regions, sheets):
     if key not in ops:
         while len(ops) >= 2:  # a w_cross slider: keep the last two (5 MB each on BraTS)
             del ops[next(iter(ops))]
-        ops[key] = build_multilabel_operator(faces, face_labels, n, w_cross=w_cross,
-                                             classes=topo["classes"], adjacency=adjacency, sheets=sheets)
+        ops[key] = build_multilabel_operator(
+            faces, face_labels, n, w_cross=w_cross, classes=topo["classes"], adjacency=adjacency, sheets=sheets
+        )
     lap, cls = ops[key]
     return lap, cls, adjacency
 
@@ -441,27 +564,53 @@ def _frozen_rules(frozen, face_labels, faces, kinds):
     return flip_labels, relax_kinds
 
 
-def _smoothing_info(*, iterations, lam, mu, w_cross, fair_passes, relax_iterations, hold_voxels, flip_edges,
-                    passes, edge_flips, placement, regions, sheets, kinds) -> dict:
+def _smoothing_info(
+    *,
+    iterations,
+    lam,
+    mu,
+    w_cross,
+    fair_passes,
+    relax_iterations,
+    hold_voxels,
+    flip_edges,
+    passes,
+    edge_flips,
+    placement,
+    regions,
+    sheets,
+    kinds,
+) -> dict:
     """``meta['smoothing']`` of one run, before its volume-correction record."""
-    info = {"iterations": int(iterations), "lam": float(lam), "mu": float(mu),
-            "w_cross": float(w_cross), "fair_passes": int(fair_passes) if kinds is not None else 0,
-            "relax_iterations": int(relax_iterations), "hold_voxels": float(hold_voxels),
-            "flip_edges": bool(flip_edges), "passes": int(passes), "edge_flips": int(edge_flips),
-            "placement": placement}
+    info = {
+        "iterations": int(iterations),
+        "lam": float(lam),
+        "mu": float(mu),
+        "w_cross": float(w_cross),
+        "fair_passes": int(fair_passes) if kinds is not None else 0,
+        "relax_iterations": int(relax_iterations),
+        "hold_voxels": float(hold_voxels),
+        "flip_edges": bool(flip_edges),
+        "passes": int(passes),
+        "edge_flips": int(edge_flips),
+        "placement": placement,
+    }
     if regions:
         info["regions"] = [list(r) for r in regions]
         info["region_split_curve_vertices"] = sheets["split_curves"]
         info["region_free_corners"] = sheets["free_corners"]
     if kinds is not None:
-        info["vertex_classes"] = {"interface": int(np.sum(kinds == INTERFACE)),
-                                  "curve": int(np.sum(kinds == CURVE)),
-                                  "corner": int(np.sum(kinds == CORNER))}
+        info["vertex_classes"] = {
+            "interface": int(np.sum(kinds == INTERFACE)),
+            "curve": int(np.sum(kinds == CURVE)),
+            "corner": int(np.sum(kinds == CORNER)),
+        }
     return info
 
 
-def _restore_volumes(x, faces, surface, topo, sheets, *, preserve_volume, newton_steps, mend, flip_labels, kinds,
-                     lap, relax_iterations):
+def _restore_volumes(
+    x, faces, surface, topo, sheets, *, preserve_volume, newton_steps, mend, flip_labels, kinds, lap, relax_iterations
+):
     """The volume correction (or, without ``preserve_volume``, the crossing repair alone) and,
     where ``mend`` and it left no crossing, the mending of the near-flat faces it folded:
     ``(x, faces, record, crossing pairs, sliver flips)``, the flips None where nothing was
@@ -472,28 +621,54 @@ def _restore_volumes(x, faces, surface, topo, sheets, *, preserve_volume, newton
     system = None
     if preserve_volume:
         if "volume_system" not in topo and comp["n_components"]:
-            topo["volume_system"] = _VolumeSystem(topo["faces"], comp["face_component"], n,
-                                                  comp["n_components"], movable)
+            topo["volume_system"] = _VolumeSystem(
+                topo["faces"], comp["face_component"], n, comp["n_components"], movable
+            )
         system = topo.get("volume_system")
         if system is not None:
             system = system.with_faces(faces)
     smoothed = x
-    x, vinfo, pairs = _correct_without_crossings(x, faces, comp, targets, movable,
-                                                 staircase=surface.staircase_vertices,
-                                                 contacts=topo["contact_copies"], steps=newton_steps,
-                                                 system=system, correct=bool(preserve_volume),
-                                                 weights=None if sheets is None else sheets["weights"])
+    x, vinfo, pairs = _correct_without_crossings(
+        x,
+        faces,
+        comp,
+        targets,
+        movable,
+        staircase=surface.staircase_vertices,
+        contacts=topo["contact_copies"],
+        steps=newton_steps,
+        system=system,
+        correct=bool(preserve_volume),
+        weights=None if sheets is None else sheets["weights"],
+    )
     flips = None
     if preserve_volume and mend and system is not None and not pairs:
         x, faces, mended, sliver_flips = _mend_slivers(
-            x, faces, face_labels, flip_labels, kinds, lap, topo["curve_ends"],
-            comp, targets, movable, staircase=surface.staircase_vertices, steps=newton_steps,
-            weights=None if sheets is None else sheets["weights"], relax_iterations=relax_iterations)
+            x,
+            faces,
+            face_labels,
+            flip_labels,
+            kinds,
+            lap,
+            topo["curve_ends"],
+            comp,
+            targets,
+            movable,
+            staircase=surface.staircase_vertices,
+            steps=newton_steps,
+            weights=None if sheets is None else sheets["weights"],
+            relax_iterations=relax_iterations,
+        )
         if mended:
             flips = sliver_flips
             res = _max_residual(x, faces, comp["face_component"], comp["n_components"], targets)
-            vinfo = {**vinfo, "slivers_mended": mended, "sliver_flips": int(sliver_flips), "max_rel_residual": res,
-                     "max_move_mm": float(np.linalg.norm(x - smoothed, axis=1).max())}
+            vinfo = {
+                **vinfo,
+                "slivers_mended": mended,
+                "sliver_flips": int(sliver_flips),
+                "max_rel_residual": res,
+                "max_move_mm": float(np.linalg.norm(x - smoothed, axis=1).max()),
+            }
     if not preserve_volume:
         return x, faces, vinfo, pairs, flips
     # Specks: components under _SPECK_VOXELS voxels, held at their volume as small bumps or
@@ -509,8 +684,12 @@ def _result_surface(surface, topo, faces, face_labels, stair_faces, x, info):
     # Copies: the cached topology arrays must not be shared with the caller. Where no edge
     # is flipped the triangles are the surface's own, and so are its rows.
     if faces is topo["faces"]:
-        out = replace(surface, faces=surface.faces.copy(), face_labels=surface.face_labels.copy(),
-                      staircase_faces=surface.staircase_faces.copy())
+        out = replace(
+            surface,
+            faces=surface.faces.copy(),
+            face_labels=surface.face_labels.copy(),
+            staircase_faces=surface.staircase_faces.copy(),
+        )
     else:
         out = replace(surface, faces=faces, face_labels=face_labels.copy(), staircase_faces=stair_faces.copy())
     return out.with_vertices(x, smoothing=info)

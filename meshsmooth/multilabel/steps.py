@@ -26,8 +26,18 @@ def _taubin_steps(x, lap, lam, mu, iterations, *, anchor=None, to_voxels=None, h
         from meshsmooth.multilabel._kernels.steps import taubin_steps
 
         csr = lap.tocsr()
-        out = taubin_steps(x, csr.indptr, csr.indices, csr.data, lam, mu, iterations,
-                           anchor=anchor, to_voxels=to_voxels, half=half if held else 0.0)
+        out = taubin_steps(
+            x,
+            csr.indptr,
+            csr.indices,
+            csr.data,
+            lam,
+            mu,
+            iterations,
+            anchor=anchor,
+            to_voxels=to_voxels,
+            half=half if held else 0.0,
+        )
         if out is not None:
             return out
     x = x.copy()
@@ -42,8 +52,9 @@ def _taubin_steps(x, lap, lam, mu, iterations, *, anchor=None, to_voxels=None, h
     return x
 
 
-def _relax_tangentially(x, lap, faces, face_labels, kinds, junction_edges, *, iterations=5,
-                        step=0.5, ends=None, backend="auto"):
+def _relax_tangentially(
+    x, lap, faces, face_labels, kinds, junction_edges, *, iterations=5, step=0.5, ends=None, backend="auto"
+):
     """Move vertices within their surface (or along their curve) to even out triangles.
 
     Each interface vertex moves toward the area-weighted mean of the centroids of

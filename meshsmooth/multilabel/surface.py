@@ -120,10 +120,9 @@ class MultiLabelSurface:
     def n_faces(self) -> int:
         return int(len(self.faces))
 
-    def with_vertices(self, vertices: np.ndarray, **meta) -> "MultiLabelSurface":
+    def with_vertices(self, vertices: np.ndarray, **meta) -> MultiLabelSurface:
         """Return a new surface with the same faces and new vertex positions (world mm)."""
-        return replace(self, vertices=np.asarray(vertices, dtype=np.float64),
-                       meta={**self.meta, **meta})
+        return replace(self, vertices=np.asarray(vertices, dtype=np.float64), meta={**self.meta, **meta})
 
     def region_faces(self, labels, *, staircase: bool = False) -> tuple:
         """Faces bounding the union of ``labels``, oriented outward from it.
@@ -184,8 +183,7 @@ class MultiLabelSurface:
         non-zero labels): ``np.flatnonzero(inside[:, 0] ^ inside[:, 1])``."""
         values, starts, rows = self._rows_by_label()
         pos = np.searchsorted(values, region)
-        parts = [rows[starts[p]:starts[p + 1]] for p, r in zip(pos, region)
-                 if p < len(values) and values[p] == r]
+        parts = [rows[starts[p] : starts[p + 1]] for p, r in zip(pos, region) if p < len(values) and values[p] == r]
         if not parts:
             return np.zeros(0, np.int64)
         idx = np.sort(np.concatenate(parts), kind="stable")
@@ -220,9 +218,7 @@ class MultiLabelSurface:
         region = _as_label_list(labels, name="labels")
         f, idx = self.region_faces(region, staircase=staircase)
         if len(f) == 0:
-            raise EmptyLabelError(
-                f"labels {region} have no faces on this surface; labels present: {self.labels}"
-            )
+            raise EmptyLabelError(f"labels {region} have no faces on this surface; labels present: {self.labels}")
         used, faces = _compact(f, self.n_vertices)
         pos = self.staircase_vertices[used] if staircase else self.vertices[used]
         vindex = used
@@ -349,8 +345,11 @@ def _split_region_edges(faces, pos, stair, inside_label=None):
         bad = ((forward & (group == 0)).sum(axis=1) != 1) | ((forward & (group == 1)).sum(axis=1) != 1)
         lab = inside_label[face_of]
         by_label = (lab != lab[:, :1]).astype(group.dtype)
-        two_each = (by_label.sum(axis=1) == 2) & ((forward & (by_label == 0)).sum(axis=1) == 1) \
+        two_each = (
+            (by_label.sum(axis=1) == 2)
+            & ((forward & (by_label == 0)).sum(axis=1) == 1)
             & ((forward & (by_label == 1)).sum(axis=1) == 1)
+        )
         fix = bad & two_each
         group[fix] = by_label[fix]
     nb = len(bad)
@@ -369,12 +368,11 @@ def _split_region_edges(faces, pos, stair, inside_label=None):
     pending = {}
     for r in range(nb):
         for k in range(4):
-            pending.setdefault(int(face_of[r, k]), []).append(
-                (int(a[r, k]), int(b[r, k]), int(mid[r, k])))
+            pending.setdefault(int(face_of[r, k]), []).append((int(a[r, k]), int(b[r, k]), int(mid[r, k])))
     extra = []
     for fi, splits in pending.items():
         tris = [tuple(out[fi])]
-        for (ea, eb, em) in splits:
+        for ea, eb, em in splits:
             nxt = []
             for t in tris:
                 for j in range(3):
@@ -410,6 +408,7 @@ def _as_label_list(labels, *, name: str) -> list:
 # ----------------------------------------------------------------------------
 # Small components
 # ----------------------------------------------------------------------------
+
 
 def drop_small_components(labels: np.ndarray, min_voxels: int) -> tuple:
     """Relabel connected components of fewer than ``min_voxels`` voxels.
@@ -500,8 +499,14 @@ def _drop_pass(labels, out, min_voxels, dropped, only=None):
             changed[sl][m] = True
             dirty.update((lab, new))
             first = np.argwhere(m)[0] + np.array([s.start for s in sl])
-            dropped.append({"label": lab, "voxels": int(sizes[c]), "relabelled_to": new,
-                            "first_voxel_ijk": tuple(int(x) for x in first)})
+            dropped.append(
+                {
+                    "label": lab,
+                    "voxels": int(sizes[c]),
+                    "relabelled_to": new,
+                    "first_voxel_ijk": tuple(int(x) for x in first),
+                }
+            )
     dirty.discard(0)
     return dirty
 
@@ -514,7 +519,7 @@ def _drop_pass(labels, out, min_voxels, dropped, only=None):
 # that the normal is +e_d (e_u x e_w = e_d).
 _QUAD_UW = np.array([[0, 0], [1, 0], [1, 1], [0, 1]])
 # Group of each face f01, f12, f23, f30 around a split edge.
-_GROUP_AROUND_ODD = np.array([0, 0, 1, 1])   # wedges around v1 and v3
+_GROUP_AROUND_ODD = np.array([0, 0, 1, 1])  # wedges around v1 and v3
 _GROUP_AROUND_EVEN = np.array([0, 1, 1, 0])  # wedges around v0 and v2
 
 
@@ -707,14 +712,13 @@ def _cuberille(lab: np.ndarray):
         lab_split = np.concatenate(out_l)
     tris = np.concatenate([tris_plain, tris_split]).astype(np.int64)
     tri_labels = np.concatenate([lab_plain, lab_split]).astype(np.int64)
-    info = {"split_edges": n_split_edges, "split_corners": n_split_corners,
-            "quads": int(nq)}
+    info = {"split_edges": n_split_edges, "split_corners": n_split_corners, "quads": int(nq)}
     return np.concatenate(verts), tris, tri_labels, info
 
 
-def extract_multilabel_surface(volume: LabelVolume, labels=None, *,
-                               min_component_voxels: int = 0,
-                               name: str | None = None) -> MultiLabelSurface:
+def extract_multilabel_surface(
+    volume: LabelVolume, labels=None, *, min_component_voxels: int = 0, name: str | None = None
+) -> MultiLabelSurface:
     """Extract one conforming surface for all labels of ``volume``.
 
     Parameters
@@ -748,9 +752,7 @@ def extract_multilabel_surface(volume: LabelVolume, labels=None, *,
     volume = require_label_volume(volume)
     present = volume.present_labels
     if present and present[0] < 0:
-        raise LabelMapError(
-            f"labels must be >= 0 (0 = background) for multi-label meshing, got {present[0]}"
-        )
+        raise LabelMapError(f"labels must be >= 0 (0 = background) for multi-label meshing, got {present[0]}")
     if labels is None:
         sel = present
         if not sel:
@@ -771,8 +773,9 @@ def extract_multilabel_surface(volume: LabelVolume, labels=None, *,
             f"{min_component_voxels}; nothing is left to mesh"
         )
     # Report voxel indices in the input volume, not in the crop box.
-    shift = (np.asarray(cropped.meta.get("crop_offset", (0, 0, 0)))
-             - np.asarray(volume.meta.get("crop_offset", (0, 0, 0))))
+    shift = np.asarray(cropped.meta.get("crop_offset", (0, 0, 0))) - np.asarray(
+        volume.meta.get("crop_offset", (0, 0, 0))
+    )
     for item in dropped:
         item["first_voxel_ijk"] = tuple(int(x) for x in np.asarray(item["first_voxel_ijk"]) + shift)
     if dropped:
@@ -795,8 +798,9 @@ def extract_multilabel_surface(volume: LabelVolume, labels=None, *,
         "affine": aff,
         **info,
     }
-    return MultiLabelSurface(verts, tris, tri_labels, voxel_counts, volume.voxel_volume,
-                             verts.copy(), name=name or volume.name, meta=meta)
+    return MultiLabelSurface(
+        verts, tris, tri_labels, voxel_counts, volume.voxel_volume, verts.copy(), name=name or volume.name, meta=meta
+    )
 
 
 def compute_component_volumes(surface: MultiLabelSurface, *, staircase: bool = False) -> dict:
@@ -816,5 +820,4 @@ def compute_component_volumes(surface: MultiLabelSurface, *, staircase: bool = F
     pos = surface.staircase_vertices if staircase else surface.vertices
     faces = surface.staircase_faces if staircase else surface.faces
     vol = signed_volumes(pos, faces, comp["face_component"], comp["n_components"])
-    return {"component_label": comp["component_label"], "volume": vol,
-            "face_component": comp["face_component"]}
+    return {"component_label": comp["component_label"], "volume": vol, "face_component": comp["face_component"]}

@@ -35,8 +35,13 @@ def _fingerprint(surface) -> int:
 
     crc = 0
     aff = surface.meta.get("affine")
-    for a in (surface.faces, surface.face_labels, surface.staircase_faces, surface.staircase_vertices,
-              np.zeros(0) if aff is None else np.asarray(aff, np.float64)):
+    for a in (
+        surface.faces,
+        surface.face_labels,
+        surface.staircase_faces,
+        surface.staircase_vertices,
+        np.zeros(0) if aff is None else np.asarray(aff, np.float64),
+    ):
         a = np.ascontiguousarray(a)
         crc = zlib.crc32(str((a.dtype.str, a.shape)).encode(), crc)
         crc = zlib.crc32(memoryview(a).cast("B"), crc)
@@ -69,10 +74,15 @@ def _topology(surface: MultiLabelSurface) -> dict:
     comp = label_components(faces, face_labels, n)
     copies = _contact_copies(surface)
     data = {
-        "faces": faces, "face_labels": face_labels, "staircase_faces": stair_faces, "classes": cls,
-        "curve_ends": _curve_ends(cls["kind"], je, n), "components": comp,
-        "targets": signed_volumes(surface.staircase_vertices, stair_faces, comp["face_component"],
-                                  comp["n_components"]),
+        "faces": faces,
+        "face_labels": face_labels,
+        "staircase_faces": stair_faces,
+        "classes": cls,
+        "curve_ends": _curve_ends(cls["kind"], je, n),
+        "components": comp,
+        "targets": signed_volumes(
+            surface.staircase_vertices, stair_faces, comp["face_component"], comp["n_components"]
+        ),
         "contact_copies": copies,
         "movable": _away_from_contacts(surface, comp["face_component"], comp["n_components"], copies),
     }
@@ -96,8 +106,7 @@ def _voxel_size(surface, topo):
         a, b, c = sv[sf[:, 0]], sv[sf[:, 1]], sv[sf[:, 2]]
         # The shortest edge's squared length, then one square root a face (the same
         # numbers as the norms of all three: the root is monotonic and correctly rounded).
-        sq = np.minimum(np.minimum(((b - a) ** 2).sum(axis=1), ((c - b) ** 2).sum(axis=1)),
-                        ((a - c) ** 2).sum(axis=1))
+        sq = np.minimum(np.minimum(((b - a) ** 2).sum(axis=1), ((c - b) ** 2).sum(axis=1)), ((a - c) ** 2).sum(axis=1))
         topo["voxel_size"] = float(np.median(np.sqrt(sq))) if len(sq) else 1.0
     return topo["voxel_size"]
 
@@ -145,8 +154,7 @@ def _contact_copies(surface):
     corner or edge, where labels touch), (n,) bool."""
     aff = surface.meta.get("affine")
     if aff is None:
-        _, inv, cnt = np.unique(surface.staircase_vertices, axis=0, return_inverse=True,
-                                return_counts=True)
+        _, inv, cnt = np.unique(surface.staircase_vertices, axis=0, return_inverse=True, return_counts=True)
     else:
         # Staircase vertices sit on a quarter-voxel lattice (corners, mid-edges, face
         # centres): an integer key per position is exact and faster than row-unique.
@@ -154,8 +162,7 @@ def _contact_copies(surface):
         q = np.round(4.0 * (surface.staircase_vertices @ a_inv[:3, :3].T + a_inv[:3, 3])).astype(np.int64)
         q -= q.min(axis=0)
         base = int(q.max()) + 1
-        _, inv, cnt = np.unique((q[:, 0] * base + q[:, 1]) * base + q[:, 2], return_inverse=True,
-                                return_counts=True)
+        _, inv, cnt = np.unique((q[:, 0] * base + q[:, 1]) * base + q[:, 2], return_inverse=True, return_counts=True)
     return cnt[inv.ravel()] > 1
 
 

@@ -102,8 +102,9 @@ def _centre(vertices):
     return vertices - 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
 
 
-def signed_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.ndarray,
-                   n_components: int) -> np.ndarray:
+def signed_volumes(
+    vertices: np.ndarray, faces: np.ndarray, face_component: np.ndarray, n_components: int
+) -> np.ndarray:
     """Signed enclosed volume of each component, mm^3.
 
     A face counts positively for the component of its first label (its normal
@@ -159,20 +160,21 @@ class _VolumeSystem:
         if backend != "numpy":
             from meshsmooth.multilabel._kernels.volume import volume_slots
 
-            built = volume_slots(faces, face_component, self.n, self.nc,
-                                 np.ones(self.n, bool) if self.movable is None else self.movable)
+            built = volume_slots(
+                faces, face_component, self.n, self.nc, np.ones(self.n, bool) if self.movable is None else self.movable
+            )
         if built is None:
             built = self._slots_numpy(faces)
-        (self.slot_c, self.slot_v, self.slot_fsc, self.pair_a, self.pair_b, self.pair_out,
-         self.pat_r, self.pat_c) = built
+        (self.slot_c, self.slot_v, self.slot_fsc, self.pair_a, self.pair_b, self.pair_out, self.pat_r, self.pat_c) = (
+            built
+        )
         self.keys = self.slot_c * self.n + self.slot_v
 
     def _slots_numpy(self, faces):
         """The slots and the pattern of ``J J^T`` by sorting (the compiled
         ``multilabel_kernels.volume_slots`` gives the same arrays in linear time)."""
         # Only faces with a vertex that moves contribute slots.
-        rows = (np.arange(len(faces)) if self.movable is None
-                else np.flatnonzero(self.movable[faces].any(axis=1)))
+        rows = np.arange(len(faces)) if self.movable is None else np.flatnonzero(self.movable[faces].any(axis=1))
         ent_face, ent_side, ent_corner, ent_c, ent_v = self._entries(faces, rows)
         keys, slot_of_ent = np.unique(ent_c * self.n + ent_v, return_inverse=True)
         slot_fsc = np.full((len(faces), 2, 3), -1, np.int64)
@@ -228,13 +230,13 @@ class _VolumeSystem:
             ent_face, ent_side, ent_corner, ent_c, ent_v = self._entries(faces, rows)
             key = ent_c * self.n + ent_v
             pos = np.searchsorted(self.keys, key)
-            complete = not (np.any(pos >= len(self.keys))
-                            or np.any(self.keys[np.minimum(pos, len(self.keys) - 1)] != key))
+            complete = not (
+                np.any(pos >= len(self.keys)) or np.any(self.keys[np.minimum(pos, len(self.keys) - 1)] != key)
+            )
             if complete:
                 out.slot_fsc[ent_face, ent_side, ent_corner] = pos
         if not complete:
-            raise MeshError("faces changed more than by flips inside interfaces: a (component, vertex) "
-                            "pair is new")
+            raise MeshError("faces changed more than by flips inside interfaces: a (component, vertex) pair is new")
         return out
 
     def gradients(self, x, *, centred=False):
@@ -265,8 +267,14 @@ class _VolumeSystem:
         return self._gather @ (lam[self.slot_c][:, None] * grads)
 
 
-def volume_jacobian(vertices: np.ndarray, faces: np.ndarray, face_component: np.ndarray,
-                    n_components: int, *, movable: np.ndarray | None = None):
+def volume_jacobian(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    face_component: np.ndarray,
+    n_components: int,
+    *,
+    movable: np.ndarray | None = None,
+):
     """Sparse Jacobian of the component volumes with respect to vertex coordinates.
 
     Returns
@@ -285,10 +293,18 @@ def volume_jacobian(vertices: np.ndarray, faces: np.ndarray, face_component: np.
     return coo_matrix((g.ravel(), (rows, cols)), shape=(n_components, 3 * len(vertices))).tocsr()
 
 
-def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.ndarray,
-                    targets: np.ndarray, *, steps: int = 3, movable: np.ndarray | None = None,
-                    rtol: float = 1e-10, staircase: np.ndarray | None = None,
-                    weights: np.ndarray | None = None) -> tuple:
+def correct_volumes(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    face_component: np.ndarray,
+    targets: np.ndarray,
+    *,
+    steps: int = 3,
+    movable: np.ndarray | None = None,
+    rtol: float = 1e-10,
+    staircase: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
+) -> tuple:
     """Move vertices so every component encloses its target volume.
 
     Parameters
@@ -328,14 +344,16 @@ def correct_volumes(vertices: np.ndarray, faces: np.ndarray, face_component: np.
     if weights is not None:
         weights = np.asarray(weights, np.float64)
         if weights.shape != (len(x),):
-            raise ParameterError(f"weights must be one value per vertex, shape ({len(x)},); got shape "
-                                 f"{weights.shape}")
+            raise ParameterError(f"weights must be one value per vertex, shape ({len(x)},); got shape {weights.shape}")
         bad = ~(np.isfinite(weights) & (weights > 0))
         if bad.any():
-            raise ParameterError(f"weights must be finite and > 0; {int(bad.sum())} are not (the first "
-                                 f"{weights[bad][0]!r} at vertex {int(np.flatnonzero(bad)[0])})")
-    return _correct(x, faces, face_component, targets, steps=steps, movable=movable, rtol=rtol,
-                    staircase=staircase, weights=weights)
+            raise ParameterError(
+                f"weights must be finite and > 0; {int(bad.sum())} are not (the first "
+                f"{weights[bad][0]!r} at vertex {int(np.flatnonzero(bad)[0])})"
+            )
+    return _correct(
+        x, faces, face_component, targets, steps=steps, movable=movable, rtol=rtol, staircase=staircase, weights=weights
+    )
 
 
 def _volumes_about(points):
@@ -353,27 +371,47 @@ def _volumes_about(points):
 _RETRY_ABOVE = 1e-6
 
 
-def _correct(x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None,
-             weights=None):
+def _correct(x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None, weights=None):
     """:func:`correct_volumes` on validated arrays; ``system`` a ``_VolumeSystem`` to reuse.
 
     Where the Newton steps stall (a speck inside another label that smoothing
     collapsed: its volume's gradient vanishes), once more from ``x`` with the
     thorough rescue; the result with the smaller residual is kept.
     """
-    y, info = _correct_once(x, faces, face_component, targets, steps=steps, movable=movable, rtol=rtol,
-                            staircase=staircase, system=system, weights=weights)
+    y, info = _correct_once(
+        x,
+        faces,
+        face_component,
+        targets,
+        steps=steps,
+        movable=movable,
+        rtol=rtol,
+        staircase=staircase,
+        system=system,
+        weights=weights,
+    )
     if info["max_rel_residual"] > _RETRY_ABOVE and staircase is not None and len(targets):
-        y2, info2 = _correct_once(x, faces, face_component, targets, steps=steps, movable=movable,
-                                  rtol=rtol, staircase=staircase, system=system, thorough=True,
-                                  weights=weights)
+        y2, info2 = _correct_once(
+            x,
+            faces,
+            face_component,
+            targets,
+            steps=steps,
+            movable=movable,
+            rtol=rtol,
+            staircase=staircase,
+            system=system,
+            thorough=True,
+            weights=weights,
+        )
         if info2["max_rel_residual"] < info["max_rel_residual"]:
             return y2, {**info2, "thorough_rescue": True}
     return y, info
 
 
-def _correct_once(x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None,
-                  thorough=False, weights=None):
+def _correct_once(
+    x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None, thorough=False, weights=None
+):
     from scipy.sparse import identity
     from scipy.sparse.linalg import splu
 
@@ -389,9 +427,17 @@ def _correct_once(x, faces, face_component, targets, *, steps, movable, rtol, st
     _local_volumes = _volumes_about(x0[_component_points(faces, face_component, nc)])
     taken = 0
     vols = _local_volumes(x0, faces, face_component, nc)
-    xl, n_rescued = _rescue_collapsed(x0, faces, face_component, targets, vols, movable,
-                                      staircase=None if staircase is None else staircase - origin,
-                                      volumes=_local_volumes, thorough=thorough)
+    xl, n_rescued = _rescue_collapsed(
+        x0,
+        faces,
+        face_component,
+        targets,
+        vols,
+        movable,
+        staircase=None if staircase is None else staircase - origin,
+        volumes=_local_volumes,
+        thorough=thorough,
+    )
     # Nothing rescued: the volumes at xl are those just computed (xl is x0).
     res = (vols if xl is x0 else _local_volumes(xl, faces, face_component, nc)) - targets
     lu = None
@@ -450,8 +496,9 @@ def _correct_once(x, faces, face_component, targets, *, steps, movable, rtol, st
     return x + d, info
 
 
-def _rescue_collapsed(x, faces, face_component, targets, vols, movable, *, low=0.5, high=2.0,
-                      staircase=None, volumes=None, thorough=False):
+def _rescue_collapsed(
+    x, faces, face_component, targets, vols, movable, *, low=0.5, high=2.0, staircase=None, volumes=None, thorough=False
+):
     """Pull badly shrunk (or swollen) components back toward their voxel boundary.
 
     Taubin smoothing collapses specks (a single voxel, a two-voxel bar) to almost

@@ -51,9 +51,28 @@ from meshsmooth.core import kernels as _kernels
 from meshsmooth.core.errors import MeshError, ParameterError
 from meshsmooth.core.mesh import as_vertices
 from meshsmooth.smoothing.operators import BOUNDARY_POLICIES, MeshOperator, build_operator, compute_cotangent_weights
-from meshsmooth.smoothing.params import (ALPHA, BETA, BILATERAL_ITERATIONS, FEATURE_PERCENTILE, ITERATIONS, LAM, MODE,
-                                         MU, NORMALIZE, PASS_BAND, SIGMA_C, SIGMA_S, STRENGTH, W_CROSS, WEIGHTS, WINDOW,
-                                         WINDOW_FUNCTIONS, MethodSpec, check_taubin_pair, taubin_pair)
+from meshsmooth.smoothing.params import (
+    ALPHA,
+    BETA,
+    BILATERAL_ITERATIONS,
+    FEATURE_PERCENTILE,
+    ITERATIONS,
+    LAM,
+    MODE,
+    MU,
+    NORMALIZE,
+    PASS_BAND,
+    SIGMA_C,
+    SIGMA_S,
+    STRENGTH,
+    W_CROSS,
+    WEIGHTS,
+    WINDOW,
+    WINDOW_FUNCTIONS,
+    MethodSpec,
+    check_taubin_pair,
+    taubin_pair,
+)
 from meshsmooth.smoothing.vertex_labels import label_aware_step_scale, label_aware_weights
 
 __all__ = [
@@ -74,19 +93,18 @@ __all__ = [
 
 # ============================================================================ helpers
 
-def _resolve_operator(vertices, faces, operator, *, weights="uniform", boundary="curve",
-                      method="") -> MeshOperator:
+
+def _resolve_operator(vertices, faces, operator, *, weights="uniform", boundary="curve", method="") -> MeshOperator:
     if operator is None:
         if boundary not in BOUNDARY_POLICIES:
-            raise ParameterError(f"{method}: boundary must be one of {BOUNDARY_POLICIES}, "
-                                 f"got {boundary!r}")
+            raise ParameterError(f"{method}: boundary must be one of {BOUNDARY_POLICIES}, got {boundary!r}")
         return build_operator(vertices, faces, weights=weights, boundary=boundary)
     if not isinstance(operator, MeshOperator):
-        raise ParameterError(f"{method}: operator must be a MeshOperator from build_operator(), "
-                             f"got {type(operator).__name__}")
+        raise ParameterError(
+            f"{method}: operator must be a MeshOperator from build_operator(), got {type(operator).__name__}"
+        )
     if operator.n_vertices != len(vertices):
-        raise MeshError(f"{method}: operator was built for {operator.n_vertices} vertices, "
-                        f"got {len(vertices)}")
+        raise MeshError(f"{method}: operator was built for {operator.n_vertices} vertices, got {len(vertices)}")
     return operator
 
 
@@ -97,18 +115,15 @@ def _pinned_mask(pinned, n: int, method: str = "") -> np.ndarray:
     p = np.asarray(pinned)
     if p.dtype == bool:
         if p.shape != (n,):
-            raise ParameterError(f"{method}: a boolean pinned mask must have shape ({n},), "
-                                 f"got {p.shape}")
+            raise ParameterError(f"{method}: a boolean pinned mask must have shape ({n},), got {p.shape}")
         return p.copy()
     if p.size == 0:
         return mask
     if not np.issubdtype(p.dtype, np.integer):
-        raise ParameterError(f"{method}: pinned must be a boolean mask or integer indices, "
-                             f"got dtype {p.dtype}")
+        raise ParameterError(f"{method}: pinned must be a boolean mask or integer indices, got dtype {p.dtype}")
     p = p.ravel()
     if p.min() < 0 or p.max() >= n:
-        raise ParameterError(f"{method}: pinned indices must lie in [0, {n - 1}], "
-                             f"got range [{p.min()}, {p.max()}]")
+        raise ParameterError(f"{method}: pinned indices must lie in [0, {n - 1}], got range [{p.min()}, {p.max()}]")
     mask[p] = True
     return mask
 
@@ -118,8 +133,7 @@ def _frozen(op: MeshOperator, pinned_mask: np.ndarray) -> np.ndarray:
     return pinned_mask | op.fixed | (op.degree == 0)
 
 
-def _prepare(vertices, faces, iterations, operator, pinned, method, *, weights="uniform",
-             boundary="curve"):
+def _prepare(vertices, faces, iterations, operator, pinned, method, *, weights="uniform", boundary="curve"):
     v = as_vertices(vertices)
     it = ITERATIONS.validate(iterations, method=method)
     f = np.asarray(faces)
@@ -134,8 +148,10 @@ def _taubin_factors(lam: float, mu: float, iterations: int) -> np.ndarray:
 
 # ============================================================================ methods
 
-def smooth_laplacian(vertices, faces, *, iterations=15, lam=0.5, weights="uniform",
-                     operator=None, pinned=None, boundary="curve") -> np.ndarray:
+
+def smooth_laplacian(
+    vertices, faces, *, iterations=15, lam=0.5, weights="uniform", operator=None, pinned=None, boundary="curve"
+) -> np.ndarray:
     """Laplacian smoothing ``x <- x + lam (W x - x)``.
 
     Parameters
@@ -164,20 +180,17 @@ def smooth_laplacian(vertices, faces, *, iterations=15, lam=0.5, weights="unifor
     name = "laplacian"
     lam = LAM.validate(lam, method=name)
     if weights not in ("uniform", "cotangent"):
-        raise ParameterError(f"{name}: weights must be one of ['uniform', 'cotangent'], "
-                             f"got {weights!r}")
-    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
-                             weights=weights, boundary=boundary)
+        raise ParameterError(f"{name}: weights must be one of ['uniform', 'cotangent'], got {weights!r}")
+    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name, weights=weights, boundary=boundary)
     if operator is not None and op.scheme != weights:
-        raise ParameterError(f"{name}: weights={weights!r} but the operator was built with "
-                             f"weights={op.scheme!r}")
+        raise ParameterError(f"{name}: weights={weights!r} but the operator was built with weights={op.scheme!r}")
     scale = (~pm).astype(np.float64)
-    return _kernels.run_laplacian_steps(v, op.indptr, op.indices, op.weights, scale,
-                                        np.full(it, lam))
+    return _kernels.run_laplacian_steps(v, op.indptr, op.indices, op.weights, scale, np.full(it, lam))
 
 
-def smooth_taubin(vertices, faces, *, iterations=15, lam=0.5, mu=-0.53, operator=None,
-                  pinned=None, boundary="curve") -> np.ndarray:
+def smooth_taubin(
+    vertices, faces, *, iterations=15, lam=0.5, mu=-0.53, operator=None, pinned=None, boundary="curve"
+) -> np.ndarray:
     """Taubin lambda|mu smoothing (Taubin 1995): low-pass without shrinkage.
 
     One iteration is a shrink step ``x <- x + lam (W x - x)`` followed by an
@@ -204,16 +217,25 @@ def smooth_taubin(vertices, faces, *, iterations=15, lam=0.5, mu=-0.53, operator
     """
     name = "taubin"
     lam, mu = taubin_pair(lam, mu, name)
-    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
-                             boundary=boundary)
+    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name, boundary=boundary)
     scale = (~pm).astype(np.float64)
-    return _kernels.run_laplacian_steps(v, op.indptr, op.indices, op.weights, scale,
-                                        _taubin_factors(lam, mu, it))
+    return _kernels.run_laplacian_steps(v, op.indptr, op.indices, op.weights, scale, _taubin_factors(lam, mu, it))
 
 
-def smooth_label_aware_taubin(vertices, faces, *, vertex_labels, iterations=15, lam=0.5,
-                              mu=-0.53, w_cross=0.3, mode="damped", operator=None, pinned=None,
-                              boundary="curve") -> np.ndarray:
+def smooth_label_aware_taubin(
+    vertices,
+    faces,
+    *,
+    vertex_labels,
+    iterations=15,
+    lam=0.5,
+    mu=-0.53,
+    w_cross=0.3,
+    mode="damped",
+    operator=None,
+    pinned=None,
+    boundary="curve",
+) -> np.ndarray:
     """Taubin smoothing that respects sub-region labels drawn on one surface.
 
     Neighbours with the same label weigh 1, neighbours across a label border
@@ -229,7 +251,7 @@ def smooth_label_aware_taubin(vertices, faces, *, vertex_labels, iterations=15, 
       mostly over neighbours on its own side, and the rows of vertices on
       either side of a border are pulled apart, into their own regions (on a
       two-label box, border vertices move about 4x more than with plain
-      Taubin: ``tests/test_smoothing.py`` measures it). Kept for comparison.
+      Taubin: ``tests/smoothing/test_smoothing.py`` measures it). Kept for comparison.
 
     With all labels equal (or ``w_cross = 1``) both are exactly
     :func:`smooth_taubin`.
@@ -255,8 +277,7 @@ def smooth_label_aware_taubin(vertices, faces, *, vertex_labels, iterations=15, 
     lam, mu = taubin_pair(lam, mu, name)
     w_cross = W_CROSS.validate(w_cross, method=name)
     mode = MODE.validate(mode, method=name)
-    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
-                             boundary=boundary)
+    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name, boundary=boundary)
     if vertex_labels is None:
         raise ParameterError(f"{name}: vertex_labels (an ({len(v)},) integer array) is required")
     lab = np.asarray(vertex_labels)
@@ -268,8 +289,7 @@ def smooth_label_aware_taubin(vertices, faces, *, vertex_labels, iterations=15, 
     else:
         w = op.weights
         scale *= label_aware_step_scale(op, lab, w_cross)
-    return _kernels.run_laplacian_steps(v, op.indptr, op.indices, w, scale,
-                                        _taubin_factors(lam, mu, it))
+    return _kernels.run_laplacian_steps(v, op.indptr, op.indices, w, scale, _taubin_factors(lam, mu, it))
 
 
 def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -296,8 +316,9 @@ def _mean_edge_length(v: np.ndarray, op: MeshOperator) -> float:
     return m if m > 0 else 1.0
 
 
-def smooth_bilateral(vertices, faces, *, iterations=3, sigma_c=None, sigma_s=None,
-                     operator=None, pinned=None, boundary="curve") -> np.ndarray:
+def smooth_bilateral(
+    vertices, faces, *, iterations=3, sigma_c=None, sigma_s=None, operator=None, pinned=None, boundary="curve"
+) -> np.ndarray:
     """Bilateral mesh denoising (Fleishman, Drori & Cohen-Or 2003).
 
     Each iteration moves every vertex along its area-weighted normal ``n_i`` by
@@ -333,8 +354,7 @@ def smooth_bilateral(vertices, faces, *, iterations=3, sigma_c=None, sigma_s=Non
     name = "bilateral"
     sigma_c = SIGMA_C.validate(sigma_c, method=name)
     sigma_s = SIGMA_S.validate(sigma_s, method=name)
-    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
-                             boundary=boundary)
+    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name, boundary=boundary)
     f = np.asarray(faces, dtype=np.int64)
     x = v.copy()
     if it == 0 or len(f) == 0:
@@ -391,8 +411,7 @@ def _abs_mean_curvature(v: np.ndarray, f: np.ndarray, op: MeshOperator) -> np.nd
     return h
 
 
-def curvature_step_scale(vertices, faces, *, operator=None, feature_percentile=90.0,
-                         strength=2.0) -> np.ndarray:
+def curvature_step_scale(vertices, faces, *, operator=None, feature_percentile=90.0, strength=2.0) -> np.ndarray:
     """Per-vertex step multiplier in [0, 1] of :func:`smooth_curvature_adaptive`.
 
     |H| is estimated on a copy lightly pre-smoothed (2 Taubin iterations) so
@@ -403,8 +422,9 @@ def curvature_step_scale(vertices, faces, *, operator=None, feature_percentile=9
     v = as_vertices(vertices)
     f = np.asarray(faces, dtype=np.int64)
     op = _resolve_operator(v, f, operator, method="curvature_adaptive")
-    pre = _kernels.run_laplacian_steps(v, op.indptr, op.indices, op.weights,
-                                       np.ones(len(v)), _taubin_factors(0.5, -0.53, 2))
+    pre = _kernels.run_laplacian_steps(
+        v, op.indptr, op.indices, op.weights, np.ones(len(v)), _taubin_factors(0.5, -0.53, 2)
+    )
     h = _abs_mean_curvature(pre, f, op)
     if not np.any(h > 0):
         return np.ones(len(v))
@@ -414,9 +434,19 @@ def curvature_step_scale(vertices, faces, *, operator=None, feature_percentile=9
     return np.clip(s, 0.0, 1.0)
 
 
-def smooth_curvature_adaptive(vertices, faces, *, iterations=15, lam=0.5, mu=-0.53,
-                              feature_percentile=90.0, strength=2.0, operator=None, pinned=None,
-                              boundary="curve") -> np.ndarray:
+def smooth_curvature_adaptive(
+    vertices,
+    faces,
+    *,
+    iterations=15,
+    lam=0.5,
+    mu=-0.53,
+    feature_percentile=90.0,
+    strength=2.0,
+    operator=None,
+    pinned=None,
+    boundary="curve",
+) -> np.ndarray:
     """Taubin smoothing that smooths less where |mean curvature| marks a real feature.
 
     The per-vertex step is scaled by :func:`curvature_step_scale`: vertices in
@@ -447,19 +477,17 @@ def smooth_curvature_adaptive(vertices, faces, *, iterations=15, lam=0.5, mu=-0.
     lam, mu = taubin_pair(lam, mu, name)
     feature_percentile = FEATURE_PERCENTILE.validate(feature_percentile, method=name)
     strength = STRENGTH.validate(strength, method=name)
-    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
-                             boundary=boundary)
+    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name, boundary=boundary)
     if it == 0:
         return v.copy()
-    scale = curvature_step_scale(v, faces, operator=op, feature_percentile=feature_percentile,
-                                 strength=strength)
+    scale = curvature_step_scale(v, faces, operator=op, feature_percentile=feature_percentile, strength=strength)
     scale[pm] = 0.0
-    return _kernels.run_laplacian_steps(v, op.indptr, op.indices, op.weights, scale,
-                                        _taubin_factors(lam, mu, it))
+    return _kernels.run_laplacian_steps(v, op.indptr, op.indices, op.weights, scale, _taubin_factors(lam, mu, it))
 
 
-def smooth_hc_laplacian(vertices, faces, *, iterations=15, alpha=0.1, beta=0.5, operator=None,
-                        pinned=None, boundary="curve") -> np.ndarray:
+def smooth_hc_laplacian(
+    vertices, faces, *, iterations=15, alpha=0.1, beta=0.5, operator=None, pinned=None, boundary="curve"
+) -> np.ndarray:
     """HC-Laplacian smoothing (Vollmer, Mencl & Mueller 1999).
 
     Each iteration: ``p = W q`` (Laplacian step from the previous positions
@@ -488,8 +516,7 @@ def smooth_hc_laplacian(vertices, faces, *, iterations=15, alpha=0.1, beta=0.5, 
     name = "hc_laplacian"
     alpha = ALPHA.validate(alpha, method=name)
     beta = BETA.validate(beta, method=name)
-    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
-                             boundary=boundary)
+    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name, boundary=boundary)
     frozen = _frozen(op, pm)
     o = v
     p = v.copy()
@@ -555,9 +582,18 @@ def windowed_sinc_coefficients(iterations: int, pass_band: float, window: str = 
     return c
 
 
-def smooth_windowed_sinc(vertices, faces, *, iterations=15, pass_band=0.1, window="nuttall",
-                         normalize=True, operator=None, pinned=None,
-                         boundary="curve") -> np.ndarray:
+def smooth_windowed_sinc(
+    vertices,
+    faces,
+    *,
+    iterations=15,
+    pass_band=0.1,
+    window="nuttall",
+    normalize=True,
+    operator=None,
+    pinned=None,
+    boundary="curve",
+) -> np.ndarray:
     """Windowed-sinc low-pass filter (Taubin, Zhang & Golub 1996), as VTK computes it.
 
     ``x_out = sum_i c_i T_i(I - K/2) x`` with ``K = I - W`` the umbrella
@@ -603,8 +639,7 @@ def smooth_windowed_sinc(vertices, faces, *, iterations=15, pass_band=0.1, windo
     pass_band = PASS_BAND.validate(pass_band, method=name)
     window = WINDOW.validate(window, method=name)
     normalize = NORMALIZE.validate(normalize, method=name)
-    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name,
-                             boundary=boundary)
+    v, it, op, pm = _prepare(vertices, faces, iterations, operator, pinned, name, boundary=boundary)
     if it == 0 or len(v) == 0:
         return v.copy()
     frozen = _frozen(op, pm)
@@ -636,29 +671,55 @@ def smooth_windowed_sinc(vertices, faces, *, iterations=15, pass_band=0.1, windo
 
 SMOOTHING_METHODS: dict = {
     "laplacian": MethodSpec(
-        "laplacian", smooth_laplacian, (ITERATIONS, LAM, WEIGHTS),
-        "Laplacian smoothing (shrinks the surface)", "Laplacian umbrella operator"),
+        "laplacian",
+        smooth_laplacian,
+        (ITERATIONS, LAM, WEIGHTS),
+        "Laplacian smoothing (shrinks the surface)",
+        "Laplacian umbrella operator",
+    ),
     "taubin": MethodSpec(
-        "taubin", smooth_taubin, (ITERATIONS, LAM, MU),
-        "Taubin lambda|mu smoothing: low-pass without shrinkage", "Taubin 1995"),
+        "taubin",
+        smooth_taubin,
+        (ITERATIONS, LAM, MU),
+        "Taubin lambda|mu smoothing: low-pass without shrinkage",
+        "Taubin 1995",
+    ),
     "label_aware_taubin": MethodSpec(
-        "label_aware_taubin", smooth_label_aware_taubin, (ITERATIONS, LAM, MU, W_CROSS, MODE),
+        "label_aware_taubin",
+        smooth_label_aware_taubin,
+        (ITERATIONS, LAM, MU, W_CROSS, MODE),
         "Taubin smoothing that smooths along label borders, not across them",
-        "semantic (label-aware) Taubin", requires=("vertex_labels",)),
+        "semantic (label-aware) Taubin",
+        requires=("vertex_labels",),
+    ),
     "bilateral": MethodSpec(
-        "bilateral", smooth_bilateral, (BILATERAL_ITERATIONS, SIGMA_C, SIGMA_S),
+        "bilateral",
+        smooth_bilateral,
+        (BILATERAL_ITERATIONS, SIGMA_C, SIGMA_S),
         "bilateral denoising along vertex normals (feature preserving)",
-        "Fleishman, Drori & Cohen-Or 2003"),
+        "Fleishman, Drori & Cohen-Or 2003",
+    ),
     "curvature_adaptive": MethodSpec(
-        "curvature_adaptive", smooth_curvature_adaptive, (ITERATIONS, LAM, MU, FEATURE_PERCENTILE, STRENGTH),
-        "Taubin smoothing that spares high-curvature features", "curvature-weighted Taubin"),
+        "curvature_adaptive",
+        smooth_curvature_adaptive,
+        (ITERATIONS, LAM, MU, FEATURE_PERCENTILE, STRENGTH),
+        "Taubin smoothing that spares high-curvature features",
+        "curvature-weighted Taubin",
+    ),
     "hc_laplacian": MethodSpec(
-        "hc_laplacian", smooth_hc_laplacian, (ITERATIONS, ALPHA, BETA),
+        "hc_laplacian",
+        smooth_hc_laplacian,
+        (ITERATIONS, ALPHA, BETA),
         "HC-Laplacian: Laplacian with a push back that stops shrinkage",
-        "Vollmer, Mencl & Mueller 1999"),
+        "Vollmer, Mencl & Mueller 1999",
+    ),
     "windowed_sinc": MethodSpec(
-        "windowed_sinc", smooth_windowed_sinc, (ITERATIONS, PASS_BAND, WINDOW, NORMALIZE),
-        "windowed-sinc low-pass filter (VTK / 3D Slicer)", "Taubin, Zhang & Golub 1996"),
+        "windowed_sinc",
+        smooth_windowed_sinc,
+        (ITERATIONS, PASS_BAND, WINDOW, NORMALIZE),
+        "windowed-sinc low-pass filter (VTK / 3D Slicer)",
+        "Taubin, Zhang & Golub 1996",
+    ),
 }
 
 
@@ -686,8 +747,7 @@ def validate_params(method: str, params: dict | None = None, *, iterations=None)
         (the message names the valid range).
     """
     if method not in SMOOTHING_METHODS:
-        raise ParameterError(f"unknown smoothing method {method!r}; expected one of "
-                             f"{sorted(SMOOTHING_METHODS)}")
+        raise ParameterError(f"unknown smoothing method {method!r}; expected one of {sorted(SMOOTHING_METHODS)}")
     spec = SMOOTHING_METHODS[method]
     params = dict(params or {})
     if iterations is not None:
@@ -707,8 +767,17 @@ def validate_params(method: str, params: dict | None = None, *, iterations=None)
     return out
 
 
-def smooth(vertices, faces, method: str = "taubin", iterations: int | None = 15, *, operator=None,
-           pinned=None, boundary: str = "curve", **params) -> np.ndarray:
+def smooth(
+    vertices,
+    faces,
+    method: str = "taubin",
+    iterations: int | None = 15,
+    *,
+    operator=None,
+    pinned=None,
+    boundary: str = "curve",
+    **params,
+) -> np.ndarray:
     """Smooth a surface with any method of :data:`SMOOTHING_METHODS`.
 
     Parameters
@@ -755,5 +824,4 @@ def smooth(vertices, faces, method: str = "taubin", iterations: int | None = 15,
     for r in spec.requires:
         if r not in checked:
             raise ParameterError(f"{method}: the keyword argument {r!r} is required")
-    return spec.function(vertices, faces, operator=operator, pinned=pinned, boundary=boundary,
-                         **checked)
+    return spec.function(vertices, faces, operator=operator, pinned=pinned, boundary=boundary, **checked)

@@ -213,8 +213,9 @@ def _face_cotangents(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return cots
 
 
-def compute_cotangent_weights(vertices: np.ndarray, faces: np.ndarray, indptr: np.ndarray,
-                              indices: np.ndarray) -> np.ndarray:
+def compute_cotangent_weights(
+    vertices: np.ndarray, faces: np.ndarray, indptr: np.ndarray, indices: np.ndarray
+) -> np.ndarray:
     """Clamped cotangent weights aligned with a CSR structure.
 
     Parameters
@@ -247,8 +248,14 @@ def compute_cotangent_weights(vertices: np.ndarray, faces: np.ndarray, indptr: n
     return np.bincount(pos, weights=w[keep], minlength=len(indices)).astype(np.float64)
 
 
-def build_operator(vertices: np.ndarray, faces: np.ndarray, *, weights: str = "uniform",
-                   boundary: str = "curve", corner_angle: float = 15.0) -> MeshOperator:
+def build_operator(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    weights: str = "uniform",
+    boundary: str = "curve",
+    corner_angle: float = 15.0,
+) -> MeshOperator:
     """Build the smoothing operator of a triangle mesh.
 
     Parameters

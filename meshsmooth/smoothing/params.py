@@ -10,8 +10,9 @@ validate, and each smoother checks its own arguments, from one table.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -49,6 +50,7 @@ LABEL_AWARE_MODES = ("damped", "weighted")
 
 
 # ============================================================================ specifications
+
 
 @dataclass(frozen=True)
 class ParamSpec:
@@ -98,8 +100,7 @@ class ParamSpec:
         try:
             x = float(value)
         except (TypeError, ValueError):
-            raise ParameterError(
-                f"{where}{self.name} must be {self.range_text()}, got {value!r}") from None
+            raise ParameterError(f"{where}{self.name} must be {self.range_text()}, got {value!r}") from None
         if not math.isfinite(x):
             raise ParameterError(f"{where}{self.name} must be {self.range_text()}, got {value!r}")
         if self.kind == "int":
@@ -141,36 +142,57 @@ class MethodSpec:
     def defaults(self) -> dict:
         return {p.name: p.default for p in self.params}
 
+
 # ============================================================================ parameters
 
-ITERATIONS = ParamSpec("iterations", 15, 0, MAX_ITERATIONS,
-                       "number of iterations (Taubin-type: shrink + inflate pairs)", kind="int")
+ITERATIONS = ParamSpec(
+    "iterations", 15, 0, MAX_ITERATIONS, "number of iterations (Taubin-type: shrink + inflate pairs)", kind="int"
+)
 LAM = ParamSpec("lam", 0.5, 0.0, 1.0, "shrink step factor (0 < lam <= 1)", low_open=True)
 MU = ParamSpec("mu", -0.53, -1.5, 0.0, "inflate step factor (-1.5 <= mu < -lam)", high_open=True)
-WEIGHTS = ParamSpec("weights", "uniform", None, None, "neighbour weights of the Laplacian",
-                    kind="choice", choices=("uniform", "cotangent"))
+WEIGHTS = ParamSpec(
+    "weights",
+    "uniform",
+    None,
+    None,
+    "neighbour weights of the Laplacian",
+    kind="choice",
+    choices=("uniform", "cotangent"),
+)
 W_CROSS = ParamSpec("w_cross", 0.3, 0.0, 1.0, "weight of a neighbour across a label border")
-MODE = ParamSpec("mode", "damped", None, None,
-                 "damped: border vertices take shorter steps; weighted: weights in the average",
-                 kind="choice", choices=LABEL_AWARE_MODES)
-BILATERAL_ITERATIONS = ParamSpec("iterations", 3, 0, MAX_ITERATIONS,
-                                 "number of iterations (few: each also shrinks by ~edge^2 / (2 R))",
-                                 kind="int")
-SIGMA_C = ParamSpec("sigma_c", None, 0.0, None, "spatial scale in mm (default: mean edge length)",
-                    low_open=True)
-SIGMA_S = ParamSpec("sigma_s", None, 0.0, None,
-                    "range scale in mm (default: std of neighbour heights)", low_open=True)
-FEATURE_PERCENTILE = ParamSpec("feature_percentile", 90.0, 50.0, 100.0,
-                               "percentile of |mean curvature| above which a vertex is a feature")
+MODE = ParamSpec(
+    "mode",
+    "damped",
+    None,
+    None,
+    "damped: border vertices take shorter steps; weighted: weights in the average",
+    kind="choice",
+    choices=LABEL_AWARE_MODES,
+)
+BILATERAL_ITERATIONS = ParamSpec(
+    "iterations", 3, 0, MAX_ITERATIONS, "number of iterations (few: each also shrinks by ~edge^2 / (2 R))", kind="int"
+)
+SIGMA_C = ParamSpec("sigma_c", None, 0.0, None, "spatial scale in mm (default: mean edge length)", low_open=True)
+SIGMA_S = ParamSpec("sigma_s", None, 0.0, None, "range scale in mm (default: std of neighbour heights)", low_open=True)
+FEATURE_PERCENTILE = ParamSpec(
+    "feature_percentile", 90.0, 50.0, 100.0, "percentile of |mean curvature| above which a vertex is a feature"
+)
 STRENGTH = ParamSpec("strength", 2.0, 0.0, 10.0, "how much less feature vertices move (0: Taubin)")
 ALPHA = ParamSpec("alpha", 0.1, 0.0, 1.0, "pull towards the original positions")
 BETA = ParamSpec("beta", 0.5, 0.0, 1.0, "own vs neighbours' correction")
 PASS_BAND = ParamSpec("pass_band", 0.1, 0.0, 2.0, "pass band (smaller: smoother)", low_open=True)
-WINDOW = ParamSpec("window", "nuttall", None, None, "window function of the sinc (VTK's default: nuttall)",
-                   kind="choice", choices=WINDOW_FUNCTIONS)
-NORMALIZE = ParamSpec("normalize", True, None, None,
-                      "filter in the unit bounding-box frame (as VTK NormalizeCoordinates)",
-                      kind="bool")
+WINDOW = ParamSpec(
+    "window",
+    "nuttall",
+    None,
+    None,
+    "window function of the sinc (VTK's default: nuttall)",
+    kind="choice",
+    choices=WINDOW_FUNCTIONS,
+)
+NORMALIZE = ParamSpec(
+    "normalize", True, None, None, "filter in the unit bounding-box frame (as VTK NormalizeCoordinates)", kind="bool"
+)
 
 
 def taubin_pair(lam, mu, method: str) -> tuple:
@@ -185,5 +207,5 @@ def check_taubin_pair(lam: float, mu: float, method: str) -> None:
     if not mu < -lam:
         raise ParameterError(
             f"{method}: mu must satisfy -1.5 <= mu < -lam = {-lam:g} (so the filter does not "
-            f"shrink), got mu = {mu:g} with lam = {lam:g}")
-
+            f"shrink), got mu = {mu:g} with lam = {lam:g}"
+        )

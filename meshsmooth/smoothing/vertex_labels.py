@@ -49,9 +49,11 @@ def vertex_labels_from_volume(vertices_world_mm, volume, labels=None) -> np.ndar
     lab = np.asarray(volume.labels)
     fg = lab != 0 if labels is None else np.isin(lab, np.asarray(list(labels)))
     if not fg.any():
-        raise EmptyLabelError(f"no foreground voxels for labels "
-                              f"{list(labels) if labels is not None else 'non-zero'}; labels "
-                              f"present: {volume.present_labels}")
+        raise EmptyLabelError(
+            f"no foreground voxels for labels "
+            f"{list(labels) if labels is not None else 'non-zero'}; labels "
+            f"present: {volume.present_labels}"
+        )
     A = np.asarray(volume.affine, dtype=np.float64)
     M = A[:3, :3]
     ijk = np.linalg.solve(M, (x - A[:3, 3]).T).T
@@ -112,7 +114,6 @@ def label_aware_step_scale(op: MeshOperator, vertex_labels, w_cross: float) -> n
     lab = np.asarray(vertex_labels)
     same = lab[op.rows] == lab[op.indices]
     raw = np.where(same, 1.0, float(w_cross))
-    w = op.weights if op.weights is not None else np.repeat(1.0 / np.maximum(op.degree, 1),
-                                                             op.degree)
+    w = op.weights if op.weights is not None else np.repeat(1.0 / np.maximum(op.degree, 1), op.degree)
     s = np.bincount(op.rows, weights=raw * w, minlength=op.n_vertices)
     return np.where(op.degree > 0, s, 1.0)

@@ -65,8 +65,7 @@ def case_table():
         for k in range(8):
             if (case >> k) & 1:
                 cube[tuple(_CORNERS[k])] = 1.0
-        verts, faces, _, _ = marching_cubes(cube, level=0.5, gradient_direction="ascent",
-                                            allow_degenerate=True)
+        verts, faces, _, _ = marching_cubes(cube, level=0.5, gradient_direction="ascent", allow_degenerate=True)
         codes = np.empty(len(verts), np.int8)
         for v, p in enumerate(verts):
             half = np.flatnonzero(np.abs(p - 0.5) < 1e-6)
@@ -74,15 +73,16 @@ def case_table():
                 codes[v] = _CENTRE
                 continue
             if len(half) != 1 or not np.all(np.isin(np.round(p), (0.0, 1.0))):
-                raise RuntimeError(f"marching cubes put a vertex of case {case} at {p}, "
-                                   "neither an edge midpoint nor the cube centre")
+                raise RuntimeError(
+                    f"marching cubes put a vertex of case {case} at {p}, neither an edge midpoint nor the cube centre"
+                )
             a = int(half[0])
             base = np.round(p).astype(np.int64)
             base[a] = 0
             codes[v] = int(np.flatnonzero((_EDGES[:, 0] == a) & np.all(_EDGES[:, 1:] == base, axis=1))[0])
         if len(faces) > _MAX_TRIANGLES:
             raise RuntimeError(f"case {case} has {len(faces)} triangles, more than {_MAX_TRIANGLES}")
-        tris[case, :len(faces)] = codes[faces]
+        tris[case, : len(faces)] = codes[faces]
         counts[case] = len(faces)
     return tris, counts, np.any(tris == _CENTRE, axis=(1, 2))
 
@@ -152,8 +152,9 @@ def _marching_cubes(mask, tris, counts, centred, edges):
                                 centre += 1
                             faces[f, s] = centre - 1
                         else:
-                            faces[f, s] = ids[edges[code, 0], i + edges[code, 1], j + edges[code, 2],
-                                              k + edges[code, 3]]
+                            faces[f, s] = ids[
+                                edges[code, 0], i + edges[code, 1], j + edges[code, 2], k + edges[code, 3]
+                            ]
                     f += 1
     return verts, faces
 

@@ -18,13 +18,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from meshsmooth.core.errors import EmptyLabelError
-from meshsmooth.core.mesh import Mesh, topology_report, unique_rows
-from meshsmooth.core.volume import LabelVolume, crop_to_labels, select_labels, require_label_volume
-from meshsmooth.core.labels import resolve_selection
 from meshsmooth.core.compiled import map_in_threads, numba_selected
+from meshsmooth.core.errors import EmptyLabelError
+from meshsmooth.core.labels import resolve_selection
+from meshsmooth.core.mesh import Mesh, topology_report, unique_rows
+from meshsmooth.core.volume import LabelVolume, crop_to_labels, require_label_volume, select_labels
 
-__all__ = ["extract_surface", "extract_surfaces", "copy_mesh", "mask_surface_ijk", "split_nonmanifold", "remove_cancelling_faces"]
+__all__ = [
+    "extract_surface",
+    "extract_surfaces",
+    "copy_mesh",
+    "mask_surface_ijk",
+    "split_nonmanifold",
+    "remove_cancelling_faces",
+]
 
 
 def _pack_rows(rows: np.ndarray):
@@ -123,8 +130,11 @@ def split_nonmanifold(vertices: np.ndarray, faces: np.ndarray, *, backend: str =
     m = len(faces)
     if m == 0:
         return np.zeros((0, 3)), faces, np.zeros(0, np.int64)
-    if use_numba and faces.min() >= 0 and not np.any((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2])
-                                | (faces[:, 0] == faces[:, 2])):
+    if (
+        use_numba
+        and faces.min() >= 0
+        and not np.any((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2]))
+    ):
         from meshsmooth.metrics._kernels import split_fans
 
         fc = np.ascontiguousarray(faces)
@@ -200,8 +210,9 @@ def mask_surface_ijk(mask: np.ndarray):
         # degenerate-face pass (merging equal vertices, 30% of the call) has nothing
         # to do; faces with a repeated vertex index would be dropped by
         # remove_cancelling_faces anyway.
-        verts, faces, _, _ = marching_cubes(mask.astype(np.float32), level=0.5,
-                                            gradient_direction="ascent", allow_degenerate=True)
+        verts, faces, _, _ = marching_cubes(
+            mask.astype(np.float32), level=0.5, gradient_direction="ascent", allow_degenerate=True
+        )
     faces = remove_cancelling_faces(faces)
     verts, faces, _ = split_nonmanifold(verts.astype(np.float64), faces)
     return verts, faces
@@ -295,5 +306,6 @@ def copy_mesh(mesh: Mesh, *, name: str | None = None) -> Mesh:
     """An independent copy of ``mesh`` (arrays and metadata), optionally renamed."""
     import copy
 
-    return Mesh(mesh.vertices.copy(), mesh.faces.copy(), name=mesh.name if name is None else name,
-                meta=copy.deepcopy(mesh.meta))
+    return Mesh(
+        mesh.vertices.copy(), mesh.faces.copy(), name=mesh.name if name is None else name, meta=copy.deepcopy(mesh.meta)
+    )

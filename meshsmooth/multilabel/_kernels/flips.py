@@ -130,10 +130,16 @@ if HAVE_NUMBA:
             # pi + 1e-9 (atan2 is within an ulp of each, each at most pi / 2), so the
             # edge is no candidate; two dot products instead of two atan2.
             xa, xb, xc, xd = x[a1], x[b1], x[pc], x[pd]
-            dot_c = (xa[0] - xc[0]) * (xb[0] - xc[0]) + (xa[1] - xc[1]) * (xb[1] - xc[1]) \
+            dot_c = (
+                (xa[0] - xc[0]) * (xb[0] - xc[0])
+                + (xa[1] - xc[1]) * (xb[1] - xc[1])
                 + (xa[2] - xc[2]) * (xb[2] - xc[2])
-            dot_d = (xa[0] - xd[0]) * (xb[0] - xd[0]) + (xa[1] - xd[1]) * (xb[1] - xd[1]) \
+            )
+            dot_d = (
+                (xa[0] - xd[0]) * (xb[0] - xd[0])
+                + (xa[1] - xd[1]) * (xb[1] - xd[1])
                 + (xa[2] - xd[2]) * (xb[2] - xd[2])
+            )
             if dot_c >= 0.0 and dot_d >= 0.0:
                 continue
             exists = False
@@ -190,8 +196,7 @@ if HAVE_NUMBA:
             cang[q] = cang_all[r]
             q += 1
         if q == 0:
-            return (np.empty(0, np.int64), cf1[:0], cf2[:0], cpa[:0], cpb[:0], cpc[:0], cpd[:0],
-                    cnew[:0])
+            return (np.empty(0, np.int64), cf1[:0], cf2[:0], cpa[:0], cpb[:0], cpc[:0], cpd[:0], cnew[:0])
         # Independent set: a flip is done where it is the strongest candidate on both
         # its faces (ties broken by position, so the result is deterministic). The
         # winner of each face is kept by index: two candidates whose perturbed scores
@@ -218,7 +223,6 @@ if HAVE_NUMBA:
     _flip_round_serial, _flip_round_parallel = _jit_pair(_flip_round)
 
 
-
 def flip_round(x, faces, face_labels, min_cos, *, build=None):
     """One round of independent Delaunay flips inside interfaces (compiled).
 
@@ -232,9 +236,13 @@ def flip_round(x, faces, face_labels, min_cos, *, build=None):
 
     fn = build or choose_build(_flip_round_serial, _flip_round_parallel)
     faces = np.ascontiguousarray(faces, np.int64)
-    sel, cf1, cf2, cpa, cpb, cpc, cpd, cnew = fn(np.ascontiguousarray(x, np.float64), faces,
-                                                 np.ascontiguousarray(face_labels, np.int64),
-                                                 int(len(x)), float(min_cos))
+    sel, cf1, cf2, cpa, cpb, cpc, cpd, cnew = fn(
+        np.ascontiguousarray(x, np.float64),
+        faces,
+        np.ascontiguousarray(face_labels, np.int64),
+        int(len(x)),
+        float(min_cos),
+    )
     out = faces.copy()
     if len(sel) == 0:
         return out, 0

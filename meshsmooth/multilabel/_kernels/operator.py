@@ -16,8 +16,7 @@ from meshsmooth.multilabel._kernels._shared import compiled as _compiled
 __all__ = ["umbrella_rows", "adjacency_after_flips", "faces_near", "label_component_roots", "vertex_classes"]
 
 
-def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross, vertex_pair, internal_pair,
-                         corner_keys):
+def _umbrella_rows_numpy(indptr, indices, kind, junction_keys, w_cross, vertex_pair, internal_pair, corner_keys):
     n = len(indptr) - 1
     rows = np.repeat(np.arange(n), np.diff(indptr))
     cols = indices.astype(np.int64)
@@ -62,8 +61,9 @@ if HAVE_NUMBA:
     )
 
     @numba.njit(cache=True)
-    def _umbrella_rows_numba(indptr, indices, kind, junction_keys, w_cross, vertex_pair,
-                             internal_pair, corner_keys):  # pragma: no cover
+    def _umbrella_rows_numba(
+        indptr, indices, kind, junction_keys, w_cross, vertex_pair, internal_pair, corner_keys
+    ):  # pragma: no cover
         n = indptr.shape[0] - 1
         nc = corner_keys.shape[0]
         ptr = np.zeros(n + 1, np.int64)
@@ -367,9 +367,18 @@ if HAVE_NUMBA:
         return kind, n_labels, je_a[:nj].copy(), je_b[:nj].copy()
 
 
-
-def umbrella_rows(indptr, indices, kind, junction_keys, w_cross, *, vertex_pair=None, internal_pair=None,
-                  corner_keys=None, backend="auto"):
+def umbrella_rows(
+    indptr,
+    indices,
+    kind,
+    junction_keys,
+    w_cross,
+    *,
+    vertex_pair=None,
+    internal_pair=None,
+    corner_keys=None,
+    backend="auto",
+):
     """CSR rows of the class-restricted umbrella operator ``D^-1 W - I``.
 
     ``indptr``, ``indices``: the unique, sorted vertex adjacency; ``kind`` (n,) the
@@ -396,10 +405,12 @@ def umbrella_rows(indptr, indices, kind, junction_keys, w_cross, *, vertex_pair=
     internal_pair = none if none is not None else np.ascontiguousarray(internal_pair, np.int64)
     corner_keys = np.ascontiguousarray(np.empty(0, np.int64) if corner_keys is None else corner_keys, np.int64)
     if backend == "numba" or (backend == "auto" and _compiled()):
-        return _umbrella_rows_numba(indptr, indices, kind, junction_keys, float(w_cross), vertex_pair,
-                                    internal_pair, corner_keys)
-    return _umbrella_rows_numpy(indptr, indices, kind, junction_keys, float(w_cross), vertex_pair,
-                                internal_pair, corner_keys)
+        return _umbrella_rows_numba(
+            indptr, indices, kind, junction_keys, float(w_cross), vertex_pair, internal_pair, corner_keys
+        )
+    return _umbrella_rows_numpy(
+        indptr, indices, kind, junction_keys, float(w_cross), vertex_pair, internal_pair, corner_keys
+    )
 
 
 def adjacency_after_flips(indptr, indices, old_faces, faces):
@@ -417,16 +428,18 @@ def adjacency_after_flips(indptr, indices, old_faces, faces):
     faces = np.ascontiguousarray(faces, np.int64)
     ne = old_faces != faces
     rows = np.flatnonzero(ne[:, 0] | ne[:, 1] | ne[:, 2])
-    return _adjacency_after_flips_numba(np.ascontiguousarray(indptr, np.int64),
-                                        np.ascontiguousarray(indices, np.int32), old_faces, faces, rows)
+    return _adjacency_after_flips_numba(
+        np.ascontiguousarray(indptr, np.int64), np.ascontiguousarray(indices, np.int32), old_faces, faces, rows
+    )
 
 
 def faces_near(y, faces, sel):
     """Compiled ``multilabel_smooth._faces_near`` (same cells, same result), or None without numba."""
     if not _compiled():
         return None
-    return _faces_near_numba(np.ascontiguousarray(y, np.float64), np.ascontiguousarray(faces, np.int64),
-                             np.ascontiguousarray(sel, np.bool_))
+    return _faces_near_numba(
+        np.ascontiguousarray(y, np.float64), np.ascontiguousarray(faces, np.int64), np.ascontiguousarray(sel, np.bool_)
+    )
 
 
 def label_component_roots(faces, face_labels, n_vertices, labs):
@@ -455,8 +468,11 @@ def vertex_classes(faces, face_labels, pid, n_vertices):
     if not _compiled():
         return None
     n = int(n_vertices)
-    kind, n_labels, a, b = _vertex_classes_numba(np.ascontiguousarray(faces, np.int64),
-                                                 np.ascontiguousarray(face_labels, np.int64),
-                                                 np.ascontiguousarray(pid, np.int64), n)
+    kind, n_labels, a, b = _vertex_classes_numba(
+        np.ascontiguousarray(faces, np.int64),
+        np.ascontiguousarray(face_labels, np.int64),
+        np.ascontiguousarray(pid, np.int64),
+        n,
+    )
     o = np.argsort(a * n + b)  # every (a, b) once: no ties, any sort gives this order
     return kind, n_labels, a[o], b[o]

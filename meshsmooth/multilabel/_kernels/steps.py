@@ -22,8 +22,7 @@ __all__ = ["normals_and_centroids", "fair_steps", "relax_steps", "taubin_steps"]
 def _vertex_sums(faces, w, n):
     """(n, k): per vertex, the sum of the (m, k) values ``w`` of its faces (face order)."""
     at = faces.ravel()
-    return np.stack([np.bincount(at, weights=np.repeat(w[:, k], 3), minlength=n)
-                     for k in range(w.shape[1])], axis=1)
+    return np.stack([np.bincount(at, weights=np.repeat(w[:, k], 3), minlength=n) for k in range(w.shape[1])], axis=1)
 
 
 def _normals_and_centroids_numpy(v, faces):
@@ -31,8 +30,11 @@ def _normals_and_centroids_numpy(v, faces):
     fn = np.cross(b - a, c - a)
     area = 0.5 * np.sqrt(fn[:, 0] * fn[:, 0] + fn[:, 1] * fn[:, 1] + fn[:, 2] * fn[:, 2])
     n = len(v)
-    return (_vertex_sums(faces, fn, n), _vertex_sums(faces, area[:, None] * ((a + b + c) / 3.0), n),
-            _vertex_sums(faces, area[:, None], n)[:, 0])
+    return (
+        _vertex_sums(faces, fn, n),
+        _vertex_sums(faces, area[:, None] * ((a + b + c) / 3.0), n),
+        _vertex_sums(faces, area[:, None], n)[:, 0],
+    )
 
 
 def _fair_steps_numpy(x, faces, indptr, indices, interface, movable, passes, beta, cap):
@@ -47,8 +49,11 @@ def _fair_steps_numpy(x, faces, indptr, indices, interface, movable, passes, bet
         geom = compute_face_geometry(y, faces, backend="numpy")
         cur = compute_curvature(y, faces, geometry=geom, boundary=~interface, backend="numpy")
         cot = geom.cotangents
-        gsum = (np.bincount(f0, cot[:, 1] + cot[:, 2], n) + np.bincount(f1, cot[:, 2] + cot[:, 0], n)
-                + np.bincount(f2, cot[:, 0] + cot[:, 1], n))
+        gsum = (
+            np.bincount(f0, cot[:, 1] + cot[:, 2], n)
+            + np.bincount(f1, cot[:, 2] + cot[:, 0], n)
+            + np.bincount(f2, cot[:, 0] + cot[:, 1], n)
+        )
         h, area, nrm = cur.mean, cur.mixed_area, cur.normals
         valid = interface & np.isfinite(h) & (area > 0)
         ah = np.where(valid, area * h, 0.0)
@@ -87,8 +92,7 @@ if HAVE_NUMBA:
         return a0, a1, a2
 
     @numba.njit(cache=True)
-    def _fair_steps_numba(x, faces, indptr, indices, interface, movable, passes, beta, cap,
-                          rtol):  # pragma: no cover
+    def _fair_steps_numba(x, faces, indptr, indices, interface, movable, passes, beta, cap, rtol):  # pragma: no cover
         # Serial, like the relaxation: a few passes of a few ms on BraTS.
         n = x.shape[0]
         y = x.copy()
@@ -221,8 +225,9 @@ if HAVE_NUMBA:
         return x
 
     @numba.njit(cache=True)
-    def _taubin_steps_numba(x, indptr, indices, data, lam, mu, iterations, anchor, to_voxels, to_world,
-                            half):  # pragma: no cover
+    def _taubin_steps_numba(
+        x, indptr, indices, data, lam, mu, iterations, anchor, to_voxels, to_world, half
+    ):  # pragma: no cover
         # Serial: two threads gained 0.007 s wall for 0.014 s more CPU on BraTS pat0001's
         # 15 iterations (0.03 s; ~0.5 ms a pass, memory-bound).
         # Row sums in column order from 0.0, then x + f * d: what scipy's CSR
@@ -258,20 +263,19 @@ if HAVE_NUMBA:
                         v1 = min(max(v1, -half), half)
                         v2 = min(max(v2, -half), half)
                         for a in range(3):
-                            yf[b + U(a)] = anchor[ii, a] + (to_world[a, 0] * v0 + to_world[a, 1] * v1
-                                                            + to_world[a, 2] * v2)
+                            yf[b + U(a)] = anchor[ii, a] + (
+                                to_world[a, 0] * v0 + to_world[a, 1] * v1 + to_world[a, 2] * v2
+                            )
             x, y = y, x
             xf, yf = yf, xf
         return x
-
 
 
 def normals_and_centroids(v, faces, *, backend="auto"):
     """Per vertex, over its faces: the sum of the cross products (n, 3), of the face
     areas times the face centroids (n, 3), and of the face areas (n,)."""
     if backend == "numba" or (backend == "auto" and _compiled()):
-        return _normals_and_centroids_numba(np.ascontiguousarray(v, np.float64),
-                                            np.ascontiguousarray(faces, np.int64))
+        return _normals_and_centroids_numba(np.ascontiguousarray(v, np.float64), np.ascontiguousarray(faces, np.int64))
     return _normals_and_centroids_numpy(v, faces)
 
 
@@ -297,10 +301,10 @@ def fair_steps(x, faces, indptr, indices, interface, movable, *, passes, beta, c
     interface = np.ascontiguousarray(interface, np.bool_)
     movable = np.ascontiguousarray(movable, np.bool_)
     if backend == "numba" or (backend == "auto" and _compiled()):
-        return _fair_steps_numba(x, faces, indptr, indices, interface, movable, int(passes), float(beta),
-                                 float(cap), DEGENERATE_RTOL)
-    return _fair_steps_numpy(x, faces, indptr, indices, interface, movable, int(passes), float(beta),
-                             float(cap))
+        return _fair_steps_numba(
+            x, faces, indptr, indices, interface, movable, int(passes), float(beta), float(cap), DEGENERATE_RTOL
+        )
+    return _fair_steps_numpy(x, faces, indptr, indices, interface, movable, int(passes), float(beta), float(cap))
 
 
 def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
@@ -317,10 +321,16 @@ def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
     if not _compiled():
         return None
 
-    return _relax_steps_numba(np.ascontiguousarray(x, np.float64), *unsigned_csr(indptr, indices),
-                              np.ascontiguousarray(data, np.float64),
-                              np.ascontiguousarray(faces, np.int64), np.ascontiguousarray(kinds, np.int8),
-                              np.ascontiguousarray(ends, np.int64), int(iterations), float(step))
+    return _relax_steps_numba(
+        np.ascontiguousarray(x, np.float64),
+        *unsigned_csr(indptr, indices),
+        np.ascontiguousarray(data, np.float64),
+        np.ascontiguousarray(faces, np.int64),
+        np.ascontiguousarray(kinds, np.int8),
+        np.ascontiguousarray(ends, np.int64),
+        int(iterations),
+        float(step),
+    )
 
 
 def taubin_steps(x, indptr, indices, data, lam, mu, iterations, *, anchor=None, to_voxels=None, half=0.0):
@@ -338,8 +348,15 @@ def taubin_steps(x, indptr, indices, data, lam, mu, iterations, *, anchor=None, 
 
     held = half > 0
     m = np.ascontiguousarray(to_voxels if held else np.eye(3), np.float64)
-    return _taubin_steps_numba(np.ascontiguousarray(x, np.float64), *unsigned_csr(indptr, indices),
-                               np.ascontiguousarray(data, np.float64),
-                               float(lam), float(mu), int(iterations),
-                               np.ascontiguousarray(anchor if held else np.zeros((1, 3)), np.float64),
-                               m, np.ascontiguousarray(np.linalg.inv(m)), float(half) if held else 0.0)
+    return _taubin_steps_numba(
+        np.ascontiguousarray(x, np.float64),
+        *unsigned_csr(indptr, indices),
+        np.ascontiguousarray(data, np.float64),
+        float(lam),
+        float(mu),
+        int(iterations),
+        np.ascontiguousarray(anchor if held else np.zeros((1, 3)), np.float64),
+        m,
+        np.ascontiguousarray(np.linalg.inv(m)),
+        float(half) if held else 0.0,
+    )

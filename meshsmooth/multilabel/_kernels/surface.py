@@ -122,7 +122,6 @@ if HAVE_NUMBA:
         return out, nxt
 
 
-
 def cuberille_edges(axis, low, padded, shape_c, quad_uw, group_odd, group_even):
     """Compiled corner and edge data of the cuberille's quads, or None without numba.
 
@@ -132,10 +131,15 @@ def cuberille_edges(axis, low, padded, shape_c, quad_uw, group_odd, group_even):
     """
     if not _compiled():
         return None
-    return _cuberille_edges_numba(np.ascontiguousarray(axis, np.int64), np.ascontiguousarray(low, np.int64),
-                                  np.ascontiguousarray(padded), np.asarray(shape_c, np.int64),
-                                  np.ascontiguousarray(quad_uw, np.int64), np.ascontiguousarray(group_odd, np.int64),
-                                  np.ascontiguousarray(group_even, np.int64))
+    return _cuberille_edges_numba(
+        np.ascontiguousarray(axis, np.int64),
+        np.ascontiguousarray(low, np.int64),
+        np.ascontiguousarray(padded),
+        np.asarray(shape_c, np.int64),
+        np.ascontiguousarray(quad_uw, np.int64),
+        np.ascontiguousarray(group_odd, np.int64),
+        np.ascontiguousarray(group_even, np.int64),
+    )
 
 
 def corner_vertices(key, cid):

@@ -22,9 +22,11 @@ def _component_volumes_numpy(v, faces, face_component, n_components, origins):
         ok = c >= 0
         o = origins[c[ok]]
         p0, p1, p2 = (v[faces[ok, k]] - o for k in range(3))
-        det = (p0[:, 0] * (p1[:, 1] * p2[:, 2] - p1[:, 2] * p2[:, 1])
-               + p0[:, 1] * (p1[:, 2] * p2[:, 0] - p1[:, 0] * p2[:, 2])
-               + p0[:, 2] * (p1[:, 0] * p2[:, 1] - p1[:, 1] * p2[:, 0])) / 6.0
+        det = (
+            p0[:, 0] * (p1[:, 1] * p2[:, 2] - p1[:, 2] * p2[:, 1])
+            + p0[:, 1] * (p1[:, 2] * p2[:, 0] - p1[:, 0] * p2[:, 2])
+            + p0[:, 2] * (p1[:, 0] * p2[:, 1] - p1[:, 1] * p2[:, 0])
+        ) / 6.0
         vol += sign * np.bincount(c[ok], weights=det, minlength=n_components)
     return vol
 
@@ -207,7 +209,7 @@ if HAVE_NUMBA:
         pat_ptr = np.zeros(nc + 1, np.int64)
         w = 0
         for r in range(nc):
-            seg = np.sort(cols[rptr[r]:rptr[r + 1]])
+            seg = np.sort(cols[rptr[r] : rptr[r + 1]])
             start = w
             for i in range(seg.shape[0]):
                 if w == start or seg[i] != cols[w - 1]:
@@ -246,7 +248,6 @@ if HAVE_NUMBA:
         return vol
 
 
-
 def component_volumes(v, faces, face_component, n_components, *, origins=None, backend="auto"):
     """Signed volume per component (faces count + for side 0, - for side 1), mm^3.
 
@@ -257,11 +258,16 @@ def component_volumes(v, faces, face_component, n_components, *, origins=None, b
     nc = int(n_components)
     o = np.zeros((nc, 3)) if origins is None else np.ascontiguousarray(origins, np.float64)
     if backend == "numba" or (backend == "auto" and _compiled()):
-        return _component_volumes_numba(np.ascontiguousarray(v, np.float64),
-                                        np.ascontiguousarray(faces, np.int64),
-                                        np.ascontiguousarray(face_component, np.int64), nc, o)
-    return _component_volumes_numpy(np.asarray(v, np.float64), np.asarray(faces, np.int64),
-                                    np.asarray(face_component, np.int64), nc, o)
+        return _component_volumes_numba(
+            np.ascontiguousarray(v, np.float64),
+            np.ascontiguousarray(faces, np.int64),
+            np.ascontiguousarray(face_component, np.int64),
+            nc,
+            o,
+        )
+    return _component_volumes_numpy(
+        np.asarray(v, np.float64), np.asarray(faces, np.int64), np.asarray(face_component, np.int64), nc, o
+    )
 
 
 def slot_gradients(v, faces, slot_fsc, n_slots, *, backend="auto"):
@@ -271,18 +277,25 @@ def slot_gradients(v, faces, slot_fsc, n_slots, *, backend="auto"):
     the component on ``side`` (-1 for none); side 0 counts +, side 1 counts -.
     """
     if backend == "numba" or (backend == "auto" and _compiled()):
-        return _slot_gradients_numba(np.ascontiguousarray(v, np.float64),
-                                     np.ascontiguousarray(faces, np.int64),
-                                     np.ascontiguousarray(slot_fsc, np.int64), int(n_slots))
+        return _slot_gradients_numba(
+            np.ascontiguousarray(v, np.float64),
+            np.ascontiguousarray(faces, np.int64),
+            np.ascontiguousarray(slot_fsc, np.int64),
+            int(n_slots),
+        )
     return _slot_gradients_numpy(v, faces, slot_fsc, int(n_slots))
 
 
 def pair_dots(grads, pair_a, pair_b, pair_out, n_out, *, backend="auto"):
     """``out[pair_out[t]] += grads[pair_a[t]] . grads[pair_b[t]]`` summed, (n_out,)."""
     if backend == "numba" or (backend == "auto" and _compiled()):
-        return _pair_dots_numba(np.ascontiguousarray(grads, np.float64), np.ascontiguousarray(pair_a, np.int64),
-                                np.ascontiguousarray(pair_b, np.int64), np.ascontiguousarray(pair_out, np.int64),
-                                int(n_out))
+        return _pair_dots_numba(
+            np.ascontiguousarray(grads, np.float64),
+            np.ascontiguousarray(pair_a, np.int64),
+            np.ascontiguousarray(pair_b, np.int64),
+            np.ascontiguousarray(pair_out, np.int64),
+            int(n_out),
+        )
     vals = np.einsum("ij,ij->i", grads[pair_a], grads[pair_b])
     return np.bincount(pair_out, weights=vals, minlength=int(n_out))
 
@@ -293,9 +306,13 @@ def volume_slots(faces, face_component, n_vertices, n_components, movable):
     without numba. ``movable`` (n,) bool: only corners whose vertex moves get a slot."""
     if not _compiled():
         return None
-    return _volume_slots_numba(np.ascontiguousarray(faces, np.int64),
-                               np.ascontiguousarray(face_component, np.int64),
-                               np.ascontiguousarray(movable, np.bool_), int(n_vertices), int(n_components))
+    return _volume_slots_numba(
+        np.ascontiguousarray(faces, np.int64),
+        np.ascontiguousarray(face_component, np.int64),
+        np.ascontiguousarray(movable, np.bool_),
+        int(n_vertices),
+        int(n_components),
+    )
 
 
 def slots_of_rows(faces, face_component, movable, rows, slot_c, slot_v, n_vertices):
@@ -303,16 +320,21 @@ def slots_of_rows(faces, face_component, movable, rows, slot_c, slot_v, n_vertic
     every pair found)``, or None without numba."""
     if not _compiled():
         return None
-    return _slots_of_rows_numba(np.ascontiguousarray(faces, np.int64),
-                                np.ascontiguousarray(face_component, np.int64),
-                                np.ascontiguousarray(movable, np.bool_), np.ascontiguousarray(rows, np.int64),
-                                np.ascontiguousarray(slot_c, np.int64), np.ascontiguousarray(slot_v, np.int64),
-                                int(n_vertices))
+    return _slots_of_rows_numba(
+        np.ascontiguousarray(faces, np.int64),
+        np.ascontiguousarray(face_component, np.int64),
+        np.ascontiguousarray(movable, np.bool_),
+        np.ascontiguousarray(rows, np.int64),
+        np.ascontiguousarray(slot_c, np.int64),
+        np.ascontiguousarray(slot_v, np.int64),
+        int(n_vertices),
+    )
 
 
 def component_points(faces, face_component, n_components):
     """Compiled ``multilabel_volume._component_points`` (the same vertices), or None without numba."""
     if not _compiled():
         return None
-    return _component_points_numba(np.ascontiguousarray(faces, np.int64),
-                                   np.ascontiguousarray(face_component, np.int64), int(n_components))
+    return _component_points_numba(
+        np.ascontiguousarray(faces, np.int64), np.ascontiguousarray(face_component, np.int64), int(n_components)
+    )

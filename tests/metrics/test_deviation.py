@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth.metrics import deviation as dv
 from meshsmooth.core.errors import MeshError, ParameterError
+from meshsmooth.metrics import deviation as dv
 
 BACKENDS = ["numba", "numpy"]
 
@@ -49,9 +49,7 @@ def small_case():
     s = trimesh.creation.icosphere(1, radius=2.0)
     v = s.vertices + rng.normal(0, 0.1, s.vertices.shape)
     # Points near the surface, inside, outside and far away (outside the grid).
-    pts = np.vstack([v + rng.normal(0, 0.2, v.shape),
-                     rng.normal(0, 1.0, (50, 3)),
-                     rng.normal(0, 1.0, (20, 3)) * 40])
+    pts = np.vstack([v + rng.normal(0, 0.2, v.shape), rng.normal(0, 1.0, (50, 3)), rng.normal(0, 1.0, (20, 3)) * 40])
     return pts, v, s.faces, brute_force_distances(pts, v, s.faces)
 
 
@@ -66,11 +64,15 @@ def test_against_brute_force(small_case, backend):
 
 def test_point_triangle_regions_by_hand():
     tri = np.array([[[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]] * 5)
-    pts = np.array([[0.2, 0.2, 3.0],    # above the face: plane distance
-                    [-1.0, -1.0, 0.0],  # vertex region of a
-                    [0.5, -2.0, 0.0],   # edge ab
-                    [1.0, 1.0, 1.0],    # edge bc, off the plane
-                    [0.1, 0.1, 0.0]])   # on the face
+    pts = np.array(
+        [
+            [0.2, 0.2, 3.0],  # above the face: plane distance
+            [-1.0, -1.0, 0.0],  # vertex region of a
+            [0.5, -2.0, 0.0],  # edge ab
+            [1.0, 1.0, 1.0],  # edge bc, off the plane
+            [0.1, 0.1, 0.0],
+        ]
+    )  # on the face
     expect = [3.0, np.sqrt(2), 2.0, np.sqrt(0.5 + 1.0), 0.0]
     np.testing.assert_allclose(dv.compute_point_triangle_distances(pts, tri), expect, atol=1e-15)
     # A degenerate triangle is its segment.
@@ -97,8 +99,7 @@ def test_concentric_spheres(backend):
     assert s["hausdorff_mm"] == pooled.max()
     assert s["hd95_mm"] == pytest.approx(np.percentile(pooled, 95))
     assert s["mean_mm"] == pytest.approx(pooled.mean())
-    assert s["hd95_directed_max_mm"] == pytest.approx(
-        max(np.percentile(dev.a_to_b, 95), np.percentile(dev.b_to_a, 95)))
+    assert s["hd95_directed_max_mm"] == pytest.approx(max(np.percentile(dev.a_to_b, 95), np.percentile(dev.b_to_a, 95)))
     assert s["hausdorff_mm"] == pytest.approx(gap, abs=sagitta(a, r_a))
 
 
@@ -113,8 +114,9 @@ def test_plane_and_self_distance():
     rng = np.random.default_rng(2)
     pts = np.column_stack([rng.uniform(0, 10, 200), rng.uniform(0, 10, 200), rng.uniform(-5, 5, 200)])
     for be in BACKENDS:
-        np.testing.assert_allclose(dv.compute_point_to_surface_distances(pts, v, f, backend=be),
-                                   np.abs(pts[:, 2]), atol=1e-12)
+        np.testing.assert_allclose(
+            dv.compute_point_to_surface_distances(pts, v, f, backend=be), np.abs(pts[:, 2]), atol=1e-12
+        )
         d = dv.compute_deviation(v, f, v, f, backend=be).summary()
         assert d["hausdorff_mm"] == 0.0 and d["mean_mm"] == 0.0
 
@@ -122,6 +124,7 @@ def test_plane_and_self_distance():
 def test_backends_agree_and_match_vtk_on_brats_surface():
     pv = pytest.importorskip("pyvista")
     from conftest import brats_path
+
     from meshsmooth.io.nifti import load_labels
     from meshsmooth.surface.extract import extract_surface
 
@@ -164,8 +167,10 @@ def test_serial_and_parallel_grid_searches_agree_and_are_cached_apart(small_case
     assert not mk.grid_nearest_serial.targetoptions.get("parallel")
     assert mk.grid_nearest_parallel.targetoptions.get("parallel")
     pts, v, f, expect = small_case
-    out = [dv._nearest_grid(np.ascontiguousarray(pts), v, np.asarray(f, np.int64), kernel=k)
-           for k in (mk.grid_nearest_serial, mk.grid_nearest_parallel)]
+    out = [
+        dv._nearest_grid(np.ascontiguousarray(pts), v, np.asarray(f, np.int64), kernel=k)
+        for k in (mk.grid_nearest_serial, mk.grid_nearest_parallel)
+    ]
     np.testing.assert_array_equal(out[0][0], out[1][0])
     np.testing.assert_array_equal(out[0][1], out[1][1])
     np.testing.assert_allclose(np.sqrt(out[0][0]), expect, rtol=1e-12, atol=1e-12)
@@ -176,8 +181,9 @@ def test_point_on_a_corner_is_at_distance_zero():
     tris = rng.normal(0, 10, (200, 3, 3)) + 100.0
     for backend in BACKENDS:
         for k in range(3):
-            d = dv.compute_point_to_surface_distances(tris[:, k], tris.reshape(-1, 3),
-                                                      np.arange(600).reshape(200, 3), backend=backend)
+            d = dv.compute_point_to_surface_distances(
+                tris[:, k], tris.reshape(-1, 3), np.arange(600).reshape(200, 3), backend=backend
+            )
             assert np.all(d == 0.0), (backend, k)
 
 
@@ -199,8 +205,10 @@ def test_triangles_with_a_zero_length_edge_are_measured_as_their_edges():
         np.testing.assert_allclose(got, truth, rtol=1e-12, atol=1e-12)
     for k in range(len(tris)):  # each degenerate face alone, point by point
         for p in pts[:40]:
-            d = [dv.compute_point_to_surface_distances(p[None], tris[k], np.array([[0, 1, 2]]),
-                                                        backend=be)[0] for be in BACKENDS]
+            d = [
+                dv.compute_point_to_surface_distances(p[None], tris[k], np.array([[0, 1, 2]]), backend=be)[0]
+                for be in BACKENDS
+            ]
             assert d[0] == pytest.approx(d[1], abs=1e-12)
 
 
@@ -208,8 +216,8 @@ def test_bilateral_pipeline_on_a_few_voxel_blob_measures_without_error():
     """The fuzz map where bilateral smoothing made coincident corners (see above)."""
     from helpers_labels import noisy_labels
 
-    from meshsmooth.pipeline import run_pipeline
     from meshsmooth.core.volume import LabelVolume
+    from meshsmooth.pipeline import run_pipeline
 
     lab, aff = noisy_labels(3)
     r = run_pipeline(LabelVolume(lab, aff, name="blob"), method="bilateral", iterations=11)

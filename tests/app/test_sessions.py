@@ -26,17 +26,25 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-
 from conftest import free_port, stop_process, wait_for_streamlit
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 "--enable-unsafe-swiftshader"]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-unsafe-swiftshader",
+]
 BRATS = ROOT.parent / "shared" / "data" / "brats2015"
-CASE_FILES = {"pat0001": BRATS / "brats_2013_pat0001_1" / "OTMultiClass.nii.gz",
-              "pat0002": BRATS / "brats_2013_pat0002_1" / "OTMultiClass.nii.gz"}
+CASE_FILES = {
+    "pat0001": BRATS / "brats_2013_pat0001_1" / "OTMultiClass.nii.gz",
+    "pat0002": BRATS / "brats_2013_pat0002_1" / "OTMultiClass.nii.gz",
+}
 #: Server RSS bound with four sessions holding real cases (MiB). A BraTS map is 35 MB as float32,
 #: 9 MB as uint8 labels; meshes and metrics of one case are tens of MB.
 RSS_BOUND_MIB = 3000
@@ -62,8 +70,23 @@ def app_server(max_seconds: int = 900, *, home: Path | None = None):
             (home / d).mkdir(parents=True, exist_ok=True)
         env.update(HOME=str(home / "home"), TMPDIR=str(home / "tmp"), XDG_CACHE_HOME=str(home / "home" / ".cache"))
     port = free_port()
-    cmd = ["timeout", "-s", "TERM", str(max_seconds), sys.executable, "-m", "streamlit", "run", "app.py",
-           "--server.port", str(port), "--server.address", "127.0.0.1", "--server.headless", "true"]
+    cmd = [
+        "timeout",
+        "-s",
+        "TERM",
+        str(max_seconds),
+        sys.executable,
+        "-m",
+        "streamlit",
+        "run",
+        "app.py",
+        "--server.port",
+        str(port),
+        "--server.address",
+        "127.0.0.1",
+        "--server.headless",
+        "true",
+    ]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     url = f"http://127.0.0.1:{port}"
     try:
@@ -140,8 +163,9 @@ def case_bytes(case: str, variant: int = 0) -> bytes:
 
 
 def start_upload(page, name: str, data: bytes) -> None:
-    page.set_input_files("input[type=file]", files=[{"name": f"{name}.nii.gz", "mimeType": "application/gzip",
-                                                     "buffer": data}])
+    page.set_input_files(
+        "input[type=file]", files=[{"name": f"{name}.nii.gz", "mimeType": "application/gzip", "buffer": data}]
+    )
 
 
 def wait_loaded(page, name: str, timeout_s: float = 180) -> float:
@@ -202,18 +226,18 @@ def test_two_concurrent_sessions_see_only_their_own_case(server, browser):
     names = {"pat0001": "alpha_pat0001", "pat0002": "beta_pat0002"}
     sessions = {case: open_session(browser, url) for case in names}
     try:
-        for case, (ctx, page) in sessions.items():
+        for case, (_ctx, page) in sessions.items():
             start_upload(page, names[case], case_bytes(case))
-        for case, (ctx, page) in sessions.items():
+        for case, (_ctx, page) in sessions.items():
             wait_loaded(page, names[case])
-        for case, (ctx, page) in sessions.items():
+        for case, (_ctx, page) in sessions.items():
             other = names["pat0002" if case == "pat0001" else "pat0001"]
             text = page_text(page)
             assert f"{names[case]} · upload" in text and other not in text
         # Both compute their meshes and metrics at once; each sees its own.
-        for ctx, page in sessions.values():
+        for _ctx, page in sessions.values():
             open_metrics(page)
-        for case, (ctx, page) in sessions.items():
+        for case, (_ctx, page) in sessions.items():
             wait_metrics(page, names[case])
             other = names["pat0002" if case == "pat0001" else "pat0001"]
             text = page_text(page)
@@ -230,11 +254,11 @@ def test_four_concurrent_sessions_all_finish_with_bounded_memory(server, browser
     sessions = [open_session(browser, url) for _ in jobs]
     try:
         with RssSampler(pid) as rss:
-            for (name, case, variant), (ctx, page) in zip(jobs, sessions):
+            for (name, case, variant), (_ctx, page) in zip(jobs, sessions):
                 start_upload(page, name, case_bytes(case, variant))
-            for (name, case, variant), (ctx, page) in zip(jobs, sessions):
+            for (name, _case, _variant), (_ctx, page) in zip(jobs, sessions):
                 wait_loaded(page, name)
-        for (name, _, _), (ctx, page) in zip(jobs, sessions):
+        for (name, _, _), (_ctx, page) in zip(jobs, sessions):
             text = page_text(page)
             assert f"{name} · upload" in text
             assert not [o for o, _, _ in jobs if o != name and o in text]

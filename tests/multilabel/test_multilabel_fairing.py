@@ -11,15 +11,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshsmooth.core.kernels import build_adjacency
-from meshsmooth.metrics.curvature import compute_curvature
 from meshsmooth.core.errors import ParameterError
-from meshsmooth.multilabel.surface import extract_multilabel_surface
+from meshsmooth.core.kernels import build_adjacency
+from meshsmooth.core.volume import LabelVolume
+from meshsmooth.metrics.curvature import compute_curvature
 from meshsmooth.multilabel._kernels._shared import compiled as _compiled
 from meshsmooth.multilabel._kernels.steps import fair_steps
-from meshsmooth.multilabel.smooth import INTERFACE, _topology, smooth_multilabel
-from meshsmooth.core.volume import LabelVolume
-from tests.test_multilabel import (
+from meshsmooth.multilabel.classes import INTERFACE
+from meshsmooth.multilabel.smooth import smooth_multilabel
+from meshsmooth.multilabel.surface import extract_multilabel_surface
+from meshsmooth.multilabel.topology import _topology
+from tests.multilabel.test_multilabel import (
     AFFINES,
     area_weighted_h_sigma,
     check_label_surfaces,
@@ -100,8 +102,9 @@ def test_fair_passes_is_checked_and_reaches_the_pipeline():
     from meshsmooth.core.labels import SCHEMAS
 
     # Generic labels (no regions): the pipeline's result is smooth_multilabel's own.
-    pairs, _ = multilabel_pipeline(LabelVolume(lab, np.eye(4)), iterations=2, params={"fair_passes": 0},
-                                   schema=SCHEMAS["generic"])
+    pairs, _ = multilabel_pipeline(
+        LabelVolume(lab, np.eye(4)), iterations=2, params={"fair_passes": 0}, schema=SCHEMAS["generic"]
+    )
     assert all(sm.meta["smoothing"]["fair_passes"] == 0 for _, sm in pairs.values())
     ref = smooth_multilabel(s, iterations=2, fair_passes=0)
     name = next(iter(pairs))
@@ -114,11 +117,11 @@ def test_brats_fairing_lowers_every_labels_curvature_at_a_small_dice_cost(brats_
     the largest Dice drop pat0002's 163-voxel necrosis, 0.961 -> 0.946 (about three voxel
     centres), every other label and region within 0.0045."""
     from meshsmooth.core.labels import SCHEMAS
-    from meshsmooth.multilabel.pipeline import smoothing_regions
+    from meshsmooth.core.volume import crop_to_labels
     from meshsmooth.io.nifti import load_labels
     from meshsmooth.metrics.revoxelize import compute_dice, voxelize_mesh
-    from meshsmooth.core.volume import crop_to_labels
-    from tests.test_multilabel import REGIONS_2015
+    from meshsmooth.multilabel.pipeline import smoothing_regions
+    from tests.multilabel.test_multilabel import REGIONS_2015
 
     case, path = brats_case
     vol = load_labels(path)

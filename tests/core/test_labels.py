@@ -5,22 +5,30 @@ import pytest
 
 from meshsmooth.core.errors import EmptyLabelError, ParameterError
 from meshsmooth.core.labels import detect_schema, label_table, resolve_selection
-from meshsmooth.io.nifti import load_labels
 from meshsmooth.core.volume import LabelVolume
+from meshsmooth.io.nifti import load_labels
 from tests.conftest import BRATS_VOXELS
 
 
 def vol_with(values, spacing=(1, 1, 1)):
     lab = np.zeros((20, 6, 6), np.uint8)
     for i, v in enumerate(values):
-        lab[1 + 3 * i: 3 + 3 * i, 1:5, 1:5] = v
+        lab[1 + 3 * i : 3 + 3 * i, 1:5, 1:5] = v
     return LabelVolume(lab, np.diag([*spacing, 1.0]))
 
 
-@pytest.mark.parametrize("values, key", [
-    ([1, 2, 3, 4], "brats2015"), ([1, 2, 4], "brats2021"), ([2, 4], "brats2021"),
-    ([1, 2, 3], "brats2023"), ([1, 7], "generic"), ([5], "generic"), ([1], "generic"),
-])
+@pytest.mark.parametrize(
+    "values, key",
+    [
+        ([1, 2, 3, 4], "brats2015"),
+        ([1, 2, 4], "brats2021"),
+        ([2, 4], "brats2021"),
+        ([1, 2, 3], "brats2023"),
+        ([1, 7], "generic"),
+        ([5], "generic"),
+        ([1], "generic"),
+    ],
+)
 def test_detection(values, key):
     assert detect_schema(vol_with(values)).schema.key == key
 
@@ -34,14 +42,17 @@ def test_outside_schema_says_why_and_override_wins():
         detect_schema(vol_with([1]), override="brats1999")
 
 
-@pytest.mark.parametrize("name, key", [
-    ("BraTS-GLI-02073-100", "brats2024"),             # BraTS 2024 post-treatment naming
-    ("BraTS-GLI-02073-100-seg.nii.gz", "brats2024"),
-    ("BraTS2021_00001", "brats2015"),                 # older naming: the older convention
-    ("BraTS-PED-00001-000", "brats2015"),             # other cohorts have their own conventions
-    ("OTMultiClass", "brats2015"),
-    ("case7", "brats2015"),
-])
+@pytest.mark.parametrize(
+    "name, key",
+    [
+        ("BraTS-GLI-02073-100", "brats2024"),  # BraTS 2024 post-treatment naming
+        ("BraTS-GLI-02073-100-seg.nii.gz", "brats2024"),
+        ("BraTS2021_00001", "brats2015"),  # older naming: the older convention
+        ("BraTS-PED-00001-000", "brats2015"),  # other cohorts have their own conventions
+        ("OTMultiClass", "brats2015"),
+        ("case7", "brats2015"),
+    ],
+)
 def test_a_4_in_a_file_named_as_recent_brats_is_the_resection_cavity(name, key):
     v = vol_with([1, 2, 3, 4])
     v = LabelVolume(v.labels, v.affine, name=name.split(".")[0], meta={"filename": name})
@@ -54,8 +65,15 @@ def test_a_4_in_a_file_named_as_recent_brats_is_the_resection_cavity(name, key):
 def test_regions_of_brats2024_leave_the_resection_cavity_out():
     v = vol_with([1, 2, 3, 4])
     sel = resolve_selection(v, schema=detect_schema(v, override="brats2024").schema)
-    assert sel == {"non_enhancing_core": [1], "edema": [2], "enhancing": [3], "resection_cavity": [4],
-                   "whole_tumor": [1, 2, 3], "tumor_core": [1, 3], "enhancing_tumor": [3]}
+    assert sel == {
+        "non_enhancing_core": [1],
+        "edema": [2],
+        "enhancing": [3],
+        "resection_cavity": [4],
+        "whole_tumor": [1, 2, 3],
+        "tumor_core": [1, 3],
+        "enhancing_tumor": [3],
+    }
     # Pre-2023 BraTS reads the same values as tumour: the cavity would be 'enhancing'.
     assert resolve_selection(v)["enhancing_tumor"] == [4]
 
@@ -65,21 +83,31 @@ def test_cli_schema_choices_are_the_schemas():
     from meshsmooth.core.labels import SCHEMAS
 
     for cmd in (["run"], ["compare"]):
-        action = next(a for a in build_parser()._subparsers._group_actions[0].choices[cmd[0]]._actions
-                      if a.dest == "schema")
+        action = next(
+            a for a in build_parser()._subparsers._group_actions[0].choices[cmd[0]]._actions if a.dest == "schema"
+        )
         assert tuple(action.choices) == tuple(SCHEMAS)
 
 
 def test_regions_of_brats2023():
     sel = resolve_selection(vol_with([1, 2, 3]))
-    assert sel == {"necrotic": [1], "edema": [2], "enhancing": [3], "whole_tumor": [1, 2, 3],
-                   "tumor_core": [1, 3], "enhancing_tumor": [3]}
+    assert sel == {
+        "necrotic": [1],
+        "edema": [2],
+        "enhancing": [3],
+        "whole_tumor": [1, 2, 3],
+        "tumor_core": [1, 3],
+        "enhancing_tumor": [3],
+    }
 
 
 def test_selection_by_value_name_and_region():
     v = vol_with([1, 2, 4])
-    assert resolve_selection(v, ["2", "enhancing", "tumor_core"]) == {"edema": [2], "enhancing": [4],
-                                                                       "tumor_core": [1, 4]}
+    assert resolve_selection(v, ["2", "enhancing", "tumor_core"]) == {
+        "edema": [2],
+        "enhancing": [4],
+        "tumor_core": [1, 4],
+    }
     with pytest.raises(EmptyLabelError, match="label 3 is not in the volume"):
         resolve_selection(v, [3])
     with pytest.raises(ParameterError, match="unknown label or region 'tumour'"):
@@ -120,7 +148,8 @@ def test_table_components_match_scipy_on_every_label_and_region(monkeypatch, no_
     for trial in range(25):
         shape = tuple(int(s) for s in rng.integers(2, 16, 3))
         lab = ((rng.random(shape) < 0.2 + 0.5 * rng.random()) * rng.choice([1, 2, 3, 4], shape)).astype(
-            [np.uint8, np.uint16][trial % 2])
+            [np.uint8, np.uint16][trial % 2]
+        )
         lab[0, 0, 0] = 4  # at least one label
         v = LabelVolume(lab if trial % 3 else np.asfortranarray(lab), np.eye(4))
         for row in label_table(v, connectivity=connectivity):

@@ -12,7 +12,7 @@ from skimage.measure import marching_cubes
 
 from meshsmooth.core import kernels as _kernels
 from meshsmooth.core.errors import MeshError, ParameterError
-from meshsmooth.smoothing.operators import build_operator
+from meshsmooth.core.volume import LabelVolume
 from meshsmooth.smoothing.methods import (
     SMOOTHING_METHODS,
     smooth,
@@ -22,9 +22,9 @@ from meshsmooth.smoothing.methods import (
     validate_params,
     windowed_sinc_coefficients,
 )
+from meshsmooth.smoothing.operators import build_operator
 from meshsmooth.smoothing.params import ParamSpec
 from meshsmooth.smoothing.vertex_labels import vertex_labels_from_volume
-from meshsmooth.core.volume import LabelVolume
 
 R = 10.0
 CENTRE = np.array([5.0, -3.0, 2.0])
@@ -74,6 +74,7 @@ def grid_sheet(n=7):
 
 # ----------------------------------------------------------------------------- noisy sphere
 
+
 @pytest.mark.parametrize("method", ALL_METHODS)
 def test_every_method_reduces_deviation_from_true_sphere(method, noisy_sphere):
     v, f = noisy_sphere
@@ -109,6 +110,7 @@ def test_laplacian_shrinks_measurably(noisy_sphere):
 
 
 # ----------------------------------------------------------------------------- dense references
+
 
 def dense_W(faces, n, vertex_labels=None, w_cross=1.0, normalise_weights=True):
     A = np.zeros((n, n))
@@ -192,8 +194,7 @@ def test_label_aware_taubin_equals_dense_reference(small_mesh, kernel_path, mode
 def test_label_aware_reduces_exactly_to_taubin(small_mesh, mode):
     v, f, lab = small_mesh
     ref = smooth_taubin(v, f, iterations=12)
-    same = smooth_label_aware_taubin(v, f, vertex_labels=np.full(len(v), 4), iterations=12,
-                                     mode=mode)
+    same = smooth_label_aware_taubin(v, f, vertex_labels=np.full(len(v), 4), iterations=12, mode=mode)
     np.testing.assert_allclose(same, ref, rtol=0, atol=1e-12)
     one = smooth_label_aware_taubin(v, f, vertex_labels=lab, w_cross=1.0, iterations=12, mode=mode)
     np.testing.assert_allclose(one, ref, rtol=0, atol=1e-12)
@@ -224,8 +225,7 @@ def test_env_var_forces_fallback_and_numba_is_imported_lazily():
         "assert 'numba' not in sys.modules, 'numba imported despite MESHSMOOTH_NO_NUMBA=1'\n"
     )
     env = {**os.environ, "MESHSMOOTH_NO_NUMBA": "1"}
-    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
 
 
@@ -235,8 +235,17 @@ def test_serial_and_parallel_kernels_are_cached_apart():
     k = _kernels._kernels()
     if k is None:
         pytest.skip("numba is not importable here")
-    for name in ("index_range", "exact_uint8", "directed_edges", "sort_rows_count_repeats", "count_missing_twins",
-                 "dedupe_rows", "compact", "laplacian_step", "average"):
+    for name in (
+        "index_range",
+        "exact_uint8",
+        "directed_edges",
+        "sort_rows_count_repeats",
+        "count_missing_twins",
+        "dedupe_rows",
+        "compact",
+        "laplacian_step",
+        "average",
+    ):
         ser = getattr(k.serial, name)
         par = getattr(k.parallel, name)
         assert not ser.targetoptions.get("parallel") and par.targetoptions.get("parallel")
@@ -302,8 +311,9 @@ def test_parallel_kernels_from_several_threads_at_once(layer, parallel):
     env["MESHSMOOTH_THREADS"] = "2"
     if layer:
         env["NUMBA_THREADING_LAYER"] = layer
-    res = subprocess.run([sys.executable, "-c", _CONCURRENT_SMOOTHING], capture_output=True, text=True,
-                         env=env, timeout=600)
+    res = subprocess.run(
+        [sys.executable, "-c", _CONCURRENT_SMOOTHING], capture_output=True, text=True, env=env, timeout=600
+    )
     assert res.returncode == 0, (res.returncode, res.stderr[-2000:])
     threads = int(res.stdout.split()[-1])
     if parallel and (os.cpu_count() or 1) >= 2:
@@ -314,6 +324,7 @@ def test_parallel_kernels_from_several_threads_at_once(layer, parallel):
 
 # ----------------------------------------------------------------------------- windowed sinc vs VTK
 
+
 @pytest.mark.parametrize("window", ["hamming", "nuttall"])
 @pytest.mark.parametrize("normalize", [True, False])
 @pytest.mark.parametrize("pass_band", [0.1, 0.01])
@@ -321,24 +332,36 @@ def test_windowed_sinc_matches_vtk(noisy_sphere, window, normalize, pass_band):
     pv = pytest.importorskip("pyvista")
     v, f = noisy_sphere
     pd = pv.PolyData(v, np.hstack([np.full((len(f), 1), 3), f]).ravel())
-    ref = np.asarray(pd.smooth_taubin(n_iter=15, pass_band=pass_band, window_function=window,
-                                      normalize_coordinates=normalize).points)
-    out = smooth_windowed_sinc(v, f, iterations=15, pass_band=pass_band, window=window,
-                               normalize=normalize)
+    ref = np.asarray(
+        pd.smooth_taubin(n_iter=15, pass_band=pass_band, window_function=window, normalize_coordinates=normalize).points
+    )
+    out = smooth_windowed_sinc(v, f, iterations=15, pass_band=pass_band, window=window, normalize=normalize)
     diag = np.linalg.norm(v.max(0) - v.min(0))
     # Measured 3e-16 of the diagonal: the same recurrence and coefficients as VTK.
     assert np.abs(out - ref).max() < 1e-9 * diag
 
 
-@pytest.mark.parametrize("method, params, reference", [
-    ("laplacian", {"lam": 0.5}, lambda tm: trimesh.smoothing.filter_laplacian(
-        tm, lamb=0.5, iterations=15, volume_constraint=False)),
-    # trimesh counts single steps: our 15 iterations (shrink + inflate each) are its 30.
-    ("taubin", {"lam": 0.5, "mu": -0.53}, lambda tm: trimesh.smoothing.filter_taubin(
-        tm, lamb=0.5, nu=0.53, iterations=30)),
-    ("hc_laplacian", {"alpha": 0.1, "beta": 0.5}, lambda tm: trimesh.smoothing.filter_humphrey(
-        tm, alpha=0.1, beta=0.5, iterations=15)),
-])
+@pytest.mark.parametrize(
+    "method, params, reference",
+    [
+        (
+            "laplacian",
+            {"lam": 0.5},
+            lambda tm: trimesh.smoothing.filter_laplacian(tm, lamb=0.5, iterations=15, volume_constraint=False),
+        ),
+        # trimesh counts single steps: our 15 iterations (shrink + inflate each) are its 30.
+        (
+            "taubin",
+            {"lam": 0.5, "mu": -0.53},
+            lambda tm: trimesh.smoothing.filter_taubin(tm, lamb=0.5, nu=0.53, iterations=30),
+        ),
+        (
+            "hc_laplacian",
+            {"alpha": 0.1, "beta": 0.5},
+            lambda tm: trimesh.smoothing.filter_humphrey(tm, alpha=0.1, beta=0.5, iterations=15),
+        ),
+    ],
+)
 def test_umbrella_smoothers_match_trimesh(noisy_sphere, method, params, reference):
     """An independent implementation of the same filters (uniform umbrella operator).
     Measured: 1e-14 mm apart."""
@@ -381,6 +404,7 @@ def test_windowed_sinc_coefficients_pass_band_gain_is_one():
 
 
 # ----------------------------------------------------------------------------- label-aware on a box
+
 
 @pytest.fixture(scope="module")
 def two_label_box():
@@ -429,8 +453,7 @@ def test_label_aware_damped_border_vertices_move_less_than_taubin(two_label_box)
     assert 50 < border.sum() < 200
     taubin = smooth_taubin(vw, f, iterations=15, operator=op)
     damped = smooth_label_aware_taubin(vw, f, vertex_labels=vl, iterations=15, operator=op)
-    weighted = smooth_label_aware_taubin(vw, f, vertex_labels=vl, iterations=15, operator=op,
-                                         mode="weighted")
+    weighted = smooth_label_aware_taubin(vw, f, vertex_labels=vl, iterations=15, operator=op, mode="weighted")
 
     def moved(x):
         return np.linalg.norm(x - vw, axis=1)
@@ -445,6 +468,7 @@ def test_label_aware_damped_border_vertices_move_less_than_taubin(two_label_box)
 
 
 # ----------------------------------------------------------------------------- pinned, boundaries, robustness
+
 
 @pytest.mark.parametrize("method", ALL_METHODS)
 def test_pinned_vertices_do_not_move(method, noisy_sphere):
@@ -480,8 +504,9 @@ def test_no_nan_with_boundary_isolated_and_nonmanifold_vertices(method, kernel_p
     np.testing.assert_array_equal(out[-1], v[-1])  # isolated vertex stays
 
 
-@pytest.mark.parametrize("method", ["laplacian", "taubin", "hc_laplacian", "windowed_sinc",
-                                    "curvature_adaptive", "label_aware_taubin"])
+@pytest.mark.parametrize(
+    "method", ["laplacian", "taubin", "hc_laplacian", "windowed_sinc", "curvature_adaptive", "label_aware_taubin"]
+)
 def test_boundary_curve_policy_keeps_rim_on_its_lines(method):
     v, f = grid_sheet(7)
     rng = np.random.default_rng(2)
@@ -543,8 +568,7 @@ def test_curvature_adaptive_spares_a_sharp_feature():
     t = smooth(v, f, "taubin", 15)
     # 92 of the 386 vertices (24 %) lie on the cube's edges: features above the 70th percentile.
     ca = smooth(v, f, "curvature_adaptive", 15, feature_percentile=70.0, strength=2.0)
-    np.testing.assert_allclose(smooth(v, f, "curvature_adaptive", 15, strength=0.0), t,
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(smooth(v, f, "curvature_adaptive", 15, strength=0.0), t, rtol=0, atol=1e-12)
     edges = np.sum(np.abs(v) > 9.0, axis=1) >= 2
     shrink_t = np.abs(np.abs(t[edges]).max(1) - np.abs(v[edges]).max(1)).mean()
     shrink_ca = np.abs(np.abs(ca[edges]).max(1) - np.abs(v[edges]).max(1)).mean()
@@ -552,6 +576,7 @@ def test_curvature_adaptive_spares_a_sharp_feature():
 
 
 # ----------------------------------------------------------------------------- parameters
+
 
 def test_parameter_errors_name_the_valid_range(noisy_sphere):
     v, f = noisy_sphere
@@ -564,10 +589,14 @@ def test_parameter_errors_name_the_valid_range(noisy_sphere):
         (dict(method="taubin", mu=-0.4), r"mu must satisfy -1.5 <= mu < -lam"),
         (dict(method="taubin", mu=-2.0), r"mu must be a number in \[-1.5, 0\)"),
         (dict(method="taubin", mu=float("nan")), r"mu must be a number"),
-        (dict(method="label_aware_taubin", w_cross=1.5, vertex_labels=np.zeros(len(v), int)),
-         r"w_cross must be a number in \[0, 1\]"),
-        (dict(method="label_aware_taubin", mode="soft", vertex_labels=np.zeros(len(v), int)),
-         r"mode must be one of \['damped', 'weighted'\]"),
+        (
+            dict(method="label_aware_taubin", w_cross=1.5, vertex_labels=np.zeros(len(v), int)),
+            r"w_cross must be a number in \[0, 1\]",
+        ),
+        (
+            dict(method="label_aware_taubin", mode="soft", vertex_labels=np.zeros(len(v), int)),
+            r"mode must be one of \['damped', 'weighted'\]",
+        ),
         (dict(method="label_aware_taubin"), r"vertex_labels"),
         (dict(method="bilateral", sigma_c=0.0), r"sigma_c must be a number in \(0, inf\)"),
         (dict(method="hc_laplacian", alpha=-0.1), r"alpha must be a number in \[0, 1\]"),

@@ -60,8 +60,7 @@ def test_adjacency_equals_dense_reference(kernel_path):
     A = dense_adjacency(f, n)
     np.testing.assert_array_equal(adjacency_matrix(op).toarray(), A)
     np.testing.assert_array_equal(op.degree, A.sum(1))
-    np.testing.assert_allclose(laplacian_matrix(op).toarray(), A / A.sum(1, keepdims=True),
-                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(laplacian_matrix(op).toarray(), A / A.sum(1, keepdims=True), rtol=0, atol=1e-15)
 
 
 def test_numba_and_numpy_adjacency_identical(monkeypatch):
@@ -106,7 +105,7 @@ def test_boundary_policy_curve_keeps_only_boundary_neighbours():
     op = build_operator(v, f, boundary="curve")
     idx = np.arange(25).reshape(5, 5)
     side = idx[0, 2]  # middle of the x = 0 side: neighbours along the side only
-    nb = op.indices[op.indptr[side]:op.indptr[side + 1]]
+    nb = op.indices[op.indptr[side] : op.indptr[side + 1]]
     assert sorted(nb.tolist()) == sorted([idx[0, 1], idx[0, 3]])
     corner = idx[0, 0]  # the boundary turns by 90 degrees: fixed
     assert op.fixed[corner] and op.degree[corner] == 0
@@ -133,11 +132,14 @@ def test_cotangent_weights_single_right_triangle():
     f = np.array([[0, 1, 2]])
     indptr, indices, _ = _kernels.build_adjacency(f, 3)
     w = compute_cotangent_weights(v, f, indptr, indices)
-    got = {(i, int(j)): w[p] for i in range(3) for p, j in
-           zip(range(indptr[i], indptr[i + 1]), indices[indptr[i]:indptr[i + 1]])}
-    assert got[(0, 1)] == pytest.approx(0.5)   # opposite v2
-    assert got[(0, 2)] == pytest.approx(0.5)   # opposite v1
-    assert got[(1, 2)] == pytest.approx(0.0, abs=1e-15)   # opposite the right angle
+    got = {
+        (i, int(j)): w[p]
+        for i in range(3)
+        for p, j in zip(range(indptr[i], indptr[i + 1]), indices[indptr[i] : indptr[i + 1]])
+    }
+    assert got[(0, 1)] == pytest.approx(0.5)  # opposite v2
+    assert got[(0, 2)] == pytest.approx(0.5)  # opposite v1
+    assert got[(1, 2)] == pytest.approx(0.0, abs=1e-15)  # opposite the right angle
 
 
 def test_cotangent_weights_clamp_obtuse_angles():
@@ -147,7 +149,7 @@ def test_cotangent_weights_clamp_obtuse_angles():
     indptr, indices, _ = _kernels.build_adjacency(f, 3)
     w = compute_cotangent_weights(v, f, indptr, indices)
     assert np.all(w >= 0)
-    e01 = w[indptr[0]:indptr[1]][list(indices[indptr[0]:indptr[1]]).index(1)]
+    e01 = w[indptr[0] : indptr[1]][list(indices[indptr[0] : indptr[1]]).index(1)]
     assert e01 == 0.0
     # The two small angles (11.3 deg, cot 5) are kept.
     assert np.sort(w)[-1] == pytest.approx(2.5)
@@ -277,8 +279,10 @@ def test_adjacency_half_edge_path_equals_the_full_build(monkeypatch, threads):
             rep, missing = conditions(faces, n + 1)
             assert rep or missing, name
             same_as_numpy(faces, n + 1)
-            np.testing.assert_array_equal(_kernels.build_adjacency(faces, n + 1, closed_counts=False)[2],
-                                          _kernels._adjacency_numpy(faces, n + 1)[2])
+            np.testing.assert_array_equal(
+                _kernels.build_adjacency(faces, n + 1, closed_counts=False)[2],
+                _kernels._adjacency_numpy(faces, n + 1)[2],
+            )
 
 
 @pytest.mark.parametrize("threads", ["1", "2"])
@@ -302,8 +306,10 @@ def test_compiled_kernels_equal_the_numpy_twins_on_random_degenerate_meshes(monk
         kv = _kernels._variant(k)
         assert tuple(kv.index_range(f.reshape(-1) - n // 2)) == (f.min() - n // 2, f.max() - n // 2)
         for both in (False, True):  # int64 row cursors (meshes of 2**30 faces or more) as int32
-            narrow, wide = (kv.directed_edges(f.reshape(-1).view(np.uint64), n, int(threads), both,
-                                              np.zeros(0, t)) for t in (np.int32, np.int64))
+            narrow, wide = (
+                kv.directed_edges(f.reshape(-1).view(np.uint64), n, int(threads), both, np.zeros(0, t))
+                for t in (np.int32, np.int64)
+            )
             for a, b in zip(narrow, wide):
                 np.testing.assert_array_equal(a, b)
         indptr, indices, _ = got
@@ -316,10 +322,16 @@ def test_compiled_kernels_equal_the_numpy_twins_on_random_degenerate_meshes(monk
         v = rng.normal(size=(n, 3))
         scale = rng.choice([0.0, 0.5, 1.0], size=n)
         factors = rng.normal(size=int(rng.integers(1, 6)))
-        np.testing.assert_allclose(_kernels._steps_numba(k, v, indptr, indices, weights, scale, factors),
-                                   _kernels._steps_numpy(v, indptr, indices, weights, scale, factors),
-                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            _kernels._steps_numba(k, v, indptr, indices, weights, scale, factors),
+            _kernels._steps_numpy(v, indptr, indices, weights, scale, factors),
+            rtol=1e-12,
+            atol=1e-12,
+        )
         q = rng.normal(size=(n, int(rng.integers(1, 5))))
-        np.testing.assert_allclose(_kernels._average_numba(k, q, indptr, indices, weights),
-                                   _kernels._average_numpy(q, indptr, indices, weights),
-                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            _kernels._average_numba(k, q, indptr, indices, weights),
+            _kernels._average_numpy(q, indptr, indices, weights),
+            rtol=1e-12,
+            atol=1e-12,
+        )

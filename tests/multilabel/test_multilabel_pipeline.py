@@ -10,18 +10,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_multilabel import three_sectors
 
 from meshsmooth.core.errors import ParameterError
 from meshsmooth.core.mesh import topology_report
+from meshsmooth.core.volume import LabelVolume
+from meshsmooth.metrics.quality import compute_signed_volume
 from meshsmooth.multilabel.pipeline import (
     MultiLabelRegions,
     extract_multilabel_regions,
     multilabel_pipeline,
     smooth_multilabel_regions,
 )
-from meshsmooth.metrics.quality import compute_signed_volume
-from meshsmooth.core.volume import LabelVolume
-from test_multilabel import three_sectors
 
 AFFINE = np.diag([-1.0, -1.0, 1.0, 1.0])
 
@@ -55,8 +55,9 @@ def test_two_stages_equal_the_pipeline_for_several_parameter_sets(min_voxels):
     before = regions.surface.vertices.copy()
     for params in ({}, {"lam": 0.45, "w_cross": 0.5}, {"flip_edges": False, "relax_iterations": 0}):
         staged, staged_notes = smooth_multilabel_regions(regions, iterations=8, params=params)
-        direct, direct_notes = multilabel_pipeline(vol, SELECTION, iterations=8, params=params,
-                                                   min_component_voxels=min_voxels)
+        direct, direct_notes = multilabel_pipeline(
+            vol, SELECTION, iterations=8, params=params, min_component_voxels=min_voxels
+        )
         _same_pairs(staged, direct)
         assert staged_notes == direct_notes
         # The unsmoothed meshes are the extraction's own (shared, never recomputed).
@@ -95,7 +96,7 @@ def test_names_without_voxels_are_reported_by_stage_one():
     assert "c" not in regions.originals and "a" in regions.originals
     assert any("['c'] have no voxels left" in n for n in regions.notes)
     pairs, notes = smooth_multilabel_regions(regions, iterations=2)
-    assert "c" not in pairs and notes[:len(regions.notes)] == list(regions.notes)
+    assert "c" not in pairs and notes[: len(regions.notes)] == list(regions.notes)
 
 
 def test_stage_two_rejects_bad_methods_and_parameters():
@@ -128,8 +129,9 @@ def test_notes_say_when_flips_were_dropped_and_when_volumes_do_not_hold():
     changes with any change to the smoothing): the run's notes say it was smoothed again without flips, and
     every volume held; a correction that did not converge is never reported as held;
     where flips were only held back near the contacts (seed 66) the notes say that."""
-    from meshsmooth.multilabel.pipeline import _smoothing_notes
     from helpers_labels import noisy_labels
+
+    from meshsmooth.multilabel.pipeline import _smoothing_notes
 
     lab, aff = noisy_labels(13)
     pairs, notes = multilabel_pipeline(LabelVolume(lab, aff), None)
@@ -151,10 +153,10 @@ def test_many_labels_with_large_ids_through_the_pipeline():
     conforming surface has no crossing face pair."""
     from scipy.spatial import cKDTree
 
-    from meshsmooth.multilabel.surface import extract_multilabel_surface
-    from meshsmooth.multilabel.smooth import smooth_multilabel
-    from meshsmooth.pipeline import run_pipeline
     from meshsmooth.metrics.quality import count_self_intersections
+    from meshsmooth.multilabel.smooth import smooth_multilabel
+    from meshsmooth.multilabel.surface import extract_multilabel_surface
+    from meshsmooth.pipeline import run_pipeline
 
     n, k = 24, 30
     rng = np.random.default_rng(5)

@@ -21,10 +21,17 @@ from pathlib import Path
 import nibabel as nib
 import numpy as np
 import pytest
-
 from conftest import BRATS_CASES, BRATS_DIR, BRATS_VOXELS
-from meshsmooth.batch.runner import METRICS_FILE, ERROR_FILE, BatchSettings, find_label_maps, run_batch, run_batch_command
+
 from meshsmooth.batch.results import ID_COLUMNS, flatten_record, read_results, write_atomic, write_results
+from meshsmooth.batch.runner import (
+    ERROR_FILE,
+    METRICS_FILE,
+    BatchSettings,
+    find_label_maps,
+    run_batch,
+)
+from meshsmooth.cli.batch import run_batch_command
 from meshsmooth.core.errors import InputFileError, ParameterError
 from meshsmooth.core.naming import output_filename
 
@@ -65,8 +72,7 @@ def make_cohort(root: Path, *, real: bool = True, corrupt: bool = True) -> dict:
     lab = synthetic_labels(1)
     d = root / "BraTS2021_00001"
     write_nifti(d / "BraTS2021_00001_seg.nii.gz", lab, np.diag([1.0, 1.0, 1.0, 1.0]))
-    write_nifti(d / "BraTS2021_00001_t1.nii.gz", np.random.default_rng(0).normal(size=lab.shape) * 100,
-                np.eye(4))
+    write_nifti(d / "BraTS2021_00001_t1.nii.gz", np.random.default_rng(0).normal(size=lab.shape) * 100, np.eye(4))
     truth["BraTS2021_00001"] = (lab, 1.0)
     # BraTS 2023 naming ('-seg'), anisotropic voxels, float labels, a flair beside it.
     lab = synthetic_labels(2)
@@ -183,26 +189,43 @@ def test_write_atomic_leaves_no_temp_files(tmp_path):
 
 
 def test_flatten_record_nests_and_separates_timings():
-    flat = flatten_record({
-        "before": {"area_mm2": 3.0, "aspect_ratio": {"mean": 1.2, "p95": 2.0}, "per_vertex": list(range(100))},
-        "after": {"watertight": True, "elapsed_s": 0.3, "hausdorff_mm": np.float64(0.25),
-                  "bbox": [1, 2, 3]},
-        "time": 1.5,
-    })
+    flat = flatten_record(
+        {
+            "before": {"area_mm2": 3.0, "aspect_ratio": {"mean": 1.2, "p95": 2.0}, "per_vertex": list(range(100))},
+            "after": {"watertight": True, "elapsed_s": 0.3, "hausdorff_mm": np.float64(0.25), "bbox": [1, 2, 3]},
+            "time": 1.5,
+        }
+    )
     assert flat == {
-        "before.area_mm2": 3.0, "before.aspect_ratio.mean": 1.2, "before.aspect_ratio.p95": 2.0,
-        "after.watertight": True, "timing.after.elapsed_s": 0.3, "after.hausdorff_mm": 0.25,
-        "after.bbox": "[1, 2, 3]", "timing.time": 1.5,
+        "before.area_mm2": 3.0,
+        "before.aspect_ratio.mean": 1.2,
+        "before.aspect_ratio.p95": 2.0,
+        "after.watertight": True,
+        "timing.after.elapsed_s": 0.3,
+        "after.hausdorff_mm": 0.25,
+        "after.bbox": "[1, 2, 3]",
+        "timing.time": 1.5,
     }
 
 
 def test_write_results_is_sorted_and_stable(tmp_path):
     recs = [
-        {"case": "b", "status": "ok", "rows": [
-            {"case": "b", "label": "edema", "status": "ok", "zeta": 0.1, "alpha": 1, "timing.x": 9.0},
-            {"case": "b", "label": "core", "status": "ok", "alpha": 2, "flag": True}]},
-        {"case": "a", "status": "error", "error_type": "InputFileError", "error_message": "bad, file",
-         "input": "a.nii", "rows": []},
+        {
+            "case": "b",
+            "status": "ok",
+            "rows": [
+                {"case": "b", "label": "edema", "status": "ok", "zeta": 0.1, "alpha": 1, "timing.x": 9.0},
+                {"case": "b", "label": "core", "status": "ok", "alpha": 2, "flag": True},
+            ],
+        },
+        {
+            "case": "a",
+            "status": "error",
+            "error_type": "InputFileError",
+            "error_message": "bad, file",
+            "input": "a.nii",
+            "rows": [],
+        },
     ]
     p1 = write_results(recs, tmp_path / "r1.csv")
     p2 = write_results(list(reversed(recs)), tmp_path / "r2.csv")
@@ -241,8 +264,9 @@ def dask_run(cohort, tmp_path_factory):
     out = tmp_path_factory.mktemp("out_dask")
     # Threads in this process (processes=False): no interpreter start-up or JIT compile per
     # worker; the spawn pool of the local run covers separate processes.
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster:
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as cluster:
         summary = run_batch(root, out, settings=FAST, scheduler=cluster.scheduler_address, progress=False)
     return out, summary
 
@@ -309,7 +333,7 @@ def test_local_pool_and_dask_give_identical_csv(local_run, dask_run):
         header = next(csv.reader(fh))
     timing_cols = [c for c in header if c.startswith("timing.")]
     assert timing_cols and set(header) - set(timing_cols) == set(rows_l[0])
-    assert header[-len(timing_cols):] == timing_cols
+    assert header[-len(timing_cols) :] == timing_cols
 
 
 def test_rerun_skips_finished_cases_and_keeps_their_files(cohort, local_run):
@@ -346,8 +370,7 @@ def test_rerun_redoes_changed_settings_changed_input_and_incomplete_cases(tmp_pa
     counts = {r["mesh.voxel_count"] for r in read_results(out) if r["case"] == "BraTS2021_00001"}
     assert counts == set(label_counts(synthetic_labels(9)).values())
     # Changed settings: every case again.
-    s3 = run_batch(root, out, settings=BatchSettings(selection=("labels",), iterations=4), workers=0,
-                   progress=False)
+    s3 = run_batch(root, out, settings=BatchSettings(selection=("labels",), iterations=4), workers=0, progress=False)
     assert (s3.skipped, s3.processed) == (0, 3)
     assert json.loads((out / "synth_003" / METRICS_FILE).read_text())["settings"]["iterations"] == 4
 
@@ -376,8 +399,10 @@ def test_report_is_self_contained_and_states_verdicts(cohort, local_run):
         if truth[name] is None:
             continue
         mine = [r for r in rows if r["case"] == name]
-        ref = all(abs(r["mesh.smoothed_volume_mm3"] - r["mesh.voxel_truth_mm3"])
-                  < 0.01 * r["mesh.voxel_truth_mm3"] for r in mine)
+        ref = all(
+            abs(r["mesh.smoothed_volume_mm3"] - r["mesh.voxel_truth_mm3"]) < 0.01 * r["mesh.voxel_truth_mm3"]
+            for r in mine
+        )
         assert cases[name]["pass.volume"] is ref
         assert cases[name]["pass.watertight"] is all(r["after.watertight"] for r in mine)
     assert {c.key for c in CRITERIA} == {"volume", "aspect_ratio", "curvature", "watertight"}
@@ -392,9 +417,28 @@ def test_cli_batch_command(tmp_path, capsys):
     from meshsmooth.cli.commands import build_parser, main
 
     parser = build_parser()  # `meshsmooth batch` as the console script wires it
-    args = parser.parse_args(["batch", str(root), "--out", str(tmp_path / "out"), "--workers", "0",
-                              "--labels", "2", "4", "--iterations", "5", "--lam", "0.5", "--mu", "-0.53",
-                              "--format", "obj", "--quiet"])
+    args = parser.parse_args(
+        [
+            "batch",
+            str(root),
+            "--out",
+            str(tmp_path / "out"),
+            "--workers",
+            "0",
+            "--labels",
+            "2",
+            "4",
+            "--iterations",
+            "5",
+            "--lam",
+            "0.5",
+            "--mu",
+            "-0.53",
+            "--format",
+            "obj",
+            "--quiet",
+        ]
+    )
     assert args.func is run_batch_command
     assert run_batch_command(args) == 1  # one case failed
     cap = capsys.readouterr()
@@ -407,8 +451,31 @@ def test_cli_batch_command(tmp_path, capsys):
     assert main(["batch", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o2")]) == 2
     assert "is not a folder" in capsys.readouterr().err
     # A rerun through the console entry point: every good case skipped, the broken one retried.
-    assert main(["batch", str(root), "--out", str(tmp_path / "out"), "--workers", "0", "--labels", "2", "4",
-                 "--iterations", "5", "--lam", "0.5", "--mu", "-0.53", "--format", "obj", "--quiet"]) == 1
+    assert (
+        main(
+            [
+                "batch",
+                str(root),
+                "--out",
+                str(tmp_path / "out"),
+                "--workers",
+                "0",
+                "--labels",
+                "2",
+                "4",
+                "--iterations",
+                "5",
+                "--lam",
+                "0.5",
+                "--mu",
+                "-0.53",
+                "--format",
+                "obj",
+                "--quiet",
+            ]
+        )
+        == 1
+    )
     assert "3 skipped as finished" in capsys.readouterr().out
 
 
@@ -416,9 +483,8 @@ def test_cli_batch_command(tmp_path, capsys):
 
 
 def test_batch_report_page(local_run, tmp_path):
-    from streamlit.testing.v1 import AppTest
-
     from conftest import ROOT
+    from streamlit.testing.v1 import AppTest
 
     out, summary = local_run
     at = AppTest.from_file(str(ROOT / "pages" / "batch_report.py"), default_timeout=60).run()
@@ -446,8 +512,9 @@ def test_report_renders_offline_in_chromium(local_run, output_dir):
     out, _ = local_run
     n_divs = (out / "report.html").read_text().count('class="plotly-graph-div"')
     with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(chromium),
-                              args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+        b = p.chromium.launch(
+            executable_path=str(chromium), args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+        )
         try:
             ctx = b.new_context(offline=True, viewport={"width": 1300, "height": 900})
             page = ctx.new_page()
@@ -456,7 +523,8 @@ def test_report_renders_offline_in_chromium(local_run, output_dir):
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.goto((out / "report.html").as_uri())
             page.wait_for_function(
-                f"document.querySelectorAll('.plotly-graph-div .main-svg').length >= {n_divs}", timeout=30000)
+                f"document.querySelectorAll('.plotly-graph-div .main-svg').length >= {n_divs}", timeout=30000
+            )
             drawn = page.evaluate("document.querySelectorAll('.plotly-graph-div.js-plotly-plot').length")
             page.screenshot(path=str(output_dir / "batch_report.png"), full_page=True)
         finally:
@@ -469,15 +537,35 @@ def test_report_criteria_and_summaries_on_hand_made_rows():
     from meshsmooth.batch.report import evaluate_cases, evaluate_rows, render_report, summarize_metrics
 
     rows = [
-        {"case": "a", "label": "edema", "status": "ok", "after.volume_error_pct": 0.5,
-         "after.aspect_ratio_improvement_pct": 10.0, "after.curvature_sigma_reduction_pct": 20.0,
-         "after.watertight": True, "timing.case_total_s": 3.0},
-        {"case": "a", "label": "core", "status": "ok", "after.volume_error_pct": -1.5,
-         "after.aspect_ratio_improvement_pct": 5.0, "after.curvature_sigma_reduction_pct": 1.0,
-         "after.watertight": True},
+        {
+            "case": "a",
+            "label": "edema",
+            "status": "ok",
+            "after.volume_error_pct": 0.5,
+            "after.aspect_ratio_improvement_pct": 10.0,
+            "after.curvature_sigma_reduction_pct": 20.0,
+            "after.watertight": True,
+            "timing.case_total_s": 3.0,
+        },
+        {
+            "case": "a",
+            "label": "core",
+            "status": "ok",
+            "after.volume_error_pct": -1.5,
+            "after.aspect_ratio_improvement_pct": 5.0,
+            "after.curvature_sigma_reduction_pct": 1.0,
+            "after.watertight": True,
+        },
         # No improvement column: the (before, after) means give it; no curvature at all: n/a.
-        {"case": "b", "label": "edema", "status": "ok", "after.volume_error_pct": -0.99,
-         "before.aspect_ratio_mean": 1.4, "after.aspect_ratio_mean": 1.2, "after.watertight": False},
+        {
+            "case": "b",
+            "label": "edema",
+            "status": "ok",
+            "after.volume_error_pct": -0.99,
+            "before.aspect_ratio_mean": 1.4,
+            "after.aspect_ratio_mean": 1.2,
+            "after.watertight": False,
+        },
         {"case": "c", "label": "", "status": "error", "error_type": "LabelMapError", "error_message": "4D <image>"},
     ]
     per_row = evaluate_rows(rows)
@@ -506,12 +594,14 @@ def test_worker_init_lets_numba_compile_after_its_threads_started():
     so every kernel of that worker fell back to scipy (a half-filled cache: ~1e-15
     different results than the other workers). Fails without the re-read in
     ``_init_worker``."""
-    script = ("import numba\n"
-              "from meshsmooth.batch.runner import _init_worker\n"
-              "_init_worker()\n"
-              "numba.get_num_threads()  # launches the threads, as a cached parallel kernel would\n"
-              "f = numba.njit(lambda x: x + 1)\n"
-              "print(f(1))\n")
+    script = (
+        "import numba\n"
+        "from meshsmooth.batch.runner import _init_worker\n"
+        "_init_worker()\n"
+        "numba.get_num_threads()  # launches the threads, as a cached parallel kernel would\n"
+        "f = numba.njit(lambda x: x + 1)\n"
+        "print(f(1))\n"
+    )
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr

@@ -14,15 +14,14 @@ import pytest
 from scipy import ndimage
 from skimage.measure import marching_cubes
 
-from meshsmooth.io import nifti as nifti
+from meshsmooth.core.compiled import numba_available
 from meshsmooth.core.errors import LabelMapError
 from meshsmooth.core.labels import label_table
-from meshsmooth.core.mesh import topology_report
-from meshsmooth.core.mesh import _topology_report_rows
-from meshsmooth.io.nifti import load_labels
-from meshsmooth.core.compiled import numba_available
-from meshsmooth.surface.extract import mask_surface_ijk, remove_cancelling_faces, split_nonmanifold
+from meshsmooth.core.mesh import _topology_report_rows, topology_report
 from meshsmooth.core.volume import LabelVolume, crop_to_labels, select_labels
+from meshsmooth.io import nifti as nifti
+from meshsmooth.io.nifti import load_labels
+from meshsmooth.surface.extract import mask_surface_ijk, remove_cancelling_faces, split_nonmanifold
 from tests.helpers_nifti import nifti_bytes
 
 RNG = np.random.default_rng(20231213)
@@ -156,8 +155,9 @@ def test_split_nonmanifold_equals_union_find_reference():
     faces = np.array([[0, 1, 2], [0, 2, 1], [1, 1, 3]])
     verts = RNG.random((4, 3))
     for backend in BACKENDS:
-        for a, b in zip(split_nonmanifold(verts, faces, backend=backend),
-                        split_nonmanifold(verts, faces, backend="numpy")):
+        for a, b in zip(
+            split_nonmanifold(verts, faces, backend=backend), split_nonmanifold(verts, faces, backend="numpy")
+        ):
             assert np.array_equal(a, b)
 
 
@@ -256,9 +256,9 @@ def test_self_intersections_backends_agree_on_smoothed_brats(brats_case):
     """The compiled crossing search (an x-sweep per grid cell) finds exactly the pairs
     of the NumPy search on a real smoothed multi-label surface, clean and jittered
     (thousands of crossings)."""
-    from meshsmooth.multilabel.surface import extract_multilabel_surface
-    from meshsmooth.multilabel.smooth import smooth_multilabel
     from meshsmooth.metrics.quality import find_self_intersections
+    from meshsmooth.multilabel.smooth import smooth_multilabel
+    from meshsmooth.multilabel.surface import extract_multilabel_surface
 
     if not numba_available():
         pytest.skip("numba is not installed")

@@ -17,13 +17,14 @@ import sys
 import time
 
 import pytest
-
 from conftest import ROOT
-from meshsmooth.core import _numba_cache as _numba_cache
+
+from meshsmooth.core import numba_cache as _numba_cache
 from meshsmooth.core.kernels import numba_enabled
 
-pytestmark = pytest.mark.skipif(not (numba_enabled() and _numba_cache.locking_available()),
-                                reason="needs numba and POSIX flock")
+pytestmark = pytest.mark.skipif(
+    not (numba_enabled() and _numba_cache.locking_available()), reason="needs numba and POSIX flock"
+)
 
 KERNEL = """
 import numba
@@ -75,14 +76,23 @@ def test_concurrent_saves_of_two_signatures_keep_both(tmp_path):
     (tmp_path / "kern.py").write_text(KERNEL)
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     start = time.time() + 3.0  # both processes imported and waiting by then
-    procs = [subprocess.Popen([sys.executable, "-c", SAVER, kind, repr(start), str(tmp_path)], cwd=ROOT,
-                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for kind in ("int", "float")]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", SAVER, kind, repr(start), str(tmp_path)],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for kind in ("int", "float")
+    ]
     outs = [p.communicate(timeout=120) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs
     assert [o[0].split() for o in outs] == [["200"], ["3.0"]]
-    check = subprocess.run([sys.executable, "-c", CHECK, str(tmp_path)], cwd=ROOT, env=env,
-                           capture_output=True, text=True, timeout=120)
+    check = subprocess.run(
+        [sys.executable, "-c", CHECK, str(tmp_path)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120
+    )
     assert check.returncode == 0, check.stderr
     # Both signatures load from the cache (2 hits) and give their own answers.
     assert check.stdout.split() == ["200", "3.0", "2"]
@@ -96,13 +106,19 @@ def test_every_meshsmooth_kernel_saved_is_guarded(tmp_path):
     # could pick the parallel builds the first did not compile.
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), MESHSMOOTH_THREADS="1")
     env.pop("MESHSMOOTH_NO_NUMBA", None)
-    code = ("import logging; logging.basicConfig(level=logging.INFO, format='%(name)s %(message)s'); "
-            "import meshsmooth as ms; v = ms.load_sample(); ms.label_table(v); "
-            "m = ms.extract_surface(v, 'whole_tumor'); ms.smooth(m.vertices, m.faces)")
-    runs = [subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, check=True, timeout=600,
-                           capture_output=True, text=True) for _ in range(2)]
+    code = (
+        "import logging; logging.basicConfig(level=logging.INFO, format='%(name)s %(message)s'); "
+        "import meshsmooth as ms; v = ms.load_sample(); ms.label_table(v); "
+        "m = ms.extract_surface(v, 'whole_tumor'); ms.smooth(m.vertices, m.faces)"
+    )
+    runs = [
+        subprocess.run(
+            [sys.executable, "-c", code], cwd=ROOT, env=env, check=True, timeout=600, capture_output=True, text=True
+        )
+        for _ in range(2)
+    ]
     indexes = sorted(p.name for p in cache.rglob("*.nbi"))
-    locks = sorted(p.name[:-len(".lock")] for p in cache.rglob("*.nbi.lock"))
+    locks = sorted(p.name[: -len(".lock")] for p in cache.rglob("*.nbi.lock"))
     assert len(indexes) >= 5
     assert locks == indexes
     # The API says once, on the meshsmooth logger, why its first call waits; a warm cache says nothing.

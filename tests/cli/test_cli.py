@@ -16,17 +16,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tools import make_bad_inputs_doc as doc
 from tests.conftest import BRATS_VOXELS, brats_path
 from tests.helpers_nifti import nifti_bytes
+from tools import make_bad_inputs_doc as doc
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def run_cli(*args, cwd=None, timeout=300):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "meshsmooth", *map(str, args)], capture_output=True,
-                          text=True, timeout=timeout, cwd=cwd, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "meshsmooth", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+        env=env,
+    )
 
 
 def two_label_file(tmp_path, name="case01.nii.gz"):
@@ -63,13 +69,16 @@ def test_missing_input_file(tmp_path):
     assert_clean_failure(proc, out, "no such file")
 
 
-@pytest.mark.parametrize("args,words", [
-    (["--iterations", "-1"], "[0, 10000]"),
-    (["--lam", "0"], "(0, 1]"),
-    (["--lam", "0.5", "--mu", "-0.4"], "mu < -lam"),
-    (["--method", "label_aware_taubin", "--param", "w_cross=1.5"], "[0, 1]"),
-    (["--labels", "9"], "not in the volume"),
-])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--iterations", "-1"], "[0, 10000]"),
+        (["--lam", "0"], "(0, 1]"),
+        (["--lam", "0.5", "--mu", "-0.4"], "mu < -lam"),
+        (["--method", "label_aware_taubin", "--param", "w_cross=1.5"], "[0, 1]"),
+        (["--labels", "9"], "not in the volume"),
+    ],
+)
 def test_out_of_range_options_fail_cleanly_and_write_nothing(args, words, tmp_path):
     src, _ = two_label_file(tmp_path)
     out = tmp_path / "out"
@@ -119,9 +128,12 @@ def test_progress_bar_is_drawn_on_a_terminal_only(tmp_path):
     # A new pseudo-terminal is 0 columns wide, where tqdm draws nothing: give it 100.
     fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "meshsmooth", "run", str(src), "--out",
-                             str(tmp_path / "tty"), "--iterations", "2"], stdout=subprocess.DEVNULL,
-                            stderr=follower, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "meshsmooth", "run", str(src), "--out", str(tmp_path / "tty"), "--iterations", "2"],
+        stdout=subprocess.DEVNULL,
+        stderr=follower,
+        env=env,
+    )
     os.close(follower)
     seen = b""
     try:
@@ -168,11 +180,18 @@ def test_real_brats_case_small_label(tmp_path):
 
 
 def test_help_answers_without_the_scientific_stack():
-    code = ("import sys, meshsmooth.cli.commands as c\n"
-            "try:\n    c.main(['--help'])\nexcept SystemExit:\n    pass\n"
-            "print(sorted(m for m in ('numpy', 'scipy', 'skimage', 'trimesh', 'streamlit') if m in sys.modules))")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    code = (
+        "import sys, meshsmooth.cli.commands as c\n"
+        "try:\n    c.main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "print(sorted(m for m in ('numpy', 'scipy', 'skimage', 'trimesh', 'streamlit') if m in sys.modules))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     assert proc.returncode == 0
     assert "streamlit" not in proc.stdout.splitlines()[-1]
     assert "usage: meshsmooth" in proc.stdout
@@ -198,8 +217,21 @@ def test_out_that_is_a_file_fails_cleanly_before_any_work(tmp_path):
 def test_compare_command_writes_its_tables(tmp_path):
     src, _ = two_label_file(tmp_path)
     out = tmp_path / "cmp"
-    proc = run_cli("compare", src, "--labels", "1", "--methods", "taubin", "laplacian", "--iterations", "5",
-                   "--repeats", "1", "--out", out)
+    proc = run_cli(
+        "compare",
+        src,
+        "--labels",
+        "1",
+        "--methods",
+        "taubin",
+        "laplacian",
+        "--iterations",
+        "5",
+        "--repeats",
+        "1",
+        "--out",
+        out,
+    )
     assert proc.returncode == 0, proc.stderr
     rows = json.loads((out / "compare.json").read_text())
     assert sorted(r["method"] for r in rows) == ["laplacian", "taubin"]
@@ -213,7 +245,6 @@ def test_compare_reads_a_probability_map_with_threshold(tmp_path):
     src.write_bytes(nifti_bytes(prob, np.diag([-1.0, -1.0, 1.0, 1.0])))
     refused = run_cli("compare", src, "--methods", "taubin", "--repeats", "1")
     assert refused.returncode == 2 and "--threshold" in refused.stderr
-    proc = run_cli("compare", src, "--methods", "taubin", "--repeats", "1", "--threshold", "0.5",
-                   "--affine", "itk")
+    proc = run_cli("compare", src, "--methods", "taubin", "--repeats", "1", "--threshold", "0.5", "--affine", "itk")
     assert proc.returncode == 0, proc.stderr
     assert "1 runs" in proc.stdout

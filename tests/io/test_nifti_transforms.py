@@ -14,9 +14,9 @@ import sys
 import nibabel as nib
 import numpy as np
 import pytest
+from conftest import ROOT, brats_path
 from scipy.spatial.transform import Rotation
 
-from conftest import ROOT, brats_path
 from meshsmooth.core.errors import AffineError, ParameterError
 from meshsmooth.io.nifti import load_labels
 from meshsmooth.io.nifti_transforms import AFFINE_CHOICES, DISAGREE_MM, max_apart
@@ -89,10 +89,23 @@ CASES = {
     "sheared sform, scanner qform": (_sheared(), 2, BASE, 1, None, "qform", True),
     "sform voxel sizes unlike pixdim": (_scaled(1.5), 1, None, 0, [1.0, 1.0, 1.0], "sform", True),
     "anisotropic, the sform 0.05 um from the qform": (  # ITK's second test: similar, so the sform
-        _shifted([5e-5, 0, 0], BASE @ np.diag([1.2, 1.0, 2.5, 1.0])), 2, BASE @ np.diag([1.2, 1.0, 2.5, 1.0]), 1,
-        None, "sform", False),
+        _shifted([5e-5, 0, 0], BASE @ np.diag([1.2, 1.0, 2.5, 1.0])),
+        2,
+        BASE @ np.diag([1.2, 1.0, 2.5, 1.0]),
+        1,
+        None,
+        "sform",
+        False,
+    ),
     "the sform 0.2 um from the qform": (  # not similar by either test: the qform
-        _shifted([2e-4, 0, 0]), 2, BASE, 1, None, "qform", False),
+        _shifted([2e-4, 0, 0]),
+        2,
+        BASE,
+        1,
+        None,
+        "qform",
+        False,
+    ),
     # ITK reads |pixdim| as the voxel sizes and reverses the axes whose pixdim is negative.
     "aligned sform, a negative pixdim": (BASE, 2, None, 0, [-1.0, 1.0, 1.0], "sform", True),
     "scanner sform and qform, a negative pixdim": (BASE, 1, _rotated(20), 1, [1.0, -2.0, 1.0], "sform", True),
@@ -144,8 +157,11 @@ def test_a_sheared_sform_without_qform_is_read_and_itk_is_refused(tmp_path):
 
 def test_a_qform_with_a_negative_voxel_size_is_read_as_itk_reads_it(tmp_path):
     path = _file(tmp_path, None, 0, _rotated(20), 1, pixdim=[-1.0, 1.0, 1.0])
-    with pytest.raises(AffineError, match=r"affine='auto' is not available, nibabel cannot build it "
-                                          r"\(pixdims\[1,2,3\] should be positive\); expected one of 'qform', 'itk'"):
+    with pytest.raises(
+        AffineError,
+        match=r"affine='auto' is not available, nibabel cannot build it "
+        r"\(pixdims\[1,2,3\] should be positive\); expected one of 'qform', 'itk'",
+    ):
         load_labels(path)
     vol = load_labels(path, affine="itk")
     np.testing.assert_allclose(vol.affine, _sitk_affine(path), atol=1e-4)
@@ -251,8 +267,13 @@ def test_pipeline_notes_carry_the_warning(tmp_path):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "meshsmooth", *map(str, args)], capture_output=True,
-                          text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    return subprocess.run(
+        [sys.executable, "-m", "meshsmooth", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
 
 
 def test_cli_affine_option_moves_the_mesh_onto_slicers_image(tmp_path):
@@ -260,8 +281,9 @@ def test_cli_affine_option_moves_the_mesh_onto_slicers_image(tmp_path):
     bounds = {}
     for choice in ("auto", "itk"):
         out = tmp_path / choice
-        proc = _cli("run", path, "--labels", "1", "--iterations", "0", "--format", "obj", "--out", out,
-                    "--affine", choice)
+        proc = _cli(
+            "run", path, "--labels", "1", "--iterations", "0", "--format", "obj", "--out", out, "--affine", choice
+        )
         assert proc.returncode == 0, proc.stderr
         rec = json.loads((out / "metrics.json").read_text())
         warned = any("use the qform for this file" in n for n in rec["notes"])
@@ -272,8 +294,9 @@ def test_cli_affine_option_moves_the_mesh_onto_slicers_image(tmp_path):
             assert "use the qform for this file" not in proc.stdout
         (mesh_file,) = [out / f for f in rec["files"].values()]
         assert rec["volume"]["affine_choice"] == choice
-        v = np.array([[float(x) for x in ln.split()[1:4]] for ln in mesh_file.read_text().splitlines()
-                      if ln.startswith("v ")])
+        v = np.array(
+            [[float(x) for x in ln.split()[1:4]] for ln in mesh_file.read_text().splitlines() if ln.startswith("v ")]
+        )
         bounds[choice] = v.min(axis=0)
     # The sform is the qform moved 2 mm along x: the ITK-placed mesh is 2 mm back.
     np.testing.assert_allclose(bounds["auto"] - bounds["itk"], [2.0, 0.0, 0.0], atol=1e-6)
@@ -310,8 +333,8 @@ def test_batch_settings_check_and_record_the_choice(tmp_path):
 
 
 def test_batch_rows_carry_the_warning_and_the_transform_used(tmp_path):
-    from meshsmooth.batch.runner import BatchSettings, run_batch
     from meshsmooth.batch.results import read_results
+    from meshsmooth.batch.runner import BatchSettings, run_batch
 
     root = tmp_path / "in"
     root.mkdir()
@@ -319,8 +342,14 @@ def test_batch_rows_carry_the_warning_and_the_transform_used(tmp_path):
     _file(root, BASE, 1, BASE, 1, name="plain.nii")
     for choice in ("auto", "itk"):
         out = tmp_path / choice
-        run_batch(root, out, settings=BatchSettings(selection=("1",), iterations=2, affine=choice), workers=0,
-                  progress=False, report=False)
+        run_batch(
+            root,
+            out,
+            settings=BatchSettings(selection=("1",), iterations=2, affine=choice),
+            workers=0,
+            progress=False,
+            report=False,
+        )
         rows = {r["case"]: r for r in read_results(out / "results.csv")}
         assert json.loads(rows["plain"]["case.notes"]) == [] and rows["plain"]["case.affine_source"] == "sform"
         moved = json.loads(rows["moved"]["case.notes"])  # a JSON list in one cell
@@ -386,8 +415,8 @@ def _report_lists_the_note(out):
     """The batch report (HTML) and the app's batch page list the case and its warning."""
     from streamlit.testing.v1 import AppTest
 
-    from meshsmooth.batch.results import read_results
     from meshsmooth.batch.report import case_notes, render_report
+    from meshsmooth.batch.results import read_results
 
     rows = read_results(out / "results.csv", parse=False)
     (noted,) = case_notes(rows)

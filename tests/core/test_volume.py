@@ -108,9 +108,11 @@ def test_label_counts_and_boxes_match_the_voxels_on_every_layout(monkeypatch, no
         counts, boxes = _brute_stats(lab)
         assert vol.label_counts == counts
         assert vol.label_bounds == boxes
-        assert vol.foreground_bounds == (None if not boxes else
-                                         [(min(b[ax][0] for b in boxes.values()),
-                                           max(b[ax][1] for b in boxes.values())) for ax in range(3)])
+        assert vol.foreground_bounds == (
+            None
+            if not boxes
+            else [(min(b[ax][0] for b in boxes.values()), max(b[ax][1] for b in boxes.values())) for ax in range(3)]
+        )
         # A crop to some labels is the box of their voxels (absent values ignored).
         if boxes:
             pick = [v for v in boxes if rng.random() < 0.5] or [next(iter(boxes))]

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
 sys.path.insert(0, str(BENCH))
 
 import _common  # noqa: E402
@@ -24,8 +24,7 @@ def test_time_call_counts_runs_and_keeps_the_first_call_apart():
 
 def test_time_interleaved_alternates():
     order = []
-    out = _common.time_interleaved({"a": lambda: order.append("a"), "b": lambda: order.append("b")},
-                                   runs=3, warmup=1)
+    out = _common.time_interleaved({"a": lambda: order.append("a"), "b": lambda: order.append("b")}, runs=3, warmup=1)
     assert order == ["a", "b"] * 4
     assert set(out) == {"a", "b"} and all(len(t.times_s) == 3 for t in out.values())
 
@@ -48,9 +47,11 @@ def test_peak_traced_counts_numpy_allocations():
 
 
 def test_format_table_aligns_numbers_right_and_text_left():
-    text = _common.format_table([{"a": "x", "b": 1.23456, "c": "0.5x", "d": 12345},
-                                 {"a": "longer", "b": None, "c": "1.0x", "d": 1}],
-                                ["a", ("b", "B (s)", ".2f"), "c", "d"], title="T")
+    text = _common.format_table(
+        [{"a": "x", "b": 1.23456, "c": "0.5x", "d": 12345}, {"a": "longer", "b": None, "c": "1.0x", "d": 1}],
+        ["a", ("b", "B (s)", ".2f"), "c", "d"],
+        title="T",
+    )
     lines = text.splitlines()
     assert lines[0] == "**T**"
     assert lines[2] == "| a      | B (s) |    c |      d |"
@@ -68,8 +69,9 @@ def test_find_scripts_puts_the_preferred_order_first(tmp_path):
 
 def test_run_script_falls_back_when_quick_is_rejected(tmp_path, monkeypatch, capsys):
     script = tmp_path / "bench_strict.py"
-    script.write_text("import argparse\nap = argparse.ArgumentParser()\nap.add_argument('--n')\n"
-                      "print('args', ap.parse_args())\n")
+    script.write_text(
+        "import argparse\nap = argparse.ArgumentParser()\nap.add_argument('--n')\nprint('args', ap.parse_args())\n"
+    )
     monkeypatch.setattr(run_all, "ROOT", tmp_path)
     res = run_all.run_script(script, quick=True)
     assert res["rc"] == 0 and "args Namespace(n=None)" in res["output"]

@@ -19,9 +19,8 @@ from pathlib import Path
 import nibabel as nib
 import numpy as np
 import pytest
-from streamlit.testing.v1 import AppTest
-
 from conftest import BRATS_VOXELS, ROOT, brats_path
+from streamlit.testing.v1 import AppTest
 
 sys.path.insert(0, str(ROOT))  # the app's modules (app_state, app_services) live at the root
 
@@ -113,11 +112,14 @@ def test_uploaded_real_brats_case(brats_case):
     assert by_name["whole_tumor"] == sum(truth.values())
 
 
-@pytest.mark.parametrize("name, data, reason", [
-    ("garbage.nii.gz", os.urandom(3000), ""),
-    ("empty.nii", b"", "empty"),
-    ("truncated.nii.gz", None, ""),
-])
+@pytest.mark.parametrize(
+    "name, data, reason",
+    [
+        ("garbage.nii.gz", os.urandom(3000), ""),
+        ("empty.nii", b"", "empty"),
+        ("truncated.nii.gz", None, ""),
+    ],
+)
 def test_bad_upload_shows_an_error(name, data, reason):
     if data is None:
         data = brats_path("brats_2013_pat0001_1").read_bytes()[:5000]
@@ -160,10 +162,10 @@ def test_a_probability_map_is_read_with_the_load_pages_threshold():
     _run(at)
     assert not at.error
     assert at.number_input(key=S.THRESHOLD).value == 0.5
-    assert dict(zip(*[_table(at)[k] for k in ("name", "voxels")]))["label_1"] == 5 ** 3
+    assert dict(zip(*[_table(at)[k] for k in ("name", "voxels")]))["label_1"] == 5**3
     at.number_input(key=S.THRESHOLD).set_value(0.3)
     _run(at)
-    assert dict(zip(*[_table(at)[k] for k in ("name", "voxels")]))["label_1"] == 7 ** 3
+    assert dict(zip(*[_table(at)[k] for k in ("name", "voxels")]))["label_1"] == 7**3
     # A label map uploaded next is read as labels again, not thresholded into one label.
     at.file_uploader(key=S.UPLOADER).upload("labels.nii.gz", nifti_bytes(_labels_for_threshold()), "application/gzip")
     _run(at)
@@ -198,8 +200,11 @@ def test_load_page_warns_where_3d_slicer_places_the_file_elsewhere_and_offers_th
     assert "3D Slicer" in warning.value and "use the qform for this file" in warning.value
     menu = at.selectbox(key=S.AFFINE)
     assert menu.value == "auto" and menu.options == [
-        "auto: nibabel's rule (the sform, else the qform)", "sform (code 2)", "qform (code 1)",
-        "itk: as 3D Slicer and other ITK-based tools place it"]
+        "auto: nibabel's rule (the sform, else the qform)",
+        "sform (code 2)",
+        "qform (code 1)",
+        "itk: as 3D Slicer and other ITK-based tools place it",
+    ]
     menu.set_value("itk")
     _run(at)
     assert at.session_state[S.AFFINE] == "itk"
@@ -348,8 +353,8 @@ def test_multilabel_parameter_change_reuses_the_extraction():
     """A slider change smooths again but does not extract again: the unsmoothed meshes are the same objects."""
     import app_services as svc
     from meshsmooth.core.labels import detect_schema
-    from meshsmooth.multilabel.pipeline import multilabel_pipeline
     from meshsmooth.io.nifti import load_labels
+    from meshsmooth.multilabel.pipeline import multilabel_pipeline
     from meshsmooth.sample import SAMPLE_PATH
 
     vol = load_labels(SAMPLE_PATH)
@@ -362,8 +367,9 @@ def test_multilabel_parameter_change_reuses_the_extraction():
         assert b[name][0] is a[name][0]  # stage 1 served from its cache
         assert not np.array_equal(b[name][1].vertices, a[name][1].vertices)  # stage 2 redone
     # What the app shows is what the one-call pipeline gives.
-    ref, ref_notes = multilabel_pipeline(vol, list(sel), iterations=15, params={"lam": 0.47, "mu": -0.53},
-                                         schema=schema)
+    ref, ref_notes = multilabel_pipeline(
+        vol, list(sel), iterations=15, params={"lam": 0.47, "mu": -0.53}, schema=schema
+    )
     for name in sel:
         assert np.array_equal(b[name][1].vertices, ref[name][1].vertices)
         assert np.array_equal(b[name][1].faces, ref[name][1].faces)
@@ -572,7 +578,7 @@ def test_smooth_page_region_and_fairing_options_of_conforming_surfaces():
     reach the smoothing, its notes and every page; a generic map has no region option."""
     import app_services as svc
     from tests.helpers_nifti import nifti_bytes
-    from tests.test_multilabel_regions import brats_like
+    from tests.multilabel.test_multilabel_regions import brats_like
 
     at = _new_app()
     _inject_upload(at, "brats_like.nii.gz", nifti_bytes(brats_like().astype(np.uint8)))

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth.metrics import curvature as cv
-from meshsmooth.metrics import quality as q
 from meshsmooth.core.errors import MeshError, ParameterError
 from meshsmooth.core.mesh import Mesh
+from meshsmooth.metrics import curvature as cv
+from meshsmooth.metrics import quality as q
 from meshsmooth.metrics.measurement import compare_metrics, measure, measure_pair
 
 
@@ -88,20 +88,25 @@ def test_reference_keys():
     r = measure(ref)
     assert d["volume_change_pct"] == pytest.approx(100 * (d["volume_mm3"] - r["volume_mm3"]) / r["volume_mm3"])
     assert d["aspect_ratio_improvement_pct"] == pytest.approx(
-        100 * (r["aspect_ratio_mean"] - d["aspect_ratio_mean"]) / r["aspect_ratio_mean"])
+        100 * (r["aspect_ratio_mean"] - d["aspect_ratio_mean"]) / r["aspect_ratio_mean"]
+    )
     assert d["aspect_ratio_excess_reduction_pct"] == pytest.approx(
-        100 * (r["aspect_ratio_mean"] - d["aspect_ratio_mean"]) / (r["aspect_ratio_mean"] - 1))
+        100 * (r["aspect_ratio_mean"] - d["aspect_ratio_mean"]) / (r["aspect_ratio_mean"] - 1)
+    )
     assert d["aspect_ratio_improvement_pct"] > 0  # closer to 1
     assert d["curvature_sigma_reduction_vertex_pct"] == pytest.approx(
-        100 * (r["mean_curvature_std"] - d["mean_curvature_std"]) / r["mean_curvature_std"])
+        100 * (r["mean_curvature_std"] - d["mean_curvature_std"]) / r["mean_curvature_std"]
+    )
     assert d["curvature_sigma_reduction_pct"] == pytest.approx(
-        100 * (r["mean_curvature_std_area"] - d["mean_curvature_std_area"]) / r["mean_curvature_std_area"])
+        100 * (r["mean_curvature_std_area"] - d["mean_curvature_std_area"]) / r["mean_curvature_std_area"]
+    )
     assert d["curvature_sigma_reduction_pct"] > 50
     # Area-weighted sigma by hand: sum a (H - Hbar)^2 / sum a with the mixed areas.
     c = cv.compute_curvature(smooth.vertices, smooth.faces)
     hbar = np.sum(c.mixed_area * c.mean) / c.mixed_area.sum()
     assert d["mean_curvature_std_area"] == pytest.approx(
-        np.sqrt(np.sum(c.mixed_area * (c.mean - hbar) ** 2) / c.mixed_area.sum()))
+        np.sqrt(np.sum(c.mixed_area * (c.mean - hbar) ** 2) / c.mixed_area.sum())
+    )
     h1 = cv.compute_mean_curvature(smooth.vertices, smooth.faces)
     h0 = cv.compute_mean_curvature(ref.vertices, ref.faces)
     assert d["mean_curvature_correlation"] == pytest.approx(np.corrcoef(h1, h0)[0, 1])
@@ -133,7 +138,7 @@ def test_open_and_degenerate_mesh_give_no_nan():
     s = trimesh.creation.icosphere(3, radius=2.0)
     f = s.faces[s.triangles_center[:, 2] > 0]
     v = np.vstack([s.vertices, s.vertices[f[0, :2]].mean(0)])  # one extra vertex on an edge
-    f = np.vstack([f, [[f[0, 0], f[0, 1], len(v) - 1]]])         # a zero-area face
+    f = np.vstack([f, [[f[0, 0], f[0, 1], len(v) - 1]]])  # a zero-area face
     d = measure(Mesh(v, f), self_intersections=True)
     assert_json_plain(d)
     assert not d["closed"] and not d["watertight"] and d["boundary_edges"] > 0
@@ -160,6 +165,7 @@ def test_self_intersections_option():
 
 def test_brats_surfaces_volume_against_voxel_truth(brats_case):
     from conftest import BRATS_VOXELS
+
     from meshsmooth.io.nifti import load_labels
     from meshsmooth.surface.extract import extract_surface
 
@@ -184,8 +190,7 @@ def test_compare_metrics():
     assert c["aspect_ratio_mean"]["delta"] < 0
     assert c["n_faces"]["delta"] == 0 and c["n_faces"]["delta_pct"] == 0
     assert "watertight" not in c and "voxel_truth_mm3" not in c
-    assert c["volume_mm3"]["delta_pct"] == pytest.approx(
-        100 * (a["volume_mm3"] - b["volume_mm3"]) / b["volume_mm3"])
+    assert c["volume_mm3"]["delta_pct"] == pytest.approx(100 * (a["volume_mm3"] - b["volume_mm3"]) / b["volume_mm3"])
     json.dumps(c, allow_nan=False)
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = sorted(p.name for p in (ROOT / "benchmarks").glob("*.py") if not p.name.startswith("_"))
 
 _IMPORT = """
@@ -34,6 +34,11 @@ def test_every_script_is_listed():
 
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_benchmark_script_imports(script):
-    r = subprocess.run([sys.executable, "-c", _IMPORT, str(ROOT / "benchmarks" / script)],
-                       cwd=str(ROOT), capture_output=True, text=True, timeout=180)
+    r = subprocess.run(
+        [sys.executable, "-c", _IMPORT, str(ROOT / "benchmarks" / script)],
+        cwd=str(ROOT),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert r.returncode == 0, f"{script} does not import:\n{r.stderr[-3000:]}"

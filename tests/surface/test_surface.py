@@ -5,9 +5,9 @@ import pytest
 import trimesh
 
 from meshsmooth.core.mesh import topology_report
+from meshsmooth.core.volume import LabelVolume
 from meshsmooth.io.nifti import load_labels
 from meshsmooth.surface.extract import extract_surface, extract_surfaces, remove_cancelling_faces, split_nonmanifold
-from meshsmooth.core.volume import LabelVolume
 from tests.conftest import BRATS_VOXELS
 
 
@@ -40,7 +40,8 @@ def oblique_affine():
 AFFINES = {
     "identity": np.eye(4),
     "anisotropic": np.diag([0.2, 0.2, 6.0, 1.0]),
-    "flipped (det < 0)": np.diag([-1.0, 1.0, 1.0, 1.0]) + np.array([[0, 0, 0, 50], [0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]]),
+    "flipped (det < 0)": np.diag([-1.0, 1.0, 1.0, 1.0])
+    + np.array([[0, 0, 0, 50], [0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]]),
     "oblique": oblique_affine(),
 }
 
@@ -55,8 +56,11 @@ def test_world_bounds_and_positive_volume(name):
     # Marching cubes at 0.5 puts the box faces half a voxel outside the outer voxel centres.
     corners_ijk = np.array([[i, j, k] for i in (2.5, 8.5) for j in (1.5, 10.5) for k in (3.5, 6.5)])
     corners = vol.voxel_to_world(corners_ijk)
-    assert np.allclose(mesh.vertices.min(0), corners.min(0), atol=1e-6 + 0.5 * vol.spacing.max()) if name == "oblique" \
+    assert (
+        np.allclose(mesh.vertices.min(0), corners.min(0), atol=1e-6 + 0.5 * vol.spacing.max())
+        if name == "oblique"
         else np.allclose(mesh.vertices.min(0), corners.min(0), atol=1e-6)
+    )
     if name != "oblique":
         assert np.allclose(mesh.vertices.max(0), corners.max(0), atol=1e-6)
     v = signed_volume(mesh)
@@ -134,8 +138,15 @@ def test_real_brats_every_label_and_region_is_watertight(brats_case):
     case, path = brats_case
     vol = load_labels(path)
     meshes = extract_surfaces(vol)
-    assert set(meshes) == {"necrotic", "edema", "non_enhancing", "enhancing", "whole_tumor", "tumor_core",
-                           "enhancing_tumor"}
+    assert set(meshes) == {
+        "necrotic",
+        "edema",
+        "non_enhancing",
+        "enhancing",
+        "whole_tumor",
+        "tumor_core",
+        "enhancing_tumor",
+    }
     for name, m in meshes.items():
         assert m.meta["topology"]["watertight"], (case, name, m.meta["topology"])
         v = signed_volume(m)
@@ -165,8 +176,7 @@ def _triangle_multiset(vertices, faces):
 def _skimage_triangles(mask):
     from skimage.measure import marching_cubes
 
-    v, f, _, _ = marching_cubes(mask.astype(np.float32), 0.5, gradient_direction="ascent",
-                                allow_degenerate=True)
+    v, f, _, _ = marching_cubes(mask.astype(np.float32), 0.5, gradient_direction="ascent", allow_degenerate=True)
     return _triangle_multiset(v, f)
 
 

@@ -105,8 +105,10 @@ def test_against_vtk_curvatures():
     # vtkCurvatures' Gaussian curvature is the same angle defect over a third of
     # the incident face areas (barycentric area): identical up to that area.
     k_vtk = np.asarray(poly.curvature("gaussian"))
-    bary = np.bincount(F.ravel(), weights=np.repeat(trimesh.Trimesh(V, F, process=False).area_faces, 3),
-                       minlength=len(V)) / 3.0
+    bary = (
+        np.bincount(F.ravel(), weights=np.repeat(trimesh.Trimesh(V, F, process=False).area_faces, 3), minlength=len(V))
+        / 3.0
+    )
     np.testing.assert_allclose(k_vtk * bary, c.angle_defect, atol=1e-10)
     # Its mean curvature (dihedral-angle formula) is another discretisation of the
     # same quantity, with the same sign convention.
@@ -120,8 +122,9 @@ def test_boundary_vertices_are_flagged_and_nan():
     keep = s.triangles_center[:, 2] > 0.2  # a cap: an open mesh
     f = s.faces[keep]
     c = cv.compute_curvature(s.vertices, f)
-    e, counts = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1),
-                          axis=0, return_counts=True)
+    e, counts = np.unique(
+        np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0, return_counts=True
+    )
     rim = np.zeros(len(s.vertices), bool)
     rim[e[counts == 1].ravel()] = True
     np.testing.assert_array_equal(c.boundary, rim)
@@ -174,7 +177,7 @@ def test_geometry_reuse_and_inputs_untouched():
     f = s.faces.copy()
     g = compute_face_geometry(v, f)
     a = cv.compute_curvature(v, f, geometry=g)  # sums over the stored geometry
-    b = cv.compute_curvature(v, f)              # compiled single pass (with numba)
+    b = cv.compute_curvature(v, f)  # compiled single pass (with numba)
     np.testing.assert_allclose(a.mean, b.mean, rtol=1e-10)
     np.testing.assert_allclose(a.gaussian, b.gaussian, rtol=1e-10)
     np.testing.assert_array_equal(a.boundary, b.boundary)

@@ -8,37 +8,56 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
 from conftest import BRATS_VOXELS
 from helpers_labels import noisy_labels
-from meshsmooth.metrics.curvature import compute_curvature
+
 from meshsmooth.core.errors import EmptyLabelError, LabelMapError, MeshError, ParameterError
 from meshsmooth.core.mesh import Mesh, topology_report
+from meshsmooth.core.volume import LabelVolume
+from meshsmooth.metrics.curvature import compute_curvature
+from meshsmooth.metrics.quality import compute_signed_volume
+from meshsmooth.metrics.revoxelize import compute_dice, compute_winding_grid, voxelize_mesh
+from meshsmooth.multilabel._kernels import _shared as kernels_shared
+from meshsmooth.multilabel._kernels import flips as kernels_flips
+from meshsmooth.multilabel._kernels import operator as kernels_operator
+from meshsmooth.multilabel._kernels import steps as kernels_steps
+from meshsmooth.multilabel._kernels import surface as kernels_surface
+from meshsmooth.multilabel._kernels import volume as kernels_volume
+from meshsmooth.multilabel.classes import CORNER, CURVE, INTERFACE, classify_vertices
+from meshsmooth.multilabel.measure import compute_staircase_distance
+from meshsmooth.multilabel.operator import build_multilabel_operator
+from meshsmooth.multilabel.pipeline import multilabel_pipeline
+from meshsmooth.multilabel.smooth import smooth_multilabel
 from meshsmooth.multilabel.surface import (
     MultiLabelSurface,
     compute_component_volumes,
     drop_small_components,
     extract_multilabel_surface,
-    multilabel_pipeline,
-)
-from meshsmooth.multilabel.measure import compute_staircase_distance
-from meshsmooth.multilabel.smooth import (
-    CORNER,
-    CURVE,
-    INTERFACE,
-    build_multilabel_operator,
-    classify_vertices,
-    smooth_multilabel,
 )
 from meshsmooth.multilabel.volume import correct_volumes, label_components, volume_jacobian
-from meshsmooth.metrics.quality import compute_signed_volume
-from meshsmooth.metrics.revoxelize import compute_dice, compute_winding_grid, voxelize_mesh
-from meshsmooth.core.volume import LabelVolume
 
+
+class _KernelModules:
+    """The multi-label kernel modules read as one namespace: ``MULTILABEL_KERNELS.name`` is the
+    kernel of that name in whichever stage module defines it."""
+
+    _modules = (kernels_shared, kernels_flips, kernels_operator, kernels_steps, kernels_surface, kernels_volume)
+
+    def __getattr__(self, name):
+        if name == "_compiled":
+            return kernels_shared.compiled
+        for module in self._modules:
+            if hasattr(module, name):
+                return getattr(module, name)
+        raise AttributeError(name)
+
+
+MULTILABEL_KERNELS = _KernelModules()
 
 # ---------------------------------------------------------------------------
 # Synthetic label maps
 # ---------------------------------------------------------------------------
+
 
 def _grid(n):
     return np.mgrid[:n, :n, :n].astype(float) - (n - 1) / 2
@@ -173,6 +192,7 @@ def check_label_surfaces(surface, lab, vv, *, rel=1e-9):
 # Extraction
 # ---------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("case", sorted(SYNTHETIC))
 @pytest.mark.parametrize("aff", sorted(AFFINES))
 def test_staircase_encloses_voxels_exactly(case, aff):
@@ -237,12 +257,23 @@ NONMANIFOLD = {
     # Two labels both diagonal at an edge.
     "edge_two_labels": ({(1, 1, 1): 1, (2, 2, 1): 1, (2, 1, 1): 2, (1, 2, 1): 2}, None, None),
     # 2 x 2 x 2 checkerboard of two labels.
-    "checker3d": ({(i, j, k): 1 + (i + j + k) % 2 for i in (1, 2) for j in (1, 2) for k in (1, 2)},
-                  None, None),
+    "checker3d": ({(i, j, k): 1 + (i + j + k) % 2 for i in (1, 2) for j in (1, 2) for k in (1, 2)}, None, None),
     # Four labels around every edge of a corner shared by eight voxels, each label
     # on two opposite voxels: manifold at every edge, so nothing needs splitting.
-    "four_labels": ({(1, 1, 1): 1, (2, 1, 1): 2, (2, 2, 1): 3, (1, 2, 1): 4,
-                     (1, 1, 2): 3, (2, 1, 2): 4, (2, 2, 2): 1, (1, 2, 2): 2}, None, None),
+    "four_labels": (
+        {
+            (1, 1, 1): 1,
+            (2, 1, 1): 2,
+            (2, 2, 1): 3,
+            (1, 2, 1): 4,
+            (1, 1, 2): 3,
+            (2, 1, 2): 4,
+            (2, 2, 2): 1,
+            (1, 2, 2): 2,
+        },
+        None,
+        None,
+    ),
 }
 
 
@@ -298,6 +329,7 @@ def test_labels_argument_treats_others_as_background():
 # ---------------------------------------------------------------------------
 # Smoothing
 # ---------------------------------------------------------------------------
+
 
 def test_vertex_classes_on_three_way_junctions():
     lab = three_sectors()
@@ -417,22 +449,33 @@ def test_volume_jacobian_matches_finite_differences():
         xp, xm = s.vertices.copy(), s.vertices.copy()
         xp[v, k] += h
         xm[v, k] -= h
-        fd = (signed_volumes(xp, s.faces, comp["face_component"], comp["n_components"])
-              - signed_volumes(xm, s.faces, comp["face_component"], comp["n_components"])) / (2 * h)
+        fd = (
+            signed_volumes(xp, s.faces, comp["face_component"], comp["n_components"])
+            - signed_volumes(xm, s.faces, comp["face_component"], comp["n_components"])
+        ) / (2 * h)
         assert np.allclose(j[:, 3 * v + k], fd, atol=1e-6)
 
 
-@pytest.mark.parametrize("kernel", ["component_volumes", "component_volumes_about", "normals_and_centroids",
-                                    "slot_gradients", "umbrella_rows", "umbrella_rows_regions", "pair_dots"])
+@pytest.mark.parametrize(
+    "kernel",
+    [
+        "component_volumes",
+        "component_volumes_about",
+        "normals_and_centroids",
+        "slot_gradients",
+        "umbrella_rows",
+        "umbrella_rows_regions",
+        "pair_dots",
+    ],
+)
 def test_compiled_kernels_match_numpy(kernel):
-    from meshsmooth.multilabel.surface import _kernels as mk
+    mk = MULTILABEL_KERNELS
     from meshsmooth.multilabel.volume import _VolumeSystem
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
     lab = random_labels(5)
-    s = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, AFFINES["oblique"])),
-                          preserve_volume=False)
+    s = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, AFFINES["oblique"])), preserve_volume=False)
     comp = label_components(s.faces, s.face_labels, s.n_vertices)
     v = s.vertices - s.vertices.mean(axis=0)
     kw = {}
@@ -445,7 +488,7 @@ def test_compiled_kernels_match_numpy(kernel):
         args = (v, s.faces)
     elif kernel.startswith("umbrella_rows"):
         from meshsmooth.core.kernels import build_adjacency
-        from meshsmooth.multilabel.smooth import _corner_keys, region_sheets
+        from meshsmooth.multilabel.regions import _corner_keys, region_sheets
 
         cls = classify_vertices(s.faces, s.face_labels, s.n_vertices)
         assert np.any(cls["kind"] == CURVE) and np.any(cls["kind"] == CORNER)
@@ -456,8 +499,11 @@ def test_compiled_kernels_match_numpy(kernel):
             kernel = "umbrella_rows"
             sh = region_sheets(s.faces, s.face_labels, cls["kind"], ((1, 3, 4), (1, 2, 3, 4), (4,)))
             assert sh["split_curves"] > 0 and sh["free_corners"] > 0
-            kw = {"vertex_pair": sh["vertex_pair"], "internal_pair": sh["internal_pair"],
-                  "corner_keys": _corner_keys(s.faces, sh)}
+            kw = {
+                "vertex_pair": sh["vertex_pair"],
+                "internal_pair": sh["internal_pair"],
+                "corner_keys": _corner_keys(s.faces, sh),
+            }
     else:
         system = _VolumeSystem(s.faces, comp["face_component"], s.n_vertices, comp["n_components"])
         if kernel == "pair_dots":
@@ -473,24 +519,28 @@ def test_compiled_kernels_match_numpy(kernel):
 
 
 def test_component_volumes_do_not_depend_on_the_reference_points():
-    from meshsmooth.multilabel.surface import _kernels as mk
+    mk = MULTILABEL_KERNELS
 
     lab = random_labels(4)
-    s = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, AFFINES["oblique"])),
-                          preserve_volume=False)
+    s = smooth_multilabel(extract_multilabel_surface(LabelVolume(lab, AFFINES["oblique"])), preserve_volume=False)
     comp = label_components(s.faces, s.face_labels, s.n_vertices)
     args = (s.vertices, s.faces, comp["face_component"], comp["n_components"])
     far = np.random.default_rng(2).normal(scale=50.0, size=(comp["n_components"], 3))
     for backend in ("numpy", "auto"):
-        assert np.allclose(mk.component_volumes(*args, backend=backend),
-                           mk.component_volumes(*args, origins=far, backend=backend), rtol=1e-9, atol=1e-9)
+        assert np.allclose(
+            mk.component_volumes(*args, backend=backend),
+            mk.component_volumes(*args, origins=far, backend=backend),
+            rtol=1e-9,
+            atol=1e-9,
+        )
 
 
 @pytest.mark.parametrize("case", ["three_sectors", "random0", "random2"])
 def test_compiled_flip_round_matches_numpy(case):
     """Same flips, same faces, on the staircase and on smoothed and jittered positions."""
-    from meshsmooth.multilabel.surface import _kernels as mk
     from meshsmooth.multilabel.flips import _flip_once, orient_by_label
+
+    mk = MULTILABEL_KERNELS
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -519,9 +569,10 @@ def _same_surface_cases():
 
 
 def _check_taubin_steps(s):
-    from meshsmooth.multilabel.surface import _kernels as mk
     from meshsmooth.multilabel.flips import orient_by_label
-    from meshsmooth.multilabel.smooth import _taubin_steps
+    from meshsmooth.multilabel.steps import _taubin_steps
+
+    mk = MULTILABEL_KERNELS
 
     f, fl = orient_by_label(s.faces, s.face_labels)
     for w in (0.0, 0.3):
@@ -543,10 +594,12 @@ def _check_taubin_steps(s):
 
 def _check_adjacency_after_flips(s):
     """Three flip passes on smoothed positions: the updated adjacency is the rebuilt one."""
-    from meshsmooth.multilabel.surface import _kernels as mk
     from meshsmooth.core.kernels import build_adjacency
     from meshsmooth.multilabel.flips import flip_interface_edges, orient_by_label
-    from meshsmooth.multilabel.smooth import _operator_after_flips, _topology
+    from meshsmooth.multilabel.operator import _operator_after_flips
+    from meshsmooth.multilabel.topology import _topology
+
+    mk = MULTILABEL_KERNELS
 
     f, fl = orient_by_label(s.faces, s.face_labels)
     x = smooth_multilabel(s, flip_edges=False, preserve_volume=False).vertices
@@ -578,7 +631,7 @@ def _check_component_points(s):
 
 def _check_volume_slots(s):
     """The compiled slots of the volume system are the sorted ones, array for array."""
-    from meshsmooth.multilabel.smooth import _topology
+    from meshsmooth.multilabel.topology import _topology
     from meshsmooth.multilabel.volume import _VolumeSystem
 
     topo = _topology(s)
@@ -607,9 +660,10 @@ def _check_volume_slots(s):
     assert np.array_equal(a.slot_fsc, _VolumeSystem(g, *args[1:], topo["movable"], backend="numpy").slot_fsc)
     fc = comp["face_component"]
     row = int(np.flatnonzero(topo["movable"][f].all(axis=1) & (fc[:, 1] >= 0))[0])
-    others = np.flatnonzero(~np.isin(np.arange(s.n_vertices), f[np.isin(fc[:, 0], fc[row])
-                                                                  | np.isin(fc[:, 1], fc[row])].ravel())
-                            & topo["movable"])
+    others = np.flatnonzero(
+        ~np.isin(np.arange(s.n_vertices), f[np.isin(fc[:, 0], fc[row]) | np.isin(fc[:, 1], fc[row])].ravel())
+        & topo["movable"]
+    )
     bad = f.copy()
     bad[row, 0] = others[0]
     for backend in ("auto", "numpy"):
@@ -617,10 +671,11 @@ def _check_volume_slots(s):
             system.with_faces(bad, backend=backend)
 
 
-@pytest.mark.parametrize("check", [_check_taubin_steps, _check_adjacency_after_flips, _check_component_points,
-                                   _check_volume_slots])
+@pytest.mark.parametrize(
+    "check", [_check_taubin_steps, _check_adjacency_after_flips, _check_component_points, _check_volume_slots]
+)
 def test_same_surface_fast_paths_match_numpy_on_synthetic(check):
-    from meshsmooth.multilabel.surface import _kernels as mk
+    mk = MULTILABEL_KERNELS
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -628,10 +683,11 @@ def test_same_surface_fast_paths_match_numpy_on_synthetic(check):
         check(s)
 
 
-@pytest.mark.parametrize("check", [_check_taubin_steps, _check_adjacency_after_flips, _check_component_points,
-                                   _check_volume_slots])
+@pytest.mark.parametrize(
+    "check", [_check_taubin_steps, _check_adjacency_after_flips, _check_component_points, _check_volume_slots]
+)
 def test_same_surface_fast_paths_match_numpy_on_brats(check, brats_case, brats_results):
-    from meshsmooth.multilabel.surface import _kernels as mk
+    mk = MULTILABEL_KERNELS
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -655,8 +711,11 @@ def test_region_rows_from_the_label_index_are_the_full_scan():
     for _, s in _same_surface_cases():
         labs = s.labels
         assert len(labs) >= 3
-        regions = ([[v] for v in labs] + [list(c) for c in itertools.combinations(labs, 2)]
-                   + [labs, labs + [max(labs) + 7], [max(labs) + 5]])
+        regions = (
+            [[v] for v in labs]
+            + [list(c) for c in itertools.combinations(labs, 2)]
+            + [labs, labs + [max(labs) + 7], [max(labs) + 5]]
+        )
         for region in regions:
             got = s._region_rows(sorted(region))
             assert np.array_equal(got, _all_rows_region(s, sorted(region))), region
@@ -669,8 +728,9 @@ def test_region_rows_from_the_label_index_are_the_full_scan():
 def test_compiled_flip_round_matches_numpy_on_brats(brats_case, brats_results):
     """The compiled round's shortcut (no atan2 where both opposite angles are at most
     90 degrees) keeps every flip of the NumPy rule on real smoothed positions."""
-    from meshsmooth.multilabel.surface import _kernels as mk
     from meshsmooth.multilabel.flips import _flip_once, orient_by_label
+
+    mk = MULTILABEL_KERNELS
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -727,9 +787,10 @@ def test_smoothing_does_not_depend_on_how_each_face_row_is_written(flip_edges):
 
 
 def test_compiled_relaxation_matches_numpy():
-    from meshsmooth.multilabel.surface import _kernels as mk
     from meshsmooth.multilabel.flips import orient_by_label
-    from meshsmooth.multilabel.smooth import _relax_tangentially
+    from meshsmooth.multilabel.steps import _relax_tangentially
+
+    mk = MULTILABEL_KERNELS
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -772,7 +833,7 @@ def blurred_blobs(seed, n=20, k=4):
     rng = np.random.default_rng(seed)
     lab = (ndimage.gaussian_filter(rng.random((k, n, n, n)), 2.0).argmax(axis=0) + 1).astype(np.uint8)
     g = np.indices((n, n, n)) - n / 2 + 0.5
-    lab[np.sqrt((g ** 2).sum(axis=0)) > n / 2 - 1.5] = 0
+    lab[np.sqrt((g**2).sum(axis=0)) > n / 2 - 1.5] = 0
     return lab
 
 
@@ -812,8 +873,9 @@ def test_hold_voxels_out_of_range_is_refused_by_name(bad):
 def test_compiled_faces_near_matches_numpy_and_covers_every_overlap():
     from scipy.spatial import cKDTree
 
-    from meshsmooth.multilabel.surface import _kernels as mk
-    from meshsmooth.multilabel.smooth import _faces_near
+    from meshsmooth.multilabel.crossings import _faces_near
+
+    mk = MULTILABEL_KERNELS
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -848,26 +910,27 @@ def test_topology_cache_follows_in_place_edits():
     s.vertices[:] *= 1.1
     edited = smooth_multilabel(s)
     assert compute_component_volumes(edited)["volume"] == pytest.approx(
-        1.331 * compute_component_volumes(a)["volume"], rel=1e-8)
-    fresh = smooth_multilabel(replace(s, vertices=s.vertices.copy(),
-                                      staircase_vertices=s.staircase_vertices.copy(),
-                                      faces=s.faces.copy()))
+        1.331 * compute_component_volumes(a)["volume"], rel=1e-8
+    )
+    fresh = smooth_multilabel(
+        replace(s, vertices=s.vertices.copy(), staircase_vertices=s.staircase_vertices.copy(), faces=s.faces.copy())
+    )
     assert np.array_equal(edited.vertices, fresh.vertices)
     assert not np.array_equal(edited.vertices, a.vertices)
 
 
 @pytest.mark.parametrize("case", sorted(SYNTHETIC))
 def test_compiled_label_components_match_scipy(case, monkeypatch):
-    from meshsmooth.multilabel.surface import _kernels as mk
+    mk = MULTILABEL_KERNELS
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
     s = extract_multilabel_surface(LabelVolume(SYNTHETIC[case](), np.eye(4)))
     for fl in (s.face_labels, s.face_labels[:, ::-1]):
         got = label_components(s.faces, fl, s.n_vertices)
-        monkeypatch.setattr(mk, "HAVE_NUMBA", False)
+        monkeypatch.setattr(kernels_shared, "HAVE_NUMBA", False)
         ref = label_components(s.faces, fl, s.n_vertices)
-        monkeypatch.setattr(mk, "HAVE_NUMBA", True)
+        monkeypatch.setattr(kernels_shared, "HAVE_NUMBA", True)
         assert got["n_components"] == ref["n_components"] > 0
         assert np.array_equal(got["face_component"], ref["face_component"])
         assert np.array_equal(got["component_label"], ref["component_label"])
@@ -875,8 +938,9 @@ def test_compiled_label_components_match_scipy(case, monkeypatch):
 
 @pytest.mark.parametrize("case", sorted(SYNTHETIC))
 def test_compiled_vertex_classes_match_classify_vertices(case):
-    from meshsmooth.multilabel.surface import _kernels as mk
-    from meshsmooth.multilabel.smooth import _pair_ids
+    from meshsmooth.multilabel.classes import _pair_ids
+
+    mk = MULTILABEL_KERNELS
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -909,8 +973,8 @@ def test_operator_after_flips_matches_a_fresh_classification():
 def test_local_crossing_check_finds_what_the_global_one_finds():
     """Moving a few faces through the surface: the check restricted to the moved faces and
     their neighbourhood reports the same new pairs as the test of every face."""
-    from meshsmooth.multilabel.smooth import _crossings_at
     from meshsmooth.metrics.quality import find_self_intersections
+    from meshsmooth.multilabel.crossings import _crossings_at
 
     s = extract_multilabel_surface(LabelVolume(nested_balls(), np.eye(4)))
     x = smooth_multilabel(s, preserve_volume=False).vertices
@@ -1011,8 +1075,10 @@ def test_more_iterations_remove_the_terraces_of_a_large_ball():
         cur = compute_curvature(m.vertices, m.faces)
         assert np.average(cur.mean, weights=cur.mixed_area) * radius == pytest.approx(1.0, rel=0.01)
     mc = extract_surface(vol, [1])
-    mc_spread = {it: area_weighted_h_sigma(smooth_taubin(mc.vertices, mc.faces, iterations=it), mc.faces) * radius
-                 for it in (15, 40)}
+    mc_spread = {
+        it: area_weighted_h_sigma(smooth_taubin(mc.vertices, mc.faces, iterations=it), mc.faces) * radius
+        for it in (15, 40)
+    }
     assert spread[15, 0.5] < mc_spread[15]
     assert spread[40, 0.5] < 0.7 * spread[15, 0.5]
     # For organ-sized labels the README says 40 iterations and the hold off: then ours
@@ -1067,8 +1133,9 @@ def delaunay_violations(v, f, fl):
         if ang(c, a, b) + ang(d, a, b) > np.pi + 1e-6:
             n_old = np.cross(v[b] - v[a], v[c] - v[a]) + np.cross(v[a] - v[b], v[d] - v[b])
             na, nb = np.cross(v[d] - v[a], v[c] - v[a]), np.cross(v[b] - v[d], v[c] - v[d])
-            if na @ n_old > 0.2 * np.linalg.norm(na) * np.linalg.norm(n_old) and \
-                    nb @ n_old > 0.2 * np.linalg.norm(nb) * np.linalg.norm(n_old):
+            if na @ n_old > 0.2 * np.linalg.norm(na) * np.linalg.norm(n_old) and nb @ n_old > 0.2 * np.linalg.norm(
+                nb
+            ) * np.linalg.norm(n_old):
                 bad += 1
     return bad
 
@@ -1155,17 +1222,26 @@ def test_volume_correction_that_pushes_a_speck_through_a_sheet_is_undone(seed):
     """The plain correction makes crossings here (specks re-inflated next to a sheet);
     the blend back toward the voxel boundary removes all of them, every volume stays
     exact, and the crossing count (brute force, written here) is 0 for every label."""
-    from meshsmooth.multilabel.smooth import _crossings_at, _topology
-    from meshsmooth.multilabel.volume import _correct
     from meshsmooth.metrics.quality import find_self_intersections
+    from meshsmooth.multilabel.crossings import _crossings_at
+    from meshsmooth.multilabel.topology import _topology
+    from meshsmooth.multilabel.volume import _correct
 
     lab = speckled_blobs(seed)
     s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
     loose = smooth_multilabel(s, preserve_volume=False)
     topo = _topology(s)
     comp = topo["components"]
-    plain, _ = _correct(loose.vertices, loose.faces, comp["face_component"], topo["targets"], steps=6,
-                        movable=topo["movable"], rtol=1e-10, staircase=s.staircase_vertices)
+    plain, _ = _correct(
+        loose.vertices,
+        loose.faces,
+        comp["face_component"],
+        topo["targets"],
+        steps=6,
+        movable=topo["movable"],
+        rtol=1e-10,
+        staircase=s.staircase_vertices,
+    )
     assert _crossings_at(loose.vertices, loose.faces, find_self_intersections) == []
     assert len(_crossings_at(plain, loose.faces, find_self_intersections)) > 0
     sm = smooth_multilabel(s)
@@ -1193,22 +1269,25 @@ def test_voxel_boundary_has_no_crossings_under_rotated_affines(seed):
         assert len(find_self_intersections(s.vertices, s.faces, backend=backend)) == 0
 
 
-@pytest.mark.parametrize("seed, options, path", [
-    (66, {}, "flips_frozen"),          # flips fold the surface beyond blending back
-    (135, {}, None),                   # near the flips_frozen path (which path depends on the relaxation)
-    (13, {}, "flips_dropped"),         # ... and freezing the flips near it is not enough
-    (39, {}, "on_staircase"),          # repaired by putting the neighbourhood on the staircase
-    (27, {}, None),                    # near the on_staircase path (the hold keeps it from needing it)
-    (153, {"preserve_volume": False}, None),  # near the on_staircase path (depends on the relaxation)
-    (21, {"preserve_volume": False}, None),   # near the on_staircase path (the hold keeps it off)
-    (15, {"preserve_volume": False}, "on_staircase"),
-    (105, {}, None),
-    (70, {"iterations": 30, "w_cross": 0.0}, "thorough_rescue"),  # collapsed specks in a label
-    (217, {"iterations": 27, "w_cross": 0.0}, None),  # near thorough_rescue (the hold keeps it off)
-    (253, {"iterations": 30, "w_cross": 0.0}, "thorough_rescue"),
-    (438, {"iterations": 4, "w_cross": 0.5, "flip_edges": False}, None),
-    (480, {"iterations": 2, "preserve_volume": False, "flip_edges": False}, "on_staircase"),
-])
+@pytest.mark.parametrize(
+    "seed, options, path",
+    [
+        (66, {}, "flips_frozen"),  # flips fold the surface beyond blending back
+        (135, {}, None),  # near the flips_frozen path (which path depends on the relaxation)
+        (13, {}, "flips_dropped"),  # ... and freezing the flips near it is not enough
+        (39, {}, "on_staircase"),  # repaired by putting the neighbourhood on the staircase
+        (27, {}, None),  # near the on_staircase path (the hold keeps it from needing it)
+        (153, {"preserve_volume": False}, None),  # near the on_staircase path (depends on the relaxation)
+        (21, {"preserve_volume": False}, None),  # near the on_staircase path (the hold keeps it off)
+        (15, {"preserve_volume": False}, "on_staircase"),
+        (105, {}, None),
+        (70, {"iterations": 30, "w_cross": 0.0}, "thorough_rescue"),  # collapsed specks in a label
+        (217, {"iterations": 27, "w_cross": 0.0}, None),  # near thorough_rescue (the hold keeps it off)
+        (253, {"iterations": 30, "w_cross": 0.0}, "thorough_rescue"),
+        (438, {"iterations": 4, "w_cross": 0.5, "flip_edges": False}, None),
+        (480, {"iterations": 2, "preserve_volume": False, "flip_edges": False}, "on_staircase"),
+    ],
+)
 def test_noisy_label_maps_smooth_without_crossings_and_with_exact_volumes(seed, options, path):
     """Label maps from the fuzz campaign where smoothing without its repairs leaves 1-19
     crossing pairs or, with collapsed specks inside another label, volumes 12-21 % off:
@@ -1357,6 +1436,7 @@ def test_smoothing_is_deterministic_and_leaves_inputs_alone():
 # Re-voxelisation
 # ---------------------------------------------------------------------------
 
+
 def test_winding_grid_of_an_analytic_sphere():
     import trimesh
 
@@ -1392,13 +1472,14 @@ def test_revoxelised_staircase_is_the_mask_and_smoothed_is_close(aff):
 # Small components
 # ---------------------------------------------------------------------------
 
+
 def specks():
     g = _grid(16)
     lab = np.zeros(g.shape[1:], np.int16)
     lab[np.sqrt((g**2).sum(0)) <= 5] = 2
-    lab[7, 7, 7] = 1          # a single voxel inside label 2
-    lab[1, 1, 1] = 3          # a single voxel in the background
-    lab[13, 2, 2:4] = 1       # two voxels of label 1
+    lab[7, 7, 7] = 1  # a single voxel inside label 2
+    lab[1, 1, 1] = 3  # a single voxel in the background
+    lab[13, 2, 2:4] = 1  # two voxels of label 1
     return lab
 
 
@@ -1473,8 +1554,10 @@ def test_specks_are_counted_and_pointed_at_in_the_notes():
     sizes = [int(v) for value in s.labels for v in np.bincount(ndimage.label(lab == value)[0].ravel())[1:]]
     assert vc["speck_voxels"] == 5 and vc["specks"] == sum(1 for v in sizes if v < 5) > 0
     notes = _smoothing_notes({"volume_correction": vc})
-    assert any(f"{vc['specks']} of these components have fewer than 5 voxels" in n
-               and "--min-component-voxels" in n for n in notes), notes
+    assert any(
+        f"{vc['specks']} of these components have fewer than 5 voxels" in n and "--min-component-voxels" in n
+        for n in notes
+    ), notes
     cleaned = extract_multilabel_surface(LabelVolume(lab, np.eye(4)), min_component_voxels=5)
     assert smooth_multilabel(cleaned).meta["smoothing"]["volume_correction"]["specks"] == 0
 
@@ -1482,6 +1565,7 @@ def test_specks_are_counted_and_pointed_at_in_the_notes():
 # ---------------------------------------------------------------------------
 # Errors and the pipeline entry point
 # ---------------------------------------------------------------------------
+
 
 def test_invalid_inputs_raise_with_the_wrong_value():
     lab = adjacent_boxes()
@@ -1528,17 +1612,17 @@ def test_wrappers_in_multilabel_module_are_the_real_functions():
 
     lab = adjacent_boxes()
     s = ml.extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
-    assert np.array_equal(ml.smooth_multilabel(s, iterations=3).vertices,
-                          smooth_multilabel(s, iterations=3).vertices)
+    assert np.array_equal(ml.smooth_multilabel(s, iterations=3).vertices, smooth_multilabel(s, iterations=3).vertices)
 
 
 def test_pipeline_returns_label_and_region_mesh_pairs():
     lab = three_sectors()
     vol = LabelVolume(lab, AFFINES["brats"])
-    pairs, notes = multilabel_pipeline(vol, {"a": [1], "b": [2], "c": [3], "ab": [1, 2]},
-                                       iterations=10, params={"w_cross": 0.5})
+    pairs, notes = multilabel_pipeline(
+        vol, {"a": [1], "b": [2], "c": [3], "ab": [1, 2]}, iterations=10, params={"w_cross": 0.5}
+    )
     assert list(pairs) == ["a", "b", "c", "ab"]
-    for name, (orig, smoothed) in pairs.items():
+    for _name, (orig, smoothed) in pairs.items():
         assert isinstance(orig, Mesh) and isinstance(smoothed, Mesh)
         # Same vertices (one to one); the faces differ only by flips inside interfaces.
         assert len(orig.vertices) == len(smoothed.vertices) and len(orig.faces) == len(smoothed.faces)
@@ -1555,6 +1639,7 @@ def test_pipeline_returns_label_and_region_mesh_pairs():
 # ---------------------------------------------------------------------------
 # Real BraTS 2015 cases
 # ---------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def brats_results():
@@ -1590,8 +1675,7 @@ def check_brats_items(sm, vol, case, *, rel, dice_above=None):
         err = abs(signed_volume(m.vertices, m.faces) - truth) / truth
         assert err < rel, (name, err)
         if dice_above is not None:
-            dice = compute_dice(voxelize_mesh(m.vertices, m.faces, box.shape, box.affine),
-                                np.isin(box.labels, vals))
+            dice = compute_dice(voxelize_mesh(m.vertices, m.faces, box.shape, box.affine), np.isin(box.labels, vals))
             assert dice > dice_above, (name, dice)
         out[name] = (vals, m)
     return out
@@ -1681,7 +1765,8 @@ def _vf(m):
 
 
 def test_brats_curvature_spread_falls_but_stays_above_plain_taubin_on_compact_labels(
-        brats_case, brats_results, brats_mc_taubin):
+    brats_case, brats_results, brats_mc_taubin
+):
     """Not reached: the curvature target. 15 Taubin iterations leave the staircase's
     terraces in (their spacing is within Taubin's pass band); more iterations lower
     sigma a little (WT 0.40 -> 0.37 at 30) at the cost of Dice and self-intersections.
@@ -1748,8 +1833,8 @@ def _crossings_off_contacts(m, *, apart_mm=0.01):
 @pytest.fixture(scope="module")
 def brats_region_aware():
     """The BraTS cases smoothed as the pipeline does it: the schema's regions, tumour core first."""
-    from meshsmooth.multilabel.pipeline import smoothing_regions
     from meshsmooth.core.labels import SCHEMAS
+    from meshsmooth.multilabel.pipeline import smoothing_regions
 
     cache = {}
 
@@ -1762,7 +1847,8 @@ def brats_region_aware():
 
 
 def test_brats_region_aware_smoothing_smooths_the_tumour_core_and_keeps_every_volume(
-        brats_case, brats_results, brats_region_aware, brats_mc_taubin):
+    brats_case, brats_results, brats_region_aware, brats_mc_taubin
+):
     """Tumour core first (the pipeline's default): measured curvature sigma of the tumour
     core 0.461 -> 0.394 (pat0001), 0.603 -> 0.527 (pat0002); the whole tumour within 1 %;
     the enhancing label 0.485 -> 0.482 and 0.634 -> 0.667. Every label and region still
@@ -1774,9 +1860,13 @@ def test_brats_region_aware_smoothing_smooths_the_tumour_core_and_keeps_every_vo
     vol, s, plain = brats_results(case, path)
     aware = brats_region_aware(case, s)
     assert aware.meta["smoothing"]["regions"] == [[1, 3, 4], [1, 2, 3, 4], [4]]
-    sig = {name: (area_weighted_h_sigma(*_vf(plain.region_mesh(vals))),
-                  area_weighted_h_sigma(*_vf(aware.region_mesh(vals))))
-           for name, vals in REGIONS_2015.items()}
+    sig = {
+        name: (
+            area_weighted_h_sigma(*_vf(plain.region_mesh(vals))),
+            area_weighted_h_sigma(*_vf(aware.region_mesh(vals))),
+        )
+        for name, vals in REGIONS_2015.items()
+    }
     assert sig["tumor_core"][1] < 0.9 * sig["tumor_core"][0], sig
     assert sig["whole_tumor"][1] < 1.02 * sig["whole_tumor"][0], sig
     assert sig["enhancing_tumor"][1] < 1.1 * sig["enhancing_tumor"][0], sig
@@ -1792,7 +1882,8 @@ def test_brats_region_aware_smoothing_smooths_the_tumour_core_and_keeps_every_vo
 
 
 def test_brats_smoother_than_plain_taubin_on_the_same_voxel_boundary_meshes(
-        brats_case, brats_results, brats_region_aware):
+    brats_case, brats_results, brats_region_aware
+):
     """Against plain Taubin (15 iterations) on each label's and region's own
     voxel-boundary mesh, separate meshes from the very surface ours starts from (the
     "VB+Taubin" rows of bench_multilabel.py): with every volume kept and the labels
@@ -1818,8 +1909,7 @@ def test_brats_smoother_than_plain_taubin_on_the_same_voxel_boundary_meshes(
         st = s.region_mesh(vals, staircase=True)
         ref_v = smooth_taubin(st.vertices, st.faces, iterations=15, lam=0.5, mu=-0.53)
         m = aware.region_mesh(vals)
-        ar, ref_ar = (compute_aspect_ratio(m.vertices, m.faces).mean(),
-                      compute_aspect_ratio(ref_v, st.faces).mean())
+        ar, ref_ar = (compute_aspect_ratio(m.vertices, m.faces).mean(), compute_aspect_ratio(ref_v, st.faces).mean())
         h, ref_h = area_weighted_h_sigma(m.vertices, m.faces), area_weighted_h_sigma(ref_v, st.faces)
         assert ar < ref_ar, (name, ar, ref_ar)
         if "pat0002" in case and vals == [4]:
@@ -1829,7 +1919,8 @@ def test_brats_smoother_than_plain_taubin_on_the_same_voxel_boundary_meshes(
 
 
 def test_brats_sliding_the_split_curves_lowers_the_core_and_its_labels_spread(
-        brats_case, brats_results, brats_region_aware, monkeypatch):
+    brats_case, brats_results, brats_region_aware, monkeypatch
+):
     """The curves the tumour core splits slide within its surface before the last
     relaxation (``_slide_split_curves``). Measured sigma (1/mm) without -> with, pat0001 /
     pat0002: tumour core 0.338 / 0.467 -> 0.323 / 0.453, enhancing 0.440 / 0.651 ->
@@ -1848,13 +1939,14 @@ def test_brats_sliding_the_split_curves_lowers_the_core_and_its_labels_spread(
     for vals in ([1, 3, 4], [4], [3], [2]):
         h = [area_weighted_h_sigma(*_vf(m.region_mesh(vals))) for m in (held, slid)]
         # Lower on each; by 2.5 % and more on the core and pat0002's enhancing rim (measured 3-4.5 %).
-        assert h[1] < (0.975 if vals == [1, 3, 4] or (vals == [4] and "0002" in case) else 0.995) * h[0], \
-            (vals, h)
+        assert h[1] < (0.975 if vals == [1, 3, 4] or (vals == [4] and "0002" in case) else 0.995) * h[0], (vals, h)
     from meshsmooth.core.volume import crop_to_labels
 
     box = crop_to_labels(vol, margin=2)
-    dice = [compute_dice(voxelize_mesh(*_vf(m.region_mesh([3])), box.shape, box.affine), box.labels == 3)
-            for m in (held, slid)]
+    dice = [
+        compute_dice(voxelize_mesh(*_vf(m.region_mesh([3])), box.shape, box.affine), box.labels == 3)
+        for m in (held, slid)
+    ]
     assert dice[1] > dice[0] - 0.001, dice
 
 
@@ -1865,8 +1957,8 @@ def test_brats_no_near_flat_triangle_at_20_iterations(brats_case, brats_results)
     20.0 (one face above 10) and 7.1 (none); volumes, watertightness and crossings as
     at the default."""
     from meshsmooth.core.labels import SCHEMAS
-    from meshsmooth.multilabel.pipeline import smoothing_regions
     from meshsmooth.metrics.quality import count_self_intersections
+    from meshsmooth.multilabel.pipeline import smoothing_regions
 
     case, path = brats_case
     vol, s, _ = brats_results(case, path)
@@ -1885,8 +1977,8 @@ def test_brats_near_flat_triangles_mended_one_cluster_at_a_time(brats_case, brat
     the worst first, measured 9 and 0; with no one-by-one tries 29 and 6."""
     import meshsmooth.multilabel.smooth as ms
     from meshsmooth.core.labels import SCHEMAS
-    from meshsmooth.multilabel.pipeline import smoothing_regions
     from meshsmooth.metrics.quality import count_self_intersections
+    from meshsmooth.multilabel.pipeline import smoothing_regions
 
     case, path = brats_case
     vol, s, _ = brats_results(case, path)
@@ -1979,9 +2071,9 @@ def test_brats_hold_keeps_the_labels_on_their_voxels(brats_case, brats_results, 
     -1 to +6 % (tumour core 0.334 / 0.456 -> 0.338 / 0.467, pat0002's whole tumour
     0.360 -> 0.381)."""
     from meshsmooth.core.labels import SCHEMAS
-    from meshsmooth.multilabel.pipeline import smoothing_regions
-    from meshsmooth.metrics.revoxelize import compute_dice, voxelize_mesh
     from meshsmooth.core.volume import crop_to_labels
+    from meshsmooth.metrics.revoxelize import compute_dice, voxelize_mesh
+    from meshsmooth.multilabel.pipeline import smoothing_regions
 
     case, path = brats_case
     vol, s, _ = brats_results(case, path)
@@ -1992,8 +2084,10 @@ def test_brats_hold_keeps_the_labels_on_their_voxels(brats_case, brats_results, 
     gain = {}
     for name, vals in {**{str(v): [v] for v in s.labels}, **REGIONS_2015}.items():
         truth = np.isin(box.labels, vals)
-        d = [compute_dice(voxelize_mesh(m.vertices, m.faces, box.shape, box.affine), truth)
-             for m in (held.region_mesh(vals), free.region_mesh(vals))]
+        d = [
+            compute_dice(voxelize_mesh(m.vertices, m.faces, box.shape, box.affine), truth)
+            for m in (held.region_mesh(vals), free.region_mesh(vals))
+        ]
         gain[name] = d[0] - d[1]
         assert d[0] > d[1] - 1e-3, (name, d)
         h = [area_weighted_h_sigma(*_vf(m.region_mesh(vals))) for m in (held, free)]
@@ -2002,8 +2096,7 @@ def test_brats_hold_keeps_the_labels_on_their_voxels(brats_case, brats_results, 
         assert gain["1"] > 0.02 and gain["3"] > 0.005, gain
 
 
-def test_brats_corners_free_on_the_tumour_core_smooth_it(brats_case, brats_results, brats_region_aware,
-                                                         monkeypatch):
+def test_brats_corners_free_on_the_tumour_core_smooth_it(brats_case, brats_results, brats_region_aware, monkeypatch):
     """Corners where the core's labels end on its surface move on that surface: measured,
     the core's curvature sigma 0.372 -> 0.357 (pat0001, 383 corners) and 0.494 -> 0.486
     (pat0002, 103), every other label and region within 1 %."""
@@ -2032,6 +2125,7 @@ def test_brats_corners_free_on_the_tumour_core_smooth_it(brats_case, brats_resul
 # Surface-nets vertex placement (placement="surface_nets")
 # ---------------------------------------------------------------------------
 
+
 def _to_ijk(surface, x):
     a_inv = np.linalg.inv(surface.meta["affine"])
     return x @ a_inv[:3, :3].T + a_inv[:3, 3]
@@ -2040,7 +2134,7 @@ def _to_ijk(surface, x):
 @pytest.mark.parametrize("case", ["nested_balls", "three_sectors", "random0", "random2"])
 @pytest.mark.parametrize("aff", ["identity", "oblique", "mirrored"])
 def test_placement_stays_in_the_voxel_cube_of_its_corner(case, aff):
-    from meshsmooth.multilabel.smooth import place_vertices
+    from meshsmooth.multilabel.operator import place_vertices
 
     lab = SYNTHETIC[case]()
     s = extract_multilabel_surface(LabelVolume(lab, AFFINES[aff]))
@@ -2059,7 +2153,7 @@ def test_placement_stays_in_the_voxel_cube_of_its_corner(case, aff):
 
 
 def test_placement_moves_axis_curve_vertices_along_the_curve_only():
-    from meshsmooth.multilabel.smooth import place_vertices
+    from meshsmooth.multilabel.operator import place_vertices
 
     lab = three_sectors()
     s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
@@ -2075,7 +2169,7 @@ def test_placement_brings_a_voxel_ball_closer_to_its_sphere():
     """Truth: the analytic sphere the ball was voxelised from. The staircase's corners lie
     up to ~0.87 voxel off it; the placed vertices must be closer on average and at worst.
     Measured: RMS 0.44 -> 0.25 voxel, max 0.81 -> 0.50, curvature sigma 0.59 -> 0.17 1/mm."""
-    from meshsmooth.multilabel.smooth import place_vertices
+    from meshsmooth.multilabel.operator import place_vertices
 
     n, radius = 24, 8.3
     g = _grid(n)
@@ -2115,7 +2209,7 @@ def test_surface_nets_placement_dice_on_nested_balls():
 
 
 def test_placement_option_is_validated_and_reaches_the_pipeline():
-    from meshsmooth.multilabel.smooth import place_vertices
+    from meshsmooth.multilabel.operator import place_vertices
 
     lab = adjacent_boxes()
     vol = LabelVolume(lab, np.eye(4))
@@ -2146,8 +2240,8 @@ def test_brats_surface_nets_placement(brats_case):
     """Opt-in placement on the real cases: watertight, exact volumes; Dice of the whole
     tumour >= 0.97 (measured 0.984 / 0.977); thin labels lose Dice (non-enhancing 0.87 / 0.81),
     which is why it is not the default (see benchmarks/bench_multilabel.py --compare-placement)."""
-    from meshsmooth.io.nifti import load_labels
     from meshsmooth.core.volume import crop_to_labels
+    from meshsmooth.io.nifti import load_labels
 
     case, path = brats_case
     vol = load_labels(path)
@@ -2155,8 +2249,9 @@ def test_brats_surface_nets_placement(brats_case):
     box = crop_to_labels(vol, margin=2)
     check_brats_items(sm, vol, case, rel=1e-5)
     m = sm.region_mesh(REGIONS_2015["whole_tumor"])
-    dice = compute_dice(voxelize_mesh(m.vertices, m.faces, box.shape, box.affine),
-                        np.isin(box.labels, REGIONS_2015["whole_tumor"]))
+    dice = compute_dice(
+        voxelize_mesh(m.vertices, m.faces, box.shape, box.affine), np.isin(box.labels, REGIONS_2015["whole_tumor"])
+    )
     assert dice >= 0.97, dice
 
 
@@ -2170,7 +2265,7 @@ def test_bench_curvature_scales_against_a_loop_over_rings():
 
     import trimesh
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
     import bench_multilabel as bench
 
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
@@ -2197,7 +2292,7 @@ def test_bench_curvature_scales_against_a_loop_over_rings():
 def test_no_numba_switch_reaches_the_multilabel_kernels(monkeypatch):
     """MESHSMOOTH_NO_NUMBA turns the compiled multi-label loops off too, and their NumPy
     paths give the compiled result."""
-    from meshsmooth.multilabel.surface import _kernels as mk
+    mk = MULTILABEL_KERNELS
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -2250,8 +2345,9 @@ def test_brats_label_and_region_meshes_stay_watertight_through_stl(brats_case, b
 
 def _cuberille_both_ways(lab):
     """``_cuberille(lab)`` with the compiled corner/edge kernels and with their NumPy twins."""
-    from meshsmooth.multilabel.surface import _kernels as mk
     from meshsmooth.multilabel.surface import _cuberille
+
+    mk = MULTILABEL_KERNELS
 
     compiled = _cuberille(lab)
     orig = mk._compiled
@@ -2273,7 +2369,7 @@ def test_compiled_cuberille_matches_numpy_on_random_grids():
     """The compiled quad corners, edge keys, wedge splits and corner-vertex components
     give the very arrays of the NumPy/scipy twins (vertex numbering included), on grids
     dense with diagonal contacts, split edges and split corners."""
-    from meshsmooth.multilabel.surface import _kernels as mk
+    mk = MULTILABEL_KERNELS
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
@@ -2292,9 +2388,10 @@ def test_compiled_cuberille_matches_numpy_on_random_grids():
 
 
 def test_compiled_cuberille_matches_numpy_on_brats(brats_case):
-    from meshsmooth.multilabel.surface import _kernels as mk
-    from meshsmooth.io.nifti import load_labels
     from meshsmooth.core.volume import crop_to_labels
+    from meshsmooth.io.nifti import load_labels
+
+    mk = MULTILABEL_KERNELS
 
     if not mk._compiled():
         pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")

@@ -5,8 +5,14 @@ import gzip
 import numpy as np
 import pytest
 
-from meshsmooth.core.errors import (AffineError, EmptyLabelError, InputFileError, LabelMapError,
-                               MeshsmoothError, ResourceLimitError)
+from meshsmooth.core.errors import (
+    AffineError,
+    EmptyLabelError,
+    InputFileError,
+    LabelMapError,
+    MeshsmoothError,
+    ResourceLimitError,
+)
 from meshsmooth.io.nifti import load_labels
 from tests.conftest import BRATS_VOXELS, brats_path
 from tests.helpers_nifti import nifti_bytes, set_header_field
@@ -165,8 +171,10 @@ def _streaming_corpus():
 
     lab = small_labels()
     raw = nifti_bytes(lab, gz=False, dtype=np.float32)
-    corpus = {f"{np.dtype(t).name}": nifti_bytes(lab, dtype=t)
-              for t in (np.float32, np.float64, np.int8, np.uint8, np.int16, np.uint16)}
+    corpus = {
+        f"{np.dtype(t).name}": nifti_bytes(lab, dtype=t)
+        for t in (np.float32, np.float64, np.int8, np.uint8, np.int16, np.uint16)
+    }
     big_endian = nib.Nifti1Image(lab.astype(np.float32), np.eye(4), nib.Nifti1Header(endianness=">"))
     corpus["big-endian float32"] = gzip.compress(big_endian.to_bytes())
     corpus["nifti-2"] = gzip.compress(nib.Nifti2Image(lab.astype(np.float32), np.eye(4)).to_bytes())
@@ -201,8 +209,14 @@ def _outcome(data, **kwargs):
         vol = load_labels(data, **kwargs)
     except MeshsmoothError as exc:
         return type(exc).__name__, str(exc)
-    return (vol.labels.tobytes(order="A"), vol.labels.dtype.str, vol.labels.shape,
-            vol.labels.flags.f_contiguous, vol.affine.tobytes(), repr(sorted(vol.meta.items())))
+    return (
+        vol.labels.tobytes(order="A"),
+        vol.labels.dtype.str,
+        vol.labels.shape,
+        vol.labels.flags.f_contiguous,
+        vol.affine.tobytes(),
+        repr(sorted(vol.meta.items())),
+    )
 
 
 @pytest.mark.parametrize("piece, feed", [(1 << 19, 1 << 16), (24, 7), (8, 1)])
@@ -229,11 +243,30 @@ def test_the_common_case_is_streamed():
     def streamed(name):
         return nifti._inflate_small_labels(STREAMING[name], 1 << 29, "x") is not None
 
-    for name in ("float32", "float64", "uint8", "int8", "nifti-2", "extension", "padding after the member",
-                 "bytes after the data"):
+    for name in (
+        "float32",
+        "float64",
+        "uint8",
+        "int8",
+        "nifti-2",
+        "extension",
+        "padding after the member",
+        "bytes after the data",
+    ):
         assert streamed(name), name
-    for name in ("int16", "uint16", "big-endian float32", "scaled", "0.99999997", "label 300",
-                 "two members", "a second member", "data short by one voxel", "truncated stream", "corrupt stream"):
+    for name in (
+        "int16",
+        "uint16",
+        "big-endian float32",
+        "scaled",
+        "0.99999997",
+        "label 300",
+        "two members",
+        "a second member",
+        "data short by one voxel",
+        "truncated stream",
+        "corrupt stream",
+    ):
         assert not streamed(name), name
     path = brats_path("brats_2013_pat0001_1")
     if path is not None:
@@ -252,8 +285,9 @@ def test_an_unset_data_offset_reads_the_data_after_the_header(monkeypatch, no_nu
         raw = set_header_field(nifti_bytes(lab, gz=False, dtype=dtype), "vox_offset", 0)
         for data in (raw, gzip.compress(raw)):
             assert np.array_equal(load_labels(data).labels, lab)
-    scaled = set_header_field(set_header_field(nifti_bytes(lab, gz=False, dtype=np.uint8), "vox_offset", 0),
-                              "scl_slope", 2.0)  # read through nibabel's scaling
+    scaled = set_header_field(
+        set_header_field(nifti_bytes(lab, gz=False, dtype=np.uint8), "vox_offset", 0), "scl_slope", 2.0
+    )  # read through nibabel's scaling
     assert np.array_equal(load_labels(scaled).labels, 2 * lab)
     two = nib.Nifti2Image(lab, np.eye(4)).to_bytes()
     hdr = nib.Nifti2Header.from_fileobj(__import__("io").BytesIO(two), check=False)

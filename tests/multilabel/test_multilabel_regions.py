@@ -12,31 +12,25 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshsmooth.metrics.curvature import compute_curvature
 from meshsmooth.core.errors import ParameterError
 from meshsmooth.core.labels import SCHEMAS
 from meshsmooth.core.mesh import topology_report
-from meshsmooth.multilabel.surface import extract_multilabel_surface
+from meshsmooth.core.volume import LabelVolume
+from meshsmooth.metrics.curvature import compute_curvature
+from meshsmooth.metrics.quality import compute_aspect_ratio, count_self_intersections
+from meshsmooth.multilabel.classes import CORNER, CURVE, INTERFACE, classify_vertices
+from meshsmooth.multilabel.operator import build_multilabel_operator
 from meshsmooth.multilabel.pipeline import (
     REGION_PRIORITY,
     extract_multilabel_regions,
     smooth_multilabel_regions,
     smoothing_regions,
 )
-from meshsmooth.multilabel.smooth import (
-    CORNER,
-    CURVE,
-    INTERFACE,
-    _CORRECTION_BASE,
-    build_multilabel_operator,
-    classify_vertices,
-    region_sheets,
-    smooth_multilabel,
-)
+from meshsmooth.multilabel.regions import _CORRECTION_BASE, region_sheets
+from meshsmooth.multilabel.smooth import smooth_multilabel
+from meshsmooth.multilabel.surface import extract_multilabel_surface
 from meshsmooth.multilabel.volume import correct_volumes, label_components
-from meshsmooth.metrics.quality import compute_aspect_ratio, count_self_intersections
-from meshsmooth.core.volume import LabelVolume
-from tests.test_multilabel import area_weighted_h_sigma, check_label_surfaces, signed_volume
+from tests.multilabel.test_multilabel import area_weighted_h_sigma, check_label_surfaces, signed_volume
 
 CORE = (1, 3)
 WHOLE = (1, 2, 3)
@@ -93,7 +87,7 @@ def test_region_sheets_against_the_label_pairs_of_every_vertex(shell):
     assert len(curves) and sh["split_curves"] == len(curves)
     for v in range(s.n_vertices):
         if kind[v] == INTERFACE:
-            (a, b), = pairs[v]
+            ((a, b),) = pairs[v]
             assert sh["vertex_pair"][v] == a * base + b
         else:
             assert sh["vertex_pair"][v] == -1
@@ -105,7 +99,7 @@ def test_region_sheets_against_the_label_pairs_of_every_vertex(shell):
         # Weights: the first region's surface (a 1|2 or 2|3 face) 0.5 ** 2, the whole
         # surface's only (0|2) 0.5 ** 1, inside both (1|3) 1.
         cost = max({(1, 2): 2, (2, 3): 2, (0, 2): 1, (1, 3): 0}[p] for p in pairs[v])
-        assert sh["weights"][v] == pytest.approx(_CORRECTION_BASE ** cost)
+        assert sh["weights"][v] == pytest.approx(_CORRECTION_BASE**cost)
     # Without regions: nothing split, every weight 1.
     none = region_sheets(s.faces, s.face_labels, kind, ())
     assert none["split_curves"] == 0 and np.all(none["internal_pair"] == -1) and np.all(none["weights"] == 1)
@@ -357,8 +351,10 @@ def test_pipeline_smooths_the_schema_regions_by_default_and_can_switch_it_off():
     assert regions.regions == ((1, 3, 4), (1, 2, 3, 4), (4,))
     assert regions.region_names == ("tumor_core", "whole_tumor", "enhancing_tumor")
     pairs, notes = smooth_multilabel_regions(regions)
-    assert any("kept smooth" in n and n.endswith("tumor_core (1, 3, 4), whole_tumor (1, 2, 3, 4), "
-                                                 "enhancing_tumor (4)") for n in notes), notes
+    assert any(
+        "kept smooth" in n and n.endswith("tumor_core (1, 3, 4), whole_tumor (1, 2, 3, 4), enhancing_tumor (4)")
+        for n in notes
+    ), notes
     info = pairs["tumor_core"][1].meta["smoothing"]
     assert info["regions"] == [[1, 3, 4], [1, 2, 3, 4], [4]]
     assert info["region_split_curve_vertices"] > 0
@@ -446,8 +442,8 @@ def test_the_curves_slide_within_the_region_surface_and_give_volume_back(rim, mo
     residuals fall; no triangle is folded past aspect ratio 8 that was not (and, on this
     surface, no faces cross that did not before)."""
     import meshsmooth.multilabel.smooth as ms
-    from meshsmooth.multilabel.volume import signed_volumes
     from meshsmooth.metrics.quality import find_self_intersections
+    from meshsmooth.multilabel.volume import signed_volumes
 
     lab, s = rim
     seen = []
@@ -490,8 +486,10 @@ def test_the_curves_slide_within_the_region_surface_and_give_volume_back(rim, mo
         assert abs(d[v] @ nrm) < 1e-9 * max(1.0, np.linalg.norm(d[v])) + 1e-12, v
         assert np.linalg.norm(d[v]) <= 0.25 + 1e-12
     comp = topo["components"]
-    res = [np.abs(signed_volumes(p, faces, comp["face_component"], comp["n_components"]) - topo["targets"]).sum()
-           for p in (x, y)]
+    res = [
+        np.abs(signed_volumes(p, faces, comp["face_component"], comp["n_components"]) - topo["targets"]).sum()
+        for p in (x, y)
+    ]
     assert res[1] < 0.9 * res[0], res
     ar0, ar1 = compute_aspect_ratio(x, faces), compute_aspect_ratio(y, faces)
     assert not np.any((ar1 > 8) & (ar1 > ar0))

@@ -6,10 +6,9 @@ import pytest
 import trimesh
 
 from meshsmooth.core.errors import ParameterError
-from meshsmooth.io.mesh_writers import export, mesh_to_bytes
-from meshsmooth.io.mesh_writers import write_atomic
 from meshsmooth.core.mesh import Mesh
 from meshsmooth.core.naming import case_name_from_filename, output_filename, sanitize_name
+from meshsmooth.io.mesh_writers import export, mesh_to_bytes, write_atomic
 
 
 def sample_mesh():
@@ -56,10 +55,17 @@ def test_write_atomic_leaves_no_partial_file(tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == ["a.stl"]
 
 
-@pytest.mark.parametrize("raw, clean", [
-    ("../../etc/passwd", "passwd"), ("C:\\Users\\x\\scan 1.nii.gz", "scan_1.nii.gz"),
-    ("Pätient (2).nii", "Patient_2_.nii"), ("...", "case"), ("", "case"), ("a/b/../..", "case"),
-])
+@pytest.mark.parametrize(
+    "raw, clean",
+    [
+        ("../../etc/passwd", "passwd"),
+        ("C:\\Users\\x\\scan 1.nii.gz", "scan_1.nii.gz"),
+        ("Pätient (2).nii", "Patient_2_.nii"),
+        ("...", "case"),
+        ("", "case"),
+        ("a/b/../..", "case"),
+    ],
+)
 def test_sanitize(raw, clean):
     assert sanitize_name(raw) == clean
 
@@ -71,6 +77,7 @@ def test_output_and_case_names():
 
 
 # ----------------------------------------------------------------------------- frame tags (3D Slicer)
+
 
 @pytest.mark.parametrize("fmt", ["stl", "obj", "ply"])
 @pytest.mark.parametrize("frame", ["RAS", "LPS"])
@@ -127,11 +134,14 @@ def test_slicer_written_and_untagged_files():
     assert file_frame(untagged, "stl") is None
     plain = load_mesh(untagged, fmt="stl")
     assert plain.meta["frame_in"] == "RAS" and plain.meta["frame_source"] == "default"
-    assert np.allclose(np.sort(load_mesh(untagged, fmt="stl", frame="LPS").vertices, 0),
-                       np.sort(m.vertices, 0), atol=1e-4)
+    assert np.allclose(
+        np.sort(load_mesh(untagged, fmt="stl", frame="LPS").vertices, 0), np.sort(m.vertices, 0), atol=1e-4
+    )
     # ASCII STL and OBJ written elsewhere: the first line / the leading comments.
-    ascii_stl = b"solid x SPACE=LPS\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n" \
-                b"vertex 0 1 0\nendloop\nendfacet\nendsolid x\n"
+    ascii_stl = (
+        b"solid x SPACE=LPS\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n"
+        b"vertex 0 1 0\nendloop\nendfacet\nendsolid x\n"
+    )
     assert file_frame(ascii_stl, "stl") == "LPS"
     obj = b"# made by hand\n# SPACE=RAS\nv 0 0 0\nv 1 0 0\nv 0 1 0\n# SPACE=LPS\nf 1 2 3\n"
     assert file_frame(obj, "obj") == "RAS"  # only the comments before the first statement count

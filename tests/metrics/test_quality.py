@@ -1,14 +1,12 @@
 """Triangle quality, volume, area and self-intersections against hand values,
 analytic bounds, trimesh, VTK and a brute-force intersection test."""
 
-import itertools
-
 import numpy as np
 import pytest
 import trimesh
 
-from meshsmooth.metrics import quality as q
 from meshsmooth.core.errors import MeshError, ParameterError
+from meshsmooth.metrics import quality as q
 
 BACKENDS = ["numba", "numpy"]
 EQUILATERAL = (np.array([[0.0, 0, 0], [1, 0, 0], [0.5, np.sqrt(3) / 2, 0]]), np.array([[0, 1, 2]]))
@@ -67,8 +65,8 @@ def test_against_vtk_cell_quality():
     np.testing.assert_allclose(q.compute_face_areas(v, f), out.cell_data["area"], rtol=1e-10)
     # ... while VTK's "aspect_ratio" is l_max (a + b + c) / (4 sqrt(3) A).
     g = q.compute_face_geometry(v, f)
-    l = g.edge_lengths
-    vtk_def = l.max(axis=1) * l.sum(axis=1) / (4 * np.sqrt(3) * g.areas)
+    lengths = g.edge_lengths
+    vtk_def = lengths.max(axis=1) * lengths.sum(axis=1) / (4 * np.sqrt(3) * g.areas)
     np.testing.assert_allclose(out.cell_data["aspect_ratio"], vtk_def, rtol=1e-10)
     t = pv.PolyData(T345[0], np.array([3, 0, 1, 2])).cell_quality(["aspect_ratio", "radius_ratio"])
     assert t.cell_data["aspect_ratio"][0] == pytest.approx(5 * 12 / (4 * np.sqrt(3) * 6))
@@ -140,6 +138,7 @@ def test_summary_and_histogram():
 
 # --- self-intersections ------------------------------------------------------
 
+
 def _moller_trumbore_hits(p, q_, tri, eps=1e-12):
     """Segments p-q (k, 3) against triangles (k, 3, 3) by the Moller-Trumbore ray
     test (independent of the orientation predicates used by the package)."""
@@ -191,9 +190,20 @@ def test_self_intersections_against_brute_force(backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_self_intersections_known_crossing_and_clean_sphere(backend):
     # Two vertex-disjoint triangles piercing each other, one touching pair sharing a vertex.
-    v = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0],
-                  [0.5, 0.5, -1], [0.5, 0.5, 1], [1.5, 1.5, 0.5],
-                  [2, 0, 0], [3, 0, 0], [2, 1, 0.0]], dtype=float)
+    v = np.array(
+        [
+            [0, 0, 0],
+            [2, 0, 0],
+            [0, 2, 0],
+            [0.5, 0.5, -1],
+            [0.5, 0.5, 1],
+            [1.5, 1.5, 0.5],
+            [2, 0, 0],
+            [3, 0, 0],
+            [2, 1, 0.0],
+        ],
+        dtype=float,
+    )
     f = np.array([[0, 1, 2], [3, 4, 5], [1, 7, 8]])
     np.testing.assert_array_equal(q.find_self_intersections(v, f, backend=backend), [[0, 1]])
     for sub in (2, 4):
@@ -224,8 +234,9 @@ def test_coplanar_and_touching_triangles_do_not_cross_after_any_rigid_motion(bac
     zero. A real crossing moved the same way is still found."""
     # In the z = 0 plane: a pair with overlapping boxes and no common point, and a
     # pair touching at one point held by two distinct vertices (a split corner).
-    flat = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0.6, 1, 0], [1, 0.6, 0],
-                     [0, 0, 0], [-1, 0, 0], [0, -1, 0]], float)
+    flat = np.array(
+        [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0.6, 1, 0], [1, 0.6, 0], [0, 0, 0], [-1, 0, 0], [0, -1, 0]], float
+    )
     flat_f = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8]])
     cross = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0], [0.5, 0.5, -1], [0.5, 0.5, 1], [1.5, 1.5, 0.5]])
     cross_f = np.array([[0, 1, 2], [3, 4, 5]])

@@ -25,8 +25,9 @@ def _vtk_inside(vertices, faces, points):
     sp.SetData(numpy_to_vtk(np.ascontiguousarray(vertices, dtype=np.float64), deep=True))
     surf.SetPoints(sp)
     cells = vtk.vtkCellArray()
-    cells.SetData(3, numpy_to_vtk(np.ascontiguousarray(faces, dtype=np.int64).ravel(), deep=True,
-                                  array_type=vtk.VTK_ID_TYPE))
+    cells.SetData(
+        3, numpy_to_vtk(np.ascontiguousarray(faces, dtype=np.int64).ravel(), deep=True, array_type=vtk.VTK_ID_TYPE)
+    )
     surf.SetPolys(cells)
     sel = vtk.vtkSelectEnclosedPoints()
     sel.SetInputData(cloud)
@@ -49,8 +50,9 @@ def _check(volume, meshes, n=4000, seed=0):
         ours = inside[tuple(ijk[pick].T)].astype(bool)
         theirs = _vtk_inside(mesh.vertices, mesh.faces, world[pick])
         assert 0 < theirs.sum() < len(pick)  # both kinds of points are tested
-        assert np.array_equal(ours, theirs), \
+        assert np.array_equal(ours, theirs), (
             f"{mesh.name}: {int((ours != theirs).sum())} of {len(pick)} voxel centres disagree"
+        )
 
 
 @pytest.mark.parametrize("multilabel", [False, True])

@@ -20,15 +20,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import BRATS_VOXELS, ROOT, brats_path, free_port, stop_process, wait_for_streamlit
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 "--enable-unsafe-swiftshader"]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-unsafe-swiftshader",
+]
 VIEW_IFRAME = "iframe[title*='plotly_view']"
 
 
@@ -39,8 +45,19 @@ def app_url(tmp_path_factory):
     pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     port = free_port()
     log = tmp_path_factory.mktemp("streamlit") / "streamlit.log"
-    cmd = [sys.executable, "-m", "streamlit", "run", "app.py", "--server.port", str(port),
-           "--server.address", "127.0.0.1", "--server.headless", "true"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "streamlit",
+        "run",
+        "app.py",
+        "--server.port",
+        str(port),
+        "--server.address",
+        "127.0.0.1",
+        "--server.headless",
+        "true",
+    ]
     with open(log, "w") as fh:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
@@ -114,8 +131,9 @@ def _drag(page, frame, dx: float, dy: float) -> None:
 
 
 def _camera_eye(page) -> dict:
-    return page.frame_locator(VIEW_IFRAME).locator("#chart").evaluate(
-        "el => el._fullLayout.scene._scene.getCamera().eye")
+    return (
+        page.frame_locator(VIEW_IFRAME).locator("#chart").evaluate("el => el._fullLayout.scene._scene.getCamera().eye")
+    )
 
 
 def test_upload_smooth_view_download(browser, app_url, output_dir, tmp_path):
@@ -157,7 +175,10 @@ def test_upload_smooth_view_download(browser, app_url, output_dir, tmp_path):
         stale = page.wait_for_function(
             """() => { const el = document.querySelector("[data-testid='stElementContainer'][data-stale='true']");
                        if (!el) return null; const cs = getComputedStyle(el);
-                       return [cs.transitionDuration, cs.transitionDelay]; }""", polling="raf", timeout=20_000)
+                       return [cs.transitionDuration, cs.transitionDelay]; }""",
+            polling="raf",
+            timeout=20_000,
+        )
         assert stale.json_value() == ["0s", "0.5s"], stale.json_value()
         rev2 = _wait_revision(page, rev1, timeout_s=60)
         assert rev2 != rev1
