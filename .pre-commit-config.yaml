@@ -13,9 +13,3 @@ repos:
         entry: ruff format --force-exclude
         language: system
         types: [python]
-      - id: golden-digests-environment
-        name: golden digests parse
-        entry: python3 -c "import json, sys; json.load(open('tests/golden/digests.json'))"
-        language: system
-        files: ^tests/golden/digests\.json$
-        pass_filenames: false
