@@ -39,11 +39,23 @@ ENVIRONMENT_KEY = "_environment"
 _LIBRARIES = ("numpy", "scipy", "numba", "skimage", "trimesh", "nibabel")
 
 
+def _cpu() -> str:
+    """The processor as the compilers see it: numba compiles for the host CPU's features and NumPy
+    dispatches its loops by them, so either can change the last bits of a result."""
+    try:
+        import llvmlite.binding as llvm
+
+        features = llvm.get_host_cpu_features().flatten()
+        return f"{llvm.get_host_cpu_name()} {hashlib.sha256(features.encode()).hexdigest()[:12]}"
+    except Exception:  # pragma: no cover - llvmlite comes with numba
+        return platform.processor() or "unknown"
+
+
 def environment() -> dict:
     """What the digests depend on besides meshsmooth's code: library versions and processor."""
     import importlib
 
-    env = {"python": platform.python_version(), "machine": platform.machine()}
+    env = {"python": platform.python_version(), "machine": platform.machine(), "cpu": _cpu()}
     for name in _LIBRARIES:
         try:
             env[name] = importlib.import_module(name).__version__
