@@ -153,11 +153,10 @@ def bench_mesh(name, v, f, runs, with_scipy_fallback):
 
     VTK and our build and iterations are timed in turns (VTK, ours build, ours
     iter, VTK, ...), so a change of background load between blocks of runs cannot
-    bias the ratios. (Until the fifth session the 10M mesh was timed in blocks, ours
-    first, after a measured slowdown of our iterations once VTK had run on it; that
-    slowdown did not reproduce, 2.2-3.0 s after VTK against 2.5-2.6 s before, so it
-    was noise, and the block order only favoured ours.) The paper-style scipy build
-    and iterations are timed before, in turns of their own."""
+    bias the ratios; timing in blocks, ours first, would favour ours (our iterations
+    on the 10M mesh took 2.2-3.0 s after VTK had run on it against 2.5-2.6 s before:
+    noise, not a slowdown that blocks would avoid). The paper-style scipy build and
+    iterations are timed before, in turns of their own."""
     from meshsmooth.core import kernels as _kernels
     from meshsmooth.smoothing.methods import smooth_taubin
     from meshsmooth.smoothing.operators import build_operator

@@ -150,8 +150,8 @@ def test_pipeline_on_random_volumes_gives_finite_watertight_outward_meshes(label
 def test_every_method_through_the_pipeline_gives_finite_metrics(labels, affine, iterations, method):
     """Any smoother on any small label map, measured as the app and the CLI do: no
     exception, finite vertices, watertight meshes, every float metric finite
-    (bilateral smoothing of a few-voxel blob once made coincident corners that the
-    compiled distance search divided 0 by 0 on)."""
+    (bilateral smoothing of a few-voxel blob can make coincident corners, on which
+    the compiled distance search must not divide 0 by 0)."""
     from meshsmooth.pipeline import run_pipeline
 
     r = run_pipeline(LabelVolume(labels, affine, name="fuzz"), method=method, iterations=iterations)

@@ -21,7 +21,7 @@ RECORDED_IN = STORED.pop(golden.ENVIRONMENT_KEY)
 CASES = {entry[0]: entry for entry in golden.cases()}
 
 
-def test_every_stored_case_is_still_generated():
+def test_the_stored_cases_are_the_generated_cases():
     assert sorted(STORED) == sorted(CASES)
 
 

@@ -88,7 +88,7 @@ def test_real_case_pipeline_reports_voxel_truth(brats_case):
         assert a["watertight"], (case, name)
         assert a["voxel_truth_mm3"] == it.original.meta["voxel_truth_mm3"]
         print(f"{case} {name}: volume error vs voxels {a['volume_error_pct']:+.2f}%")
-    # Bulky labels stay within 1.5% of voxel truth with plain Taubin; fragmented ones do not (issue 5).
+    # Bulky labels stay within 1.5% of voxel truth with plain Taubin; fragmented ones do not.
     assert abs(res.items["whole_tumor"].metrics["after"]["volume_error_pct"]) < 1.5
 
 

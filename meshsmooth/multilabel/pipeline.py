@@ -102,8 +102,8 @@ _PARAMS = (
 
 #: The order in which a schema's composite regions are kept smooth where their
 #: labels meet (see :func:`meshsmooth.multilabel.smooth.region_sheets`): the tumour
-#: core first. On the BraTS 2015 cases (``benchmarks/bench_multilabel.py``; before the
-#: curvature fairing was added) it takes the tumour core's curvature sigma
+#: core first. On the BraTS 2015 cases (``benchmarks/bench_multilabel.py``, without the
+#: curvature fairing: ``fair_passes=0``) it takes the tumour core's curvature sigma
 #: 0.461 / 0.603 -> 0.394 / 0.527, the whole tumour's
 #: stays within 1 %, the enhancing label's 0.485 / 0.634 -> 0.482 / 0.667. With the curve
 #: rule alone, the whole tumour first gave the whole tumour 0.385 (from 0.401) on pat0001

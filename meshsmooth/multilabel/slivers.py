@@ -64,8 +64,8 @@ def _mend_slivers(
     without the relaxation. Where neither is kept for all the faces together, each
     cluster of them (faces sharing a vertex) is tried on its own, the worst first, one
     after another, with the relaxation's full, half, one and no steps, in at most
-    ``_MEND_TRIES`` tries in all (seventeenth session: one fold that cannot be mended,
-    such as a one-voxel tube collapsed to a thread, no longer holds back the others).
+    ``_MEND_TRIES`` tries in all, so that one fold that cannot be mended, such as a
+    one-voxel tube collapsed to a thread, does not hold back the others.
     ``mended`` counts the faces above ``_SLIVER_AR`` that the kept rounds removed (0:
     nothing changed).
     """

@@ -62,7 +62,7 @@ def _relax_tangentially(
     triangle areas and angles where the vertex's valence is irregular (next to
     junction curves), where the umbrella's neighbour average leaves thin wedges
     (BraTS pat0002's enhancing label: mean aspect ratio 1.151 against 1.192 with the
-    umbrella; fifteenth session, see the module notes). Normals of interface
+    umbrella). Normals of interface
     vertices come from faces oriented out of their smaller label, so both windings of
     one interface agree. Curve vertices move along the chord of their two curve
     neighbours (``ends``, from :func:`_curve_ends`) by the umbrella ``lap``'s

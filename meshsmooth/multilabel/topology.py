@@ -53,8 +53,8 @@ def _topology(surface: MultiLabelSurface) -> dict:
 
     Its faces are wound out of their smaller label (:func:`orient_by_label`): the
     flips need one winding per interface, and so do the relaxation and the fairing,
-    which sum face normals at each vertex (seventeenth session: the smoothing without
-    flips used the rows as given, wound out of either label). The volume targets,
+    which sum face normals at each vertex (rows as given may be wound out of either
+    label, and their normals would partly cancel at a vertex). The volume targets,
     components and movable vertices do not change with flips inside interfaces (each
     face keeps its labels, its components and a component its vertex set), so they
     are computed once here. Treat the returned arrays as read-only.

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from meshsmooth.core.compiled import numba_available, numba_selected
 from meshsmooth.core.errors import MeshError, ParameterError
 from meshsmooth.metrics import quality as q
 
@@ -253,9 +254,9 @@ def test_coplanar_and_touching_triangles_do_not_cross_after_any_rigid_motion(bac
 def test_crossing_verdict_does_not_depend_on_vertex_order(backend):
     """Two faces through one point (split copies of a vertex where labels touch) that
     barely cross near it: the orientations are within the rounding bound in some
-    argument orders and not in others. A mesh and its reoriented label mesh once
-    disagreed on such pairs (5 of them on a fuzz map); the points are now put in a
-    fixed order before the determinant, so every winding and order gives one answer.
+    argument orders and not in others, so a mesh and its reoriented label mesh could
+    disagree on such pairs (5 of them on a fuzz map). The points are put in a fixed
+    order before the determinant, so every winding and order gives one answer.
     One mesh holds 400 such pairs, each face in its 6 vertex orders (the orders of one
     face share its vertices, so only the 36 order pairs of the two faces are tested)."""
     rng = np.random.default_rng(11)
@@ -297,11 +298,11 @@ def test_area_and_volume_backends_agree_and_env_selects_numpy(monkeypatch):
     m = trimesh.creation.icosphere(3)
     v = np.asarray(m.vertices) * 7.0 + [100.0, -50.0, 20.0]
     f = np.asarray(m.faces)
-    backends = ("numba", "numpy") if q.numba_available() else ("numpy",)
+    backends = ("numba", "numpy") if numba_available() else ("numpy",)
     for backend in backends:
         assert q.compute_area(v, f, backend=backend) == pytest.approx(m.area * 49.0, rel=1e-12)
         assert q.compute_signed_volume(v, f, backend=backend) == pytest.approx(m.volume * 343.0, rel=1e-12)
     monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "1")
-    assert not q.numba_selected("auto")
+    assert not numba_selected("auto")
     monkeypatch.setenv("MESHSMOOTH_NO_NUMBA", "0")
-    assert q.numba_selected("auto") == q.numba_available()
+    assert numba_selected("auto") == numba_available()

@@ -1897,8 +1897,8 @@ def test_brats_smoother_than_plain_taubin_on_the_same_voxel_boundary_meshes(
     non-enhancing label's specks on its surface, each held at its voxel volume (two
     thirds of the label's spread lay within one ring of where they touch it), and
     meets the tumour core's smooth surface at creases (0.597 without the regions,
-    0.543 without regions or volume correction; 0.651 before the split curves slid,
-    eighteenth session)."""
+    0.543 without regions or volume correction; 0.651 with the split curves held
+    still)."""
     from meshsmooth.smoothing.methods import smooth_taubin
 
     case, path = brats_case

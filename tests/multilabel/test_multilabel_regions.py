@@ -147,7 +147,7 @@ def test_a_region_gets_smoother_and_every_label_keeps_its_volume(shell):
     lab, s = shell
     plain = smooth_multilabel(s)
     aware = smooth_multilabel(s, regions=[list(CORE), list(WHOLE)])
-    # Measured: the core {1, 3} 0.179 -> 0.119 1/mm; its labels, which now meet its
+    # Measured: the core {1, 3} 0.179 -> 0.119 1/mm; its labels, which meet its
     # surface at a crease, 0.283 -> 0.305 and 0.273 -> 0.286; the shell 0.181 -> 0.165.
     core0 = area_weighted_h_sigma(*_vf(plain.region_mesh(list(CORE))))
     core1 = area_weighted_h_sigma(*_vf(aware.region_mesh(list(CORE))))
