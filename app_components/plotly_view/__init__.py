@@ -13,8 +13,11 @@ against the full bundle's 4.8 MB: headless Chromium without a GPU evaluates it
 in about 0.55 s instead of 1.2 s, on every page that mounts the chart. It is used
 only when it is the same plotly.js version as the one the installed ``plotly``
 package ships (``plotly/package_data/plotly.min.js``), which plotly.py writes
-its figures for; otherwise that full bundle is used. Nothing is fetched from the
-network. Streamlit serves a component's files only from inside its folder
+its figures for; otherwise that full bundle is used, so the chart always runs
+the plotly.js its figures were written for. ``python3 tools/vendor_plotly_gl3d.py``
+replaces the gl3d bundle with the one of the installed plotly's plotly.js version
+(from the npm registry; ``--check`` says whether they match). Nothing is fetched
+from the network at run time. Streamlit serves a component's files only from inside its folder
 (symlinks are resolved and refused), so the page and plotly.js are copied once
 into a per-version folder under the system temporary directory. No user data
 is written there.
@@ -28,17 +31,17 @@ import shutil
 import tempfile
 from pathlib import Path
 
-__all__ = ["plotly_view", "served_dir"]
+__all__ = ["plotly_view", "served_dir", "GL3D_BUNDLE", "bundle_version", "installed_plotly_js", "plotly_js"]
 
 _FRONTEND = Path(__file__).resolve().parent / "frontend"
 _served: Path | None = None
 
+#: The vendored gl3d partial bundle of plotly.js (``tools/vendor_plotly_gl3d.py`` writes it).
+GL3D_BUNDLE = _FRONTEND / "plotly-gl3d.min.js"
 
-_GL3D_BUNDLE = _FRONTEND / "plotly-gl3d.min.js"
 
-
-def _bundle_version(path: Path) -> str | None:
-    """The ``vX.Y.Z`` in a plotly.js bundle's licence header, or None."""
+def bundle_version(path: Path) -> str | None:
+    """The ``X.Y.Z`` of the ``plotly.js ... vX.Y.Z`` line in a plotly.js bundle's licence header, or None."""
     import re
 
     with open(path, "rb") as fh:
@@ -47,15 +50,28 @@ def _bundle_version(path: Path) -> str | None:
     return match.group(1) if match else None
 
 
-def _plotly_js() -> Path:
-    """The plotly.js file to serve: the gl3d bundle if it matches the installed plotly's version."""
+def installed_plotly_js() -> Path:
+    """The full plotly.js bundle the installed ``plotly`` package ships (the version its figures are written for).
+
+    Raises
+    ------
+    FileNotFoundError
+        The plotly package has no ``package_data/plotly.min.js`` (a broken install).
+    """
     import plotly
 
     full = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
     if not full.exists():
-        raise FileNotFoundError(f"plotly.js not found at {full}; reinstall the plotly package")
-    if _GL3D_BUNDLE.exists() and _bundle_version(_GL3D_BUNDLE) == _bundle_version(full):
-        return _GL3D_BUNDLE
+        raise FileNotFoundError(f"plotly.js not found at {full}; expected it in the plotly package: reinstall plotly")
+    return full
+
+
+def plotly_js() -> Path:
+    """The plotly.js file to serve: :data:`GL3D_BUNDLE` where it is the installed plotly's plotly.js
+    version, else that plotly's full bundle (:func:`installed_plotly_js`)."""
+    full = installed_plotly_js()
+    if GL3D_BUNDLE.exists() and bundle_version(GL3D_BUNDLE) == bundle_version(full):
+        return GL3D_BUNDLE
     return full
 
 
@@ -67,7 +83,7 @@ def served_dir() -> Path:
     import plotly
 
     index = (_FRONTEND / "index.html").read_bytes()
-    js = _plotly_js()
+    js = plotly_js()
     tag = hashlib.sha256(index + plotly.__version__.encode() + js.name.encode()).hexdigest()[:12]
     target = Path(tempfile.gettempdir()) / f"meshsmooth-plotly-view-{tag}"
     if not (target / "index.html").exists():

@@ -14,7 +14,6 @@ import json
 import os
 import sys
 import zipfile
-from pathlib import Path
 
 import nibabel as nib
 import numpy as np
@@ -308,23 +307,47 @@ def test_smooth_page_widgets_and_defaults():
     assert all(tuple(r) in found for r in xyz)
 
 
-def test_chart_serves_the_gl3d_bundle_only_at_the_installed_plotly_js_version(tmp_path, monkeypatch):
-    """The in-place chart loads plotly.js's gl3d partial bundle when it is the version the
-    installed plotly ships its figures for, and that full bundle otherwise."""
-    import plotly
+def test_chart_serves_the_plotly_js_version_the_installed_plotly_writes_figures_for(tmp_path, monkeypatch):
+    """The in-place chart serves plotly.js's gl3d partial bundle where it is the version the
+    installed plotly ships its figures for, and that full bundle otherwise: whichever plotly
+    is installed, the served plotly.js is its version."""
+    from app_components import plotly_view as pv
+
+    full = pv.installed_plotly_js()
+    version = pv.bundle_version(full)
+    assert version is not None
+    expected = pv.GL3D_BUNDLE if pv.bundle_version(pv.GL3D_BUNDLE) == version else full
+    assert pv.plotly_js() == expected
+    served = pv.served_dir() / "plotly.min.js"
+    assert pv.bundle_version(served) == version
+    assert served.stat().st_size == expected.stat().st_size
+    assert served.read_bytes()[-4096:] == expected.read_bytes()[-4096:]
+    # A gl3d bundle of the installed version is chosen, one of another version is not.
+    for fake, chosen in ((version, "gl3d"), ("0.0.1", "full")):
+        bundle = tmp_path / fake / "plotly-gl3d.min.js"
+        bundle.parent.mkdir()
+        bundle.write_text(f"/**\n* plotly.js (gl3d - minified) v{fake}\n*/\n")
+        monkeypatch.setattr(pv, "GL3D_BUNDLE", bundle)
+        assert pv.plotly_js() == (bundle if chosen == "gl3d" else full)
+
+
+def test_vendor_script_checks_the_gl3d_bundle_against_the_installed_plotly_js():
+    """``tools/vendor_plotly_gl3d.py --check`` exits 0 exactly where the vendored bundle is the
+    installed plotly's plotly.js version, and names both versions."""
+    import subprocess
 
     from app_components import plotly_view as pv
 
-    full = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
-    assert pv._bundle_version(full) is not None
-    assert pv._bundle_version(pv._GL3D_BUNDLE) == pv._bundle_version(full)
-    assert pv._plotly_js() == pv._GL3D_BUNDLE
-    served = pv.served_dir() / "plotly.min.js"
-    assert served.read_bytes()[:400] == pv._GL3D_BUNDLE.read_bytes()[:400]
-    other = tmp_path / "plotly-gl3d.min.js"
-    other.write_text("/**\n* plotly.js (gl3d - minified) v0.0.1\n*/\n")
-    monkeypatch.setattr(pv, "_GL3D_BUNDLE", other)
-    assert pv._plotly_js() == full
+    installed = pv.bundle_version(pv.installed_plotly_js())
+    vendored = pv.bundle_version(pv.GL3D_BUNDLE)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "vendor_plotly_gl3d.py"), "--check"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == (0 if vendored == installed else 1), proc.stdout + proc.stderr
+    assert installed in proc.stdout and vendored in proc.stdout
 
 
 def test_smooth_default_selection_is_every_label():
