@@ -58,21 +58,46 @@ def space_tag(frame: str) -> str:
     return f"SPACE={_check_frame(frame)}"
 
 
+_STL_RECORD = np.dtype([("normal", "<f4", (3,)), ("vertices", "<f4", (3, 3)), ("attributes", "<u2")])
+
+
+def _binary_stl(vertices: np.ndarray, faces: np.ndarray, label: str) -> bytes:
+    """Binary STL of a triangle mesh: an 80-byte header, the face count, then per face its unit
+    normal (right-handed over the corner order; zero for a degenerate face) and corners, float32.
+
+    The same bytes as trimesh's writer (normals from the float64 cross product of the edges
+    ``v1 - v0`` and ``v2 - v1``, zero where its length is at most 1e-13), without its import.
+    The header must not begin with "solid" (readers would take the file for ASCII).
+    """
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    corners = v[f]
+    edges = corners[:, 1:, :] - corners[:, :2, :]
+    cross = np.cross(edges[:, 0], edges[:, 1]).reshape(-1, 3)
+    length = np.sqrt(np.dot(cross * cross, [1.0, 1.0, 1.0]))
+    valid = length > 1e-13
+    normal = np.zeros_like(cross)
+    normal[valid] = cross[valid] * (1.0 / length[valid])[:, None]
+    records = np.zeros(len(f), dtype=_STL_RECORD)
+    records["normal"] = normal
+    records["vertices"] = corners
+    header = label.encode("ascii", errors="replace")[:80].ljust(80, b"\0")
+    return header + np.uint32(len(f)).tobytes() + records.tobytes()
+
+
 def mesh_to_bytes(mesh: Mesh, fmt: str = "stl", *, frame: str = "RAS") -> bytes:
     """Encode ``mesh`` as ``fmt`` ("stl" binary, "obj", "ply" binary) in ``frame``,
     the frame named in the file as 3D Slicer reads it (see the module docstring)."""
-    import trimesh
 
     fmt = _check_format(fmt)
     tag = space_tag(frame)
     label = f"{tag} meshsmooth {mesh.name} (mm)"
-    tm = trimesh.Trimesh(to_frame(mesh.vertices, frame), mesh.faces, process=False)
     if fmt == "stl":
-        data = trimesh.exchange.stl.export_stl(tm)
-        # The 80-byte header; it must not begin with "solid" (readers would take the file for ASCII).
-        header = label.encode("ascii", errors="replace")[:80].ljust(80, b"\0")
-        data = header + bytes(data[80:])
-    elif fmt == "ply":
+        return _binary_stl(to_frame(mesh.vertices, frame), mesh.faces, label)
+    import trimesh
+
+    tm = trimesh.Trimesh(to_frame(mesh.vertices, frame), mesh.faces, process=False)
+    if fmt == "ply":
         data = bytes(trimesh.exchange.ply.export_ply(tm, encoding="binary", vertex_normal=False))
         first = data.index(b"\n", data.index(b"\nformat ") + 1) + 1  # after the format line
         comment = f"comment {label}\n".encode("ascii", errors="replace")
