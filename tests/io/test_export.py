@@ -175,3 +175,19 @@ def test_files_written_as_3d_slicer_writes_them_load_in_their_frame(tmp_path, ki
     assert m.meta["frame_in"] == "LPS" and m.meta["frame_source"] == "file"
     lps = vtk_to_numpy(src.GetOutput().GetPoints().GetData()).astype(float)
     assert np.allclose(m.vertices.mean(axis=0), lps.mean(axis=0) * [-1, -1, 1], atol=1e-4)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_binary_stl_has_trimesh_s_bytes_after_the_header(seed):
+    """The STL writer is NumPy; trimesh's exporter is the reference, degenerate faces included
+    (their normal is zero), over scales from 1e-8 mm to 1e3 mm."""
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(3, 300)), int(rng.integers(0, 600))
+    v = rng.normal(size=(n, 3)) * 10 ** rng.uniform(-8, 3)
+    f = rng.integers(0, n, size=(m, 3))
+    f[: m // 4, 1] = f[: m // 4, 0]
+    ours = mesh_to_bytes(Mesh(v, f, name="x"), "stl")
+    ref = bytes(trimesh.exchange.stl.export_stl(trimesh.Trimesh(v, f, process=False)))
+    assert len(ours) == len(ref) == 84 + 50 * m
+    assert ours[80:] == ref[80:]
+    assert not ours.startswith(b"solid")
