@@ -220,24 +220,24 @@ def surface_nets(path):
 
 
 _PROFILED = [
-    ("meshsmooth/nifti.py", "load_labels", "load_labels (gzip, header, labels)"),
-    ("meshsmooth/labels.py", "label_table", "label_table (counts, components)"),
-    ("meshsmooth/surface.py", "extract_surfaces", "extract_surfaces (7 items, 6 distinct label sets)"),
-    ("meshsmooth/_marching.py", "marching_cubes_mask", "  marching cubes (compiled, skimage's triangles)"),
+    ("meshsmooth/io/nifti.py", "load_labels", "load_labels (gzip, header, labels)"),
+    ("meshsmooth/core/labels.py", "label_table", "label_table (counts, components)"),
+    ("meshsmooth/surface/extract.py", "extract_surfaces", "extract_surfaces (7 items, 6 distinct label sets)"),
+    ("meshsmooth/surface/_marching.py", "marching_cubes_mask", "  marching cubes (compiled, skimage's triangles)"),
     ("skimage/measure/_marching_cubes_lewiner.py", "marching_cubes", "  skimage marching cubes (without numba)"),
-    ("meshsmooth/surface.py", "remove_cancelling_faces", "  remove_cancelling_faces"),
-    ("meshsmooth/surface.py", "split_nonmanifold", "  split_nonmanifold"),
-    ("meshsmooth/mesh.py", "topology_report", "  topology_report (here and in the metrics)"),
-    ("meshsmooth/smoothing.py", "smooth", "smooth (Taubin 15, per distinct mesh)"),
-    ("meshsmooth/operators.py", "build_operator", "  build_operator (adjacency/weights)"),
-    ("meshsmooth/_kernels.py", "run_laplacian_steps", "  iterations (numba kernel)"),
-    ("meshsmooth/metrics.py", "measure_pair", "measure_pair (before + after, per distinct mesh)"),
-    ("meshsmooth/metrics.py", "_surface_measures", "  per-mesh quality+curvature+topology+volume"),
-    ("meshsmooth/curvature.py", "compute_curvature_and_quality", "    curvature + triangle quality (one pass)"),
-    ("meshsmooth/quality.py", "summarize_values", "    summaries (percentiles)"),
-    ("meshsmooth/deviation.py", "compute_deviation", "  compute_deviation (both ways)"),
-    ("meshsmooth/_metric_kernels.py", "build_triangle_grid", "    triangle grids"),
-    ("meshsmooth/_metric_kernels.py", "_grid_nearest", "    nearest-triangle search (numba)"),
+    ("meshsmooth/surface/extract.py", "remove_cancelling_faces", "  remove_cancelling_faces"),
+    ("meshsmooth/surface/extract.py", "split_nonmanifold", "  split_nonmanifold"),
+    ("meshsmooth/core/mesh.py", "topology_report", "  topology_report (here and in the metrics)"),
+    ("meshsmooth/smoothing/methods.py", "smooth", "smooth (Taubin 15, per distinct mesh)"),
+    ("meshsmooth/smoothing/operators.py", "build_operator", "  build_operator (adjacency/weights)"),
+    ("meshsmooth/core/kernels.py", "run_laplacian_steps", "  iterations (numba kernel)"),
+    ("meshsmooth/metrics/measurement.py", "measure_pair", "measure_pair (before + after, per distinct mesh)"),
+    ("meshsmooth/metrics/measurement.py", "_surface_measures", "  per-mesh quality+curvature+topology+volume"),
+    ("meshsmooth/metrics/curvature.py", "compute_curvature_and_quality", "    curvature + triangle quality (one pass)"),
+    ("meshsmooth/metrics/quality.py", "summarize_values", "    summaries (percentiles)"),
+    ("meshsmooth/metrics/deviation.py", "compute_deviation", "  compute_deviation (both ways)"),
+    ("meshsmooth/metrics/_kernels_distance.py", "build_triangle_grid", "    triangle grids"),
+    ("meshsmooth/metrics/_kernels_distance.py", "_grid_nearest", "    nearest-triangle search (numba)"),
 ]
 
 
@@ -313,7 +313,7 @@ def jit_cost_rows() -> list:
     """First ``smooth`` call of a fresh process, without and with numba's on-disk cache.
 
     Each probe patches ``numba.njit`` to force ``cache=False`` or ``cache=True``
-    (``meshsmooth/_kernels.py`` ships ``cache=True``) and points
+    (``meshsmooth/core/kernels.py`` ships ``cache=True``) and points
     ``NUMBA_CACHE_DIR`` at a fresh temporary folder: the first cached process
     compiles and writes the cache, the next one loads it.
     """

@@ -162,26 +162,26 @@ def test_surfaces_measured_side_by_side_give_the_numbers_measured_one_after_anot
     vol = load_sample()
     caller = threading.get_ident()
     seen = []
-    monkeypatch.setattr("meshsmooth.core.kernels.thread_count", lambda: 2)
+    monkeypatch.setattr("meshsmooth.core.compiled.thread_count", lambda: 2)
     side_by_side = run_pipeline(vol, progress=lambda f, m: seen.append(threading.get_ident()))
     assert seen and set(seen) == {caller}
-    monkeypatch.setattr("meshsmooth.core.kernels.thread_count", lambda: 1)
+    monkeypatch.setattr("meshsmooth.core.compiled.thread_count", lambda: 1)
     one_by_one = run_pipeline(vol)
     assert len(side_by_side.items) >= 2
     for name, item in side_by_side.items.items():
         assert item.metrics == one_by_one.items[name].metrics, name
 
     # The threaded path really ran on other threads.
-    from meshsmooth.metrics.measurement import measurement as metrics
+    import meshsmooth.pipeline as pipeline
 
     threads = set()
-    real = metrics.measure_pair
+    real = pipeline.measure_pair
 
     def recording(*a, **k):
         threads.add(threading.get_ident())
         return real(*a, **k)
 
-    monkeypatch.setattr(metrics, "measure_pair", recording)
-    monkeypatch.setattr("meshsmooth.core.kernels.thread_count", lambda: 2)
+    monkeypatch.setattr(pipeline, "measure_pair", recording)
+    monkeypatch.setattr("meshsmooth.core.compiled.thread_count", lambda: 2)
     run_pipeline(vol)
     assert threads and caller not in threads

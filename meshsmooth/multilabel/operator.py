@@ -62,7 +62,7 @@ def build_multilabel_operator(
         :func:`meshsmooth.core.kernels.build_adjacency` of these very ``faces``, where
         the caller has it (else built here).
     sheets : dict, optional
-        From :func:`region_sheets`: the sheet each junction curve does not follow
+        From :func:`meshsmooth.multilabel.regions.region_sheets`: the sheet each junction curve does not follow
         (its off-curve neighbours there get weight 0, those on the two other
         sheets weight 1, in place of ``w_cross``), and the corners that move on a
         region's surface (weight 1 for their neighbours on it).

@@ -101,7 +101,7 @@ _PARAMS = (
 )
 
 #: The order in which a schema's composite regions are kept smooth where their
-#: labels meet (see :func:`meshsmooth.multilabel.smooth.region_sheets`): the tumour
+#: labels meet (see :func:`meshsmooth.multilabel.regions.region_sheets`): the tumour
 #: core first. On the BraTS 2015 cases (``benchmarks/bench_multilabel.py``, without the
 #: curvature fairing: ``fair_passes=0``) it takes the tumour core's curvature sigma
 #: 0.461 / 0.603 -> 0.394 / 0.527, the whole tumour's

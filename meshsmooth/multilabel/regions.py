@@ -35,7 +35,7 @@ def region_sheets(faces: np.ndarray, face_labels: np.ndarray, kind: np.ndarray, 
     first region of ``regions`` that holds one or two of the three labels splits
     them: two sheets are that region's boundary, the third (between the two labels
     on the same side) lies inside or outside it. The curve is then smoothed as a
-    vertex of the region's boundary (see :func:`build_multilabel_operator`), so the
+    vertex of the region's boundary (see :func:`meshsmooth.multilabel.operator.build_multilabel_operator`), so the
     region's surface has no crease along the curves of the labels inside it; the
     third sheet follows. A curve no region splits keeps the ``w_cross`` rule. A corner
     moves on the surface of the first region with a face at it, where those faces make
@@ -52,7 +52,7 @@ def region_sheets(faces: np.ndarray, face_labels: np.ndarray, kind: np.ndarray, 
     faces : (m, 3) int
     face_labels : (m, 2) int
     kind : (n,) int8
-        Vertex classes (:func:`classify_vertices`).
+        Vertex classes (:func:`meshsmooth.multilabel.classes.classify_vertices`).
     regions : sequence of label tuples
         Priority order, first kept smoothest.
 

@@ -228,7 +228,7 @@ def smooth_multilabel(
         Curvature-fairing passes after the Taubin steps, >= 0 (0 turns it off):
         each interface vertex moves along its normal toward a mean curvature equal
         to its 1-ring average, at most 0.03 voxel a pass
-        (:func:`meshsmooth.multilabel._kernels.fair_steps`). It evens out the
+        (:func:`meshsmooth.multilabel._kernels.steps.fair_steps`). It evens out the
         curvature the Taubin steps leave at the scale of single vertices; curve and
         corner vertices are not moved. Not with ``operator``.
     hold_voxels : float, default: 0.5

@@ -18,7 +18,7 @@ watertight (each edge in exactly two of its faces, consistently oriented):
   through shared (wedge-resolved) edges, so voxels of a label that touch only at a
   corner get separate vertices.
 
-Smoothing (:func:`smooth_multilabel` in :mod:`meshsmooth.multilabel.smooth`) moves
+Smoothing (:func:`meshsmooth.multilabel.smooth.smooth_multilabel`) moves
 each shared vertex once, so no gap or overlap can open between labels.
 
 Frames: lattice and voxel coordinates are ijk of the cropped grid (voxel centres at
@@ -544,7 +544,7 @@ def _quads(lab: np.ndarray):
 def _cuberille_edges(axis, low, padded, shape_c):
     """Corners of every quad and the edge-group key and split flag of each of its sides.
 
-    The NumPy twin of :func:`meshsmooth.multilabel._kernels.cuberille_edges` (the
+    The NumPy twin of :func:`meshsmooth.multilabel._kernels.surface.cuberille_edges` (the
     same arrays). A quad normal to axis ``d`` at lower voxel ``low`` has corners
     ``low + e_d + (u, w)`` offsets (:data:`_QUAD_UW`); side ``s`` is the edge from
     corner ``s`` to corner ``s + 1``. Where the four voxels around that edge hold
@@ -608,7 +608,7 @@ def _cuberille_edges(axis, low, padded, shape_c):
 def _corner_vertices(key, cid):
     """Vertex of every quad corner (node ``4 q + s``), numbered by first node, and their count.
 
-    The NumPy (scipy) twin of :func:`meshsmooth.multilabel._kernels.corner_vertices`:
+    The NumPy (scipy) twin of :func:`meshsmooth.multilabel._kernels.surface.corner_vertices`:
     quad sides with the same edge-group key share their lower-id corner and their
     higher-id corner; vertices are the connected components of those links.
     """

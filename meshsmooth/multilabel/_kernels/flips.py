@@ -226,10 +226,10 @@ if HAVE_NUMBA:
 def flip_round(x, faces, face_labels, min_cos, *, build=None):
     """One round of independent Delaunay flips inside interfaces (compiled).
 
-    The same rule and selection as ``multilabel_flips._flip_once`` (its NumPy
+    The same rule and selection as ``meshsmooth.multilabel.flips._flip_once`` (its NumPy
     version); returns ``(new faces, number of flips)``, or None without numba.
     ``build``: ``_flip_round_serial`` or ``_flip_round_parallel`` (default: as the
-    load decides, :func:`meshsmooth.core.kernels.choose_build`).
+    load decides, :func:`meshsmooth.core.compiled.choose_build`).
     """
     if not _compiled():
         return None

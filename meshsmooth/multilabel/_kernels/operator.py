@@ -434,7 +434,7 @@ def adjacency_after_flips(indptr, indices, old_faces, faces):
 
 
 def faces_near(y, faces, sel):
-    """Compiled ``multilabel_smooth._faces_near`` (same cells, same result), or None without numba."""
+    """Compiled ``meshsmooth.multilabel.crossings._faces_near`` (same cells, same result), or None without numba."""
     if not _compiled():
         return None
     return _faces_near_numba(

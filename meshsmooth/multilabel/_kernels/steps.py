@@ -310,7 +310,7 @@ def fair_steps(x, faces, indptr, indices, interface, movable, *, passes, beta, c
 def relax_steps(x, indptr, indices, data, faces, kinds, ends, iterations, step):
     """Tangential relaxation steps (compiled), or None without numba.
 
-    The same steps as ``multilabel_smooth._relax_tangentially``'s NumPy loop: per
+    The same steps as ``meshsmooth.multilabel.steps._relax_tangentially``'s NumPy loop: per
     step, at interface vertices (``kinds`` 0) the displacement toward the
     area-weighted mean of the centroids of the vertex's ``faces``, projected on the
     tangent plane of their area-weighted normal; at curve vertices (1 with two
@@ -341,7 +341,7 @@ def taubin_steps(x, indptr, indices, data, lam, mu, iterations, *, anchor=None, 
     scipy products (row sums in column order). With ``half`` > 0, after every step
     each vertex whose displacement from ``anchor`` (n, 3), in voxel units (times
     ``to_voxels``, (3, 3)), leaves the box of half-width ``half`` is put on the box
-    (:func:`meshsmooth.multilabel.smooth._taubin_steps`).
+    (:func:`meshsmooth.multilabel.steps._taubin_steps`).
     """
     if not _compiled():
         return None

@@ -128,7 +128,7 @@ if HAVE_NUMBA:
 
     @numba.njit(cache=True)
     def _volume_slots_numba(faces, face_component, movable, n, nc):  # pragma: no cover
-        # The arrays of multilabel_volume._VolumeSystem in linear time (counting sorts and
+        # The arrays of multilabel.volume._VolumeSystem in linear time (counting sorts and
         # per-vertex lists instead of np.unique over every entry), in the same order.
         m = faces.shape[0]
         # Components touching each movable vertex (an entry per face side and corner).
@@ -301,7 +301,7 @@ def pair_dots(grads, pair_a, pair_b, pair_out, n_out, *, backend="auto"):
 
 
 def volume_slots(faces, face_component, n_vertices, n_components, movable):
-    """Compiled slots of ``multilabel_volume._VolumeSystem`` (the same arrays, in the same
+    """Compiled slots of ``meshsmooth.multilabel.volume._VolumeSystem`` (the same arrays, in the same
     order): ``(slot_c, slot_v, slot_fsc, pair_a, pair_b, pair_out, pat_r, pat_c)``, or None
     without numba. ``movable`` (n,) bool: only corners whose vertex moves get a slot."""
     if not _compiled():
@@ -332,7 +332,7 @@ def slots_of_rows(faces, face_component, movable, rows, slot_c, slot_v, n_vertic
 
 
 def component_points(faces, face_component, n_components):
-    """Compiled ``multilabel_volume._component_points`` (the same vertices), or None without numba."""
+    """Compiled ``meshsmooth.multilabel.volume._component_points`` (the same vertices), or None without numba."""
     if not _compiled():
         return None
     return _component_points_numba(
