@@ -38,6 +38,7 @@ _LAZY = {
     "export": "io.mesh_writers",
     "run_pipeline": "pipeline",
     "write_outputs": "pipeline",
+    "placement_record": "pipeline",
     "detect_schema": "core.labels",
     "label_table": "core.labels",
     "resolve_selection": "core.labels",

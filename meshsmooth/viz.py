@@ -32,6 +32,7 @@ from meshsmooth.smoothing.methods import smooth_taubin
 __all__ = [
     "DEFAULT_LIGHTING",
     "DEFAULT_LIGHT_POSITION",
+    "LIGHTING_RANGES",
     "COLOR_MODES",
     "DisplayMesh",
     "decimate_for_display",

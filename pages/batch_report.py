@@ -1,6 +1,6 @@
 """Batch report page: a ``meshsmooth batch`` output folder -> verdicts, mean +- std, plots.
 
-A thin view over :mod:`meshsmooth.batch.report` (the same tables and figures as the
+A thin view over :mod:`app_services.reports` (the same tables and figures as the
 folder's ``report.html``); it reads ``results.csv`` and does no geometry.
 """
 
@@ -9,53 +9,37 @@ from pathlib import Path
 import streamlit as st
 
 import app_services as svc
-from meshsmooth.batch import report as R
-from meshsmooth.batch.results import RESULTS_FILE, read_results
-from meshsmooth.batch.runner import REPORT_FILE
-from meshsmooth.core.errors import MeshsmoothError
 
 # Widget key of this page (kept here: no other page shares it).
 FOLDER_KEY = "batch_report_folder"
 
-
-@st.cache_data(max_entries=8, ttl=3600, show_spinner=False)
-def _load_rows(csv_path: str, mtime_ns: int) -> list:
-    # mtime_ns is part of the key: a rerun of the batch rewrites results.csv.
-    return read_results(csv_path)
-
-
-def _criterion_cells(case: dict) -> dict:
-    return {
-        c.key: ("pass" if case[f"pass.{c.key}"] else ("n/a" if case[f"pass.{c.key}"] is None else "FAIL"))
-        for c in R.CRITERIA
-    }
-
-
 st.title("Batch report")
 st.caption(
     "Results of `meshsmooth batch INPUT_DIR --out OUT_DIR`: enter OUT_DIR (the folder that holds "
-    f"`{RESULTS_FILE}`). Criteria per label: " + "; ".join(f"**{c.key}**: {c.description}" for c in R.CRITERIA) + "."
+    f"`{svc.RESULTS_FILE}`). Criteria per label: "
+    + "; ".join(f"**{c.key}**: {c.description}" for c in svc.CRITERIA)
+    + "."
 )
 folder = st.text_input("Batch output folder", key=FOLDER_KEY, placeholder="/path/to/batch-out")
 if not folder.strip():
-    st.info(f"Enter the output folder of a batch run to see its `{RESULTS_FILE}`.")
+    st.info(f"Enter the output folder of a batch run to see its `{svc.RESULTS_FILE}`.")
     st.stop()
 
 out = Path(folder.strip()).expanduser()
-csv_path = out / RESULTS_FILE
+csv_path = out / svc.RESULTS_FILE
 if not csv_path.is_file():
     st.error(
-        f"No {RESULTS_FILE} in {out}: expected the --out folder of `meshsmooth batch` "
+        f"No {svc.RESULTS_FILE} in {out}: expected the --out folder of `meshsmooth batch` "
         "(it is written when the batch ends)."
     )
     st.stop()
 try:
-    rows = _load_rows(str(csv_path), csv_path.stat().st_mtime_ns)
-except MeshsmoothError as exc:
+    rows = svc.batch_results(out)
+except svc.MeshsmoothError as exc:
     st.error(str(exc))
     st.stop()
 
-cases = R.evaluate_cases(rows)
+cases = svc.evaluate_cases(rows)
 n_err = sum(1 for c in cases if c["status"] != "ok")
 c1, c2, c3, c4 = st.columns(4)
 c1.metric("Cases", len(cases))
@@ -70,7 +54,7 @@ st.dataframe(
             "case": c["case"],
             "status": c["status"],
             "labels": c["labels"],
-            **_criterion_cells(c),
+            **svc.criterion_cells(c),
             "verdict": "pass" if c["pass"] else "FAIL",
             "failed (label: criterion)": ", ".join(c["failed_labels"]),
             "error": c["error"],
@@ -81,7 +65,7 @@ st.dataframe(
     width="stretch",
 )
 
-noted = R.case_notes(rows)
+noted = svc.case_notes(rows)
 if noted:
     st.subheader("Notes")
     st.caption(
@@ -91,7 +75,7 @@ if noted:
         [{"case": c["case"], "notes": " / ".join(c["notes"])} for c in noted], hide_index=True, width="stretch"
     )
 
-key = R.summarize_key_metrics(rows)
+key = svc.summarize_key_metrics(rows)
 if key:
     st.subheader("Key metrics (mean ± std)")
     st.dataframe(
@@ -110,9 +94,9 @@ if key:
         width="stretch",
     )
 with st.expander("Every metric, all labels (mean ± std)"):
-    st.dataframe(R.summarize_metrics(rows), hide_index=True, width="stretch")
+    st.dataframe(svc.summarize_metrics(rows), hide_index=True, width="stretch")
 
-figures = R.build_figures(rows)
+figures = svc.build_figures(rows)
 if figures:
     st.subheader("Figures")
     left, right = st.columns(2)
@@ -125,11 +109,11 @@ if figures:
                 fig.update_yaxes(exponentformat="e")
                 st.plotly_chart(fig, width="stretch", key=f"batch_fig_{name}")
 
-report_path = out / REPORT_FILE
+report_path = out / svc.REPORT_FILE
 if report_path.is_file():
     st.download_button(
-        f"Download {REPORT_FILE} (self-contained, opens offline)",
+        f"Download {svc.REPORT_FILE} (self-contained, opens offline)",
         report_path.read_bytes(),
-        file_name=f"{out.name}_{REPORT_FILE}",
+        file_name=f"{out.name}_{svc.REPORT_FILE}",
         mime="text/html",
     )

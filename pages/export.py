@@ -4,16 +4,13 @@ import streamlit as st
 
 import app_services as svc
 import app_state as S
-from meshsmooth.core.errors import MeshsmoothError
-from meshsmooth.core.naming import output_filename
-from meshsmooth.pipeline import placement_record
 
 S.init_state()
 st.title("Export")
 
 try:
     volume, schema_key, selection, pairs, notes, settings = svc.current_pairs(st.session_state)
-except MeshsmoothError as exc:
+except svc.MeshsmoothError as exc:
     st.error(str(exc))
     st.stop()
 
@@ -39,7 +36,7 @@ c2.radio(
 )
 fmt = st.session_state[S.EXPORT_FORMAT]
 frame = st.session_state[S.EXPORT_FRAME]
-mime = {"stl": "model/stl", "obj": "model/obj", "ply": "application/octet-stream"}[fmt]
+mime = svc.MIME_TYPES[fmt]
 
 method, iterations, params, multilabel, min_voxels = settings
 st.caption(f"Full-resolution smoothed meshes of {volume.name} ({method}, {iterations} iterations), world mm, {frame}.")
@@ -48,7 +45,7 @@ for warning in volume.meta.get("warnings", ()):
     st.warning(warning)
 try:
     for name, (_orig, smoothed) in pairs.items():
-        fname = output_filename(volume.name, name, fmt)
+        fname = svc.output_filename(volume.name, name, fmt)
         cols = st.columns([2, 1, 1])
         cols[0].markdown(f"**{name}** · {smoothed.n_vertices:,} vertices, {smoothed.n_faces:,} triangles")
         cols[1].download_button(
@@ -60,21 +57,8 @@ try:
             on_click="ignore",
             help=fname,
         )
-    record = {
-        "case": volume.name,
-        "schema": schema_key,
-        "settings": {
-            "method": method,
-            "iterations": iterations,
-            "params": dict(params),
-            "multilabel": multilabel,
-            "min_component_voxels": min_voxels,
-        },
-        # Which header transform placed the voxels, as in the CLI's metrics.json.
-        "volume": {**placement_record(volume), "threshold": volume.meta.get("threshold")},
-        "meshes": {},
-        "notes": list(volume.meta.get("warnings", ())) + list(notes),
-    }
+    # Which header transform placed the voxels, as in the CLI's metrics.json.
+    record = svc.export_record(volume, schema_key, settings, notes)
     if st.toggle(
         "Include metrics.json in the zip (measures every mesh)", key=S.EXPORT_METRICS, persist_state=S.PERSIST
     ):
@@ -86,10 +70,10 @@ try:
         "Download all as zip",
         type="primary",
         data=svc.zip_bytes(volume.name, {n: p[1] for n, p in pairs.items()}, fmt, frame, record),
-        file_name=output_filename(volume.name, "meshes", "zip"),
+        file_name=svc.output_filename(volume.name, "meshes", "zip"),
         mime="application/zip",
         key=S.download_key("zip"),
         on_click="ignore",
     )
-except MeshsmoothError as exc:
+except svc.MeshsmoothError as exc:
     st.error(str(exc))

@@ -4,8 +4,6 @@ import streamlit as st
 
 import app_services as svc
 import app_state as S
-from meshsmooth.core.labels import SCHEMAS
-from meshsmooth.io.nifti_transforms import AFFINE_CHOICES
 
 S.init_state()
 
@@ -39,7 +37,7 @@ with right:
 
 
 def _threshold_options():
-    """Reading an upload as a probability map / soft mask (meshsmooth.io.nifti's threshold)."""
+    """Reading an upload as a probability map / soft mask (``load_labels``'s threshold)."""
     left, right = st.columns(2, vertical_alignment="center")
     left.checkbox(
         "Read as a probability map",
@@ -60,7 +58,7 @@ def _threshold_options():
 
 
 def _affine_menu(choices, format_func=str):
-    """Which header transform places the voxels (meshsmooth.io.nifti_transforms)."""
+    """Which header transform places the voxels (``load_labels``'s affine)."""
     st.selectbox(
         "Voxel placement (affine)",
         list(choices),
@@ -76,16 +74,14 @@ volume, error = svc.load_current(st.session_state)
 uploaded = st.session_state[S.SOURCE] == S.UPLOAD
 if error:
     st.session_state[S.UPLOAD_ERROR] = error
-    from meshsmooth.core.naming import sanitize_name
-
     # The raw upload name could hold paths or markdown: show only its sanitised form.
-    which = sanitize_name(st.session_state.get(S.UPLOAD_NAME) or "", default="the file")
+    which = svc.upload_display_name(st.session_state.get(S.UPLOAD_NAME))
     st.error(f"Could not load {which}: {error}")
     if uploaded and ("not an integer label map" in error or st.session_state[S.USE_THRESHOLD]):
         _threshold_options()
     if uploaded and ("affine=" in error or st.session_state[S.AFFINE] != "auto"):
         # The message names the transforms this file offers.
-        _affine_menu(AFFINE_CHOICES)
+        _affine_menu(svc.AFFINE_CHOICES)
     st.stop()
 
 source = "upload" if uploaded else "built-in sample"
@@ -109,13 +105,12 @@ if (placement := svc.placement_caption(volume)) is not None:
 if volume.meta.get("warnings") or st.session_state[S.AFFINE] != "auto":
     _affine_menu(volume.meta.get("affine_choices", ["auto"]), lambda c: svc.affine_label(volume, c))
 
-options = ["auto"] + list(SCHEMAS)
 st.selectbox(
     "Label schema",
-    options,
+    svc.schema_choices(),
     key=S.SCHEMA_OVERRIDE,
     persist_state=S.PERSIST,
-    format_func=lambda k: "detect automatically" if k == "auto" else SCHEMAS[k].title,
+    format_func=svc.schema_choice_label,
     help="How label values are named, and which composite regions exist.",
 )
 detection = svc.detect(volume, st.session_state[S.SCHEMA_OVERRIDE])
@@ -123,14 +118,7 @@ st.caption(f"Schema: **{detection.schema.title}** ({detection.reason}).")
 
 digest = svc.volume_digest(volume)
 rows = svc.label_rows(digest, detection.schema.key, volume)
-table = {
-    "name": [r["name"] for r in rows],
-    "kind": [r["kind"] for r in rows],
-    "labels": [", ".join(str(v) for v in r["labels"]) for r in rows],
-    "voxels": [r["voxels"] for r in rows],
-    "volume (mL)": [round(r["volume_ml"], 3) for r in rows],
-    "components": [r["components"] for r in rows],
-}
+table = svc.label_table_columns(rows)
 tcol, icol = st.columns([3, 2])
 with tcol:
     st.markdown("**Labels and composite regions**")

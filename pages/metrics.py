@@ -1,12 +1,9 @@
 """Metrics page: before / after table per mesh, quality histograms, convergence of the smoothers."""
 
-import numpy as np
 import streamlit as st
 
 import app_services as svc
 import app_state as S
-from meshsmooth import viz
-from meshsmooth.core.errors import MeshsmoothError
 
 S.init_state()
 st.title("Metrics")
@@ -21,7 +18,7 @@ try:
             key = svc.mesh_key(volume, schema_key, name, multilabel, selection, settings[4])
             all_metrics[name] = svc.metrics(key, settings, orig, smoothed)
         status.update(label="Metrics ready", state="complete")
-except MeshsmoothError as exc:
+except svc.MeshsmoothError as exc:
     st.error(str(exc))
     st.stop()
 
@@ -47,32 +44,12 @@ orig, smoothed = pairs[name]
 dist = svc.distributions(
     svc.mesh_key(volume, schema_key, name, multilabel, selection, settings[4]), settings, orig, smoothed
 )
+ar_fig, curvature_fig = svc.distribution_figures(dist)
 c1, c2 = st.columns(2)
 with c1:
-    ar_fig = viz.build_histogram_figure(
-        {"before": dist["before"]["aspect_ratio"], "after": dist["after"]["aspect_ratio"]},
-        title="Triangle aspect ratio (1 = equilateral)",
-        x_title="aspect ratio",
-        range_=(
-            1.0,
-            float(
-                np.nanpercentile(np.concatenate([dist["before"]["aspect_ratio"], dist["after"]["aspect_ratio"]]), 99.5)
-            ),
-        ),
-    )
-    # Log density: a voxel-boundary surface has one aspect ratio (a single spike) that would flatten
-    # the smoothed distribution on a linear axis.
-    ar_fig.update_yaxes(type="log", title_text="density (log)")
     st.plotly_chart(ar_fig, key="hist_ar")
 with c2:
-    st.plotly_chart(
-        viz.build_histogram_figure(
-            {"before": dist["before"]["mean_curvature"], "after": dist["after"]["mean_curvature"]},
-            title="Mean curvature",
-            x_title="mean curvature (1/mm)",
-        ),
-        key="hist_h",
-    )
+    st.plotly_chart(curvature_fig, key="hist_h")
 
 st.subheader("Convergence: Laplacian vs Taubin")
 specs = svc.method_specs()
@@ -82,7 +59,7 @@ if st.toggle("Compute convergence curves (default parameters)", key=S.CONVERGENC
         curves = svc.convergence(
             svc.mesh_key(volume, schema_key, name, multilabel, selection, settings[4]), methods, 60, 5, orig
         )
-    st.plotly_chart(viz.build_convergence_figure(curves), key="convergence")
+    st.plotly_chart(svc.convergence_figure(curves), key="convergence")
     surface = "voxel-boundary (conforming) surface" if multilabel else "marching-cubes surface"
     st.caption(
         f"{name}: each method on its own from the unsmoothed {surface}, default parameters. "

@@ -4,7 +4,6 @@ import streamlit as st
 
 import app_services as svc
 import app_state as S
-from meshsmooth.core.errors import MeshsmoothError
 
 S.init_state()
 st.title("Smooth")
@@ -50,7 +49,7 @@ with controls:
         disabled=not ml_ok,
         help="One surface for all selected labels: shared interfaces move together, no gaps or overlaps between labels."
         if ml_ok
-        else "meshsmooth.multilabel.surface is not available.",
+        else "Conforming multi-label surfaces are not available.",
     )
     if st.session_state[S.MULTILABEL] and ml_ok:
         st.number_input(
@@ -179,7 +178,7 @@ try:
         multilabel=multilabel,
         min_component_voxels=min_voxels,
     )
-except MeshsmoothError as exc:
+except svc.MeshsmoothError as exc:
     with preview:
         st.error(str(exc))
     st.stop()

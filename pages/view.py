@@ -4,15 +4,13 @@ import streamlit as st
 
 import app_services as svc
 import app_state as S
-from meshsmooth import viz
-from meshsmooth.core.errors import MeshsmoothError
 
 S.init_state()
 st.title("View")
 
 try:
     volume, schema_key, selection, pairs, notes, settings = svc.current_pairs(st.session_state)
-except MeshsmoothError as exc:
+except svc.MeshsmoothError as exc:
     st.error(str(exc))
     st.stop()
 multilabel = settings[3]
@@ -26,7 +24,7 @@ mode_names = {
 top = st.columns([2, 1, 1])
 top[0].radio(
     "Colour by",
-    list(viz.COLOR_MODES),
+    list(svc.COLOR_MODES),
     key=S.COLOR_MODE,
     persist_state=S.PERSIST,
     horizontal=True,
@@ -50,15 +48,15 @@ top[2].selectbox(
 with st.expander("Lighting and display"):
     cols = st.columns(5)
     lighting = {}
-    for col, (name, value) in zip(cols, viz.DEFAULT_LIGHTING.items()):
+    for col, (name, value) in zip(cols, svc.DEFAULT_LIGHTING.items()):
         key = S.light_key(name)
         S.ensure_default(key, float(value))
-        lo, hi = viz.LIGHTING_RANGES[name]
+        lo, hi = svc.LIGHTING_RANGES[name]
         col.slider(name, float(lo), float(hi), key=key, persist_state=S.PERSIST, step=0.05)
         lighting[name] = float(st.session_state[key])
     pcols = st.columns(4)
     light_position = {}
-    for col, (axis, value) in zip(pcols, viz.DEFAULT_LIGHT_POSITION.items()):
+    for col, (axis, value) in zip(pcols, svc.DEFAULT_LIGHT_POSITION.items()):
         key = S.light_pos_key(axis)
         S.ensure_default(key, float(value))
         col.slider(
@@ -98,7 +96,7 @@ try:
         height=600,
         min_component_voxels=settings[4],
     )
-except MeshsmoothError as exc:
+except svc.MeshsmoothError as exc:
     st.error(str(exc))
     st.stop()
 svc.show_figure(fig, revision, key="view_view", renderer=st.session_state[S.RENDERER], height=600)

@@ -568,7 +568,7 @@ def test_app_error_shows_the_sanitised_upload_name():
 APP_FILES = (
     [
         "app.py",
-        "app_services.py",
+        *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "app_services").glob("*.py")),
         "app_state.py",
         *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "pages").glob("*.py")),
     ]
@@ -582,9 +582,9 @@ def test_every_app_cache_has_max_entries_and_ttl():
         pytest.skip("the app is not in this tree")
     from streamlit.runtime.caching.cache_utils import CachedFunc
 
-    import app_services
+    from app_services import cache
 
-    cached = {n: f for n, f in vars(app_services).items() if isinstance(f, CachedFunc)}
+    cached = {n: f for n, f in vars(cache).items() if isinstance(f, CachedFunc)}
     assert len(cached) >= 5
     for name, f in cached.items():
         assert f._info.max_entries is not None and f._info.max_entries <= 64, name
@@ -772,9 +772,9 @@ def test_upload_cache_evicts_beyond_max_entries():
         pytest.skip("the app is not in this tree")
     import hashlib
 
-    import app_services
+    from app_services import cache
 
-    f = app_services._load_upload
+    f = cache.load_upload
     f.clear()
     n_max = f._info.max_entries
     for i in range(n_max + 3):

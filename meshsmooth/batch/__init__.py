@@ -4,11 +4,20 @@
 ``report.html`` (:mod:`.report`).
 """
 
-from meshsmooth.batch.report import write_report
+from meshsmooth.batch.report import (
+    CRITERIA,
+    build_figures,
+    case_notes,
+    evaluate_cases,
+    summarize_key_metrics,
+    summarize_metrics,
+    write_report,
+)
 from meshsmooth.batch.results import (
     ID_COLUMNS,
     RESULTS_FILE,
     TIMING_PREFIX,
+    dump_json,
     flatten_record,
     is_timing_column,
     read_results,
@@ -46,4 +55,11 @@ __all__ = [
     "read_results",
     "is_timing_column",
     "write_report",
+    "dump_json",
+    "CRITERIA",
+    "evaluate_cases",
+    "case_notes",
+    "summarize_metrics",
+    "summarize_key_metrics",
+    "build_figures",
 ]

@@ -7,7 +7,13 @@ junction-aware smoothing (:mod:`.smooth`), per-component volume constraints
 (:mod:`.measure`) and the per-label and per-region meshes (:mod:`.pipeline`).
 """
 
-from meshsmooth.multilabel.pipeline import MultiLabelRegions, extract_multilabel_regions, multilabel_pipeline
+from meshsmooth.multilabel.pipeline import (
+    _TAUBIN_METHODS,
+    MultiLabelRegions,
+    extract_multilabel_regions,
+    multilabel_pipeline,
+    smooth_multilabel_regions,
+)
 from meshsmooth.multilabel.smooth import smooth_multilabel
 from meshsmooth.multilabel.surface import (
     MultiLabelSurface,
@@ -23,6 +29,11 @@ __all__ = [
     "multilabel_pipeline",
     "MultiLabelRegions",
     "extract_multilabel_regions",
+    "smooth_multilabel_regions",
+    "MULTILABEL_METHODS",
     "compute_component_volumes",
     "drop_small_components",
 ]
+
+#: Smoothers the conforming multi-label surface supports (junction-aware Taubin).
+MULTILABEL_METHODS = _TAUBIN_METHODS
