@@ -451,6 +451,11 @@ def stress_map(level: float = 4, source: str = "synthetic", *, scale: float = 1.
     return StressMap(name, lab, affine, source, level=level, scale=float(scale), seed=int(seed), meta=info)
 
 
+#: Faces of the conforming surface at scale 1 about ``a + b * level``: ``{source: (a, b)}``, the
+#: first guess of :func:`map_with_faces` (which then measures).
+BASE_FACES = {"synthetic": (122_000, 37_000)}
+
+
 def map_with_faces(
     level: float, faces: int, source: str = "synthetic", *, seed: int = 0, tolerance: float = 0.05, max_tries: int = 5
 ) -> StressMap:
@@ -462,7 +467,8 @@ def map_with_faces(
     """
     if faces <= 0:
         raise ValueError(f"faces must be > 0, got {faces!r}")
-    scale, best = 1.0, None
+    base = BASE_FACES.get(source, BASE_FACES["synthetic"])
+    scale, best = math.sqrt(faces / (base[0] + base[1] * level)), None
     for _ in range(max_tries):
         m = stress_map(level, source, scale=scale, seed=seed)
         got = m.n_faces()
