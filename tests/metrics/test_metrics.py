@@ -208,12 +208,13 @@ def test_invalid_inputs_and_inputs_untouched():
 
 def test_without_numba_results_match(monkeypatch):
     """With numba absent, every metric falls back to NumPy and agrees to 1e-5 relative."""
+    import meshsmooth.core.compiled as compiled
     import meshsmooth.metrics.quality as quality
 
     ref = sphere_mesh(sub=3, sigma=0.1, seed=4)
     m = sphere_mesh(sub=3, sigma=0.03, seed=5)
     with_numba = measure(m, reference=ref, self_intersections=True)
-    monkeypatch.setattr(quality, "numba_available", lambda: False)
+    monkeypatch.setattr(compiled, "numba_available", lambda: False)
     with pytest.raises(ParameterError, match="numba is not installed"):
         quality.compute_face_geometry(m.vertices, m.faces, backend="numba")
     without = measure(m, reference=ref, self_intersections=True)
