@@ -9,6 +9,8 @@ crossing), and through the pipeline's defaults.
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pytest
 
@@ -245,7 +247,6 @@ def test_corners_move_on_the_first_region_whose_surface_is_a_disk_there(three_co
 
 
 def test_free_corners_make_the_region_smoother_and_keep_every_volume(three_core, monkeypatch):
-    import meshsmooth.multilabel.smooth as ms
 
     lab, s = three_core
     aware = smooth_multilabel(s, regions=THREE_CORE)
@@ -254,8 +255,12 @@ def test_free_corners_make_the_region_smoother_and_keep_every_volume(three_core,
     assert aware.meta["smoothing"]["region_free_corners"] == np.count_nonzero(free)
     # The same with every corner held (the rule before corners moved), from a fresh
     # topology (the sheets are cached with it).
-    monkeypatch.setattr(ms, "_corner_regions", lambda *a: np.full(len(a[2]), -1, np.int64))
-    monkeypatch.setattr(ms, "_TOPOLOGY_CACHE", type(ms._TOPOLOGY_CACHE)())
+    monkeypatch.setattr(
+        importlib.import_module("meshsmooth.multilabel.regions"),
+        "_corner_regions",
+        lambda *a: np.full(len(a[2]), -1, np.int64),
+    )
+    monkeypatch.setattr(importlib.import_module("meshsmooth.multilabel.topology"), "_TOPOLOGY_CACHE", {})
     held = smooth_multilabel(s, regions=THREE_CORE)
     still = smooth_multilabel(s, regions=THREE_CORE, preserve_volume=False)
     monkeypatch.undo()
@@ -419,11 +424,10 @@ def test_sliding_the_split_curves_lowers_every_spread_and_keeps_every_volume(rim
     that surface (``_slide_split_curves``). Measured sigma (1/mm) without -> with: the
     rim (label 4) 0.506 -> 0.469, the core 0.582 -> 0.552, the shell 0.397 -> 0.372,
     the specks 0.496 -> 0.447."""
-    import meshsmooth.multilabel.smooth as ms
 
     lab, s = rim
     slid = smooth_multilabel(s, regions=RIM_REGIONS)
-    monkeypatch.setattr(ms, "_SLIDE_STEPS", 0)
+    monkeypatch.setattr(importlib.import_module("meshsmooth.multilabel.slides"), "_SLIDE_STEPS", 0)
     held = smooth_multilabel(s, regions=RIM_REGIONS)
     monkeypatch.undo()
     for vals in ([4], [1, 3, 4], [2], [3]):
