@@ -62,7 +62,7 @@ _LAZY = {
     "load_mesh": "io.mesh_readers",
     "repair_mesh": "io.mesh_readers",
     "run_batch": "batch.runner",
-    "find_label_maps": "batch.runner",
+    "find_label_maps": "batch.discovery",
     "write_report": "batch.report",
 }
 

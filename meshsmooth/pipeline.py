@@ -167,8 +167,6 @@ def run_pipeline(
     if sch.key == "generic" and not detection.overridden:
         notes.append(detection.reason)
 
-    items = {}
-    n = len(sel)
     if multilabel:
         report(0.05, "building the conforming multi-label surface")
         t = time.perf_counter()
@@ -184,45 +182,10 @@ def run_pipeline(
         notes.extend(ml_notes)
         timings["surface_and_smoothing"] = time.perf_counter() - t
     else:
-        report(0.05, "extracting surfaces")
-        t = time.perf_counter()
-        originals = extract_surfaces(volume, sel, schema=sch)
-        timings["surface"] = time.perf_counter() - t
-        t = time.perf_counter()
-        pairs = {}
-        smoothed_by_labels = {}
-        for i, (name, mesh) in enumerate(originals.items()):
-            report(0.1 + 0.5 * i / max(n, 1), f"smoothing {name} ({method}, {iterations} iterations)")
-            key = frozenset(sel[name])
-            if key in smoothed_by_labels:
-                # The same labels give the same surface (extract_surfaces copied it): copy its result.
-                pairs[name] = (mesh, copy_mesh(smoothed_by_labels[key], name=name))
-                continue
-            extra = {}
-            if method == "label_aware_taubin" and "vertex_labels" not in params:
-                # Each vertex takes the label of the nearest voxel of this surface's labels.
-                extra["vertex_labels"] = vertex_labels_from_volume(mesh.vertices, volume, labels=sel[name])
-            v = smooth(mesh.vertices, mesh.faces, method=method, iterations=iterations, **params, **extra)
-            pairs[name] = (
-                mesh,
-                mesh.with_vertices(v, smoothing={"method": method, "iterations": iterations, **params}),
-            )
-            smoothed_by_labels[key] = pairs[name][1]
-        timings["smoothing"] = time.perf_counter() - t
+        pairs = _smooth_separately(volume, sel, sch, method, iterations, params, report, timings)
 
     t = time.perf_counter()
-    # The same labels give the same meshes (a region of one label): measured once.
-    labels_of = {name: list(sel.get(name, orig.meta.get("labels", []))) for name, (orig, _) in pairs.items()}
-    jobs = {}
-    for name, (orig, smoothed) in pairs.items():
-        key = frozenset(labels_of[name])
-        if key not in jobs:
-            # extract_surfaces computed the topology of these very faces a moment ago.
-            jobs[key] = (name, orig, smoothed, orig.meta.get("topology") if not multilabel else None)
-    measured = _measure_pairs(jobs, lambda i, name: report(0.6 + 0.4 * i / max(len(jobs), 1), f"measuring {name}"))
-    for name, (orig, smoothed) in pairs.items():
-        before, after = (dict(m) for m in measured[frozenset(labels_of[name])])
-        items[name] = PipelineItem(name, labels_of[name], orig, smoothed, {"before": before, "after": after})
+    items = _measure_items(pairs, sel, multilabel, report)
     timings["metrics"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     report(1.0, "done")
@@ -246,6 +209,57 @@ def run_pipeline(
         timings=timings,
         notes=notes,
     )
+
+
+def _smooth_separately(volume, sel, sch, method, iterations, params, report, timings) -> dict:
+    """Separate surfaces of every selected item, each smoothed on its own: name ->
+    (original, smoothed). Items of the same labels share one smoothing (their
+    surfaces are copies). Adds the ``surface`` and ``smoothing`` seconds to ``timings``."""
+    report(0.05, "extracting surfaces")
+    t = time.perf_counter()
+    originals = extract_surfaces(volume, sel, schema=sch)
+    timings["surface"] = time.perf_counter() - t
+    t = time.perf_counter()
+    n = len(sel)
+    pairs = {}
+    smoothed_by_labels = {}
+    for i, (name, mesh) in enumerate(originals.items()):
+        report(0.1 + 0.5 * i / max(n, 1), f"smoothing {name} ({method}, {iterations} iterations)")
+        key = frozenset(sel[name])
+        if key in smoothed_by_labels:
+            # The same labels give the same surface (extract_surfaces copied it): copy its result.
+            pairs[name] = (mesh, copy_mesh(smoothed_by_labels[key], name=name))
+            continue
+        extra = {}
+        if method == "label_aware_taubin" and "vertex_labels" not in params:
+            # Each vertex takes the label of the nearest voxel of this surface's labels.
+            extra["vertex_labels"] = vertex_labels_from_volume(mesh.vertices, volume, labels=sel[name])
+        v = smooth(mesh.vertices, mesh.faces, method=method, iterations=iterations, **params, **extra)
+        pairs[name] = (
+            mesh,
+            mesh.with_vertices(v, smoothing={"method": method, "iterations": iterations, **params}),
+        )
+        smoothed_by_labels[key] = pairs[name][1]
+    timings["smoothing"] = time.perf_counter() - t
+    return pairs
+
+
+def _measure_items(pairs: dict, sel: dict, multilabel: bool, report) -> dict:
+    """:class:`PipelineItem` of every (original, smoothed) pair, its metrics before and
+    after. The same labels give the same meshes (a region of one label): measured once."""
+    labels_of = {name: list(sel.get(name, orig.meta.get("labels", []))) for name, (orig, _) in pairs.items()}
+    jobs = {}
+    for name, (orig, smoothed) in pairs.items():
+        key = frozenset(labels_of[name])
+        if key not in jobs:
+            # extract_surfaces computed the topology of these very faces a moment ago.
+            jobs[key] = (name, orig, smoothed, orig.meta.get("topology") if not multilabel else None)
+    measured = _measure_pairs(jobs, lambda i, name: report(0.6 + 0.4 * i / max(len(jobs), 1), f"measuring {name}"))
+    items = {}
+    for name, (orig, smoothed) in pairs.items():
+        before, after = (dict(m) for m in measured[frozenset(labels_of[name])])
+        items[name] = PipelineItem(name, labels_of[name], orig, smoothed, {"before": before, "after": after})
+    return items
 
 
 def _measure_pairs(jobs: dict, report) -> dict:

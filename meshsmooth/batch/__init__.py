@@ -4,6 +4,7 @@
 ``report.html`` (:mod:`.report`).
 """
 
+from meshsmooth.batch.discovery import BatchCase, find_label_maps, hash_file
 from meshsmooth.batch.report import (
     CRITERIA,
     build_figures,
@@ -27,11 +28,8 @@ from meshsmooth.batch.runner import (
     ERROR_FILE,
     METRICS_FILE,
     REPORT_FILE,
-    BatchCase,
     BatchSettings,
     BatchSummary,
-    find_label_maps,
-    hash_file,
     process_case,
     run_batch,
 )

@@ -1,8 +1,9 @@
 """Dataset-scale batch processing: every label map of a folder, on a local pool or Dask.
 
 ``run_batch(input_dir, out_dir)`` finds the label maps under ``input_dir``
-(:func:`find_label_maps`), runs :func:`meshsmooth.pipeline.run_pipeline` on each
-(:func:`process_case`) and writes, per case, ``<out_dir>/<case>/`` with the
+(:func:`meshsmooth.batch.discovery.find_label_maps`), runs
+:func:`meshsmooth.pipeline.run_pipeline` on each (:func:`process_case`) and
+writes, per case, ``<out_dir>/<case>/`` with the
 smoothed meshes and a ``metrics.json`` record; then ``results.csv`` (one row per
 case and label, flat columns) and ``report.html`` (:mod:`meshsmooth.batch.report`).
 
@@ -40,7 +41,6 @@ import contextlib
 import hashlib
 import json
 import os
-import re
 import socket
 import sys
 import time
@@ -49,6 +49,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from meshsmooth import __version__
+from meshsmooth.batch.discovery import BatchCase, find_label_maps, hash_file
 from meshsmooth.batch.report import write_report
 from meshsmooth.batch.results import (
     RESULTS_FILE,
@@ -60,8 +61,7 @@ from meshsmooth.batch.results import (
     write_atomic,
     write_results,
 )
-from meshsmooth.core.errors import InputFileError, ParameterError
-from meshsmooth.core.naming import case_name_from_filename, sanitize_name
+from meshsmooth.core.errors import ParameterError
 from meshsmooth.io.nifti import load_labels
 from meshsmooth.io.nifti_transforms import AFFINE_CHOICES
 from meshsmooth.metrics.quality import compute_signed_volume
@@ -69,11 +69,8 @@ from meshsmooth.pipeline import run_pipeline, write_outputs
 from meshsmooth.warmup import warm_up_on_first_compile
 
 __all__ = [
-    "BatchCase",
     "BatchSettings",
     "BatchSummary",
-    "find_label_maps",
-    "hash_file",
     "process_case",
     "run_batch",
     "is_terminal",
@@ -98,157 +95,6 @@ METRICS_FILE = "metrics.json"
 ERROR_FILE = "error.json"
 REPORT_FILE = "report.html"
 MESH_FORMATS = ("obj", "stl", "ply")
-
-_NIFTI_RE = re.compile(r"\.nii(\.gz)?$", re.IGNORECASE)
-# Last token of a file stem (after '-', '_' or '.') or the whole stem.
-_SEG_TOKENS = {"seg", "segmentation", "otmulticlass", "labels", "label", "aseg", "gt", "ot"}
-_IMAGE_TOKENS = {
-    "t1",
-    "t1ce",
-    "t1c",
-    "t1n",
-    "t1gd",
-    "t1w",
-    "t2",
-    "t2w",
-    "t2f",
-    "flair",
-    "pd",
-    "dwi",
-    "adc",
-    "bold",
-    "brainmask",
-    "mask",
-    "brain",
-}
-
-
-# --------------------------------------------------------------------------- discovery
-
-
-@dataclass(frozen=True)
-class BatchCase:
-    """One label map of a batch.
-
-    Parameters
-    ----------
-    name : str
-        Case name (sanitised; unique within the batch); names the output folder.
-    path : str
-        Absolute path of the label map.
-    relpath : str
-        Path relative to the input folder (``/``-separated), shown in the results.
-    """
-
-    name: str
-    path: str
-    relpath: str
-
-
-def _stem_tokens(filename: str) -> tuple[str, list[str]]:
-    stem = _NIFTI_RE.sub("", filename)
-    return stem, [t for t in re.split(r"[-_.]", stem.lower()) if t]
-
-
-def _kind_of(filename: str) -> str:
-    """'seg', 'image' or 'other' from a NIfTI file name (BraTS naming understood)."""
-    stem, tokens = _stem_tokens(filename)
-    if stem.lower() in _SEG_TOKENS or (tokens and tokens[-1] in _SEG_TOKENS):
-        return "seg"
-    if stem.lower() in _IMAGE_TOKENS or (tokens and tokens[-1] in _IMAGE_TOKENS):
-        return "image"
-    return "other"
-
-
-def _case_name_of(path: Path, kind: str) -> str:
-    stem, tokens = _stem_tokens(path.name)
-    if kind == "seg":
-        if stem.lower() in _SEG_TOKENS:
-            # <case>/OTMultiClass.nii.gz, <case>/seg.nii.gz: the folder names the case.
-            return sanitize_name(path.parent.name, default="case")
-        # BraTS2021_00000_seg, BraTS-GLI-00000-000-seg: drop the trailing token.
-        return sanitize_name(re.sub(r"[-_.][^-_.]+$", "", stem), default="case")
-    return case_name_from_filename(path.name)
-
-
-def find_label_maps(input_dir) -> list[BatchCase]:
-    """Find every label map under ``input_dir`` (recursively), one :class:`BatchCase` each.
-
-    Files ending ``.nii`` or ``.nii.gz`` are considered. In a folder that holds a
-    segmentation (``*-seg.nii.gz``, ``*_seg.nii.gz``, ``OTMultiClass.nii.gz``,
-    ``seg.nii.gz``...), only the segmentations are taken; image modalities and
-    masks (``t1``, ``t1ce``, ``t2``, ``flair``, ``t1n``, ``t2w``, ``brainmask``...)
-    are never taken. Any other NIfTI file is taken as a label map.
-
-    Case names come from the file (``BraTS2021_00000_seg.nii.gz`` ->
-    ``BraTS2021_00000``) or, for a generic name such as ``OTMultiClass.nii.gz``,
-    from its folder. Names that would collide are made unique by prefixing their
-    relative folder path (joined with ``__``).
-
-    Parameters
-    ----------
-    input_dir : str or os.PathLike
-        Folder to search.
-
-    Returns
-    -------
-    list of BatchCase
-        Sorted by case name.
-
-    Raises
-    ------
-    InputFileError
-        ``input_dir`` is not a folder, or it holds no label map.
-    """
-    root = Path(input_dir)
-    if not root.is_dir():
-        raise InputFileError(f"batch input {root} is not a folder; expected a folder of .nii/.nii.gz label maps")
-    root = root.resolve()
-    by_folder: dict[Path, list[Path]] = {}
-    for p in root.rglob("*"):
-        if _NIFTI_RE.search(p.name) and p.is_file() and not p.name.startswith("."):
-            by_folder.setdefault(p.parent, []).append(p)
-    picked: list[tuple[Path, str]] = []
-    for folder in sorted(by_folder):
-        files = sorted(by_folder[folder])
-        kinds = {f: _kind_of(f.name) for f in files}
-        segs = [f for f in files if kinds[f] == "seg"]
-        chosen = segs if segs else [f for f in files if kinds[f] == "other"]
-        picked.extend((f, kinds[f]) for f in chosen)
-    if not picked:
-        raise InputFileError(
-            f"no label maps found under {root}: expected *.nii or *.nii.gz segmentations "
-            "(image modalities such as t1/t2/flair are not label maps)"
-        )
-    names = [_case_name_of(p, k) for p, k in picked]
-    counts: dict[str, int] = {}
-    for n in names:
-        counts[n] = counts.get(n, 0) + 1
-    cases = []
-    for (p, _), n in zip(picked, names):
-        rel = p.relative_to(root).as_posix()
-        if counts[n] > 1:
-            parts = [sanitize_name(x) for x in Path(rel).parent.parts]
-            n = "__".join(parts + [case_name_from_filename(p.name)]) if parts else case_name_from_filename(p.name)
-        cases.append(BatchCase(name=n, path=str(p), relpath=rel))
-    seen = set()
-    for c in cases:
-        if c.name in seen:  # still colliding (e.g. a.nii and a.nii.gz side by side)
-            raise InputFileError(f"two label maps under {root} give the same case name {c.name!r}; rename one")
-        seen.add(c.name)
-    return sorted(cases, key=lambda c: c.name)
-
-
-def hash_file(path, *, chunk: int = 1 << 20) -> str:
-    """SHA-256 hex digest of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while True:
-            b = fh.read(chunk)
-            if not b:
-                break
-            h.update(b)
-    return h.hexdigest()
 
 
 # --------------------------------------------------------------------------- settings
@@ -358,9 +204,6 @@ class BatchSettings:
         return list(self.selection)
 
 
-# --------------------------------------------------------------------------- atomic files
-
-
 # --------------------------------------------------------------------------- one case
 
 
@@ -428,6 +271,29 @@ def _one_numba_thread():
         numba.set_num_threads(prev)
 
 
+def _case_rows(case: BatchCase, result, volume) -> list:
+    """One flat results row per label or region of a finished pipeline ``result``
+    (sorted by name): identity columns, mesh columns and every metric."""
+    rows = []
+    for label, item in sorted(result.items.items()):
+        row = {
+            "case": case.name,
+            "label": str(label),
+            "status": "ok",
+            "error_type": "",
+            "error_message": "",
+            "input": case.relpath,
+        }
+        row.update(_mesh_columns(item))
+        row.update(flatten_record(dict(item.metrics or {})))
+        # What the run's notes say (where 3D Slicer would place the voxels elsewhere,
+        # dropped components...), and the header transform used, to filter a cohort by.
+        row["case.notes"] = json.dumps(list(result.notes))
+        row["case.affine_source"] = volume.meta.get("affine_source")
+        rows.append(row)
+    return rows
+
+
 def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha256: str | None = None) -> dict:
     """Run the pipeline on one case and write its folder; never raises for a bad case.
 
@@ -475,23 +341,7 @@ def process_case(case: BatchCase, out_dir, settings: BatchSettings, *, input_sha
         written = write_outputs(result, case_dir, fmt=settings.fmt, frame=settings.frame)
         files = sorted(p.name for p in written if p.name != METRICS_FILE)
         t3 = time.perf_counter()
-        rows = []
-        for label, item in sorted(result.items.items()):
-            row = {
-                "case": case.name,
-                "label": str(label),
-                "status": "ok",
-                "error_type": "",
-                "error_message": "",
-                "input": case.relpath,
-            }
-            row.update(_mesh_columns(item))
-            row.update(flatten_record(dict(item.metrics or {})))
-            # What the run's notes say (where 3D Slicer would place the voxels elsewhere,
-            # dropped components...), and the header transform used, to filter a cohort by.
-            row["case.notes"] = json.dumps(list(result.notes))
-            row["case.affine_source"] = volume.meta.get("affine_source")
-            rows.append(row)
+        rows = _case_rows(case, result, volume)
         timing = {"load_s": t1 - t0, "pipeline_s": t2 - t1, "write_s": t3 - t2, "total_s": time.perf_counter() - t0}
         step_times = {TIMING_PREFIX + "case_" + k: v for k, v in timing.items()}
         step_times.update(
@@ -541,9 +391,6 @@ def _finished_record(case: BatchCase, out_dir: Path, settings_hash: str, sha: st
     ):
         return rec
     return None
-
-
-# --------------------------------------------------------------------------- results table
 
 
 # --------------------------------------------------------------------------- the batch
@@ -686,6 +533,42 @@ def _run_dask(todo, out_dir, settings, scheduler, on_done):
             client.close()
 
 
+def _output_folder(input_dir, out_dir) -> tuple[Path, Path]:
+    """The resolved input and output folders; the output folder is made if absent.
+
+    Raises
+    ------
+    ParameterError
+        ``out_dir`` is the input folder, or a file.
+    """
+    out = Path(out_dir).resolve()
+    inp = Path(input_dir).resolve()
+    if out == inp:
+        raise ParameterError(f"--out {out} must differ from the input folder {inp}")
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"--out {out} is a file; expected a folder (new or from an earlier batch)")
+    out.mkdir(parents=True, exist_ok=True)
+    return inp, out
+
+
+def _finished_and_todo(cases, out: Path, settings_hash: str) -> tuple[dict, list]:
+    """``(done, todo)``: the records of the cases already finished in ``out`` with these
+    settings and input bytes (case name -> record), and ``(case, input sha256)`` of the
+    others, largest file first (the long cases start early, so a pool does not idle
+    at the end)."""
+    done: dict[str, dict] = {}
+    todo = []
+    for case in cases:
+        sha = hash_file(case.path)
+        rec = _finished_record(case, out, settings_hash, sha)
+        if rec is not None:
+            done[case.name] = rec
+        else:
+            todo.append((case, sha))
+    todo.sort(key=lambda cs: (-os.path.getsize(cs[0].path), cs[0].name))
+    return done, todo
+
+
 def run_batch(
     input_dir,
     out_dir,
@@ -735,27 +618,9 @@ def run_batch(
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 0:
         raise ParameterError(f"workers must be an integer >= 0 (0 = run in this process), got {workers!r}")
     cases = find_label_maps(input_dir)
-    out = Path(out_dir).resolve()
-    inp = Path(input_dir).resolve()
-    if out == inp:
-        raise ParameterError(f"--out {out} must differ from the input folder {inp}")
-    if out.exists() and not out.is_dir():
-        raise ParameterError(f"--out {out} is a file; expected a folder (new or from an earlier batch)")
-    out.mkdir(parents=True, exist_ok=True)
-    settings_hash = settings.digest()
-
-    done: dict[str, dict] = {}
-    todo = []
-    for case in cases:
-        sha = hash_file(case.path)
-        rec = _finished_record(case, out, settings_hash, sha)
-        if rec is not None:
-            done[case.name] = rec
-        else:
-            todo.append((case, sha))
+    inp, out = _output_folder(input_dir, out_dir)
+    done, todo = _finished_and_todo(cases, out, settings.digest())
     summary = BatchSummary(skipped=len(done))
-    # Largest files first: the long cases start early, so the pool does not idle at the end.
-    todo.sort(key=lambda cs: (-os.path.getsize(cs[0].path), cs[0].name))
 
     from tqdm.auto import tqdm
 
@@ -806,6 +671,3 @@ def run_batch(
         )
     summary.wall_s = time.perf_counter() - t_start
     return summary
-
-
-# --------------------------------------------------------------------------- CLI

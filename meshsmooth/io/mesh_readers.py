@@ -346,6 +346,86 @@ def repair_report(vertices, faces) -> dict:
     return out
 
 
+def _remove_duplicate_faces(f, rep: dict, actions: list):
+    """``f`` without repeated faces (the same three vertices, either winding), the
+    first copy of each kept; counts them in ``rep`` and says so in ``actions``."""
+    rep["duplicate_faces_removed"] = 0
+    if len(f):
+        key = np.sort(f, axis=1)
+        _, first, inv = np.unique(unique_rows(key, return_inverse=True)[1], return_index=True, return_inverse=True)
+        if len(first) < len(f):
+            keep = np.zeros(len(f), dtype=bool)
+            keep[first] = True
+            a, b, c = f.T
+            even = ((a < b).astype(np.int8) + (b < c) + (c < a)) == 2
+            opposite = int(np.count_nonzero(~keep & (even != even[first][inv.ravel()])))
+            removed = int(len(f) - len(first))
+            rep["duplicate_faces_removed"] = removed
+            actions.append(
+                f"removed {removed:,} duplicate faces (same three vertices"
+                + (f"; {opposite:,} of them with the opposite winding" if opposite else "")
+                + ")"
+            )
+            f = f[np.sort(first)]
+    return f
+
+
+def _wind_consistently(f, rep: dict, actions: list, warnings: list):
+    """``f`` wound consistently within each connected part (of a part's two sides, the
+    smaller is flipped, so a mostly consistent mesh keeps its winding); counts the
+    flips in ``rep``, says so in ``actions`` and warns of edges that cannot be oriented."""
+    flip, conflicts, comp = _orientation_flips(f)
+    # Flip the smaller side of each part so a mostly consistent mesh keeps its winding.
+    for c in np.unique(comp[flip]):
+        in_c = comp == c
+        if flip[in_c].sum() * 2 > in_c.sum():
+            flip[in_c] = ~flip[in_c]
+    rep["faces_flipped"] = int(flip.sum())
+    if rep["faces_flipped"]:
+        f = f.copy()
+        f[flip] = f[flip][:, ::-1]
+        actions.append(f"flipped {rep['faces_flipped']:,} faces to make the winding consistent")
+    if conflicts:
+        warnings.append(
+            f"{conflicts:,} edges cannot be oriented consistently (a non-orientable part, "
+            "e.g. a Moebius strip); normals there are arbitrary"
+        )
+    return f
+
+
+def _orient_parts_outward(v, f, rep: dict, actions: list):
+    """``(f, n_parts, open_parts)``: ``f`` with each closed connected part that encloses
+    a negative volume reversed, the number of parts and of open ones; counts the
+    reversed faces in ``rep`` and says so in ``actions``."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    rows = np.repeat(np.arange(len(f)), 3)
+    g = coo_matrix((np.ones(len(rows), np.int8), (rows, f.ravel())), shape=(len(f), len(v))).tocsr()
+    n_parts, part_of_vertex = connected_components(g.T @ g, directed=False)
+    part = part_of_vertex[f[:, 0]]
+    edges, inv_e, ecount = unique_rows(
+        np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1),
+        return_inverse=True,
+        return_counts=True,
+    )
+    edge_part = np.tile(part, 3)
+    open_part = np.zeros(n_parts, dtype=bool)
+    open_part[edge_part[ecount[inv_e] != 2]] = True
+    a, b, c = (v[f[:, k]] for k in range(3))
+    part_volume = np.bincount(part, weights=np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0, minlength=n_parts)
+    flip_part = ~open_part & (part_volume < 0)
+    sel = flip_part[part]
+    f = f.copy()
+    f[sel] = f[sel][:, ::-1]
+    inward = int(sel.sum())
+    open_parts = int(open_part.sum())
+    rep["faces_flipped_outward"] = inward
+    if inward:
+        actions.append(f"reversed {inward:,} faces of closed parts that faced inward (negative volume)")
+    return f, n_parts, open_parts
+
+
 def repair_mesh(vertices, faces, *, display: str = "mesh", max_faces: int = DEFAULT_MAX_FACES):
     """Refuse or repair a triangle mesh; see the module table for what is done.
 
@@ -400,43 +480,11 @@ def repair_mesh(vertices, faces, *, display: str = "mesh", max_faces: int = DEFA
     f = f[~degenerate]
 
     # Duplicates keep their first copy; the orientation pass below then fixes its winding.
-    rep["duplicate_faces_removed"] = 0
-    if len(f):
-        key = np.sort(f, axis=1)
-        _, first, inv = np.unique(unique_rows(key, return_inverse=True)[1], return_index=True, return_inverse=True)
-        if len(first) < len(f):
-            keep = np.zeros(len(f), dtype=bool)
-            keep[first] = True
-            a, b, c = f.T
-            even = ((a < b).astype(np.int8) + (b < c) + (c < a)) == 2
-            opposite = int(np.count_nonzero(~keep & (even != even[first][inv.ravel()])))
-            removed = int(len(f) - len(first))
-            rep["duplicate_faces_removed"] = removed
-            actions.append(
-                f"removed {removed:,} duplicate faces (same three vertices"
-                + (f"; {opposite:,} of them with the opposite winding" if opposite else "")
-                + ")"
-            )
-            f = f[np.sort(first)]
+    f = _remove_duplicate_faces(f, rep, actions)
     if len(f) == 0:
         raise MeshError(f"{display}: no triangles are left after removing degenerate and duplicate faces")
 
-    flip, conflicts, comp = _orientation_flips(f)
-    # Flip the smaller side of each part so a mostly consistent mesh keeps its winding.
-    for c in np.unique(comp[flip]):
-        in_c = comp == c
-        if flip[in_c].sum() * 2 > in_c.sum():
-            flip[in_c] = ~flip[in_c]
-    rep["faces_flipped"] = int(flip.sum())
-    if rep["faces_flipped"]:
-        f = f.copy()
-        f[flip] = f[flip][:, ::-1]
-        actions.append(f"flipped {rep['faces_flipped']:,} faces to make the winding consistent")
-    if conflicts:
-        warnings.append(
-            f"{conflicts:,} edges cannot be oriented consistently (a non-orientable part, "
-            "e.g. a Moebius strip); normals there are arbitrary"
-        )
+    f = _wind_consistently(f, rep, actions, warnings)
 
     _, counts = edge_face_counts(f)
     n_nonmanifold = int(np.count_nonzero(counts > 2))
@@ -453,32 +501,7 @@ def repair_mesh(vertices, faces, *, display: str = "mesh", max_faces: int = DEFA
         actions.append(f"removed {rep['unused_vertices_removed']:,} unused vertices")
 
     # Outward: each closed connected part must enclose a positive volume.
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    rows = np.repeat(np.arange(len(f)), 3)
-    g = coo_matrix((np.ones(len(rows), np.int8), (rows, f.ravel())), shape=(len(f), len(v))).tocsr()
-    n_parts, part_of_vertex = connected_components(g.T @ g, directed=False)
-    part = part_of_vertex[f[:, 0]]
-    edges, inv_e, ecount = unique_rows(
-        np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1),
-        return_inverse=True,
-        return_counts=True,
-    )
-    edge_part = np.tile(part, 3)
-    open_part = np.zeros(n_parts, dtype=bool)
-    open_part[edge_part[ecount[inv_e] != 2]] = True
-    a, b, c = (v[f[:, k]] for k in range(3))
-    part_volume = np.bincount(part, weights=np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0, minlength=n_parts)
-    flip_part = ~open_part & (part_volume < 0)
-    sel = flip_part[part]
-    f = f.copy()
-    f[sel] = f[sel][:, ::-1]
-    inward = int(sel.sum())
-    open_parts = int(open_part.sum())
-    rep["faces_flipped_outward"] = inward
-    if inward:
-        actions.append(f"reversed {inward:,} faces of closed parts that faced inward (negative volume)")
+    f, n_parts, open_parts = _orient_parts_outward(v, f, rep, actions)
     topo = topology_report(f, len(v))
     rep["parts"] = int(n_parts)
     rep["open_parts"] = int(open_parts)

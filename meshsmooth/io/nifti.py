@@ -369,6 +369,46 @@ def _check_dims(header, display: str, max_bytes: int, raw_len: int) -> tuple:
     return shape[:3]
 
 
+def _placement(header, shape, affine: str, display: str):
+    """``(choices, affine, source, warnings)`` of ``header`` for the ``affine`` choice:
+    every transform the header defines (:func:`meshsmooth.io.nifti_transforms.transform_choices`),
+    the chosen voxel-to-world affine (validated), the header field it comes from and
+    the warnings about where tools place the voxels.
+
+    Raises
+    ------
+    AffineError
+        The affine cannot be built, is not finite or invertible, or would be built
+        from voxel sizes (pixdim) that are zero or not finite.
+    """
+    try:
+        choices = transform_choices(header, shape, display)
+        chosen, affine_source = choices.pick(affine, display)
+    except (AffineError, ParameterError):
+        raise
+    except Exception as exc:  # nibabel may fail to build a qform from a broken quaternion
+        raise AffineError(f"{display}: could not build the voxel-to-world affine ({exc})") from None
+    if affine_source != "sform" or affine == "itk":
+        # Without an sform the affine is built from the voxel sizes (ITK's rule takes them
+        # from pixdim always), which nibabel and ITK silently set to 1 mm where they are 0
+        # (and to their absolute value where negative, which keeps volumes right): every
+        # volume would be off by the missing size.
+        sizes = np.asarray(header["pixdim"][1:4], dtype=np.float64)
+        if not (np.all(np.isfinite(sizes)) and np.all(sizes != 0)):
+            raise AffineError(
+                f"{display} declares voxel sizes (pixdim) {' x '.join(f'{x:g}' for x in sizes)} mm and "
+                + (
+                    "no sform, so its affine would be built from them"
+                    if affine == "auto"
+                    else f"affine={affine!r} builds its affine from them"
+                )
+                + "; expected three non-zero sizes in mm"
+            )
+    chosen = validate_affine(chosen, name=f"{display} affine")
+    warnings = choices.warnings_for(affine, shape, display)
+    return choices, chosen, affine_source, warnings
+
+
 def load_labels(
     source,
     *,
@@ -456,33 +496,9 @@ def load_labels(
         del arr, raw
     source_dtype = str(header.get_data_dtype())
 
-    try:
-        choices = transform_choices(header, shape, display)
-        chosen, affine_source = choices.pick(affine, display)
-    except (AffineError, ParameterError):
-        raise
-    except Exception as exc:  # nibabel may fail to build a qform from a broken quaternion
-        raise AffineError(f"{display}: could not build the voxel-to-world affine ({exc})") from None
     sform_code = int(header["sform_code"])
     qform_code = int(header["qform_code"])
-    if affine_source != "sform" or affine == "itk":
-        # Without an sform the affine is built from the voxel sizes (ITK's rule takes them
-        # from pixdim always), which nibabel and ITK silently set to 1 mm where they are 0
-        # (and to their absolute value where negative, which keeps volumes right): every
-        # volume would be off by the missing size.
-        sizes = np.asarray(header["pixdim"][1:4], dtype=np.float64)
-        if not (np.all(np.isfinite(sizes)) and np.all(sizes != 0)):
-            raise AffineError(
-                f"{display} declares voxel sizes (pixdim) {' x '.join(f'{x:g}' for x in sizes)} mm and "
-                + (
-                    "no sform, so its affine would be built from them"
-                    if affine == "auto"
-                    else f"affine={affine!r} builds its affine from them"
-                )
-                + "; expected three non-zero sizes in mm"
-            )
-    chosen = validate_affine(chosen, name=f"{display} affine")
-    warnings = choices.warnings_for(affine, shape, display)
+    choices, chosen, affine_source, warnings = _placement(header, shape, affine, display)
 
     if not labels.any():
         raise EmptyLabelError(

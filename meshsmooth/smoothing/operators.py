@@ -248,6 +248,49 @@ def compute_cotangent_weights(
     return np.bincount(pos, weights=w[keep], minlength=len(indices)).astype(np.float64)
 
 
+def _boundary_curve_vertices(v, indices, r, boundary_mask, is_b_entry, corner_angle) -> np.ndarray:
+    """(n,) bool: boundary vertices with exactly two boundary edges whose boundary
+    curve turns by at most ``corner_angle`` degrees there (the others are corners).
+
+    ``r`` is the row of every CSR entry of ``indices``; ``is_b_entry`` flags the
+    entries that are boundary edges (one face)."""
+    n = len(boundary_mask)
+    n_bedges = np.bincount(r[is_b_entry], minlength=n)
+    curve = boundary_mask & (n_bedges == 2)
+    cv = np.flatnonzero(curve)
+    if len(cv):
+        # The two boundary neighbours of each curve vertex, in CSR order.
+        nb = indices[curve[r] & is_b_entry].reshape(-1, 2).astype(np.int64)
+        d1 = v[cv] - v[nb[:, 0]]
+        d2 = v[nb[:, 1]] - v[cv]
+        n1 = np.linalg.norm(d1, axis=1)
+        n2 = np.linalg.norm(d2, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cosang = np.einsum("ij,ij->i", d1, d2) / (n1 * n2)
+        # Either order of the pair gives the same turning angle (0: straight through).
+        turn = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
+        turn = np.where(np.isfinite(cosang), turn, 0.0)
+        curve[cv[turn > float(corner_angle)]] = False
+    return curve
+
+
+def _row_normalized(raw_w, s_indptr, n: int) -> np.ndarray:
+    """CSR weights ``raw_w`` scaled so that every non-empty row sums to 1; a row whose
+    weights sum to 0 or less takes uniform weights."""
+    sdeg = np.diff(s_indptr)
+    nonempty = sdeg > 0
+    sums = np.bincount(np.repeat(np.arange(n), sdeg), weights=raw_w, minlength=n)
+    inv = np.where(sums > 0, 1.0 / np.where(sums > 0, sums, 1.0), 0.0)
+    norm_w = raw_w * np.repeat(inv, sdeg)
+    # A row whose cotangents all clamp to 0 (every opposite angle obtuse) would
+    # freeze its vertex; fall back to uniform weights on that row.
+    dead = nonempty & (sums <= 0)
+    if dead.any():
+        rr = np.repeat(np.arange(n), sdeg)
+        norm_w = np.where(dead[rr], np.repeat(1.0 / np.maximum(sdeg, 1), sdeg), norm_w)
+    return norm_w
+
+
 def build_operator(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -328,22 +371,7 @@ def build_operator(
             keep = ~boundary_mask[r]
             fixed = boundary_mask.copy()
         else:
-            n_bedges = np.bincount(r[is_b_entry], minlength=n)
-            curve = boundary_mask & (n_bedges == 2)
-            cv = np.flatnonzero(curve)
-            if len(cv):
-                # The two boundary neighbours of each curve vertex, in CSR order.
-                nb = indices[curve[r] & is_b_entry].reshape(-1, 2).astype(np.int64)
-                d1 = v[cv] - v[nb[:, 0]]
-                d2 = v[nb[:, 1]] - v[cv]
-                n1 = np.linalg.norm(d1, axis=1)
-                n2 = np.linalg.norm(d2, axis=1)
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    cosang = np.einsum("ij,ij->i", d1, d2) / (n1 * n2)
-                # Either order of the pair gives the same turning angle (0: straight through).
-                turn = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
-                turn = np.where(np.isfinite(cosang), turn, 0.0)
-                curve[cv[turn > float(corner_angle)]] = False
+            curve = _boundary_curve_vertices(v, indices, r, boundary_mask, is_b_entry, corner_angle)
             fixed = boundary_mask & ~curve
             keep = np.where(boundary_mask[r], curve[r] & is_b_entry, True)
         s_indices = indices[keep]
@@ -354,19 +382,7 @@ def build_operator(
             # those two neighbours are weighted equally.
             raw_w = np.where(boundary_mask[r], 1.0, raw_w)[keep]
 
-    norm_w = None
-    if raw_w is not None:
-        sdeg = np.diff(s_indptr)
-        nonempty = sdeg > 0
-        sums = np.bincount(np.repeat(np.arange(n), sdeg), weights=raw_w, minlength=n)
-        inv = np.where(sums > 0, 1.0 / np.where(sums > 0, sums, 1.0), 0.0)
-        norm_w = raw_w * np.repeat(inv, sdeg)
-        # A row whose cotangents all clamp to 0 (every opposite angle obtuse) would
-        # freeze its vertex; fall back to uniform weights on that row.
-        dead = nonempty & (sums <= 0)
-        if dead.any():
-            rr = np.repeat(np.arange(n), sdeg)
-            norm_w = np.where(dead[rr], np.repeat(1.0 / np.maximum(sdeg, 1), sdeg), norm_w)
+    norm_w = None if raw_w is None else _row_normalized(raw_w, s_indptr, n)
 
     return MeshOperator(
         n_vertices=n,

@@ -23,12 +23,12 @@ import numpy as np
 import pytest
 from conftest import BRATS_CASES, BRATS_DIR, BRATS_VOXELS
 
+from meshsmooth.batch.discovery import find_label_maps
 from meshsmooth.batch.results import ID_COLUMNS, flatten_record, read_results, write_atomic, write_results
 from meshsmooth.batch.runner import (
     ERROR_FILE,
     METRICS_FILE,
     BatchSettings,
-    find_label_maps,
     run_batch,
 )
 from meshsmooth.cli.batch import run_batch_command

@@ -320,7 +320,8 @@ def test_cli_refuses_an_unavailable_choice_cleanly(tmp_path):
 
 
 def test_batch_settings_check_and_record_the_choice(tmp_path):
-    from meshsmooth.batch.runner import BatchSettings, settings_from_args
+    from meshsmooth.batch.runner import BatchSettings
+    from meshsmooth.cli.batch import settings_from_args
     from meshsmooth.cli.commands import build_parser
 
     args = build_parser().parse_args(["batch", str(tmp_path), "--out", str(tmp_path / "o"), "--affine", "itk"])

@@ -10,6 +10,7 @@ import pytest
 import trimesh
 from skimage.measure import marching_cubes
 
+from meshsmooth.core import compiled
 from meshsmooth.core import kernels as _kernels
 from meshsmooth.core.errors import MeshError, ParameterError
 from meshsmooth.core.volume import LabelVolume
@@ -20,10 +21,10 @@ from meshsmooth.smoothing.methods import (
     smooth_taubin,
     smooth_windowed_sinc,
     validate_params,
-    windowed_sinc_coefficients,
 )
 from meshsmooth.smoothing.operators import build_operator
 from meshsmooth.smoothing.params import ParamSpec
+from meshsmooth.smoothing.sinc import windowed_sinc_coefficients
 from meshsmooth.smoothing.vertex_labels import vertex_labels_from_volume
 
 R = 10.0
@@ -255,14 +256,14 @@ def test_serial_and_parallel_kernels_are_cached_apart():
 def test_thread_count_backs_off_beside_a_busy_process(monkeypatch):
     monkeypatch.delenv("MESHSMOOTH_THREADS", raising=False)
     cores = os.cpu_count() or 1
-    monkeypatch.setattr(_kernels, "_busy_elsewhere", lambda: 0)
-    assert _kernels.thread_count() == (cores if cores >= 2 else 1)
-    monkeypatch.setattr(_kernels, "_busy_elsewhere", lambda: cores - 1)
-    assert _kernels.thread_count() == 1
+    monkeypatch.setattr(compiled, "_busy_elsewhere", lambda: 0)
+    assert compiled.thread_count() == (cores if cores >= 2 else 1)
+    monkeypatch.setattr(compiled, "_busy_elsewhere", lambda: cores - 1)
+    assert compiled.thread_count() == 1
 
 
 def test_busy_elsewhere_reads_this_machine():
-    busy = _kernels._busy_elsewhere()
+    busy = compiled._busy_elsewhere()
     if not os.path.exists("/proc/loadavg"):
         assert busy is None
     else:
@@ -271,15 +272,15 @@ def test_busy_elsewhere_reads_this_machine():
 
 def test_thread_count_honours_env(monkeypatch):
     monkeypatch.setenv("MESHSMOOTH_THREADS", "1")
-    assert _kernels.thread_count() == 1
+    assert compiled.thread_count() == 1
     monkeypatch.setenv("MESHSMOOTH_THREADS", "64")
-    assert _kernels.thread_count() == (os.cpu_count() or 1)
+    assert compiled.thread_count() == (os.cpu_count() or 1)
 
 
 _CONCURRENT_SMOOTHING = """
 import os, threading, numpy as np, trimesh
 from meshsmooth.smoothing.methods import smooth_taubin
-from meshsmooth.core import kernels as _kernels
+from meshsmooth.core import compiled
 m = trimesh.creation.icosphere(subdivisions=6, radius=10.0)
 v = np.asarray(m.vertices) + np.random.default_rng(0).normal(0, 0.05, (len(m.vertices), 3))
 f = np.asarray(m.faces)
@@ -296,7 +297,7 @@ threads = [threading.Thread(target=run, args=(i,)) for i in range(4)]
 [t.join() for t in threads]
 assert not errors, errors
 assert all(np.allclose(o, ref, rtol=0, atol=1e-12) for o in out)
-print(_kernels.thread_count())
+print(compiled.thread_count())
 """
 
 
