@@ -37,8 +37,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_compare_parser(sub)
     add_batch_parser(sub)
 
-    app = sub.add_parser("app", help="start the Streamlit app (on 127.0.0.1)")
-    app.add_argument("streamlit_args", nargs=argparse.REMAINDER, help="passed on to `streamlit run`")
+    app = sub.add_parser(
+        "app",
+        help="start the Streamlit app (on 127.0.0.1)",
+        description="Start the Streamlit app. Every argument after `app` is an option of `streamlit run`, "
+        "e.g. `meshsmooth app --server.port 8502`.",
+    )
+    app.add_argument("streamlit_args", nargs="*", metavar="STREAMLIT_OPTION", help="passed on to `streamlit run`")
     app.set_defaults(func=_cmd_app)
     return parser
 
@@ -54,7 +59,8 @@ def _cmd_app(args) -> int:
             file=sys.stderr,
         )
         return 2
-    return subprocess.call([sys.executable, "-m", "streamlit", "run", str(app), *args.streamlit_args])
+    # Streamlit reads its own options before the script's path; what follows the path goes to the script.
+    return subprocess.call([sys.executable, "-m", "streamlit", "run", *args.streamlit_args, str(app)])
 
 
 def _compile_in_background(*, quiet: bool) -> None:
@@ -82,6 +88,11 @@ def _compile_in_background(*, quiet: bool) -> None:
 def main(argv=None) -> int:
     """Entry point of the ``meshsmooth`` console script; returns the exit status."""
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["app"] and not {"-h", "--help"} & set(argv[1:2]):
+        # Streamlit's options (`--server.port 8502`) look like ours to argparse: pass them on as they are.
+        rest = argv[1:]
+        return _cmd_app(argparse.Namespace(streamlit_args=rest[1:] if rest[:1] == ["--"] else rest))
     args = parser.parse_args(argv)
 
     if args.command != "app":

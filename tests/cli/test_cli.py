@@ -248,3 +248,30 @@ def test_compare_reads_a_probability_map_with_threshold(tmp_path):
     proc = run_cli("compare", src, "--methods", "taubin", "--repeats", "1", "--threshold", "0.5", "--affine", "itk")
     assert proc.returncode == 0, proc.stderr
     assert "1 runs" in proc.stdout
+
+
+@pytest.mark.parametrize(
+    "argv, options",
+    [
+        (["app"], []),
+        (["app", "--server.port", "8502"], ["--server.port", "8502"]),
+        (
+            ["app", "--", "--server.port", "8502", "--server.headless", "true"],
+            ["--server.port", "8502", "--server.headless", "true"],
+        ),
+    ],
+)
+def test_app_passes_streamlit_options_before_the_script(argv, options, monkeypatch):
+    """`meshsmooth app --server.port 8502` gives Streamlit its options ahead of the app's path
+    (after the path they would reach the script instead)."""
+    import subprocess
+
+    from meshsmooth.cli import main
+
+    calls = []
+    monkeypatch.setattr(subprocess, "call", lambda cmd: calls.append(cmd) or 0)
+    assert main(argv) == 0
+    (cmd,) = calls
+    assert cmd[1:4] == ["-m", "streamlit", "run"]
+    assert cmd[4:-1] == options
+    assert cmd[-1].endswith("app.py")
