@@ -123,11 +123,12 @@ def _load_cropped_nibabel(path):
     import nibabel as nib
 
     img = nib.load(str(path))
-    lab = np.rint(np.asanyarray(img.dataobj)).astype(np.uint8)
+    lab = np.rint(np.asanyarray(img.dataobj))
+    lab = lab.astype(np.uint8 if lab.min() >= 0 and lab.max() <= 255 else np.int32)  # label ids up to 530 exist
     nz = [np.flatnonzero(lab.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
     lo = np.array([n[0] for n in nz]) - 1
     hi = np.array([n[-1] for n in nz]) + 2
-    crop = np.zeros(tuple(hi - lo), np.uint8)
+    crop = np.zeros(tuple(hi - lo), lab.dtype)
     src_lo, src_hi = np.maximum(lo, 0), np.minimum(hi, lab.shape)
     crop[tuple(slice(a - low, b - low) for a, b, low in zip(src_lo, src_hi, lo))] = lab[
         tuple(slice(a, b) for a, b in zip(src_lo, src_hi))
@@ -163,38 +164,45 @@ def _polydata_arrays(poly):
     return np.asarray(p.points, dtype=np.float64), p.regular_faces.astype(np.int64)
 
 
-def slicer_like(path):
-    """Per label: discrete flying edges -> windowed sinc (Slicer factor 0.5) -> to RAS -> normals."""
+def slicer_label_filter(image, transform, value):
+    """One label's Slicer-like VTK pipeline, updated: discrete flying edges -> windowed sinc
+    (Slicer factor 0.5) -> to RAS -> normals. Returns the ``vtkPolyDataNormals`` filter."""
     import vtk
 
+    fe = vtk.vtkDiscreteFlyingEdges3D()
+    fe.SetInputData(image)
+    fe.SetValue(0, int(value))
+    fe.ComputeNormalsOff()
+    fe.ComputeGradientsOff()
+    fe.ComputeScalarsOff()
+    ws = vtk.vtkWindowedSincPolyDataFilter()
+    ws.SetInputConnection(fe.GetOutputPort())
+    ws.SetNumberOfIterations(SLICER_ITERATIONS)
+    ws.SetPassBand(10.0 ** (-4.0 * SLICER_FACTOR))
+    ws.BoundarySmoothingOff()
+    ws.FeatureEdgeSmoothingOff()
+    ws.SetFeatureAngle(120.0)
+    ws.NonManifoldSmoothingOn()
+    ws.NormalizeCoordinatesOn()
+    tf = vtk.vtkTransformFilter()
+    tf.SetInputConnection(ws.GetOutputPort())
+    tf.SetTransform(transform)
+    nm = vtk.vtkPolyDataNormals()
+    nm.SetInputConnection(tf.GetOutputPort())
+    nm.ConsistencyOn()
+    nm.SplittingOff()
+    nm.Update()
+    return nm
+
+
+def slicer_like(path):
+    """Per label: discrete flying edges -> windowed sinc (Slicer factor 0.5) -> to RAS -> normals."""
     lab, aff = _load_cropped_nibabel(path)
     image = _vtk_image(lab)
     transform = _vtk_transform(aff)
     out = {}
     for v in np.unique(lab)[1:]:
-        fe = vtk.vtkDiscreteFlyingEdges3D()
-        fe.SetInputData(image)
-        fe.SetValue(0, int(v))
-        fe.ComputeNormalsOff()
-        fe.ComputeGradientsOff()
-        fe.ComputeScalarsOff()
-        ws = vtk.vtkWindowedSincPolyDataFilter()
-        ws.SetInputConnection(fe.GetOutputPort())
-        ws.SetNumberOfIterations(SLICER_ITERATIONS)
-        ws.SetPassBand(10.0 ** (-4.0 * SLICER_FACTOR))
-        ws.BoundarySmoothingOff()
-        ws.FeatureEdgeSmoothingOff()
-        ws.SetFeatureAngle(120.0)
-        ws.NonManifoldSmoothingOn()
-        ws.NormalizeCoordinatesOn()
-        tf = vtk.vtkTransformFilter()
-        tf.SetInputConnection(ws.GetOutputPort())
-        tf.SetTransform(transform)
-        nm = vtk.vtkPolyDataNormals()
-        nm.SetInputConnection(tf.GetOutputPort())
-        nm.ConsistencyOn()
-        nm.SplittingOff()
-        nm.Update()
+        nm = slicer_label_filter(image, transform, v)
         pts, faces = _polydata_arrays(nm.GetOutput())
         out[int(v)] = abs(signed_volume(pts, faces))
     return out
