@@ -35,8 +35,6 @@ Import from a test or a script by path (this folder is not a package)::
     import stress_maps
 """
 
-from __future__ import annotations
-
 import math
 import re
 from dataclasses import dataclass, field
