@@ -486,6 +486,97 @@ td.na{color:#888}td.text{text-align:left;max-width:480px}.small{color:#555;font-
 """
 
 
+def _case_sections(rows, cases, criteria) -> list:
+    """HTML of the per-case verdicts, the failed cases' errors, the runs' notes and the
+    per-label verdicts (folded)."""
+    parts = []
+    parts.append("<h2>Cases</h2>")
+    parts.append(
+        _table(
+            ["case", "status", "labels"] + [c.key for c in criteria] + ["verdict", "failed (label: criterion)"],
+            [
+                [c["case"], c["status"], c["labels"]]
+                + [c[f"pass.{k.key}"] for k in criteria]
+                + [c["pass"], ", ".join(c["failed_labels"])]
+                for c in cases
+            ],
+        )
+    )
+    errors = [c for c in cases if c["status"] != "ok"]
+    if errors:
+        parts.append("<h2>Errors</h2>")
+        parts.append(_table(["case", "error"], [[c["case"], c["error"]] for c in errors]))
+    noted = case_notes(rows)
+    if noted:
+        parts.append(
+            "<h2>Notes</h2><p class='small'>What the runs of these cases say (where 3D Slicer would "
+            "place the voxels elsewhere, dropped components...).</p>"
+        )
+        parts.append(_table(["case", "notes"], [[c["case"], " / ".join(c["notes"])] for c in noted]))
+    per_row = evaluate_rows(rows, criteria=criteria)
+    if per_row:
+        parts.append("<details><summary>Per label verdicts</summary>")
+        parts.append(
+            _table(
+                ["case", "label"] + [f"{c.key} value" for c in criteria] + ["verdict"],
+                [[e["case"], e["label"]] + [e[f"value.{c.key}"] for c in criteria] + [e["pass"]] for e in per_row],
+            )
+        )
+        parts.append("</details>")
+    return parts
+
+
+def _metric_sections(rows) -> list:
+    """HTML of the key metrics per label and of every metric over all labels (folded),
+    mean +- std."""
+    parts = []
+    key = summarize_key_metrics(rows)
+    if key:
+        parts.append("<h2>Key metrics (mean &plusmn; std)</h2>")
+        parts.append(
+            _table(
+                ["metric", "label", "n", "mean ± std", "min", "max"],
+                [
+                    [
+                        k["metric"] + (f" ({k['unit']})" if k["unit"] else ""),
+                        k["label"],
+                        k["n"],
+                        f"{k['mean']:.4g} ± {k['std']:.3g}",
+                        k["min"],
+                        k["max"],
+                    ]
+                    for k in key
+                ],
+            )
+        )
+    summary = summarize_metrics(rows)
+    if summary:
+        parts.append("<details><summary>Every metric, all labels (mean &plusmn; std)</summary>")
+        parts.append(
+            _table(
+                ["metric", "n", "mean ± std", "min", "max"],
+                [[s["metric"], s["n"], f"{s['mean']:.4g} ± {s['std']:.3g}", s["min"], s["max"]] for s in summary],
+            )
+        )
+        parts.append("</details>")
+    return parts
+
+
+def _figure_sections(rows) -> list:
+    """HTML of the figures of :func:`build_figures`, plotly.js embedded in the first."""
+    parts = []
+    figs = build_figures(rows)
+    if figs:
+        parts.append("<h2>Figures</h2>")
+        for i, (_name, fig) in enumerate(figs):
+            parts.append(
+                fig.to_html(
+                    full_html=False, include_plotlyjs=(i == 0), config={"displaylogo": False}, default_height="380px"
+                )
+            )
+    return parts
+
+
 def render_report(
     rows, *, title: str = "meshsmooth batch report", settings: dict | None = None, criteria=CRITERIA
 ) -> str:
@@ -527,77 +618,9 @@ def render_report(
         + "<li>a case passes when every one of its labels passes every criterion; "
         "n/a = the metric is not in the results</li></ul>"
     )
-    parts.append("<h2>Cases</h2>")
-    parts.append(
-        _table(
-            ["case", "status", "labels"] + [c.key for c in criteria] + ["verdict", "failed (label: criterion)"],
-            [
-                [c["case"], c["status"], c["labels"]]
-                + [c[f"pass.{k.key}"] for k in criteria]
-                + [c["pass"], ", ".join(c["failed_labels"])]
-                for c in cases
-            ],
-        )
-    )
-    errors = [c for c in cases if c["status"] != "ok"]
-    if errors:
-        parts.append("<h2>Errors</h2>")
-        parts.append(_table(["case", "error"], [[c["case"], c["error"]] for c in errors]))
-    noted = case_notes(rows)
-    if noted:
-        parts.append(
-            "<h2>Notes</h2><p class='small'>What the runs of these cases say (where 3D Slicer would "
-            "place the voxels elsewhere, dropped components...).</p>"
-        )
-        parts.append(_table(["case", "notes"], [[c["case"], " / ".join(c["notes"])] for c in noted]))
-    per_row = evaluate_rows(rows, criteria=criteria)
-    if per_row:
-        parts.append("<details><summary>Per label verdicts</summary>")
-        parts.append(
-            _table(
-                ["case", "label"] + [f"{c.key} value" for c in criteria] + ["verdict"],
-                [[e["case"], e["label"]] + [e[f"value.{c.key}"] for c in criteria] + [e["pass"]] for e in per_row],
-            )
-        )
-        parts.append("</details>")
-    key = summarize_key_metrics(rows)
-    if key:
-        parts.append("<h2>Key metrics (mean &plusmn; std)</h2>")
-        parts.append(
-            _table(
-                ["metric", "label", "n", "mean ± std", "min", "max"],
-                [
-                    [
-                        k["metric"] + (f" ({k['unit']})" if k["unit"] else ""),
-                        k["label"],
-                        k["n"],
-                        f"{k['mean']:.4g} ± {k['std']:.3g}",
-                        k["min"],
-                        k["max"],
-                    ]
-                    for k in key
-                ],
-            )
-        )
-    summary = summarize_metrics(rows)
-    if summary:
-        parts.append("<details><summary>Every metric, all labels (mean &plusmn; std)</summary>")
-        parts.append(
-            _table(
-                ["metric", "n", "mean ± std", "min", "max"],
-                [[s["metric"], s["n"], f"{s['mean']:.4g} ± {s['std']:.3g}", s["min"], s["max"]] for s in summary],
-            )
-        )
-        parts.append("</details>")
-    figs = build_figures(rows)
-    if figs:
-        parts.append("<h2>Figures</h2>")
-        for i, (_name, fig) in enumerate(figs):
-            parts.append(
-                fig.to_html(
-                    full_html=False, include_plotlyjs=(i == 0), config={"displaylogo": False}, default_height="380px"
-                )
-            )
+    parts.extend(_case_sections(rows, cases, criteria))
+    parts.extend(_metric_sections(rows))
+    parts.extend(_figure_sections(rows))
     parts.append("</body></html>")
     return "\n".join(parts)
 
