@@ -15,8 +15,8 @@ import numpy as np
 
 from meshsmooth.core.errors import MeshError
 from meshsmooth.metrics.quality import find_self_intersections
+from meshsmooth.multilabel.local import _correct_local, _FaceGrid, _Incidence, _VolumeLedger
 from meshsmooth.multilabel.surface import _MID_EDGE_OFFSET
-from meshsmooth.multilabel.topology import _any_corner, _around_pairs, _grow
 from meshsmooth.multilabel.volume import _correct, _VolumeSystem, signed_volumes
 
 # Retries where crossings are left: the first _REVERT_HALVINGS blend the neighbourhood
@@ -84,16 +84,28 @@ def _correct_without_crossings(
     else:
         y, vinfo = x, {}
     thorough = bool(vinfo.get("thorough_rescue"))
-    pairs = _crossings_at(y, faces, find_self_intersections)
+    pairs = _crossings_at(y, faces, find_self_intersections)  # every vertex moved: the whole surface
     best = state = (y, {**vinfo, "new_crossings": len(pairs), "reverted_vertices": 0, "attempt": 0}, pairs)
     reverted = np.zeros(len(x), bool)
     apart = None
+    # Each retry touches the faces near it: the faces at each vertex, a grid over the face
+    # boxes (the crossing search) and every component's volume, kept up to date by the faces
+    # each retry changes; built at the first retry.
+    incidence = grid = ledger = volumes = None
     for attempt in range(1, _REVERT_TRIES + 1):
         pairs = state[2]
         if not pairs:
             break
-        region = _around_pairs(faces, pairs, len(x), rings=1 + (attempt - 1) // 2)
-        local = _grow(faces, region, rings=2)
+        if incidence is None:
+            incidence = _Incidence(faces, len(x))
+        if grid is None:
+            grid = _FaceGrid(state[0], faces)
+        if ledger is None and nc:
+            ledger = _VolumeLedger(state[0], faces, fc, nc)
+            volumes = ledger.volumes
+        hit = np.unique(faces[np.asarray(pairs).ravel()].ravel())
+        region = incidence.grow(hit, faces, 1 + (attempt - 1) // 2)
+        local = incidence.grow(region, faces, 2)
         start = state[0].copy()
         if attempt <= _REVERT_HALVINGS:
             start[region] = staircase[region] + _REVERT_BLEND * (start[region] - staircase[region])
@@ -101,28 +113,33 @@ def _correct_without_crossings(
             if apart is None:
                 apart = _contacts_apart(staircase, faces, contacts)
             start[region] = apart[region]
-        near = _any_corner(local, faces)
+        near = incidence.faces_at(local, faces)  # every face with a vertex that can move
         if nc:
+            at_start = ledger.after(volumes, state[0], faces, start, faces, near)
             try:
-                y, vinfo = _correct_near(
+                y, vinfo = _correct_local(
                     start,
                     faces,
                     fc,
                     nc,
                     targets,
-                    movable & local,
+                    local[movable[local]],
                     near,
+                    at_start,
+                    incidence,
                     steps=steps,
                     staircase=staircase,
                     weights=weights,
                 )
-                local_ok = residual(y) <= _ACCEPT_RESIDUAL
+                at_y = ledger.after(at_start, start, faces, y, faces, near)
+                local_ok = ledger.residual(at_y, targets) <= _ACCEPT_RESIDUAL
             except MeshError:  # a held component with no movable vertex near
-                y, local_ok = start, False
+                y, local_ok, at_y = start, False, at_start
         else:
             y, local_ok = start, True
         if local_ok:
-            pairs = _crossings_at(y, faces, find_self_intersections, changed=near)
+            pairs = _crossings_near(y, faces, grid, near)
+            res = ledger.residual(at_y, targets) if nc else 0.0
         else:  # the local correction cannot hold the volumes: correct everywhere from there
             y, vinfo = _correct(
                 y,
@@ -137,10 +154,16 @@ def _correct_without_crossings(
                 weights=weights,
             )
             pairs = _crossings_at(y, faces, find_self_intersections)
+            grid = None  # every vertex moved
+            if nc:
+                ledger = _VolumeLedger(y, faces, fc, nc)
+                at_y = ledger.volumes
+            res = residual(y)
         thorough |= bool(vinfo.get("thorough_rescue"))
-        if residual(y) > _ACCEPT_RESIDUAL:
+        if res > _ACCEPT_RESIDUAL:
             break  # the volumes no longer hold: keep the best so far
-        reverted |= region
+        volumes = at_y if nc else None
+        reverted[region] = True
         state = (
             y,
             {**vinfo, "new_crossings": len(pairs), "reverted_vertices": int(reverted.sum()), "attempt": attempt},
@@ -211,6 +234,20 @@ def _contacts_apart(staircase, faces, shared):
     idx = np.flatnonzero(shared & (deg > 0))
     out[idx] += _MID_EDGE_OFFSET * (total[idx] / deg[idx, None] - staircase[idx])
     return out
+
+
+def _crossings_near(y, faces, grid, changed):
+    """Crossing face pairs at positions ``y`` with a face in ``changed`` (int indices: the
+    only faces that moved or changed since positions already tested), sorted rows as a
+    list of tuples: only the faces ``grid`` (a :class:`_FaceGrid`) finds in the cells the
+    changed faces reach are tested."""
+    sub = grid.near(y, faces, changed)
+    after = sub[find_self_intersections(y, faces[sub])] if len(sub) > 1 else np.zeros((0, 2), np.int64)
+    if len(after):
+        hit = np.zeros(len(faces), bool)
+        hit[changed] = True
+        after = after[hit[after].any(axis=1)]
+    return [tuple(p) for p in np.sort(after, axis=1).tolist()]
 
 
 def _crossings_at(y, faces, find, *, changed=None):

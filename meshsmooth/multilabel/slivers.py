@@ -13,12 +13,12 @@ from __future__ import annotations
 import numpy as np
 
 from meshsmooth.core.errors import MeshError
-from meshsmooth.metrics.quality import compute_aspect_ratio, find_self_intersections
+from meshsmooth.metrics.quality import compute_aspect_ratio
 from meshsmooth.multilabel.classes import CORNER
-from meshsmooth.multilabel.crossings import _ACCEPT_RESIDUAL, _correct_near, _crossings_at, _max_residual
+from meshsmooth.multilabel.crossings import _ACCEPT_RESIDUAL, _crossings_near
 from meshsmooth.multilabel.flips import flip_interface_edges
+from meshsmooth.multilabel.local import _correct_local, _FaceGrid, _Incidence, _VolumeLedger
 from meshsmooth.multilabel.steps import _relax_tangentially
-from meshsmooth.multilabel.topology import _any_corner, _grow
 
 # Faces of aspect ratio R / (2 r) above this after the volume correction are mended, in up to
 # _SLIVER_ROUNDS rounds (see _mend_slivers).
@@ -77,6 +77,7 @@ def _mend_slivers(
     alone = sorted({relax, relax // 2, min(1, relax), 0}, reverse=True)
 
     tries = 0  # one-by-one tries made, at most _MEND_TRIES
+    near = None  # what the tries touch: built once there are faces to mend
 
     def attempt(x, faces, bad, variants, *, count=False):
         nonlocal tries
@@ -102,6 +103,7 @@ def _mend_slivers(
                 steps=steps,
                 weights=weights,
                 relax_iterations=k,
+                near=near,
             )
             if got is not None:
                 return got
@@ -109,6 +111,8 @@ def _mend_slivers(
 
     mended = flips = 0
     bad = compute_aspect_ratio(x, faces) > _SLIVER_AR
+    if bad.any():
+        near = _Near(x, faces, fc, nc, bad)
     # Once a round fails on all the faces together, the rest go cluster by cluster; faces of
     # clusters that no variant mended are not tried again (the same faces in the same
     # neighbourhood give the same verdict) and are still counted as left.
@@ -118,7 +122,7 @@ def _mend_slivers(
         todo = bad & ~given_up
         if not todo.any():
             break
-        got = None if one_by_one else attempt(x, faces, todo, together)
+        got = None if one_by_one else attempt(x, faces, np.flatnonzero(todo), together)
         if got is None:
             clusters = _face_clusters(faces, todo)
             variants = alone if one_by_one or len(clusters) > 1 else [k for k in alone if k not in together]
@@ -129,22 +133,20 @@ def _mend_slivers(
             ar[todo] = compute_aspect_ratio(x, faces[todo])
             worst = [float(ar[c].max()) for c in clusters]
             order = sorted(range(len(clusters)), key=lambda i: (-worst[i], i))
-            y, new_faces, done = x, faces, 0
+            y, new_faces, done, still = x, faces, 0, bad
             for i in order:
                 if tries >= _MEND_TRIES:
                     break
                 one = attempt(y, new_faces, clusters[i], variants, count=True)
                 if one is None:
-                    given_up |= clusters[i]
+                    given_up[clusters[i]] = True
                 else:
-                    y, new_faces, d, _ = one
+                    y, new_faces, d, still = one
                     done += d
             if y is x:
                 break
-            got = y, new_faces, done, None
+            got = y, new_faces, done, still
         y, new_faces, done, still = got
-        if still is None:  # cluster by cluster: each try reported only its own neighbourhood
-            still = compute_aspect_ratio(y, new_faces) > _SLIVER_AR
         mended += int(bad.sum() - still.sum())
         flips += done
         x, faces, bad = y, new_faces, still
@@ -153,7 +155,7 @@ def _mend_slivers(
 
 def _face_clusters(faces, sel):
     """The faces ``sel`` (m,) bool split into groups joined by shared vertices: a list of
-    (m,) bool masks, ordered by each group's first face."""
+    sorted face index arrays, ordered by each group's first face."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -166,12 +168,20 @@ def _face_clusters(faces, sel):
     graph = coo_matrix((np.ones(3 * k), (rows, k + inv)), shape=(k + len(verts), k + len(verts)))
     _, lab = connected_components(graph, directed=False)
     lab = lab[:k]
-    out = []
-    for c in lab[np.sort(np.unique(lab, return_index=True)[1])]:
-        mask = np.zeros(len(faces), bool)
-        mask[idx[lab == c]] = True
-        out.append(mask)
-    return out
+    return [idx[lab == c] for c in lab[np.sort(np.unique(lab, return_index=True)[1])]]
+
+
+class _Near:
+    """What the mending's tries read and keep up to date: the faces at each vertex, a grid
+    over the face boxes, every component's volume and the faces above ``_SLIVER_AR``
+    (``bad`` (m,) bool) at the positions and faces kept so far."""
+
+    def __init__(self, x, faces, fc, nc, bad):
+        self.incidence = _Incidence(faces, len(x))
+        self.grid = _FaceGrid(x, faces)
+        self.ledger = _VolumeLedger(x, faces, fc, nc)
+        self.volumes = self.ledger.volumes
+        self.bad = bad
 
 
 def _mend_round(
@@ -192,16 +202,20 @@ def _mend_round(
     steps,
     weights,
     relax_iterations,
+    near,
 ):
-    """One round of :func:`_mend_slivers` on the faces ``bad``: ``(x, faces, flips, still bad)``,
-    or None where it is not kept."""
+    """One round of :func:`_mend_slivers` on the faces ``bad`` (int indices): ``(x, faces,
+    flips, faces above _SLIVER_AR)``, or None where it is not kept. ``near``: the
+    :class:`_Near` of ``x`` and ``faces``, brought to the result where it is kept."""
     n = len(x)
-    at = np.zeros(n, bool)
-    at[faces[bad].ravel()] = True
-    ring = _grow(faces, at, rings=1)
+    incidence = near.incidence
+    at = np.unique(faces[bad].ravel())
+    ring_idx = incidence.grow(at, faces, 1)
+    ring = np.zeros(n, bool)
+    ring[ring_idx] = True
     # Every face of a vertex in the ring: all that relaxing the ring reads, and every face
     # at the ends of a new edge (so a flip cannot make an edge that exists outside).
-    sub = np.flatnonzero(_any_corner(ring, faces))
+    sub = incidence.faces_at(ring_idx, faces)
     y = x
     if relax_iterations:
         held_kinds = np.where(ring, kinds, CORNER).astype(kinds.dtype)
@@ -211,31 +225,50 @@ def _mend_round(
     # Flip only the edges of the slivers (a face keeps its labels where two of its
     # vertices are theirs; every other face gets a label of its own, below every label
     # in use: faces next to frozen vertices already carry negative labels of their own).
+    in_at = np.zeros(n, bool)
+    in_at[at] = True
     labels = flip_labels[sub].copy()
-    other = np.flatnonzero(at[faces[sub]].sum(axis=1) < 2)
+    other = np.flatnonzero(in_at[faces[sub]].sum(axis=1) < 2)
     below = min(int(labels.min()), 0) if len(labels) else 0
     labels[other] = below - 1 - np.arange(len(other))[:, None]
     new_faces = faces.copy()
     new_faces[sub], done = flip_interface_edges(y, faces[sub], labels, rounds=1)
-    local = _grow(new_faces, ring, rings=2)
-    near = _any_corner(local, new_faces) | _any_corner(local, faces)
+    if done:
+        incidence.follow(sub[np.any(new_faces[sub] != faces[sub], axis=1)])
+    local = incidence.grow(ring_idx, new_faces, 2)
+    touched = np.union1d(incidence.faces_at(local, new_faces), incidence.faces_at(local, faces))
+    ledger = near.ledger
+    at_y = ledger.after(near.volumes, x, faces, y, new_faces, touched)
     try:
-        y, _ = _correct_near(
-            y, new_faces, fc, nc, targets, movable & local, near, steps=steps, staircase=staircase, weights=weights
+        z, _ = _correct_local(
+            y,
+            new_faces,
+            fc,
+            nc,
+            targets,
+            local[movable[local]],
+            touched,
+            at_y,
+            incidence,
+            steps=steps,
+            staircase=staircase,
+            weights=weights,
         )
     except MeshError:  # a component there has no movable vertex near
         return None
-    if _max_residual(y, new_faces, fc, nc, targets) > _ACCEPT_RESIDUAL:
+    at_z = ledger.after(at_y, y, new_faces, z, new_faces, touched)
+    if ledger.residual(at_z, targets) > _ACCEPT_RESIDUAL:
         return None
-    if _crossings_at(y, new_faces, find_self_intersections, changed=near):
+    if _crossings_near(z, new_faces, near.grid, touched):
         return None
     # Faces with no vertex in `local` neither moved nor changed. Kept only with fewer faces
     # above _SLIVER_AR there (counting any of them, not only those of `bad`: near a
     # cluster mended on its own lie faces of others) and no worse a face than before.
-    before = compute_aspect_ratio(x, faces[near])
-    after = compute_aspect_ratio(y, new_faces[near])
+    before = compute_aspect_ratio(x, faces[touched])
+    after = compute_aspect_ratio(z, new_faces[touched])
     if np.count_nonzero(after > _SLIVER_AR) >= np.count_nonzero(before > _SLIVER_AR) or after.max() > before.max():
         return None
-    still = bad.copy()
-    still[near] = after > _SLIVER_AR
-    return y, new_faces, done, still
+    still = near.bad.copy()
+    still[touched] = after > _SLIVER_AR
+    near.volumes, near.bad = at_z, still
+    return z, new_faces, done, still

@@ -356,12 +356,14 @@ def correct_volumes(
     )
 
 
-def _volumes_about(points):
-    """Component volumes relative to fixed per-component ``points`` (c, 3)."""
+def _volumes_about(points, offset=None):
+    """Component volumes relative to fixed per-component ``points`` (c, 3), plus
+    ``offset`` (c,) where given (the volume of faces not summed)."""
     from meshsmooth.multilabel._kernels.volume import component_volumes
 
     def volumes(x, faces, face_component, n_components):
-        return component_volumes(x, faces, face_component, n_components, origins=points)
+        v = component_volumes(x, faces, face_component, n_components, origins=points)
+        return v if offset is None else offset + v
 
     return volumes
 
@@ -371,8 +373,15 @@ def _volumes_about(points):
 _RETRY_ABOVE = 1e-6
 
 
-def _correct(x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None, weights=None):
+def _correct(
+    x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None, weights=None, base=None
+):
     """:func:`correct_volumes` on validated arrays; ``system`` a ``_VolumeSystem`` to reuse.
+
+    ``base`` (c,), optional: each component's volume at ``x`` where ``faces`` are only
+    those of its faces whose volume terms can change (those with a ``movable`` vertex,
+    and all of a collapsed component's): the terms of the others enter as the constant
+    ``base`` minus the given faces' terms at ``x``.
 
     Where the Newton steps stall (a speck inside another label that smoothing
     collapsed: its volume's gradient vanishes), once more from ``x`` with the
@@ -389,6 +398,7 @@ def _correct(x, faces, face_component, targets, *, steps, movable, rtol, stairca
         staircase=staircase,
         system=system,
         weights=weights,
+        base=base,
     )
     if info["max_rel_residual"] > _RETRY_ABOVE and staircase is not None and len(targets):
         y2, info2 = _correct_once(
@@ -403,6 +413,7 @@ def _correct(x, faces, face_component, targets, *, steps, movable, rtol, stairca
             system=system,
             thorough=True,
             weights=weights,
+            base=base,
         )
         if info2["max_rel_residual"] < info["max_rel_residual"]:
             return y2, {**info2, "thorough_rescue": True}
@@ -410,7 +421,19 @@ def _correct(x, faces, face_component, targets, *, steps, movable, rtol, stairca
 
 
 def _correct_once(
-    x, faces, face_component, targets, *, steps, movable, rtol, staircase, system=None, thorough=False, weights=None
+    x,
+    faces,
+    face_component,
+    targets,
+    *,
+    steps,
+    movable,
+    rtol,
+    staircase,
+    system=None,
+    thorough=False,
+    weights=None,
+    base=None,
 ):
     from scipy.sparse import identity
     from scipy.sparse.linalg import splu
@@ -427,6 +450,9 @@ def _correct_once(
     _local_volumes = _volumes_about(x0[_component_points(faces, face_component, nc)])
     taken = 0
     vols = _local_volumes(x0, faces, face_component, nc)
+    if base is not None:  # the faces given are part of each component's: the rest is a constant
+        _local_volumes = _volumes_about(x0[_component_points(faces, face_component, nc)], base - vols)
+        vols = _local_volumes(x0, faces, face_component, nc)
     xl, n_rescued = _rescue_collapsed(
         x0,
         faces,

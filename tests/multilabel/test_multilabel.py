@@ -4,6 +4,7 @@ Truth: voxel counts, analytic shapes, a dense operator written here, independent
 marching cubes + Taubin on the same labels, and the real BraTS 2015 cases.
 """
 
+import importlib
 from dataclasses import replace
 
 import numpy as np
@@ -845,7 +846,7 @@ def test_slivers_the_volume_correction_folds_are_mended(seed, iterations, hold, 
     them locally and corrects the volumes there again: every face at most _SLIVER_AR
     (8), every label watertight at its voxel volume, no crossing, the count in the
     volume correction's record."""
-    from meshsmooth.multilabel.surface import smooth as ms
+    from meshsmooth.multilabel import slivers as ms
 
     lab = blurred_blobs(seed)
     s = extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
@@ -857,7 +858,7 @@ def test_slivers_the_volume_correction_folds_are_mended(seed, iterations, hold, 
     assert count_crossings(sm.vertices, sm.faces) == 0
     assert vc["new_crossings"] == 0
     # Without the mending the same smoothing leaves such faces.
-    monkeypatch.setattr(ms, "_SLIVER_ROUNDS", 0)
+    monkeypatch.setattr(importlib.import_module("meshsmooth.multilabel.slivers"), "_SLIVER_ROUNDS", 0)
     plain = smooth_multilabel(s, iterations=iterations, hold_voxels=hold)
     assert "slivers_mended" not in plain.meta["smoothing"]["volume_correction"]
     assert compute_aspect_ratio(plain.vertices, plain.faces).max() > 10
@@ -894,6 +895,72 @@ def test_compiled_faces_near_matches_numpy_and_covers_every_overlap():
         cand = np.asarray(cand)
         overlap = np.all((lo[cand] <= hi[i]) & (hi[cand] >= lo[i]), axis=1)
         assert got[cand[overlap]].all()
+
+
+def test_compiled_local_indexes_match_numpy():
+    """The faces at each vertex and the grid over face boxes of the local repairs: the
+    compiled loops give the NumPy twins' arrays."""
+    from meshsmooth.multilabel._kernels import local as kernels_local
+    from meshsmooth.multilabel.local import _MAX_FACE_CELLS, _FaceGrid
+
+    if not kernels_local._compiled():
+        pytest.skip("numba is not installed or MESHSMOOTH_NO_NUMBA is set")
+    s = smooth_multilabel(extract_multilabel_surface(LabelVolume(nested_balls(), AFFINES["oblique"])))
+    x, f = s.vertices, s.faces.astype(np.int64)
+    for got, ref in zip(
+        kernels_local.face_incidence(f, len(x)), kernels_local.face_incidence(f, len(x), backend="numpy")
+    ):
+        assert np.array_equal(got, ref)
+    g = _FaceGrid(x, f)
+    # Half the cells of the grid the repairs use: some faces span several cells, some too many.
+    args = (x, f, g.origin, 0.5 * g.h, 2 * g.dims, 4)
+    got = kernels_local.grid_of_faces(*args)
+    ref = kernels_local.grid_of_faces(*args, backend="numpy")
+    assert len(got[2]) > 0 and len(got[1]) > len(f)
+    assert all(np.array_equal(a, b) for a, b in zip(got, ref))
+    assert _MAX_FACE_CELLS >= 8
+
+
+def test_local_indexes_follow_moved_vertices_and_flips():
+    """What the local repairs read stays exact as they change the surface: the grid finds
+    every face whose box overlaps a changed face's after vertices moved (brute force by box
+    test), the incidence grows rings as a whole-surface pass does after rows changed, and the
+    volume ledger gives every component's volume as a whole-surface sum does."""
+    from meshsmooth.multilabel.local import _FaceGrid, _Incidence, _VolumeLedger
+    from meshsmooth.multilabel.topology import _grow
+    from meshsmooth.multilabel.volume import signed_volumes
+
+    s = smooth_multilabel(extract_multilabel_surface(LabelVolume(random_labels(3), AFFINES["oblique"])))
+    x, f = s.vertices.copy(), s.faces.astype(np.int64)
+    comp = label_components(f, s.face_labels, s.n_vertices)
+    fc, nc = comp["face_component"], comp["n_components"]
+    rng = np.random.default_rng(7)
+    grid, incidence, ledger = _FaceGrid(x, f), _Incidence(f, len(x)), _VolumeLedger(x, f, fc, nc)
+    volumes = ledger.volumes
+    y = x
+    for _ in range(4):
+        moved = incidence.grow(rng.choice(len(x), 3, replace=False), f, 2)
+        z = y.copy()
+        z[moved] += rng.normal(scale=0.6, size=(len(moved), 3))
+        changed = incidence.faces_at(moved, f)
+        volumes = ledger.after(volumes, y, f, z, f, changed)
+        y = z
+        np.testing.assert_allclose(volumes, signed_volumes(y, f, fc, nc), rtol=1e-12, atol=1e-9)
+        near = np.zeros(len(f), bool)
+        near[grid.near(y, f, changed)] = True
+        lo, hi = y[f].min(axis=1), y[f].max(axis=1)
+        for i in changed:
+            overlap = np.all((lo <= hi[i]) & (hi >= lo[i]), axis=1)
+            assert near[overlap].all()
+    # Rows rewritten (as flips do: a face's vertices change): the rings follow the new rows.
+    g = f.copy()
+    rows = rng.choice(len(f), 50, replace=False)
+    g[rows] = g[rng.permutation(rows)]
+    incidence.follow(rows)
+    seed = rng.choice(len(x), 5, replace=False)
+    mask = np.zeros(len(x), bool)
+    mask[seed] = True
+    assert np.array_equal(incidence.grow(seed, g, 2), np.flatnonzero(_grow(g, mask, rings=2)))
 
 
 def test_topology_cache_follows_in_place_edits():
@@ -1350,7 +1417,9 @@ def test_a_flip_round_rewrites_each_face_once_when_two_scores_round_alike(monkey
         calls.append((x.copy(), faces.copy(), face_labels.copy()))
         return real(x, faces, face_labels, **kw)
 
-    monkeypatch.setattr(mf, "flip_interface_edges", spy)
+    # Every module that calls the flips holds its own reference to the function.
+    for module in ("meshsmooth.multilabel.smooth", "meshsmooth.multilabel.slivers"):
+        monkeypatch.setattr(importlib.import_module(module), "flip_interface_edges", spy)
     sm = smooth_multilabel(s, **opts)
     monkeypatch.undo()
     assert len(calls) >= 2
@@ -1607,12 +1676,13 @@ def test_invalid_inputs_raise_with_the_wrong_value():
         multilabel_pipeline(vol, params={"pass_band": 0.1})
 
 
-def test_wrappers_in_multilabel_module_are_the_real_functions():
-    import meshsmooth.multilabel.surface as ml
+def test_the_multilabel_package_exports_the_functions_of_its_modules():
+    import meshsmooth.multilabel as ml
+    import meshsmooth.multilabel.smooth
+    import meshsmooth.multilabel.surface
 
-    lab = adjacent_boxes()
-    s = ml.extract_multilabel_surface(LabelVolume(lab, np.eye(4)))
-    assert np.array_equal(ml.smooth_multilabel(s, iterations=3).vertices, smooth_multilabel(s, iterations=3).vertices)
+    assert ml.smooth_multilabel is meshsmooth.multilabel.smooth.smooth_multilabel
+    assert ml.extract_multilabel_surface is meshsmooth.multilabel.surface.extract_multilabel_surface
 
 
 def test_pipeline_returns_label_and_region_mesh_pairs():
@@ -1926,14 +1996,13 @@ def test_brats_sliding_the_split_curves_lowers_the_core_and_its_labels_spread(
     pat0002: tumour core 0.338 / 0.467 -> 0.323 / 0.453, enhancing 0.440 / 0.651 ->
     0.431 / 0.623, non-enhancing 0.620 / 0.600 -> 0.597 / 0.579, edema 0.404 / 0.406 ->
     0.397 / 0.402; the non-enhancing label's Dice 0.9843 / 0.9781 -> 0.9861 / 0.9864."""
-    import meshsmooth.multilabel.smooth as ms
     from meshsmooth.core.labels import SCHEMAS
     from meshsmooth.multilabel.pipeline import smoothing_regions
 
     case, path = brats_case
     vol, s, _ = brats_results(case, path)
     slid = brats_region_aware(case, s)
-    monkeypatch.setattr(ms, "_SLIDE_STEPS", 0)
+    monkeypatch.setattr(importlib.import_module("meshsmooth.multilabel.slides"), "_SLIDE_STEPS", 0)
     held = smooth_multilabel(s, regions=smoothing_regions(SCHEMAS["brats2015"], s.labels))
     monkeypatch.undo()
     for vals in ([1, 3, 4], [4], [3], [2]):
@@ -1975,7 +2044,6 @@ def test_brats_near_flat_triangles_mended_one_cluster_at_a_time(brats_case, brat
     the mending cannot take all the near-flat faces together: one fold it cannot mend
     held back the others (pat0001 28 faces above 10, pat0002 6). Cluster by cluster,
     the worst first, measured 9 and 0; with no one-by-one tries 29 and 6."""
-    import meshsmooth.multilabel.smooth as ms
     from meshsmooth.core.labels import SCHEMAS
     from meshsmooth.metrics.quality import count_self_intersections
     from meshsmooth.multilabel.pipeline import smoothing_regions
@@ -1989,7 +2057,7 @@ def test_brats_near_flat_triangles_mended_one_cluster_at_a_time(brats_case, brat
     assert above <= (12 if "0001" in case else 0), (case, ar.max(), above)
     check_brats_items(sm, vol, case, rel=1e-6)
     assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0
-    monkeypatch.setattr(ms, "_MEND_TRIES", 0)
+    monkeypatch.setattr(importlib.import_module("meshsmooth.multilabel.slivers"), "_MEND_TRIES", 0)
     plain = smooth_multilabel(s, iterations=40, hold_voxels=0, regions=reg)
     assert int((compute_aspect_ratio(plain.vertices, plain.faces) > 10).sum()) >= above + 5
 
@@ -2001,7 +2069,6 @@ def test_slivers_mended_where_the_flips_were_dropped(monkeypatch):
     15 iterations: worst aspect ratio 30 (10 faces above 8) without the mending, 7.5
     (none) with it; every label watertight at its volume, no crossing. (At 30 iterations
     the frozen flips undo the crossings on this map, after more tries.)"""
-    import meshsmooth.multilabel.smooth as ms
     from meshsmooth.metrics.quality import count_self_intersections
 
     lab, aff = noisy_labels(39)
@@ -2013,7 +2080,7 @@ def test_slivers_mended_where_the_flips_were_dropped(monkeypatch):
     assert compute_aspect_ratio(sm.vertices, sm.faces).max() < 10
     check_label_surfaces(sm, lab, abs(np.linalg.det(aff[:3, :3])), rel=1e-8)
     assert count_self_intersections(sm.vertices, sm.faces)["pairs"] == 0
-    monkeypatch.setattr(ms, "_SLIVER_ROUNDS", 0)
+    monkeypatch.setattr(importlib.import_module("meshsmooth.multilabel.slivers"), "_SLIVER_ROUNDS", 0)
     plain = smooth_multilabel(s)
     assert compute_aspect_ratio(plain.vertices, plain.faces).max() > 20
 
@@ -2100,7 +2167,6 @@ def test_brats_corners_free_on_the_tumour_core_smooth_it(brats_case, brats_resul
     """Corners where the core's labels end on its surface move on that surface: measured,
     the core's curvature sigma 0.372 -> 0.357 (pat0001, 383 corners) and 0.494 -> 0.486
     (pat0002, 103), every other label and region within 1 %."""
-    import meshsmooth.multilabel.smooth as ms
     from meshsmooth.core.labels import SCHEMAS
     from meshsmooth.multilabel.pipeline import smoothing_regions
 
@@ -2108,8 +2174,12 @@ def test_brats_corners_free_on_the_tumour_core_smooth_it(brats_case, brats_resul
     vol, s, _ = brats_results(case, path)
     aware = brats_region_aware(case, s)
     assert aware.meta["smoothing"]["region_free_corners"] > 50
-    monkeypatch.setattr(ms, "_corner_regions", lambda *a: np.full(len(a[2]), -1, np.int64))
-    monkeypatch.setattr(ms, "_TOPOLOGY_CACHE", {})
+    monkeypatch.setattr(
+        importlib.import_module("meshsmooth.multilabel.regions"),
+        "_corner_regions",
+        lambda *a: np.full(len(a[2]), -1, np.int64),
+    )
+    monkeypatch.setattr(importlib.import_module("meshsmooth.multilabel.topology"), "_TOPOLOGY_CACHE", {})
     held = smooth_multilabel(s, regions=smoothing_regions(SCHEMAS["brats2015"], s.labels))
     assert held.meta["smoothing"]["region_free_corners"] == 0
     for name, vals in REGIONS_2015.items():
