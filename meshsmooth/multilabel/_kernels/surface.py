@@ -127,7 +127,7 @@ def cuberille_edges(axis, low, padded, shape_c, quad_uw, group_odd, group_even):
 
     Returns ``corners`` (q, 4, 3) lattice coordinates, ``cid`` (q, 4) their flat
     lattice ids, ``key`` (q, 4) the edge-group key of each quad side and ``split``
-    (q, 4), exactly as :func:`meshsmooth.multilabel.surface._cuberille` computes them.
+    (q, 4), exactly as :func:`meshsmooth.multilabel.cuberille._cuberille` computes them.
     """
     if not _compiled():
         return None
