@@ -96,6 +96,9 @@ def stage_row(m, runs: int) -> dict:
         )
 
     t = time_call(slider, runs=runs, warmup=1)
+    pairs, _ = slider()
+    info = next(iter(pairs.values()))[1].meta.get("smoothing", {})
+    vc = info.get("volume_correction", {})
     comps = m.components()
     faces = int(len(regions.surface.faces))
     _STAGE_ROWS[m.name] = {
@@ -108,6 +111,11 @@ def stage_row(m, runs: int) -> dict:
         "cpu_s": t.cpu_median_s,
         "per_100k": t.median_s / faces * 1e5,
         "spread": f"{100 * t.spread:.0f}%",
+        "kept": _kept_from(info),
+        "attempt": vc.get("attempt"),
+        "reverted": vc.get("reverted_vertices"),
+        "slivers": vc.get("slivers_mended"),
+        "residual": vc.get("max_rel_residual"),
     }
     return _STAGE_ROWS[m.name]
 
@@ -122,7 +130,29 @@ STAGE_COLUMNS = [
     ("cpu_s", "CPU median (s)", ".2f"),
     ("per_100k", "s per 100K faces", ".2f"),
     ("spread", "spread"),
+    ("kept", "result kept"),
+    ("attempt", "crossing repair rounds"),
+    ("reverted", "reverted vertices"),
+    ("slivers", "slivers mended"),
+    ("residual", "max rel. volume residual", ".1e"),
 ]
+STAGE_NOTE = (
+    "first call: the first on the cached extraction (computes the surface's topology); median: the calls "
+    "after it; CPU: process CPU time, all threads; spread: (max - min) / median. From the smoothing's record "
+    "(meta['smoothing']) of one more call: which smoothing was kept (the first; or, where the first left "
+    "crossings, a whole smoothing again with flips frozen around them, or without flips: each a full pass more), "
+    "the rounds of blending vertices back toward the voxel boundary where the volume correction made crossings "
+    "and the vertices so moved, slivers mended, and the largest relative volume residual of a component."
+)
+
+
+def _kept_from(info: dict) -> str:
+    """Which of the smoothing's tries its result comes from (see :func:`smooth_multilabel`)."""
+    if "flips_dropped" in info:
+        return "no flips"
+    if "flips_frozen" in info:
+        return f"flips frozen, try {info['flips_frozen'].get('tries', '?')}"
+    return "first"
 
 
 def _fit_line(rows) -> str:
@@ -160,6 +190,7 @@ def run_stage(args, runs, seed) -> None:
             title=f"(a) smoothing stage as the slider calls it: the stress set ({_load()})",
         )
     )
+    emit(STAGE_NOTE)
     big = [r for r in rows if r["map"] == "synthetic-4x"]
     if big:
         r = big[0]
