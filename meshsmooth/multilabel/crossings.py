@@ -30,7 +30,19 @@ _ACCEPT_RESIDUAL = 1e-9
 
 
 def _correct_without_crossings(
-    x, faces, comp, targets, movable, *, staircase, contacts, steps, system=None, correct=True, weights=None
+    x,
+    faces,
+    comp,
+    targets,
+    movable,
+    *,
+    staircase,
+    contacts,
+    steps,
+    system=None,
+    correct=True,
+    weights=None,
+    reuse=None,
 ):
     """Volume correction that leaves no self-intersections where it can; ``(y, info, pairs)``.
 
@@ -59,6 +71,8 @@ def _correct_without_crossings(
     (:func:`meshsmooth.multilabel.topology._contact_copies`). ``correct=False``: the same without volume correction
     (``comp``, ``targets`` and ``system`` unused). ``weights`` (n,), optional: the
     correction's vertex weights (:func:`meshsmooth.multilabel.regions.region_sheets`).
+    ``reuse`` (dict), optional: receives the retries' local indexes that still hold at the
+    result (``incidence``, ``grid``, ``volumes``), for the sliver mending after it.
     """
     fc = comp["face_component"]
     nc = comp["n_components"] if correct else 0
@@ -171,6 +185,8 @@ def _correct_without_crossings(
         )
         if len(pairs) < best[1]["new_crossings"]:
             best = state
+    if reuse is not None:
+        reuse.update(incidence=incidence, grid=grid, volumes=volumes if best is state else None)
     info = dict(best[1])
     info.pop("thorough_rescue", None)
     if thorough:

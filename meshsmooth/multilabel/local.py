@@ -31,6 +31,16 @@ _MAX_FACE_CELLS = 64
 _MAX_CELLS_PER_FACE = 8
 
 
+def _distinct(idx, size):
+    """The distinct values of ``idx`` (int, in ``[0, size)``), sorted: by a mask where they
+    are many (a scan of ``size`` booleans costs less than sorting them), else by sorting."""
+    if len(idx) * 32 < size:
+        return np.unique(idx)
+    mask = np.zeros(size, bool)
+    mask[idx] = True
+    return np.flatnonzero(mask)
+
+
 def _gather_ranges(ptr, rows):
     """Positions ``ptr[r] .. ptr[r + 1] - 1`` for every ``r`` in ``rows``, concatenated (int64)."""
     starts = ptr[rows]
@@ -68,7 +78,7 @@ class _Incidence:
         verts = np.asarray(verts, np.int64)
         if not len(verts):
             return np.zeros(0, np.int64)
-        cand = np.unique(np.concatenate([self.face_of[_gather_ranges(self.ptr, verts)], self.rows]))
+        cand = _distinct(np.concatenate([self.face_of[_gather_ranges(self.ptr, verts)], self.rows]), len(faces))
         mask = np.zeros(self.n, bool)
         mask[verts] = True
         f = faces[cand]
@@ -77,9 +87,9 @@ class _Incidence:
     def grow(self, verts, faces, rings):
         """``verts`` (int indices) grown by ``rings`` rings of face neighbours in ``faces``:
         sorted indices, the vertices :func:`meshsmooth.multilabel.topology._grow` marks."""
-        out = np.unique(np.asarray(verts, np.int64))
+        out = _distinct(np.asarray(verts, np.int64), self.n)
         for _ in range(int(rings)):
-            out = np.union1d(out, faces[self.faces_at(out, faces)].ravel())
+            out = _distinct(np.concatenate([out, faces[self.faces_at(out, faces)].ravel()]), self.n)
         return out
 
 
@@ -174,13 +184,16 @@ class _VolumeLedger:
     terms of the touched faces.
     """
 
-    def __init__(self, y, faces, face_component, n_components):
+    def __init__(self, y, faces, face_component, n_components, *, volumes=None):
         from meshsmooth.multilabel._kernels.volume import component_volumes
 
         self.fc = face_component
         self.nc = int(n_components)
         self.origins = y[_component_points(faces, face_component, self.nc)].copy()
-        self.volumes = component_volumes(y, faces, face_component, self.nc, origins=self.origins)
+        # ``volumes`` (nc,), optional: the volumes at ``y``, already known.
+        if volumes is None:
+            volumes = component_volumes(y, faces, face_component, self.nc, origins=self.origins)
+        self.volumes = volumes
 
     def after(self, volumes, y0, faces0, y1, faces1, rows):
         """The volumes ``volumes`` at positions ``y0`` and faces ``faces0`` moved to ``y1``,

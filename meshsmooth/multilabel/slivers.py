@@ -45,6 +45,7 @@ def _mend_slivers(
     steps,
     weights,
     relax_iterations,
+    reuse=None,
 ):
     """Mend the near-flat triangles the volume correction left; ``(x, faces, mended, flips)``.
 
@@ -67,7 +68,8 @@ def _mend_slivers(
     ``_MEND_TRIES`` tries in all, so that one fold that cannot be mended, such as a
     one-voxel tube collapsed to a thread, does not hold back the others.
     ``mended`` counts the faces above ``_SLIVER_AR`` that the kept rounds removed (0:
-    nothing changed).
+    nothing changed). ``reuse`` (dict), optional: local indexes of ``x`` and ``faces``
+    (from :func:`meshsmooth.multilabel.crossings._correct_without_crossings`) to start from.
     """
     fc, nc = comp["face_component"], comp["n_components"]
     if not nc:
@@ -112,7 +114,7 @@ def _mend_slivers(
     mended = flips = 0
     bad = compute_aspect_ratio(x, faces) > _SLIVER_AR
     if bad.any():
-        near = _Near(x, faces, fc, nc, bad)
+        near = _Near(x, faces, fc, nc, bad, reuse or {})
     # Once a round fails on all the faces together, the rest go cluster by cluster; faces of
     # clusters that no variant mended are not tried again (the same faces in the same
     # neighbourhood give the same verdict) and are still counted as left.
@@ -176,10 +178,11 @@ class _Near:
     over the face boxes, every component's volume and the faces above ``_SLIVER_AR``
     (``bad`` (m,) bool) at the positions and faces kept so far."""
 
-    def __init__(self, x, faces, fc, nc, bad):
-        self.incidence = _Incidence(faces, len(x))
-        self.grid = _FaceGrid(x, faces)
-        self.ledger = _VolumeLedger(x, faces, fc, nc)
+    def __init__(self, x, faces, fc, nc, bad, reuse):
+        # Indexes of the same positions and faces are taken over (the grid with its moved faces).
+        self.incidence = reuse.get("incidence") or _Incidence(faces, len(x))
+        self.grid = reuse.get("grid") or _FaceGrid(x, faces)
+        self.ledger = _VolumeLedger(x, faces, fc, nc, volumes=reuse.get("volumes"))
         self.volumes = self.ledger.volumes
         self.bad = bad
 

@@ -628,6 +628,7 @@ def _restore_volumes(
         if system is not None:
             system = system.with_faces(faces)
     smoothed = x
+    reuse = {}  # the crossing repair's local indexes, for the sliver mending
     x, vinfo, pairs = _correct_without_crossings(
         x,
         faces,
@@ -640,6 +641,7 @@ def _restore_volumes(
         system=system,
         correct=bool(preserve_volume),
         weights=None if sheets is None else sheets["weights"],
+        reuse=reuse,
     )
     flips = None
     if preserve_volume and mend and system is not None and not pairs:
@@ -658,6 +660,7 @@ def _restore_volumes(
             steps=newton_steps,
             weights=None if sheets is None else sheets["weights"],
             relax_iterations=relax_iterations,
+            reuse=reuse,
         )
         if mended:
             flips = sliver_flips
