@@ -3,10 +3,14 @@ smoothing before it) pushes one sheet of the surface through another, the
 neighbourhood of the crossing faces goes back toward the crossing-free voxel
 boundary and is corrected again locally.
 
-The crossing search after a local change tests only the faces whose bounding boxes
-can reach the changed ones (:func:`_faces_near`: a grid of cells the size of the
-largest face box, each cell swept with the boxes, masks and vertices gathered per
-cell).
+Each retry touches only the neighbourhood of its change
+(:mod:`meshsmooth.multilabel.local`): its rings come from the faces at each vertex,
+its crossing search tests only the faces a grid over the face boxes finds in the
+cells the changed faces reach (:func:`_crossings_near`), its volume correction runs
+on the faces whose volume terms move, and its acceptance reads every component's
+volume kept up to date from the faces it touched. :func:`_crossings_at` with
+``changed`` (:func:`_faces_near`: a grid rebuilt per search) is the same search
+from scratch.
 """
 
 from __future__ import annotations
