@@ -100,23 +100,23 @@ def test_after_the_warm_up_a_real_run_compiles_nothing(tmp_path):
 @needs_numba
 def test_the_warm_up_noisy_maps_go_through_the_crossing_repair(monkeypatch):
     """The noisy maps are the warm-up's only way into the crossing repair and its local
-    re-test (``_faces_near``), which real BraTS runs reach. A change to the smoothing can
-    leave a seed without crossings (the slow test above then names the kernels it
-    compiled); this test says so directly."""
+    re-test (``_crossings_near``: the face-box grid around the changed faces), which real
+    BraTS runs reach. A change to the smoothing can leave a seed without crossings (the slow
+    test above then names the kernels it compiled); this test says so directly."""
     import numpy as np
 
     from meshsmooth.io.nifti import load_labels
-    from meshsmooth.multilabel._kernels import operator as multilabel_kernels
+    from meshsmooth.multilabel import crossings
     from meshsmooth.pipeline import run_pipeline
 
     calls = []
-    real = multilabel_kernels.faces_near
+    real = crossings._crossings_near
 
     def counted(*args):
         calls.append(1)
         return real(*args)
 
-    monkeypatch.setattr(multilabel_kernels, "faces_near", counted)
+    monkeypatch.setattr(crossings, "_crossings_near", counted)
     for seed in warmup._NOISY_SEEDS:
         before = len(calls)
         vol = load_labels(warmup._nifti_bytes(warmup._noisy_map(seed), np.uint8), name="noisy")
