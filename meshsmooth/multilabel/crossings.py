@@ -210,32 +210,6 @@ def _max_residual(y, faces, fc, nc, targets) -> float:
     return float(np.max(np.abs(signed_volumes(y, faces, fc, nc) - targets) / np.maximum(np.abs(targets), 1e-12)))
 
 
-def _correct_near(y, faces, fc, nc, targets, movable, near, *, steps, staircase, weights):
-    """The volume correction of only the components with a face in ``near`` (m,) bool,
-    moving only the ``movable`` vertices: ``(positions, info)``, as the crossing repair
-    and the sliver mending correct locally. Raises MeshError where such a component
-    has no movable vertex."""
-    held = np.unique(fc[near])
-    held = held[held >= 0]
-    remap = np.full(nc + 1, -1, np.int64)  # index -1 (background) stays -1
-    remap[held] = np.arange(len(held))
-    # Only the faces of those components: their volumes and gradients depend on nothing
-    # else, and the faces keep their order (the same sums, the same numbers).
-    sub_fc = remap[fc]
-    keep = (sub_fc[:, 0] >= 0) | (sub_fc[:, 1] >= 0)
-    return _correct(
-        y,
-        faces[keep],
-        sub_fc[keep],
-        targets[held],
-        steps=steps,
-        movable=movable,
-        rtol=1e-10,
-        staircase=staircase,
-        weights=weights,
-    )
-
-
 def _contacts_apart(staircase, faces, shared):
     """The staircase positions, with the vertices that share a position (``shared``: the
     copies of a split corner or edge, where labels touch) moved ``_MID_EDGE_OFFSET`` of

@@ -963,6 +963,56 @@ def test_local_indexes_follow_moved_vertices_and_flips():
     assert np.array_equal(incidence.grow(seed, g, 2), np.flatnonzero(_grow(g, mask, rings=2)))
 
 
+def test_local_volume_correction_matches_the_correction_of_whole_components():
+    """The local correction (Newton steps on the faces whose volume terms move, the rest of
+    each component's volume a constant) moves the vertices as the correction of every face
+    of the touched components does, to round-off, and holds their volumes."""
+    from meshsmooth.multilabel.local import _correct_local, _Incidence
+    from meshsmooth.multilabel.volume import _correct, signed_volumes
+
+    s = smooth_multilabel(extract_multilabel_surface(LabelVolume(random_labels(3), AFFINES["oblique"])))
+    x, f = s.vertices, s.faces.astype(np.int64)
+    comp = label_components(f, s.face_labels, s.n_vertices)
+    fc, nc = comp["face_component"], comp["n_components"]
+    stair = s.staircase_vertices
+    targets = signed_volumes(stair, f, fc, nc)
+    incidence = _Incidence(f, len(x))
+    rng = np.random.default_rng(2)
+    region = incidence.grow(rng.choice(len(x), 2, replace=False), f, 1)
+    local = incidence.grow(region, f, 2)
+    start = x.copy()
+    start[region] = stair[region] + 0.5 * (start[region] - stair[region])
+    near = incidence.faces_at(local, f)
+    got, _ = _correct_local(
+        start,
+        f,
+        fc,
+        nc,
+        targets,
+        local,
+        near,
+        signed_volumes(start, f, fc, nc),
+        incidence,
+        steps=6,
+        staircase=stair,
+        weights=None,
+    )
+    held = np.unique(fc[near])
+    held = held[held >= 0]
+    remap = np.full(nc + 1, -1)
+    remap[held] = np.arange(len(held))
+    sub = remap[fc]
+    keep = (sub >= 0).any(axis=1)
+    movable = np.zeros(len(x), bool)
+    movable[local] = True
+    ref, _ = _correct(start, f[keep], sub[keep], targets[held], steps=6, movable=movable, rtol=1e-10, staircase=stair)
+    assert np.abs(start[local] - ref[local]).max() > 1e-6  # the correction moved something
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+    assert np.array_equal(got[~movable], start[~movable])
+    vol = signed_volumes(got, f, fc, nc)
+    assert np.max(np.abs(vol[held] - targets[held]) / np.abs(targets[held])) < 1e-9
+
+
 def test_topology_cache_follows_in_place_edits():
     """A second smoothing of the same surface object gives the same result; after an
     in-place edit of its arrays it gives what a fresh surface with those arrays gives."""
