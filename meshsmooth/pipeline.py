@@ -1,14 +1,15 @@
 """The end-to-end pipeline shared by the CLI, the app and the batch runner.
 
 label map -> (optional coarsening) -> surfaces per label and composite region ->
-smoothing -> metrics before/after -> outputs. One function, :func:`run_pipeline`,
-so that ``meshsmooth run``, ``meshsmooth batch`` and the app give the same meshes
-and the same numbers for the same settings.
+smoothing -> metrics before/after (with ``metrics=False``: counts and volumes only) ->
+outputs. One function, :func:`run_pipeline`, so that ``meshsmooth run``, ``meshsmooth batch``
+and the app give the same meshes and the same numbers for the same settings.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,23 +22,34 @@ from meshsmooth.core.naming import output_filename
 from meshsmooth.core.volume import LabelVolume, coarsen, require_label_volume
 from meshsmooth.io.mesh_writers import FORMATS, export, write_atomic
 from meshsmooth.metrics.measurement import measure_pair
+from meshsmooth.metrics.quality import compute_signed_volume
 from meshsmooth.multilabel.pipeline import multilabel_pipeline
 from meshsmooth.smoothing.methods import smooth
 from meshsmooth.smoothing.vertex_labels import vertex_labels_from_volume
 from meshsmooth.surface.extract import copy_mesh, extract_surfaces
 
-__all__ = ["PipelineItem", "PipelineResult", "run_pipeline", "write_outputs", "settings_dict"]
+__all__ = ["PipelineItem", "PipelineResult", "run_pipeline", "write_outputs", "settings_dict", "REDUCED_KEYS"]
+
+#: The keys of each of ``"before"`` and ``"after"`` with ``run_pipeline(metrics=False)``: what
+#: the meshes give without measuring them (counts, the signed volume in mm^3 and mL, the voxel
+#: truth in mm^3 and the volume error against it in %); ``"after"`` also has ``volume_change_pct``.
+REDUCED_KEYS = ("n_vertices", "n_faces", "volume_mm3", "volume_ml", "voxel_truth_mm3", "volume_error_pct")
 
 
 @dataclass
 class PipelineItem:
-    """One label or region: its unsmoothed and smoothed meshes and their metrics."""
+    """One label or region: its unsmoothed and smoothed meshes and their metrics.
+
+    ``metrics`` is ``{"before": {...}, "after": {...}}``: every key of
+    :func:`meshsmooth.metrics.measurement.measure`, or, from ``run_pipeline(metrics=False)``,
+    only :data:`REDUCED_KEYS` (``volume_change_pct`` in ``"after"`` only).
+    """
 
     name: str
     labels: list
     original: Mesh
     smoothed: Mesh
-    metrics: dict  # {"before": {...}, "after": {...}} (see meshsmooth.metrics.measurement.measure)
+    metrics: dict
 
 
 @dataclass
@@ -121,6 +133,7 @@ def run_pipeline(
     coarsen_factor=1,
     schema: str | None = None,
     min_component_voxels: int = 0,
+    metrics: bool = True,
     progress=None,
 ) -> PipelineResult:
     """Mesh, smooth and measure every selected label and region of ``volume``.
@@ -143,6 +156,14 @@ def run_pipeline(
         Label schema override (see :func:`meshsmooth.core.labels.detect_schema`).
     min_component_voxels : int, default: 0
         Multi-label only: drop connected components smaller than this (reported in notes).
+    metrics : bool, default: True
+        Measure every item before and after smoothing (curvature, aspect ratio, angles,
+        topology, deviation; see :func:`meshsmooth.metrics.measurement.measure_pair`).
+        ``False`` skips that: each item's ``"before"`` and ``"after"`` hold only
+        :data:`REDUCED_KEYS` (vertex and face counts, signed volume in mm^3 and mL, voxel
+        truth in mm^3, volume error in %; ``"after"`` also the volume change in %), with the
+        same values as the measured run; ``settings["metrics"]`` is ``"off"`` and
+        ``timings["volumes"]`` replaces ``timings["metrics"]``. The meshes are the same.
     progress : callable(fraction: float, message: str), optional
 
     Returns
@@ -150,6 +171,8 @@ def run_pipeline(
     PipelineResult
     """
     volume = require_label_volume(volume)
+    if not isinstance(metrics, bool):
+        raise ParameterError(f"metrics must be True or False, got {metrics!r} ({type(metrics).__name__})")
 
     params = dict(params or {})
     report = progress or (lambda f, m: None)
@@ -185,8 +208,25 @@ def run_pipeline(
         pairs = _smooth_separately(volume, sel, sch, method, iterations, params, report, timings)
 
     t = time.perf_counter()
-    items = _measure_items(pairs, sel, multilabel, report)
-    timings["metrics"] = time.perf_counter() - t
+    if metrics:
+        items = _measure_items(pairs, sel, multilabel, report)
+        timings["metrics"] = time.perf_counter() - t
+    else:
+        items = _volume_items(pairs, sel)
+        timings["volumes"] = time.perf_counter() - t
+    settings = settings_dict(
+        selection=selection,
+        method=method,
+        iterations=iterations,
+        params=params,
+        multilabel=multilabel,
+        coarsen_factor=coarsen_factor,
+        schema=schema,
+        min_component_voxels=min_component_voxels,
+    )
+    if not metrics:
+        # Only when off, so that a measured run's settings (and metrics.json) stay as they are.
+        settings["metrics"] = "off"
     timings["total"] = time.perf_counter() - t0
     report(1.0, "done")
     return PipelineResult(
@@ -196,16 +236,7 @@ def run_pipeline(
         schema_reason=detection.reason,
         label_table=table,
         items=items,
-        settings=settings_dict(
-            selection=selection,
-            method=method,
-            iterations=iterations,
-            params=params,
-            multilabel=multilabel,
-            coarsen_factor=coarsen_factor,
-            schema=schema,
-            min_component_voxels=min_component_voxels,
-        ),
+        settings=settings,
         timings=timings,
         notes=notes,
     )
@@ -260,6 +291,49 @@ def _measure_items(pairs: dict, sel: dict, multilabel: bool, report) -> dict:
         before, after = (dict(m) for m in measured[frozenset(labels_of[name])])
         items[name] = PipelineItem(name, labels_of[name], orig, smoothed, {"before": before, "after": after})
     return items
+
+
+def _volume_items(pairs: dict, sel: dict) -> dict:
+    """:class:`PipelineItem` of every (original, smoothed) pair with :data:`REDUCED_KEYS` only:
+    the values :func:`_measure_items` gives for those keys (the same volume sum), without the
+    measuring. The same labels give the same meshes: their volumes are summed once."""
+    done = {}
+    items = {}
+    for name, (orig, smoothed) in pairs.items():
+        labels = list(sel.get(name, orig.meta.get("labels", [])))
+        key = frozenset(labels)
+        if key not in done:
+            before = _counts_and_volume(orig)
+            after = _counts_and_volume(smoothed)
+            vr, vc = before["volume_mm3"], after["volume_mm3"]
+            after["volume_change_pct"] = _finite(100.0 * (vc - vr) / abs(vr)) if vr not in (None, 0) else None
+            done[key] = (before, after)
+        before, after = (dict(m) for m in done[key])
+        items[name] = PipelineItem(name, labels, orig, smoothed, {"before": before, "after": after})
+    return items
+
+
+def _counts_and_volume(mesh: Mesh) -> dict:
+    """Counts, signed volume (mm^3, mL), voxel truth (mm^3, from ``mesh.meta``) and the volume
+    error against it (%) of one mesh; non-finite values are ``None``, as in ``measure``."""
+    volume = _finite(compute_signed_volume(mesh.vertices, mesh.faces))
+    truth = mesh.meta.get("voxel_truth_mm3")
+    truth = None if truth is None else float(truth)
+    err = _finite(100.0 * (volume - truth) / truth) if volume is not None and truth is not None and truth > 0 else None
+    return {
+        "n_vertices": mesh.n_vertices,
+        "n_faces": mesh.n_faces,
+        "volume_mm3": volume,
+        "volume_ml": None if volume is None else _finite(volume / 1000.0),
+        "voxel_truth_mm3": truth,
+        "volume_error_pct": err,
+    }
+
+
+def _finite(x):
+    """``float(x)``, or ``None`` where it is not finite."""
+    x = float(x)
+    return x if math.isfinite(x) else None
 
 
 def _measure_pairs(jobs: dict, report) -> dict:

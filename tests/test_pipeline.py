@@ -185,3 +185,40 @@ def test_surfaces_measured_side_by_side_give_the_numbers_measured_one_after_anot
     monkeypatch.setattr("meshsmooth.core.compiled.thread_count", lambda: 2)
     run_pipeline(vol)
     assert threads and caller not in threads
+
+
+@pytest.mark.parametrize("multilabel", [False, True])
+def test_metrics_off_gives_the_same_meshes_counts_and_volumes(multilabel, tmp_path):
+    from meshsmooth.core.errors import ParameterError
+    from meshsmooth.pipeline import REDUCED_KEYS
+
+    vol = load_sample()
+    kw = {"iterations": 5, "multilabel": multilabel}
+    on = run_pipeline(vol, **kw)
+    off = run_pipeline(vol, metrics=False, **kw)
+    assert list(off.items) == list(on.items)
+    assert "metrics" not in on.settings and off.settings == {**on.settings, "metrics": "off"}
+    assert "metrics" in on.timings and "volumes" in off.timings and "metrics" not in off.timings
+    for name, it in off.items.items():
+        ref = on.items[name]
+        assert it.labels == ref.labels
+        for a, b in ((it.original, ref.original), (it.smoothed, ref.smoothed)):
+            assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces), name
+        assert set(it.metrics["before"]) == set(REDUCED_KEYS)
+        assert set(it.metrics["after"]) == {*REDUCED_KEYS, "volume_change_pct"}
+        for when in ("before", "after"):
+            for key, value in it.metrics[when].items():
+                assert value == ref.metrics[when][key], (name, when, key)
+        assert it.metrics["after"]["n_faces"] == it.smoothed.n_faces > 0
+        assert it.metrics["after"]["voxel_truth_mm3"] > 0 and it.metrics["after"]["volume_mm3"] > 0
+
+    files = write_outputs(off, tmp_path)
+    assert files[-1].name == "metrics.json"
+    assert max(p.stat().st_mtime_ns for p in files[:-1]) <= files[-1].stat().st_mtime_ns
+    record = json.loads(files[-1].read_text())
+    assert record["settings"]["metrics"] == "off"
+    assert record["meshes"]["edema"]["after"] == off.items["edema"].metrics["after"]
+    assert record["meshes"]["edema"]["labels"] == off.items["edema"].labels
+
+    with pytest.raises(ParameterError, match="metrics must be True or False"):
+        run_pipeline(vol, metrics="off")

@@ -36,6 +36,13 @@ def add_run_parser(sub) -> None:
     )
     run.add_argument("--out", default="meshsmooth-out", help="output folder (default ./meshsmooth-out)")
     run.add_argument("--quiet", action="store_true", help="no progress or summary on the terminal")
+    run.add_argument(
+        "--no-metrics",
+        dest="metrics",
+        action="store_false",
+        help="skip measuring the meshes (curvature, aspect ratio, topology, deviation): the same meshes, "
+        'and metrics.json and the summary keep only counts and volumes ("metrics": "off" in its settings)',
+    )
     run.set_defaults(func=_cmd_run)
 
 
@@ -64,7 +71,9 @@ def _cmd_run(args) -> int:
     check_output_folder(args.out)
     volume = load_input(args.input, threshold=args.threshold, affine=args.affine)
     warnings = print_warnings(volume)
-    result = ms.run_pipeline(volume, progress=_progress_printer(args.quiet), **pipeline_kwargs(args))
+    result = ms.run_pipeline(
+        volume, metrics=args.metrics, progress=_progress_printer(args.quiet), **pipeline_kwargs(args)
+    )
     files = ms.write_outputs(result, args.out, fmt=args.format, frame=args.frame)
     if not args.quiet:
         print(format_summary(result))
@@ -76,10 +85,13 @@ def _cmd_run(args) -> int:
 
 
 def format_summary(result) -> str:
-    """A plain-text table: per label/region volume vs voxel truth and quality change."""
+    """A plain-text table: per label/region volume vs voxel truth and quality change.
+
+    Items of ``run_pipeline(metrics=False)`` have no aspect ratio or topology: ``-`` there."""
     head = f"{'label/region':<18}{'verts':>8}{'voxel mL':>10}{'mesh mL':>10}{'err %':>8}{'dV %':>8}{'AR':>12}{'H':>6}"
+    off = ", metrics off" if result.settings.get("metrics") == "off" else ""
     lines = [
-        f"case {result.case} ({result.schema}), {result.settings['method']} x{result.settings['iterations']}",
+        f"case {result.case} ({result.schema}), {result.settings['method']} x{result.settings['iterations']}{off}",
         head,
         "-" * len(head),
     ]
@@ -88,8 +100,11 @@ def format_summary(result) -> str:
         truth = it.original.meta.get("voxel_truth_mm3", float("nan")) / 1000.0
         err = a.get("volume_error_pct")
         dv = a.get("volume_change_pct")
-        ar = f"{b.get('aspect_ratio_mean', float('nan')):.3f}>{a.get('aspect_ratio_mean', float('nan')):.3f}"
-        wt = "ok" if a.get("watertight") else "OPEN"
+        if "aspect_ratio_mean" in a:
+            ar = f"{b.get('aspect_ratio_mean', float('nan')):.3f}>{a.get('aspect_ratio_mean', float('nan')):.3f}"
+        else:
+            ar = "-"
+        wt = ("ok" if a["watertight"] else "OPEN") if "watertight" in a else "-"
         lines.append(
             f"{name:<18}{it.smoothed.n_vertices:>8}{truth:>10.3f}{a.get('volume_ml', float('nan')):>10.3f}"
             f"{_fmt(err):>8}{_fmt(dv):>8}{ar:>12}{wt:>6}"

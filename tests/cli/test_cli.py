@@ -111,6 +111,41 @@ def test_good_run_writes_meshes_and_metrics_last(tmp_path):
     assert "case Case_01_test_" in proc.stdout
 
 
+def test_no_metrics_writes_the_same_meshes_and_a_table_of_what_it_has(tmp_path):
+    src, lab = two_label_file(tmp_path)
+    on, off = tmp_path / "on", tmp_path / "off"
+    p_on = run_cli("run", src, "--out", on, "--iterations", "5")
+    p_off = run_cli("run", src, "--out", off, "--iterations", "5", "--no-metrics")
+    assert p_on.returncode == 0 and p_off.returncode == 0, p_on.stderr + p_off.stderr
+    rec_on = json.loads((on / "metrics.json").read_text())
+    rec = json.loads((off / "metrics.json").read_text())
+    assert rec["settings"] == {**rec_on["settings"], "metrics": "off"}
+    assert rec["files"] == rec_on["files"] and set(os.listdir(off)) == {"metrics.json", *rec["files"].values()}
+    for name, fname in rec["files"].items():
+        assert (off / fname).read_bytes() == (on / fname).read_bytes(), name
+        assert (off / fname).stat().st_mtime_ns <= (off / "metrics.json").stat().st_mtime_ns
+        for when in ("before", "after"):
+            got = rec["meshes"][name][when]
+            assert "aspect_ratio_mean" not in got and "watertight" not in got
+            assert got == {k: rec_on["meshes"][name][when][k] for k in got}, (name, when)
+    truths = sorted(int(round(m["before"]["voxel_truth_mm3"])) for m in rec["meshes"].values())
+    assert truths[:2] == sorted([int((lab == 1).sum()), int((lab == 2).sum())])
+    # The table: every row has its counts and volumes, "-" for aspect ratio and watertightness.
+    lines = p_off.stdout.splitlines()
+    assert lines[0].endswith("taubin x5, metrics off") and "metrics off" not in p_on.stdout
+
+    def table_rows(stdout):
+        return {c[0]: c for c in (ln.split() for ln in stdout.splitlines()[3:]) if c and c[0] in rec["files"]}
+
+    rows, rows_on = table_rows(p_off.stdout), table_rows(p_on.stdout)
+    assert set(rows) == set(rec["files"])
+    for name, cells in rows.items():
+        assert cells[-2:] == ["-", "-"] and cells[:-2] == rows_on[name][:-2], name
+    # The option belongs to run only.
+    proc = run_cli("compare", src, "--no-metrics", "--out", tmp_path / "cmp")
+    assert proc.returncode == 2 and "unrecognized arguments: --no-metrics" in proc.stderr
+
+
 def test_progress_bar_is_drawn_on_a_terminal_only(tmp_path):
     """A pipe or a log file gets no bar (every redraw would pile up in it); a terminal does."""
     import fcntl
