@@ -244,8 +244,8 @@ _PROFILED = [
     ("meshsmooth/metrics/curvature.py", "compute_curvature_and_quality", "    curvature + triangle quality (one pass)"),
     ("meshsmooth/metrics/quality.py", "summarize_values", "    summaries (percentiles)"),
     ("meshsmooth/metrics/deviation.py", "compute_deviation", "  compute_deviation (both ways)"),
-    ("meshsmooth/metrics/_kernels_distance.py", "build_triangle_grid", "    triangle grids"),
-    ("meshsmooth/metrics/_kernels_distance.py", "_grid_nearest", "    nearest-triangle search (numba)"),
+    ("meshsmooth/metrics/distance_kernels.py", "build_triangle_grid", "    triangle grids"),
+    ("meshsmooth/metrics/distance_kernels.py", "_grid_nearest", "    nearest-triangle search (numba)"),
 ]
 
 

@@ -270,7 +270,7 @@ def _cache_folder() -> str:
     """Where numba keeps the compiled code of one meshsmooth kernel (its cache locator's
     choice: ``NUMBA_CACHE_DIR``, the module's ``__pycache__``, or numba's user folder)."""
     try:
-        from meshsmooth.metrics._kernels_distance import triangle_soup
+        from meshsmooth.metrics.distance_kernels import triangle_soup
 
         return str(triangle_soup._cache.cache_path)
     except Exception:  # numba internals moved

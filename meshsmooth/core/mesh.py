@@ -175,7 +175,7 @@ def topology_report(faces: np.ndarray, n_vertices: int | None = None, *, backend
         }
     nv = max(nv, int(faces.max()) + 1)
     if faces.min() >= 0 and _numba_topology_ok(faces, backend):
-        from meshsmooth.core._mesh_kernels import topology_counts
+        from meshsmooth.core.mesh_kernels import topology_counts
 
         boundary, nonmanifold, oriented, used, n_edges = topology_counts(np.ascontiguousarray(faces), nv)
         return _topology_dict_counts(boundary, nonmanifold, oriented, used, nv, n_edges, len(faces))

@@ -283,7 +283,7 @@ def _curvature_numba(vertices, faces, boundary, with_quality):
     """The compiled :func:`compute_curvature`; with ``with_quality`` also the
     aspect ratio and minimum angle of every face from the same pass (the values of
     :func:`meshsmooth.metrics.quality.compute_triangle_quality`), else None for them."""
-    from meshsmooth.metrics._kernels import curvature_finish, curvature_sums, open_fan_vertices
+    from meshsmooth.metrics.kernels import curvature_finish, curvature_sums, open_fan_vertices
 
     v, f = _as_arrays(vertices, faces)
     vc, fc = np.ascontiguousarray(v), np.ascontiguousarray(f)

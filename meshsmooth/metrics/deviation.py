@@ -197,7 +197,7 @@ _MAX_AXIS_CELLS = 4096
 def _grid_kernel():
     """The serial or the parallel build of the grid search, as the smoothing kernels choose
     (:func:`meshsmooth.core.compiled.thread_count`: serial when another process holds a core)."""
-    from meshsmooth.metrics._kernels_distance import grid_nearest_parallel, grid_nearest_serial
+    from meshsmooth.metrics.distance_kernels import grid_nearest_parallel, grid_nearest_serial
 
     return choose_build(grid_nearest_serial, grid_nearest_parallel)
 
@@ -226,7 +226,7 @@ def _nearest_grid(p, v, f, *, kernel=None):
     ``kernel``: a build of ``_grid_nearest`` (default :func:`_grid_kernel`'s choice).
     Returns the squared distance and the nearest face of every point.
     """
-    from meshsmooth.metrics._kernels_distance import build_triangle_grid, triangle_soup
+    from meshsmooth.metrics.distance_kernels import build_triangle_grid, triangle_soup
 
     tris, boxes, ext, lo, hi = triangle_soup(np.ascontiguousarray(v), np.ascontiguousarray(f))
     h = _grid_cell_size(ext, lo, hi)

@@ -138,7 +138,7 @@ def compute_face_geometry(vertices: np.ndarray, faces: np.ndarray, *, backend: s
     """
     v, f = _as_arrays(vertices, faces)
     if numba_selected(backend):
-        from meshsmooth.metrics._kernels import face_geometry
+        from meshsmooth.metrics.kernels import face_geometry
 
         return FaceGeometry(*face_geometry(np.ascontiguousarray(v), np.ascontiguousarray(f), DEGENERATE_RTOL))
     p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
@@ -208,7 +208,7 @@ def _area_and_volume(v, f):
     """Total area (mm^2) and signed volume (mm^3) in one compiled pass over the faces."""
     if len(f) == 0:
         return 0.0, 0.0
-    from meshsmooth.metrics._kernels import area_volume_terms
+    from meshsmooth.metrics.kernels import area_volume_terms
 
     dbl, vol6 = area_volume_terms(np.ascontiguousarray(v), np.ascontiguousarray(f), v.mean(axis=0))
     return float(0.5 * dbl.sum()), float(vol6.sum() / 6.0)
@@ -257,7 +257,7 @@ def compute_triangle_quality(
         Smallest interior angle, degrees (0 for a degenerate face).
     """
     if geometry is None and numba_selected(backend):
-        from meshsmooth.metrics._kernels import triangle_quality
+        from meshsmooth.metrics.kernels import triangle_quality
 
         v, f = _as_arrays(vertices, faces)
         return triangle_quality(np.ascontiguousarray(v), np.ascontiguousarray(f), DEGENERATE_RTOL)
@@ -528,7 +528,7 @@ def _face_boxes(v, f):
 
 def _self_intersections_numba(v, f, cell, bmin, bmax):
     """Crossing pairs by the compiled grid kernels; ``bmin``, ``bmax`` from :func:`_face_boxes`."""
-    from meshsmooth.metrics._kernels import (
+    from meshsmooth.metrics.kernels import (
         box_grid,
         self_intersection_count_parallel,
         self_intersection_count_serial,
@@ -591,7 +591,7 @@ def find_self_intersections(vertices: np.ndarray, faces: np.ndarray, *, backend:
     if len(f) < 2:
         return np.zeros((0, 2), np.int64)
     if use_numba:
-        from meshsmooth.metrics._kernels import face_boxes
+        from meshsmooth.metrics.kernels import face_boxes
 
         bmin, bmax = face_boxes(np.ascontiguousarray(v), np.ascontiguousarray(f))
     else:

@@ -63,7 +63,7 @@ def remove_cancelling_faces(faces: np.ndarray, *, backend: str = "auto") -> np.n
     if len(faces) == 0:
         return faces
     if numba_selected(backend) and faces.min() >= 0:
-        from meshsmooth.metrics._kernels import cancelling_keep
+        from meshsmooth.metrics.kernels import cancelling_keep
 
         fc = np.ascontiguousarray(faces)
         keep = cancelling_keep(fc, int(fc.max()) + 1)
@@ -135,7 +135,7 @@ def split_nonmanifold(vertices: np.ndarray, faces: np.ndarray, *, backend: str =
         and faces.min() >= 0
         and not np.any((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2]))
     ):
-        from meshsmooth.metrics._kernels import split_fans
+        from meshsmooth.metrics.kernels import split_fans
 
         fc = np.ascontiguousarray(faces)
         new_faces, source = split_fans(fc, int(fc.max()) + 1)

@@ -145,7 +145,7 @@ def test_the_checks_find_what_they_are_written_for():
         "from meshsmooth.core.labels import SCHEMAS\n"  # a module inside a subpackage
         "from meshsmooth.multilabel import _TAUBIN_METHODS\n"  # an underscore name
         "from meshsmooth.sample import make_phantom\n"  # public
-        "import meshsmooth.core._mesh_kernels\n"  # a private module
+        "import meshsmooth.core._voxel_kernels\n"  # a private module
         "x = ms.smooth, ms._LAZY, viz.COLOR_MODES, viz._PALETTE\n"
     )
     assert sorted(line for line, _ in private_api_uses(services)) == [3, 4, 6, 7, 7]

@@ -278,8 +278,8 @@ def test_self_intersections_backends_agree_on_smoothed_brats(brats_case):
 def _check_boxes_and_grid(v, f):
     """The crossing search's compiled boxes, box grid and both builds of its cell
     kernel against ``_face_boxes``, ``build_triangle_grid`` and each other."""
-    from meshsmooth.metrics import _kernels as mk
-    from meshsmooth.metrics._kernels_distance import build_triangle_grid
+    from meshsmooth.metrics import kernels as mk
+    from meshsmooth.metrics.distance_kernels import build_triangle_grid
     from meshsmooth.metrics.quality import _face_boxes
 
     v, f = np.ascontiguousarray(v, np.float64), np.ascontiguousarray(f, np.int64)

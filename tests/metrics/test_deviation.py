@@ -160,7 +160,7 @@ def test_invalid_inputs():
 def test_serial_and_parallel_grid_searches_agree_and_are_cached_apart(small_case):
     if not dv.numba_selected("auto"):
         pytest.skip("numba is disabled (MESHSMOOTH_NO_NUMBA) or not importable")
-    from meshsmooth.metrics import _kernels_distance as mk
+    from meshsmooth.metrics import distance_kernels as mk
 
     # numba's disk cache keys on the qualified name and line, not on ``parallel``.
     assert mk.grid_nearest_serial.py_func.__qualname__ != mk.grid_nearest_parallel.py_func.__qualname__

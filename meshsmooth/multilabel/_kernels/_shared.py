@@ -38,7 +38,7 @@ def compiled() -> bool:
 
 
 if HAVE_NUMBA:
-    from meshsmooth.core._mesh_kernels import corners_by_vertex
+    from meshsmooth.core.mesh_kernels import corners_by_vertex
 
     @numba.njit(cache=True)
     def corner_incidence(faces, n):  # pragma: no cover

@@ -69,7 +69,7 @@ def _fair_steps_numpy(x, faces, indptr, indices, interface, movable, passes, bet
 if HAVE_NUMBA:
     import numba
 
-    from meshsmooth.metrics._kernels import curvature_sums as _curvature_sums
+    from meshsmooth.metrics.kernels import curvature_sums as _curvature_sums
 
     @numba.njit(inline="always")
     def _row_sum3(xf, indptr, indices, data, i):  # pragma: no cover

@@ -12,7 +12,7 @@ import numba
 import numpy as np
 
 from meshsmooth.core.compiled import JIT_OPTIONS, install_cache_guard, jit_serial_and_parallel
-from meshsmooth.metrics._kernels import box_grid
+from meshsmooth.metrics.kernels import box_grid
 
 install_cache_guard()
 

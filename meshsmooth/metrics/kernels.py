@@ -3,7 +3,7 @@
 Behind :mod:`meshsmooth.metrics.quality` (face geometry, triangle quality, area
 and volume terms, self-intersections), :mod:`meshsmooth.metrics.curvature`
 (curvature sums) and :mod:`meshsmooth.surface.extract` (fan splits, cancelling
-faces); the distance kernels are in :mod:`meshsmooth.metrics._kernels_distance`.
+faces); the distance kernels are in :mod:`meshsmooth.metrics.distance_kernels`.
 Imported lazily, only where numba is installed; each kernel has a NumPy twin in
 the public module that gives the same result (tests compare them).
 """
@@ -13,8 +13,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from meshsmooth.core._mesh_kernels import corners_by_vertex
 from meshsmooth.core.compiled import JIT_OPTIONS, install_cache_guard, jit_serial_and_parallel
+from meshsmooth.core.mesh_kernels import corners_by_vertex
 from meshsmooth.metrics.predicates import ORIENT_ERRBOUND
 
 install_cache_guard()
