@@ -10,10 +10,9 @@ from pathlib import Path
 
 import meshsmooth as ms
 import meshsmooth.compare
-from meshsmooth.cli.options import METHOD_CHOICES, load_input, print_warnings
+from meshsmooth.cli.options import METHOD_CHOICES, add_input_options, load_input, print_warnings
 from meshsmooth.core.labels import SCHEMAS
 from meshsmooth.io.mesh_writers import write_atomic
-from meshsmooth.io.nifti_transforms import AFFINE_CHOICES
 
 __all__ = ["add_compare_parser"]
 
@@ -37,18 +36,7 @@ def add_compare_parser(sub) -> None:
     p.add_argument("--iterations", type=int, default=15)
     p.add_argument("--schema", choices=tuple(SCHEMAS), default=None)
     p.add_argument("--repeats", type=int, default=3, help="timing repeats (median reported)")
-    p.add_argument(
-        "--threshold",
-        type=float,
-        default=None,
-        help="read a probability map / soft mask: voxels >= THRESHOLD become label 1",
-    )
-    p.add_argument(
-        "--affine",
-        choices=AFFINE_CHOICES,
-        default="auto",
-        help="which header transform places the voxels (see meshsmooth run --help)",
-    )
+    add_input_options(p)
     p.add_argument("--out", default=None, help="folder for compare.csv, compare.json and compare.md")
     p.set_defaults(func=_cmd_compare)
 

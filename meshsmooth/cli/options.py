@@ -14,6 +14,7 @@ from meshsmooth.io.nifti_transforms import AFFINE_CHOICES
 
 __all__ = [
     "METHOD_CHOICES",
+    "add_input_options",
     "add_pipeline_options",
     "pipeline_kwargs",
     "load_input",
@@ -44,6 +45,23 @@ def _parse_param(text: str):
     except json.JSONDecodeError:
         val = v
     return k.strip(), val
+
+
+def add_input_options(p: argparse.ArgumentParser) -> None:
+    """``--threshold`` and ``--affine``: how the input label map is read (every command)."""
+    p.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="read a probability map / soft mask: voxels >= THRESHOLD become label 1",
+    )
+    p.add_argument(
+        "--affine",
+        choices=AFFINE_CHOICES,
+        default="auto",
+        help="which header transform places the voxels: auto (nibabel's: the sform, else the "
+        "qform), sform, qform, or itk (as 3D Slicer does); default auto",
+    )
 
 
 def add_pipeline_options(p: argparse.ArgumentParser) -> None:
@@ -96,19 +114,7 @@ def add_pipeline_options(p: argparse.ArgumentParser) -> None:
         metavar="F",
         help="coarsen by an integer factor (one, or one per axis) with majority pooling",
     )
-    p.add_argument(
-        "--threshold",
-        type=float,
-        default=None,
-        help="read a probability map / soft mask: voxels >= THRESHOLD become label 1",
-    )
-    p.add_argument(
-        "--affine",
-        choices=AFFINE_CHOICES,
-        default="auto",
-        help="which header transform places the voxels: auto (nibabel's: the sform, else the "
-        "qform), sform, qform, or itk (as 3D Slicer does); default auto",
-    )
+    add_input_options(p)
 
 
 def pipeline_kwargs(args) -> dict:
