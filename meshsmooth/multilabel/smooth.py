@@ -37,10 +37,12 @@ The steps, in order:
 
 Where flips leave crossings (noisy label maps), the smoothing runs again with no
 flip or relaxation within ``_FREEZE_RINGS`` rings of the faces that still cross, up
-to ``_FREEZE_TRIES`` times, and once without flips; the result kept has the fewest
-crossings, then the fewest faces of aspect ratio above ``_SELECT_AR``, then the lowest
-mean aspect ratio. What depends on the surface's topology alone is computed once per
-surface and cached (:mod:`meshsmooth.multilabel.topology`).
+to ``_FREEZE_TRIES`` times, and once without flips (the frozen tries and the run
+without flips side by side in two threads where a second core is free,
+:func:`meshsmooth.core.compiled.thread_count`, else in turn: the same results either
+way); the result kept has the fewest crossings, then the fewest faces of aspect ratio
+above ``_SELECT_AR``, then the lowest mean aspect ratio. What depends on the surface's
+topology alone is computed once per surface and cached (:mod:`meshsmooth.multilabel.topology`).
 
 Notes
 -----
@@ -59,6 +61,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from meshsmooth.core.compiled import map_in_threads
 from meshsmooth.core.errors import ParameterError
 from meshsmooth.core.kernels import build_adjacency
 from meshsmooth.metrics.quality import compute_aspect_ratio
@@ -277,6 +280,34 @@ def smooth_multilabel(
     # repair put flipped faces back on the staircase, a face can lie flat along a split
     # edge), then the lowest mean aspect ratio (_result_key).
     left = len(pairs)
+
+    def frozen_tries():
+        return _frozen_tries(surface, out, pairs, common)
+
+    def without_flips():
+        plain, pairs_plain, _ = _smooth_once(surface, flip_edges=False, operator=None, mend_flips=True, **common)
+        return plain, _result_key(plain, pairs_plain)
+
+    # The frozen tries and the run without flips depend on the first run and the input
+    # alone: where a second core is free (thread_count), they run side by side in two
+    # threads (the compiled kernels release the GIL; nothing they share is written), else
+    # in turn. Either way the same results, compared in the same order.
+    (best, best_key), (plain, plain_key) = map_in_threads(
+        lambda job: job(), (frozen_tries, without_flips), name="meshsmooth-retry"
+    )
+    if plain_key < best_key:
+        plain.meta["smoothing"]["flips_dropped"] = {"crossings_with_flips": int(left), "edge_flips": int(n_flips)}
+        return plain
+    return best
+
+
+def _frozen_tries(surface, out, pairs, common) -> tuple:
+    """The tries of :func:`smooth_multilabel` with flips frozen around the crossings the
+    first run (``out``, its crossing face pairs ``pairs``) left: ``(best, its _result_key)``
+    of the first run and the tries, the frozen set growing around the crossings each try
+    leaves, up to ``_FREEZE_TRIES`` tries, stopping at the first without crossings. A try
+    kept records ``meta['smoothing']['flips_frozen']``."""
+    left = len(pairs)
     best, best_key = out, _result_key(out, pairs)
     frozen = np.zeros(out.n_vertices, bool)
     for attempt in range(1, _FREEZE_TRIES + 1):
@@ -292,11 +323,7 @@ def smooth_multilabel(
             }
         if not pairs:
             break
-    plain, pairs_plain, _ = _smooth_once(surface, flip_edges=False, operator=None, mend_flips=True, **common)
-    if _result_key(plain, pairs_plain) < best_key:
-        plain.meta["smoothing"]["flips_dropped"] = {"crossings_with_flips": int(left), "edge_flips": int(n_flips)}
-        return plain
-    return best
+    return best, best_key
 
 
 def _checked(

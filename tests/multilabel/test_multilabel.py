@@ -2181,6 +2181,81 @@ def test_of_the_crossing_free_results_the_one_without_flat_faces_is_kept(monkeyp
     assert "flips_frozen" in by_crossings.meta["smoothing"] and _ar_stats(by_crossings)[0] > ms._SELECT_AR
 
 
+def _arrays_of(value, prefix=""):
+    """Every NumPy array and scalar in ``value`` (nested dicts, lists, tuples), by its path."""
+    if isinstance(value, dict):
+        return {k: v for key in value for k, v in _arrays_of(value[key], f"{prefix}/{key}").items()}
+    if isinstance(value, (list, tuple)):
+        return {k: v for i, item in enumerate(value) for k, v in _arrays_of(item, f"{prefix}/{i}").items()}
+    if isinstance(value, np.ndarray):
+        return {prefix: value.copy()}
+    if isinstance(value, (bool, int, float, str, np.generic)) or value is None:
+        return {prefix: value}
+    return {}
+
+
+def _assert_same_arrays(a, b):
+    assert a.keys() == b.keys()
+    for key in a:
+        if isinstance(a[key], np.ndarray):
+            assert a[key].dtype == b[key].dtype and np.array_equal(a[key], b[key], equal_nan=True), key
+        else:
+            assert type(a[key]) is type(b[key]) and (a[key] == b[key] or a[key] != a[key] and b[key] != b[key]), key
+
+
+@pytest.mark.parametrize("seed, path", [(51, "flips_frozen"), (243, "flips_dropped")])
+def test_retries_in_two_threads_give_the_results_of_the_retries_in_turn(monkeypatch, seed, path):
+    """Where the first smoothing leaves crossings, the tries with flips frozen and the run
+    without flips run side by side in two threads where two cores are free
+    (``MESHSMOOTH_THREADS=2``) and in turn on one (``MESHSMOOTH_THREADS=1``): the same
+    vertices, faces and ``meta`` bit for bit, and neither order writes to the input surface
+    or its cached topology. Fuzz seeds 51 (the second frozen try kept) and 243 (the run
+    without flips kept over a crossing-free frozen try)."""
+    import os
+    import threading
+
+    import meshsmooth.multilabel.smooth as ms
+    from meshsmooth.core.compiled import threadsafe_layer
+    from meshsmooth.multilabel.topology import _topology
+
+    if (os.cpu_count() or 1) < 2 or not threadsafe_layer():
+        pytest.skip("two threads need two cores and a thread-safe numba threading layer")
+    lab, aff = noisy_labels(seed)
+    s = extract_multilabel_surface(LabelVolume(lab, aff))
+    runs = []  # (thread, flips, frozen) of each smoothing run
+    smooth_once = ms._smooth_once
+
+    def recorded(surface, **kw):
+        runs.append((threading.get_ident(), kw["flip_edges"], kw.get("frozen") is not None))
+        return smooth_once(surface, **kw)
+
+    monkeypatch.setattr(ms, "_smooth_once", recorded)
+    results = {}
+    for threads in ("1", "2"):
+        monkeypatch.setenv("MESHSMOOTH_THREADS", threads)
+        given = _arrays_of({"surface": vars(s)})
+        topo = _arrays_of(_topology(s)) if threads == "2" else None
+        runs.clear()
+        results[threads] = smooth_multilabel(s)
+        _assert_same_arrays(given, _arrays_of({"surface": vars(s)}))
+        if topo is not None:
+            _assert_same_arrays(topo, {k: v for k, v in _arrays_of(_topology(s)).items() if k in topo})
+        first, frozen = runs[0], [r for r in runs if r[2]]
+        (plain,) = [r for r in runs if not r[1]]  # in threads, it may start before a frozen try
+        assert first[1:] == (True, False) and frozen and all(r[1] for r in frozen) and not plain[2]
+        assert len(runs) == 2 + len(frozen)
+        here = threading.get_ident()
+        if threads == "1":
+            assert {r[0] for r in runs} == {here}
+        else:  # the run without flips beside the frozen tries, each in a thread of its own
+            assert first[0] == here and plain[0] not in {here} | {r[0] for r in frozen}
+    serial, threaded = results["1"], results["2"]
+    assert path in serial.meta["smoothing"]
+    assert np.array_equal(serial.vertices, threaded.vertices)
+    assert np.array_equal(serial.faces, threaded.faces)
+    _assert_same_arrays(_arrays_of(vars(serial)), _arrays_of(vars(threaded)))
+
+
 def test_brats_hold_keeps_the_labels_on_their_voxels(brats_case, brats_results, brats_region_aware):
     """The hold (half a voxel, the pipeline's default) against none, both with the flips
     after five Taubin iterations: measured Dice of pat0002's necrosis 0.918 -> 0.946,

@@ -7,7 +7,7 @@ nothing is modified in place except the outputs the kernels allocate.
 
 from __future__ import annotations
 
-from meshsmooth.core.compiled import numba_disabled_by_env
+from meshsmooth.core.compiled import JIT_OPTIONS, numba_disabled_by_env
 
 try:
     import numba
@@ -40,7 +40,7 @@ def compiled() -> bool:
 if HAVE_NUMBA:
     from meshsmooth.core.mesh_kernels import corners_by_vertex
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def corner_incidence(faces, n):  # pragma: no cover
         """Corners of every vertex as CSR: ``indptr``, and per slot the face and the
         corner (0-2) within it, faces in increasing order within a vertex."""

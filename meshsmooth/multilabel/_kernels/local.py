@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from meshsmooth.core.compiled import JIT_OPTIONS
 from meshsmooth.multilabel._kernels._shared import HAVE_NUMBA
 from meshsmooth.multilabel._kernels._shared import compiled as _compiled
 
@@ -64,7 +65,7 @@ def _grid_numpy(y, faces, origin, h, dims, max_cells):
 if HAVE_NUMBA:
     import numba
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _face_incidence_numba(faces, n):  # pragma: no cover
         m = faces.shape[0]
         ptr = np.zeros(n + 1, np.int64)
@@ -82,7 +83,7 @@ if HAVE_NUMBA:
                 fill[v] += 1
         return ptr, out
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _grid_numba(y, faces, origin, h, dims, max_cells):  # pragma: no cover
         m = faces.shape[0]
         ny, nz = dims[1], dims[2]

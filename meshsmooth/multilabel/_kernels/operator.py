@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from meshsmooth.core.compiled import JIT_OPTIONS
 from meshsmooth.multilabel._kernels._shared import HAVE_NUMBA
 from meshsmooth.multilabel._kernels._shared import compiled as _compiled
 
@@ -60,7 +61,7 @@ if HAVE_NUMBA:
         union_roots,
     )
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _umbrella_rows_numba(
         indptr, indices, kind, junction_keys, w_cross, vertex_pair, internal_pair, corner_keys
     ):  # pragma: no cover
@@ -117,7 +118,7 @@ if HAVE_NUMBA:
             ptr[i + 1] = q
         return ptr, cols[:q].copy(), vals[:q].copy()
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _adjacency_after_flips_numba(indptr, indices, old_faces, faces, rows):  # pragma: no cover
         n = indptr.shape[0] - 1
         m = faces.shape[0]
@@ -173,7 +174,7 @@ if HAVE_NUMBA:
                     out[d + p] = indices[s + p]
         return out_ptr, out
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _faces_near_numba(y, faces, sel):  # pragma: no cover
         m = faces.shape[0]
         cen = np.empty((m, 3))
@@ -222,7 +223,7 @@ if HAVE_NUMBA:
             out[f] = has_key(want, key)
         return out
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _label_component_roots_numba(faces, face_labels, n):  # pragma: no cover
         m = faces.shape[0]
         cnt, inc, _ = corner_incidence(faces, n)  # vertex -> face incidence
@@ -260,7 +261,7 @@ if HAVE_NUMBA:
                 roots[f, side] = find_root(parent, 2 * f + side) if face_labels[f, side] != 0 else -1
         return roots
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _renumber_components_numba(roots, li, labs):  # pragma: no cover
         m = roots.shape[0]
         nl = labs.shape[0]
@@ -293,7 +294,7 @@ if HAVE_NUMBA:
             out[f, side] = remap[r]
         return out, comp_label[:nc].copy()
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _vertex_classes_numba(faces, face_labels, pid, n):  # pragma: no cover
         m = faces.shape[0]
         cnt, inc_f, inc_k = corner_incidence(faces, n)

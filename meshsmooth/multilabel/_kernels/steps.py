@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from meshsmooth.core.compiled import JIT_OPTIONS
 from meshsmooth.core.kernels import unsigned_csr
 from meshsmooth.metrics.curvature import compute_curvature
 from meshsmooth.metrics.quality import DEGENERATE_RTOL, compute_face_geometry
@@ -91,7 +92,7 @@ if HAVE_NUMBA:
             t += U(1)
         return a0, a1, a2
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _fair_steps_numba(x, faces, indptr, indices, interface, movable, passes, beta, cap, rtol):  # pragma: no cover
         # Serial, like the relaxation: a few passes of a few ms on BraTS.
         n = x.shape[0]
@@ -141,7 +142,7 @@ if HAVE_NUMBA:
         bx, by, bz = v[k, 0] - v[i, 0], v[k, 1] - v[i, 1], v[k, 2] - v[i, 2]
         return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _normals_and_centroids_numba(v, faces):  # pragma: no cover
         # Per vertex, over its faces in face order (as the NumPy twin's bincounts): the sum
         # of the cross products (twice the area-weighted normal), the sum of the face
@@ -167,7 +168,7 @@ if HAVE_NUMBA:
                 area[q] += a
         return nrm, cen, area
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _relax_steps_numba(x, indptr, indices, data, faces, kinds, ends, iterations, step):  # pragma: no cover
         # Serial: two threads gained 6 % wall for 1.7x the CPU on BraTS pat0001 (55K vertices,
         # a pass is ~0.5 ms, so the barriers and OpenMP's spinning workers cost as much).
@@ -224,7 +225,7 @@ if HAVE_NUMBA:
             x, y = y, x
         return x
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _taubin_steps_numba(
         x, indptr, indices, data, lam, mu, iterations, anchor, to_voxels, to_world, half
     ):  # pragma: no cover

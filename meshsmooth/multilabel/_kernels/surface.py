@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from meshsmooth.core.compiled import JIT_OPTIONS
 from meshsmooth.multilabel._kernels._shared import HAVE_NUMBA
 from meshsmooth.multilabel._kernels._shared import compiled as _compiled
 
@@ -31,7 +32,7 @@ if HAVE_NUMBA:
         p2 = e2 + 1 - offu * (eu == 2) - offw * (ew == 2)
         return padded[p0, p1, p2]
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _cuberille_edges_numba(axis, low, padded, shape_c, quad_uw, group_odd, group_even):  # pragma: no cover
         nq = axis.shape[0]
         corners = np.empty((nq, 4, 3), np.int64)
@@ -91,7 +92,7 @@ if HAVE_NUMBA:
                 key[q, s] = eid * 2 + group
         return corners, cid, key, split
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _corner_vertices_numba(key, cid, order):  # pragma: no cover
         n_nodes = key.shape[0]
         parent = np.arange(n_nodes)

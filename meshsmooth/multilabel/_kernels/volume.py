@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from meshsmooth.core.compiled import JIT_OPTIONS
 from meshsmooth.multilabel._kernels._shared import HAVE_NUMBA
 from meshsmooth.multilabel._kernels._shared import compiled as _compiled
 
@@ -51,7 +52,7 @@ if HAVE_NUMBA:
         sort_unique,
     )
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _slot_gradients_numba(v, faces, slot_fsc, n_slots):  # pragma: no cover
         out = np.zeros((n_slots, 3))
         for f in range(faces.shape[0]):
@@ -73,7 +74,7 @@ if HAVE_NUMBA:
                     out[s1, 2] -= gz
         return out
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _pair_dots_numba(grads, pair_a, pair_b, pair_out, n_out):  # pragma: no cover
         out = np.zeros(n_out)
         for t in range(pair_a.shape[0]):
@@ -81,7 +82,7 @@ if HAVE_NUMBA:
             out[pair_out[t]] += grads[a, 0] * grads[b, 0] + grads[a, 1] * grads[b, 1] + grads[a, 2] * grads[b, 2]
         return out
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _component_points_numba(faces, face_component, n_components):  # pragma: no cover
         # As the NumPy assignment: side 1, then side 0, the last face written wins.
         idx = np.zeros(n_components, np.int64)
@@ -92,7 +93,7 @@ if HAVE_NUMBA:
                     idx[c] = faces[f, 0]
         return idx
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _slots_of_rows_numba(faces, face_component, movable, rows, slot_c, slot_v, n):  # pragma: no cover
         # slot_fsc of faces ``rows`` looked up in each vertex's own slots (ascending
         # components) instead of a search of every key; ok False where a pair is missing.
@@ -126,7 +127,7 @@ if HAVE_NUMBA:
                         ok = False
         return out, ok
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _volume_slots_numba(faces, face_component, movable, n, nc):  # pragma: no cover
         # The arrays of multilabel.volume._VolumeSystem in linear time (counting sorts and
         # per-vertex lists instead of np.unique over every entry), in the same order.
@@ -227,7 +228,7 @@ if HAVE_NUMBA:
             pair_out[p] = lower_bound(pat_c, pat_ptr[r], pat_ptr[r + 1], slot_c[pair_b[p]])
         return slot_c, slot_v, slot_fsc, pair_a, pair_b, pair_out, pat_r, pat_c
 
-    @numba.njit(cache=True)
+    @numba.njit(**JIT_OPTIONS)
     def _component_volumes_numba(v, faces, face_component, n_components, origins):  # pragma: no cover
         vol = np.zeros(n_components)
         for f in range(faces.shape[0]):
