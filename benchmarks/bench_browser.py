@@ -34,7 +34,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
-from conftest import free_port, stop_process, wait_for_streamlit  # noqa: E402  (test-server helpers)
+from conftest import free_port, stop_process, streamlit_app_command, wait_for_streamlit  # noqa: E402  (test-server helpers)
 
 BRATS_DIR = ROOT.parent / "shared" / "data" / "brats2015"
 CHROMIUM = "/usr/bin/chromium"
@@ -84,19 +84,7 @@ _CAMERA = {
 def _start_app():
     port = free_port()
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "streamlit",
-            "run",
-            "app.py",
-            "--server.port",
-            str(port),
-            "--server.address",
-            "127.0.0.1",
-            "--server.headless",
-            "true",
-        ],
+        streamlit_app_command(port),
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

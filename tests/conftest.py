@@ -75,6 +75,23 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def streamlit_app_command(port: int) -> list:
+    """The command that serves the app headless on 127.0.0.1:``port`` (run it from ``ROOT``)."""
+    return [
+        sys.executable,
+        "-m",
+        "streamlit",
+        "run",
+        "app.py",
+        "--server.port",
+        str(port),
+        "--server.address",
+        "127.0.0.1",
+        "--server.headless",
+        "true",
+    ]
+
+
 def wait_for_streamlit(proc, url: str, *, timeout_s: float, log=None) -> None:
     """Poll ``url``'s health endpoint until it answers 200; raise if ``proc`` dies or time runs out."""
     deadline = time.time() + timeout_s

@@ -14,13 +14,12 @@ import io
 import os
 import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import BRATS_VOXELS, ROOT, brats_path, free_port, stop_process, wait_for_streamlit
+from conftest import BRATS_VOXELS, ROOT, brats_path, free_port, stop_process, streamlit_app_command, wait_for_streamlit
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -45,19 +44,7 @@ def app_url(tmp_path_factory):
     pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     port = free_port()
     log = tmp_path_factory.mktemp("streamlit") / "streamlit.log"
-    cmd = [
-        sys.executable,
-        "-m",
-        "streamlit",
-        "run",
-        "app.py",
-        "--server.port",
-        str(port),
-        "--server.address",
-        "127.0.0.1",
-        "--server.headless",
-        "true",
-    ]
+    cmd = streamlit_app_command(port)
     with open(log, "w") as fh:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"

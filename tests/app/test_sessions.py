@@ -19,14 +19,13 @@ read, so sessions are told apart by the case name the page prints.
 from __future__ import annotations
 
 import subprocess
-import sys
 import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-from conftest import free_port, stop_process, wait_for_streamlit
+from conftest import free_port, stop_process, streamlit_app_command, wait_for_streamlit
 
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = "/usr/bin/chromium"
@@ -70,23 +69,7 @@ def app_server(max_seconds: int = 900, *, home: Path | None = None):
             (home / d).mkdir(parents=True, exist_ok=True)
         env.update(HOME=str(home / "home"), TMPDIR=str(home / "tmp"), XDG_CACHE_HOME=str(home / "home" / ".cache"))
     port = free_port()
-    cmd = [
-        "timeout",
-        "-s",
-        "TERM",
-        str(max_seconds),
-        sys.executable,
-        "-m",
-        "streamlit",
-        "run",
-        "app.py",
-        "--server.port",
-        str(port),
-        "--server.address",
-        "127.0.0.1",
-        "--server.headless",
-        "true",
-    ]
+    cmd = ["timeout", "-s", "TERM", str(max_seconds), *streamlit_app_command(port)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     url = f"http://127.0.0.1:{port}"
     try:
