@@ -416,29 +416,28 @@ def test_cli_batch_command(tmp_path, capsys):
     make_cohort(root, real=False, corrupt=True)
     from meshsmooth.cli.commands import build_parser, main
 
+    argv = [
+        "batch",
+        str(root),
+        "--out",
+        str(tmp_path / "out"),
+        "--workers",
+        "0",
+        "--labels",
+        "2",
+        "4",
+        "--iterations",
+        "5",
+        "--lam",
+        "0.5",
+        "--mu",
+        "-0.53",
+        "--format",
+        "obj",
+        "--quiet",
+    ]
     parser = build_parser()  # `meshsmooth batch` as the console script wires it
-    args = parser.parse_args(
-        [
-            "batch",
-            str(root),
-            "--out",
-            str(tmp_path / "out"),
-            "--workers",
-            "0",
-            "--labels",
-            "2",
-            "4",
-            "--iterations",
-            "5",
-            "--lam",
-            "0.5",
-            "--mu",
-            "-0.53",
-            "--format",
-            "obj",
-            "--quiet",
-        ]
-    )
+    args = parser.parse_args(argv)
     assert args.func is run_batch_command
     assert run_batch_command(args) == 1  # one case failed
     cap = capsys.readouterr()
@@ -451,31 +450,7 @@ def test_cli_batch_command(tmp_path, capsys):
     assert main(["batch", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o2")]) == 2
     assert "is not a folder" in capsys.readouterr().err
     # A rerun through the console entry point: every good case skipped, the broken one retried.
-    assert (
-        main(
-            [
-                "batch",
-                str(root),
-                "--out",
-                str(tmp_path / "out"),
-                "--workers",
-                "0",
-                "--labels",
-                "2",
-                "4",
-                "--iterations",
-                "5",
-                "--lam",
-                "0.5",
-                "--mu",
-                "-0.53",
-                "--format",
-                "obj",
-                "--quiet",
-            ]
-        )
-        == 1
-    )
+    assert main(argv) == 1
     assert "3 skipped as finished" in capsys.readouterr().out
 
 
