@@ -86,9 +86,11 @@ def _correct_without_crossings(
 
     if system is None and nc:
         system = _VolumeSystem(faces, fc, len(x), nc, movable)
-    if nc:
-        y, vinfo = _correct(
-            x,
+
+    def correct_everywhere(y):
+        # The volume correction of every face, to the volume system's tolerance.
+        return _correct(
+            y,
             faces,
             fc,
             targets,
@@ -99,6 +101,9 @@ def _correct_without_crossings(
             system=system,
             weights=weights,
         )
+
+    if nc:
+        y, vinfo = correct_everywhere(x)
     else:
         y, vinfo = x, {}
     thorough = bool(vinfo.get("thorough_rescue"))
@@ -159,18 +164,7 @@ def _correct_without_crossings(
             pairs = _crossings_near(y, faces, grid, near)
             res = ledger.residual(at_y, targets) if nc else 0.0
         else:  # the local correction cannot hold the volumes: correct everywhere from there
-            y, vinfo = _correct(
-                y,
-                faces,
-                fc,
-                targets,
-                steps=steps,
-                movable=movable,
-                rtol=1e-10,
-                staircase=staircase,
-                system=system,
-                weights=weights,
-            )
+            y, vinfo = correct_everywhere(y)
             pairs = _crossings_at(y, faces, find_self_intersections)
             grid = None  # every vertex moved
             if nc:
