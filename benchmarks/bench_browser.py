@@ -34,20 +34,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
-from conftest import free_port, stop_process, streamlit_app_command, wait_for_streamlit  # noqa: E402  (test-server helpers)
+from conftest import CHROMIUM, CHROMIUM_ARGS, free_port, stop_process, streamlit_app_command, wait_for_streamlit  # noqa: E402  (test-server helpers)
 
 BRATS_DIR = ROOT.parent / "shared" / "data" / "brats2015"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--enable-unsafe-swiftshader",
-]
 
 # In-page probes: the drawn revision of each chart (null while none is drawn).
 _INPLACE = """() => { const f = document.querySelector("iframe[title*='plotly_view']");

@@ -68,6 +68,20 @@ def output_dir():
     return d
 
 
+# Debian's Chromium, headless in a container (as root, software WebGL), for the real-browser tests.
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-unsafe-swiftshader",
+]
+
+
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that is free right now (for a test server)."""
     with socket.socket() as s:

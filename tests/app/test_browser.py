@@ -19,21 +19,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import BRATS_VOXELS, ROOT, brats_path, free_port, stop_process, streamlit_app_command, wait_for_streamlit
+from conftest import (
+    BRATS_VOXELS,
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    ROOT,
+    brats_path,
+    free_port,
+    stop_process,
+    streamlit_app_command,
+    wait_for_streamlit,
+)
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--enable-unsafe-swiftshader",
-]
 VIEW_IFRAME = "iframe[title*='plotly_view']"
 
 

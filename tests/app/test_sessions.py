@@ -25,20 +25,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-from conftest import free_port, stop_process, streamlit_app_command, wait_for_streamlit
+from conftest import CHROMIUM, CHROMIUM_ARGS, free_port, stop_process, streamlit_app_command, wait_for_streamlit
 
 ROOT = Path(__file__).resolve().parents[2]
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--enable-unsafe-swiftshader",
-]
 BRATS = ROOT.parent / "shared" / "data" / "brats2015"
 CASE_FILES = {
     "pat0001": BRATS / "brats_2013_pat0001_1" / "OTMultiClass.nii.gz",
